@@ -1,0 +1,367 @@
+//! Adapter selection, device creation and the shared per-device state.
+
+use std::sync::Arc;
+
+use crate::error::{EngineError, Result};
+use crate::pool::BufferPool;
+use crate::registry::PipelineCache;
+
+/// Environment variable naming an adapter (case-insensitive substring of its name).
+pub const ADAPTER_ENV: &str = "B3D_ADAPTER";
+/// Environment variable that, set to `default`, requests WebGPU default limits instead of the adapter's.
+pub const LIMITS_ENV: &str = "B3D_LIMITS";
+
+/// Which limits to ask the device for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LimitsRequest {
+    /// Everything the adapter offers, falling back to the WebGPU defaults if that request fails.
+    Adapter,
+    /// The WebGPU defaults (what a browser guarantees); handy to emulate the web natively.
+    WebGpuDefaults,
+}
+
+/// How to pick and open a GPU.
+#[derive(Clone, Debug)]
+pub struct GpuOptions {
+    /// Case-insensitive substring of the adapter name; `None` takes `B3D_ADAPTER` or the best adapter.
+    pub adapter: Option<String>,
+    /// Backends to search; defaults to all primary ones, overridden by `WGPU_BACKEND`.
+    pub backends: wgpu::Backends,
+    /// Limits to request.
+    pub limits: LimitsRequest,
+    /// Request `shader-f16` when the adapter has it.
+    pub allow_f16: bool,
+    /// Request subgroups when the adapter has them.
+    pub allow_subgroups: bool,
+}
+
+impl Default for GpuOptions {
+    fn default() -> Self {
+        Self {
+            adapter: None,
+            backends: wgpu::Backends::PRIMARY,
+            limits: LimitsRequest::Adapter,
+            allow_f16: true,
+            allow_subgroups: true,
+        }
+    }
+}
+
+impl GpuOptions {
+    /// Apply `B3D_ADAPTER`, `B3D_LIMITS` and `WGPU_BACKEND` where the caller left things open.
+    pub fn with_env(mut self) -> Self {
+        #[cfg(not(target_arch = "wasm32"))]
+        {
+            if self.adapter.is_none() {
+                self.adapter = std::env::var(ADAPTER_ENV).ok().filter(|s| !s.is_empty());
+            }
+            if std::env::var(LIMITS_ENV).map(|v| v.eq_ignore_ascii_case("default")).unwrap_or(false) {
+                self.limits = LimitsRequest::WebGpuDefaults;
+            }
+            self.backends = wgpu::Backends::from_env().unwrap_or(self.backends);
+        }
+        self
+    }
+}
+
+/// Optional device capabilities the kernels can use.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct GpuFeatures {
+    /// `shader-f16` (f16 arithmetic in WGSL).
+    pub shader_f16: bool,
+    /// Subgroup operations.
+    pub subgroups: bool,
+    /// Timestamp queries.
+    pub timestamps: bool,
+    /// Smallest subgroup size the adapter reports (0 when unknown).
+    pub subgroup_min_size: u32,
+    /// Largest subgroup size the adapter reports (0 when unknown).
+    pub subgroup_max_size: u32,
+}
+
+/// What was opened: adapter identity, granted limits and features.
+#[derive(Clone, Debug)]
+pub struct GpuInfo {
+    /// Adapter name as the driver reports it.
+    pub name: String,
+    /// Backend (Vulkan, Metal, Dx12, BrowserWebGpu, Gl).
+    pub backend: wgpu::Backend,
+    /// Driver name.
+    pub driver: String,
+    /// Driver version or extra information.
+    pub driver_info: String,
+    /// Discrete, integrated, CPU, …
+    pub device_type: wgpu::DeviceType,
+    /// True when the device runs with the WebGPU default limits (adapter limits refused or not asked).
+    pub default_limits: bool,
+}
+
+impl std::fmt::Display for GpuInfo {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} ({:?}, {:?}, driver {} {})",
+            self.name, self.backend, self.device_type, self.driver, self.driver_info
+        )
+    }
+}
+
+pub(crate) struct GpuInner {
+    pub(crate) device: wgpu::Device,
+    pub(crate) queue: wgpu::Queue,
+    pub(crate) info: GpuInfo,
+    pub(crate) limits: wgpu::Limits,
+    pub(crate) features: GpuFeatures,
+    pub(crate) pool: BufferPool,
+    pub(crate) pipelines: PipelineCache,
+}
+
+/// An open GPU: device, queue, buffer pool and kernel cache. Cheap to clone.
+#[derive(Clone)]
+pub struct Gpu {
+    pub(crate) inner: Arc<GpuInner>,
+}
+
+impl std::fmt::Debug for Gpu {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Gpu").field("info", &self.inner.info).finish_non_exhaustive()
+    }
+}
+
+fn type_rank(t: wgpu::DeviceType) -> u32 {
+    match t {
+        wgpu::DeviceType::DiscreteGpu => 0,
+        wgpu::DeviceType::IntegratedGpu => 1,
+        wgpu::DeviceType::VirtualGpu => 2,
+        wgpu::DeviceType::Cpu => 3,
+        wgpu::DeviceType::Other => 4,
+    }
+}
+
+/// Names of all adapters wgpu can see on these backends (native only; the browser offers one).
+#[cfg(not(target_arch = "wasm32"))]
+pub async fn list_adapters(backends: wgpu::Backends) -> Vec<wgpu::AdapterInfo> {
+    let instance = make_instance(backends);
+    instance.enumerate_adapters(backends).await.iter().map(|a| a.get_info()).collect()
+}
+
+fn make_instance(backends: wgpu::Backends) -> wgpu::Instance {
+    let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
+    desc.backends = backends;
+    // Validation layers cost a lot on lavapipe; wgpu's own validation is always on.
+    desc.flags = wgpu::InstanceFlags::default().with_env();
+    wgpu::Instance::new(desc)
+}
+
+async fn pick_adapter(instance: &wgpu::Instance, opts: &GpuOptions) -> Result<wgpu::Adapter> {
+    #[cfg(not(target_arch = "wasm32"))]
+    {
+        let adapters = instance.enumerate_adapters(opts.backends).await;
+        let names: Vec<String> = adapters
+            .iter()
+            .map(|a| {
+                let i = a.get_info();
+                format!("{} ({:?})", i.name, i.backend)
+            })
+            .collect();
+        let mut candidates: Vec<wgpu::Adapter> = match &opts.adapter {
+            Some(want) => {
+                let want_l = want.to_lowercase();
+                adapters.into_iter().filter(|a| a.get_info().name.to_lowercase().contains(&want_l)).collect()
+            }
+            None => adapters,
+        };
+        // wgpu lists GL adapters next to Vulkan ones for the same chip; prefer the compute-capable backends.
+        candidates.sort_by_key(|a| {
+            let i = a.get_info();
+            (type_rank(i.device_type), matches!(i.backend, wgpu::Backend::Gl) as u32)
+        });
+        match candidates.into_iter().next() {
+            Some(a) => Ok(a),
+            None => Err(EngineError::NoAdapter {
+                wanted: opts.adapter.clone().unwrap_or_default(),
+                hint: if names.is_empty() {
+                    "wgpu sees no adapter at all; install a Vulkan/Metal/DX12 driver (for a CPU fallback: \
+                     apt-get install mesa-vulkan-drivers and set VK_DRIVER_FILES=/usr/share/vulkan/icd.d/lvp_icd.x86_64.json)"
+                        .to_string()
+                } else {
+                    format!("available adapters: {}", names.join(", "))
+                },
+            }),
+        }
+    }
+    #[cfg(target_arch = "wasm32")]
+    {
+        instance
+            .request_adapter(&wgpu::RequestAdapterOptions {
+                power_preference: wgpu::PowerPreference::HighPerformance,
+                force_fallback_adapter: false,
+                compatible_surface: None,
+            })
+            .await
+            .map_err(|e| EngineError::NoAdapter {
+                wanted: opts.adapter.clone().unwrap_or_default(),
+                hint: format!("the browser offers no WebGPU adapter ({e}); enable WebGPU"),
+            })
+    }
+}
+
+impl Gpu {
+    /// Open a GPU (async core; works in the browser).
+    pub async fn new_async(opts: GpuOptions) -> Result<Gpu> {
+        let instance = make_instance(opts.backends);
+        let adapter = pick_adapter(&instance, &opts).await?;
+        let ai = adapter.get_info();
+        let af = adapter.features();
+        let mut wanted = wgpu::Features::empty();
+        if opts.allow_f16 {
+            wanted |= wgpu::Features::SHADER_F16;
+        }
+        if opts.allow_subgroups {
+            wanted |= wgpu::Features::SUBGROUP;
+        }
+        wanted |= wgpu::Features::TIMESTAMP_QUERY | wgpu::Features::TIMESTAMP_QUERY_INSIDE_ENCODERS;
+        let features = af & wanted;
+        let adapter_limits = adapter.limits();
+        let mut attempts: Vec<(wgpu::Limits, bool)> = Vec::new();
+        if opts.limits == LimitsRequest::Adapter {
+            attempts.push((adapter_limits.clone(), false));
+        }
+        attempts.push((wgpu::Limits::default().or_worse_values_from(&adapter_limits), true));
+        let mut last_err = None;
+        for (limits, is_default) in attempts {
+            let desc = wgpu::DeviceDescriptor {
+                label: Some("b3d"),
+                required_features: features,
+                required_limits: limits.clone(),
+                experimental_features: wgpu::ExperimentalFeatures::disabled(),
+                memory_hints: wgpu::MemoryHints::Performance,
+                trace: wgpu::Trace::Off,
+            };
+            match adapter.request_device(&desc).await {
+                Ok((device, queue)) => {
+                    let info = GpuInfo {
+                        name: ai.name.clone(),
+                        backend: ai.backend,
+                        driver: ai.driver.clone(),
+                        driver_info: ai.driver_info.clone(),
+                        device_type: ai.device_type,
+                        default_limits: is_default,
+                    };
+                    let feats = GpuFeatures {
+                        shader_f16: features.contains(wgpu::Features::SHADER_F16),
+                        subgroups: features.contains(wgpu::Features::SUBGROUP),
+                        timestamps: features.contains(wgpu::Features::TIMESTAMP_QUERY),
+                        subgroup_min_size: ai.subgroup_min_size,
+                        subgroup_max_size: ai.subgroup_max_size,
+                    };
+                    let limits = device.limits();
+                    return Ok(Gpu {
+                        inner: Arc::new(GpuInner {
+                            pool: BufferPool::new(device.clone()),
+                            pipelines: PipelineCache::default(),
+                            device,
+                            queue,
+                            info,
+                            limits,
+                            features: feats,
+                        }),
+                    });
+                }
+                Err(e) => last_err = Some(e),
+            }
+        }
+        Err(EngineError::RequestDevice {
+            adapter: ai.name,
+            source: last_err.expect("at least one device request was attempted"),
+        })
+    }
+
+    /// Open a GPU, blocking (native callers).
+    #[cfg(not(target_arch = "wasm32"))]
+    pub fn new(opts: GpuOptions) -> Result<Gpu> {
+        pollster::block_on(Self::new_async(opts))
+    }
+
+    /// The wgpu device.
+    pub fn device(&self) -> &wgpu::Device {
+        &self.inner.device
+    }
+
+    /// The wgpu queue.
+    pub fn queue(&self) -> &wgpu::Queue {
+        &self.inner.queue
+    }
+
+    /// Adapter identity.
+    pub fn info(&self) -> &GpuInfo {
+        &self.inner.info
+    }
+
+    /// Limits granted to the device.
+    pub fn limits(&self) -> &wgpu::Limits {
+        &self.inner.limits
+    }
+
+    /// Optional features granted to the device.
+    pub fn features(&self) -> GpuFeatures {
+        self.inner.features
+    }
+
+    /// The buffer pool that tensors are allocated from.
+    pub fn pool(&self) -> &BufferPool {
+        &self.inner.pool
+    }
+
+    /// Block until all submitted work is done (native); a no-op in the browser.
+    pub fn sync(&self) -> Result<()> {
+        self.inner
+            .device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map(|_| ())
+            .map_err(|e| EngineError::Readback(format!("waiting for the device: {e}")))
+    }
+
+    /// Largest number of bytes one storage binding may cover.
+    pub fn max_binding(&self) -> u64 {
+        self.inner.limits.max_storage_buffer_binding_size.min(self.inner.limits.max_buffer_size)
+    }
+
+    /// A multi-line report of adapter, limits and features (for `b3d-wgpu info`).
+    pub fn report(&self) -> String {
+        let l = &self.inner.limits;
+        let f = &self.inner.features;
+        format!(
+            "adapter: {}\nbackend: {:?}\ndevice type: {:?}\ndriver: {} {}\nlimits: {}\n  \
+             max_storage_buffer_binding_size {}\n  max_buffer_size {}\n  \
+             max_compute_workgroup_storage_size {}\n  max_compute_invocations_per_workgroup {}\n  \
+             max_storage_buffers_per_shader_stage {}\n  max_compute_workgroups_per_dimension {}\n\
+             features: shader-f16 {}, subgroups {} (size {}..{}), timestamps {}",
+            self.inner.info.name,
+            self.inner.info.backend,
+            self.inner.info.device_type,
+            self.inner.info.driver,
+            self.inner.info.driver_info,
+            if self.inner.info.default_limits { "WebGPU defaults" } else { "adapter's own" },
+            l.max_storage_buffer_binding_size,
+            l.max_buffer_size,
+            l.max_compute_workgroup_storage_size,
+            l.max_compute_invocations_per_workgroup,
+            l.max_storage_buffers_per_shader_stage,
+            l.max_compute_workgroups_per_dimension,
+            yes(f.shader_f16),
+            yes(f.subgroups),
+            f.subgroup_min_size,
+            f.subgroup_max_size,
+            yes(f.timestamps),
+        )
+    }
+}
+
+fn yes(b: bool) -> &'static str {
+    if b {
+        "yes"
+    } else {
+        "no"
+    }
+}
