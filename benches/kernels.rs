@@ -1,1 +1,87 @@
-fn main(){}
+//! Kernel benches on the default adapter: matmul and attention at DINOv3 shapes, LayerNorm, and
+//! the FMA-peak microkernel they are quoted against. Throughput is reported as FLOP/s
+//! (criterion's "elements" are FLOPs here). Each iteration records, submits and waits.
+
+use std::time::{Duration, Instant};
+
+use b3d_engine::ops::matmul::{matmul_with, Epilogue, Layout, Tile};
+use b3d_engine::ops::peak::fma_peak;
+use b3d_engine::testing::Rng;
+use b3d_engine::{Batch, Gpu, GpuOptions, Tensor};
+use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+
+fn open() -> Gpu {
+    let gpu = Gpu::new(GpuOptions::default().with_env()).expect("benches need a GPU adapter");
+    eprintln!("bench device: {}", gpu.info());
+    gpu
+}
+
+/// Time `iters` runs of `f`, each recorded into its own batch, with one device sync at the end.
+fn timed(gpu: &Gpu, iters: u64, mut f: impl FnMut(&mut Batch)) -> Duration {
+    let start = Instant::now();
+    for _ in 0..iters {
+        let mut b = Batch::new(gpu);
+        f(&mut b);
+        b.submit();
+    }
+    gpu.sync().expect("device sync");
+    start.elapsed()
+}
+
+fn bench_peak(c: &mut Criterion, gpu: &Gpu) {
+    let n = 16 * 1024;
+    let x = Tensor::from_f32(gpu, &[n], &Rng::new(1).vec(n, -0.5, 0.5)).expect("upload");
+    let iters = 2048u32;
+    let mut g = c.benchmark_group("fma_peak");
+    for nacc in [4u32, 8, 16] {
+        g.throughput(Throughput::Elements(8 * nacc as u64 * iters as u64 * n as u64));
+        g.bench_function(format!("vec4x{nacc}"), |b| {
+            b.iter_custom(|it| timed(gpu, it, |bt| drop(fma_peak(bt, &x, nacc, iters).expect("fma_peak"))))
+        });
+    }
+    g.finish();
+}
+
+fn bench_matmul(c: &mut Criterion, gpu: &Gpu) {
+    let mut rng = Rng::new(2);
+    let shapes: &[(&str, usize, usize, usize)] =
+        &[("qkv_1029x1280x3840", 1029, 1280, 3840), ("fc1_1029x1280x5120", 1029, 1280, 5120), ("fc2_1029x5120x1280", 1029, 5120, 1280), ("square_1024", 1024, 1024, 1024)];
+    let mut tiles = vec![("portable_8x8", Tile::PORTABLE), ("reg_4x4_wg16", Tile { tm: 4, tn: 4, wgx: 16, wgy: 16, subgroup: false })];
+    let best = Tile::best(gpu);
+    if best.subgroup {
+        tiles.push(("subgroup_16x4", best));
+        tiles.push(("subgroup_8x8", Tile { tm: 8, tn: 8, wgx: 8, wgy: 8, subgroup: true }));
+        if std::env::var("B3D_BENCH_EXPLORE").is_ok() {
+            for (tm, tn, wgy) in [(32u32, 4u32, 8u32), (16, 8, 8), (24, 4, 8), (16, 4, 4), (16, 4, 16), (8, 4, 8), (32, 2, 8), (16, 6, 8)] {
+                let name: &'static str = Box::leak(format!("subgroup_{tm}x{tn}_wgy{wgy}").into_boxed_str());
+                tiles.push((name, Tile { tm, tn, wgx: 8, wgy, subgroup: true }));
+            }
+        }
+    }
+    let filter: Option<String> = std::env::var("B3D_BENCH_TILES").ok();
+    let mut g = c.benchmark_group("matmul");
+    g.sample_size(10).warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(8));
+    for &(name, m, k, n) in shapes {
+        let a = Tensor::from_f32(gpu, &[m, k], &rng.vec(m * k, -1.0, 1.0)).expect("upload");
+        let w = Tensor::from_f32(gpu, &[n, k], &rng.vec(n * k, -1.0, 1.0)).expect("upload");
+        g.throughput(Throughput::Elements(2 * (m * k * n) as u64));
+        for (tname, tile) in &tiles {
+            if filter.as_ref().is_some_and(|f| !f.split(',').any(|x| x == *tname)) {
+                continue;
+            }
+            g.bench_function(format!("{name}/{tname}"), |b| {
+                b.iter_custom(|it| timed(gpu, it, |bt| drop(matmul_with(bt, &a, &w, Layout::Bt, Epilogue::default(), Some(*tile)).expect("matmul"))))
+            });
+        }
+    }
+    g.finish();
+}
+
+fn all(c: &mut Criterion) {
+    let gpu = open();
+    bench_peak(c, &gpu);
+    bench_matmul(c, &gpu);
+}
+
+criterion_group!(benches, all);
+criterion_main!(benches);

@@ -1,1 +1,16 @@
+//! b3d-wgpu: one photo of a person to clinical biomechanics, on any GPU.
+//!
+//! The pipeline (image → DINOv3 → SAM-3D-Body decoder → MHR rig → biomechanical head → FK/IK)
+//! is assembled from three crates: [`engine`] (GPU context, tensors, WGSL kernels), [`model`]
+//! (networks and body rig) and [`ik`] (body model, kinematics, Levenberg–Marquardt).
 
+pub use b3d_engine as engine;
+pub use b3d_ik as ik;
+pub use b3d_model as model;
+
+/// Open a GPU for the pipeline, honouring `B3D_ADAPTER`, `B3D_LIMITS` and `WGPU_BACKEND`.
+#[cfg(not(target_arch = "wasm32"))]
+pub fn open_gpu(adapter: Option<String>) -> engine::Result<engine::Gpu> {
+    let opts = engine::GpuOptions { adapter, ..Default::default() }.with_env();
+    engine::Gpu::new(opts)
+}

@@ -49,6 +49,7 @@ impl Default for GpuOptions {
 
 impl GpuOptions {
     /// Apply `B3D_ADAPTER`, `B3D_LIMITS` and `WGPU_BACKEND` where the caller left things open.
+    #[cfg_attr(target_arch = "wasm32", allow(unused_mut))]
     pub fn with_env(mut self) -> Self {
         #[cfg(not(target_arch = "wasm32"))]
         {
@@ -128,6 +129,7 @@ impl std::fmt::Debug for Gpu {
     }
 }
 
+#[cfg(not(target_arch = "wasm32"))]
 fn type_rank(t: wgpu::DeviceType) -> u32 {
     match t {
         wgpu::DeviceType::DiscreteGpu => 0,
@@ -195,8 +197,7 @@ async fn pick_adapter(instance: &wgpu::Instance, opts: &GpuOptions) -> Result<wg
         instance
             .request_adapter(&wgpu::RequestAdapterOptions {
                 power_preference: wgpu::PowerPreference::HighPerformance,
-                force_fallback_adapter: false,
-                compatible_surface: None,
+                ..Default::default()
             })
             .await
             .map_err(|e| EngineError::NoAdapter {

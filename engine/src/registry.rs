@@ -90,6 +90,18 @@ pub fn preprocess(kernel: &str, source: &str, defines: &[(&'static str, String)]
     Ok(out)
 }
 
+/// WGSL wants `enable` directives before any declaration, also before included snippets.
+/// naga 30 rejects `enable subgroups;` (it enables subgroups from the device's features), while
+/// browsers require it, so it is kept for the WebGPU backend only.
+fn hoist_directives(text: &str, web: bool) -> String {
+    let (dirs, rest): (Vec<&str>, Vec<&str>) = text.lines().partition(|l| l.trim_start().starts_with("enable "));
+    let dirs: Vec<&str> = dirs.into_iter().filter(|d| web || !d.contains("subgroups")).collect();
+    let mut out = dirs.join("\n");
+    out.push('\n');
+    out.push_str(&rest.join("\n"));
+    out
+}
+
 impl Gpu {
     /// The pipeline for `kernel`'s `entry` under `defines`, built on first use.
     pub fn pipeline(&self, kernel: &Kernel, entry: &'static str, defines: &[(&'static str, String)]) -> Result<Arc<wgpu::ComputePipeline>> {
@@ -99,7 +111,8 @@ impl Gpu {
         }
         let mut full = kernel.includes.concat();
         full.push_str(kernel.source);
-        let text = preprocess(kernel.name, &full, defines)?;
+        let web = self.info().backend == wgpu::Backend::BrowserWebGpu;
+        let text = hoist_directives(&preprocess(kernel.name, &full, defines)?, web);
         let label = format!("{}::{entry}", kernel.name);
         let device = self.device();
         #[cfg(not(target_arch = "wasm32"))]

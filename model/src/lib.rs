@@ -1,1 +1,6 @@
-//! x
+//! b3d-model: weights, the DINOv3 backbone, the SAM-3D-Body decoder and heads, the MHR body rig
+//! and the biomechanical head, built on `b3d-engine` kernels.
+//!
+//! Filled by the DINOv3, SAM-3D-Body and MHR issues; the engine's ops are its building blocks.
+
+pub use b3d_engine as engine;

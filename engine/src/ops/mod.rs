@@ -1,8 +1,18 @@
 //! The kernels: one module per op family, each with its dispatch, CPU reference and tests.
 
 pub mod elementwise;
+pub mod matmul;
+pub mod norm;
+pub mod peak;
+pub mod attention;
+pub mod conv;
+pub mod grid_sample;
+pub mod layout;
+pub mod rope;
 
 pub use elementwise::{add, gelu, mul, relu, scale, silu, swiglu, Binary, Unary};
+pub use matmul::{linear, matmul, matmul_with, Act, Epilogue, Layout, Tile};
+pub use norm::{layer_norm, softmax};
 
 /// Shared WGSL activation functions (erf, GELU, SiLU, ReLU).
 pub(crate) const ACTIVATIONS: &str = include_str!("../../../shaders/activations.wgsl");
