@@ -159,3 +159,88 @@ pub fn grid(gpu: &Gpu, n: u32) -> [u32; 3] {
         [n.div_ceil(y), y, 1]
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ops::elementwise::{add, cpu as ew, gelu, Binary};
+    use crate::ops::matmul::{cpu as mm, linear, Epilogue, Layout};
+    use crate::testing::{assert_close, gpu, Rng};
+    use crate::GpuOptions;
+
+    #[test]
+    fn a_repeated_chain_of_ops_reuses_every_buffer() {
+        let (_g, gpu) = gpu();
+        let mut rng = Rng::new(31);
+        let x = Tensor::from_f32(&gpu, &[33, 16], &rng.vec(33 * 16, -1.0, 1.0)).unwrap();
+        let w = Tensor::from_f32(&gpu, &[16, 16], &rng.vec(256, -1.0, 1.0)).unwrap();
+        let run = || {
+            let mut b = Batch::new(&gpu);
+            let mut h = x.clone();
+            for _ in 0..20 {
+                let y = linear(&mut b, &h, &w, Epilogue::default()).unwrap();
+                h = gelu(&mut b, &y).unwrap();
+            }
+            assert_eq!(b.len(), 40);
+            b.submit();
+            h.read_f32().unwrap()
+        };
+        let first = run();
+        let before = gpu.pool().stats();
+        let second = run();
+        let after = gpu.pool().stats();
+        assert_eq!(first, second);
+        assert_eq!(after.created, before.created, "the second pass created {} buffers", after.created - before.created);
+        assert!(after.reused > before.reused);
+    }
+
+    #[test]
+    fn grid_splits_large_counts_and_covers_them() {
+        let (_g, gpu) = gpu();
+        let max = gpu.limits().max_compute_workgroups_per_dimension;
+        for n in [1u32, 7, max, max + 1, 3 * max + 5] {
+            let g = grid(&gpu, n);
+            assert!(g[0] <= max && g[1] <= max);
+            assert!(g[0] * g[1] >= n && (g[0] * g[1] - n) < g[0]);
+        }
+    }
+
+    #[test]
+    fn operands_over_the_binding_limit_are_split_or_refused() {
+        let _g = gpu();
+        // A device that allows only 64 KiB per storage binding.
+        let small = Gpu::new(GpuOptions { max_binding: Some(65536), ..GpuOptions::default().with_env() }).unwrap();
+        assert_eq!(small.max_binding(), 65536);
+        let mut rng = Rng::new(32);
+        // A is 300 KiB: the matmul must run in row chunks, bit-compatible with one big run.
+        let (m, k, n) = (1200usize, 64usize, 24usize);
+        let a = rng.vec(m * k, -1.0, 1.0);
+        let w = rng.vec(n * k, -1.0, 1.0);
+        let res = rng.vec(m * n, -1.0, 1.0);
+        let ta = Tensor::from_f32(&small, &[m, k], &a).unwrap();
+        let tw = Tensor::from_f32(&small, &[n, k], &w).unwrap();
+        let tr = Tensor::from_f32(&small, &[m, n], &res).unwrap();
+        let mut b = Batch::new(&small);
+        let c = linear(&mut b, &ta, &tw, Epilogue { residual: Some(&tr), ..Default::default() }).unwrap();
+        assert!(b.len() > 1, "expected a split, got {} dispatches", b.len());
+        b.submit();
+        let want = mm::matmul(&a, &w, 1, false, m, k, n, Layout::Bt, mm::Epilogue { residual: Some(&res), ..Default::default() });
+        assert_close("split matmul", &c.read_f32().unwrap(), &want, 1e-5, 1e-4);
+        // An element-wise op cannot be split: it is refused, naming the operand and the limit.
+        let big = Tensor::from_f32(&small, &[20000], &vec![1.0; 20000]).unwrap();
+        let mut b = Batch::new(&small);
+        let e = add(&mut b, &big, &big).unwrap_err().to_string();
+        assert!(e.contains("80000") && e.contains("65536") && e.contains("storage binding"), "{e}");
+        // A weight larger than one binding cannot be split along M either.
+        let wbig = Tensor::from_f32(&small, &[300, 64], &vec![0.5; 300 * 64]).unwrap();
+        let mut b = Batch::new(&small);
+        let e = linear(&mut b, &ta, &wbig, Epilogue::default()).unwrap_err().to_string();
+        assert!(e.contains("B [300, 64]"), "{e}");
+        // Small ones still work on the same device.
+        let t = Tensor::from_f32(&small, &[5], &[1.0, -2.0, 3.0, 0.5, 0.0]).unwrap();
+        let mut b = Batch::new(&small);
+        let o = add(&mut b, &t, &t).unwrap();
+        b.submit();
+        assert_close("small add", &o.read_f32().unwrap(), &ew::binary(&[1.0, -2.0, 3.0, 0.5, 0.0], &[1.0, -2.0, 3.0, 0.5, 0.0], Binary::Add), 0.0, 0.0);
+    }
+}

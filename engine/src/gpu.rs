@@ -33,6 +33,9 @@ pub struct GpuOptions {
     pub allow_f16: bool,
     /// Request subgroups when the adapter has them.
     pub allow_subgroups: bool,
+    /// Ask for a smaller storage-binding limit than the adapter's (tests of the splitting and
+    /// refusal paths, or emulating a small mobile GPU).
+    pub max_binding: Option<u64>,
 }
 
 impl Default for GpuOptions {
@@ -43,6 +46,7 @@ impl Default for GpuOptions {
             limits: LimitsRequest::Adapter,
             allow_f16: true,
             allow_subgroups: true,
+            max_binding: None,
         }
     }
 }
@@ -230,7 +234,10 @@ impl Gpu {
         }
         attempts.push((wgpu::Limits::default().or_worse_values_from(&adapter_limits), true));
         let mut last_err = None;
-        for (limits, is_default) in attempts {
+        for (mut limits, is_default) in attempts {
+            if let Some(mb) = opts.max_binding {
+                limits.max_storage_buffer_binding_size = limits.max_storage_buffer_binding_size.min(mb);
+            }
             let desc = wgpu::DeviceDescriptor {
                 label: Some("b3d"),
                 required_features: features,
@@ -364,5 +371,30 @@ fn yes(b: bool) -> &'static str {
         "yes"
     } else {
         "no"
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_unknown_adapter_name_lists_the_ones_that_exist() {
+        let _g = crate::testing::gpu();
+        let e = Gpu::new(GpuOptions { adapter: Some("no-such-adapter-xyz".into()), ..GpuOptions::default() }).unwrap_err();
+        let msg = e.to_string();
+        assert!(matches!(e, EngineError::NoAdapter { .. }), "{msg}");
+        assert!(msg.contains("no-such-adapter-xyz") && msg.contains("available adapters"), "{msg}");
+    }
+
+    #[test]
+    fn webgpu_default_limits_are_granted_on_request() {
+        let _g = crate::testing::gpu();
+        let gpu = Gpu::new(GpuOptions { limits: LimitsRequest::WebGpuDefaults, ..GpuOptions::default().with_env() }).unwrap();
+        assert!(gpu.info().default_limits);
+        let d = wgpu::Limits::default();
+        assert!(gpu.limits().max_compute_invocations_per_workgroup <= d.max_compute_invocations_per_workgroup);
+        assert!(gpu.limits().max_storage_buffer_binding_size <= d.max_storage_buffer_binding_size);
+        assert!(gpu.report().contains("WebGPU defaults"));
     }
 }

@@ -311,3 +311,55 @@ pub fn unpack_f16(words: &[u32]) -> Vec<half::f16> {
         .flat_map(|&w| [half::f16::from_bits(w as u16), half::f16::from_bits((w >> 16) as u16)])
         .collect()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testing::gpu;
+
+    #[test]
+    fn uploads_round_trip_in_every_dtype() {
+        let (_g, gpu) = gpu();
+        let x: Vec<f32> = (0..7).map(|i| i as f32 * 0.25 - 1.0).collect();
+        assert_eq!(Tensor::from_f32(&gpu, &[7], &x).unwrap().read_f32().unwrap(), x);
+        let h: Vec<half::f16> = x.iter().map(|&v| half::f16::from_f32(v)).collect();
+        let th = Tensor::from_f16(&gpu, &[7], &h).unwrap();
+        assert_eq!(th.bytes(), 16);
+        assert_eq!(th.read_f32().unwrap(), x);
+        let bf: Vec<half::bf16> = x.iter().map(|&v| half::bf16::from_f32(v)).collect();
+        assert_eq!(Tensor::from_bf16(&gpu, &[7], &bf).unwrap().read_f32().unwrap(), x);
+        let idx = [3u32, 0, u32::MAX];
+        assert_eq!(Tensor::from_u32(&gpu, &[3], &idx).unwrap().read_u32().unwrap(), idx);
+    }
+
+    #[test]
+    fn views_share_the_buffer_and_read_their_own_part() {
+        let (_g, gpu) = gpu();
+        let x: Vec<f32> = (0..24).map(|i| i as f32).collect();
+        let t = Tensor::from_f32(&gpu, &[6, 4], &x).unwrap();
+        let v = t.narrow(2, 3).unwrap();
+        assert_eq!(v.shape(), &[3, 4]);
+        assert_eq!(v.read_f32().unwrap(), x[8..20]);
+        assert!(std::sync::Arc::ptr_eq(v.pooled(), t.pooled()));
+        let r = v.reshape(&[12]).unwrap();
+        assert_eq!(r.read_f32().unwrap(), x[8..20]);
+        let h: Vec<half::f16> = x.iter().map(|&v| half::f16::from_f32(v)).collect();
+        let th = Tensor::from_f16(&gpu, &[12, 2], &h).unwrap();
+        assert_eq!(th.narrow(3, 2).unwrap().read_f32().unwrap(), x[6..10]);
+        let odd = Tensor::from_f16(&gpu, &[24], &h).unwrap();
+        assert!(odd.narrow(3, 2).is_err(), "packed halves cannot start mid-word");
+    }
+
+    #[test]
+    fn bad_shapes_and_lengths_are_named() {
+        let (_g, gpu) = gpu();
+        let e = Tensor::from_f32(&gpu, &[2, 3], &[0.0; 5]).unwrap_err().to_string();
+        assert!(e.contains("[2, 3]") && e.contains("6") && e.contains("5"), "{e}");
+        let t = Tensor::from_f32(&gpu, &[2, 3], &[0.0; 6]).unwrap();
+        let e = t.reshape(&[4, 2]).unwrap_err().to_string();
+        assert!(e.contains("[4, 2]"), "{e}");
+        assert!(t.narrow(1, 2).is_err());
+        let e = Tensor::empty(&gpu, &[1 << 20, 1 << 20], DType::F32).unwrap_err();
+        assert!(matches!(e, EngineError::TooLarge { kind: "buffer", .. }), "{e}");
+    }
+}

@@ -325,6 +325,8 @@ pub fn matmul_with(batch: &mut Batch, a: &Tensor, b: &Tensor, layout: Layout, ep
     }
     let tile = tile.unwrap_or_else(|| Tile::best(&gpu));
     tile.check(&gpu)?;
+    // B is shared by every row chunk, so it has to fit one binding as it is.
+    b.bind_range("B")?;
     // Row chunks so that A, C and the residual each fit one binding (multiples of 64 rows keep
     // every chunk start aligned to 256 bytes).
     let limit = gpu.max_binding();
@@ -342,11 +344,10 @@ pub fn matmul_with(batch: &mut Batch, a: &Tensor, b: &Tensor, layout: Layout, ep
         return Err(EngineError::TooLarge { what: format!("batched matmul operand {:?}", a.shape()), bytes: whole, limit, kind: "storage binding" });
     };
     let b_f16 = b.dtype() == DType::F16Packed;
-    // vec4 words need every row start on a 4-element boundary; row chunks start at multiples of 64.
-    let vec4 = k % 4 == 0 && a.offset() % 4 == 0 && b.offset() % 4 == 0 && a.bind_range("A")?.word_offset % 4 == 0 && {
-        let bw = b.bind_range("B")?.word_offset;
-        if b_f16 { bw % 2 == 0 } else { bw % 4 == 0 }
-    };
+    // vec4 words need every row start on a 4-element boundary. Binding offsets are multiples of
+    // a power-of-two alignment and row chunks start at multiples of 64 rows, so the element
+    // offsets decide it.
+    let vec4 = k % 4 == 0 && a.offset() % 4 == 0 && b.offset() % 4 == 0;
     let pipe = gpu.pipeline(&KERNEL, "main", &defines(&tile, layout, b_f16, vec4, &ep))?;
     let mut start = 0;
     while start < m {
