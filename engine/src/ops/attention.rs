@@ -43,10 +43,11 @@ impl Plan {
 
     /// The fastest plan this device supports.
     pub fn best(gpu: &Gpu) -> Plan {
+        let cpu = gpu.info().device_type == wgpu::DeviceType::Cpu;
         match subgroup_size(gpu) {
-            // 8-lane subgroups are a CPU's SIMD width (llvmpipe): registers spill to cheap stack
-            // memory, so more query rows per invocation amortise each broadcast key/value chunk.
-            Some(8) => Plan { rows: 4, wg: 16, kb: 4, subgroup: true },
+            // On a CPU (llvmpipe: subgroup = SIMD width) registers spill to cheap stack memory,
+            // so more query rows per invocation amortise each broadcast key/value chunk.
+            Some(s) if cpu => Plan { rows: 4, wg: (2 * s).max(16), kb: 2, subgroup: true },
             Some(s) => Plan { rows: 1, wg: s.max(64), kb: 4, subgroup: true },
             None => Plan::best_plain(gpu),
         }
@@ -77,7 +78,7 @@ impl Plan {
                     }
                     return bad(format!("the subgroup plan needs a fixed subgroup size (device: {}..{})", f.subgroup_min_size, f.subgroup_max_size));
                 }
-                Some(s) if self.wg % s != 0 => return bad(format!("plan {self:?}: workgroup size must be a multiple of the subgroup size {s}")),
+                Some(s) if !self.wg.is_multiple_of(s) => return bad(format!("plan {self:?}: workgroup size must be a multiple of the subgroup size {s}")),
                 Some(_) => {}
             }
         }
@@ -280,7 +281,7 @@ pub fn attention_with(batch: &mut Batch, q: (&Tensor, HeadView), k: (&Tensor, He
         return Err(bad_shape(format!("v view has {} tokens, expected k's {}", vv.tokens, vk.tokens)));
     }
     let dh = vq.head_dim;
-    if dh == 0 || dh % 4 != 0 || dh > MAX_HEAD_DIM {
+    if dh == 0 || !dh.is_multiple_of(4) || dh > MAX_HEAD_DIM {
         return Err(EngineError::Invalid { op: "attention", detail: format!("head_dim {dh} must be a positive multiple of 4 and at most {MAX_HEAD_DIM}") });
     }
     if vk.tokens == 0 && vq.tokens > 0 {
@@ -297,7 +298,7 @@ pub fn attention_with(batch: &mut Batch, q: (&Tensor, HeadView), k: (&Tensor, He
     let (off_q, off_k, off_v) = (bq.word_offset as usize + vq.offset, bk.word_offset as usize + vk.offset, bv.word_offset as usize + vv.offset);
     let aligned = [off_q, vq.batch_stride, vq.token_stride, vq.head_stride, off_k, vk.batch_stride, vk.token_stride, vk.head_stride, off_v, vv.batch_stride, vv.token_stride, vv.head_stride]
         .iter()
-        .all(|s| s % 4 == 0);
+        .all(|s| s.is_multiple_of(4));
     let pipe = gpu.pipeline(&KERNEL, "main", &defines(&plan, dh, sg, aligned))?;
     let p = Params {
         nq: u32_of("q tokens", vq.tokens)?,
@@ -406,19 +407,33 @@ mod tests {
     fn attention_cross_matches_cpu_for_several_head_dims_and_unaligned_views() {
         let (_g, gpu) = gpu();
         let mut rng = Rng::new(32);
-        // (batch, q tokens, kv tokens, heads, head_dim, q view offset): offset 1 takes the scalar-load path.
-        for &(bsz, nq, nk, heads, dh, pad) in &[(1usize, 5usize, 257usize, 2usize, 64usize, 0usize), (2, 5, 257, 2, 64, 1), (1, 9, 33, 1, 128, 0), (2, 3, 17, 2, 8, 0), (1, 1, 1, 1, 32, 0), (1, 70, 11, 1, 4, 0)] {
+        let best = [Plan::best(&gpu), Plan::best_plain(&gpu)];
+        let sg_small = if best[0].subgroup { Plan { rows: 1, wg: 16, kb: 3, subgroup: true } } else { Plan::PORTABLE };
+        let all = plans(&gpu);
+        // (batch, q tokens, kv tokens, heads, head_dim, q view offset, plans): offset 1 takes the
+        // scalar-load path. Big head dims get few plans: llvmpipe compiles unrolled code slowly.
+        type Case<'a> = (usize, usize, usize, usize, usize, usize, &'a [Plan]);
+        let cases: &[Case] = &[
+            (1, 5, 257, 2, 64, 0, &best),
+            (2, 5, 257, 2, 64, 1, &[sg_small]),
+            (1, 9, 33, 1, 128, 0, &[sg_small, Plan { rows: 1, wg: 32, kb: 1, subgroup: false }]),
+            (2, 3, 17, 2, 8, 0, &all),
+            (1, 1, 1, 1, 32, 0, &best),
+            (1, 70, 11, 1, 4, 0, &all),
+        ];
+        for &(bsz, nq, nk, heads, dh, pad, ps) in cases {
             let c = heads * dh;
             let qd = rng.vec(pad + bsz * nq * c, -2.0, 2.0);
-            let kvd = rng.vec(bsz * nk * 2 * c, -2.0, 2.0);
+            // One spare element: a binding whose length is not a whole number of vec4 words.
+            let kvd = rng.vec(bsz * nk * 2 * c + 1, -2.0, 2.0);
             let tq = Tensor::from_f32(&gpu, &[pad + bsz * nq * c], &qd).unwrap();
-            let tkv = Tensor::from_f32(&gpu, &[bsz, nk, 2 * c], &kvd).unwrap();
+            let tkv = Tensor::from_f32(&gpu, &[kvd.len()], &kvd).unwrap();
             let vq = HeadView { offset: pad, ..HeadView::contiguous(bsz, nq, heads, dh) };
             let kv = |which: usize| HeadView { batch: bsz, tokens: nk, heads, head_dim: dh, offset: which * c, batch_stride: nk * 2 * c, token_stride: 2 * c, head_stride: dh };
             let (vk, vv) = (kv(0), kv(1));
             let scale = 1.0 / (dh as f32).sqrt();
             let want = cpu::attention((&qd, &vq), (&kvd, &vk), (&kvd, &vv), scale);
-            for plan in plans(&gpu) {
+            for &plan in ps {
                 let mut b = Batch::new(&gpu);
                 let o = attention_with(&mut b, (&tq, vq), (&tkv, vk), (&tkv, vv), scale, Some(plan)).unwrap();
                 b.submit();

@@ -88,7 +88,8 @@ impl Tile {
     pub fn best(gpu: &Gpu) -> Tile {
         let f = gpu.features();
         if f.subgroups && f.subgroup_min_size == 8 && f.subgroup_max_size == 8 {
-            Tile { tm: 16, tn: 4, wgx: 8, wgy: 8, subgroup: true }
+            // Measured on lavapipe (benches/RESULTS.md): 16×8 and 24×8 lead; 16×8 compiles faster.
+            Tile { tm: 16, tn: 8, wgx: 8, wgy: 8, subgroup: true }
         } else {
             Tile::PORTABLE
         }
@@ -469,7 +470,7 @@ mod tests {
         let best = Tile::best(gpu);
         if best.subgroup {
             t.push(best);
-            t.push(Tile { tm: 8, tn: 8, wgx: 8, wgy: 8, subgroup: true });
+            t.push(Tile { tm: 8, tn: 4, wgx: 8, wgy: 2, subgroup: true });
         }
         t
     }

@@ -12,7 +12,12 @@ pub mod rope;
 
 pub use elementwise::{add, gelu, mul, relu, scale, silu, swiglu, Binary, Unary};
 pub use matmul::{linear, matmul, matmul_with, Act, Epilogue, Layout, Tile};
+pub use attention::attention;
+pub use conv::patch_embed;
+pub use grid_sample::grid_sample;
+pub use layout::{concat, gather_rows, permute, slice, transpose};
 pub use norm::{layer_norm, softmax};
+pub use rope::{rope, rope_tables, HeadView};
 
 /// Shared WGSL activation functions (erf, GELU, SiLU, ReLU).
 pub(crate) const ACTIVATIONS: &str = include_str!("../../../shaders/activations.wgsl");

@@ -136,7 +136,7 @@ pub fn rope(batch: &mut Batch, x: &Tensor, view: HeadView, cos: &Tensor, sin: &T
     view.check("rope", "x", x)?;
     cos.expect_dtype("rope", "cos", DType::F32)?;
     sin.expect_dtype("rope", "sin", DType::F32)?;
-    if view.head_dim % 2 != 0 {
+    if !view.head_dim.is_multiple_of(2) {
         return Err(EngineError::Invalid { op: "rope", detail: format!("head_dim {} must be even", view.head_dim) });
     }
     let rows = cos.shape().first().copied().unwrap_or(0);
