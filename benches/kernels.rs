@@ -31,11 +31,13 @@ fn timed(gpu: &Gpu, iters: u64, mut f: impl FnMut(&mut Batch)) -> Duration {
     start.elapsed()
 }
 
-fn bench_peak(c: &mut Criterion, gpu: &Gpu) {
+/// The peak is measured at the start and again at the end: the machine's speed drifts, and a
+/// ratio is only meaningful against a peak taken in the same run.
+fn bench_peak(c: &mut Criterion, gpu: &Gpu, group: &str) {
     let n = 16 * 1024;
     let x = Tensor::from_f32(gpu, &[n], &Rng::new(1).vec(n, -0.5, 0.5)).expect("upload");
     let iters = 2048u32;
-    let mut g = c.benchmark_group("fma_peak");
+    let mut g = c.benchmark_group(group);
     for nacc in [4u32, 8, 16] {
         g.throughput(Throughput::Elements(8 * nacc as u64 * iters as u64 * n as u64));
         g.bench_function(format!("vec4x{nacc}"), |b| {
@@ -116,10 +118,11 @@ fn bench_layer_norm(c: &mut Criterion, gpu: &Gpu) {
 
 fn all(c: &mut Criterion) {
     let gpu = open();
-    bench_peak(c, &gpu);
+    bench_peak(c, &gpu, "fma_peak");
     bench_matmul(c, &gpu);
     bench_attention(c, &gpu);
     bench_layer_norm(c, &gpu);
+    bench_peak(c, &gpu, "fma_peak_end");
 }
 
 criterion_group!(benches, all);

@@ -53,7 +53,8 @@ pub fn layer_norm(batch: &mut Batch, x: &Tensor, gamma: &Tensor, beta: &Tensor, 
         eps,
         _pad: 0,
     };
-    let pipe = gpu.pipeline(&KERNEL, "main", &[("LAYERNORM", "1".into())])?;
+    let vec4 = cols % 4 == 0 && [p.off_x, p.off_y, p.off_g, p.off_b].iter().all(|o| o % 4 == 0);
+    let pipe = gpu.pipeline(&KERNEL, "main", &[("LAYERNORM", "1".into()), ("VEC4", (vec4 as u32).to_string())])?;
     batch.dispatch(&pipe, bytes_of(&p), &[("x", x), ("y", &y), ("gamma", gamma), ("beta", beta)], grid(&gpu, rows))?;
     Ok(y)
 }
@@ -64,7 +65,8 @@ pub fn softmax(batch: &mut Batch, x: &Tensor) -> Result<Tensor> {
     let gpu = batch.gpu().clone();
     let y = Tensor::empty(&gpu, x.shape(), DType::F32)?;
     let p = Params { rows, cols, off_x: x.bind_range("x")?.word_offset, off_y: y.bind_range("y")?.word_offset, off_g: 0, off_b: 0, eps: 0.0, _pad: 0 };
-    let pipe = gpu.pipeline(&KERNEL, "main", &[])?;
+    let vec4 = cols % 4 == 0 && p.off_x % 4 == 0 && p.off_y % 4 == 0;
+    let pipe = gpu.pipeline(&KERNEL, "main", &[("VEC4", (vec4 as u32).to_string())])?;
     batch.dispatch(&pipe, bytes_of(&p), &[("x", x), ("y", &y)], grid(&gpu, rows))?;
     Ok(y)
 }
@@ -119,6 +121,26 @@ mod tests {
                 assert_close(&format!("layer_norm {rows}x{cols} eps {eps}"), &y.read_f32().unwrap(), &cpu::layer_norm(&x, cols, &g, &b, eps), 2e-4, 2e-4);
             }
         }
+    }
+
+    #[test]
+    fn unaligned_views_take_the_scalar_path_and_agree() {
+        let (_g, gpu) = gpu();
+        let mut rng = Rng::new(23);
+        let (rows, cols) = (9usize, 64usize);
+        let x = rng.vec((rows * cols) + 1, -2.0, 2.0);
+        let g = rng.vec(cols, 0.5, 1.5);
+        let b = rng.vec(cols, -1.0, 1.0);
+        // One extra leading element makes the view start off a vec4 boundary.
+        let tx = Tensor::from_f32(&gpu, &[rows * cols + 1], &x).unwrap().reshape(&[rows * cols + 1, 1]).unwrap().narrow(1, rows * cols).unwrap().reshape(&[rows, cols]).unwrap();
+        let tg = Tensor::from_f32(&gpu, &[cols], &g).unwrap();
+        let tb = Tensor::from_f32(&gpu, &[cols], &b).unwrap();
+        let mut bt = Batch::new(&gpu);
+        let y = layer_norm(&mut bt, &tx, &tg, &tb, 1e-6).unwrap();
+        let s = softmax(&mut bt, &tx).unwrap();
+        bt.submit();
+        assert_close("layer_norm view", &y.read_f32().unwrap(), &cpu::layer_norm(&x[1..], cols, &g, &b, 1e-6), 2e-4, 2e-4);
+        assert_close("softmax view", &s.read_f32().unwrap(), &cpu::softmax(&x[1..], cols), 1e-6, 1e-4);
     }
 
     #[test]
