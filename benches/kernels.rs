@@ -116,8 +116,45 @@ fn bench_layer_norm(c: &mut Criterion, gpu: &Gpu) {
     grp.finish();
 }
 
+/// The acceptance ratios, measured adjacently: this machine's speed drifts by tens of percent
+/// over minutes, so each round times the FMA peak right before the kernels it is compared with.
+fn bench_paired(c: &mut Criterion, gpu: &Gpu) {
+    let mut rng = Rng::new(5);
+    let n = 16 * 1024;
+    let x = Tensor::from_f32(gpu, &[n], &rng.vec(n, -0.5, 0.5)).expect("upload");
+    let iters = 2048u32;
+    let (m, k, nn) = (1029usize, 1280usize, 5120usize);
+    let a = Tensor::from_f32(gpu, &[m, k], &rng.vec(m * k, -1.0, 1.0)).expect("upload");
+    let w = Tensor::from_f32(gpu, &[nn, k], &rng.vec(nn * k, -1.0, 1.0)).expect("upload");
+    let (t, heads, dh) = (1029usize, 20usize, 64usize);
+    let qkv = Tensor::from_f32(gpu, &[1, t, 3 * heads * dh], &rng.vec(t * 3 * heads * dh, -1.0, 1.0)).expect("upload");
+    let view = |wh| (&qkv, HeadView::qkv(1, t, heads, dh, wh));
+    let tile = Tile::best(gpu);
+    let plan = Plan::best(gpu);
+    let mut g = c.benchmark_group("paired");
+    g.sample_size(10).warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(4));
+    for round in 0..3 {
+        for nacc in [8u32, 16] {
+            g.throughput(Throughput::Elements(8 * nacc as u64 * iters as u64 * n as u64));
+            g.bench_function(format!("r{round}/fma_peak_vec4x{nacc}"), |b| {
+                b.iter_custom(|it| timed(gpu, it, |bt| drop(fma_peak(bt, &x, nacc, iters).expect("fma_peak"))))
+            });
+        }
+        g.throughput(Throughput::Elements(2 * (m * k * nn) as u64));
+        g.bench_function(format!("r{round}/matmul_fc1_1029x1280x5120"), |b| {
+            b.iter_custom(|it| timed(gpu, it, |bt| drop(matmul_with(bt, &a, &w, Layout::Bt, Epilogue::default(), Some(tile)).expect("matmul"))))
+        });
+        g.throughput(Throughput::Elements(4 * (t * t * dh * heads) as u64));
+        g.bench_function(format!("r{round}/attention_h20_n1029_d64"), |b| {
+            b.iter_custom(|it| timed(gpu, it, |bt| drop(attention_with(bt, view(0), view(1), view(2), 0.125, Some(plan)).expect("attention"))))
+        });
+    }
+    g.finish();
+}
+
 fn all(c: &mut Criterion) {
     let gpu = open();
+    bench_paired(c, &gpu);
     bench_peak(c, &gpu, "fma_peak");
     bench_matmul(c, &gpu);
     bench_attention(c, &gpu);

@@ -129,6 +129,11 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
 ) {
     let n0 = (wid.x * {{WGX}}u + li % {{WGX}}u) * {{TN}}u;
     let m0 = (wid.y * {{WGY}}u + li / {{WGX}}u) * {{TM}}u;
+    // Tiles wholly past the last row (the tail of M = 1029 = 8·128 + 5) skip the inner product;
+    // lanes of one subgroup share m0, so they leave together and the broadcasts stay complete.
+    if (m0 >= p.m) {
+        return;
+    }
     let batch = wid.z;
     let a_base = p.off_a + batch * p.stride_a;
     let b_base = p.off_b + batch * p.stride_b;

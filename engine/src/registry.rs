@@ -20,6 +20,10 @@ pub struct Kernel {
     pub source: &'static str,
     /// WGSL snippets (shared functions) placed before `source`.
     pub includes: &'static [&'static str],
+    /// Every index the kernel forms is in bounds by construction (clamped rows, guarded
+    /// stores), so naga's per-access clamps are left out; only for kernels whose tests cover
+    /// every tail case.
+    pub unchecked: bool,
 }
 
 /// Specialisation values for one kernel build.
@@ -117,10 +121,14 @@ impl Gpu {
         let device = self.device();
         #[cfg(not(target_arch = "wasm32"))]
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
-        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-            label: Some(&label),
-            source: wgpu::ShaderSource::Wgsl(text.into()),
-        });
+        let desc = wgpu::ShaderModuleDescriptor { label: Some(&label), source: wgpu::ShaderSource::Wgsl(text.into()) };
+        let module = if kernel.unchecked {
+            // SAFETY: `unchecked` kernels clamp or guard every storage index themselves (see
+            // the field's doc); their tests run every tail and view case against a CPU reference.
+            unsafe { device.create_shader_module_trusted(desc, wgpu::ShaderRuntimeChecks::unchecked()) }
+        } else {
+            device.create_shader_module(desc)
+        };
         let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
             label: Some(&label),
             layout: None,

@@ -19,7 +19,7 @@ use crate::tensor::{DType, Tensor};
 use super::bytes_of;
 use super::rope::HeadView;
 
-const KERNEL: Kernel = Kernel { name: "attention", source: include_str!("../../../shaders/attention.wgsl"), includes: &[] };
+const KERNEL: Kernel = Kernel { name: "attention", source: include_str!("../../../shaders/attention.wgsl"), includes: &[], unchecked: false };
 
 /// Largest head_dim the kernel takes (the accumulators live in registers).
 pub const MAX_HEAD_DIM: usize = 128;

@@ -10,7 +10,7 @@ use crate::tensor::{DType, Tensor};
 
 use super::bytes_of;
 
-const KERNEL: Kernel = Kernel { name: "patch_embed", source: include_str!("../../../shaders/patch_embed.wgsl"), includes: &[] };
+const KERNEL: Kernel = Kernel { name: "patch_embed", source: include_str!("../../../shaders/patch_embed.wgsl"), includes: &[], unchecked: false };
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]

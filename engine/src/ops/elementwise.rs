@@ -7,7 +7,7 @@ use crate::tensor::{DType, Tensor};
 
 use super::{bytes_of, ACTIVATIONS};
 
-const KERNEL: Kernel = Kernel { name: "elementwise", source: include_str!("../../../shaders/elementwise.wgsl"), includes: &[ACTIVATIONS] };
+const KERNEL: Kernel = Kernel { name: "elementwise", source: include_str!("../../../shaders/elementwise.wgsl"), includes: &[ACTIVATIONS], unchecked: false };
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]

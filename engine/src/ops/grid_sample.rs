@@ -8,7 +8,7 @@ use crate::tensor::{DType, Tensor};
 
 use super::bytes_of;
 
-const KERNEL: Kernel = Kernel { name: "grid_sample", source: include_str!("../../../shaders/grid_sample.wgsl"), includes: &[] };
+const KERNEL: Kernel = Kernel { name: "grid_sample", source: include_str!("../../../shaders/grid_sample.wgsl"), includes: &[], unchecked: false };
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]

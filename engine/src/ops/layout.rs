@@ -13,7 +13,7 @@ use crate::tensor::{DType, Tensor};
 
 use super::bytes_of;
 
-const KERNEL: Kernel = Kernel { name: "layout", source: include_str!("../../../shaders/layout.wgsl"), includes: &[] };
+const KERNEL: Kernel = Kernel { name: "layout", source: include_str!("../../../shaders/layout.wgsl"), includes: &[], unchecked: false };
 
 /// Highest tensor rank the layout ops take.
 pub const MAX_RANK: usize = 6;

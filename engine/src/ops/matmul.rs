@@ -16,7 +16,7 @@ use crate::tensor::{DType, Tensor};
 
 use super::{bytes_of, ACTIVATIONS};
 
-const KERNEL: Kernel = Kernel { name: "matmul", source: include_str!("../../../shaders/matmul.wgsl"), includes: &[ACTIVATIONS] };
+const KERNEL: Kernel = Kernel { name: "matmul", source: include_str!("../../../shaders/matmul.wgsl"), includes: &[ACTIVATIONS], unchecked: true };
 
 /// Activation applied in the epilogue.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]

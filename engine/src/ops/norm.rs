@@ -8,7 +8,7 @@ use crate::tensor::{DType, Tensor};
 use super::bytes_of;
 
 const REDUCE: &str = include_str!("../../../shaders/reduce.wgsl");
-const KERNEL: Kernel = Kernel { name: "norm", source: include_str!("../../../shaders/norm.wgsl"), includes: &[REDUCE] };
+const KERNEL: Kernel = Kernel { name: "norm", source: include_str!("../../../shaders/norm.wgsl"), includes: &[REDUCE], unchecked: false };
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]

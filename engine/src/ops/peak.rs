@@ -9,7 +9,7 @@ use crate::tensor::{DType, Tensor};
 
 use super::bytes_of;
 
-const KERNEL: Kernel = Kernel { name: "fma_peak", source: include_str!("../../../shaders/fma_peak.wgsl"), includes: &[] };
+const KERNEL: Kernel = Kernel { name: "fma_peak", source: include_str!("../../../shaders/fma_peak.wgsl"), includes: &[], unchecked: false };
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]

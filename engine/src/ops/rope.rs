@@ -9,7 +9,7 @@ use crate::tensor::{DType, Tensor};
 
 use super::bytes_of;
 
-const KERNEL: Kernel = Kernel { name: "rope", source: include_str!("../../../shaders/rope.wgsl"), includes: &[] };
+const KERNEL: Kernel = Kernel { name: "rope", source: include_str!("../../../shaders/rope.wgsl"), includes: &[], unchecked: false };
 
 /// A strided `[batch, tokens, heads, head_dim]` view: element `(b, t, h, d)` lives at element
 /// `offset + b·batch_stride + t·token_stride + h·head_stride + d` of the tensor.
