@@ -8,6 +8,8 @@ pub use b3d_engine as engine;
 pub use b3d_ik as ik;
 pub use b3d_model as model;
 
+pub mod metrics;
+
 /// Open a GPU for the pipeline, honouring `B3D_ADAPTER`, `B3D_LIMITS` and `WGPU_BACKEND`.
 #[cfg(not(target_arch = "wasm32"))]
 pub fn open_gpu(adapter: Option<String>) -> engine::Result<engine::Gpu> {

@@ -187,9 +187,11 @@ mod tests {
         };
         let first = run();
         let before = gpu.pool().stats();
+        let pipelines = gpu.pipelines_built();
         let second = run();
         let after = gpu.pool().stats();
         assert_eq!(first, second);
+        assert_eq!(gpu.pipelines_built(), pipelines, "pipelines are cached by kernel and specialisation");
         assert_eq!(after.created, before.created, "the second pass created {} buffers", after.created - before.created);
         assert!(after.reused > before.reused);
     }

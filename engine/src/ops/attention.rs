@@ -16,7 +16,7 @@ use crate::gpu::Gpu;
 use crate::registry::{Defines, Kernel};
 use crate::tensor::{DType, Tensor};
 
-use super::bytes_of;
+use super::{bytes_of, index_u32};
 use super::rope::HeadView;
 
 const KERNEL: Kernel = Kernel { name: "attention", source: include_str!("../../../shaders/attention.wgsl"), includes: &[], unchecked: false };
@@ -248,9 +248,6 @@ fn defines(plan: &Plan, dh: usize, sg: Option<u32>, vec4: bool) -> Defines {
     ]
 }
 
-fn u32_of(what: &str, v: usize) -> Result<u32> {
-    u32::try_from(v).map_err(|_| EngineError::Invalid { op: "attention", detail: format!("{what} = {v} exceeds the 32-bit index range") })
-}
 
 fn bad_shape(detail: String) -> EngineError {
     EngineError::Shape { op: "attention", detail }
@@ -301,29 +298,29 @@ pub fn attention_with(batch: &mut Batch, q: (&Tensor, HeadView), k: (&Tensor, He
         .all(|s| s.is_multiple_of(4));
     let pipe = gpu.pipeline(&KERNEL, "main", &defines(&plan, dh, sg, aligned))?;
     let p = Params {
-        nq: u32_of("q tokens", vq.tokens)?,
-        nk: u32_of("k tokens", vk.tokens)?,
-        heads: u32_of("heads", vq.heads)?,
+        nq: index_u32("attention", "q tokens", vq.tokens)?,
+        nk: index_u32("attention", "k tokens", vk.tokens)?,
+        heads: index_u32("attention", "heads", vq.heads)?,
         _p0: 0,
-        off_q: u32_of("q offset", off_q)?,
-        q_bs: u32_of("q batch stride", vq.batch_stride)?,
-        q_ts: u32_of("q token stride", vq.token_stride)?,
-        q_hs: u32_of("q head stride", vq.head_stride)?,
-        off_k: u32_of("k offset", off_k)?,
-        k_bs: u32_of("k batch stride", vk.batch_stride)?,
-        k_ts: u32_of("k token stride", vk.token_stride)?,
-        k_hs: u32_of("k head stride", vk.head_stride)?,
-        off_v: u32_of("v offset", off_v)?,
-        v_bs: u32_of("v batch stride", vv.batch_stride)?,
-        v_ts: u32_of("v token stride", vv.token_stride)?,
-        v_hs: u32_of("v head stride", vv.head_stride)?,
+        off_q: index_u32("attention", "q offset", off_q)?,
+        q_bs: index_u32("attention", "q batch stride", vq.batch_stride)?,
+        q_ts: index_u32("attention", "q token stride", vq.token_stride)?,
+        q_hs: index_u32("attention", "q head stride", vq.head_stride)?,
+        off_k: index_u32("attention", "k offset", off_k)?,
+        k_bs: index_u32("attention", "k batch stride", vk.batch_stride)?,
+        k_ts: index_u32("attention", "k token stride", vk.token_stride)?,
+        k_hs: index_u32("attention", "k head stride", vk.head_stride)?,
+        off_v: index_u32("attention", "v offset", off_v)?,
+        v_bs: index_u32("attention", "v batch stride", vv.batch_stride)?,
+        v_ts: index_u32("attention", "v token stride", vv.token_stride)?,
+        v_hs: index_u32("attention", "v head stride", vv.head_stride)?,
         off_o: bo.word_offset,
         scale,
         _p1: 0,
         _p2: 0,
     };
-    u32_of("output elements", out.numel())?;
-    let groups = [u32_of("query blocks", vq.tokens.div_ceil((plan.wg * plan.rows) as usize))?, p.heads, u32_of("batch", vq.batch)?];
+    index_u32("attention", "output elements", out.numel())?;
+    let groups = [index_u32("attention", "query blocks", vq.tokens.div_ceil((plan.wg * plan.rows) as usize))?, p.heads, index_u32("attention", "batch", vq.batch)?];
     batch.dispatch(&pipe, bytes_of(&p), &[("q", tq), ("k", tk), ("v", tv), ("out", &out)], groups)?;
     Ok(out)
 }

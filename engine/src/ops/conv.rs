@@ -8,7 +8,7 @@ use crate::ops::matmul::{linear, Epilogue};
 use crate::registry::Kernel;
 use crate::tensor::{DType, Tensor};
 
-use super::bytes_of;
+use super::{bytes_of, index_u32};
 
 const KERNEL: Kernel = Kernel { name: "patch_embed", source: include_str!("../../../shaders/patch_embed.wgsl"), includes: &[], unchecked: false };
 
@@ -28,9 +28,6 @@ struct Params {
     _p: [u32; 2],
 }
 
-fn u32_of(what: &str, v: usize) -> Result<u32> {
-    u32::try_from(v).map_err(|_| EngineError::Invalid { op: "patch_embed", detail: format!("{what} = {v} exceeds the 32-bit index range") })
-}
 
 fn bad_shape(detail: String) -> EngineError {
     EngineError::Shape { op: "patch_embed", detail }
@@ -65,19 +62,19 @@ pub fn patch_embed(batch: &mut Batch, image: &Tensor, weight: &Tensor, bias: Opt
     let gpu = batch.gpu().clone();
     let cols = Tensor::empty(&gpu, &[rows, k], DType::F32)?;
     let p = Params {
-        n: u32_of("im2col size", rows * k)?,
+        n: index_u32("patch_embed", "im2col size", rows * k)?,
         off_x: image.bind_range("image")?.word_offset,
         off_o: cols.bind_range("cols")?.word_offset,
-        c: u32_of("C", c)?,
-        h: u32_of("H", h)?,
-        w: u32_of("W", w)?,
-        p: u32_of("P", patch)?,
-        hp: u32_of("H/P", hp)?,
-        wp: u32_of("W/P", wp)?,
-        k: u32_of("C·P·P", k)?,
+        c: index_u32("patch_embed", "C", c)?,
+        h: index_u32("patch_embed", "H", h)?,
+        w: index_u32("patch_embed", "W", w)?,
+        p: index_u32("patch_embed", "P", patch)?,
+        hp: index_u32("patch_embed", "H/P", hp)?,
+        wp: index_u32("patch_embed", "W/P", wp)?,
+        k: index_u32("patch_embed", "C·P·P", k)?,
         _p: [0; 2],
     };
-    u32_of("image size", image.numel())?;
+    index_u32("patch_embed", "image size", image.numel())?;
     let pipe = gpu.pipeline(&KERNEL, "main", &[])?;
     batch.dispatch(&pipe, bytes_of(&p), &[("image", image), ("cols", &cols)], grid(&gpu, p.n.div_ceil(256)))?;
     let tokens = linear(batch, &cols, &weight.reshape(&[d, k])?, Epilogue { bias, ..Default::default() })?;

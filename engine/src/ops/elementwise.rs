@@ -5,7 +5,7 @@ use crate::error::{EngineError, Result};
 use crate::registry::Kernel;
 use crate::tensor::{DType, Tensor};
 
-use super::{bytes_of, ACTIVATIONS};
+use super::{bytes_of, index_u32, ACTIVATIONS};
 
 const KERNEL: Kernel = Kernel { name: "elementwise", source: include_str!("../../../shaders/elementwise.wgsl"), includes: &[ACTIVATIONS], unchecked: false };
 
@@ -72,15 +72,12 @@ impl Binary {
     }
 }
 
-fn check_u32(op: &'static str, n: usize) -> Result<u32> {
-    u32::try_from(n).map_err(|_| EngineError::Invalid { op, detail: format!("{n} elements exceed the 32-bit index range") })
-}
 
 /// Record `op(x)`.
 pub fn unary(batch: &mut Batch, x: &Tensor, op: Unary) -> Result<Tensor> {
     x.expect_dtype("unary", "x", DType::F32)?;
     let gpu = batch.gpu().clone();
-    let n = check_u32("unary", x.numel())?;
+    let n = index_u32("unary", "elements", x.numel())?;
     let out = Tensor::empty(&gpu, x.shape(), DType::F32)?;
     let (alpha, beta) = match op {
         Unary::Scale { alpha, beta } => (alpha, beta),
@@ -102,7 +99,7 @@ pub fn binary(batch: &mut Batch, x: &Tensor, y: &Tensor, op: Binary) -> Result<T
         return Err(EngineError::Shape { op: "binary", detail: format!("y {ys:?} must equal a trailing part of x {xs:?}") });
     }
     let gpu = batch.gpu().clone();
-    let n = check_u32("binary", x.numel())?;
+    let n = index_u32("binary", "elements", x.numel())?;
     let out = Tensor::empty(&gpu, xs, DType::F32)?;
     let p = Params {
         n,

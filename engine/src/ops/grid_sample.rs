@@ -6,7 +6,7 @@ use crate::error::{EngineError, Result};
 use crate::registry::Kernel;
 use crate::tensor::{DType, Tensor};
 
-use super::bytes_of;
+use super::{bytes_of, index_u32};
 
 const KERNEL: Kernel = Kernel { name: "grid_sample", source: include_str!("../../../shaders/grid_sample.wgsl"), includes: &[], unchecked: false };
 
@@ -23,9 +23,6 @@ struct Params {
     hw_out: u32,
 }
 
-fn u32_of(what: &str, v: usize) -> Result<u32> {
-    u32::try_from(v).map_err(|_| EngineError::Invalid { op: "grid_sample", detail: format!("{what} = {v} exceeds the 32-bit index range") })
-}
 
 /// Record `F.grid_sample(input, grid, mode='bilinear', padding_mode='zeros', align_corners=False)`
 /// for f32 `input [B, C, H, W]` and `grid [B, Ho, Wo, 2]` holding (x, y) in [-1, 1]; returns
@@ -46,21 +43,21 @@ pub fn grid_sample(batch: &mut Batch, input: &Tensor, grid_xy: &Tensor) -> Resul
     if n == 0 {
         return Ok(out);
     }
-    u32_of("input size", input.numel())?;
-    u32_of("grid size", grid_xy.numel())?;
+    index_u32("grid_sample", "input size", input.numel())?;
+    index_u32("grid_sample", "grid size", grid_xy.numel())?;
     // The kernel compares taps against H and W as i32.
     if h > i32::MAX as usize / 2 || w > i32::MAX as usize / 2 {
         return Err(EngineError::Invalid { op: "grid_sample", detail: format!("input {:?} is too large for 32-bit pixel coordinates", input.shape()) });
     }
     let p = Params {
-        n: u32_of("output size", n)?,
+        n: index_u32("grid_sample", "output size", n)?,
         off_x: input.bind_range("input")?.word_offset,
         off_g: grid_xy.bind_range("grid")?.word_offset,
         off_o: out.bind_range("out")?.word_offset,
-        c: u32_of("C", c)?,
-        h: u32_of("H", h)?,
-        w: u32_of("W", w)?,
-        hw_out: u32_of("Ho·Wo", ho * wo)?,
+        c: index_u32("grid_sample", "C", c)?,
+        h: index_u32("grid_sample", "H", h)?,
+        w: index_u32("grid_sample", "W", w)?,
+        hw_out: index_u32("grid_sample", "Ho·Wo", ho * wo)?,
     };
     let pipe = gpu.pipeline(&KERNEL, "main", &[])?;
     batch.dispatch(&pipe, bytes_of(&p), &[("input", input), ("grid", grid_xy), ("out", &out)], grid(&gpu, p.n.div_ceil(256)))?;

@@ -11,7 +11,7 @@ use crate::error::{EngineError, Result};
 use crate::registry::Kernel;
 use crate::tensor::{DType, Tensor};
 
-use super::bytes_of;
+use super::{bytes_of, index_u32};
 
 const KERNEL: Kernel = Kernel { name: "layout", source: include_str!("../../../shaders/layout.wgsl"), includes: &[], unchecked: false };
 
@@ -43,9 +43,6 @@ fn contiguous_strides(shape: &[usize]) -> Vec<usize> {
     s
 }
 
-fn u32_of(op: &'static str, what: &str, v: usize) -> Result<u32> {
-    u32::try_from(v).map_err(|_| EngineError::Invalid { op, detail: format!("{what} = {v} exceeds the 32-bit index range") })
-}
 
 fn check_input(op: &'static str, what: &'static str, t: &Tensor) -> Result<()> {
     if t.dtype() == DType::F16Packed {
@@ -101,18 +98,18 @@ fn strided_copy(batch: &mut Batch, op: &'static str, (x, x_start): (&Tensor, usi
         return Err(EngineError::Invalid { op, detail: format!("{} axes remain after merging; at most {SLOTS} fit the kernel", axes.len()) });
     }
     let mut p = Params {
-        n: u32_of(op, "element count", n)?,
-        off_x: u32_of(op, "source offset", x.bind_range("x")?.word_offset as usize + x_start)?,
-        off_o: u32_of(op, "destination offset", out.bind_range("out")?.word_offset as usize + o_start)?,
+        n: index_u32(op, "element count", n)?,
+        off_x: index_u32(op, "source offset", x.bind_range("x")?.word_offset as usize + x_start)?,
+        off_o: index_u32(op, "destination offset", out.bind_range("out")?.word_offset as usize + o_start)?,
         off_i: 0,
         dims: [1; SLOTS],
         xstride: [0; SLOTS],
         ostride: [0; SLOTS],
     };
     for (slot, &(d, xs, os)) in axes.iter().rev().enumerate() {
-        p.dims[slot] = u32_of(op, "axis size", d)?;
-        p.xstride[slot] = u32_of(op, "source stride", xs)?;
-        p.ostride[slot] = u32_of(op, "destination stride", os)?;
+        p.dims[slot] = index_u32(op, "axis size", d)?;
+        p.xstride[slot] = index_u32(op, "source stride", xs)?;
+        p.ostride[slot] = index_u32(op, "destination stride", os)?;
     }
     let gpu = batch.gpu().clone();
     let pipe = gpu.pipeline(&KERNEL, "main", &[("RANK", axes.len().to_string())])?;
@@ -221,12 +218,12 @@ pub fn gather_rows(batch: &mut Batch, table: &Tensor, idx: &Tensor) -> Result<Te
     if total == 0 {
         return Ok(out);
     }
-    u32_of("gather_rows", "table size", rows * cols)?;
+    index_u32("gather_rows", "table size", rows * cols)?;
     let mut dims = [0; SLOTS];
-    dims[0] = u32_of("gather_rows", "cols", cols)?;
-    dims[1] = u32_of("gather_rows", "rows", rows)?;
+    dims[0] = index_u32("gather_rows", "cols", cols)?;
+    dims[1] = index_u32("gather_rows", "rows", rows)?;
     let p = Params {
-        n: u32_of("gather_rows", "output size", total)?,
+        n: index_u32("gather_rows", "output size", total)?,
         off_x: table.bind_range("table")?.word_offset,
         off_o: out.bind_range("out")?.word_offset,
         off_i: idx.bind_range("idx")?.word_offset,

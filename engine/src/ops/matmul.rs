@@ -14,7 +14,7 @@ use crate::gpu::Gpu;
 use crate::registry::{Defines, Kernel};
 use crate::tensor::{DType, Tensor};
 
-use super::{bytes_of, ACTIVATIONS};
+use super::{bytes_of, index_u32, ACTIVATIONS};
 
 const KERNEL: Kernel = Kernel { name: "matmul", source: include_str!("../../../shaders/matmul.wgsl"), includes: &[ACTIVATIONS], unchecked: true };
 
@@ -247,9 +247,6 @@ fn defines(tile: &Tile, layout: Layout, b_f16: bool, vec4: bool, ep: &Epilogue) 
     d
 }
 
-fn u32_of(what: &str, v: usize) -> Result<u32> {
-    u32::try_from(v).map_err(|_| EngineError::Invalid { op: "matmul", detail: format!("{what} = {v} exceeds the 32-bit index range") })
-}
 
 fn bad_shape(detail: String) -> EngineError {
     EngineError::Shape { op: "matmul", detail }
@@ -377,24 +374,24 @@ pub fn matmul_with(batch: &mut Batch, a: &Tensor, b: &Tensor, layout: Layout, ep
         let word = |t: Option<&Tensor>, what: &str| -> Result<u32> { Ok(match t { Some(t) => t.bind_range(what)?.word_offset, None => 0 }) };
         let b_word = b.bind_range("B")?.word_offset * if b_f16 { 2 } else { 1 } + (b.offset() % 2) as u32 * b_f16 as u32;
         let p = Params {
-            m: u32_of("M", rows)?,
-            n: u32_of("N", n)?,
-            k: u32_of("K", k)?,
-            k4: u32_of("K", k / 4 * 4)?,
+            m: index_u32("matmul", "M", rows)?,
+            n: index_u32("matmul", "N", n)?,
+            k: index_u32("matmul", "K", k)?,
+            k4: index_u32("matmul", "K", k / 4 * 4)?,
             off_a: av.bind_range("A")?.word_offset,
             off_b: b_word,
             off_c: cv.bind_range("C")?.word_offset,
             off_bias: word(ep.bias, "bias")?,
             off_scale: word(ep.scale, "scale")?,
             off_res: word(rv.as_ref(), "residual")?,
-            stride_a: u32_of("A batch stride", if ba > 1 { m * k } else { 0 })?,
-            stride_b: u32_of("B batch stride", if bb > 1 { n * k } else { 0 })?,
-            stride_c: u32_of("C batch stride", if ba > 1 { m * n } else { 0 })?,
+            stride_a: index_u32("matmul", "A batch stride", if ba > 1 { m * k } else { 0 })?,
+            stride_b: index_u32("matmul", "B batch stride", if bb > 1 { n * k } else { 0 })?,
+            stride_c: index_u32("matmul", "C batch stride", if ba > 1 { m * n } else { 0 })?,
             _p: [0; 3],
         };
         let gx = n.div_ceil((tile.tn * tile.wgx) as usize);
         let gy = rows.div_ceil((tile.tm * tile.wgy) as usize);
-        batch.dispatch(&pipe, bytes_of(&p), &tensors, [u32_of("grid x", gx)?, u32_of("grid y", gy)?, u32_of("batch", ba)?])?;
+        batch.dispatch(&pipe, bytes_of(&p), &tensors, [index_u32("matmul", "grid x", gx)?, index_u32("matmul", "grid y", gy)?, index_u32("matmul", "batch", ba)?])?;
         start += rows;
     }
     Ok(out)

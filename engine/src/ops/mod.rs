@@ -22,6 +22,11 @@ pub use rope::{rope, rope_tables, HeadView};
 /// Shared WGSL activation functions (erf, GELU, SiLU, ReLU).
 pub(crate) const ACTIVATIONS: &str = include_str!("../../../shaders/activations.wgsl");
 
+/// A size or offset as the `u32` kernels index with, or an error naming it.
+pub(crate) fn index_u32(op: &'static str, what: &str, v: usize) -> crate::Result<u32> {
+    u32::try_from(v).map_err(|_| crate::EngineError::Invalid { op, detail: format!("{what} = {v} exceeds the 32-bit index range") })
+}
+
 /// View a Pod parameter struct as bytes.
 pub(crate) fn bytes_of<T: bytemuck::Pod>(p: &T) -> &[u8] {
     bytemuck::bytes_of(p)

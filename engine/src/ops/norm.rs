@@ -5,7 +5,7 @@ use crate::error::{EngineError, Result};
 use crate::registry::Kernel;
 use crate::tensor::{DType, Tensor};
 
-use super::bytes_of;
+use super::{bytes_of, index_u32};
 
 const REDUCE: &str = include_str!("../../../shaders/reduce.wgsl");
 const KERNEL: Kernel = Kernel { name: "norm", source: include_str!("../../../shaders/norm.wgsl"), includes: &[REDUCE], unchecked: false };
@@ -30,8 +30,7 @@ fn rows_cols(op: &'static str, x: &Tensor) -> Result<(u32, u32)> {
         return Err(EngineError::Shape { op, detail: format!("x {:?} has an empty last axis", x.shape()) });
     }
     let rows = x.numel() / cols;
-    let fit = |v: usize| u32::try_from(v).map_err(|_| EngineError::Invalid { op, detail: format!("{v} exceeds the 32-bit index range") });
-    Ok((fit(rows)?, fit(cols)?))
+    Ok((index_u32(op, "rows", rows)?, index_u32(op, "columns", cols)?))
 }
 
 /// LayerNorm over the last axis: `(x − mean)/sqrt(var + eps)·gamma + beta`.

@@ -7,7 +7,7 @@ use crate::error::{EngineError, Result};
 use crate::registry::Kernel;
 use crate::tensor::{DType, Tensor};
 
-use super::bytes_of;
+use super::{bytes_of, index_u32};
 
 const KERNEL: Kernel = Kernel { name: "rope", source: include_str!("../../../shaders/rope.wgsl"), includes: &[], unchecked: false };
 
@@ -126,9 +126,6 @@ struct Params {
     off_sin: u32,
 }
 
-fn u32_of(what: &str, v: usize) -> Result<u32> {
-    u32::try_from(v).map_err(|_| EngineError::Invalid { op: "rope", detail: format!("{what} = {v} exceeds the 32-bit index range") })
-}
 
 /// Rotate, in place, tokens `prefix..prefix + h·w` of every batch item and head of `view` with
 /// the `[h·w, head_dim]` tables from [`rope_tables`]; the prefix tokens (CLS, registers) stay as they are.
@@ -150,18 +147,18 @@ pub fn rope(batch: &mut Batch, x: &Tensor, view: HeadView, cos: &Tensor, sin: &T
     }
     let gpu = batch.gpu().clone();
     let half = view.head_dim / 2;
-    let n = u32_of("rotated pairs", view.batch * rows * view.heads * half)?;
+    let n = index_u32("rope", "rotated pairs", view.batch * rows * view.heads * half)?;
     let p = Params {
         n,
-        hw: u32_of("table rows", rows)?,
-        heads: u32_of("heads", view.heads)?,
-        half: u32_of("head_dim / 2", half)?,
-        dh: u32_of("head_dim", view.head_dim)?,
-        prefix: u32_of("prefix", prefix)?,
-        off_x: u32_of("x offset", x.bind_range("x")?.word_offset as usize + view.offset)?,
-        batch_stride: u32_of("batch stride", view.batch_stride)?,
-        token_stride: u32_of("token stride", view.token_stride)?,
-        head_stride: u32_of("head stride", view.head_stride)?,
+        hw: index_u32("rope", "table rows", rows)?,
+        heads: index_u32("rope", "heads", view.heads)?,
+        half: index_u32("rope", "head_dim / 2", half)?,
+        dh: index_u32("rope", "head_dim", view.head_dim)?,
+        prefix: index_u32("rope", "prefix", prefix)?,
+        off_x: index_u32("rope", "x offset", x.bind_range("x")?.word_offset as usize + view.offset)?,
+        batch_stride: index_u32("rope", "batch stride", view.batch_stride)?,
+        token_stride: index_u32("rope", "token stride", view.token_stride)?,
+        head_stride: index_u32("rope", "head stride", view.head_stride)?,
         off_cos: cos.bind_range("cos")?.word_offset,
         off_sin: sin.bind_range("sin")?.word_offset,
     };
