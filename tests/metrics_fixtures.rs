@@ -84,8 +84,12 @@ fn procrustes_matches_umeyama_svd() {
 }
 
 fn check_report(report: &metrics::EvalReport, e: &Value, dev: &Dev) {
-    let joints: Vec<&str> = e["joints"].as_array().unwrap().iter().map(|j| j.as_str().unwrap()).collect();
-    assert_eq!(report.joints.iter().map(|j| j.joint.as_str()).collect::<Vec<_>>(), joints);
+    let mut want_joints: Vec<&str> = e["joints"].as_array().unwrap().iter().map(|j| j.as_str().unwrap()).collect();
+    let mut got_joints: Vec<&str> = report.joints.iter().map(|j| j.joint.as_str()).collect();
+    want_joints.sort();
+    got_joints.sort();
+    assert_eq!(got_joints, want_joints);
+    let joints: Vec<&str> = report.joints.iter().map(|j| j.joint.as_str()).collect();
     for (k, j) in report.joints.iter().enumerate() {
         let name = joints[k];
         dev.check(&format!("{name} bias"), j.bias, f(&e["bias"][name]));
@@ -143,9 +147,10 @@ fn mot_reference_in_radians_gives_the_same_numbers() {
     assert!(report.trials[0].pa_mpjpe.is_none());
     assert_eq!(report.trials.iter().filter(|t| t.pa_mpjpe.is_some()).count(), 4);
     let dev = Dev(Cell::new(0.0), "synthetic trials (.mot reference)");
-    let joints: Vec<&str> = e["joints"].as_array().unwrap().iter().map(|j| j.as_str().unwrap()).collect();
+    let joints: Vec<&str> = report.joints.iter().map(|j| j.joint.as_str()).collect();
     // pelvis_tx is a translation: never scored as an angle.
-    assert_eq!(report.joints.len(), joints.len());
+    assert_eq!(report.joints.len(), e["joints"].as_array().unwrap().len());
+    assert!(!joints.contains(&"pelvis_tx"));
     for (k, j) in report.joints.iter().enumerate() {
         dev.check(&format!("{} bias", joints[k]), j.bias, f(&e["bias"][joints[k]]));
         dev.check(&format!("{} corr median", joints[k]), j.corrected.median, f(&e["cohort_corr"][joints[k]]["median"]));

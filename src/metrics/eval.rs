@@ -93,7 +93,11 @@ pub fn evaluate(trials: &[Trial], opts: &EvalOptions) -> Result<EvalReport> {
                 return Err(MetricsError::Empty(format!("trial `{}`: the {side} ({}) has no samples", t.name, file(r))));
             }
         }
-        let m = match_instants(&t.pred.time, &t.reference.time, opts.tolerance)?;
+        let m = match_instants(&t.pred.time, &t.reference.time, opts.tolerance).map_err(|e| match e {
+            MetricsError::Shape(msg) => MetricsError::Shape(format!("trial `{}` ({} vs {}): {msg}", t.name, file(&t.pred), file(&t.reference))),
+            MetricsError::NonFinite(msg) => MetricsError::NonFinite(format!("trial `{}`: {msg}", t.name)),
+            other => other,
+        })?;
         if m.is_empty() {
             let (p, r) = (&t.pred.time, &t.reference.time);
             return Err(MetricsError::NoCommonInstants {
@@ -123,7 +127,24 @@ pub fn evaluate(trials: &[Trial], opts: &EvalOptions) -> Result<EvalReport> {
         let mut per_joint = Vec::with_capacity(joints.len());
         for j in &joints {
             let (p, r) = (angle_of(t, &t.pred, j, "prediction")?, angle_of(t, &t.reference, j, "reference")?);
-            per_joint.push((m.iter().map(|&(i, _)| p[i]).collect(), m.iter().map(|&(_, k)| r[k]).collect()));
+            if p.len() != t.pred.time.len() || r.len() != t.reference.time.len() {
+                return Err(MetricsError::Shape(format!("trial `{}`: joint `{j}` and the time base differ in length", t.name)));
+            }
+            let pm: Vec<f64> = m.iter().map(|&(i, _)| p[i]).collect();
+            let rm: Vec<f64> = m.iter().map(|&(_, k)| r[k]).collect();
+            // Name the trial, joint and instant here; deeper down only the numbers are known.
+            for (side, vals, rec) in [("prediction", &pm, &t.pred), ("reference", &rm, &t.reference)] {
+                if let Some(k) = vals.iter().position(|v| !v.is_finite()) {
+                    return Err(MetricsError::NonFinite(format!(
+                        "trial `{}`: joint `{j}` in the {side} ({}) is {} at t = {}",
+                        t.name,
+                        file(rec),
+                        vals[k],
+                        t.pred.time[m[k].0]
+                    )));
+                }
+            }
+            per_joint.push((pm, rm));
         }
         matched.push(per_joint);
     }
@@ -201,6 +222,9 @@ pub fn evaluate(trials: &[Trial], opts: &EvalOptions) -> Result<EvalReport> {
             time: m.iter().map(|&(i, _)| t.pred.time[i]).collect(),
             pred: matched[ti].iter().map(|(p, _)| p.clone()).collect(),
             reference: matched[ti].iter().map(|(_, r)| r.clone()).collect(),
+            ref_time: t.reference.time.clone(),
+            ref_full: joints.iter().map(|j| t.reference.angle(j).map(<[f64]>::to_vec).unwrap_or_default()).collect(),
+            bias: biases.clone(),
         });
         trial_rows.push(row);
     }

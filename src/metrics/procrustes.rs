@@ -48,6 +48,8 @@ fn centroid(p: &[Point]) -> Point {
 }
 
 /// Eigen-decomposition of a symmetric 4×4 matrix by cyclic Jacobi; returns (values, vectors as columns).
+// Index loops mirror the textbook row/column rotation, which is easier to check than iterators.
+#[allow(clippy::needless_range_loop)]
 fn jacobi4(mut a: [[f64; 4]; 4]) -> ([f64; 4], [[f64; 4]; 4]) {
     let mut v = [[0.0; 4]; 4];
     for (i, row) in v.iter_mut().enumerate() {
@@ -195,6 +197,7 @@ mod tests {
     use super::*;
 
     #[test]
+    #[allow(clippy::needless_range_loop)]
     fn recovers_known_similarity() {
         let src: Vec<Point> = vec![[0.0, 0.0, 0.0], [1.0, 0.2, 0.0], [0.3, 1.0, 0.1], [0.1, 0.4, 1.0], [0.7, 0.7, 0.7]];
         let (c, s) = (0.6f64.cos(), 0.6f64.sin());

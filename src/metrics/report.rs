@@ -57,6 +57,12 @@ pub struct Waveform {
     pub pred: Vec<Vec<f64>>,
     /// Reference per joint at the matched instants (degrees).
     pub reference: Vec<Vec<f64>>,
+    /// Full reference time base (s), to draw the reference as a continuous curve.
+    pub ref_time: Vec<f64>,
+    /// Full reference per joint (degrees).
+    pub ref_full: Vec<Vec<f64>>,
+    /// The (method, joint) bias offsets, in joint order, to draw the corrected prediction.
+    pub bias: Vec<f64>,
 }
 
 /// Everything `evaluate` computes.
@@ -70,9 +76,9 @@ pub struct EvalReport {
     pub joints: Vec<JointRow>,
     /// Per-trial rows.
     pub trials: Vec<TrialRow>,
-    /// Mean over joints of the raw cohort median MJAE.
+    /// Mean over joints of the raw cohort median MJAE (the paper's "Avg MJAE, uncorrected").
     pub avg_raw: f64,
-    /// Mean over joints of the bias-corrected cohort median MJAE.
+    /// Mean over joints of the bias-corrected cohort median MJAE (the paper's "Avg MJAE").
     pub avg_corrected: f64,
     /// Cohort PA-MPJPE (mm) over trials with joint centres.
     pub pa_mpjpe: Option<CohortStat>,
