@@ -142,7 +142,7 @@ mod tests {
         for b in [1u64, 4, 255, 256, 257, 65536, 65537, 1 << 20, (1 << 20) + 1, 26_214_400, 123_456_789] {
             let c = size_class(b);
             assert!(c >= b, "{b} -> {c}");
-            assert!(c % 4 == 0);
+            assert!(c.is_multiple_of(4));
             if b > 65536 {
                 assert!((c - b) as f64 <= b as f64 * 0.125, "{b} -> {c}");
             }

@@ -183,7 +183,7 @@ impl Tensor {
         }
         let row = numel(&self.shape[1..]);
         let off = self.offset + start * row;
-        if off % self.dtype.per_word() != 0 {
+        if !off.is_multiple_of(self.dtype.per_word()) {
             return Err(EngineError::Shape { op: "narrow", detail: "packed f16 views must start on an even element".into() });
         }
         let mut shape = self.shape.clone();

@@ -106,7 +106,7 @@ impl Tile {
             if !f.subgroups {
                 return Err(EngineError::MissingFeature { kernel: "matmul", feature: "subgroups", adapter: gpu.info().name.clone() });
             }
-            if f.subgroup_min_size != self.wgx || f.subgroup_max_size != self.wgx || self.tm % self.wgx != 0 {
+            if f.subgroup_min_size != self.wgx || f.subgroup_max_size != self.wgx || !self.tm.is_multiple_of(self.wgx) {
                 return bad(format!(
                     "subgroup tile {self:?} needs subgroups of exactly {} lanes and tm a multiple of it (device: {}..{})",
                     self.wgx, f.subgroup_min_size, f.subgroup_max_size
@@ -345,7 +345,7 @@ pub fn matmul_with(batch: &mut Batch, a: &Tensor, b: &Tensor, layout: Layout, ep
     // vec4 words need every row start on a 4-element boundary. Binding offsets are multiples of
     // a power-of-two alignment and row chunks start at multiples of 64 rows, so the element
     // offsets decide it.
-    let vec4 = k % 4 == 0 && a.offset() % 4 == 0 && b.offset() % 4 == 0;
+    let vec4 = k.is_multiple_of(4) && a.offset().is_multiple_of(4) && b.offset().is_multiple_of(4);
     let pipe = gpu.pipeline(&KERNEL, "main", &defines(&tile, layout, b_f16, vec4, &ep))?;
     let mut start = 0;
     while start < m {

@@ -64,7 +64,7 @@ pub fn softmax(batch: &mut Batch, x: &Tensor) -> Result<Tensor> {
     let gpu = batch.gpu().clone();
     let y = Tensor::empty(&gpu, x.shape(), DType::F32)?;
     let p = Params { rows, cols, off_x: x.bind_range("x")?.word_offset, off_y: y.bind_range("y")?.word_offset, off_g: 0, off_b: 0, eps: 0.0, _pad: 0 };
-    let vec4 = cols % 4 == 0 && p.off_x % 4 == 0 && p.off_y % 4 == 0;
+    let vec4 = cols.is_multiple_of(4) && p.off_x.is_multiple_of(4) && p.off_y.is_multiple_of(4);
     let pipe = gpu.pipeline(&KERNEL, "main", &[("VEC4", (vec4 as u32).to_string())])?;
     batch.dispatch(&pipe, bytes_of(&p), &[("x", x), ("y", &y)], grid(&gpu, rows))?;
     Ok(y)
