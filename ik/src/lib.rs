@@ -4,3 +4,4 @@
 //! Filled by the body-model and IK issues.
 
 pub use b3d_engine as engine;
+pub mod mjcf;
