@@ -109,14 +109,29 @@ fn hoist_directives(text: &str, web: bool) -> String {
 impl Gpu {
     /// The pipeline for `kernel`'s `entry` under `defines`, built on first use.
     pub fn pipeline(&self, kernel: &Kernel, entry: &'static str, defines: &[(&'static str, String)]) -> Result<Arc<wgpu::ComputePipeline>> {
-        let key = Key { kernel: kernel.name, entry, defines: defines.to_vec() };
+        self.pipeline_generated(kernel, entry, defines, Vec::new)
+    }
+
+    /// Like [`Gpu::pipeline`] for kernels whose host writes part of the WGSL: `key` identifies the
+    /// build, and `generate` (called only on a cache miss) adds the generated values, so a cached
+    /// dispatch does not rebuild kilobytes of source just to look itself up.
+    pub fn pipeline_generated(
+        &self,
+        kernel: &Kernel,
+        entry: &'static str,
+        key: &[(&'static str, String)],
+        generate: impl FnOnce() -> Defines,
+    ) -> Result<Arc<wgpu::ComputePipeline>> {
+        let key = Key { kernel: kernel.name, entry, defines: key.to_vec() };
         if let Some(p) = self.inner.pipelines.map.lock().ok().and_then(|m| m.get(&key).cloned()) {
             return Ok(p);
         }
+        let mut defines = key.defines.clone();
+        defines.extend(generate());
         let mut full = kernel.includes.concat();
         full.push_str(kernel.source);
         let web = self.info().backend == wgpu::Backend::BrowserWebGpu;
-        let text = hoist_directives(&preprocess(kernel.name, &full, defines)?, web);
+        let text = hoist_directives(&preprocess(kernel.name, &full, &defines)?, web);
         let label = format!("{}::{entry}", kernel.name);
         let device = self.device();
         #[cfg(not(target_arch = "wasm32"))]

@@ -233,18 +233,23 @@ fn generate(plan: &Plan, dh: usize, sg: Option<u32>) -> [String; 3] {
     [decl, block(plan.kb as usize), store]
 }
 
-fn defines(plan: &Plan, dh: usize, sg: Option<u32>, vec4: bool) -> Defines {
+/// The generated WGSL values; only built when the pipeline is not cached yet.
+fn generated(plan: &Plan, dh: usize, sg: Option<u32>) -> Defines {
     let [decl, blk, store] = generate(plan, dh, sg);
+    vec![("DECL", decl), ("BLOCK", blk), ("STORE", store)]
+}
+
+/// The values that identify one build (they decide the generated code too).
+fn defines(plan: &Plan, dh: usize, sg: Option<u32>, vec4: bool) -> Defines {
     vec![
         ("WG", plan.wg.to_string()),
         ("ROWS_PER_WG", (plan.wg * plan.rows).to_string()),
         ("KB", plan.kb.to_string()),
         ("DH", dh.to_string()),
         ("SUBGROUP", (sg.is_some() as u32).to_string()),
+        ("SUBGROUP_SIZE", sg.unwrap_or(0).to_string()),
+        ("ROWS", plan.rows.to_string()),
         ("VEC4", (vec4 as u32).to_string()),
-        ("DECL", decl),
-        ("BLOCK", blk),
-        ("STORE", store),
     ]
 }
 
@@ -296,7 +301,7 @@ pub fn attention_with(batch: &mut Batch, q: (&Tensor, HeadView), k: (&Tensor, He
     let aligned = [off_q, vq.batch_stride, vq.token_stride, vq.head_stride, off_k, vk.batch_stride, vk.token_stride, vk.head_stride, off_v, vv.batch_stride, vv.token_stride, vv.head_stride]
         .iter()
         .all(|s| s.is_multiple_of(4));
-    let pipe = gpu.pipeline(&KERNEL, "main", &defines(&plan, dh, sg, aligned))?;
+    let pipe = gpu.pipeline_generated(&KERNEL, "main", &defines(&plan, dh, sg, aligned), || generated(&plan, dh, sg))?;
     let p = Params {
         nq: index_u32("attention", "q tokens", vq.tokens)?,
         nk: index_u32("attention", "k tokens", vk.tokens)?,

@@ -218,8 +218,14 @@ fn generate(t: &Tile, layout: Layout) -> [String; 4] {
     [decl, body4, body1, store]
 }
 
-fn defines(tile: &Tile, layout: Layout, b_f16: bool, vec4: bool, ep: &Epilogue) -> Defines {
+/// The generated WGSL values; only built when the pipeline is not cached yet.
+fn generated(tile: &Tile, layout: Layout) -> Defines {
     let [decl, body4, body1, store] = generate(tile, layout);
+    vec![("DECL", decl), ("BODY4", body4), ("BODY1", body1), ("STORE", store)]
+}
+
+/// The values that identify one build (tile, layout and epilogue decide the generated code).
+fn defines(tile: &Tile, layout: Layout, b_f16: bool, vec4: bool, ep: &Epilogue) -> Defines {
     let mut d: Defines = vec![
         ("TM", tile.tm.to_string()),
         ("TN", tile.tn.to_string()),
@@ -227,10 +233,6 @@ fn defines(tile: &Tile, layout: Layout, b_f16: bool, vec4: bool, ep: &Epilogue) 
         ("WGY", tile.wgy.to_string()),
         ("WG", (tile.wgx * tile.wgy).to_string()),
         ("ACT", ep.act.expr().to_string()),
-        ("DECL", decl),
-        ("BODY4", body4),
-        ("BODY1", body1),
-        ("STORE", store),
         ("SUBGROUP", (tile.subgroup as u32).to_string()),
         ("B_F16", (b_f16 as u32).to_string()),
         ("VEC4", (vec4 as u32).to_string()),
@@ -346,7 +348,7 @@ pub fn matmul_with(batch: &mut Batch, a: &Tensor, b: &Tensor, layout: Layout, ep
     // a power-of-two alignment and row chunks start at multiples of 64 rows, so the element
     // offsets decide it.
     let vec4 = k.is_multiple_of(4) && a.offset().is_multiple_of(4) && b.offset().is_multiple_of(4);
-    let pipe = gpu.pipeline(&KERNEL, "main", &defines(&tile, layout, b_f16, vec4, &ep))?;
+    let pipe = gpu.pipeline_generated(&KERNEL, "main", &defines(&tile, layout, b_f16, vec4, &ep), || generated(&tile, layout))?;
     let mut start = 0;
     while start < m {
         let rows = chunk.min(m - start);
