@@ -9,6 +9,7 @@ pub use b3d_ik as ik;
 pub use b3d_model as model;
 
 pub mod metrics;
+pub mod tensorio;
 
 /// Open a GPU for the pipeline, honouring `B3D_ADAPTER`, `B3D_LIMITS` and `WGPU_BACKEND`.
 #[cfg(not(target_arch = "wasm32"))]
