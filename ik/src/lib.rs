@@ -1,7 +1,8 @@
 //! b3d-ik: the MJCF loader, the B3D-99 body model, segment scaling, forward kinematics,
 //! Jacobians and Levenberg–Marquardt inverse kinematics, built on `b3d-engine`.
-//!
-//! Filled by the body-model and IK issues.
 
 pub use b3d_engine as engine;
+pub mod b3d99;
+pub mod fk;
 pub mod mjcf;
+pub mod scale;
