@@ -1,1 +1,330 @@
-//! placeholder
+//! Batched FK on the GPU (f32): thousands of poses per dispatch, each with its own scale-group
+//! deltas and marker offsets; plus the site Jacobian and the reverse-mode VJP for training.
+//! Kernel: `shaders/fk.wgsl` (one invocation per pose walking the tree); the CPU reference is
+//! [`super::cpu`].
+
+use b3d_engine::batch::{grid, Batch};
+use b3d_engine::registry::Kernel;
+use b3d_engine::{DType, EngineError, Gpu, Tensor};
+
+use super::FkError;
+use crate::mjcf::{JointType, Model};
+use crate::scale::ScaleMatrix;
+
+const KERNEL: Kernel = Kernel { name: "fk", source: include_str!("../../../shaders/fk.wgsl"), includes: &[], unchecked: false };
+const BODY_WORDS: usize = 16;
+const JOINT_WORDS: usize = 12;
+const SITE_WORDS: usize = 4;
+/// Scratch words per body (pos, quat, subtree sums, scale gradient).
+const SCRATCH_BODY: usize = 16;
+/// Scratch words per DOF in the Jacobian variant (axis, anchor, rot flag, body).
+const SCRATCH_DOF: usize = 8;
+const WORKGROUP: u32 = 64;
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Params {
+    batch: u32,
+    nbody: u32,
+    nsite: u32,
+    nq: u32,
+    nv: u32,
+    ngroups: u32,
+    has_delta: u32,
+    has_offsets: u32,
+    joint_base: u32,
+    site_base: u32,
+    off_q: u32,
+    off_d: u32,
+    off_o: u32,
+    off_a: u32,
+    off_b: u32,
+    off_c: u32,
+    off_e: u32,
+    _pad: [u32; 3],
+}
+
+/// A model's kinematic tree and scaling table, uploaded once.
+pub struct GpuModel {
+    words: Tensor,
+    dummy: Tensor,
+    /// Bodies (world included).
+    pub nbody: usize,
+    /// Sites.
+    pub nsite: usize,
+    /// Generalized coordinates.
+    pub nq: usize,
+    /// Velocity DOFs.
+    pub nv: usize,
+    /// Scale groups.
+    pub ngroups: usize,
+    joint_base: u32,
+    site_base: u32,
+}
+
+/// Packs the tree for `shaders/fk.wgsl` (layout in the shader's header comment).
+pub fn pack(m: &Model, scale: &ScaleMatrix) -> Result<Vec<u32>, FkError> {
+    let bad = |detail: String| FkError::Engine(EngineError::Invalid { op: "fk", detail });
+    if scale.nbody() != m.bodies.len() {
+        return Err(bad(format!("scale matrix has {} rows for {} bodies", scale.nbody(), m.bodies.len())));
+    }
+    if scale.ngroups() > 32 {
+        return Err(bad(format!("{} scale groups; the GPU kernel holds at most 32", scale.ngroups())));
+    }
+    let nb = m.bodies.len();
+    // Depth-first order makes every subtree a contiguous range b..end.
+    let mut end: Vec<usize> = (0..nb).map(|b| b + 1).collect();
+    for b in (1..nb).rev() {
+        let p = m.bodies[b].parent;
+        end[p] = end[p].max(end[b]);
+    }
+    let f = |x: f64| (x as f32).to_bits();
+    let mut w = Vec::with_capacity(nb * BODY_WORDS + m.joints.len() * JOINT_WORDS + m.sites.len() * SITE_WORDS);
+    for (b, body) in m.bodies.iter().enumerate() {
+        let free = body.jnt_num == 1 && m.joints[body.jnt_adr].kind == JointType::Free;
+        let mask = scale.groups_of(b).iter().fold(0u32, |acc, &g| acc | (1 << g));
+        w.extend_from_slice(&[body.parent as u32, body.jnt_adr as u32, body.jnt_num as u32, free as u32]);
+        w.extend(body.pos.iter().map(|&x| f(x)));
+        w.extend(body.quat.iter().map(|&x| f(x)));
+        w.extend_from_slice(&[mask, end[b] as u32, 0, 0, 0]);
+    }
+    for j in &m.joints {
+        w.extend_from_slice(&[j.kind as u32, j.qpos_adr as u32, j.dof_adr as u32, 0]);
+        w.extend(j.pos.iter().map(|&x| f(x)));
+        w.extend(j.axis.iter().map(|&x| f(x)));
+        w.extend_from_slice(&[f(j.ref_), 0]);
+    }
+    for s in &m.sites {
+        w.push(s.body as u32);
+        w.extend(s.pos.iter().map(|&x| f(x)));
+    }
+    Ok(w)
+}
+
+impl GpuModel {
+    /// Uploads `m` with its scaling table (use [`ScaleMatrix::none`] for unscaled models).
+    pub fn new(gpu: &Gpu, m: &Model, scale: &ScaleMatrix) -> Result<Self, FkError> {
+        let w = pack(m, scale)?;
+        Ok(Self {
+            words: Tensor::from_u32(gpu, &[w.len()], &w)?,
+            dummy: Tensor::from_f32(gpu, &[4], &[0.0; 4])?,
+            nbody: m.bodies.len(),
+            nsite: m.sites.len(),
+            nq: m.nq,
+            nv: m.nv,
+            ngroups: scale.ngroups(),
+            joint_base: (m.bodies.len() * BODY_WORDS) as u32,
+            site_base: (m.bodies.len() * BODY_WORDS + m.joints.len() * JOINT_WORDS) as u32,
+        })
+    }
+
+    /// Width of one pose's row in the packed VJP output: `nv + ngroups + 3·nsite`.
+    pub fn grad_width(&self) -> usize {
+        self.nv + self.ngroups + 3 * self.nsite
+    }
+}
+
+/// Per-pose inputs: qpos [B, nq], optional group deltas [B, ngroups] and offsets [B, nsite, 3].
+#[derive(Clone, Copy)]
+pub struct Inputs<'a> {
+    /// Generalized coordinates (f32).
+    pub qpos: &'a Tensor,
+    /// Scale-group deltas; `None` = all bodies at scale 1.
+    pub delta: Option<&'a Tensor>,
+    /// Marker offsets in body frames; `None` = 0.
+    pub offsets: Option<&'a Tensor>,
+}
+
+/// Batched FK outputs in MuJoCo order.
+pub struct FkOut {
+    /// Body origins [B, nbody, 3].
+    pub xpos: Tensor,
+    /// Body orientations (w, x, y, z) [B, nbody, 4].
+    pub xquat: Tensor,
+    /// Site positions [B, nsite, 3].
+    pub site_xpos: Tensor,
+}
+
+/// One pose's slice of the packed VJP output.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PoseGrad {
+    /// ∂L/∂q in the tangent space (nv).
+    pub qvel: Vec<f32>,
+    /// ∂L/∂δ (ngroups), zero where a body's scale is clipped.
+    pub delta: Vec<f32>,
+    /// ∂L/∂offsets (nsite × 3).
+    pub offsets: Vec<f32>,
+}
+
+impl GpuModel {
+    /// Splits a read-back packed VJP output [B, grad_width] into per-pose gradients.
+    pub fn split_grad(&self, packed: &[f32]) -> Vec<PoseGrad> {
+        packed
+            .chunks_exact(self.grad_width())
+            .map(|r| PoseGrad {
+                qvel: r[..self.nv].to_vec(),
+                delta: r[self.nv..self.nv + self.ngroups].to_vec(),
+                offsets: r[self.nv + self.ngroups..].to_vec(),
+            })
+            .collect()
+    }
+}
+
+fn check(gm: &GpuModel, inp: &Inputs) -> Result<usize, FkError> {
+    let q = inp.qpos;
+    q.expect_dtype("fk", "qpos", DType::F32)?;
+    let b = match q.shape() {
+        [b, n] if *n == gm.nq => *b,
+        s => return Err(EngineError::Shape { op: "fk", detail: format!("qpos has shape {s:?}, expected [batch, {}]", gm.nq) }.into()),
+    };
+    if let Some(d) = inp.delta {
+        d.expect_dtype("fk", "delta", DType::F32)?;
+        d.expect_shape("fk", "delta", &[b, gm.ngroups])?;
+    }
+    if let Some(o) = inp.offsets {
+        o.expect_dtype("fk", "offsets", DType::F32)?;
+        o.expect_shape("fk", "offsets", &[b, gm.nsite, 3])?;
+    }
+    Ok(b)
+}
+
+/// Poses per dispatch so that no per-pose tensor exceeds one storage binding.
+fn chunk(gpu: &Gpu, words_per_pose: usize) -> usize {
+    let limit = gpu.max_binding() as usize;
+    (limit / (4 * words_per_pose.max(1))).max(1)
+}
+
+struct Run<'a> {
+    gm: &'a GpuModel,
+    inp: Inputs<'a>,
+    start: usize,
+    len: usize,
+}
+
+impl Run<'_> {
+    fn params(&self) -> Result<(Params, Tensor, Tensor, Tensor), FkError> {
+        let gm = self.gm;
+        let q = self.inp.qpos.narrow(self.start, self.len)?;
+        let d = match self.inp.delta {
+            Some(d) => d.narrow(self.start, self.len)?,
+            None => gm.dummy.clone(),
+        };
+        let o = match self.inp.offsets {
+            Some(o) => o.narrow(self.start, self.len)?,
+            None => gm.dummy.clone(),
+        };
+        let p = Params {
+            batch: self.len as u32,
+            nbody: gm.nbody as u32,
+            nsite: gm.nsite as u32,
+            nq: gm.nq as u32,
+            nv: gm.nv as u32,
+            ngroups: gm.ngroups as u32,
+            has_delta: self.inp.delta.is_some() as u32,
+            has_offsets: self.inp.offsets.is_some() as u32,
+            joint_base: gm.joint_base,
+            site_base: gm.site_base,
+            off_q: q.bind_range("qpos")?.word_offset,
+            off_d: d.bind_range("delta")?.word_offset,
+            off_o: o.bind_range("offsets")?.word_offset,
+            off_a: 0,
+            off_b: 0,
+            off_c: 0,
+            off_e: 0,
+            _pad: [0; 3],
+        };
+        Ok((p, q, d, o))
+    }
+}
+
+fn groups(gpu: &Gpu, n: usize) -> [u32; 3] {
+    grid(gpu, (n as u32).div_ceil(WORKGROUP))
+}
+
+/// Batched FK: body poses and site positions for every pose of `inp`.
+pub fn forward(batch: &mut Batch, gm: &GpuModel, inp: &Inputs) -> Result<FkOut, FkError> {
+    let b = check(gm, inp)?;
+    let gpu = batch.gpu().clone();
+    let out = FkOut {
+        xpos: Tensor::empty(&gpu, &[b, gm.nbody, 3], DType::F32)?,
+        xquat: Tensor::empty(&gpu, &[b, gm.nbody, 4], DType::F32)?,
+        site_xpos: Tensor::empty(&gpu, &[b, gm.nsite, 3], DType::F32)?,
+    };
+    let pipe = gpu.pipeline(&KERNEL, "main", &[])?;
+    let step = chunk(&gpu, gm.nbody * 4 + gm.nsite * 3 + gm.nq);
+    let mut start = 0;
+    while start < b {
+        let len = step.min(b - start);
+        let run = Run { gm, inp: *inp, start, len };
+        let (mut p, q, d, o) = run.params()?;
+        let (xp, xq, xs) = (out.xpos.narrow(start, len)?, out.xquat.narrow(start, len)?, out.site_xpos.narrow(start, len)?);
+        p.off_a = xp.bind_range("xpos")?.word_offset;
+        p.off_b = xq.bind_range("xquat")?.word_offset;
+        p.off_c = xs.bind_range("site_xpos")?.word_offset;
+        let t = [("model", &gm.words), ("qpos", &q), ("delta", &d), ("offsets", &o), ("xpos", &xp), ("xquat", &xq), ("site_xpos", &xs)];
+        batch.dispatch(&pipe, bytemuck::bytes_of(&p), &t, groups(&gpu, len))?;
+        start += len;
+    }
+    Ok(out)
+}
+
+/// Batched site Jacobians (`mj_jacSite` jacp) [B, nsite, 3, nv].
+pub fn jacobian(batch: &mut Batch, gm: &GpuModel, inp: &Inputs) -> Result<Tensor, FkError> {
+    let b = check(gm, inp)?;
+    let gpu = batch.gpu().clone();
+    let jac = Tensor::empty(&gpu, &[b, gm.nsite, 3, gm.nv], DType::F32)?;
+    let pipe = gpu.pipeline(&KERNEL, "main", &[("JAC", "1".into()), ("SCRATCH", "1".into())])?;
+    let scratch_words = gm.nbody * SCRATCH_BODY + gm.nv * SCRATCH_DOF;
+    let step = chunk(&gpu, (gm.nsite * 3 * gm.nv).max(scratch_words));
+    let mut start = 0;
+    while start < b {
+        let len = step.min(b - start);
+        let (mut p, q, d, o) = Run { gm, inp: *inp, start, len }.params()?;
+        let j = jac.narrow(start, len)?;
+        let scratch = Tensor::empty(&gpu, &[len, scratch_words], DType::F32)?;
+        p.off_a = j.bind_range("jacobian")?.word_offset;
+        let t = [("model", &gm.words), ("qpos", &q), ("delta", &d), ("offsets", &o), ("jacobian", &j), ("scratch", &scratch)];
+        batch.dispatch(&pipe, bytemuck::bytes_of(&p), &t, groups(&gpu, len))?;
+        start += len;
+    }
+    Ok(jac)
+}
+
+/// Reverse-mode product through FK: from ∂L/∂site_xpos [B, nsite, 3] and ∂L/∂xpos
+/// [B, nbody, 3] to the packed per-pose gradient [B, nv + ngroups + 3·nsite] (qvel, δ,
+/// offsets; see [`GpuModel::split_grad`]).
+pub fn vjp(batch: &mut Batch, gm: &GpuModel, inp: &Inputs, g_site: &Tensor, g_xpos: &Tensor) -> Result<Tensor, FkError> {
+    let b = check(gm, inp)?;
+    g_site.expect_dtype("fk_vjp", "site gradient", DType::F32)?;
+    g_site.expect_shape("fk_vjp", "site gradient", &[b, gm.nsite, 3])?;
+    g_xpos.expect_dtype("fk_vjp", "body gradient", DType::F32)?;
+    g_xpos.expect_shape("fk_vjp", "body gradient", &[b, gm.nbody, 3])?;
+    let gpu = batch.gpu().clone();
+    let grad = Tensor::empty(&gpu, &[b, gm.grad_width()], DType::F32)?;
+    let pipe = gpu.pipeline(&KERNEL, "main", &[("VJP", "1".into()), ("SCRATCH", "1".into())])?;
+    let step = chunk(&gpu, (gm.nbody * SCRATCH_BODY).max(gm.grad_width()));
+    let mut start = 0;
+    while start < b {
+        let len = step.min(b - start);
+        let (mut p, q, d, o) = Run { gm, inp: *inp, start, len }.params()?;
+        let (gs, gx, gr) = (g_site.narrow(start, len)?, g_xpos.narrow(start, len)?, grad.narrow(start, len)?);
+        let scratch = Tensor::empty(&gpu, &[len, gm.nbody * SCRATCH_BODY], DType::F32)?;
+        p.off_a = gx.bind_range("body gradient")?.word_offset;
+        p.off_b = 0;
+        p.off_c = gr.bind_range("gradient")?.word_offset;
+        p.off_e = gs.bind_range("site gradient")?.word_offset;
+        let t = [
+            ("model", &gm.words),
+            ("qpos", &q),
+            ("delta", &d),
+            ("offsets", &o),
+            ("site gradient", &gs),
+            ("body gradient", &gx),
+            ("gradient", &gr),
+            ("scratch", &scratch),
+        ];
+        batch.dispatch(&pipe, bytemuck::bytes_of(&p), &t, groups(&gpu, len))?;
+        start += len;
+    }
+    Ok(grad)
+}
