@@ -2,6 +2,7 @@
 //! Jacobians and Levenberg–Marquardt inverse kinematics, built on `b3d-engine`.
 
 pub use b3d_engine as engine;
+pub mod angles;
 pub mod b3d99;
 pub mod fk;
 pub mod mjcf;

@@ -86,3 +86,64 @@ fn neutral_pose_stands_on_the_floor_facing_x() {
     let (r, l) = (site("r_tip3"), site("l_tip3"));
     assert!((r[0] - l[0]).abs() < 1e-12 && (r[1] + l[1]).abs() < 1e-12 && (r[2] - l[2]).abs() < 1e-12);
 }
+
+fn angle(b: &B3d99, q: &[f64], name: &str) -> f64 {
+    let names = b3d_ik::angles::names();
+    let i = names.iter().position(|n| n == name).unwrap();
+    b3d_ik::angles::clinical_angles(b, q).unwrap()[i]
+}
+
+fn set_quat(q: &mut [f64], at: usize, v: [f64; 4]) {
+    q[at..at + 4].copy_from_slice(&v);
+}
+
+#[test]
+fn clinical_angles_read_as_clinicians_expect_on_both_sides() {
+    use b3d_ik::mjcf::orient::{axis_angle, quat_mul};
+    let b = B3d99::get();
+    let m = &b.model;
+    let zxy = |a: f64, x: f64, c: f64| {
+        quat_mul(&quat_mul(&axis_angle(&[0.0, 0.0, 1.0], a), &axis_angle(&[1.0, 0.0, 0.0], x)), &axis_angle(&[0.0, 1.0, 0.0], c))
+    };
+    let mut q = b.neutral();
+    let r = zxy(0.5, 0.15, 0.25);
+    set_quat(&mut q, b.qpos_of("hip_r").unwrap(), r);
+    set_quat(&mut q, b.qpos_of("hip_l").unwrap(), b3d_ik::angles::mirror(&r));
+    q[b.qpos_of("knee_angle_r").unwrap()] = 1.1;
+    q[b.qpos_of("elbow_flex_l").unwrap()] = 0.8;
+    for side in ["r", "l"] {
+        assert!((angle(b, &q, &format!("hip_flexion_{side}")) - 0.5).abs() < 1e-12);
+        assert!((angle(b, &q, &format!("hip_adduction_{side}")) - 0.15).abs() < 1e-12);
+        assert!((angle(b, &q, &format!("hip_rotation_{side}")) - 0.25).abs() < 1e-12);
+    }
+    assert!((angle(b, &q, "knee_flexion_r") - 1.1).abs() < 1e-12);
+    assert!((angle(b, &q, "elbow_flexion_l") - 0.8).abs() < 1e-12);
+    // Mirrored hips put the knees symmetrically: flexion forward (+X), adduction toward the midline.
+    let out = b3d_ik::fk::forward(m, &q, &Default::default()).unwrap();
+    let knee = |s: &str| out.xpos[m.body_id(&format!("tibia_{s}")).unwrap()];
+    let hip = |s: &str| out.xpos[m.body_id(&format!("femur_{s}")).unwrap()];
+    let (kr, kl) = (knee("r"), knee("l"));
+    assert!((kr[0] - kl[0]).abs() < 1e-12 && (kr[1] + kl[1]).abs() < 1e-12 && (kr[2] - kl[2]).abs() < 1e-12);
+    assert!(kr[0] > hip("r")[0] + 0.15, "hip flexion swings the knee forward");
+    assert!(kr[1].abs() < hip("r")[1].abs(), "adduction brings the knee toward the midline");
+    // Knee flexion 1.1 rad with the hip flexed 0.5: the shank leans 0.6 rad backward, so the
+    // ankle is behind the knee.
+    let ankle = out.xpos[m.body_id("talus_r").unwrap()];
+    assert!(ankle[0] < kr[0] - 0.15, "ankle {ankle:?} knee {kr:?}");
+    // Shoulder: raising the right arm sideways (about −X) reads as elevation in plane 0.
+    let mut q = b.neutral();
+    set_quat(&mut q, b.qpos_of("shoulder_r").unwrap(), axis_angle(&[1.0, 0.0, 0.0], -1.2));
+    set_quat(&mut q, b.qpos_of("shoulder_l").unwrap(), b3d_ik::angles::mirror(&axis_angle(&[1.0, 0.0, 0.0], -1.2)));
+    for side in ["r", "l"] {
+        assert!(angle(b, &q, &format!("shoulder_elevation_plane_{side}")).abs() < 1e-9);
+        assert!((angle(b, &q, &format!("shoulder_elevation_{side}")) - 1.2).abs() < 1e-9);
+    }
+    let out = b3d_ik::fk::forward(m, &q, &Default::default()).unwrap();
+    let hand = out.xpos[m.body_id("hand_r").unwrap()];
+    let shoulder = out.xpos[m.body_id("humerus_r").unwrap()];
+    assert!(hand[1] < shoulder[1] - 0.3, "the right hand moves out to the right (−Y)");
+    // Neutral: every angle zero.
+    for (n, v) in b3d_ik::angles::names().iter().zip(b3d_ik::angles::clinical_angles(b, &b.neutral()).unwrap()) {
+        assert!(v.abs() < 1e-12, "{n} = {v} at the neutral pose");
+    }
+}

@@ -58,7 +58,7 @@ pub enum FkError {
     Engine(#[from] b3d_engine::EngineError),
 }
 
-/// Display name of joint `j` for error messages.
-pub(crate) fn joint_label(m: &crate::mjcf::Model, j: usize) -> String {
+/// Display name of joint `j` (its name, else `#j`) for messages.
+pub fn joint_label(m: &crate::mjcf::Model, j: usize) -> String {
     m.joints[j].name.clone().unwrap_or_else(|| format!("#{j}"))
 }
