@@ -20,6 +20,8 @@ enum Command {
     Info(cli::info::Args),
     /// Score predicted joint angles (and joint centres) against references, as in the paper.
     Eval(cli::eval::Args),
+    /// Forward kinematics of an MJCF model (default B3D-99) for a batch of poses.
+    Fk(cli::fk::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -27,5 +29,6 @@ fn main() -> anyhow::Result<()> {
     match &cli.command {
         Command::Info(a) => cli::info::run(a, cli.adapter.clone()),
         Command::Eval(a) => cli::eval::run(a),
+        Command::Fk(a) => cli::fk::run(a, cli.adapter.clone()),
     }
 }

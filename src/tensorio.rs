@@ -149,6 +149,15 @@ impl OutTensor {
 
 /// Write `tensors` as f32 safetensors to `path` atomically (temp file + rename).
 pub fn write_f32(path: &Path, tensors: &[OutTensor]) -> Result<(), TensorIoError> {
+    write_f32_with_metadata(path, tensors, None)
+}
+
+/// [`write_f32`] with string metadata in the file header (e.g. body and site names).
+pub fn write_f32_with_metadata(
+    path: &Path,
+    tensors: &[OutTensor],
+    metadata: Option<std::collections::HashMap<String, String>>,
+) -> Result<(), TensorIoError> {
     let bytes: Vec<Vec<u8>> = tensors.iter().map(|t| bytemuck_f32(&t.data)).collect();
     let mut views = Vec::with_capacity(tensors.len());
     for (t, b) in tensors.iter().zip(&bytes) {
@@ -160,7 +169,7 @@ pub fn write_f32(path: &Path, tensors: &[OutTensor]) -> Result<(), TensorIoError
         })?;
         views.push((t.name.clone(), v));
     }
-    let out = safetensors::serialize(views, None).map_err(|e| TensorIoError::Format { file: path.to_path_buf(), msg: e.to_string() })?;
+    let out = safetensors::serialize(views, metadata).map_err(|e| TensorIoError::Format { file: path.to_path_buf(), msg: e.to_string() })?;
     crate::metrics::write_atomic(path, &out).map_err(|e| TensorIoError::Io {
         file: path.to_path_buf(),
         source: std::io::Error::other(e.to_string()),
