@@ -1,39 +1,33 @@
 //! Batched FK on the GPU (f32): thousands of poses per dispatch, each with its own scale-group
 //! deltas and marker offsets; plus the site Jacobian and the reverse-mode VJP for training.
-//! Kernel: `shaders/fk.wgsl` (one invocation per pose walking the tree); the CPU reference is
-//! [`super::cpu`].
+//! Kernel: `shaders/fk.wgsl`, completed per model by [`super::codegen`] (one invocation per
+//! pose running the unrolled tree); the CPU reference is [`super::cpu`].
+
+use std::hash::{Hash, Hasher};
+use std::sync::Arc;
 
 use b3d_engine::batch::{grid, Batch};
 use b3d_engine::registry::Kernel;
-use b3d_engine::{DType, EngineError, Gpu, Tensor};
+use b3d_engine::{wgpu, DType, EngineError, Gpu, Tensor};
 
+use super::codegen::{self, Variant};
 use super::FkError;
-use crate::mjcf::{JointType, Model};
+use crate::mjcf::Model;
 use crate::scale::ScaleMatrix;
 
-const KERNEL: Kernel = Kernel { name: "fk", source: include_str!("../../../shaders/fk.wgsl"), includes: &[], unchecked: false };
-const BODY_WORDS: usize = 16;
-const JOINT_WORDS: usize = 12;
-const SITE_WORDS: usize = 4;
-/// Scratch words per body (pos, quat, subtree sums, scale gradient).
-const SCRATCH_BODY: usize = 16;
-/// Scratch words per DOF in the Jacobian variant (axis, anchor, rot flag, body).
-const SCRATCH_DOF: usize = 8;
+// Unchecked: every index is `offset + pose · width + constant` with `pose < batch`, and the
+// host checks each tensor's exact shape before dispatch (see `check`); optional inputs are only
+// read behind their `has_*` flag. Bounds checks on the thousands of straight-line loads and
+// stores would otherwise dominate on llvmpipe.
+const KERNEL: Kernel = Kernel { name: "fk", source: include_str!("../../../shaders/fk.wgsl"), includes: &[], unchecked: true };
 const WORKGROUP: u32 = 64;
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
 struct Params {
     batch: u32,
-    nbody: u32,
-    nsite: u32,
-    nq: u32,
-    nv: u32,
-    ngroups: u32,
     has_delta: u32,
     has_offsets: u32,
-    joint_base: u32,
-    site_base: u32,
     off_q: u32,
     off_d: u32,
     off_o: u32,
@@ -41,13 +35,17 @@ struct Params {
     off_b: u32,
     off_c: u32,
     off_e: u32,
-    _pad: [u32; 3],
+    _pad: [u32; 2],
 }
 
-/// A model's kinematic tree and scaling table, uploaded once.
+/// A model prepared for the GPU: its kinematic tree and scaling table, from which the kernels
+/// are generated (once per model and variant, on first use).
 pub struct GpuModel {
-    words: Tensor,
+    model: Arc<Model>,
+    scale: Arc<ScaleMatrix>,
+    key: String,
     dummy: Tensor,
+    tables: Tensor,
     /// Bodies (world included).
     pub nbody: usize,
     /// Sites.
@@ -58,69 +56,48 @@ pub struct GpuModel {
     pub nv: usize,
     /// Scale groups.
     pub ngroups: usize,
-    joint_base: u32,
-    site_base: u32,
-}
-
-/// Packs the tree for `shaders/fk.wgsl` (layout in the shader's header comment).
-pub fn pack(m: &Model, scale: &ScaleMatrix) -> Result<Vec<u32>, FkError> {
-    let bad = |detail: String| FkError::Engine(EngineError::Invalid { op: "fk", detail });
-    if scale.nbody() != m.bodies.len() {
-        return Err(bad(format!("scale matrix has {} rows for {} bodies", scale.nbody(), m.bodies.len())));
-    }
-    if scale.ngroups() > 32 {
-        return Err(bad(format!("{} scale groups; the GPU kernel holds at most 32", scale.ngroups())));
-    }
-    let nb = m.bodies.len();
-    // Depth-first order makes every subtree a contiguous range b..end.
-    let mut end: Vec<usize> = (0..nb).map(|b| b + 1).collect();
-    for b in (1..nb).rev() {
-        let p = m.bodies[b].parent;
-        end[p] = end[p].max(end[b]);
-    }
-    let f = |x: f64| (x as f32).to_bits();
-    let mut w = Vec::with_capacity(nb * BODY_WORDS + m.joints.len() * JOINT_WORDS + m.sites.len() * SITE_WORDS);
-    for (b, body) in m.bodies.iter().enumerate() {
-        let free = body.jnt_num == 1 && m.joints[body.jnt_adr].kind == JointType::Free;
-        let mask = scale.groups_of(b).iter().fold(0u32, |acc, &g| acc | (1 << g));
-        w.extend_from_slice(&[body.parent as u32, body.jnt_adr as u32, body.jnt_num as u32, free as u32]);
-        w.extend(body.pos.iter().map(|&x| f(x)));
-        w.extend(body.quat.iter().map(|&x| f(x)));
-        w.extend_from_slice(&[mask, end[b] as u32, 0, 0, 0]);
-    }
-    for j in &m.joints {
-        w.extend_from_slice(&[j.kind as u32, j.qpos_adr as u32, j.dof_adr as u32, 0]);
-        w.extend(j.pos.iter().map(|&x| f(x)));
-        w.extend(j.axis.iter().map(|&x| f(x)));
-        w.extend_from_slice(&[f(j.ref_), 0]);
-    }
-    for s in &m.sites {
-        w.push(s.body as u32);
-        w.extend(s.pos.iter().map(|&x| f(x)));
-    }
-    Ok(w)
 }
 
 impl GpuModel {
-    /// Uploads `m` with its scaling table (use [`ScaleMatrix::none`] for unscaled models).
+    /// Prepares `m` with its scaling table (use [`ScaleMatrix::none`] for unscaled models).
     pub fn new(gpu: &Gpu, m: &Model, scale: &ScaleMatrix) -> Result<Self, FkError> {
-        let w = pack(m, scale)?;
+        let bad = |detail: String| FkError::Engine(EngineError::Invalid { op: "fk", detail });
+        if scale.nbody() != m.bodies.len() {
+            return Err(bad(format!("scale matrix has {} rows for {} bodies", scale.nbody(), m.bodies.len())));
+        }
+        // The pipeline cache is keyed by the model's content, so equal models share kernels.
+        let mut h = std::collections::hash_map::DefaultHasher::new();
+        format!("{m:?}{scale:?}").hash(&mut h);
         Ok(Self {
-            words: Tensor::from_u32(gpu, &[w.len()], &w)?,
+            model: Arc::new(m.clone()),
+            scale: Arc::new(scale.clone()),
+            key: format!("{:016x}", h.finish()),
             dummy: Tensor::from_f32(gpu, &[4], &[0.0; 4])?,
+            tables: {
+                let t = codegen::jacobian_tables(m);
+                Tensor::from_u32(gpu, &[t.len()], &t)?
+            },
             nbody: m.bodies.len(),
             nsite: m.sites.len(),
             nq: m.nq,
             nv: m.nv,
             ngroups: scale.ngroups(),
-            joint_base: (m.bodies.len() * BODY_WORDS) as u32,
-            site_base: (m.bodies.len() * BODY_WORDS + m.joints.len() * JOINT_WORDS) as u32,
         })
     }
 
     /// Width of one pose's row in the packed VJP output: `nv + ngroups + 3·nsite`.
     pub fn grad_width(&self) -> usize {
         self.nv + self.ngroups + 3 * self.nsite
+    }
+
+    fn pipeline(&self, gpu: &Gpu, variant: Variant) -> Result<Arc<wgpu::ComputePipeline>, FkError> {
+        let flag = match variant {
+            Variant::Forward => "FORWARD",
+            Variant::Jacobian => "JAC",
+            Variant::Vjp => "VJP",
+        };
+        let key = [(flag, "1".to_string()), ("MODEL", self.key.clone())];
+        Ok(gpu.pipeline_generated(&KERNEL, "main", &key, || codegen::defines(&self.model, &self.scale, variant))?)
     }
 }
 
@@ -215,15 +192,8 @@ impl Run<'_> {
         };
         let p = Params {
             batch: self.len as u32,
-            nbody: gm.nbody as u32,
-            nsite: gm.nsite as u32,
-            nq: gm.nq as u32,
-            nv: gm.nv as u32,
-            ngroups: gm.ngroups as u32,
             has_delta: self.inp.delta.is_some() as u32,
             has_offsets: self.inp.offsets.is_some() as u32,
-            joint_base: gm.joint_base,
-            site_base: gm.site_base,
             off_q: q.bind_range("qpos")?.word_offset,
             off_d: d.bind_range("delta")?.word_offset,
             off_o: o.bind_range("offsets")?.word_offset,
@@ -231,7 +201,7 @@ impl Run<'_> {
             off_b: 0,
             off_c: 0,
             off_e: 0,
-            _pad: [0; 3],
+            _pad: [0; 2],
         };
         Ok((p, q, d, o))
     }
@@ -250,7 +220,7 @@ pub fn forward(batch: &mut Batch, gm: &GpuModel, inp: &Inputs) -> Result<FkOut, 
         xquat: Tensor::empty(&gpu, &[b, gm.nbody, 4], DType::F32)?,
         site_xpos: Tensor::empty(&gpu, &[b, gm.nsite, 3], DType::F32)?,
     };
-    let pipe = gpu.pipeline(&KERNEL, "main", &[])?;
+    let pipe = gm.pipeline(&gpu, Variant::Forward)?;
     let step = chunk(&gpu, gm.nbody * 4 + gm.nsite * 3 + gm.nq);
     let mut start = 0;
     while start < b {
@@ -261,7 +231,7 @@ pub fn forward(batch: &mut Batch, gm: &GpuModel, inp: &Inputs) -> Result<FkOut, 
         p.off_a = xp.bind_range("xpos")?.word_offset;
         p.off_b = xq.bind_range("xquat")?.word_offset;
         p.off_c = xs.bind_range("site_xpos")?.word_offset;
-        let t = [("model", &gm.words), ("qpos", &q), ("delta", &d), ("offsets", &o), ("xpos", &xp), ("xquat", &xq), ("site_xpos", &xs)];
+        let t = [("qpos", &q), ("delta", &d), ("offsets", &o), ("xpos", &xp), ("xquat", &xq), ("site_xpos", &xs)];
         batch.dispatch(&pipe, bytemuck::bytes_of(&p), &t, groups(&gpu, len))?;
         start += len;
     }
@@ -273,17 +243,17 @@ pub fn jacobian(batch: &mut Batch, gm: &GpuModel, inp: &Inputs) -> Result<Tensor
     let b = check(gm, inp)?;
     let gpu = batch.gpu().clone();
     let jac = Tensor::empty(&gpu, &[b, gm.nsite, 3, gm.nv], DType::F32)?;
-    let pipe = gpu.pipeline(&KERNEL, "main", &[("JAC", "1".into()), ("SCRATCH", "1".into())])?;
-    let scratch_words = gm.nbody * SCRATCH_BODY + gm.nv * SCRATCH_DOF;
-    let step = chunk(&gpu, (gm.nsite * 3 * gm.nv).max(scratch_words));
+    let pipe = gm.pipeline(&gpu, Variant::Jacobian)?;
+    let frames = 7 * gm.nv + 3 * gm.nsite;
+    let step = chunk(&gpu, (gm.nsite * 3 * gm.nv).max(frames));
     let mut start = 0;
     while start < b {
         let len = step.min(b - start);
         let (mut p, q, d, o) = Run { gm, inp: *inp, start, len }.params()?;
         let j = jac.narrow(start, len)?;
-        let scratch = Tensor::empty(&gpu, &[len, scratch_words], DType::F32)?;
+        let scratch = Tensor::empty(&gpu, &[len, frames], DType::F32)?;
         p.off_a = j.bind_range("jacobian")?.word_offset;
-        let t = [("model", &gm.words), ("qpos", &q), ("delta", &d), ("offsets", &o), ("jacobian", &j), ("scratch", &scratch)];
+        let t = [("qpos", &q), ("delta", &d), ("offsets", &o), ("jacobian", &j), ("scratch", &scratch), ("tables", &gm.tables)];
         batch.dispatch(&pipe, bytemuck::bytes_of(&p), &t, groups(&gpu, len))?;
         start += len;
     }
@@ -301,27 +271,23 @@ pub fn vjp(batch: &mut Batch, gm: &GpuModel, inp: &Inputs, g_site: &Tensor, g_xp
     g_xpos.expect_shape("fk_vjp", "body gradient", &[b, gm.nbody, 3])?;
     let gpu = batch.gpu().clone();
     let grad = Tensor::empty(&gpu, &[b, gm.grad_width()], DType::F32)?;
-    let pipe = gpu.pipeline(&KERNEL, "main", &[("VJP", "1".into()), ("SCRATCH", "1".into())])?;
-    let step = chunk(&gpu, (gm.nbody * SCRATCH_BODY).max(gm.grad_width()));
+    let pipe = gm.pipeline(&gpu, Variant::Vjp)?;
+    let step = chunk(&gpu, gm.grad_width().max(3 * gm.nsite).max(3 * gm.nbody));
     let mut start = 0;
     while start < b {
         let len = step.min(b - start);
         let (mut p, q, d, o) = Run { gm, inp: *inp, start, len }.params()?;
         let (gs, gx, gr) = (g_site.narrow(start, len)?, g_xpos.narrow(start, len)?, grad.narrow(start, len)?);
-        let scratch = Tensor::empty(&gpu, &[len, gm.nbody * SCRATCH_BODY], DType::F32)?;
         p.off_a = gx.bind_range("body gradient")?.word_offset;
-        p.off_b = 0;
         p.off_c = gr.bind_range("gradient")?.word_offset;
         p.off_e = gs.bind_range("site gradient")?.word_offset;
         let t = [
-            ("model", &gm.words),
             ("qpos", &q),
             ("delta", &d),
             ("offsets", &o),
             ("site gradient", &gs),
             ("body gradient", &gx),
             ("gradient", &gr),
-            ("scratch", &scratch),
         ];
         batch.dispatch(&pipe, bytemuck::bytes_of(&p), &t, groups(&gpu, len))?;
         start += len;

@@ -7,6 +7,7 @@
 //! the current frame, keeping the joint anchor fixed); free joints take the pose from qpos.
 //! Sites sit at `s_body · site_pos + offset` in their body's frame.
 
+pub mod codegen;
 pub mod cpu;
 pub mod gpu;
 

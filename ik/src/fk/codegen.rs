@@ -1,0 +1,300 @@
+//! Writes the straight-line WGSL body of `shaders/fk.wgsl` for one model: the kinematic tree
+//! unrolled in MuJoCo order with its constants inlined (see the shader's header for why).
+
+use std::fmt::Write;
+
+use crate::mjcf::{JointType, Model};
+use crate::scale::ScaleMatrix;
+
+/// Which kernel to write.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Variant {
+    /// Body poses and site positions.
+    Forward,
+    /// Site Jacobians.
+    Jacobian,
+    /// Reverse-mode vector–Jacobian product.
+    Vjp,
+}
+
+/// An f32 literal WGSL reads back to the same f32.
+fn lit(x: f64) -> String {
+    let v = x as f32;
+    if v == 0.0 {
+        return "0.0".into();
+    }
+    let s = format!("{v:?}");
+    if s.contains('.') || s.contains('e') {
+        s
+    } else {
+        format!("{s}.0")
+    }
+}
+
+fn v3(v: &[f64; 3]) -> String {
+    format!("vec3<f32>({}, {}, {})", lit(v[0]), lit(v[1]), lit(v[2]))
+}
+
+fn is_zero(v: &[f64; 3]) -> bool {
+    v.iter().all(|&x| x == 0.0)
+}
+
+fn free(m: &Model, b: usize) -> bool {
+    let body = &m.bodies[b];
+    body.jnt_num == 1 && m.joints[body.jnt_adr].kind == JointType::Free
+}
+
+/// The generated `{{BODY}}` text and the constants the template needs.
+pub fn defines(m: &Model, scale: &ScaleMatrix, variant: Variant) -> Vec<(&'static str, String)> {
+    vec![
+        ("NQ", m.nq.to_string()),
+        ("NV", m.nv.to_string()),
+        ("NBODY", m.bodies.len().to_string()),
+        ("NSITE", m.sites.len().to_string()),
+        ("NGROUPS", scale.ngroups().to_string()),
+        ("NGROUPS_ARRAY", scale.ngroups().max(1).to_string()),
+        ("BODY", body(m, scale, variant)),
+    ]
+}
+
+fn body(m: &Model, scale: &ScaleMatrix, variant: Variant) -> String {
+    let mut s = String::new();
+    let w = &mut s;
+    let dofs = variant != Variant::Forward;
+    let nb = m.bodies.len();
+    // Per-body scales (raw value kept for the VJP's clip test).
+    for b in 1..nb {
+        let groups = scale.groups_of(b);
+        if groups.is_empty() {
+            let _ = writeln!(w, "    let raw{b} = 1.0;");
+        } else {
+            let sum: Vec<String> = groups.iter().map(|g| format!("dl[{g}]")).collect();
+            let _ = writeln!(w, "    let raw{b} = 1.0 + {};", sum.join(" + "));
+        }
+        let _ = writeln!(w, "    let s{b} = clamp(raw{b}, MIN_SCALE, MAX_SCALE);");
+    }
+    let mut dof_rot = vec![false; m.nv];
+    for b in 1..nb {
+        let body = &m.bodies[b];
+        let par = body.parent;
+        let joints = &m.joints[body.jnt_adr..body.jnt_adr + body.jnt_num];
+        let _ = writeln!(w, "    // body {b} {}", body.name.as_deref().unwrap_or(""));
+        if free(m, b) {
+            let j = &joints[0];
+            let (a, d) = (j.qpos_adr, j.dof_adr);
+            let _ = writeln!(w, "    var pos{b} = vec3<f32>(q_at(qb, {a}u), q_at(qb, {}u), q_at(qb, {}u));", a + 1, a + 2);
+            let _ = writeln!(w, "    var rot{b} = unit_quat(q4(qb, {}u));", a + 3);
+            if dofs {
+                for i in 0..6 {
+                    dof_rot[d + i] = i >= 3;
+                    let _ = writeln!(w, "    let an{} = pos{b};", d + i);
+                }
+                let e = ["vec3<f32>(1.0, 0.0, 0.0)", "vec3<f32>(0.0, 1.0, 0.0)", "vec3<f32>(0.0, 0.0, 1.0)"];
+                for i in 0..3 {
+                    let _ = writeln!(w, "    let ax{} = {};", d + i, e[i]);
+                    let _ = writeln!(w, "    let ax{} = qrot(rot{b}, {});", d + 3 + i, e[i]);
+                }
+            }
+        } else {
+            let (pp, pr) = if par == 0 { (None, None) } else { (Some(format!("pos{par}")), Some(format!("rot{par}"))) };
+            let offset = match &pr {
+                Some(r) => format!("qrot({r}, s{par} * {})", v3(&body.pos)),
+                None => v3(&body.pos),
+            };
+            match pp {
+                Some(pp) => {
+                    let _ = writeln!(w, "    var pos{b} = {pp} + {offset};");
+                }
+                None => {
+                    let _ = writeln!(w, "    var pos{b} = {offset};");
+                }
+            }
+            let q = body.quat;
+            let identity = q == [1.0, 0.0, 0.0, 0.0];
+            let qc = format!("vec4<f32>({}, {}, {}, {})", lit(q[0]), lit(q[1]), lit(q[2]), lit(q[3]));
+            let rot = match (&pr, identity) {
+                (Some(r), true) => r.clone(),
+                (Some(r), false) => format!("qmul({r}, {qc})"),
+                (None, true) => "vec4<f32>(1.0, 0.0, 0.0, 0.0)".into(),
+                (None, false) => qc,
+            };
+            let _ = writeln!(w, "    var rot{b} = {rot};");
+            let mut balls = Vec::new();
+            for j in joints {
+                let (a, d) = (j.qpos_adr, j.dof_adr);
+                let jp = v3(&j.pos);
+                let off_centre = !is_zero(&j.pos);
+                let anchor = if off_centre { format!("pos{b} + qrot(rot{b}, {jp})") } else { format!("pos{b}") };
+                let angle = if j.ref_ == 0.0 { format!("q_at(qb, {a}u)") } else { format!("(q_at(qb, {a}u) - {})", lit(j.ref_)) };
+                match j.kind {
+                    JointType::Slide => {
+                        let _ = writeln!(w, "    let sax{d} = qrot(rot{b}, {});", v3(&j.axis));
+                        if dofs {
+                            let _ = writeln!(w, "    let ax{d} = sax{d};\n    let an{d} = {anchor};");
+                        }
+                        let _ = writeln!(w, "    pos{b} = pos{b} + sax{d} * {angle};");
+                    }
+                    JointType::Hinge => {
+                        if dofs {
+                            dof_rot[d] = true;
+                            let _ = writeln!(w, "    let ax{d} = qrot(rot{b}, {});\n    let an{d} = {anchor};", v3(&j.axis));
+                        }
+                        if off_centre {
+                            let _ = writeln!(w, "    let anc{d} = {anchor};");
+                        }
+                        let _ = writeln!(w, "    rot{b} = qmul(rot{b}, hinge({}, {angle}));", v3(&j.axis));
+                        if off_centre {
+                            let _ = writeln!(w, "    pos{b} = anc{d} - qrot(rot{b}, {jp});");
+                        }
+                    }
+                    JointType::Ball => {
+                        let _ = writeln!(w, "    let anc{d} = {anchor};");
+                        let _ = writeln!(w, "    rot{b} = qmul(rot{b}, unit_quat(q4(qb, {a}u)));");
+                        if off_centre {
+                            let _ = writeln!(w, "    pos{b} = anc{d} - qrot(rot{b}, {jp});");
+                        }
+                        balls.push(d);
+                    }
+                    // The loader only accepts a free joint as a top-level body's sole joint.
+                    JointType::Free => {}
+                }
+            }
+            let _ = writeln!(w, "    rot{b} = unit_quat(rot{b});");
+            if dofs {
+                for d in balls {
+                    let e = ["vec3<f32>(1.0, 0.0, 0.0)", "vec3<f32>(0.0, 1.0, 0.0)", "vec3<f32>(0.0, 0.0, 1.0)"];
+                    for i in 0..3 {
+                        dof_rot[d + i] = true;
+                        let _ = writeln!(w, "    let ax{} = qrot(rot{b}, {});\n    let an{} = anc{d};", d + i, e[i], d + i);
+                    }
+                }
+            }
+        }
+    }
+    // Site positions.
+    for (k, site) in m.sites.iter().enumerate() {
+        let b = site.body;
+        let local = if b == 0 { format!("{} + offset_of(pose, {k}u)", v3(&site.pos)) } else { format!("s{b} * {} + offset_of(pose, {k}u)", v3(&site.pos)) };
+        if b == 0 {
+            let _ = writeln!(w, "    let site{k} = {local};");
+        } else {
+            let _ = writeln!(w, "    let site{k} = pos{b} + qrot(rot{b}, {local});");
+        }
+    }
+    match variant {
+        Variant::Forward => forward_stores(w, m),
+        Variant::Jacobian => jacobian_frames(w, m, &dof_rot),
+        Variant::Vjp => vjp_sweep(w, m, scale, &dof_rot),
+    }
+    s
+}
+
+fn forward_stores(w: &mut String, m: &Model) {
+    let nb = m.bodies.len();
+    let _ = writeln!(w, "    let xb = p.off_a + pose * {}u;\n    let qo = p.off_b + pose * {}u;", 3 * nb, 4 * nb);
+    let _ = writeln!(w, "    xpos[xb] = 0.0;\n    xpos[xb + 1u] = 0.0;\n    xpos[xb + 2u] = 0.0;");
+    let _ = writeln!(w, "    xquat[qo] = 1.0;\n    xquat[qo + 1u] = 0.0;\n    xquat[qo + 2u] = 0.0;\n    xquat[qo + 3u] = 0.0;");
+    for b in 1..nb {
+        for (i, c) in ["x", "y", "z"].iter().enumerate() {
+            let _ = writeln!(w, "    xpos[xb + {}u] = pos{b}.{c};", 3 * b + i);
+        }
+        for (i, c) in ["x", "y", "z", "w"].iter().enumerate() {
+            let _ = writeln!(w, "    xquat[qo + {}u] = rot{b}.{c};", 4 * b + i);
+        }
+    }
+    let _ = writeln!(w, "    let sb = p.off_c + pose * {}u;", 3 * m.sites.len());
+    for k in 0..m.sites.len() {
+        for (i, c) in ["x", "y", "z"].iter().enumerate() {
+            let _ = writeln!(w, "    site_xpos[sb + {}u] = site{k}.{c};", 3 * k + i);
+        }
+    }
+}
+
+fn jacobian_frames(w: &mut String, m: &Model, dof_rot: &[bool]) {
+    let (nv, ns) = (m.nv, m.sites.len());
+    let _ = writeln!(w, "    let fb0 = p.off_b + pose * {}u;", 7 * nv + 3 * ns);
+    for d in 0..nv {
+        for (i, c) in ["x", "y", "z"].iter().enumerate() {
+            let _ = writeln!(w, "    scratch[fb0 + {}u] = ax{d}.{c};", 7 * d + i);
+            let _ = writeln!(w, "    scratch[fb0 + {}u] = an{d}.{c};", 7 * d + 3 + i);
+        }
+        let _ = writeln!(w, "    scratch[fb0 + {}u] = {};", 7 * d + 6, if dof_rot[d] { "1.0" } else { "0.0" });
+    }
+    for k in 0..ns {
+        for (i, c) in ["x", "y", "z"].iter().enumerate() {
+            let _ = writeln!(w, "    scratch[fb0 + {}u] = site{k}.{c};", 7 * nv + 3 * k + i);
+        }
+    }
+}
+
+/// The ancestry table the Jacobian loop reads: site bodies, DOF bodies, subtree ends.
+pub fn jacobian_tables(m: &Model) -> Vec<u32> {
+    let nb = m.bodies.len();
+    let mut end: Vec<usize> = (0..nb).map(|b| b + 1).collect();
+    for b in (1..nb).rev() {
+        let p = m.bodies[b].parent;
+        end[p] = end[p].max(end[b]);
+    }
+    let mut t: Vec<u32> = m.sites.iter().map(|s| s.body as u32).collect();
+    let mut dof_body = vec![0u32; m.nv];
+    for j in &m.joints {
+        for d in j.dof_adr..j.dof_adr + j.nv() {
+            dof_body[d] = j.body as u32;
+        }
+    }
+    t.extend(dof_body);
+    t.extend(end.iter().map(|&e| e as u32));
+    t
+}
+
+fn vjp_sweep(w: &mut String, m: &Model, scale: &ScaleMatrix, dof_rot: &[bool]) {
+    let (nb, ns, nv, ng) = (m.bodies.len(), m.sites.len(), m.nv, scale.ngroups());
+    let _ = writeln!(w, "    let gsb = p.off_e + pose * {}u;\n    let gxb = p.off_a + pose * {}u;", 3 * ns, 3 * nb);
+    let _ = writeln!(w, "    let g0 = p.off_c + pose * {}u;", nv + ng + 3 * ns);
+    // Per body: S = Σ g over its subtree's points, T = Σ x × g, and dL/ds of its own scale.
+    for b in 1..nb {
+        let _ = writeln!(w, "    var S{b} = g3(false, gxb, {b}u);\n    var T{b} = cross(pos{b}, S{b});\n    var gs{b} = 0.0;");
+    }
+    for (k, site) in m.sites.iter().enumerate() {
+        let b = site.body;
+        let _ = writeln!(w, "    let gk{k} = g3(true, gsb, {k}u);");
+        let go = nv + ng + 3 * k;
+        if b == 0 {
+            let _ = writeln!(w, "    grad[g0 + {go}u] = gk{k}.x;\n    grad[g0 + {}u] = gk{k}.y;\n    grad[g0 + {}u] = gk{k}.z;", go + 1, go + 2);
+            continue;
+        }
+        let _ = writeln!(w, "    let gl{k} = qrot_t(rot{b}, gk{k});");
+        let _ = writeln!(w, "    grad[g0 + {go}u] = gl{k}.x;\n    grad[g0 + {}u] = gl{k}.y;\n    grad[g0 + {}u] = gl{k}.z;", go + 1, go + 2);
+        let _ = writeln!(w, "    S{b} = S{b} + gk{k};\n    T{b} = T{b} + cross(site{k}, gk{k});");
+        if !is_zero(&site.pos) {
+            let _ = writeln!(w, "    gs{b} = gs{b} + dot(qrot(rot{b}, {}), gk{k});", v3(&site.pos));
+        }
+    }
+    // Children follow parents in MuJoCo order: one reverse sweep completes each subtree
+    // before its own joints read it.
+    for b in (1..nb).rev() {
+        let body = &m.bodies[b];
+        for j in &m.joints[body.jnt_adr..body.jnt_adr + body.jnt_num] {
+            for d in j.dof_adr..j.dof_adr + j.nv() {
+                let g = if dof_rot[d] { format!("dot(ax{d}, T{b} - cross(an{d}, S{b}))") } else { format!("dot(ax{d}, S{b})") };
+                let _ = writeln!(w, "    grad[g0 + {d}u] = {g};");
+            }
+        }
+        let par = body.parent;
+        if par != 0 {
+            if !free(m, b) && !is_zero(&body.pos) {
+                let _ = writeln!(w, "    gs{par} = gs{par} + dot(qrot(rot{par}, {}), S{b});", v3(&body.pos));
+            }
+            let _ = writeln!(w, "    S{par} = S{par} + S{b};\n    T{par} = T{par} + T{b};");
+        }
+    }
+    // Body-scale gradients to group deltas; the clip is flat, so clipped bodies pass nothing.
+    for g in 0..ng {
+        let terms: Vec<String> = (1..nb)
+            .filter(|&b| scale.groups_of(b).contains(&g))
+            .map(|b| format!("select(0.0, gs{b}, raw{b} > MIN_SCALE && raw{b} < MAX_SCALE)"))
+            .collect();
+        let sum = if terms.is_empty() { "0.0".to_string() } else { terms.join("\n        + ") };
+        let _ = writeln!(w, "    grad[g0 + {}u] = {sum};", nv + g);
+    }
+}
