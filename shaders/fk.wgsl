@@ -76,6 +76,19 @@ fn qrot_t(q: vec4<f32>, v: vec3<f32>) -> vec3<f32> {
     return qrot(vec4<f32>(q.x, -q.yzw), v);
 }
 
+// Rotation matrix of a unit quaternion (columns are the rotated axes).
+fn qmat(q: vec4<f32>) -> mat3x3<f32> {
+    let w = q.x;
+    let x = q.y;
+    let y = q.z;
+    let z = q.w;
+    return mat3x3<f32>(
+        vec3<f32>(1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z), 2.0 * (x * z - w * y)),
+        vec3<f32>(2.0 * (x * y - w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z + w * x)),
+        vec3<f32>(2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)),
+    );
+}
+
 fn hinge(axis: vec3<f32>, angle: f32) -> vec4<f32> {
     let h = 0.5 * angle;
     return vec4<f32>(cos(h), sin(h) * axis);

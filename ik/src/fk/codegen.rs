@@ -83,7 +83,7 @@ fn body(m: &Model, scale: &ScaleMatrix, variant: Variant) -> String {
             let j = &joints[0];
             let (a, d) = (j.qpos_adr, j.dof_adr);
             let _ = writeln!(w, "    var pos{b} = vec3<f32>(q_at(qb, {a}u), q_at(qb, {}u), q_at(qb, {}u));", a + 1, a + 2);
-            let _ = writeln!(w, "    var rot{b} = unit_quat(q4(qb, {}u));", a + 3);
+            let _ = writeln!(w, "    var rot{b} = unit_quat(q4(qb, {}u));\n    let m{b} = qmat(rot{b});", a + 3);
             if dofs {
                 for i in 0..6 {
                     dof_rot[d + i] = i >= 3;
@@ -92,13 +92,13 @@ fn body(m: &Model, scale: &ScaleMatrix, variant: Variant) -> String {
                 let e = ["vec3<f32>(1.0, 0.0, 0.0)", "vec3<f32>(0.0, 1.0, 0.0)", "vec3<f32>(0.0, 0.0, 1.0)"];
                 for i in 0..3 {
                     let _ = writeln!(w, "    let ax{} = {};", d + i, e[i]);
-                    let _ = writeln!(w, "    let ax{} = qrot(rot{b}, {});", d + 3 + i, e[i]);
+                    let _ = writeln!(w, "    let ax{} = m{b}[{i}];", d + 3 + i);
                 }
             }
         } else {
             let (pp, pr) = if par == 0 { (None, None) } else { (Some(format!("pos{par}")), Some(format!("rot{par}"))) };
             let offset = match &pr {
-                Some(r) => format!("qrot({r}, s{par} * {})", v3(&body.pos)),
+                Some(_) => format!("m{par} * (s{par} * {})", v3(&body.pos)),
                 None => v3(&body.pos),
             };
             match pp {
@@ -159,13 +159,12 @@ fn body(m: &Model, scale: &ScaleMatrix, variant: Variant) -> String {
                     JointType::Free => {}
                 }
             }
-            let _ = writeln!(w, "    rot{b} = unit_quat(rot{b});");
+            let _ = writeln!(w, "    rot{b} = unit_quat(rot{b});\n    let m{b} = qmat(rot{b});");
             if dofs {
                 for d in balls {
-                    let e = ["vec3<f32>(1.0, 0.0, 0.0)", "vec3<f32>(0.0, 1.0, 0.0)", "vec3<f32>(0.0, 0.0, 1.0)"];
                     for i in 0..3 {
                         dof_rot[d + i] = true;
-                        let _ = writeln!(w, "    let ax{} = qrot(rot{b}, {});\n    let an{} = anc{d};", d + i, e[i], d + i);
+                        let _ = writeln!(w, "    let ax{} = m{b}[{i}];\n    let an{} = anc{d};", d + i, d + i);
                     }
                 }
             }
@@ -178,7 +177,7 @@ fn body(m: &Model, scale: &ScaleMatrix, variant: Variant) -> String {
         if b == 0 {
             let _ = writeln!(w, "    let site{k} = {local};");
         } else {
-            let _ = writeln!(w, "    let site{k} = pos{b} + qrot(rot{b}, {local});");
+            let _ = writeln!(w, "    let site{k} = pos{b} + m{b} * ({local});");
         }
     }
     match variant {
@@ -263,11 +262,11 @@ fn vjp_sweep(w: &mut String, m: &Model, scale: &ScaleMatrix, dof_rot: &[bool]) {
             let _ = writeln!(w, "    grad[g0 + {go}u] = gk{k}.x;\n    grad[g0 + {}u] = gk{k}.y;\n    grad[g0 + {}u] = gk{k}.z;", go + 1, go + 2);
             continue;
         }
-        let _ = writeln!(w, "    let gl{k} = qrot_t(rot{b}, gk{k});");
+        let _ = writeln!(w, "    let gl{k} = gk{k} * m{b};");
         let _ = writeln!(w, "    grad[g0 + {go}u] = gl{k}.x;\n    grad[g0 + {}u] = gl{k}.y;\n    grad[g0 + {}u] = gl{k}.z;", go + 1, go + 2);
         let _ = writeln!(w, "    S{b} = S{b} + gk{k};\n    T{b} = T{b} + cross(site{k}, gk{k});");
         if !is_zero(&site.pos) {
-            let _ = writeln!(w, "    gs{b} = gs{b} + dot(qrot(rot{b}, {}), gk{k});", v3(&site.pos));
+            let _ = writeln!(w, "    gs{b} = gs{b} + dot(m{b} * {}, gk{k});", v3(&site.pos));
         }
     }
     // Children follow parents in MuJoCo order: one reverse sweep completes each subtree
@@ -283,7 +282,7 @@ fn vjp_sweep(w: &mut String, m: &Model, scale: &ScaleMatrix, dof_rot: &[bool]) {
         let par = body.parent;
         if par != 0 {
             if !free(m, b) && !is_zero(&body.pos) {
-                let _ = writeln!(w, "    gs{par} = gs{par} + dot(qrot(rot{par}, {}), S{b});", v3(&body.pos));
+                let _ = writeln!(w, "    gs{par} = gs{par} + dot(m{par} * {}, S{b});", v3(&body.pos));
             }
             let _ = writeln!(w, "    S{par} = S{par} + S{b};\n    T{par} = T{par} + T{b};");
         }
