@@ -5,5 +5,6 @@ pub use b3d_engine as engine;
 pub mod angles;
 pub mod b3d99;
 pub mod fk;
+pub mod lm;
 pub mod mjcf;
 pub mod scale;

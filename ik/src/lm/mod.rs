@@ -1,0 +1,123 @@
+//! Staged Levenberg–Marquardt inverse kinematics (biomech spec §C, paper Methods and A.8):
+//! fit pose, scale-group deltas and marker offsets of a body model to observed markers.
+//!
+//! Objective, as a sum of squared residuals:
+//! - markers: `√w_k · (site_k(q, δ, o) − t_k)` over the markers with a finite target and
+//!   weight > 0 (others are masked out, never propagated);
+//! - scale prior `√w_scale · δ_g`, offset prior `√w_offset · o_k`;
+//! - joint limits: `√w_limit · violation` of each limited hinge/slide, and of each ball joint's
+//!   rotation angle beyond its cone;
+//! - locked DOFs (B3D-99's knee rotation and adduction) are held at their start value.
+//!
+//! Pose steps live in the tangent space (free and ball joints rotate by body-frame angular
+//! increments and stay unit quaternions). Each LM step solves the damped normal equations
+//! `(JᵀJ + λ·D) Δ = −Jᵀr` with Marquardt's diagonal D; offsets are eliminated first by a Schur
+//! complement (each marker's offset touches only its own three residuals, and its block is a
+//! multiple of the identity because the site Jacobian in the offset is a rotation).
+
+pub mod cpu;
+
+pub use cpu::{solve, IkModel, LmError};
+
+/// Which unknowns a stage moves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Stage {
+    /// LM iterations of the stage.
+    pub iterations: usize,
+    /// The free root joint.
+    pub root: bool,
+    /// All other unlocked joints except the hands.
+    pub body: bool,
+    /// Hand and finger joints (bodies in the hand scale groups).
+    pub hands: bool,
+    /// Scale-group deltas.
+    pub scale: bool,
+    /// Marker offsets.
+    pub offsets: bool,
+}
+
+/// Solver settings; [`Config::cold`] and [`Config::warm`] are the paper's.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Config {
+    /// The stages, run in order.
+    pub stages: Vec<Stage>,
+    /// Initial damping λ of every stage.
+    pub damping: f64,
+    /// Weight of the scale prior (on δ²).
+    pub w_scale: f64,
+    /// Weight of the offset prior (on o², metres).
+    pub w_offset: f64,
+    /// Weight of joint-limit and ball-cone violations (radians or metres).
+    pub w_limit: f64,
+    /// Stop a stage early when the relative cost decrease of an accepted step is below this.
+    pub tolerance: f64,
+}
+
+impl Config {
+    fn staged(iters: [usize; 3]) -> Self {
+        let stage = |iterations, root, body, scale, offsets| Stage { iterations, root, body, hands: body && offsets, scale, offsets };
+        Config {
+            stages: vec![
+                stage(iters[0], true, false, false, false),
+                stage(iters[1], true, true, true, false),
+                stage(iters[2], true, true, true, true),
+            ],
+            damping: 2.0,
+            w_scale: 0.05,
+            w_offset: 100.0,
+            w_limit: 100.0,
+            tolerance: 1e-10,
+        }
+    }
+
+    /// Cold start from the neutral pose: 133 + 133 + 134 iterations.
+    pub fn cold() -> Self {
+        Self::staged([133, 133, 134])
+    }
+
+    /// Warm start from a prediction: 100 + 100 + 100 iterations.
+    pub fn warm() -> Self {
+        Self::staged([100, 100, 100])
+    }
+}
+
+/// Observed markers of one frame, in the model's marker order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Targets {
+    /// Target positions (world, metres); NaN = missing.
+    pub positions: Vec<[f64; 3]>,
+    /// Confidence weights; 0 = ignore.
+    pub weights: Vec<f64>,
+}
+
+/// Model parameters of one problem.
+#[derive(Debug, Clone, PartialEq)]
+pub struct State {
+    /// Generalized coordinates (nq).
+    pub qpos: Vec<f64>,
+    /// Scale-group deltas.
+    pub delta: Vec<f64>,
+    /// Marker offsets in body frames (nsite × 3, metres).
+    pub offsets: Vec<f64>,
+}
+
+/// Result of one problem.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Solution {
+    /// The fitted parameters.
+    pub state: State,
+    /// Final objective (sum of squared residuals, priors included).
+    pub cost: f64,
+    /// Final marker part of the objective.
+    pub marker_cost: f64,
+    /// Root-mean-square marker error over the used markers (metres).
+    pub rms: f64,
+    /// Per-marker distance to the target (metres); NaN where masked.
+    pub residuals: Vec<f64>,
+    /// Accepted steps per stage.
+    pub accepted: Vec<usize>,
+    /// Markers that entered the fit.
+    pub used_markers: usize,
+    /// Why the result should not be trusted, if so (e.g. no usable markers).
+    pub flag: Option<String>,
+}
