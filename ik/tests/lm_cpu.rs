@@ -148,3 +148,45 @@ fn missing_and_unweighted_markers_are_masked_and_an_empty_problem_is_flagged() {
     let e = lm::solve(&ik, &cfg, &Targets { positions: vec![[0.0; 3]; 5], weights: vec![1.0; 5] }, &ik.neutral()).unwrap_err();
     assert!(e.to_string().contains("target positions"), "{e}");
 }
+
+#[test]
+fn shared_subject_mode_recovers_one_scale_from_several_frames() {
+    let ik = IkModel::b3d99();
+    let b = B3d99::get();
+    let base = truth();
+    // Four frames of one subject (same δ), different knee/elbow/hip angles.
+    let mut frames = Vec::new();
+    for (i, knee) in [0.2, 0.6, 1.0, 1.4].iter().enumerate() {
+        let mut st = base.clone();
+        st.qpos[b.qpos_of("knee_angle_r").unwrap()] = *knee;
+        st.qpos[b.qpos_of("elbow_flex_l").unwrap()] = 0.3 * i as f64;
+        frames.push((st.clone(), markers(&st, 0.003, 20 + i as u64)));
+    }
+    // Start every frame at the truth's root but a neutral body, unscaled.
+    let starts: Vec<(State, &Targets)> = frames
+        .iter()
+        .map(|(st, t)| {
+            let mut s = ik.neutral();
+            s.qpos[..7].copy_from_slice(&st.qpos[..7]);
+            (s, t)
+        })
+        .collect();
+    let cfg = Config { stages: Config::cold().stages.iter().map(|s| lm::Stage { iterations: 60, ..*s }).collect(), ..Config::cold() };
+    let (shared, sols) = lm::shared::fit_subject(&ik, &cfg, &starts, 2).unwrap();
+    // Segment scales: compare the per-body scales of the big segments with the truth's.
+    let want = b.scale.body_scales(&base.delta).unwrap();
+    let got = b.scale.body_scales(&shared.delta).unwrap();
+    for body in ["femur_r", "tibia_r", "humerus_l", "thorax"] {
+        let i = b.model.body_id(body).unwrap();
+        assert!((want[i] - got[i]).abs() < 0.03, "{body}: scale {} vs truth {}", got[i], want[i]);
+    }
+    for (sol, (st, _)) in sols.iter().zip(&frames) {
+        // 3 mm per axis is 5.2 mm rms per marker; shared offsets absorb less of it than
+        // per-frame ones would.
+        assert!(sol.rms < 0.0075, "rms {}", sol.rms);
+        let e = flexion_errors(&sol.state, st);
+        let mut v: Vec<f64> = e.iter().map(|x| x.1).collect();
+        v.sort_by(f64::total_cmp);
+        assert!((v[3] + v[4]) / 2.0 < 2.0 && v[7] < 6.0, "{e:?}");
+    }
+}

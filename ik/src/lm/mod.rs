@@ -16,6 +16,7 @@
 //! multiple of the identity because the site Jacobian in the offset is a rotation).
 
 pub mod cpu;
+pub mod shared;
 
 pub use cpu::{solve, IkModel, LmError};
 
