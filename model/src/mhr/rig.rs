@@ -1,4 +1,5 @@
-//! MHR rig data and its loader for the Comfy-Org SAM-3D-Body `mhr.*` safetensors layout.
+//! MHR rig data and its loader for the Comfy-Org SAM-3D-Body `mhr.*` safetensors layout (our
+//! own layout, which the same loader reads, is in [`super::layout`]).
 //!
 //! Layout (J joints, V vertices, N model parameters, I identity and E expression shapes,
 //! F = 6·(J−2) corrective features, H hidden units, T skinning triplets):
@@ -103,6 +104,22 @@ pub enum MhrError {
         /// What is wrong.
         reason: String,
     },
+    /// A GPU forward input tensor has the wrong shape or dtype.
+    #[error("MHR GPU forward input `{input}` is {found}, expected {expected}")]
+    InputShape {
+        /// Input name.
+        input: &'static str,
+        /// Shape and dtype given.
+        found: String,
+        /// What the rig needs.
+        expected: String,
+    },
+    /// The GPU engine refused or failed an operation.
+    #[error("MHR on the GPU: {0}")]
+    Engine(#[from] b3d_engine::EngineError),
+    /// The rig cannot be used the way the caller asked.
+    #[error("MHR GPU rig: {0}")]
+    Unsupported(String),
     /// A forward input has the wrong length.
     #[error("MHR forward input `{input}` has length {found}, expected {expected}")]
     InputLength {
@@ -268,14 +285,14 @@ pub struct MhrRig {
 
 /// One expected dimension of a tensor.
 #[derive(Clone, Copy)]
-enum Dim {
+pub(crate) enum Dim {
     /// Any size, named for messages.
     Any(&'static str),
     /// Exactly this size, named for messages.
     Is(&'static str, usize),
 }
 
-struct Expected<'a>(&'a [Dim]);
+pub(crate) struct Expected<'a>(pub(crate) &'a [Dim]);
 
 impl fmt::Display for Expected<'_> {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
@@ -294,16 +311,20 @@ impl fmt::Display for Expected<'_> {
     }
 }
 
-const FLOAT: &str = "F32, F64, F16 or BF16";
-const INT: &str = "I32 or I64";
+pub(crate) const FLOAT: &str = "F32, F64, F16 or BF16";
+pub(crate) const INT: &str = "I32 or I64";
 
-struct Reader<'a> {
-    file: &'a str,
-    st: SafeTensors<'a>,
+pub(crate) struct Reader<'a> {
+    pub(crate) file: &'a str,
+    pub(crate) st: SafeTensors<'a>,
 }
 
 impl<'a> Reader<'a> {
-    fn view(&self, name: &str, dims: &[Dim]) -> Result<Option<TensorView<'a>>, MhrError> {
+    pub(crate) fn view(
+        &self,
+        name: &str,
+        dims: &[Dim],
+    ) -> Result<Option<TensorView<'a>>, MhrError> {
         let view = match self.st.tensor(name) {
             Ok(v) => v,
             Err(SafeTensorError::TensorNotFound(_)) => return Ok(None),
@@ -331,7 +352,7 @@ impl<'a> Reader<'a> {
         Ok(Some(view))
     }
 
-    fn required(
+    pub(crate) fn required(
         &self,
         name: &str,
         dims: &[Dim],
@@ -346,12 +367,20 @@ impl<'a> Reader<'a> {
             })
     }
 
-    fn floats(&self, name: &str, dims: &[Dim]) -> Result<(Vec<usize>, Vec<f32>), MhrError> {
+    pub(crate) fn floats(
+        &self,
+        name: &str,
+        dims: &[Dim],
+    ) -> Result<(Vec<usize>, Vec<f32>), MhrError> {
         let v = self.required(name, dims, FLOAT)?;
         Ok((v.shape().to_vec(), self.to_f32(name, &v)?))
     }
 
-    fn ints(&self, name: &str, dims: &[Dim]) -> Result<(Vec<usize>, Vec<i64>), MhrError> {
+    pub(crate) fn ints(
+        &self,
+        name: &str,
+        dims: &[Dim],
+    ) -> Result<(Vec<usize>, Vec<i64>), MhrError> {
         let v = self.required(name, dims, INT)?;
         let data = v.data();
         let out = match v.dtype() {
@@ -375,7 +404,7 @@ impl<'a> Reader<'a> {
         Ok((v.shape().to_vec(), out))
     }
 
-    fn to_f32(&self, name: &str, v: &TensorView<'_>) -> Result<Vec<f32>, MhrError> {
+    pub(crate) fn to_f32(&self, name: &str, v: &TensorView<'_>) -> Result<Vec<f32>, MhrError> {
         let data = v.data();
         Ok(match v.dtype() {
             Dtype::F32 => data
@@ -408,7 +437,7 @@ impl<'a> Reader<'a> {
         })
     }
 
-    fn invalid(&self, tensor: &str, reason: impl Into<String>) -> MhrError {
+    pub(crate) fn invalid(&self, tensor: &str, reason: impl Into<String>) -> MhrError {
         MhrError::Invalid {
             file: self.file.into(),
             tensor: tensor.into(),
@@ -417,7 +446,7 @@ impl<'a> Reader<'a> {
     }
 
     /// Converts stored indices to `usize`, refusing any outside `0..bound`.
-    fn indices(
+    pub(crate) fn indices(
         &self,
         tensor: &str,
         values: &[i64],
@@ -458,13 +487,17 @@ impl MhrRig {
         Self::from_bytes(&bytes, &file, options)
     }
 
-    /// Parses a rig from safetensors bytes; `file` names the source in errors.
+    /// Parses a rig from safetensors bytes in either layout (the Comfy-Org `mhr.*` one above, or
+    /// ours, see [`super::layout`]); `file` names the source in errors.
     pub fn from_bytes(bytes: &[u8], file: &str, options: &LoadOptions) -> Result<Self, MhrError> {
         let st = SafeTensors::deserialize(bytes).map_err(|err| MhrError::Format {
             file: file.into(),
             err,
         })?;
         let r = Reader { file, st };
+        if super::layout::is_b3d(&r.st) {
+            return super::layout::from_reader(&r, options);
+        }
         use Dim::{Any, Is};
 
         let (shape, parents_raw) = r.ints("mhr.skel_joint_parents", &[Any("J")])?;
@@ -702,7 +735,10 @@ impl MhrRig {
 ///
 /// `top[j]` is the highest joint whose local transform is already folded into `G[j]`; a pair
 /// `(j, a)` is valid only when `a` is the parent of `top[j]`, and afterwards `top[j] = top[a]`.
-fn check_pmi(parents: &[Option<usize>], levels: &[Vec<(usize, usize)>]) -> Result<(), String> {
+pub(crate) fn check_pmi(
+    parents: &[Option<usize>],
+    levels: &[Vec<(usize, usize)>],
+) -> Result<(), String> {
     let mut top: Vec<usize> = (0..parents.len()).collect();
     for (l, level) in levels.iter().enumerate() {
         let before = top.clone();

@@ -1,0 +1,385 @@
+// MHR (Momentum Human Rig) kernels; the dense products (blendshapes, the 3000→3V corrective
+// layer) use the engine's matmul, everything sparse or per joint lives here. One kernel family per
+// define:
+// SPARSE:   y[b, r] = Σ_k w_k · x[b, col_k] over CSR row r (parameter transform; corrective layer 0
+//           with RELU).
+// SKELETON: one invocation per batch item walks the joints in order (parents precede children):
+//           local state, global FK with scale propagation, skinning transforms, corrective features.
+// SKIN:     one invocation per (batch item, vertex): linear blend skinning of the corrected rest.
+// KEYPOINTS: one invocation per (batch item, keypoint row) over [vertices; joint translations].
+// CAMERA:   cm model axes → metres camera axes (y and z negated), from points with any stride.
+// Sparse entries are `(column, weight bits)` vec2<u32> words so one load fetches both.
+// Every storage index carries its tensor's word offset, so views work without copies.
+
+const WG: u32 = 64u;
+
+fn linear_id(wid: vec3<u32>, nwg: vec3<u32>, lid: u32) -> u32 {
+    return (wid.x + wid.y * nwg.x) * WG + lid;
+}
+
+// Hamilton product of xyzw quaternions.
+fn qmul(a: vec4<f32>, b: vec4<f32>) -> vec4<f32> {
+    return vec4<f32>(
+        a.w * b.x + a.x * b.w + a.y * b.z - a.z * b.y,
+        a.w * b.y - a.x * b.z + a.y * b.w + a.z * b.x,
+        a.w * b.z + a.x * b.y - a.y * b.x + a.z * b.w,
+        a.w * b.w - a.x * b.x - a.y * b.y - a.z * b.z,
+    );
+}
+
+// Upstream renormalises with torch's F.normalize (eps 1e-12) before every product.
+fn qnormalize(q: vec4<f32>) -> vec4<f32> {
+    return q / max(length(q), 1e-12);
+}
+
+fn qrotate(q: vec4<f32>, v: vec3<f32>) -> vec3<f32> {
+    let av = cross(q.xyz, v);
+    let aav = cross(q.xyz, av);
+    return v + 2.0 * (av * q.w + aav);
+}
+
+struct State {
+    t: vec3<f32>,
+    q: vec4<f32>,
+    s: f32,
+}
+
+// parent ∘ child; `scale_prop` false is the test-only ablation that forgets the parent's scale.
+fn compose(p: State, c: State, scale_prop: bool) -> State {
+    let q1 = qnormalize(p.q);
+    let q2 = qnormalize(c.q);
+    var ps = p.s;
+    if (!scale_prop) {
+        ps = 1.0;
+    }
+    return State(p.t + ps * qrotate(q1, c.t), qmul(q1, q2), ps * c.s);
+}
+
+// Quaternion of Rz·Ry·Rx (x applied first).
+fn euler_xyz_quat(r: vec3<f32>) -> vec4<f32> {
+    let h = 0.5 * r;
+    let sr = sin(h.x);
+    let cr = cos(h.x);
+    let sp = sin(h.y);
+    let cp = cos(h.y);
+    let sy = sin(h.z);
+    let cy = cos(h.z);
+    return vec4<f32>(
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+        cr * cp * cy + sr * sp * sy,
+    );
+}
+
+#if SPARSE
+struct Params {
+    rows: u32,
+    cols: u32,
+    batch: u32,
+    off_x: u32,
+    off_ptr: u32,
+    off_ent: u32,
+    off_y: u32,
+    _pad: u32,
+}
+
+@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(1) var<storage, read> xs: array<f32>;
+@group(0) @binding(2) var<storage, read> rowptr: array<u32>;
+@group(0) @binding(3) var<storage, read> ent: array<vec2<u32>>;
+@group(0) @binding(4) var<storage, read_write> ys: array<f32>;
+
+@compute @workgroup_size(64)
+fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let i = linear_id(wid, nwg, lid);
+    if (i >= p.rows * p.batch) {
+        return;
+    }
+    let b = i / p.rows;
+    let r = i - b * p.rows;
+    let xb = p.off_x + b * p.cols;
+    var acc = 0.0;
+    for (var k = rowptr[p.off_ptr + r]; k < rowptr[p.off_ptr + r + 1u]; k++) {
+        let e = ent[p.off_ent + k];
+        acc = fma(bitcast<f32>(e.y), xs[xb + e.x], acc);
+    }
+#if RELU
+    acc = max(acc, 0.0);
+#endif
+    ys[p.off_y + i] = acc;
+}
+#endif
+
+#if SKELETON
+struct Params {
+    joints: u32,
+    batch: u32,
+    off_jp: u32,
+    off_rig: u32,
+    off_par: u32,
+    off_local: u32,
+    off_global: u32,
+    off_skin: u32,
+    off_feat: u32,
+    skipped: u32,
+    _p0: u32,
+    _p1: u32,
+}
+
+@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(1) var<storage, read> jp: array<f32>;
+// Per joint 16 floats: offset (3), unused, pre-rotation xyzw (4), inverse bind pose [t, q, s] (8).
+@group(0) @binding(2) var<storage, read> rig: array<f32>;
+@group(0) @binding(3) var<storage, read> parents: array<u32>;
+@group(0) @binding(4) var<storage, read_write> local_out: array<f32>;
+@group(0) @binding(5) var<storage, read_write> global_out: array<f32>;
+@group(0) @binding(6) var<storage, read_write> skin_out: array<f32>;
+@group(0) @binding(7) var<storage, read_write> feat_out: array<f32>;
+
+fn store_local(o: u32, s: State) {
+    local_out[o] = s.t.x;
+    local_out[o + 1u] = s.t.y;
+    local_out[o + 2u] = s.t.z;
+    local_out[o + 3u] = s.q.x;
+    local_out[o + 4u] = s.q.y;
+    local_out[o + 5u] = s.q.z;
+    local_out[o + 6u] = s.q.w;
+    local_out[o + 7u] = s.s;
+}
+
+fn store_global(o: u32, s: State) {
+    global_out[o] = s.t.x;
+    global_out[o + 1u] = s.t.y;
+    global_out[o + 2u] = s.t.z;
+    global_out[o + 3u] = s.q.x;
+    global_out[o + 4u] = s.q.y;
+    global_out[o + 5u] = s.q.z;
+    global_out[o + 6u] = s.q.w;
+    global_out[o + 7u] = s.s;
+}
+
+fn store_skin(o: u32, s: State) {
+    skin_out[o] = s.t.x;
+    skin_out[o + 1u] = s.t.y;
+    skin_out[o + 2u] = s.t.z;
+    skin_out[o + 3u] = s.q.x;
+    skin_out[o + 4u] = s.q.y;
+    skin_out[o + 5u] = s.q.z;
+    skin_out[o + 6u] = s.q.w;
+    skin_out[o + 7u] = s.s;
+}
+
+fn load_global(base: u32) -> State {
+    return State(
+        vec3<f32>(global_out[base], global_out[base + 1u], global_out[base + 2u]),
+        vec4<f32>(global_out[base + 3u], global_out[base + 4u], global_out[base + 5u], global_out[base + 6u]),
+        global_out[base + 7u],
+    );
+}
+
+@compute @workgroup_size(64)
+fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let b = linear_id(wid, nwg, lid);
+    if (b >= p.batch) {
+        return;
+    }
+    let nf = 6u * (p.joints - p.skipped);
+    for (var j = 0u; j < p.joints; j++) {
+        let jb = p.off_jp + (b * p.joints + j) * 7u;
+        let rb = p.off_rig + j * 16u;
+        let r = vec3<f32>(jp[jb + 3u], jp[jb + 4u], jp[jb + 5u]);
+        let qe = euler_xyz_quat(r);
+#if NO_PREROTATIONS
+        let q = qe;
+#else
+        let q = qmul(vec4<f32>(rig[rb + 4u], rig[rb + 5u], rig[rb + 6u], rig[rb + 7u]), qe);
+#endif
+        let t = vec3<f32>(rig[rb], rig[rb + 1u], rig[rb + 2u]) + vec3<f32>(jp[jb], jp[jb + 1u], jp[jb + 2u]);
+        let loc = State(t, q, exp2(jp[jb + 6u]));
+        let sb = (b * p.joints + j) * 8u;
+        store_local(p.off_local + sb, loc);
+        let par = parents[p.off_par + j];
+        var g: State;
+        if (par == 0xffffffffu) {
+            g = State(loc.t, qnormalize(loc.q), loc.s);
+        } else {
+#if NO_SCALE_PROPAGATION
+            g = compose(load_global(p.off_global + (b * p.joints + par) * 8u), loc, false);
+#else
+            g = compose(load_global(p.off_global + (b * p.joints + par) * 8u), loc, true);
+#endif
+        }
+        store_global(p.off_global + sb, g);
+        let ibp = State(
+            vec3<f32>(rig[rb + 8u], rig[rb + 9u], rig[rb + 10u]),
+            vec4<f32>(rig[rb + 11u], rig[rb + 12u], rig[rb + 13u], rig[rb + 14u]),
+            rig[rb + 15u],
+        );
+        let m = compose(g, ibp, true);
+        store_skin(p.off_skin + sb, State(m.t, qnormalize(m.q), m.s));
+        if (j >= p.skipped) {
+            // First two columns of Rz·Ry·Rx minus the identity's, so the rest pose gives zeros.
+            let sx = sin(r.x);
+            let cx = cos(r.x);
+            let sy = sin(r.y);
+            let cy = cos(r.y);
+            let sz = sin(r.z);
+            let cz = cos(r.z);
+            let fb = p.off_feat + b * nf + (j - p.skipped) * 6u;
+            feat_out[fb] = cy * cz - 1.0;
+            feat_out[fb + 1u] = cy * sz;
+            feat_out[fb + 2u] = -sy;
+            feat_out[fb + 3u] = -cx * sz + sx * sy * cz;
+            feat_out[fb + 4u] = cx * cz + sx * sy * sz - 1.0;
+            feat_out[fb + 5u] = sx * cy;
+        }
+    }
+}
+#endif
+
+#if SKIN
+struct Params {
+    verts: u32,
+    batch: u32,
+    joints: u32,
+    rest_stride: u32,
+    off_rest: u32,
+    off_corr: u32,
+    off_ptr: u32,
+    off_ent: u32,
+    off_xf: u32,
+    off_out: u32,
+    off_restc: u32,
+    _pad: u32,
+}
+
+@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(1) var<storage, read> rest: array<f32>;
+@group(0) @binding(2) var<storage, read> rowptr: array<u32>;
+@group(0) @binding(3) var<storage, read> ent: array<vec2<u32>>;
+// Skinning transforms as two vec4 words per joint, (t, qx) and (qy, qz, qw, s): on llvmpipe each
+// load is a per-lane loop, so wide loads are most of this kernel's speed.
+@group(0) @binding(4) var<storage, read> xf: array<vec4<f32>>;
+@group(0) @binding(5) var<storage, read_write> outv: array<f32>;
+#if CORR
+// Corrective offsets as the transposed matmul leaves them: [3·V, B].
+@group(0) @binding(6) var<storage, read> corr: array<f32>;
+#endif
+#if WRITE_REST
+@group(0) @binding({{BIND_RESTC}}) var<storage, read_write> restc: array<f32>;
+#endif
+
+@compute @workgroup_size(64)
+fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let i = linear_id(wid, nwg, lid);
+    if (i >= p.verts * p.batch) {
+        return;
+    }
+    let b = i / p.verts;
+    let v = i - b * p.verts;
+    let rb = p.off_rest + b * p.rest_stride + 3u * v;
+    var x = vec3<f32>(rest[rb], rest[rb + 1u], rest[rb + 2u]);
+#if CORR
+    let cb = p.off_corr + 3u * v * p.batch + b;
+    x += vec3<f32>(corr[cb], corr[cb + p.batch], corr[cb + 2u * p.batch]);
+#endif
+#if WRITE_REST
+    let ob = p.off_restc + 3u * i;
+    restc[ob] = x.x;
+    restc[ob + 1u] = x.y;
+    restc[ob + 2u] = x.z;
+#endif
+    var acc = vec3<f32>(0.0);
+    for (var k = rowptr[p.off_ptr + v]; k < rowptr[p.off_ptr + v + 1u]; k++) {
+        let e = ent[p.off_ent + k];
+        let xb = p.off_xf + (b * p.joints + e.x) * 2u;
+        let lo = xf[xb];
+        let hi = xf[xb + 1u];
+        acc += bitcast<f32>(e.y) * (lo.xyz + qrotate(vec4<f32>(lo.w, hi.xyz), hi.w * x));
+    }
+    let o = p.off_out + 3u * i;
+    outv[o] = acc.x;
+    outv[o + 1u] = acc.y;
+    outv[o + 2u] = acc.z;
+}
+#endif
+
+#if KEYPOINTS
+struct Params {
+    rows: u32,
+    verts: u32,
+    joints: u32,
+    batch: u32,
+    off_v: u32,
+    off_g: u32,
+    off_ptr: u32,
+    off_ent: u32,
+    off_out: u32,
+    _p0: u32,
+    _p1: u32,
+    _p2: u32,
+}
+
+@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(1) var<storage, read> verts: array<f32>;
+@group(0) @binding(2) var<storage, read> glob: array<f32>;
+@group(0) @binding(3) var<storage, read> rowptr: array<u32>;
+@group(0) @binding(4) var<storage, read> ent: array<vec2<u32>>;
+@group(0) @binding(5) var<storage, read_write> outv: array<f32>;
+
+@compute @workgroup_size(64)
+fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let i = linear_id(wid, nwg, lid);
+    if (i >= p.rows * p.batch) {
+        return;
+    }
+    let b = i / p.rows;
+    let r = i - b * p.rows;
+    var acc = vec3<f32>(0.0);
+    for (var k = rowptr[p.off_ptr + r]; k < rowptr[p.off_ptr + r + 1u]; k++) {
+        let e = ent[p.off_ent + k];
+        let c = e.x;
+        let w = bitcast<f32>(e.y);
+        var x: vec3<f32>;
+        if (c < p.verts) {
+            let vb = p.off_v + (b * p.verts + c) * 3u;
+            x = vec3<f32>(verts[vb], verts[vb + 1u], verts[vb + 2u]);
+        } else {
+            let gb = p.off_g + (b * p.joints + c - p.verts) * 8u;
+            x = vec3<f32>(glob[gb], glob[gb + 1u], glob[gb + 2u]);
+        }
+        acc = fma(vec3<f32>(w), x, acc);
+    }
+    let o = p.off_out + 3u * i;
+    outv[o] = acc.x;
+    outv[o + 1u] = acc.y;
+    outv[o + 2u] = acc.z;
+}
+#endif
+
+#if CAMERA
+struct Params {
+    points: u32,
+    stride: u32,
+    off_in: u32,
+    off_out: u32,
+}
+
+@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(1) var<storage, read> src: array<f32>;
+@group(0) @binding(2) var<storage, read_write> dst: array<f32>;
+
+@compute @workgroup_size(64)
+fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let i = linear_id(wid, nwg, lid);
+    if (i >= p.points) {
+        return;
+    }
+    let s = p.off_in + i * p.stride;
+    let d = p.off_out + 3u * i;
+    dst[d] = src[s] / 100.0;
+    dst[d + 1u] = -src[s + 1u] / 100.0;
+    dst[d + 2u] = -src[s + 2u] / 100.0;
+}
+#endif
