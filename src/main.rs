@@ -22,6 +22,8 @@ enum Command {
     Eval(cli::eval::Args),
     /// Forward kinematics of an MJCF model (default B3D-99) for a batch of poses.
     Fk(cli::fk::Args),
+    /// Run a DINOv3 ViT backbone on an image or pixel_values and write its tokens.
+    Backbone(cli::backbone::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -30,5 +32,6 @@ fn main() -> anyhow::Result<()> {
         Command::Info(a) => cli::info::run(a, cli.adapter.clone()),
         Command::Eval(a) => cli::eval::run(a),
         Command::Fk(a) => cli::fk::run(a, cli.adapter.clone()),
+        Command::Backbone(a) => cli::backbone::run(a, cli.adapter.clone()),
     }
 }

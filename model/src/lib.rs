@@ -4,4 +4,5 @@
 //! Filled by the DINOv3, SAM-3D-Body and MHR issues; the engine's ops are its building blocks.
 
 pub use b3d_engine as engine;
+pub mod dinov3;
 pub mod mhr;

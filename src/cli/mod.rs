@@ -1,5 +1,6 @@
 //! One module per subcommand: its clap arguments and its `run`.
 
+pub mod backbone;
 pub mod eval;
 pub mod fk;
 pub mod info;

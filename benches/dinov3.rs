@@ -1,0 +1,141 @@
+//! DINOv3 backbone forward latency and achieved GFLOP/s with random weights (f16 matrices, as
+//! SAM-3D-Body runs it): ViT-S/16 at 224² under criterion, and ViT-H+/16 at 512² with a plain
+//! loop (one forward takes minutes on a software rasteriser, below criterion's 10 samples).
+//! Each timed forward includes its submissions and a final device sync; the first (pipeline
+//! builds, buffer creation) is not timed.
+//!
+//! `B3D_BENCH_HPLUS_RUNS` (default 2) sets the timed ViT-H+ runs; 0 skips it.
+
+use std::time::{Duration, Instant};
+
+use b3d_engine::ops::peak::fma_peak;
+use b3d_engine::{Batch, Gpu, GpuOptions, Tensor};
+use b3d_model::dinov3::{Dinov3, Variant};
+use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+
+fn open() -> Gpu {
+    let gpu = Gpu::new(GpuOptions::default().with_env()).expect("benches need a GPU adapter");
+    eprintln!("bench device: {}", gpu.info());
+    gpu
+}
+
+fn images(gpu: &Gpu, h: usize, w: usize) -> Tensor {
+    let n = 3 * h * w;
+    let px: Vec<f32> = (0..n)
+        .map(|i| ((i * 7919) % 1000) as f32 / 500.0 - 1.0)
+        .collect();
+    Tensor::from_f32(gpu, &[1, 3, h, w], &px).expect("upload")
+}
+
+/// The FMA-peak microkernel (16 vec4 accumulators, as in benches/kernels.rs), best of three, in
+/// GFLOP/s: the machine's speed drifts, so achieved rates are quoted against a peak from the
+/// same run.
+fn peak(gpu: &Gpu) -> f64 {
+    let n = 16 * 1024;
+    let x = Tensor::from_f32(gpu, &[n], &vec![0.25; n]).expect("upload");
+    let (nacc, iters) = (16u32, 2048u32);
+    let flops = 8.0 * nacc as f64 * iters as f64 * n as f64;
+    let mut best = 0.0f64;
+    for _ in 0..3 {
+        let t = Instant::now();
+        let mut b = Batch::new(gpu);
+        let y = fma_peak(&mut b, &x, nacc, iters).expect("fma_peak");
+        b.submit();
+        gpu.sync().expect("device sync");
+        drop(y);
+        best = best.max(flops / t.elapsed().as_secs_f64() / 1e9);
+    }
+    best
+}
+
+fn forward(gpu: &Gpu, model: &Dinov3, x: &Tensor) {
+    let out = model.forward(x).expect("forward");
+    gpu.sync().expect("device sync");
+    drop(out);
+}
+
+fn bench_small(c: &mut Criterion, gpu: &Gpu) {
+    let cfg = Variant::S16.config();
+    let model = Dinov3::random(gpu, &cfg, 1, true).expect("ViT-S/16");
+    let x = images(gpu, 224, 224);
+    forward(gpu, &model, &x);
+    let mut g = c.benchmark_group("dinov3");
+    g.sample_size(10)
+        .warm_up_time(Duration::from_secs(1))
+        .measurement_time(Duration::from_secs(10));
+    g.throughput(Throughput::Elements(cfg.flops(224, 224) as u64));
+    g.bench_function("vits16_224_f16", |b| {
+        b.iter_custom(|it| {
+            let t = Instant::now();
+            for _ in 0..it {
+                forward(gpu, &model, &x);
+            }
+            t.elapsed()
+        })
+    });
+    g.finish();
+}
+
+fn bench_hplus(gpu: &Gpu) {
+    let runs: usize = std::env::var("B3D_BENCH_HPLUS_RUNS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(2);
+    if runs == 0 {
+        return;
+    }
+    let cfg = Variant::HPlus16.config();
+    let t = Instant::now();
+    let model = Dinov3::random(gpu, &cfg, 2, true).expect("ViT-H+/16");
+    eprintln!(
+        "dinov3/vith16plus: random f16 weights uploaded in {:.1} s",
+        t.elapsed().as_secs_f64()
+    );
+    let x = images(gpu, 512, 512);
+    let t = Instant::now();
+    forward(gpu, &model, &x);
+    eprintln!(
+        "dinov3/vith16plus_512_f16: first (untimed) forward {:.1} s",
+        t.elapsed().as_secs_f64()
+    );
+    let mut times = Vec::new();
+    for _ in 0..runs {
+        let t = Instant::now();
+        forward(gpu, &model, &x);
+        times.push(t.elapsed().as_secs_f64());
+    }
+    times.sort_by(f64::total_cmp);
+    let k = times.len();
+    let median = if k % 2 == 1 {
+        times[k / 2]
+    } else {
+        (times[k / 2 - 1] + times[k / 2]) / 2.0
+    };
+    let flops = cfg.flops(512, 512);
+    let stats = gpu.pool().stats();
+    println!(
+        "dinov3/vith16plus_512_f16: runs {:?} s, median {median:.2} s, {:.1} GFLOP per forward, {:.2} GFLOP/s; device buffers created {} ({:.2} GiB, weights included)",
+        times.iter().map(|t| (t * 100.0).round() / 100.0).collect::<Vec<_>>(),
+        flops / 1e9,
+        flops / median / 1e9,
+        stats.created,
+        stats.created_bytes as f64 / (1u64 << 30) as f64
+    );
+}
+
+fn benches(c: &mut Criterion) {
+    let gpu = open();
+    let s = Variant::S16.config();
+    println!("FMA peak before: {:.1} GFLOP/s", peak(&gpu));
+    println!(
+        "ViT-S/16 at 224²: {:.2} GFLOP per forward",
+        s.flops(224, 224) / 1e9
+    );
+    bench_small(c, &gpu);
+    println!("FMA peak between: {:.1} GFLOP/s", peak(&gpu));
+    bench_hplus(&gpu);
+    println!("FMA peak after: {:.1} GFLOP/s", peak(&gpu));
+}
+
+criterion_group!(dinov3, benches);
+criterion_main!(dinov3);
