@@ -24,16 +24,16 @@
       <site name="LHip" pos="-0.07219 -0.06749 -0.08526"/>
       <site name="RHip" pos="-0.07219 -0.06749 0.08526"/>
       <body name="femur_r" pos="-0.07219 -0.06749 0.08526">
-        <joint name="hip_r" type="ball" range="0 2.0944"/>
+        <joint name="hip_r" type="ball" range="0 2.094395"/>
         <inertial pos="0 0 0" mass="9.3" diaginertia="0.130293 0.130293 0.130293"/>
         <geom type="capsule" fromto="0 0 0 -0.0045 -0.41 0" size="0.06"/>
         <site name="rfrontthigh" pos="0.07 -0.21 0.01"/>
         <site name="rthigh" pos="-0.01 -0.07 0.09"/>
         <site name="rfrontinnerthigh" pos="0.05 -0.3 -0.04"/>
         <body name="tibia_r" pos="-0.0045 -0.41 0">
-          <joint name="knee_angle_r" type="hinge" axis="0 0 -1" range="-0.1745 2.7925"/>
-          <joint name="knee_rotation_r" type="hinge" axis="0 1 0" range="-0.5236 0.5236"/>
-          <joint name="knee_adduction_r" type="hinge" axis="1 0 0" range="-0.1745 0.1745"/>
+          <joint name="knee_angle_r" type="hinge" axis="0 0 -1" range="-0.174533 2.792527"/>
+          <joint name="knee_rotation_r" type="hinge" axis="0 1 0" range="-0.523599 0.523599"/>
+          <joint name="knee_adduction_r" type="hinge" axis="1 0 0" range="-0.174533 0.174533"/>
           <inertial pos="0 0 0" mass="3.7" diaginertia="0.05439 0.05439 0.05439"/>
           <geom type="capsule" fromto="0 0 0 0 -0.42 0" size="0.045"/>
           <site name="rknem" pos="0 0 0.05"/>
@@ -41,13 +41,13 @@
           <site name="rshin" pos="0.045 -0.17 0.01"/>
           <site name="RKnee" pos="0 0 0"/>
           <body name="talus_r" pos="0 -0.42 0">
-            <joint name="ankle_angle_r" type="hinge" axis="-0.105014 -0.174022 0.979126" range="-0.8727 0.5236"/>
+            <joint name="ankle_angle_r" type="hinge" axis="-0.105014 -0.174022 0.979126" range="-0.872665 0.523599"/>
             <inertial pos="0 0 0" mass="0.1" diaginertia="0.000044 0.000044 0.000044"/>
             <geom type="capsule" fromto="0 0 0 -0.05446 -0.04684 0.00884" size="0.03"/>
             <site name="rankm" pos="-0.01 -0.01 0.04"/>
             <site name="RAnkle" pos="0 0 0"/>
             <body name="calcn_r" pos="-0.05446 -0.04684 0.00884">
-              <joint name="subtalar_angle_r" type="hinge" axis="0.78718 0.604747 -0.120949" range="-0.4363 0.4363"/>
+              <joint name="subtalar_angle_r" type="hinge" axis="0.78718 0.604747 -0.120949" range="-0.436332 0.436332"/>
               <inertial pos="0 0 0" mass="1" diaginertia="0.003025 0.003025 0.003025"/>
               <geom type="capsule" fromto="0 0 0 0.19052 -0.00213 0.00115" size="0.03"/>
               <site name="RHeel" pos="-0.015 0.03 0"/>
@@ -65,16 +65,16 @@
         </body>
       </body>
       <body name="femur_l" pos="-0.07219 -0.06749 -0.08526">
-        <joint name="hip_l" type="ball" range="0 2.0944"/>
+        <joint name="hip_l" type="ball" range="0 2.094395"/>
         <inertial pos="0 0 0" mass="9.3" diaginertia="0.130293 0.130293 0.130293"/>
         <geom type="capsule" fromto="0 0 0 -0.0045 -0.41 0" size="0.06"/>
         <site name="lfrontthigh" pos="0.07 -0.21 -0.01"/>
         <site name="lthigh" pos="-0.01 -0.07 -0.09"/>
         <site name="lfrontinnerthigh" pos="0.05 -0.3 0.04"/>
         <body name="tibia_l" pos="-0.0045 -0.41 0">
-          <joint name="knee_angle_l" type="hinge" axis="0 0 -1" range="-0.1745 2.7925"/>
-          <joint name="knee_rotation_l" type="hinge" axis="0 -1 0" range="-0.5236 0.5236"/>
-          <joint name="knee_adduction_l" type="hinge" axis="-1 0 0" range="-0.1745 0.1745"/>
+          <joint name="knee_angle_l" type="hinge" axis="0 0 -1" range="-0.174533 2.792527"/>
+          <joint name="knee_rotation_l" type="hinge" axis="0 -1 0" range="-0.523599 0.523599"/>
+          <joint name="knee_adduction_l" type="hinge" axis="-1 0 0" range="-0.174533 0.174533"/>
           <inertial pos="0 0 0" mass="3.7" diaginertia="0.05439 0.05439 0.05439"/>
           <geom type="capsule" fromto="0 0 0 0 -0.42 0" size="0.045"/>
           <site name="lknem" pos="0 0 -0.05"/>
@@ -82,13 +82,13 @@
           <site name="lshin" pos="0.045 -0.17 -0.01"/>
           <site name="LKnee" pos="0 0 0"/>
           <body name="talus_l" pos="0 -0.42 0">
-            <joint name="ankle_angle_l" type="hinge" axis="0.105014 0.174022 0.979126" range="-0.8727 0.5236"/>
+            <joint name="ankle_angle_l" type="hinge" axis="0.105014 0.174022 0.979126" range="-0.872665 0.523599"/>
             <inertial pos="0 0 0" mass="0.1" diaginertia="0.000044 0.000044 0.000044"/>
             <geom type="capsule" fromto="0 0 0 -0.05446 -0.04684 -0.00884" size="0.03"/>
             <site name="lankm" pos="-0.01 -0.01 -0.04"/>
             <site name="LAnkle" pos="0 0 0"/>
             <body name="calcn_l" pos="-0.05446 -0.04684 -0.00884">
-              <joint name="subtalar_angle_l" type="hinge" axis="-0.78718 -0.604747 -0.120949" range="-0.4363 0.4363"/>
+              <joint name="subtalar_angle_l" type="hinge" axis="-0.78718 -0.604747 -0.120949" range="-0.436332 0.436332"/>
               <inertial pos="0 0 0" mass="1" diaginertia="0.003025 0.003025 0.003025"/>
               <geom type="capsule" fromto="0 0 0 0.19052 -0.00213 -0.00115" size="0.03"/>
               <site name="LHeel" pos="-0.015 0.03 0"/>
@@ -106,36 +106,36 @@
         </body>
       </body>
       <body name="lumbar5" pos="-0.10282 0.08322 0">
-        <joint name="l5s1_extension" type="hinge" axis="0 0 1" range="-0.2094 0.1222"/>
-        <joint name="l5s1_bending" type="hinge" axis="1 0 0" range="-0.1396 0.1396"/>
-        <joint name="l5s1_rotation" type="hinge" axis="0 1 0" range="-0.0698 0.0698"/>
+        <joint name="l5s1_extension" type="hinge" axis="0 0 1" range="-0.20944 0.122173"/>
+        <joint name="l5s1_bending" type="hinge" axis="1 0 0" range="-0.139626 0.139626"/>
+        <joint name="l5s1_rotation" type="hinge" axis="0 1 0" range="-0.069813 0.069813"/>
         <inertial pos="0 0 0" mass="2" diaginertia="0.001667 0.001667 0.001667"/>
         <geom type="capsule" fromto="0 0 0 0.01 0.04 0" size="0.05"/>
         <body name="lumbar4" pos="0.01 0.04 0">
-          <joint name="l4l5_extension" type="hinge" axis="0 0 1" range="-0.2094 0.1222"/>
-          <joint name="l4l5_bending" type="hinge" axis="1 0 0" range="-0.1396 0.1396"/>
-          <joint name="l4l5_rotation" type="hinge" axis="0 1 0" range="-0.0698 0.0698"/>
+          <joint name="l4l5_extension" type="hinge" axis="0 0 1" range="-0.20944 0.122173"/>
+          <joint name="l4l5_bending" type="hinge" axis="1 0 0" range="-0.139626 0.139626"/>
+          <joint name="l4l5_rotation" type="hinge" axis="0 1 0" range="-0.069813 0.069813"/>
           <inertial pos="0 0 0" mass="2" diaginertia="0.001667 0.001667 0.001667"/>
           <geom type="capsule" fromto="0 0 0 0.006 0.038 0" size="0.05"/>
           <body name="lumbar3" pos="0.006 0.038 0">
-            <joint name="l3l4_extension" type="hinge" axis="0 0 1" range="-0.2094 0.1222"/>
-            <joint name="l3l4_bending" type="hinge" axis="1 0 0" range="-0.1396 0.1396"/>
-            <joint name="l3l4_rotation" type="hinge" axis="0 1 0" range="-0.0698 0.0698"/>
+            <joint name="l3l4_extension" type="hinge" axis="0 0 1" range="-0.20944 0.122173"/>
+            <joint name="l3l4_bending" type="hinge" axis="1 0 0" range="-0.139626 0.139626"/>
+            <joint name="l3l4_rotation" type="hinge" axis="0 1 0" range="-0.069813 0.069813"/>
             <inertial pos="0 0 0" mass="2" diaginertia="0.001667 0.001667 0.001667"/>
             <geom type="capsule" fromto="0 0 0 0 0.037 0" size="0.05"/>
             <site name="umbilicus" pos="0.117 -0.051 0"/>
             <site name="lwaist" pos="0.027 -0.041 -0.15"/>
             <site name="rwaist" pos="0.027 -0.041 0.15"/>
             <body name="lumbar2" pos="0 0.037 0">
-              <joint name="l2l3_extension" type="hinge" axis="0 0 1" range="-0.2094 0.1222"/>
-              <joint name="l2l3_bending" type="hinge" axis="1 0 0" range="-0.1396 0.1396"/>
-              <joint name="l2l3_rotation" type="hinge" axis="0 1 0" range="-0.0698 0.0698"/>
+              <joint name="l2l3_extension" type="hinge" axis="0 0 1" range="-0.20944 0.122173"/>
+              <joint name="l2l3_bending" type="hinge" axis="1 0 0" range="-0.139626 0.139626"/>
+              <joint name="l2l3_rotation" type="hinge" axis="0 1 0" range="-0.069813 0.069813"/>
               <inertial pos="0 0 0" mass="2" diaginertia="0.001667 0.001667 0.001667"/>
               <geom type="capsule" fromto="0 0 0 -0.006 0.036 0" size="0.05"/>
               <body name="lumbar1" pos="-0.006 0.036 0">
-                <joint name="l1l2_extension" type="hinge" axis="0 0 1" range="-0.2094 0.1222"/>
-                <joint name="l1l2_bending" type="hinge" axis="1 0 0" range="-0.1396 0.1396"/>
-                <joint name="l1l2_rotation" type="hinge" axis="0 1 0" range="-0.0698 0.0698"/>
+                <joint name="l1l2_extension" type="hinge" axis="0 0 1" range="-0.20944 0.122173"/>
+                <joint name="l1l2_bending" type="hinge" axis="1 0 0" range="-0.139626 0.139626"/>
+                <joint name="l1l2_rotation" type="hinge" axis="0 1 0" range="-0.069813 0.069813"/>
                 <inertial pos="0 0 0" mass="2" diaginertia="0.001667 0.001667 0.001667"/>
                 <geom type="capsule" fromto="0 0 0 -0.01 0.035 0" size="0.05"/>
                 <body name="thorax" pos="-0.01 0.035 0">
@@ -157,9 +157,9 @@
                   <site name="rscapula" pos="-0.1 0.17 0.1"/>
                   <site name="Neck" pos="0 0.3 0"/>
                   <body name="head" pos="0 0.35546 0">
-                    <joint name="neck_extension" type="hinge" axis="0 0 1" range="-0.8727 1.0472"/>
-                    <joint name="neck_bending" type="hinge" axis="1 0 0" range="-0.7854 0.7854"/>
-                    <joint name="neck_rotation" type="hinge" axis="0 1 0" range="-1.3963 1.3963"/>
+                    <joint name="neck_extension" type="hinge" axis="0 0 1" range="-0.872665 1.047198"/>
+                    <joint name="neck_bending" type="hinge" axis="1 0 0" range="-0.785398 0.785398"/>
+                    <joint name="neck_rotation" type="hinge" axis="0 1 0" range="-1.396263 1.396263"/>
                     <inertial pos="0 0 0" mass="5.5" diaginertia="0.004583 0.004583 0.004583"/>
                     <geom type="sphere" size="0.05"/>
                     <site name="lfronthead" pos="0.085 0.16 -0.045"/>
@@ -176,26 +176,26 @@
                     <site name="r_ear" pos="-0.005 0.095 0.072"/>
                   </body>
                   <body name="humerus_r" pos="0.0034 0.21424 0.18315">
-                    <joint name="shoulder_r" type="ball" range="0 3.0543"/>
+                    <joint name="shoulder_r" type="ball" range="0 3.054326"/>
                     <inertial pos="0 0 0" mass="2" diaginertia="0.018911 0.018911 0.018911"/>
                     <geom type="capsule" fromto="0 0 0 0.01544 -0.3363 -0.01127" size="0.04"/>
                     <site name="rupperarm" pos="0 -0.15 0.045"/>
                     <site name="RShoulder" pos="0 0 0"/>
                     <body name="ulna_r" pos="0.01544 -0.3363 -0.01127">
-                      <joint name="elbow_flex_r" type="hinge" axis="0.226047 0.022269 0.973862" range="-0.0873 2.618"/>
+                      <joint name="elbow_flex_r" type="hinge" axis="0.226047 0.022269 0.973862" range="-0.087266 2.617994"/>
                       <inertial pos="0 0 0" mass="0.6" diaginertia="0.00018 0.00018 0.00018"/>
                       <geom type="capsule" fromto="0 0 0 -0.00746 -0.01442 0.02891" size="0.03"/>
                       <site name="relbm" pos="0 0.005 0.035"/>
                       <site name="relbinner" pos="0 0.005 -0.045"/>
                       <site name="RElbow" pos="0 0 0"/>
                       <body name="radius_r" pos="-0.00746 -0.01442 0.02891">
-                        <joint name="pro_sup_r" type="hinge" axis="0.056398 0.998406 0.001952" range="-0.3491 2.7925"/>
+                        <joint name="pro_sup_r" type="hinge" axis="0.056398 0.998406 0.001952" range="-0.349066 2.792527"/>
                         <inertial pos="0 0 0" mass="0.6" diaginertia="0.003432 0.003432 0.003432"/>
                         <geom type="capsule" fromto="0 0 0 -0.00975 -0.26138 0.01508" size="0.025"/>
                         <site name="rforearm" pos="0.02 -0.13 0.03"/>
                         <body name="hand_r" pos="-0.00975 -0.26138 0.01508">
-                          <joint name="wrist_flex_r" type="hinge" axis="0 0 1" range="-1.2217 1.2217"/>
-                          <joint name="wrist_dev_r" type="hinge" axis="1 0 0" range="-0.4363 0.6109"/>
+                          <joint name="wrist_flex_r" type="hinge" axis="0 0 1" range="-1.22173 1.22173"/>
+                          <joint name="wrist_dev_r" type="hinge" axis="1 0 0" range="-0.436332 0.610865"/>
                           <inertial pos="0 0 0" mass="0.4" diaginertia="0.000329 0.000329 0.000329"/>
                           <geom type="capsule" fromto="0 0 0 0.015 -0.025 0.022" size="0.025"/>
                           <geom type="capsule" fromto="0 0 0 0.005 -0.09606 0.025" size="0.025"/>
@@ -209,16 +209,16 @@
                           <site name="RHand" pos="0 -0.075 0"/>
                           <site name="RWrist" pos="0 0 0"/>
                           <body name="thumb_mc_r" pos="0.015 -0.025 0.022">
-                            <joint name="thumb_cmc_flex_r" type="hinge" axis="1 0 0" range="-0.3491 0.8727"/>
-                            <joint name="thumb_cmc_abd_r" type="hinge" axis="0 0 1" range="-0.1745 1.0472"/>
+                            <joint name="thumb_cmc_flex_r" type="hinge" axis="1 0 0" range="-0.349066 0.872665"/>
+                            <joint name="thumb_cmc_abd_r" type="hinge" axis="0 0 1" range="-0.174533 1.047198"/>
                             <inertial pos="0 0 0" mass="0.02" diaginertia="0.000004 0.000004 0.000004"/>
                             <geom type="capsule" fromto="0 0 0 0.01464 -0.0366 0.02684" size="0.01"/>
                             <body name="thumb_prox_r" pos="0.01464 -0.0366 0.02684">
-                              <joint name="thumb_mcp_flex_r" type="hinge" axis="1 0 0" range="0 1.0472"/>
+                              <joint name="thumb_mcp_flex_r" type="hinge" axis="1 0 0" range="0 1.047198"/>
                               <inertial pos="0 0 0" mass="0.02" diaginertia="0.000002 0.000002 0.000002"/>
                               <geom type="capsule" fromto="0 0 0 0.011432 -0.02858 0.020959" size="0.01"/>
                               <body name="thumb_dist_r" pos="0.011432 -0.02858 0.020959">
-                                <joint name="thumb_ip_flex_r" type="hinge" axis="1 0 0" range="-0.1745 1.3963"/>
+                                <joint name="thumb_ip_flex_r" type="hinge" axis="1 0 0" range="-0.174533 1.396263"/>
                                 <inertial pos="0 0 0" mass="0.02" diaginertia="0.000001 0.000001 0.000001"/>
                                 <geom type="capsule" fromto="0 0 0 0.009216 -0.023039 0.016896" size="0.01"/>
                                 <site name="r_tip1" pos="0.009216 -0.023039 0.016896"/>
@@ -226,16 +226,16 @@
                             </body>
                           </body>
                           <body name="index_prox_r" pos="0.005 -0.09606 0.025">
-                            <joint name="index_mcp_flex_r" type="hinge" axis="0 0 1" range="-0.3491 1.5708"/>
-                            <joint name="index_mcp_abd_r" type="hinge" axis="1 0 0" range="-0.3491 0.3491"/>
+                            <joint name="index_mcp_flex_r" type="hinge" axis="0 0 1" range="-0.349066 1.570796"/>
+                            <joint name="index_mcp_abd_r" type="hinge" axis="1 0 0" range="-0.349066 0.349066"/>
                             <inertial pos="0 0 0" mass="0.02" diaginertia="0.000004 0.000004 0.000004"/>
                             <geom type="capsule" fromto="0 0 0 0 -0.04655 0" size="0.008"/>
                             <body name="index_mid_r" pos="0 -0.04655 0">
-                              <joint name="index_pip_flex_r" type="hinge" axis="0 0 1" range="0 1.9199"/>
+                              <joint name="index_pip_flex_r" type="hinge" axis="0 0 1" range="0 1.919862"/>
                               <inertial pos="0 0 0" mass="0.02" diaginertia="0.000001 0.000001 0.000001"/>
                               <geom type="capsule" fromto="0 0 0 0 -0.02717 0" size="0.008"/>
                               <body name="index_dist_r" pos="0 -0.02717 0">
-                                <joint name="index_dip_flex_r" type="hinge" axis="0 0 1" range="0 1.3963"/>
+                                <joint name="index_dip_flex_r" type="hinge" axis="0 0 1" range="0 1.396263"/>
                                 <inertial pos="0 0 0" mass="0.02" diaginertia="0.000001 0.000001 0.000001"/>
                                 <geom type="capsule" fromto="0 0 0 0 -0.01843 0" size="0.008"/>
                                 <site name="r_tip2" pos="0 -0.01843 0"/>
@@ -243,16 +243,16 @@
                             </body>
                           </body>
                           <body name="middle_prox_r" pos="0.005 -0.09587 0.005">
-                            <joint name="middle_mcp_flex_r" type="hinge" axis="0 0 1" range="-0.3491 1.5708"/>
-                            <joint name="middle_mcp_abd_r" type="hinge" axis="1 0 0" range="-0.3491 0.3491"/>
+                            <joint name="middle_mcp_flex_r" type="hinge" axis="0 0 1" range="-0.349066 1.570796"/>
+                            <joint name="middle_mcp_abd_r" type="hinge" axis="1 0 0" range="-0.349066 0.349066"/>
                             <inertial pos="0 0 0" mass="0.02" diaginertia="0.000004 0.000004 0.000004"/>
                             <geom type="capsule" fromto="0 0 0 0 -0.05054 0" size="0.008"/>
                             <body name="middle_mid_r" pos="0 -0.05054 0">
-                              <joint name="middle_pip_flex_r" type="hinge" axis="0 0 1" range="0 1.9199"/>
+                              <joint name="middle_pip_flex_r" type="hinge" axis="0 0 1" range="0 1.919862"/>
                               <inertial pos="0 0 0" mass="0.02" diaginertia="0.000002 0.000002 0.000002"/>
                               <geom type="capsule" fromto="0 0 0 0 -0.0323 0" size="0.008"/>
                               <body name="middle_dist_r" pos="0 -0.0323 0">
-                                <joint name="middle_dip_flex_r" type="hinge" axis="0 0 1" range="0 1.3963"/>
+                                <joint name="middle_dip_flex_r" type="hinge" axis="0 0 1" range="0 1.396263"/>
                                 <inertial pos="0 0 0" mass="0.02" diaginertia="0.000001 0.000001 0.000001"/>
                                 <geom type="capsule" fromto="0 0 0 0 -0.02052 0" size="0.008"/>
                                 <site name="r_tip3" pos="0 -0.02052 0"/>
@@ -260,16 +260,16 @@
                             </body>
                           </body>
                           <body name="ring_prox_r" pos="0.005 -0.08884 -0.013">
-                            <joint name="ring_mcp_flex_r" type="hinge" axis="0 0 1" range="-0.3491 1.5708"/>
-                            <joint name="ring_mcp_abd_r" type="hinge" axis="1 0 0" range="-0.3491 0.3491"/>
+                            <joint name="ring_mcp_flex_r" type="hinge" axis="0 0 1" range="-0.349066 1.570796"/>
+                            <joint name="ring_mcp_abd_r" type="hinge" axis="1 0 0" range="-0.349066 0.349066"/>
                             <inertial pos="0 0 0" mass="0.02" diaginertia="0.000004 0.000004 0.000004"/>
                             <geom type="capsule" fromto="0 0 0 0 -0.04636 0" size="0.008"/>
                             <body name="ring_mid_r" pos="0 -0.04636 0">
-                              <joint name="ring_pip_flex_r" type="hinge" axis="0 0 1" range="0 1.9199"/>
+                              <joint name="ring_pip_flex_r" type="hinge" axis="0 0 1" range="0 1.919862"/>
                               <inertial pos="0 0 0" mass="0.02" diaginertia="0.000002 0.000002 0.000002"/>
                               <geom type="capsule" fromto="0 0 0 0 -0.03135 0" size="0.008"/>
                               <body name="ring_dist_r" pos="0 -0.03135 0">
-                                <joint name="ring_dip_flex_r" type="hinge" axis="0 0 1" range="0 1.3963"/>
+                                <joint name="ring_dip_flex_r" type="hinge" axis="0 0 1" range="0 1.396263"/>
                                 <inertial pos="0 0 0" mass="0.02" diaginertia="0.000001 0.000001 0.000001"/>
                                 <geom type="capsule" fromto="0 0 0 0 -0.02033 0" size="0.008"/>
                                 <site name="r_tip4" pos="0 -0.02033 0"/>
@@ -277,16 +277,16 @@
                             </body>
                           </body>
                           <body name="little_prox_r" pos="0.005 -0.08105 -0.03">
-                            <joint name="little_mcp_flex_r" type="hinge" axis="0 0 1" range="-0.3491 1.5708"/>
-                            <joint name="little_mcp_abd_r" type="hinge" axis="1 0 0" range="-0.3491 0.3491"/>
+                            <joint name="little_mcp_flex_r" type="hinge" axis="0 0 1" range="-0.349066 1.570796"/>
+                            <joint name="little_mcp_abd_r" type="hinge" axis="1 0 0" range="-0.349066 0.349066"/>
                             <inertial pos="0 0 0" mass="0.02" diaginertia="0.000003 0.000003 0.000003"/>
                             <geom type="capsule" fromto="0 0 0 0 -0.03876 0" size="0.008"/>
                             <body name="little_mid_r" pos="0 -0.03876 0">
-                              <joint name="little_pip_flex_r" type="hinge" axis="0 0 1" range="0 1.9199"/>
+                              <joint name="little_pip_flex_r" type="hinge" axis="0 0 1" range="0 1.919862"/>
                               <inertial pos="0 0 0" mass="0.02" diaginertia="0.000001 0.000001 0.000001"/>
                               <geom type="capsule" fromto="0 0 0 0 -0.02223 0" size="0.008"/>
                               <body name="little_dist_r" pos="0 -0.02223 0">
-                                <joint name="little_dip_flex_r" type="hinge" axis="0 0 1" range="0 1.3963"/>
+                                <joint name="little_dip_flex_r" type="hinge" axis="0 0 1" range="0 1.396263"/>
                                 <inertial pos="0 0 0" mass="0.02" diaginertia="0.000001 0.000001 0.000001"/>
                                 <geom type="capsule" fromto="0 0 0 0 -0.01767 0" size="0.008"/>
                                 <site name="r_tip5" pos="0 -0.01767 0"/>
@@ -298,26 +298,26 @@
                     </body>
                   </body>
                   <body name="humerus_l" pos="0.0034 0.21424 -0.18315">
-                    <joint name="shoulder_l" type="ball" range="0 3.0543"/>
+                    <joint name="shoulder_l" type="ball" range="0 3.054326"/>
                     <inertial pos="0 0 0" mass="2" diaginertia="0.018911 0.018911 0.018911"/>
                     <geom type="capsule" fromto="0 0 0 0.01544 -0.3363 0.01127" size="0.04"/>
                     <site name="lupperarm" pos="0 -0.15 -0.045"/>
                     <site name="LShoulder" pos="0 0 0"/>
                     <body name="ulna_l" pos="0.01544 -0.3363 0.01127">
-                      <joint name="elbow_flex_l" type="hinge" axis="-0.226047 -0.022269 0.973862" range="-0.0873 2.618"/>
+                      <joint name="elbow_flex_l" type="hinge" axis="-0.226047 -0.022269 0.973862" range="-0.087266 2.617994"/>
                       <inertial pos="0 0 0" mass="0.6" diaginertia="0.00018 0.00018 0.00018"/>
                       <geom type="capsule" fromto="0 0 0 -0.00746 -0.01442 -0.02891" size="0.03"/>
                       <site name="lelbm" pos="0 0.005 -0.035"/>
                       <site name="lelbinner" pos="0 0.005 0.045"/>
                       <site name="LElbow" pos="0 0 0"/>
                       <body name="radius_l" pos="-0.00746 -0.01442 -0.02891">
-                        <joint name="pro_sup_l" type="hinge" axis="-0.056398 -0.998406 0.001952" range="-0.3491 2.7925"/>
+                        <joint name="pro_sup_l" type="hinge" axis="-0.056398 -0.998406 0.001952" range="-0.349066 2.792527"/>
                         <inertial pos="0 0 0" mass="0.6" diaginertia="0.003432 0.003432 0.003432"/>
                         <geom type="capsule" fromto="0 0 0 -0.00975 -0.26138 -0.01508" size="0.025"/>
                         <site name="lforearm" pos="0.02 -0.13 -0.03"/>
                         <body name="hand_l" pos="-0.00975 -0.26138 -0.01508">
-                          <joint name="wrist_flex_l" type="hinge" axis="0 0 1" range="-1.2217 1.2217"/>
-                          <joint name="wrist_dev_l" type="hinge" axis="-1 0 0" range="-0.4363 0.6109"/>
+                          <joint name="wrist_flex_l" type="hinge" axis="0 0 1" range="-1.22173 1.22173"/>
+                          <joint name="wrist_dev_l" type="hinge" axis="-1 0 0" range="-0.436332 0.610865"/>
                           <inertial pos="0 0 0" mass="0.4" diaginertia="0.000329 0.000329 0.000329"/>
                           <geom type="capsule" fromto="0 0 0 0.015 -0.025 -0.022" size="0.025"/>
                           <geom type="capsule" fromto="0 0 0 0.005 -0.09606 -0.025" size="0.025"/>
@@ -331,16 +331,16 @@
                           <site name="LHand" pos="0 -0.075 0"/>
                           <site name="LWrist" pos="0 0 0"/>
                           <body name="thumb_mc_l" pos="0.015 -0.025 -0.022">
-                            <joint name="thumb_cmc_flex_l" type="hinge" axis="-1 0 0" range="-0.3491 0.8727"/>
-                            <joint name="thumb_cmc_abd_l" type="hinge" axis="0 0 1" range="-0.1745 1.0472"/>
+                            <joint name="thumb_cmc_flex_l" type="hinge" axis="-1 0 0" range="-0.349066 0.872665"/>
+                            <joint name="thumb_cmc_abd_l" type="hinge" axis="0 0 1" range="-0.174533 1.047198"/>
                             <inertial pos="0 0 0" mass="0.02" diaginertia="0.000004 0.000004 0.000004"/>
                             <geom type="capsule" fromto="0 0 0 0.01464 -0.0366 -0.02684" size="0.01"/>
                             <body name="thumb_prox_l" pos="0.01464 -0.0366 -0.02684">
-                              <joint name="thumb_mcp_flex_l" type="hinge" axis="-1 0 0" range="0 1.0472"/>
+                              <joint name="thumb_mcp_flex_l" type="hinge" axis="-1 0 0" range="0 1.047198"/>
                               <inertial pos="0 0 0" mass="0.02" diaginertia="0.000002 0.000002 0.000002"/>
                               <geom type="capsule" fromto="0 0 0 0.011432 -0.02858 -0.020959" size="0.01"/>
                               <body name="thumb_dist_l" pos="0.011432 -0.02858 -0.020959">
-                                <joint name="thumb_ip_flex_l" type="hinge" axis="-1 0 0" range="-0.1745 1.3963"/>
+                                <joint name="thumb_ip_flex_l" type="hinge" axis="-1 0 0" range="-0.174533 1.396263"/>
                                 <inertial pos="0 0 0" mass="0.02" diaginertia="0.000001 0.000001 0.000001"/>
                                 <geom type="capsule" fromto="0 0 0 0.009216 -0.023039 -0.016896" size="0.01"/>
                                 <site name="l_tip1" pos="0.009216 -0.023039 -0.016896"/>
@@ -348,16 +348,16 @@
                             </body>
                           </body>
                           <body name="index_prox_l" pos="0.005 -0.09606 -0.025">
-                            <joint name="index_mcp_flex_l" type="hinge" axis="0 0 1" range="-0.3491 1.5708"/>
-                            <joint name="index_mcp_abd_l" type="hinge" axis="-1 0 0" range="-0.3491 0.3491"/>
+                            <joint name="index_mcp_flex_l" type="hinge" axis="0 0 1" range="-0.349066 1.570796"/>
+                            <joint name="index_mcp_abd_l" type="hinge" axis="-1 0 0" range="-0.349066 0.349066"/>
                             <inertial pos="0 0 0" mass="0.02" diaginertia="0.000004 0.000004 0.000004"/>
                             <geom type="capsule" fromto="0 0 0 0 -0.04655 0" size="0.008"/>
                             <body name="index_mid_l" pos="0 -0.04655 0">
-                              <joint name="index_pip_flex_l" type="hinge" axis="0 0 1" range="0 1.9199"/>
+                              <joint name="index_pip_flex_l" type="hinge" axis="0 0 1" range="0 1.919862"/>
                               <inertial pos="0 0 0" mass="0.02" diaginertia="0.000001 0.000001 0.000001"/>
                               <geom type="capsule" fromto="0 0 0 0 -0.02717 0" size="0.008"/>
                               <body name="index_dist_l" pos="0 -0.02717 0">
-                                <joint name="index_dip_flex_l" type="hinge" axis="0 0 1" range="0 1.3963"/>
+                                <joint name="index_dip_flex_l" type="hinge" axis="0 0 1" range="0 1.396263"/>
                                 <inertial pos="0 0 0" mass="0.02" diaginertia="0.000001 0.000001 0.000001"/>
                                 <geom type="capsule" fromto="0 0 0 0 -0.01843 0" size="0.008"/>
                                 <site name="l_tip2" pos="0 -0.01843 0"/>
@@ -365,16 +365,16 @@
                             </body>
                           </body>
                           <body name="middle_prox_l" pos="0.005 -0.09587 -0.005">
-                            <joint name="middle_mcp_flex_l" type="hinge" axis="0 0 1" range="-0.3491 1.5708"/>
-                            <joint name="middle_mcp_abd_l" type="hinge" axis="-1 0 0" range="-0.3491 0.3491"/>
+                            <joint name="middle_mcp_flex_l" type="hinge" axis="0 0 1" range="-0.349066 1.570796"/>
+                            <joint name="middle_mcp_abd_l" type="hinge" axis="-1 0 0" range="-0.349066 0.349066"/>
                             <inertial pos="0 0 0" mass="0.02" diaginertia="0.000004 0.000004 0.000004"/>
                             <geom type="capsule" fromto="0 0 0 0 -0.05054 0" size="0.008"/>
                             <body name="middle_mid_l" pos="0 -0.05054 0">
-                              <joint name="middle_pip_flex_l" type="hinge" axis="0 0 1" range="0 1.9199"/>
+                              <joint name="middle_pip_flex_l" type="hinge" axis="0 0 1" range="0 1.919862"/>
                               <inertial pos="0 0 0" mass="0.02" diaginertia="0.000002 0.000002 0.000002"/>
                               <geom type="capsule" fromto="0 0 0 0 -0.0323 0" size="0.008"/>
                               <body name="middle_dist_l" pos="0 -0.0323 0">
-                                <joint name="middle_dip_flex_l" type="hinge" axis="0 0 1" range="0 1.3963"/>
+                                <joint name="middle_dip_flex_l" type="hinge" axis="0 0 1" range="0 1.396263"/>
                                 <inertial pos="0 0 0" mass="0.02" diaginertia="0.000001 0.000001 0.000001"/>
                                 <geom type="capsule" fromto="0 0 0 0 -0.02052 0" size="0.008"/>
                                 <site name="l_tip3" pos="0 -0.02052 0"/>
@@ -382,16 +382,16 @@
                             </body>
                           </body>
                           <body name="ring_prox_l" pos="0.005 -0.08884 0.013">
-                            <joint name="ring_mcp_flex_l" type="hinge" axis="0 0 1" range="-0.3491 1.5708"/>
-                            <joint name="ring_mcp_abd_l" type="hinge" axis="-1 0 0" range="-0.3491 0.3491"/>
+                            <joint name="ring_mcp_flex_l" type="hinge" axis="0 0 1" range="-0.349066 1.570796"/>
+                            <joint name="ring_mcp_abd_l" type="hinge" axis="-1 0 0" range="-0.349066 0.349066"/>
                             <inertial pos="0 0 0" mass="0.02" diaginertia="0.000004 0.000004 0.000004"/>
                             <geom type="capsule" fromto="0 0 0 0 -0.04636 0" size="0.008"/>
                             <body name="ring_mid_l" pos="0 -0.04636 0">
-                              <joint name="ring_pip_flex_l" type="hinge" axis="0 0 1" range="0 1.9199"/>
+                              <joint name="ring_pip_flex_l" type="hinge" axis="0 0 1" range="0 1.919862"/>
                               <inertial pos="0 0 0" mass="0.02" diaginertia="0.000002 0.000002 0.000002"/>
                               <geom type="capsule" fromto="0 0 0 0 -0.03135 0" size="0.008"/>
                               <body name="ring_dist_l" pos="0 -0.03135 0">
-                                <joint name="ring_dip_flex_l" type="hinge" axis="0 0 1" range="0 1.3963"/>
+                                <joint name="ring_dip_flex_l" type="hinge" axis="0 0 1" range="0 1.396263"/>
                                 <inertial pos="0 0 0" mass="0.02" diaginertia="0.000001 0.000001 0.000001"/>
                                 <geom type="capsule" fromto="0 0 0 0 -0.02033 0" size="0.008"/>
                                 <site name="l_tip4" pos="0 -0.02033 0"/>
@@ -399,16 +399,16 @@
                             </body>
                           </body>
                           <body name="little_prox_l" pos="0.005 -0.08105 0.03">
-                            <joint name="little_mcp_flex_l" type="hinge" axis="0 0 1" range="-0.3491 1.5708"/>
-                            <joint name="little_mcp_abd_l" type="hinge" axis="-1 0 0" range="-0.3491 0.3491"/>
+                            <joint name="little_mcp_flex_l" type="hinge" axis="0 0 1" range="-0.349066 1.570796"/>
+                            <joint name="little_mcp_abd_l" type="hinge" axis="-1 0 0" range="-0.349066 0.349066"/>
                             <inertial pos="0 0 0" mass="0.02" diaginertia="0.000003 0.000003 0.000003"/>
                             <geom type="capsule" fromto="0 0 0 0 -0.03876 0" size="0.008"/>
                             <body name="little_mid_l" pos="0 -0.03876 0">
-                              <joint name="little_pip_flex_l" type="hinge" axis="0 0 1" range="0 1.9199"/>
+                              <joint name="little_pip_flex_l" type="hinge" axis="0 0 1" range="0 1.919862"/>
                               <inertial pos="0 0 0" mass="0.02" diaginertia="0.000001 0.000001 0.000001"/>
                               <geom type="capsule" fromto="0 0 0 0 -0.02223 0" size="0.008"/>
                               <body name="little_dist_l" pos="0 -0.02223 0">
-                                <joint name="little_dip_flex_l" type="hinge" axis="0 0 1" range="0 1.3963"/>
+                                <joint name="little_dip_flex_l" type="hinge" axis="0 0 1" range="0 1.396263"/>
                                 <inertial pos="0 0 0" mass="0.02" diaginertia="0.000001 0.000001 0.000001"/>
                                 <geom type="capsule" fromto="0 0 0 0 -0.01767 0" size="0.008"/>
                                 <site name="l_tip5" pos="0 -0.01767 0"/>

@@ -158,7 +158,7 @@ mod tests {
     fn isb_round_trip_and_meaning() {
         let y = [0.0, 1.0, 0.0];
         let x = [1.0, 0.0, 0.0];
-        for (p, e, r) in [(0.4, 1.0, -0.3), (1.5708, 0.5, 0.2), (-0.7, 2.5, 1.0)] {
+        for (p, e, r) in [(0.4, 1.0, -0.3), (std::f64::consts::FRAC_PI_2, 0.5, 0.2), (-0.7, 2.5, 1.0)] {
             let q = quat_mul(&quat_mul(&axis_angle(&y, p), &axis_angle(&x, -e)), &axis_angle(&y, r));
             let got = isb_yxy(&q);
             for (g, w) in got.iter().zip([p, e, r]) {

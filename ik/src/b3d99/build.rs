@@ -72,6 +72,8 @@ impl Builder {
         self.rows.iter().position(|r| r.name == name)
     }
 
+    // One argument per table column keeps the call sites reading like the table rows.
+    #[allow(clippy::too_many_arguments)]
     fn push(&mut self, name: String, parent: &str, pos: [f64; 3], joints: Vec<JointRow>, group: usize, mass: f64, radius: f64) {
         let parent = self.index(parent);
         self.rows.push(BodyRow { name, parent, pos, joints, group, mass, radius, sites: Vec::new() });

@@ -97,12 +97,14 @@ pub struct HingeSpec {
     pub locked: bool,
 }
 
-const fn h(name: &'static str, axis: [f64; 3], lo: f64, hi: f64) -> HingeSpec {
-    HingeSpec { name, axis, range: [lo, hi], locked: false }
+/// A hinge with its range given in degrees (stored in radians).
+const fn h(name: &'static str, axis: [f64; 3], lo_deg: f64, hi_deg: f64) -> HingeSpec {
+    HingeSpec { name, axis, range: [lo_deg.to_radians(), hi_deg.to_radians()], locked: false }
 }
 
-const fn locked(name: &'static str, axis: [f64; 3], lo: f64, hi: f64) -> HingeSpec {
-    HingeSpec { name, axis, range: [lo, hi], locked: true }
+/// A hinge present in the model but held at 0 by default; range in degrees.
+const fn locked(name: &'static str, axis: [f64; 3], lo_deg: f64, hi_deg: f64) -> HingeSpec {
+    HingeSpec { name, axis, range: [lo_deg.to_radians(), hi_deg.to_radians()], locked: true }
 }
 
 const X: [f64; 3] = [1.0, 0.0, 0.0];
@@ -147,14 +149,14 @@ pub const NECK_FROM_L5S1: [f64; 3] = [0.0, 0.54146, 0.0];
 /// Right shoulder centre relative to L5/S1.
 pub const SHOULDER_FROM_L5S1: [f64; 3] = [0.0034, 0.40024, 0.18315];
 
-/// Ranges below are in radians; the comments give degrees and the clinical sense of +.
+/// Ranges below are in degrees; the comments give the clinical sense of +.
 const LUMBAR_LEVEL: [HingeSpec; 3] = [
     // + extension (trunk tilts posterior), −12°..+7° per level.
-    h("extension", Z, -0.2094, 0.1222),
+    h("extension", Z, -12.0, 7.0),
     // + bending to the right, ±8° per level.
-    h("bending", X, -0.1396, 0.1396),
+    h("bending", X, -8.0, 8.0),
     // + axial rotation to the left (about +Y), ±4° per level.
-    h("rotation", Y, -0.0698, 0.0698),
+    h("rotation", Y, -4.0, 4.0),
 ];
 
 /// The five lumbar levels' joint-name stems, bottom up.
@@ -162,60 +164,60 @@ pub const LUMBAR_LEVELS: [&str; 5] = ["l5s1", "l4l5", "l3l4", "l2l3", "l1l2"];
 
 const NECK: [HingeSpec; 3] = [
     // + extension, −50°..+60°.
-    h("neck_extension", Z, -0.8727, 1.0472),
+    h("neck_extension", Z, -50.0, 60.0),
     // + bending to the right, ±45°.
-    h("neck_bending", X, -0.7854, 0.7854),
+    h("neck_bending", X, -45.0, 45.0),
     // + rotation to the left, ±80°.
-    h("neck_rotation", Y, -1.3963, 1.3963),
+    h("neck_rotation", Y, -80.0, 80.0),
 ];
 
 const KNEE: [HingeSpec; 3] = [
     // + flexion (about −Z, so the shank swings posterior), −10°..+160°.
-    h("knee_angle", NEG_Z, -0.1745, 2.7925),
+    h("knee_angle", NEG_Z, -10.0, 160.0),
     // + internal rotation, ±30°; locked at 0 by default.
-    locked("knee_rotation", Y, -0.5236, 0.5236),
+    locked("knee_rotation", Y, -30.0, 30.0),
     // + adduction (varus), ±10°; locked at 0 by default.
-    locked("knee_adduction", X, -0.1745, 0.1745),
+    locked("knee_adduction", X, -10.0, 10.0),
 ];
 
 // + dorsiflexion, −50° (plantarflexion)..+30°, about the oblique talocrural axis.
-const ANKLE: [HingeSpec; 1] = [h("ankle_angle", [-0.105014, -0.174022, 0.979126], -0.8727, 0.5236)];
+const ANKLE: [HingeSpec; 1] = [h("ankle_angle", [-0.105014, -0.174022, 0.979126], -50.0, 30.0)];
 // + inversion, ±25°, about the oblique subtalar axis.
-const SUBTALAR: [HingeSpec; 1] = [h("subtalar_angle", [0.78718, 0.604747, -0.120949], -0.4363, 0.4363)];
+const SUBTALAR: [HingeSpec; 1] = [h("subtalar_angle", [0.78718, 0.604747, -0.120949], -25.0, 25.0)];
 // + flexion, −5°..+150°.
-const ELBOW: [HingeSpec; 1] = [h("elbow_flex", [0.226047, 0.022269, 0.973862], -0.0873, 2.618)];
+const ELBOW: [HingeSpec; 1] = [h("elbow_flex", [0.226047, 0.022269, 0.973862], -5.0, 150.0)];
 // + pronation (from the supinated anatomical position), −20°..+160°.
-const PRO_SUP: [HingeSpec; 1] = [h("pro_sup", [0.056398, 0.998406, 0.001952], -0.3491, 2.7925)];
+const PRO_SUP: [HingeSpec; 1] = [h("pro_sup", [0.056398, 0.998406, 0.001952], -20.0, 160.0)];
 const WRIST: [HingeSpec; 2] = [
     // + flexion (palmar), ±70°.
-    h("wrist_flex", Z, -1.2217, 1.2217),
+    h("wrist_flex", Z, -70.0, 70.0),
     // + ulnar deviation, −25° (radial)..+35°.
-    h("wrist_dev", X, -0.4363, 0.6109),
+    h("wrist_dev", X, -25.0, 35.0),
 ];
 const THUMB_CMC_J: [HingeSpec; 2] = [
     // + flexion across the palm, −20°..+50°.
-    h("thumb_cmc_flex", X, -0.3491, 0.8727),
+    h("thumb_cmc_flex", X, -20.0, 50.0),
     // + palmar abduction, −10°..+60°.
-    h("thumb_cmc_abd", Z, -0.1745, 1.0472),
+    h("thumb_cmc_abd", Z, -10.0, 60.0),
 ];
 // + flexion, 0°..+60°.
-const THUMB_MCP: [HingeSpec; 1] = [h("thumb_mcp_flex", X, 0.0, 1.0472)];
+const THUMB_MCP: [HingeSpec; 1] = [h("thumb_mcp_flex", X, 0.0, 60.0)];
 // + flexion, −10°..+80°.
-const THUMB_IP: [HingeSpec; 1] = [h("thumb_ip_flex", X, -0.1745, 1.3963)];
+const THUMB_IP: [HingeSpec; 1] = [h("thumb_ip_flex", X, -10.0, 80.0)];
 
 macro_rules! finger {
     ($f:literal) => {
         (
             [
                 // + flexion toward the palm, −20°..+90°.
-                h(concat!($f, "_mcp_flex"), Z, -0.3491, 1.5708),
+                h(concat!($f, "_mcp_flex"), Z, -20.0, 90.0),
                 // + deviation toward the ulnar (little-finger) side, ±20°.
-                h(concat!($f, "_mcp_abd"), X, -0.3491, 0.3491),
+                h(concat!($f, "_mcp_abd"), X, -20.0, 20.0),
             ],
             // PIP: + flexion, 0°..+110°.
-            [h(concat!($f, "_pip_flex"), Z, 0.0, 1.9199)],
+            [h(concat!($f, "_pip_flex"), Z, 0.0, 110.0)],
             // DIP: + flexion, 0°..+80°.
-            [h(concat!($f, "_dip_flex"), Z, 0.0, 1.3963)],
+            [h(concat!($f, "_dip_flex"), Z, 0.0, 80.0)],
         )
     };
 }
@@ -241,10 +243,10 @@ pub fn thumb_joints() -> [&'static [HingeSpec]; 3] {
     [&THUMB_CMC_J, &THUMB_MCP, &THUMB_IP]
 }
 
-/// Hip and shoulder cone limits (rad): 120° and 175°.
-pub const HIP_CONE: f64 = 2.0944;
-/// Shoulder cone limit (rad).
-pub const SHOULDER_CONE: f64 = 3.0543;
+/// Hip cone limit (rad): 120°.
+pub const HIP_CONE: f64 = 120f64.to_radians();
+/// Shoulder cone limit (rad): 175°.
+pub const SHOULDER_CONE: f64 = 175f64.to_radians();
 
 /// Joints of the body `name` outside the generated spine/hand rows.
 pub fn fixed_joint(name: &str) -> Option<&'static [HingeSpec]> {

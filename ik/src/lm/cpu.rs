@@ -129,6 +129,15 @@ fn ball_angle(q: &[f64]) -> (f64, [f64; 3]) {
     }
 }
 
+/// One marker's offset block in the Schur complement: its site, A = Jpᵀ Jo (one row per
+/// pose/scale column), the offset gradient, and the block's scalar diagonal (w + w_offset).
+struct OffsetBlock {
+    site: usize,
+    a_rows: Vec<[f64; 3]>,
+    go: [f64; 3],
+    d: f64,
+}
+
 struct Solver<'a> {
     ik: &'a IkModel,
     cfg: &'a Config,
@@ -179,7 +188,7 @@ impl Solver<'_> {
         let mut h = vec![0.0; np * np];
         let mut g = vec![0.0; np];
         // Per used marker (offset stage): A = Jpᵀ Jo (np × 3), go = Joᵀ r, d = w + w_offset.
-        let mut blocks: Vec<(usize, Vec<[f64; 3]>, [f64; 3], f64)> = Vec::new();
+        let mut blocks: Vec<OffsetBlock> = Vec::new();
         for &k in &self.used {
             let site = self.ik.marker_sites[k];
             let w = self.targets.weights[k];
@@ -229,7 +238,7 @@ impl Solver<'_> {
                 for j in 0..3 {
                     go[j] = w * (r[0] * rot[j] + r[1] * rot[3 + j] + r[2] * rot[6 + j]) + self.cfg.w_offset * o[j];
                 }
-                blocks.push((site, a_rows, go, w + self.cfg.w_offset));
+                blocks.push(OffsetBlock { site, a_rows, go, d: w + self.cfg.w_offset });
             }
         }
         // Priors on the pose and scale columns.
@@ -277,7 +286,7 @@ impl Solver<'_> {
             s[a * np + a] += lambda * h[a * np + a].max(1e-9);
         }
         let mut rhs: Vec<f64> = g.iter().map(|v| -v).collect();
-        for (_, a_rows, go, d) in &blocks {
+        for OffsetBlock { a_rows, go, d, .. } in &blocks {
             let dd = d * (1.0 + lambda);
             for a in 0..np {
                 let ga = a_rows[a];
@@ -298,7 +307,7 @@ impl Solver<'_> {
         for gi in 0..ng {
             next.delta[gi] += dp[dofs.len() + gi];
         }
-        for (site, a_rows, go, d) in &blocks {
+        for OffsetBlock { site, a_rows, go, d } in &blocks {
             let dd = d * (1.0 + lambda);
             for j in 0..3 {
                 let atdp: f64 = (0..np).map(|a| a_rows[a][j] * dp[a]).sum();
