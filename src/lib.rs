@@ -8,6 +8,7 @@ pub use b3d_engine as engine;
 pub use b3d_ik as ik;
 pub use b3d_model as model;
 
+pub mod markers;
 pub mod metrics;
 pub mod tensorio;
 

@@ -1,0 +1,359 @@
+//! Marker trajectories for `b3d-wgpu fit`: OpenSim `.trc`, a simple CSV and a JSON layout, read
+//! into one [`MarkerTrajectory`] in metres, and the mapping of file marker names onto B3D-99's
+//! 102 markers ([`names`]).
+//!
+//! Coordinates stay in the lab frame the file was written in. OpenSim `.trc` files are Y-up
+//! (X forward, Y up, Z to the subject's right), B3D-99 and MuJoCo are Z-up; no axis swap is
+//! applied here because the solver fits the root rigidly and so absorbs any orientation, and a
+//! guessed swap would be wrong for the many files that do not follow the convention.
+//!
+//! Missing samples are NaN in all three coordinates of the marker, never a partial point. Files
+//! are read with [`read`], which dispatches on the extension:
+//!
+//! | extension | layout | units |
+//! |---|---|---|
+//! | `.trc` | OpenSim PathFileType 4 ([`trc`]) | the header's `Units` (`mm`, `cm`, `m`) |
+//! | `.csv` | `time` (or `frame,time`), then `<marker>_x,<marker>_y,<marker>_z` ([`table`]) | metres unless overridden |
+//! | `.json` | `{"units", "rate", "time", "markers": {name: [[x,y,z] or null, …]}}` ([`table`]) | its `units` (default metres) |
+
+pub mod names;
+pub mod table;
+pub mod trc;
+
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+pub use names::{map_b3d99, map_names, MatchKind, NameMap};
+pub use table::{parse_csv, parse_json, read_csv, read_json};
+pub use trc::{format_trc, parse_trc, read_trc, write_trc};
+
+/// Marker trajectories of one recording, in metres, in the file's own lab frame.
+///
+/// `frames[f][m]` is marker `names[m]` at time `times[f]`; a missing sample is `[NaN; 3]`.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct MarkerTrajectory {
+    /// Marker names in file order, unique and non-empty.
+    pub names: Vec<String>,
+    /// Time stamps in seconds, strictly increasing, one per frame.
+    pub times: Vec<f64>,
+    /// Sampling rate in Hz as declared by the file, if it declares one.
+    pub rate: Option<f64>,
+    /// Per frame, one point per marker (metres); NaN where the marker was not seen.
+    pub frames: Vec<Vec<[f64; 3]>>,
+}
+
+impl MarkerTrajectory {
+    /// Number of frames.
+    pub fn len(&self) -> usize {
+        self.times.len()
+    }
+
+    /// Whether there are no frames.
+    pub fn is_empty(&self) -> bool {
+        self.times.is_empty()
+    }
+
+    /// Number of markers.
+    pub fn n_markers(&self) -> usize {
+        self.names.len()
+    }
+
+    /// Index of a marker by its exact file name.
+    pub fn marker_index(&self, name: &str) -> Option<usize> {
+        self.names.iter().position(|n| n == name)
+    }
+
+    /// Whether marker `m` was seen in frame `f` (all three coordinates finite).
+    pub fn is_present(&self, f: usize, m: usize) -> bool {
+        self.frames
+            .get(f)
+            .and_then(|fr| fr.get(m))
+            .is_some_and(|p| p.iter().all(|c| c.is_finite()))
+    }
+
+    /// How many frames each marker was seen in, in marker order.
+    pub fn present_counts(&self) -> Vec<usize> {
+        (0..self.names.len())
+            .map(|m| (0..self.len()).filter(|&f| self.is_present(f, m)).count())
+            .collect()
+    }
+
+    /// Check the invariants the readers guarantee, so hand-built trajectories can be checked
+    /// before they are written or solved.
+    pub fn validate(&self) -> std::result::Result<(), String> {
+        let mut seen = std::collections::HashSet::new();
+        for n in &self.names {
+            if n.is_empty() {
+                return Err("a marker name is empty".into());
+            }
+            if n.chars().any(|c| c == '\t' || c == '\n' || c == '\r') {
+                return Err(format!("marker name {n:?} contains a tab or line break"));
+            }
+            if !seen.insert(n.as_str()) {
+                return Err(format!("marker `{n}` appears twice"));
+            }
+        }
+        if self.frames.len() != self.times.len() {
+            return Err(format!(
+                "{} frames but {} time stamps",
+                self.frames.len(),
+                self.times.len()
+            ));
+        }
+        for (f, fr) in self.frames.iter().enumerate() {
+            if fr.len() != self.names.len() {
+                return Err(format!(
+                    "frame {f} has {} points but there are {} markers",
+                    fr.len(),
+                    self.names.len()
+                ));
+            }
+            for (m, p) in fr.iter().enumerate() {
+                let finite = p.iter().filter(|c| c.is_finite()).count();
+                let nan = p.iter().filter(|c| c.is_nan()).count();
+                if finite + nan != 3 || (finite != 3 && nan != 3) {
+                    return Err(format!(
+                        "frame {f}, marker `{}`: {p:?} is neither a finite point nor [NaN; 3]",
+                        self.names[m]
+                    ));
+                }
+            }
+        }
+        if let Some(t) = self.times.iter().find(|t| !t.is_finite()) {
+            return Err(format!("non-finite time stamp {t}"));
+        }
+        for (f, w) in self.times.windows(2).enumerate() {
+            // Finite by the check above, so `<=` is the negation of `>`.
+            if w[1] <= w[0] {
+                return Err(format!(
+                    "time stamps not strictly increasing at frame {}: {} then {}",
+                    f + 1,
+                    w[0],
+                    w[1]
+                ));
+            }
+        }
+        if let Some(r) = self.rate.filter(|r| !(r.is_finite() && *r > 0.0)) {
+            return Err(format!("rate {r} Hz is not a positive number"));
+        }
+        Ok(())
+    }
+}
+
+/// Length units of marker coordinates in a file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Units {
+    /// Metres.
+    #[default]
+    Metres,
+    /// Centimetres.
+    Centimetres,
+    /// Millimetres.
+    Millimetres,
+}
+
+impl Units {
+    /// Parse a units label (`m`, `cm`, `mm`, or the spelled-out names), case-insensitively.
+    pub fn parse(s: &str) -> Option<Units> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "m" | "meter" | "meters" | "metre" | "metres" => Some(Units::Metres),
+            "cm" | "centimeter" | "centimeters" | "centimetre" | "centimetres" => {
+                Some(Units::Centimetres)
+            }
+            "mm" | "millimeter" | "millimeters" | "millimetre" | "millimetres" => {
+                Some(Units::Millimetres)
+            }
+            _ => None,
+        }
+    }
+
+    /// How many of these units make one metre (a file value divided by this is metres).
+    pub fn per_metre(self) -> f64 {
+        match self {
+            Units::Metres => 1.0,
+            Units::Centimetres => 100.0,
+            Units::Millimetres => 1000.0,
+        }
+    }
+
+    /// The label OpenSim writes in a `.trc` header.
+    pub fn label(self) -> &'static str {
+        match self {
+            Units::Metres => "m",
+            Units::Centimetres => "cm",
+            Units::Millimetres => "mm",
+        }
+    }
+}
+
+impl fmt::Display for Units {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.label())
+    }
+}
+
+impl std::str::FromStr for Units {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, Self::Err> {
+        Units::parse(s).ok_or_else(|| format!("unknown units `{s}`: expected m, cm or mm"))
+    }
+}
+
+/// Errors from reading or writing marker files; each names the file and, where there is one,
+/// the 1-based line and the column or marker.
+#[derive(Debug, thiserror::Error)]
+pub enum MarkerError {
+    /// The file could not be read or written.
+    #[error("{}: {source}", file.display())]
+    Io {
+        /// File path.
+        file: PathBuf,
+        /// Underlying error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The extension is none the readers know.
+    #[error("{}: unknown marker file type: expected a .trc, .csv or .json file", file.display())]
+    Extension {
+        /// File path.
+        file: PathBuf,
+    },
+    /// A line does not have the layout expected at that point of the file.
+    #[error("{}:{line}: {msg}", file.display())]
+    Syntax {
+        /// File path.
+        file: PathBuf,
+        /// 1-based line number.
+        line: usize,
+        /// What was expected and what was found.
+        msg: String,
+    },
+    /// A field that must be a finite number is not.
+    #[error("{}:{line}: column {column} ({what}): expected a finite number, found `{found}`", file.display())]
+    NotANumber {
+        /// File path.
+        file: PathBuf,
+        /// 1-based line number.
+        line: usize,
+        /// 1-based column (field) number.
+        column: usize,
+        /// What the column holds, e.g. "Time" or "marker `LASI` Y".
+        what: String,
+        /// The offending text.
+        found: String,
+    },
+    /// A data row has a number of fields no missing marker can explain.
+    #[error("{}:{line}: {found} fields, expected {expected}", file.display())]
+    FieldCount {
+        /// File path.
+        file: PathBuf,
+        /// 1-based line number.
+        line: usize,
+        /// Number of fields on the line.
+        found: usize,
+        /// What the line should have held.
+        expected: String,
+    },
+    /// A units label that is not m, cm or mm.
+    #[error("{}:{line}: unknown units `{found}`: expected mm, cm or m", file.display())]
+    UnknownUnits {
+        /// File path.
+        file: PathBuf,
+        /// 1-based line number (0 when the units came from elsewhere than a line).
+        line: usize,
+        /// The offending label.
+        found: String,
+    },
+    /// A header count disagrees with the data.
+    #[error("{}:{line}: header says {key} = {declared} but {actual}", file.display())]
+    CountMismatch {
+        /// File path.
+        file: PathBuf,
+        /// 1-based line number of the header value.
+        line: usize,
+        /// Header key (`NumFrames`, `NumMarkers`).
+        key: &'static str,
+        /// Value in the header.
+        declared: String,
+        /// What the data holds, as a phrase.
+        actual: String,
+    },
+    /// A JSON file is malformed or does not have the expected layout.
+    #[error("{}:{line}:{column}: {msg}", file.display())]
+    Json {
+        /// File path.
+        file: PathBuf,
+        /// 1-based line number (0 when the problem is not at one place).
+        line: usize,
+        /// 1-based column.
+        column: usize,
+        /// What was wrong.
+        msg: String,
+    },
+    /// The contents are well-formed but inconsistent (lengths, duplicate names, time order).
+    #[error("{}: {msg}", file.display())]
+    Content {
+        /// File path.
+        file: PathBuf,
+        /// What was wrong, naming the marker or frame.
+        msg: String,
+    },
+}
+
+/// Result type of the marker readers and writers.
+pub type Result<T> = std::result::Result<T, MarkerError>;
+
+/// Read a marker file, choosing the reader by extension (`.trc`, `.csv`, `.json`).
+///
+/// `units_override` replaces the units the file declares (TRC header, JSON `units`) or, for CSV,
+/// which declares none, the default of metres.
+pub fn read(path: &Path, units_override: Option<Units>) -> Result<MarkerTrajectory> {
+    match path
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(|e| e.to_ascii_lowercase())
+        .as_deref()
+    {
+        Some("trc") => read_trc(path, units_override),
+        Some("csv") => read_csv(path, units_override),
+        Some("json") => read_json(path, units_override),
+        _ => Err(MarkerError::Extension {
+            file: path.to_path_buf(),
+        }),
+    }
+}
+
+/// Read a whole file as text, dropping a UTF-8 byte-order mark that some exporters write.
+///
+/// Bytes that are not UTF-8 (Latin-1 marker names from older lab software) become U+FFFD
+/// rather than failing the whole file; numbers are ASCII either way.
+pub(crate) fn read_text(path: &Path) -> Result<String> {
+    let bytes = std::fs::read(path).map_err(|source| MarkerError::Io {
+        file: path.to_path_buf(),
+        source,
+    })?;
+    let text = String::from_utf8_lossy(&bytes);
+    Ok(text.strip_prefix('\u{feff}').unwrap_or(&text).to_string())
+}
+
+/// Parse one coordinate field: `Ok(None)` for an empty or NaN field (a missing sample).
+pub(crate) fn parse_coord(s: &str) -> std::result::Result<Option<f64>, ()> {
+    let s = s.trim();
+    if s.is_empty() {
+        return Ok(None);
+    }
+    match s.parse::<f64>() {
+        Ok(v) if v.is_nan() => Ok(None),
+        Ok(v) if v.is_finite() => Ok(Some(v)),
+        _ => Err(()),
+    }
+}
+
+/// Check a freshly parsed trajectory, reporting a failure against `file`.
+pub(crate) fn checked(file: &Path, traj: MarkerTrajectory) -> Result<MarkerTrajectory> {
+    traj.validate().map_err(|msg| MarkerError::Content {
+        file: file.to_path_buf(),
+        msg,
+    })?;
+    Ok(traj)
+}

@@ -1,0 +1,199 @@
+//! Mapping the marker names of a file onto B3D-99's 102 markers.
+//!
+//! A file name is matched, in this order of preference, by: the exact name; the name ignoring
+//! case; a known alias (the MeTRAbs `bml_movi_87` spellings `lhee`, `ltoe`, `rhee`, `rtoe`, `pelv`,
+//! `thor` and MyoSkeleton's `thorax`); and then the same three again after dropping a
+//! `Subject:` prefix as Vicon writes it. Each pass only claims B3D-99 markers no better match
+//! has claimed, so `LHeel` wins over `lhee` whatever their order in the file; a file name whose
+//! target is already taken is reported as a duplicate and ignored. Names that match nothing are
+//! reported, never fatal: a lab marker set rarely covers all 102 sites, and rarely only those.
+
+use super::MarkerTrajectory;
+
+/// Aliases of B3D-99 marker names seen in other tools, compared ignoring case.
+const ALIASES: [(&str, &str); 8] = [
+    ("lhee", "LHeel"),
+    ("ltoe", "LBigToe"),
+    ("rhee", "RHeel"),
+    ("rtoe", "RBigToe"),
+    ("pelv", "CHip"),
+    ("thor", "Neck"),
+    ("thorax", "Neck"),
+    ("head", "Head"),
+];
+
+/// How a file marker name was matched.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum MatchKind {
+    /// Same spelling.
+    Exact,
+    /// Same letters, different case.
+    CaseInsensitive,
+    /// A known alias (MeTRAbs or MyoSkeleton spelling).
+    Alias,
+    /// One of the above after dropping a `Subject:` prefix.
+    Prefixed,
+}
+
+/// Correspondence between the markers of a file and a target marker list (B3D-99's 102).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct NameMap {
+    /// Per file marker (file order), the index of its target marker, or `None` if unused.
+    pub index: Vec<Option<usize>>,
+    /// Per file marker, how it was matched (`None` where `index` is `None`).
+    pub kind: Vec<Option<MatchKind>>,
+    /// File markers that match no target name, in file order.
+    pub unknown: Vec<String>,
+    /// File markers ignored because a better or earlier match took their target: (file, target).
+    pub duplicates: Vec<(String, String)>,
+    /// Target markers that no file marker supplies, in target order.
+    pub absent: Vec<String>,
+    /// Number of target markers.
+    pub n_targets: usize,
+}
+
+impl NameMap {
+    /// Per target marker, the index of the file marker that supplies it.
+    pub fn sources(&self) -> Vec<Option<usize>> {
+        let mut out = vec![None; self.n_targets];
+        for (f, t) in self.index.iter().enumerate() {
+            if let Some(t) = *t {
+                out[t] = Some(f);
+            }
+        }
+        out
+    }
+
+    /// Number of target markers supplied by the file.
+    pub fn matched(&self) -> usize {
+        self.index.iter().filter(|i| i.is_some()).count()
+    }
+
+    /// One frame of file markers rearranged into target order; NaN where the target is absent.
+    pub fn reorder(&self, frame: &[[f64; 3]]) -> Vec<[f64; 3]> {
+        let mut out = vec![[f64::NAN; 3]; self.n_targets];
+        for (p, t) in frame.iter().zip(&self.index) {
+            if let Some(t) = *t {
+                out[t] = *p;
+            }
+        }
+        out
+    }
+
+    /// Every frame of a trajectory in target order (`[frame][target]`).
+    pub fn reorder_all(&self, traj: &MarkerTrajectory) -> Vec<Vec<[f64; 3]>> {
+        traj.frames.iter().map(|f| self.reorder(f)).collect()
+    }
+
+    /// A short report for the command line: counts, then the unknown, duplicate and absent names.
+    pub fn summary(&self) -> String {
+        let mut s = format!("{} of {} markers matched", self.matched(), self.n_targets);
+        if !self.unknown.is_empty() {
+            s += &format!(
+                "; {} unknown (ignored): {}",
+                self.unknown.len(),
+                self.unknown.join(", ")
+            );
+        }
+        if !self.duplicates.is_empty() {
+            let d: Vec<String> = self
+                .duplicates
+                .iter()
+                .map(|(f, t)| format!("{f} (→ {t})"))
+                .collect();
+            s += &format!("; {} duplicates (ignored): {}", d.len(), d.join(", "));
+        }
+        if !self.absent.is_empty() {
+            s += &format!("; {} absent: {}", self.absent.len(), self.absent.join(", "));
+        }
+        s
+    }
+}
+
+/// Target index of `name` by one rule, or `None`; a case-insensitive match must be unique.
+fn lookup(name: &str, targets: &[String], kind: MatchKind) -> Option<usize> {
+    match kind {
+        MatchKind::Exact => targets.iter().position(|t| t == name),
+        MatchKind::CaseInsensitive => {
+            let mut hits = targets
+                .iter()
+                .enumerate()
+                .filter(|(_, t)| t.eq_ignore_ascii_case(name));
+            match (hits.next(), hits.next()) {
+                (Some((i, _)), None) => Some(i),
+                _ => None,
+            }
+        }
+        MatchKind::Alias => ALIASES
+            .iter()
+            .find(|(alias, _)| alias.eq_ignore_ascii_case(name))
+            .and_then(|(_, canonical)| targets.iter().position(|t| t == canonical)),
+        MatchKind::Prefixed => {
+            let (_, bare) = name.rsplit_once(':')?;
+            [
+                MatchKind::Exact,
+                MatchKind::CaseInsensitive,
+                MatchKind::Alias,
+            ]
+            .into_iter()
+            .find_map(|k| lookup(bare, targets, k))
+        }
+    }
+}
+
+/// Match file marker names onto `targets` (see the module docs for the rules).
+pub fn map_names(file_names: &[String], targets: &[String]) -> NameMap {
+    let mut index = vec![None; file_names.len()];
+    let mut kind = vec![None; file_names.len()];
+    let mut claimed = vec![false; targets.len()];
+    let mut wanted: Vec<Option<usize>> = vec![None; file_names.len()];
+    for rule in [
+        MatchKind::Exact,
+        MatchKind::CaseInsensitive,
+        MatchKind::Alias,
+        MatchKind::Prefixed,
+    ] {
+        for (f, name) in file_names.iter().enumerate() {
+            if index[f].is_some() {
+                continue;
+            }
+            let Some(t) = lookup(name, targets, rule) else {
+                continue;
+            };
+            wanted[f].get_or_insert(t);
+            if !claimed[t] {
+                claimed[t] = true;
+                index[f] = Some(t);
+                kind[f] = Some(rule);
+            }
+        }
+    }
+    let mut unknown = Vec::new();
+    let mut duplicates = Vec::new();
+    for (f, name) in file_names.iter().enumerate() {
+        match (index[f], wanted[f]) {
+            (Some(_), _) => {}
+            (None, Some(t)) => duplicates.push((name.clone(), targets[t].clone())),
+            (None, None) => unknown.push(name.clone()),
+        }
+    }
+    let absent = targets
+        .iter()
+        .zip(&claimed)
+        .filter(|(_, c)| !**c)
+        .map(|(t, _)| t.clone())
+        .collect();
+    NameMap {
+        index,
+        kind,
+        unknown,
+        duplicates,
+        absent,
+        n_targets: targets.len(),
+    }
+}
+
+/// Match file marker names onto the 102 B3D-99 markers, in `B3d99::get().marker_names` order.
+pub fn map_b3d99(file_names: &[String]) -> NameMap {
+    map_names(file_names, &crate::ik::b3d99::B3d99::get().marker_names)
+}
