@@ -9,6 +9,7 @@ pub use b3d_ik as ik;
 pub use b3d_model as model;
 
 pub mod markers;
+pub mod fit;
 pub mod metrics;
 pub mod tensorio;
 

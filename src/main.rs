@@ -20,6 +20,8 @@ enum Command {
     Info(cli::info::Args),
     /// Score predicted joint angles (and joint centres) against references, as in the paper.
     Eval(cli::eval::Args),
+    /// Fit B3D-99 to marker trajectories (.trc/.csv/.json): joint angles, scales, offsets.
+    Fit(cli::fit::Args),
     /// Forward kinematics of an MJCF model (default B3D-99) for a batch of poses.
     Fk(cli::fk::Args),
     /// Run a DINOv3 ViT backbone on an image or pixel_values and write its tokens.
@@ -31,6 +33,7 @@ fn main() -> anyhow::Result<()> {
     match &cli.command {
         Command::Info(a) => cli::info::run(a, cli.adapter.clone()),
         Command::Eval(a) => cli::eval::run(a),
+        Command::Fit(a) => cli::fit::run(a),
         Command::Fk(a) => cli::fk::run(a, cli.adapter.clone()),
         Command::Backbone(a) => cli::backbone::run(a, cli.adapter.clone()),
     }

@@ -2,5 +2,6 @@
 
 pub mod backbone;
 pub mod eval;
+pub mod fit;
 pub mod fk;
 pub mod info;

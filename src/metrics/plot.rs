@@ -329,3 +329,54 @@ mod tests {
         assert_eq!(fmt_tick(0.25, 0.05), "0.25");
     }
 }
+
+/// Waveform panels for any named series over one time base: one panel per group, each group a
+/// pair of curves (right in red, left in blue, as gait reports draw them). NaN samples are holes.
+pub fn series_panels(title: &str, time: &[f64], panels: &[(&str, &[f64], &[f64])]) -> RgbImage {
+    let (panel_h, left, right, top) = (150i64, 70i64, 20i64, 40i64);
+    let w = 900i64;
+    let h = top + panel_h * panels.len().max(1) as i64 + 44;
+    let mut img = RgbImage::from_pixel(w as u32, h as u32, WHITE);
+    text(&mut img, left, 8, title, BLACK);
+    text(&mut img, w - right - 160, 8, "RIGHT", RAW);
+    text(&mut img, w - right - 90, 8, "LEFT", CORR);
+    let (t0, t1) = time.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &t| (a.min(t), b.max(t)));
+    if !t0.is_finite() {
+        return img;
+    }
+    let xa = Axis { lo: t0, hi: t1, p0: left, p1: w - right };
+    for (k, (name, r, l)) in panels.iter().enumerate() {
+        let y_top = top + panel_h * k as i64 + 14;
+        let y_bot = top + panel_h * (k as i64 + 1) - 18;
+        let (lo, hi) = r.iter().chain(l.iter()).filter(|v| v.is_finite()).fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
+        text(&mut img, left + 6, y_top - 12, &format!("{name} (DEG)"), BLACK);
+        if !lo.is_finite() {
+            continue;
+        }
+        let pad = ((hi - lo) * 0.05).max(0.5);
+        let ya = Axis { lo: lo - pad, hi: hi + pad, p0: y_bot, p1: y_top };
+        y_axis(&mut img, &ya, left, w - right, "");
+        line(&mut img, (left, y_bot), (w - right, y_bot), BLACK);
+        for (vals, colour) in [(r, RAW), (l, CORR)] {
+            let pts: Vec<Option<(i64, i64)>> =
+                time.iter().zip(vals.iter()).map(|(&t, &v)| v.is_finite().then(|| (xa.px(t), ya.px(v)))).collect();
+            for s in pts.windows(2) {
+                if let (Some(a), Some(b)) = (s[0], s[1]) {
+                    line(&mut img, a, b, colour);
+                }
+            }
+        }
+    }
+    let step = tick_step(t1 - t0, 8.0);
+    let mut t = (t0 / step).ceil() * step;
+    let y = h - 38;
+    while t <= t1 + step * 1e-9 {
+        let x = xa.px(t);
+        line(&mut img, (x, y - 4), (x, y), BLACK);
+        let s = fmt_tick(t, step);
+        text(&mut img, x - text_width(&s) / 2, y + 4, &s, BLACK);
+        t += step;
+    }
+    text(&mut img, w - right - text_width("TIME (S)"), y + 20, "TIME (S)", BLACK);
+    img
+}

@@ -46,7 +46,8 @@ pub struct FkGrad {
     pub offsets: Vec<f64>,
 }
 
-pub(crate) fn mat_of(q: &Quat) -> [f64; 9] {
+/// Row-major rotation matrix of a unit quaternion (w, x, y, z).
+pub fn mat_of(q: &Quat) -> [f64; 9] {
     let [w, x, y, z] = *q;
     [
         1.0 - 2.0 * (y * y + z * z),

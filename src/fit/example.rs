@@ -1,0 +1,98 @@
+//! The synthetic example trajectory shipped as `data/walk.trc`: two seconds of a gait-like
+//! motion of a scaled B3D-99, its markers from FK with 2 mm noise and a marker gap, in an
+//! OpenSim lab frame (Y up) — so `fit` can be tried, and tested, on a fresh checkout.
+
+use b3d_engine::testing::Rng;
+use b3d_ik::angles::mirror;
+use b3d_ik::b3d99::B3d99;
+use b3d_ik::fk::{self, Params};
+use b3d_ik::lm::State;
+use b3d_ik::mjcf::orient::{axis_angle, quat_mul};
+
+use crate::markers::MarkerTrajectory;
+
+/// Frame rate of the example (Hz).
+pub const RATE: f64 = 20.0;
+/// Number of frames (two gait cycles of one second).
+pub const FRAMES: usize = 40;
+
+fn zxy(a: f64, b: f64, c: f64) -> [f64; 4] {
+    quat_mul(&quat_mul(&axis_angle(&[0.0, 0.0, 1.0], a), &axis_angle(&[1.0, 0.0, 0.0], b)), &axis_angle(&[0.0, 1.0, 0.0], c))
+}
+
+/// The true states of the example, frame by frame (one subject: constant scale deltas).
+pub fn truth() -> Vec<State> {
+    let b = B3d99::get();
+    let mut delta = vec![0.0; 14];
+    delta[0] = 0.02; // trunk
+    delta[1] = 0.04; // thighs
+    delta[2] = 0.04;
+    delta[13] = -0.03; // overall
+    let at = |j: &str| b.qpos_of(j).unwrap_or(0);
+    (0..FRAMES)
+        .map(|f| {
+            let t = f as f64 / RATE;
+            let ph = 2.0 * std::f64::consts::PI * t;
+            let mut q = b.neutral();
+            // Walk along world +X at 1.1 m/s with a little vertical bounce and pelvis rotation.
+            q[0] = 1.1 * t;
+            q[2] += 0.02 * (2.0 * ph).cos();
+            let rot = quat_mul(&axis_angle(&[0.0, 0.0, 1.0], 0.08 * ph.sin()), &[q[3], q[4], q[5], q[6]]);
+            q[3..7].copy_from_slice(&rot);
+            let (r, l) = (ph, ph + std::f64::consts::PI);
+            let hip = |p: f64| zxy((12.0 + 22.0 * p.sin()).to_radians(), 3f64.to_radians() * p.cos(), 4f64.to_radians() * p.sin());
+            q[at("hip_r")..at("hip_r") + 4].copy_from_slice(&hip(r));
+            q[at("hip_l")..at("hip_l") + 4].copy_from_slice(&mirror(&hip(l)));
+            let knee = |p: f64| (30.0 + 28.0 * (p - 1.2).sin()).to_radians();
+            q[at("knee_angle_r")] = knee(r);
+            q[at("knee_angle_l")] = knee(l);
+            let ankle = |p: f64| (12.0 * (p - 2.0).sin()).to_radians();
+            q[at("ankle_angle_r")] = ankle(r);
+            q[at("ankle_angle_l")] = ankle(l);
+            // Arms swing opposite to the legs.
+            let arm = |p: f64| quat_mul(&axis_angle(&[0.0, 0.0, 1.0], -(15f64.to_radians()) * p.sin()), &axis_angle(&[1.0, 0.0, 0.0], -0.12));
+            q[at("shoulder_r")..at("shoulder_r") + 4].copy_from_slice(&arm(r));
+            q[at("shoulder_l")..at("shoulder_l") + 4].copy_from_slice(&mirror(&arm(l)));
+            q[at("elbow_flex_r")] = (30.0 + 12.0 * r.sin()).to_radians();
+            q[at("elbow_flex_l")] = (30.0 + 12.0 * l.sin()).to_radians();
+            q[at("l3l4_rotation")] = -0.03 * ph.sin();
+            State { qpos: q, delta: delta.clone(), offsets: vec![0.0; 3 * 102] }
+        })
+        .collect()
+}
+
+/// The example's marker trajectory (metres, OpenSim lab frame: X forward, Y up, Z right).
+pub fn trajectory() -> MarkerTrajectory {
+    let b = B3d99::get();
+    let mut rng = Rng::new(2026);
+    let frames = truth()
+        .iter()
+        .enumerate()
+        .map(|(f, st)| {
+            let scales = b.scale.body_scales(&st.delta).unwrap_or_else(|_| vec![1.0; b.model.bodies.len()]);
+            let out = fk::forward(&b.model, &st.qpos, &Params { scales: Some(&scales), offsets: None });
+            let out = out.unwrap_or_else(|e| unreachable!("the example's own poses are valid: {e}"));
+            b.marker_sites
+                .iter()
+                .enumerate()
+                .map(|(k, &s)| {
+                    let n = rng.normal(3);
+                    // rthigh is hidden for a quarter second: fits must cope with gaps.
+                    if b.marker_names[k] == "rthigh" && (10..15).contains(&f) {
+                        return [f64::NAN; 3];
+                    }
+                    let x = out.site_xpos[s];
+                    let w = [x[0] + 0.002 * n[0] as f64, x[1] + 0.002 * n[1] as f64, x[2] + 0.002 * n[2] as f64];
+                    // World (Z up, subject's right at −Y) to the OpenSim lab (Y up, Z right).
+                    [w[0], w[2], -w[1]]
+                })
+                .collect()
+        })
+        .collect();
+    MarkerTrajectory {
+        names: b.marker_names.clone(),
+        times: (0..FRAMES).map(|f| f as f64 / RATE).collect(),
+        rate: Some(RATE),
+        frames,
+    }
+}

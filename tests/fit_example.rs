@@ -1,0 +1,87 @@
+//! `b3d-wgpu fit` on the shipped synthetic example: the file is what the generator writes, the
+//! fit recovers the generating angles, and malformed input is reported by line.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use b3d_wgpu::fit::example;
+use b3d_wgpu::ik::angles;
+use b3d_wgpu::ik::b3d99::B3d99;
+use b3d_wgpu::markers::{self, Units};
+
+fn root() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("b3d-fit-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+#[test]
+fn shipped_example_is_what_the_generator_writes() {
+    let path = root().join("data/walk.trc");
+    let traj = example::trajectory();
+    if std::env::var_os("B3D_BLESS").is_some() {
+        markers::write_trc(&path, &traj, Units::Millimetres).unwrap();
+    }
+    let back = markers::read(&path, None).unwrap();
+    assert_eq!(back.names, traj.names);
+    assert_eq!(back.len(), example::FRAMES);
+    for (a, b) in back.frames.iter().zip(&traj.frames) {
+        for (p, q) in a.iter().zip(b) {
+            for k in 0..3 {
+                assert!((p[k].is_nan() && q[k].is_nan()) || (p[k] - q[k]).abs() < 1e-6, "data/walk.trc is stale: rerun with B3D_BLESS=1");
+            }
+        }
+    }
+}
+
+#[test]
+fn fit_on_the_example_recovers_the_generating_angles() {
+    let out = tmp("example");
+    let o = Command::new(env!("CARGO_BIN_EXE_b3d-wgpu"))
+        .args(["fit", root().join("data/walk.trc").to_str().unwrap(), "--out", out.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let rec = b3d_wgpu::metrics::io::read_recording(&out.join("walk.mot")).unwrap();
+    assert_eq!(rec.time.len(), example::FRAMES);
+    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("walk.json")).unwrap()).unwrap();
+    assert_eq!(json["frames"].as_array().unwrap().len(), example::FRAMES);
+    assert!(json["shared"]["delta"].as_array().is_some_and(|d| d.len() == 14));
+    let png = std::fs::read(out.join("walk.png")).unwrap();
+    assert_eq!(&png[1..4], b"PNG");
+    let b = B3d99::get();
+    let names = angles::names();
+    let truth: Vec<Vec<f64>> = example::truth().iter().map(|s| angles::clinical_angles(b, &s.qpos).unwrap()).collect();
+    for joint in ["hip_flexion", "knee_flexion", "ankle_dorsiflexion", "elbow_flexion"] {
+        for side in ["r", "l"] {
+            let n = format!("{joint}_{side}");
+            let i = names.iter().position(|x| *x == n).unwrap();
+            let fit = rec.angle(&n).unwrap_or_else(|| panic!("{n} missing from the .mot"));
+            let mut err: Vec<f64> = fit.iter().zip(&truth).map(|(f, t)| (f - t[i].to_degrees()).abs()).collect();
+            err.sort_by(f64::total_cmp);
+            let median = err[err.len() / 2];
+            assert!(median < 2.0, "{n}: median error {median:.2}° (max {:.2}°)", err.last().unwrap());
+        }
+    }
+    // The shared scale is the subject's: thighs longer, overall a bit smaller.
+    let scales = &json["shared"]["body_scales"];
+    let femur = scales["femur_r"].as_f64().unwrap();
+    assert!((femur - 1.01).abs() < 0.03, "femur scale {femur}");
+}
+
+#[test]
+fn malformed_trc_lines_are_reported_with_their_line_number() {
+    let dir = tmp("bad");
+    let text = std::fs::read_to_string(root().join("data/walk.trc")).unwrap();
+    let mut lines: Vec<String> = text.lines().map(|l| l.to_string()).collect();
+    lines[9] = lines[9].replacen('\t', "\tabc\t", 2);
+    let bad = dir.join("bad.trc");
+    std::fs::write(&bad, lines.join("\n")).unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_b3d-wgpu")).args(["fit", bad.to_str().unwrap(), "--out", dir.to_str().unwrap()]).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("bad.trc:10"), "{err}");
+}
