@@ -6,5 +6,6 @@ pub mod angles;
 pub mod b3d99;
 pub mod fk;
 pub mod lm;
+pub mod markerset;
 pub mod mjcf;
 pub mod scale;

@@ -1,18 +1,38 @@
-//! `b3d-wgpu fit`: marker trajectories in, B3D-99 joint angles out.
+//! `b3d-wgpu fit`: marker trajectories in, B3D-99 joint angles out; the markers are those of
+//! the built-in MoVi set or of an OpenSim marker set (`--markerset`, weights from `--weights`).
 
 use std::path::PathBuf;
 
 use anyhow::{bail, Context};
-use b3d_wgpu::fit::{self, FitOptions};
+use b3d_wgpu::fit::{self, FitOptions, MotStyle};
 use b3d_wgpu::ik::lm::{Config, Stage};
+use b3d_wgpu::ik::markerset::{opensim, MarkerSet};
 use b3d_wgpu::markers::{self, Units};
 
 /// Arguments of `fit`.
 #[derive(clap::Args)]
 pub struct Args {
     /// Marker file: OpenSim .trc (mm/cm/m, any lab orientation), .csv (time, <marker>_x/_y/_z)
-    /// or .json; BML-MoVi / B3D-99 marker names.
+    /// or .json; columns are matched by name against the marker set.
     markers: PathBuf,
+    /// OpenSim marker set (.xml, 3.x or 4.x) or model (.osim) whose <MarkerSet> replaces the
+    /// built-in BML-MoVi / B3D-99 set.
+    #[arg(long)]
+    markerset: Option<PathBuf>,
+    /// OpenSim IK setup or IK task-set file: marker weights from its <IKMarkerTask>s.
+    #[arg(long)]
+    weights: Option<PathBuf>,
+    /// Skip (and report) marker-set markers on bodies with no B3D-99 counterpart instead of
+    /// failing.
+    #[arg(long)]
+    skip_unknown_bodies: bool,
+    /// Add the marker set's markers to the built-in set instead of replacing it.
+    #[arg(long)]
+    add_to_builtin: bool,
+    /// Write knee_angle_* negative in flexion, as OpenSim's gait2392/2354 (default: positive,
+    /// as Rajagopal 2015).
+    #[arg(long)]
+    knee_flexion_negative: bool,
     /// Output folder for <name>.mot, <name>.json and <name>.png.
     #[arg(long)]
     out: PathBuf,
@@ -23,10 +43,10 @@ pub struct Args {
     #[arg(long)]
     per_frame_scale: bool,
     /// Cold-start iterations of the three stages (root; pose + scale; full pose + offsets).
-    #[arg(long, value_delimiter = ',', num_args = 3, default_values_t = [133usize, 133, 134])]
+    #[arg(long, value_delimiter = ',', default_values_t = [133usize, 133, 134])]
     cold_iterations: Vec<usize>,
     /// Warm-start iterations of the three stages (frame to frame).
-    #[arg(long, value_delimiter = ',', num_args = 3, default_values_t = [100usize, 100, 100])]
+    #[arg(long, value_delimiter = ',', default_values_t = [100usize, 100, 100])]
     warm_iterations: Vec<usize>,
     /// Frames used to fit the shared scale.
     #[arg(long, default_value_t = 8)]
@@ -41,15 +61,58 @@ fn with_iterations(cfg: Config, iters: &[usize]) -> Config {
     Config { stages, ..cfg }
 }
 
+/// The marker set the columns are matched against, with its import report on stderr.
+fn markerset(args: &Args) -> anyhow::Result<MarkerSet> {
+    let mut set = match &args.markerset {
+        None => MarkerSet::movi(),
+        Some(path) => {
+            let opts = opensim::ImportOptions { skip_unknown_bodies: args.skip_unknown_bodies };
+            let import = opensim::read_markerset(path, opts).with_context(|| format!("importing the marker set {}", path.display()))?;
+            eprint!("{}", import.report);
+            if args.add_to_builtin {
+                let mut set = MarkerSet::movi();
+                let replaced = set.merge(&import.set);
+                if !replaced.is_empty() {
+                    eprintln!("  replaced built-in markers: {}", replaced.join(", "));
+                }
+                set
+            } else {
+                import.set
+            }
+        }
+    };
+    if let Some(path) = &args.weights {
+        let (tasks, coordinate_tasks) = opensim::read_ik_tasks(path).with_context(|| format!("reading IK tasks {}", path.display()))?;
+        let notes = opensim::apply_ik_tasks(&mut set, &tasks).with_context(|| format!("applying IK tasks {}", path.display()))?;
+        eprintln!("{}:", path.display());
+        for n in notes {
+            eprintln!("  {n}");
+        }
+        if coordinate_tasks > 0 {
+            eprintln!("  {coordinate_tasks} IKCoordinateTask(s) ignored: B3D-99 has no coordinate tracking");
+        }
+    }
+    set.ik_model().with_context(|| "the marker set cannot be fitted")?;
+    Ok(set)
+}
+
 /// Fit every frame and write the outputs.
 pub fn run(args: &Args) -> anyhow::Result<()> {
     let traj = markers::read(&args.markers, args.units).with_context(|| format!("reading {}", args.markers.display()))?;
     if traj.is_empty() {
         bail!("{}: no frames", args.markers.display());
     }
-    let map = markers::names::map_b3d99(&traj.names);
+    for (flag, v) in [("--cold-iterations", &args.cold_iterations), ("--warm-iterations", &args.warm_iterations)] {
+        if v.len() != 3 {
+            bail!("{flag}: expected three comma-separated counts (root; pose + scale; full pose + offsets), got {}", v.len());
+        }
+    }
+    let markerset = markerset(args)?;
+    let map = markers::names::map_names(&traj.names, &markerset.names());
     eprintln!("{}: {} frames; {}", args.markers.display(), traj.len(), map.summary());
     let opts = FitOptions {
+        markerset,
+        mot: MotStyle { knee_flexion_negative: args.knee_flexion_negative },
         shared_scale: !args.per_frame_scale,
         cold: with_iterations(Config::cold(), &args.cold_iterations),
         warm: with_iterations(Config::warm(), &args.warm_iterations),

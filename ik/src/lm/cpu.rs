@@ -334,6 +334,21 @@ fn stage_dofs(ik: &IkModel, stage: &Stage) -> Vec<usize> {
     out
 }
 
+/// Normalises every free/ball quaternion of `qpos` in place (a zero one becomes the identity).
+pub fn normalize_quats(m: &Model, qpos: &mut [f64]) {
+    for j in &m.joints {
+        let a = j.qpos_adr + if j.kind == JointType::Free { 3 } else { 0 };
+        if matches!(j.kind, JointType::Free | JointType::Ball) {
+            let n = qpos[a..a + 4].iter().map(|x| x * x).sum::<f64>().sqrt();
+            if n > 1e-12 {
+                qpos[a..a + 4].iter_mut().for_each(|x| *x /= n);
+            } else {
+                qpos[a..a + 4].copy_from_slice(&[1.0, 0.0, 0.0, 0.0]);
+            }
+        }
+    }
+}
+
 /// Solve one problem from `start` with the staged schedule of `cfg`.
 pub fn solve(ik: &IkModel, cfg: &Config, targets: &Targets, start: &State) -> Result<Solution, LmError> {
     let m = &ik.model;
@@ -361,18 +376,7 @@ pub fn solve(ik: &IkModel, cfg: &Config, targets: &Targets, start: &State) -> Re
     let solver = Solver { ik, cfg, targets, used };
     let mut st = start.clone();
     // Start from unit quaternions (the step retracts onto them from there on).
-    integrate(m, &mut st.qpos, &vec![0.0; m.nv], 0.0);
-    for j in &m.joints {
-        let a = j.qpos_adr + if j.kind == JointType::Free { 3 } else { 0 };
-        if matches!(j.kind, JointType::Free | JointType::Ball) {
-            let n = st.qpos[a..a + 4].iter().map(|x| x * x).sum::<f64>().sqrt();
-            if n > 1e-12 {
-                st.qpos[a..a + 4].iter_mut().for_each(|x| *x /= n);
-            } else {
-                st.qpos[a..a + 4].copy_from_slice(&[1.0, 0.0, 0.0, 0.0]);
-            }
-        }
-    }
+    normalize_quats(m, &mut st.qpos);
     let mut accepted = Vec::new();
     let flag = if solver.used.is_empty() { Some("no usable markers (all missing, non-finite or zero weight)".to_string()) } else { None };
     if flag.is_none() {

@@ -1,0 +1,253 @@
+//! Marker sets: a lab's named markers, each fixed to a B3D-99 body at a location in that
+//! body's frame (metres, OpenSim-style axes: +X anterior, +Y up, +Z to the subject's right, the
+//! same on both sides), with an optional IK weight.
+//!
+//! The built-in set ([`MarkerSet::movi`]) is B3D-99's own 102 sites (BML-MoVi 87 + 10
+//! fingertips + 5 face). A lab set can replace it or be merged into it ([`MarkerSet::insert`],
+//! [`MarkerSet::merge`]: a marker of the same name is replaced). [`MarkerSet::ik_model`] turns
+//! a set into the [`IkModel`] that FK, the Jacobians and LM use: each marker becomes a site of
+//! a copy of B3D-99 (appended after the model's own sites; a marker identical in name, body and
+//! location to a B3D-99 site reuses that site), so its body-frame offset is refined in stage
+//! iii under the offset prior like any B3D-99 marker.
+//!
+//! [`opensim`] imports OpenSim MarkerSet files, the `<MarkerSet>` of `.osim` models and IK task
+//! weight files.
+
+pub mod opensim;
+
+use crate::b3d99::B3d99;
+use crate::lm::IkModel;
+use crate::mjcf::Site;
+
+/// Locations closer than this (m) to a B3D-99 site of the same name and body reuse the site.
+const SAME_SITE: f64 = 1e-9;
+
+/// Errors of marker sets and their import.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum MarkerSetError {
+    /// The XML is malformed or lacks a required element.
+    #[error("{file}:{line}: {message}")]
+    Xml {
+        /// File (or label) the text came from.
+        file: String,
+        /// 1-based line of the offending element (0 when unknown).
+        line: u32,
+        /// What is wrong, naming the element.
+        message: String,
+    },
+    /// A marker is attached to a body that is neither a B3D-99 body nor a mapped OpenSim body.
+    #[error(
+        "{file}:{line}: <Marker name=\"{marker}\">: body `{body}` is neither a B3D-99 body nor an OpenSim gait-model body \
+         (known: pelvis, femur_*, patella_*, tibia_*, talus_*, calcn_*, toes_*, torso, humerus_*, ulna_*, radius_*, hand_*, ground)"
+    )]
+    UnknownBody {
+        /// File (or label) the marker came from.
+        file: String,
+        /// 1-based line of the `<Marker>` element.
+        line: u32,
+        /// Marker name.
+        marker: String,
+        /// The body as written.
+        body: String,
+    },
+    /// A marker of a set is attached to a body B3D-99 does not have.
+    #[error("marker `{marker}`: `{body}` is not a B3D-99 body")]
+    NotB3d99Body {
+        /// Marker name.
+        marker: String,
+        /// The body as given.
+        body: String,
+    },
+    /// A marker's location has a non-finite coordinate.
+    #[error("marker `{marker}`: location {location:?} is not finite")]
+    BadLocation {
+        /// Marker name.
+        marker: String,
+        /// The location as given.
+        location: [f64; 3],
+    },
+    /// A marker's weight is negative or not finite.
+    #[error("marker `{marker}`: weight {weight} must be finite and ≥ 0")]
+    BadWeight {
+        /// Marker name.
+        marker: String,
+        /// The weight as given.
+        weight: f64,
+    },
+    /// No marker with a positive weight.
+    #[error("the marker set has no marker with a positive weight: nothing to fit")]
+    Empty,
+    /// Every weighted marker lies on one body, so the joints are unobservable.
+    #[error(
+        "all {count} weighted markers lie on `{body}`: markers on one rigid body fix only that body's pose, so every joint \
+         angle would be unobservable; add markers on at least one other segment"
+    )]
+    OneBody {
+        /// The one body.
+        body: String,
+        /// How many weighted markers it carries.
+        count: usize,
+    },
+}
+
+/// One marker of a set.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Marker {
+    /// Name, matched against the marker file's column names.
+    pub name: String,
+    /// The B3D-99 body it is fixed to.
+    pub body: String,
+    /// Location in the body's frame (m).
+    pub location: [f64; 3],
+    /// IK weight on the squared distance (`None` = 1).
+    pub weight: Option<f64>,
+}
+
+impl Marker {
+    /// The weight the solver uses (1 unless set).
+    pub fn effective_weight(&self) -> f64 {
+        self.weight.unwrap_or(1.0)
+    }
+}
+
+/// A named, ordered set of markers on B3D-99 bodies; names are unique.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct MarkerSet {
+    markers: Vec<Marker>,
+}
+
+impl MarkerSet {
+    /// An empty set.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// The built-in set: B3D-99's 102 marker sites (87 MoVi, 10 fingertips, 5 face), in
+    /// B3D-99's marker order.
+    pub fn movi() -> Self {
+        let b = B3d99::get();
+        let markers = b
+            .marker_names
+            .iter()
+            .zip(&b.marker_sites)
+            .map(|(name, &s)| {
+                let site = &b.model.sites[s];
+                let body = b.model.bodies[site.body].name.clone().unwrap_or_default();
+                Marker { name: name.clone(), body, location: site.pos, weight: None }
+            })
+            .collect();
+        MarkerSet { markers }
+    }
+
+    /// The markers in set order.
+    pub fn markers(&self) -> &[Marker] {
+        &self.markers
+    }
+
+    /// Marker names in set order.
+    pub fn names(&self) -> Vec<String> {
+        self.markers.iter().map(|m| m.name.clone()).collect()
+    }
+
+    /// Solver weights in set order.
+    pub fn weights(&self) -> Vec<f64> {
+        self.markers.iter().map(Marker::effective_weight).collect()
+    }
+
+    /// Number of markers.
+    pub fn len(&self) -> usize {
+        self.markers.len()
+    }
+
+    /// Whether the set has no markers.
+    pub fn is_empty(&self) -> bool {
+        self.markers.is_empty()
+    }
+
+    /// The marker named `name`.
+    pub fn get(&self, name: &str) -> Option<&Marker> {
+        self.markers.iter().find(|m| m.name == name)
+    }
+
+    /// Mutable access to the marker named `name`.
+    pub fn get_mut(&mut self, name: &str) -> Option<&mut Marker> {
+        self.markers.iter_mut().find(|m| m.name == name)
+    }
+
+    /// Add `marker`, or replace the marker of the same name in place (keeping its position in
+    /// the order); returns the replaced marker.
+    pub fn insert(&mut self, marker: Marker) -> Option<Marker> {
+        match self.markers.iter_mut().find(|m| m.name == marker.name) {
+            Some(slot) => Some(std::mem::replace(slot, marker)),
+            None => {
+                self.markers.push(marker);
+                None
+            }
+        }
+    }
+
+    /// Insert every marker of `other` (add or replace by name); returns the replaced names.
+    pub fn merge(&mut self, other: &MarkerSet) -> Vec<String> {
+        other.markers.iter().filter_map(|m| self.insert(m.clone()).map(|old| old.name)).collect()
+    }
+
+    /// Remove the marker named `name`.
+    pub fn remove(&mut self, name: &str) -> Option<Marker> {
+        let i = self.markers.iter().position(|m| m.name == name)?;
+        Some(self.markers.remove(i))
+    }
+
+    /// Check bodies, locations and weights, and refuse a set the pose cannot be recovered from
+    /// (no weighted marker, or all weighted markers on one body).
+    pub fn validate(&self) -> Result<(), MarkerSetError> {
+        let b = B3d99::get();
+        for m in &self.markers {
+            if b.model.body_id(&m.body).is_none() {
+                return Err(MarkerSetError::NotB3d99Body { marker: m.name.clone(), body: m.body.clone() });
+            }
+            if m.location.iter().any(|v| !v.is_finite()) {
+                return Err(MarkerSetError::BadLocation { marker: m.name.clone(), location: m.location });
+            }
+            if let Some(w) = m.weight {
+                if !w.is_finite() || w < 0.0 {
+                    return Err(MarkerSetError::BadWeight { marker: m.name.clone(), weight: w });
+                }
+            }
+        }
+        let weighted: Vec<&Marker> = self.markers.iter().filter(|m| m.effective_weight() > 0.0).collect();
+        let Some(first) = weighted.first() else { return Err(MarkerSetError::Empty) };
+        if weighted.iter().all(|m| m.body == first.body) {
+            return Err(MarkerSetError::OneBody { body: first.body.clone(), count: weighted.len() });
+        }
+        Ok(())
+    }
+
+    /// The IK model of this set: a copy of B3D-99 whose markers are this set's, in set order
+    /// (validated first, see [`MarkerSet::validate`]).
+    pub fn ik_model(&self) -> Result<IkModel, MarkerSetError> {
+        self.validate()?;
+        let b = B3d99::get();
+        let mut ik = IkModel::b3d99();
+        let mut sites = Vec::with_capacity(self.markers.len());
+        for m in &self.markers {
+            let body = b.model.body_id(&m.body).ok_or_else(|| MarkerSetError::NotB3d99Body { marker: m.name.clone(), body: m.body.clone() })?;
+            let reuse = b.marker(&m.name).map(|k| b.marker_sites[k]).filter(|&s| {
+                let site = &b.model.sites[s];
+                site.body == body && (0..3).all(|i| (site.pos[i] - m.location[i]).abs() < SAME_SITE)
+            });
+            let site = match reuse {
+                Some(s) => s,
+                None => {
+                    // A name already used by a site would make `site_id` lookups ambiguous.
+                    let taken = ik.model.site_id(&m.name).is_some();
+                    let name = if taken { format!("markerset:{}", m.name) } else { m.name.clone() };
+                    ik.model.sites.push(Site { name: Some(name), body, pos: m.location, quat: [1.0, 0.0, 0.0, 0.0] });
+                    ik.model.sites.len() - 1
+                }
+            };
+            sites.push(site);
+        }
+        ik.marker_sites = sites;
+        Ok(ik)
+    }
+}

@@ -1,0 +1,247 @@
+//! `b3d-wgpu fit --markerset`: a Plug-in-Gait-style OpenSim marker set with no BML-MoVi
+//! marker, written by the test as a 4.x `.osim` (and a 3.x standalone file), markers made by
+//! B3D-99 FK through that set with noise, fitted through the command line; the OpenSim-named
+//! `.mot` columns recover the generating angles and `eval` pairs them with an OpenSim-style
+//! reference `.mot` column by column.
+
+#[path = "fixtures/markerset/pig.rs"]
+mod pig;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use b3d_wgpu::fit::{example, opensim_angles, opensim_names, MotStyle};
+use b3d_wgpu::ik::b3d99::B3d99;
+use b3d_wgpu::ik::engine::testing::Rng;
+use b3d_wgpu::ik::fk::{self, Params};
+use b3d_wgpu::ik::markerset::opensim::{self, ImportOptions};
+use b3d_wgpu::ik::mjcf::orient::{axis_angle, quat_mul};
+use b3d_wgpu::markers::{self, MarkerTrajectory, Units};
+use pig::Form;
+
+/// Marker noise (m, per coordinate, roughly normal).
+const NOISE: f64 = 0.001;
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("b3d-fitms-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// Six frames of the example walk, re-expressed in an OpenSim lab frame (X forward, Y up,
+/// Z right) so the pelvis coordinates mean what OpenSim's do.
+fn truth_lab() -> (Vec<Vec<f64>>, Vec<f64>, Vec<f64>) {
+    let states = example::truth();
+    let to_lab = axis_angle(&[1.0, 0.0, 0.0], -std::f64::consts::FRAC_PI_2);
+    let picks = [0usize, 2, 4, 6, 8, 10];
+    let qs = picks
+        .iter()
+        .map(|&f| {
+            let mut q = states[f].qpos.clone();
+            let (p, r) = ([q[0], q[1], q[2]], [q[3], q[4], q[5], q[6]]);
+            q[..3].copy_from_slice(&[p[0], p[2], -p[1]]);
+            q[3..7].copy_from_slice(&quat_mul(&to_lab, &r));
+            q
+        })
+        .collect();
+    let times = picks.iter().map(|&f| f as f64 / example::RATE).collect();
+    (qs, times, states[0].delta.clone())
+}
+
+fn write_inputs(dir: &Path) -> (PathBuf, PathBuf, PathBuf) {
+    let osim = dir.join("pig.osim");
+    std::fs::write(&osim, pig::osim_xml(Form::V4)).unwrap();
+    let tasks = dir.join("ik_tasks.xml");
+    std::fs::write(&tasks, pig::ik_tasks_xml()).unwrap();
+    let set = opensim::read_markerset(&osim, ImportOptions::default()).unwrap().set;
+    let ik = set.ik_model().unwrap();
+    let b = B3d99::get();
+    let (qs, times, delta) = truth_lab();
+    let scales = b.scale.body_scales(&delta).unwrap();
+    let mut rng = Rng::new(7);
+    let frames = qs
+        .iter()
+        .map(|q| {
+            let out = fk::forward(&ik.model, q, &Params { scales: Some(&scales), offsets: None }).unwrap();
+            let mut f: Vec<[f64; 3]> = ik
+                .marker_sites
+                .iter()
+                .map(|&s| {
+                    let n = rng.normal(3);
+                    let x = out.site_xpos[s];
+                    [x[0] + NOISE * n[0] as f64, x[1] + NOISE * n[1] as f64, x[2] + NOISE * n[2] as f64]
+                })
+                .collect();
+            // An extra column no marker of the set names: reported, not fatal.
+            f.push([0.0, 0.0, 0.0]);
+            f
+        })
+        .collect();
+    let mut names = set.names();
+    names.push("EXTRA".into());
+    let traj = MarkerTrajectory { names, times, rate: Some(example::RATE / 2.0), frames };
+    let trc = dir.join("pig.trc");
+    markers::write_trc(&trc, &traj, Units::Millimetres).unwrap();
+    (trc, osim, tasks)
+}
+
+/// The reference an OpenSim IK run on gait2392 would write: its coordinate names only, knee
+/// flexion negative.
+fn write_reference(path: &Path) {
+    let (qs, times, _) = truth_lab();
+    let names = opensim_names();
+    let style = MotStyle { knee_flexion_negative: true };
+    let mut s = format!("Coordinates\nversion=1\nnRows={}\nnColumns={}\ninDegrees=yes\nendheader\ntime", qs.len(), names.len() + 1);
+    for n in &names {
+        s += &format!("\t{n}");
+    }
+    s.push('\n');
+    for (t, q) in times.iter().zip(&qs) {
+        s += &format!("{t:.6}");
+        for v in opensim_angles(q, style).unwrap() {
+            s += &format!("\t{:.6}", v.to_degrees());
+        }
+        s.push('\n');
+    }
+    std::fs::write(path, s).unwrap();
+}
+
+#[test]
+fn opensim_marker_set_round_trip_recovers_the_angles_and_eval_pairs_the_columns() {
+    let dir = tmp("roundtrip");
+    let (trc, osim, tasks) = write_inputs(&dir);
+    let out = dir.join("out");
+    let o = Command::new(env!("CARGO_BIN_EXE_b3d-wgpu"))
+        .args(["fit", trc.to_str().unwrap(), "--markerset", osim.to_str().unwrap(), "--weights", tasks.to_str().unwrap()])
+        .args(["--out", out.to_str().unwrap(), "--no-plot", "--knee-flexion-negative", "--scale-frames", "3"])
+        .args(["--cold-iterations", "80,80,80", "--warm-iterations", "50,50,50"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{stderr}");
+    // The import report names every marker; the unmatched column is reported.
+    for (n, _, _) in pig::markers() {
+        assert!(stderr.contains(&n), "{n} missing from the report:\n{stderr}");
+    }
+    assert!(stderr.contains("LAB1") && stderr.contains("re-expressed") && stderr.contains("EXTRA"), "{stderr}");
+    let fit = b3d_wgpu::metrics::io::read_recording(&out.join("pig.mot")).unwrap();
+    let reference = dir.join("reference.mot");
+    write_reference(&reference);
+    let truth = b3d_wgpu::metrics::io::read_recording(&reference).unwrap();
+    assert_eq!(fit.time.len(), truth.time.len());
+    let mut report = Vec::new();
+    let mut worst: (String, f64) = (String::new(), 0.0);
+    for n in opensim_names() {
+        let f = fit.angle(&n).unwrap_or_else(|| panic!("{n} missing from the fit's .mot"));
+        let t = truth.angle(&n).unwrap();
+        let mut err: Vec<f64> = f.iter().zip(t).map(|(a, b)| (a - b).abs()).collect();
+        err.sort_by(f64::total_cmp);
+        let median = err[err.len() / 2];
+        report.push(format!("{n}: {median:.2}°"));
+        if median > worst.1 {
+            worst = (n.clone(), median);
+        }
+    }
+    eprintln!("median errors: {}", report.join(", "));
+    assert!(worst.1 < 2.0, "worst median error {} {:.2}°; all: {}", worst.0, worst.1, report.join(", "));
+    // Knee flexion is written negative, as the reference (gait2392) has it.
+    assert!(fit.angle("knee_angle_r").unwrap().iter().all(|v| *v < 0.0));
+    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("pig.json")).unwrap()).unwrap();
+    assert_eq!(json["marker_names"].as_array().unwrap().len(), pig::markers().len());
+
+    let eval = dir.join("eval");
+    let o = Command::new(env!("CARGO_BIN_EXE_b3d-wgpu"))
+        .args(["eval", "--pred", out.join("pig.mot").to_str().unwrap(), "--ref", reference.to_str().unwrap()])
+        .args(["--out", eval.to_str().unwrap(), "--no-plots"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let csv = std::fs::read_to_string(eval.join("joints.csv")).unwrap();
+    let scored: Vec<&str> = csv.lines().skip(1).map(|l| l.split(',').nth(1).unwrap()).collect();
+    for n in opensim_names() {
+        assert!(scored.contains(&n.as_str()), "eval did not pair {n}: {scored:?}");
+    }
+    for line in csv.lines().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        let mjae: f64 = f[4].parse().unwrap();
+        assert!(mjae < 2.0, "{line}");
+    }
+}
+
+#[test]
+fn opensim_columns_follow_opensims_axes_and_signs() {
+    let b = B3d99::get();
+    let names = opensim_names();
+    let at = |n: &str| names.iter().position(|x| x == n).unwrap();
+    let lab_neutral = || {
+        let mut q = b.neutral();
+        // The neutral pelvis is Z-up; in the OpenSim lab (Y up) it is the identity.
+        q[3..7].copy_from_slice(&[1.0, 0.0, 0.0, 0.0]);
+        q
+    };
+    let style = MotStyle::default();
+    let zero = opensim_angles(&lab_neutral(), style).unwrap();
+    assert!(zero.iter().all(|v| v.abs() < 1e-12), "{zero:?}");
+    // ground_pelvis: tilt about Z, list about X, rotation about Y, in that order.
+    let mut q = lab_neutral();
+    let r = quat_mul(&quat_mul(&axis_angle(&[0.0, 0.0, 1.0], 0.2), &axis_angle(&[1.0, 0.0, 0.0], -0.1)), &axis_angle(&[0.0, 1.0, 0.0], 0.3));
+    q[3..7].copy_from_slice(&r);
+    let a = opensim_angles(&q, style).unwrap();
+    for (n, v) in [("pelvis_tilt", 0.2), ("pelvis_list", -0.1), ("pelvis_rotation", 0.3)] {
+        assert!((a[at(n)] - v).abs() < 1e-12, "{n}: {}", a[at(n)]);
+    }
+    // back joint: the torso (thorax) in the pelvis, Z then X then Y, across the lumbar levels.
+    let mut q = lab_neutral();
+    q[b.qpos_of("l3l4_extension").unwrap()] = 0.1;
+    q[b.qpos_of("l5s1_extension").unwrap()] = 0.05;
+    q[b.qpos_of("l1l2_bending").unwrap()] = -0.04;
+    let a = opensim_angles(&q, style).unwrap();
+    assert!((a[at("lumbar_extension")] - 0.15).abs() < 1e-12 && (a[at("lumbar_bending")] + 0.04).abs() < 1e-12, "{a:?}");
+    // Knee: + flexion by default (Rajagopal), − flexion for gait2392.
+    let mut q = lab_neutral();
+    q[b.qpos_of("knee_angle_l").unwrap()] = 0.7;
+    q[b.qpos_of("elbow_flex_r").unwrap()] = 0.4;
+    let a = opensim_angles(&q, style).unwrap();
+    let g = opensim_angles(&q, MotStyle { knee_flexion_negative: true }).unwrap();
+    assert_eq!((a[at("knee_angle_l")], g[at("knee_angle_l")]), (0.7, -0.7));
+    assert_eq!(a[at("elbow_flex_r")], 0.4);
+    // Hip: flexion is about the pelvis's +Z on both sides; adduction moves the knee medially.
+    let mut q = lab_neutral();
+    let hip_l = b.qpos_of("hip_l").unwrap();
+    let add_l = axis_angle(&[-1.0, 0.0, 0.0], 0.2); // OpenSim's hip_adduction_l axis is −X
+    q[hip_l..hip_l + 4].copy_from_slice(&add_l);
+    let a = opensim_angles(&q, style).unwrap();
+    assert!((a[at("hip_adduction_l")] - 0.2).abs() < 1e-12, "{}", a[at("hip_adduction_l")]);
+    let out = fk::forward(&b.model, &q, &Params::default()).unwrap();
+    let knee = b.model.body_id("tibia_l").unwrap();
+    let z0 = fk::forward(&b.model, &lab_neutral(), &Params::default()).unwrap().xpos[knee][2];
+    assert!(out.xpos[knee][2] > z0, "left hip adduction must move the left knee toward +Z (medial)");
+}
+
+#[test]
+fn unusable_marker_sets_fail_before_fitting_with_the_reason() {
+    let dir = tmp("errors");
+    let trc = dir.join("walk.trc");
+    std::fs::copy(Path::new(env!("CARGO_MANIFEST_DIR")).join("data/walk.trc"), &trc).unwrap();
+    let run = |set: &str, name: &str| {
+        let p = dir.join(name);
+        std::fs::write(&p, set).unwrap();
+        let o = Command::new(env!("CARGO_BIN_EXE_b3d-wgpu"))
+            .args(["fit", trc.to_str().unwrap(), "--markerset", p.to_str().unwrap(), "--out", dir.to_str().unwrap()])
+            .output()
+            .unwrap();
+        assert!(!o.status.success());
+        String::from_utf8_lossy(&o.stderr).into_owned()
+    };
+    let unknown = pig::markerset_xml(Form::V3).replacen("<body>calcn_r</body>", "<body>foot_r</body>", 1);
+    let err = run(&unknown, "unknown.xml");
+    assert!(err.contains("unknown.xml:") && err.contains("RHEE") && err.contains("foot_r"), "{err}");
+    let one = "<OpenSimDocument Version=\"30000\"><MarkerSet><objects>\
+        <Marker name=\"A\"><body>femur_r</body><location>0 -0.1 0.05</location></Marker>\
+        <Marker name=\"B\"><body>femur_r</body><location>0 -0.3 0.05</location></Marker>\
+        </objects></MarkerSet></OpenSimDocument>";
+    let err = run(one, "one.xml");
+    assert!(err.contains("femur_r") && err.contains("unobservable"), "{err}");
+    let err = run("<OpenSimDocument><MarkerSet><objects><Marker name=\"A\">", "cut.xml");
+    assert!(err.contains("cut.xml:1") && err.contains("malformed"), "{err}");
+}
