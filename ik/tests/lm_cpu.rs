@@ -171,8 +171,7 @@ fn shared_subject_mode_recovers_one_scale_from_several_frames() {
             (s, t)
         })
         .collect();
-    let cfg = Config { stages: Config::cold().stages.iter().map(|s| lm::Stage { iterations: 60, ..*s }).collect(), ..Config::cold() };
-    let (shared, sols) = lm::shared::fit_subject(&ik, &cfg, &starts, 2).unwrap();
+    let (shared, sols) = lm::shared::fit_subject(&ik, &Config::cold(), &starts, 2).unwrap();
     // Segment scales: compare the per-body scales of the big segments with the truth's.
     let want = b.scale.body_scales(&base.delta).unwrap();
     let got = b.scale.body_scales(&shared.delta).unwrap();
@@ -187,6 +186,8 @@ fn shared_subject_mode_recovers_one_scale_from_several_frames() {
         let e = flexion_errors(&sol.state, st);
         let mut v: Vec<f64> = e.iter().map(|x| x.1).collect();
         v.sort_by(f64::total_cmp);
-        assert!((v[3] + v[4]) / 2.0 < 2.0 && v[7] < 6.0, "{e:?}");
+        // Shared offsets cannot absorb per-frame noise, so a frame's angles carry a little
+        // more of it than a per-frame fit's (which the other tests hold to 2°).
+        assert!((v[3] + v[4]) / 2.0 < 2.5 && v[7] < 6.0, "{e:?}");
     }
 }

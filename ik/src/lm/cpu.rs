@@ -138,6 +138,7 @@ struct OffsetBlock {
     d: f64,
 }
 
+#[derive(Clone)]
 struct Solver<'a> {
     ik: &'a IkModel,
     cfg: &'a Config,
@@ -380,8 +381,19 @@ pub fn solve(ik: &IkModel, cfg: &Config, targets: &Targets, start: &State) -> Re
     let mut accepted = Vec::new();
     let flag = if solver.used.is_empty() { Some("no usable markers (all missing, non-finite or zero weight)".to_string()) } else { None };
     if flag.is_none() {
+        // Markers that move with the hand joints: while those joints are frozen (the stages
+        // before the full pose), they could only be matched by twisting the whole arm, which
+        // leaves it in a wrong basin the later stages do not climb out of.
+        let hand_bodies: Vec<usize> = ik.hand_dofs.iter().filter_map(|&d| m.joints.iter().find(|j| j.dof_adr <= d && d < j.dof_adr + j.nv())).map(|j| j.body).collect();
+        let on_hand = |k: usize| {
+            let b = m.sites[ik.marker_sites[k]].body;
+            hand_bodies.iter().any(|&h| crate::fk::cpu::is_ancestor(m, h, b))
+        };
         for stage in &cfg.stages {
             let dofs = stage_dofs(ik, stage);
+            let staged_used: Vec<usize> = solver.used.iter().copied().filter(|&k| stage.hands || !on_hand(k)).collect();
+            let staged = Solver { used: if staged_used.is_empty() { solver.used.clone() } else { staged_used }, ..solver.clone() };
+            let solver = &staged;
             let mut ev = solver.eval(&st);
             let mut lambda = cfg.damping;
             let mut n_ok = 0;
