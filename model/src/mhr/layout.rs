@@ -34,7 +34,7 @@ use safetensors::{Dtype, SafeTensors};
 use super::cpu::SkelState;
 use super::rig::{
     check_pmi, Dim, KeypointRegressor, LoadOptions, MhrError, MhrRig, PoseCorrectives, Reader,
-    Skeleton, SkinInfluence, Skinning, CORRECTIVE_SKIPPED_JOINTS, FLOAT, PARAMS_PER_JOINT,
+    Skeleton, Skinning, CORRECTIVE_SKIPPED_JOINTS, FLOAT, PARAMS_PER_JOINT,
 };
 use super::synth::fk_levels;
 
@@ -108,32 +108,7 @@ pub(crate) fn from_reader(r: &Reader<'_>, options: &LoadOptions) -> Result<MhrRi
         ));
     }
 
-    let (shape, weights) = r.floats("skin.weights", &[Any("T")])?;
-    let t = shape[0];
-    let (_, joints) = r.ints("skin.joints", &[Is("T", t)])?;
-    let (_, verts) = r.ints("skin.vertices", &[Is("T", t)])?;
-    let joints = r.indices("skin.joints", &joints, j, "joint")?;
-    let verts = r.indices("skin.vertices", &verts, v, "vertex")?;
-    let mut vertex_start = vec![0usize; v + 1];
-    for k in 0..t {
-        if k > 0 && verts[k] < verts[k - 1] {
-            return Err(r.invalid(
-                "skin.vertices",
-                format!("entry {k} breaks vertex-major order"),
-            ));
-        }
-        vertex_start[verts[k] + 1] += 1;
-    }
-    for i in 0..v {
-        vertex_start[i + 1] += vertex_start[i];
-    }
-    let influences = (0..t)
-        .map(|k| SkinInfluence {
-            vertex: verts[k],
-            joint: joints[k],
-            weight: weights[k],
-        })
-        .collect();
+    let (influences, vertex_start) = r.skin(["skin.weights", "skin.joints", "skin.vertices"], j, v)?;
 
     let features = 6 * (j - CORRECTIVE_SKIPPED_JOINTS);
     let dense_view = r.required("correctives.dense", &[Is("3·V", 3 * v), Any("H")], FLOAT)?;

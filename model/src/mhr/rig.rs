@@ -445,6 +445,32 @@ impl<'a> Reader<'a> {
         }
     }
 
+    /// Skin triplets from the tensors `[weights, joints, vertices]`: indices checked against
+    /// `j` joints and `v` vertices and the vertex-major order the skinning kernel relies on;
+    /// returns the influences and each vertex's first influence (length V + 1).
+    pub(crate) fn skin(&self, names: [&str; 3], j: usize, v: usize) -> Result<(Vec<SkinInfluence>, Vec<usize>), MhrError> {
+        use Dim::{Any, Is};
+        let [wn, jn, vn] = names;
+        let (shape, weights) = self.floats(wn, &[Any("T")])?;
+        let t = shape[0];
+        let (_, joints) = self.ints(jn, &[Is("T", t)])?;
+        let (_, verts) = self.ints(vn, &[Is("T", t)])?;
+        let joints = self.indices(jn, &joints, j, "joint")?;
+        let verts = self.indices(vn, &verts, v, "vertex")?;
+        let mut vertex_start = vec![0usize; v + 1];
+        for k in 0..t {
+            if k > 0 && verts[k] < verts[k - 1] {
+                return Err(self.invalid(vn, format!("entry {k} breaks vertex-major order")));
+            }
+            vertex_start[verts[k] + 1] += 1;
+        }
+        for i in 0..v {
+            vertex_start[i + 1] += vertex_start[i];
+        }
+        let influences = (0..t).map(|k| SkinInfluence { vertex: verts[k], joint: joints[k], weight: weights[k] }).collect();
+        Ok((influences, vertex_start))
+    }
+
     /// Converts stored indices to `usize`, refusing any outside `0..bound`.
     pub(crate) fn indices(
         &self,
@@ -620,32 +646,8 @@ impl MhrRig {
         }
 
         let (_, ibp) = r.floats("mhr.lbs_inverse_bind_pose", &[Is("J", j), Is("", 8)])?;
-        let (shape, weights) = r.floats("mhr.lbs_skin_weights", &[Any("T")])?;
-        let t = shape[0];
-        let (_, joints) = r.ints("mhr.lbs_skin_indices", &[Is("T", t)])?;
-        let (_, verts) = r.ints("mhr.lbs_vert_indices", &[Is("T", t)])?;
-        let joints = r.indices("mhr.lbs_skin_indices", &joints, j, "joint")?;
-        let verts = r.indices("mhr.lbs_vert_indices", &verts, v, "vertex")?;
-        let mut vertex_start = vec![0usize; v + 1];
-        for k in 0..t {
-            if k > 0 && verts[k] < verts[k - 1] {
-                return Err(r.invalid(
-                    "mhr.lbs_vert_indices",
-                    format!("entry {k} breaks vertex-major order"),
-                ));
-            }
-            vertex_start[verts[k] + 1] += 1;
-        }
-        for i in 0..v {
-            vertex_start[i + 1] += vertex_start[i];
-        }
-        let influences = (0..t)
-            .map(|k| SkinInfluence {
-                vertex: verts[k],
-                joint: joints[k],
-                weight: weights[k],
-            })
-            .collect();
+        let (influences, vertex_start) =
+            r.skin(["mhr.lbs_skin_weights", "mhr.lbs_skin_indices", "mhr.lbs_vert_indices"], j, v)?;
 
         let features = 6 * (j - CORRECTIVE_SKIPPED_JOINTS);
         let (_, corr_shape) = r.ints("mhr.pose_corr_sparse_shape", &[Is("", 2)])?;
