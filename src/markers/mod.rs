@@ -349,6 +349,51 @@ pub(crate) fn parse_coord(s: &str) -> std::result::Result<Option<f64>, ()> {
     }
 }
 
+/// One marker's point from the three (column, axis name) fields `cols` of a data row, divided by `scale`: all
+/// three present, or none (empty, beyond the row's end, or NaN) for a missing marker, which
+/// reads as NaN. `what` names the marker in messages (e.g. "marker `lasis`"); `span` is added
+/// to the partial-point message (e.g. " (columns 3–5)").
+pub(crate) fn parse_point(
+    row: &[&str],
+    cols: [(usize, &str); 3],
+    scale: f64,
+    file: &Path,
+    line: usize,
+    what: &str,
+    span: &str,
+) -> Result<[f64; 3]> {
+    let mut p = [f64::NAN; 3];
+    let mut given = 0;
+    let mut nan = false;
+    for (a, &(c, axis)) in cols.iter().enumerate() {
+        let s = row.get(c).copied().unwrap_or("");
+        match parse_coord(s) {
+            Ok(Some(v)) => {
+                p[a] = v / scale;
+                given += 1;
+            }
+            Ok(None) => nan |= !s.is_empty(),
+            Err(()) => {
+                return Err(MarkerError::NotANumber {
+                    file: file.to_path_buf(),
+                    line,
+                    column: c + 1,
+                    what: format!("{what} {axis}"),
+                    found: s.to_string(),
+                })
+            }
+        }
+    }
+    if given != 0 && given != 3 && !nan {
+        return Err(MarkerError::Syntax {
+            file: file.to_path_buf(),
+            line,
+            msg: format!("{what}{span} has {given} of its 3 coordinates; expected all of {}, {}, {} or none (a missing marker)", cols[0].1, cols[1].1, cols[2].1),
+        });
+    }
+    Ok(if given == 3 { p } else { [f64::NAN; 3] })
+}
+
 /// Check a freshly parsed trajectory, reporting a failure against `file`.
 pub(crate) fn checked(file: &Path, traj: MarkerTrajectory) -> Result<MarkerTrajectory> {
     traj.validate().map_err(|msg| MarkerError::Content {

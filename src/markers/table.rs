@@ -28,7 +28,7 @@ use std::path::Path;
 use serde::de::{self, Deserializer, MapAccess, Visitor};
 use serde::Deserialize;
 
-use super::{checked, parse_coord, read_text, MarkerError, MarkerTrajectory, Result, Units};
+use super::{checked, read_text, MarkerError, MarkerTrajectory, Result, Units};
 
 /// Read a CSV marker file; its values are in `units` (default metres).
 pub fn read_csv(path: &Path, units: Option<Units>) -> Result<MarkerTrajectory> {
@@ -208,37 +208,7 @@ pub fn parse_csv(text: &str, file: &Path, units: Option<Units>) -> Result<Marker
         }
         let mut frame = Vec::with_capacity(names.len());
         for (name, tri) in names.iter().zip(&triplets) {
-            let mut p = [f64::NAN; 3];
-            let mut given = 0;
-            let mut nan = false;
-            for (a, &c) in tri.iter().enumerate() {
-                let s = row.get(c).copied().unwrap_or("");
-                match parse_coord(s) {
-                    Ok(Some(v)) => {
-                        p[a] = v / scale;
-                        given += 1;
-                    }
-                    Ok(None) => nan |= !s.is_empty(),
-                    Err(()) => {
-                        return Err(MarkerError::NotANumber {
-                            file: file.to_path_buf(),
-                            line: n,
-                            column: c + 1,
-                            what: format!("marker `{name}` {}", ["x", "y", "z"][a]),
-                            found: s.to_string(),
-                        })
-                    }
-                }
-            }
-            if given != 0 && given != 3 && !nan {
-                return Err(syntax(
-                    n,
-                    format!("marker `{name}` has {given} of its 3 coordinates; expected x, y and z or none (a missing marker)"),
-                ));
-            }
-            if given != 3 {
-                p = [f64::NAN; 3];
-            }
+            let p = super::parse_point(&row, [(tri[0], "x"), (tri[1], "y"), (tri[2], "z")], scale, file, n, &format!("marker `{name}`"), "")?;
             frame.push(p);
         }
         times.push(t);

@@ -20,7 +20,7 @@
 use std::fmt::Write as _;
 use std::path::Path;
 
-use super::{checked, parse_coord, read_text, MarkerError, MarkerTrajectory, Result, Units};
+use super::{checked, read_text, MarkerError, MarkerTrajectory, Result, Units};
 
 /// Read a `.trc` file; `units_override` replaces the header's `Units`.
 pub fn read_trc(path: &Path, units_override: Option<Units>) -> Result<MarkerTrajectory> {
@@ -282,43 +282,9 @@ pub fn parse_trc(
         }
         let mut frame = Vec::with_capacity(nm);
         for (m, name) in names.iter().enumerate() {
-            let mut p = [f64::NAN; 3];
-            let mut given = 0;
-            let mut nan = false;
-            for (a, axis) in ["X", "Y", "Z"].iter().enumerate() {
-                let col = 2 + 3 * m + a;
-                let Some(s) = row.get(col) else { continue };
-                match parse_coord(s) {
-                    Ok(Some(v)) => {
-                        p[a] = v / scale;
-                        given += 1;
-                    }
-                    Ok(None) => nan |= !s.is_empty(),
-                    Err(()) => {
-                        return Err(MarkerError::NotANumber {
-                            file: file.to_path_buf(),
-                            line: n,
-                            column: col + 1,
-                            what: format!("marker `{name}` {axis}"),
-                            found: s.to_string(),
-                        })
-                    }
-                }
-            }
-            if given != 0 && given != 3 && !nan {
-                return Err(syntax(
-                    n,
-                    format!(
-                        "marker `{name}` (columns {}–{}) has {given} of its 3 coordinates; expected all of X, Y, Z or none \
-                         (a missing marker)",
-                        3 + 3 * m,
-                        5 + 3 * m
-                    ),
-                ));
-            }
-            if given != 3 {
-                p = [f64::NAN; 3];
-            }
+            let cols = [(2 + 3 * m, "X"), (3 + 3 * m, "Y"), (4 + 3 * m, "Z")];
+            let span = format!(" (columns {}–{})", 3 + 3 * m, 5 + 3 * m);
+            let p = super::parse_point(&row, cols, scale, file, n, &format!("marker `{name}`"), &span)?;
             frame.push(p);
         }
         times.push(t);
