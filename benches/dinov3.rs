@@ -21,9 +21,7 @@ fn open() -> Gpu {
 
 fn images(gpu: &Gpu, h: usize, w: usize) -> Tensor {
     let n = 3 * h * w;
-    let px: Vec<f32> = (0..n)
-        .map(|i| ((i * 7919) % 1000) as f32 / 500.0 - 1.0)
-        .collect();
+    let px: Vec<f32> = (0..n).map(|i| ((i * 7919) % 1000) as f32 / 500.0 - 1.0).collect();
     Tensor::from_f32(gpu, &[1, 3, h, w], &px).expect("upload")
 }
 
@@ -60,9 +58,7 @@ fn bench_small(c: &mut Criterion, gpu: &Gpu) {
     let x = images(gpu, 224, 224);
     forward(gpu, &model, &x);
     let mut g = c.benchmark_group("dinov3");
-    g.sample_size(10)
-        .warm_up_time(Duration::from_secs(1))
-        .measurement_time(Duration::from_secs(10));
+    g.sample_size(10).warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(10));
     g.throughput(Throughput::Elements(cfg.flops(224, 224) as u64));
     g.bench_function("vits16_224_f16", |b| {
         b.iter_custom(|it| {
@@ -77,27 +73,18 @@ fn bench_small(c: &mut Criterion, gpu: &Gpu) {
 }
 
 fn bench_hplus(gpu: &Gpu) {
-    let runs: usize = std::env::var("B3D_BENCH_HPLUS_RUNS")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(2);
+    let runs: usize = std::env::var("B3D_BENCH_HPLUS_RUNS").ok().and_then(|v| v.parse().ok()).unwrap_or(2);
     if runs == 0 {
         return;
     }
     let cfg = Variant::HPlus16.config();
     let t = Instant::now();
     let model = Dinov3::random(gpu, &cfg, 2, true).expect("ViT-H+/16");
-    eprintln!(
-        "dinov3/vith16plus: random f16 weights uploaded in {:.1} s",
-        t.elapsed().as_secs_f64()
-    );
+    eprintln!("dinov3/vith16plus: random f16 weights uploaded in {:.1} s", t.elapsed().as_secs_f64());
     let x = images(gpu, 512, 512);
     let t = Instant::now();
     forward(gpu, &model, &x);
-    eprintln!(
-        "dinov3/vith16plus_512_f16: first (untimed) forward {:.1} s",
-        t.elapsed().as_secs_f64()
-    );
+    eprintln!("dinov3/vith16plus_512_f16: first (untimed) forward {:.1} s", t.elapsed().as_secs_f64());
     let mut times = Vec::new();
     for _ in 0..runs {
         let t = Instant::now();
@@ -106,11 +93,7 @@ fn bench_hplus(gpu: &Gpu) {
     }
     times.sort_by(f64::total_cmp);
     let k = times.len();
-    let median = if k % 2 == 1 {
-        times[k / 2]
-    } else {
-        (times[k / 2 - 1] + times[k / 2]) / 2.0
-    };
+    let median = if k % 2 == 1 { times[k / 2] } else { (times[k / 2 - 1] + times[k / 2]) / 2.0 };
     let flops = cfg.flops(512, 512);
     let stats = gpu.pool().stats();
     println!(
@@ -127,10 +110,7 @@ fn benches(c: &mut Criterion) {
     let gpu = open();
     let s = Variant::S16.config();
     println!("FMA peak before: {:.1} GFLOP/s", peak(&gpu));
-    println!(
-        "ViT-S/16 at 224²: {:.2} GFLOP per forward",
-        s.flops(224, 224) / 1e9
-    );
+    println!("ViT-S/16 at 224²: {:.2} GFLOP per forward", s.flops(224, 224) / 1e9);
     bench_small(c, &gpu);
     println!("FMA peak between: {:.1} GFLOP/s", peak(&gpu));
     bench_hplus(&gpu);

@@ -55,7 +55,13 @@ fn poses(m: &Model, n: usize, rng: &mut Rng) -> Vec<f32> {
                     random_quat(rng, &mut p[a + 3..a + 7], 3.14);
                 }
                 JointType::Ball => random_quat(rng, &mut p[a..a + 4], 1.05),
-                _ => p[a] = if j.limited { rng.uniform(j.range[0] as f32, j.range[1] as f32) } else { rng.uniform(-3.14, 3.14) },
+                _ => {
+                    p[a] = if j.limited {
+                        rng.uniform(j.range[0] as f32, j.range[1] as f32)
+                    } else {
+                        rng.uniform(-3.14, 3.14)
+                    }
+                }
             }
         }
         q.extend(p);
@@ -80,7 +86,9 @@ fn bench_fk(c: &mut Criterion) {
         g.throughput(Throughput::Elements(n as u64));
         g.bench_function(format!("gpu/{n}"), |bch| {
             bch.iter_custom(|it| {
-                timed(&gpu, it, |bt| drop(fkg::forward(bt, &gm, &fkg::Inputs { qpos: &q, delta: Some(&d), offsets: None }).expect("fk")))
+                timed(&gpu, it, |bt| {
+                    drop(fkg::forward(bt, &gm, &fkg::Inputs { qpos: &q, delta: Some(&d), offsets: None }).expect("fk"))
+                })
             })
         });
     }
@@ -102,7 +110,11 @@ fn bench_fk(c: &mut Criterion) {
         let q = Tensor::from_f32(&gpu, &[n, m.nq], &q_all[..n * m.nq]).expect("upload");
         g.throughput(Throughput::Elements(n as u64));
         g.bench_function(format!("gpu/{n}"), |bch| {
-            bch.iter_custom(|it| timed(&gpu, it, |bt| drop(fkg::jacobian(bt, &gm, &fkg::Inputs { qpos: &q, delta: None, offsets: None }).expect("jac"))))
+            bch.iter_custom(|it| {
+                timed(&gpu, it, |bt| {
+                    drop(fkg::jacobian(bt, &gm, &fkg::Inputs { qpos: &q, delta: None, offsets: None }).expect("jac"))
+                })
+            })
         });
     }
     let q64: Vec<f64> = q_all[..64 * m.nq].iter().map(|&x| x as f64).collect();
@@ -124,12 +136,18 @@ fn bench_fk(c: &mut Criterion) {
     for n in [256usize, 4096] {
         let q = Tensor::from_f32(&gpu, &[n, m.nq], &q_all[..n * m.nq]).expect("upload");
         let d = Tensor::from_f32(&gpu, &[n, 14], &delta_all[..n * 14]).expect("upload");
-        let gs = Tensor::from_f32(&gpu, &[n, m.sites.len(), 3], &rng.vec(n * m.sites.len() * 3, -1.0, 1.0)).expect("upload");
+        let gs =
+            Tensor::from_f32(&gpu, &[n, m.sites.len(), 3], &rng.vec(n * m.sites.len() * 3, -1.0, 1.0)).expect("upload");
         let gx = Tensor::from_f32(&gpu, &[n, m.bodies.len(), 3], &vec![0.0; n * m.bodies.len() * 3]).expect("upload");
         g.throughput(Throughput::Elements(n as u64));
         g.bench_function(format!("gpu/{n}"), |bch| {
             bch.iter_custom(|it| {
-                timed(&gpu, it, |bt| drop(fkg::vjp(bt, &gm, &fkg::Inputs { qpos: &q, delta: Some(&d), offsets: None }, &gs, &gx).expect("vjp")))
+                timed(&gpu, it, |bt| {
+                    drop(
+                        fkg::vjp(bt, &gm, &fkg::Inputs { qpos: &q, delta: Some(&d), offsets: None }, &gs, &gx)
+                            .expect("vjp"),
+                    )
+                })
             })
         });
     }

@@ -4,11 +4,11 @@
 
 use std::time::{Duration, Instant};
 
-use b3d_engine::ops::matmul::{matmul_with, Epilogue, Layout, Tile};
 use b3d_engine::ops::attention::{attention_with, Plan};
+use b3d_engine::ops::matmul::{matmul_with, Epilogue, Layout, Tile};
 use b3d_engine::ops::norm::layer_norm;
-use b3d_engine::ops::rope::HeadView;
 use b3d_engine::ops::peak::fma_peak;
+use b3d_engine::ops::rope::HeadView;
 use b3d_engine::testing::Rng;
 use b3d_engine::{Batch, Gpu, GpuOptions, Tensor};
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
@@ -49,9 +49,16 @@ fn bench_peak(c: &mut Criterion, gpu: &Gpu, group: &str) {
 
 fn bench_matmul(c: &mut Criterion, gpu: &Gpu) {
     let mut rng = Rng::new(2);
-    let shapes: &[(&str, usize, usize, usize)] =
-        &[("qkv_1029x1280x3840", 1029, 1280, 3840), ("fc1_1029x1280x5120", 1029, 1280, 5120), ("fc2_1029x5120x1280", 1029, 5120, 1280), ("square_1024", 1024, 1024, 1024)];
-    let mut tiles = vec![("portable_8x8", Tile::PORTABLE), ("reg_4x4_wg16", Tile { tm: 4, tn: 4, wgx: 16, wgy: 16, subgroup: false })];
+    let shapes: &[(&str, usize, usize, usize)] = &[
+        ("qkv_1029x1280x3840", 1029, 1280, 3840),
+        ("fc1_1029x1280x5120", 1029, 1280, 5120),
+        ("fc2_1029x5120x1280", 1029, 5120, 1280),
+        ("square_1024", 1024, 1024, 1024),
+    ];
+    let mut tiles = vec![
+        ("portable_8x8", Tile::PORTABLE),
+        ("reg_4x4_wg16", Tile { tm: 4, tn: 4, wgx: 16, wgy: 16, subgroup: false }),
+    ];
     let best = Tile::best(gpu);
     if best.subgroup {
         tiles.push(("subgroup_16x8", best));
@@ -59,7 +66,16 @@ fn bench_matmul(c: &mut Criterion, gpu: &Gpu) {
         tiles.push(("subgroup_8x8", Tile { tm: 8, tn: 8, wgx: 8, wgy: 8, subgroup: true }));
         // B3D_BENCH_EXPLORE=1 adds the other subgroup tiles that were tried for Tile::best.
         if std::env::var("B3D_BENCH_EXPLORE").is_ok() {
-            for (tm, tn, wgy) in [(32u32, 4u32, 8u32), (24, 4, 8), (24, 8, 8), (32, 8, 8), (16, 12, 8), (16, 8, 4), (16, 8, 16), (40, 4, 8)] {
+            for (tm, tn, wgy) in [
+                (32u32, 4u32, 8u32),
+                (24, 4, 8),
+                (24, 8, 8),
+                (32, 8, 8),
+                (16, 12, 8),
+                (16, 8, 4),
+                (16, 8, 16),
+                (40, 4, 8),
+            ] {
                 let name: &'static str = Box::leak(format!("subgroup_{tm}x{tn}_wgy{wgy}").into_boxed_str());
                 tiles.push((name, Tile { tm, tn, wgx: 8, wgy, subgroup: true }));
             }
@@ -77,7 +93,11 @@ fn bench_matmul(c: &mut Criterion, gpu: &Gpu) {
                 continue;
             }
             g.bench_function(format!("{name}/{tname}"), |b| {
-                b.iter_custom(|it| timed(gpu, it, |bt| drop(matmul_with(bt, &a, &w, Layout::Bt, Epilogue::default(), Some(*tile)).expect("matmul"))))
+                b.iter_custom(|it| {
+                    timed(gpu, it, |bt| {
+                        drop(matmul_with(bt, &a, &w, Layout::Bt, Epilogue::default(), Some(*tile)).expect("matmul"))
+                    })
+                })
             });
         }
     }
@@ -89,14 +109,19 @@ fn bench_attention(c: &mut Criterion, gpu: &Gpu) {
     let (n, heads, dh) = (1029usize, 20usize, 64usize);
     let qkv = Tensor::from_f32(gpu, &[1, n, 3 * heads * dh], &rng.vec(n * 3 * heads * dh, -1.0, 1.0)).expect("upload");
     let view = |w| (&qkv, HeadView::qkv(1, n, heads, dh, w));
-    let mut plans = vec![("best", Plan::best(gpu)), ("best_plain", Plan::best_plain(gpu)), ("portable", Plan::PORTABLE)];
+    let mut plans =
+        vec![("best", Plan::best(gpu)), ("best_plain", Plan::best_plain(gpu)), ("portable", Plan::PORTABLE)];
     plans.dedup_by(|a, b| a.1 == b.1);
     let mut g = c.benchmark_group("attention");
     g.sample_size(10).warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(6));
     g.throughput(Throughput::Elements(4 * (n * n * dh * heads) as u64));
     for (name, plan) in plans {
         g.bench_function(format!("h20_n1029_d64/{name}"), |b| {
-            b.iter_custom(|it| timed(gpu, it, |bt| drop(attention_with(bt, view(0), view(1), view(2), 0.125, Some(plan)).expect("attention"))))
+            b.iter_custom(|it| {
+                timed(gpu, it, |bt| {
+                    drop(attention_with(bt, view(0), view(1), view(2), 0.125, Some(plan)).expect("attention"))
+                })
+            })
         });
     }
     g.finish();
@@ -112,7 +137,9 @@ fn bench_layer_norm(c: &mut Criterion, gpu: &Gpu) {
     grp.sample_size(20).warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(4));
     // Bytes moved: read x twice, write y once.
     grp.throughput(Throughput::Bytes(3 * 4 * (rows * cols) as u64));
-    grp.bench_function("1029x1280", |b| b.iter_custom(|it| timed(gpu, it, |bb| drop(layer_norm(bb, &x, &g, &bt, 1e-5).expect("layer_norm")))));
+    grp.bench_function("1029x1280", |b| {
+        b.iter_custom(|it| timed(gpu, it, |bb| drop(layer_norm(bb, &x, &g, &bt, 1e-5).expect("layer_norm"))))
+    });
     grp.finish();
 }
 
@@ -142,11 +169,19 @@ fn bench_paired(c: &mut Criterion, gpu: &Gpu) {
         }
         g.throughput(Throughput::Elements(2 * (m * k * nn) as u64));
         g.bench_function(format!("r{round}/matmul_fc1_1029x1280x5120"), |b| {
-            b.iter_custom(|it| timed(gpu, it, |bt| drop(matmul_with(bt, &a, &w, Layout::Bt, Epilogue::default(), Some(tile)).expect("matmul"))))
+            b.iter_custom(|it| {
+                timed(gpu, it, |bt| {
+                    drop(matmul_with(bt, &a, &w, Layout::Bt, Epilogue::default(), Some(tile)).expect("matmul"))
+                })
+            })
         });
         g.throughput(Throughput::Elements(4 * (t * t * dh * heads) as u64));
         g.bench_function(format!("r{round}/attention_h20_n1029_d64"), |b| {
-            b.iter_custom(|it| timed(gpu, it, |bt| drop(attention_with(bt, view(0), view(1), view(2), 0.125, Some(plan)).expect("attention"))))
+            b.iter_custom(|it| {
+                timed(gpu, it, |bt| {
+                    drop(attention_with(bt, view(0), view(1), view(2), 0.125, Some(plan)).expect("attention"))
+                })
+            })
         });
     }
     g.finish();

@@ -41,14 +41,19 @@ fn problem(ik: &IkModel, rng: &mut Rng) -> (Targets, State, State) {
         let a = j.qpos_adr;
         match j.kind {
             JointType::Free => {
-                let r = quat_mul(&axis_angle(&[0.0, 0.0, 1.0], rng.uniform(-3.0, 3.0) as f64), &[q[a + 3], q[a + 4], q[a + 5], q[a + 6]]);
+                let r = quat_mul(
+                    &axis_angle(&[0.0, 0.0, 1.0], rng.uniform(-3.0, 3.0) as f64),
+                    &[q[a + 3], q[a + 4], q[a + 5], q[a + 6]],
+                );
                 q[a + 3..a + 7].copy_from_slice(&r);
             }
             JointType::Ball => {
                 let angle = rng.uniform(0.0, 0.6) as f64;
                 q[a..a + 4].copy_from_slice(&random_rotation(rng, angle));
             }
-            _ if j.limited && !ik.locked_dofs.contains(&j.dof_adr) => q[a] = rng.uniform(j.range[0] as f32, j.range[1] as f32) as f64,
+            _ if j.limited && !ik.locked_dofs.contains(&j.dof_adr) => {
+                q[a] = rng.uniform(j.range[0] as f32, j.range[1] as f32) as f64
+            }
             _ => {}
         }
     }
@@ -73,10 +78,15 @@ fn problem(ik: &IkModel, rng: &mut Rng) -> (Targets, State, State) {
     for j in &m.joints {
         let a = j.qpos_adr;
         match j.kind {
-            JointType::Hinge if !ik.locked_dofs.contains(&j.dof_adr) => warm.qpos[a] += if rng.uniform(0.0, 1.0) < 0.5 { -ten } else { ten },
+            JointType::Hinge if !ik.locked_dofs.contains(&j.dof_adr) => {
+                warm.qpos[a] += if rng.uniform(0.0, 1.0) < 0.5 { -ten } else { ten }
+            }
             JointType::Ball | JointType::Free => {
                 let o = if j.kind == JointType::Free { a + 3 } else { a };
-                let r = quat_mul(&[warm.qpos[o], warm.qpos[o + 1], warm.qpos[o + 2], warm.qpos[o + 3]], &random_rotation(rng, ten));
+                let r = quat_mul(
+                    &[warm.qpos[o], warm.qpos[o + 1], warm.qpos[o + 2], warm.qpos[o + 3]],
+                    &random_rotation(rng, ten),
+                );
                 warm.qpos[o..o + 4].copy_from_slice(&r);
             }
             _ => {}
@@ -109,13 +119,20 @@ fn bench_lm(c: &mut Criterion) {
         let mut g = c.benchmark_group(format!("lm_gpu_{name}"));
         g.sample_size(10).warm_up_time(Duration::from_millis(1)).measurement_time(Duration::from_secs(1));
         for n in batches() {
-            let problems: Vec<(Targets, State)> = all[..n].iter().map(|(t, c0, w0)| (t.clone(), if name == "cold" { c0.clone() } else { w0.clone() })).collect();
+            let problems: Vec<(Targets, State)> = all[..n]
+                .iter()
+                .map(|(t, c0, w0)| (t.clone(), if name == "cold" { c0.clone() } else { w0.clone() }))
+                .collect();
             if n > ONESHOT_ABOVE {
                 let t0 = Instant::now();
                 let sols = solver.solve(&gpu, &problems).expect("solve");
                 let dt = t0.elapsed().as_secs_f64();
                 let rms = sols.iter().map(|s| s.rms).fold(0.0, f64::max);
-                eprintln!("lm_gpu_{name}/batch_{n}: one solve {dt:.1} s, {:.2} frames/s (worst marker RMS {:.1} mm)", n as f64 / dt, rms * 1e3);
+                eprintln!(
+                    "lm_gpu_{name}/batch_{n}: one solve {dt:.1} s, {:.2} frames/s (worst marker RMS {:.1} mm)",
+                    n as f64 / dt,
+                    rms * 1e3
+                );
                 continue;
             }
             g.throughput(Throughput::Elements(n as u64));

@@ -8,9 +8,7 @@ use std::time::{Duration, Instant};
 
 use b3d_engine::{Batch, Gpu, GpuOptions, Tensor};
 use b3d_model::mhr::synth::{random_rig, SynthRng, SynthSpec};
-use b3d_model::mhr::{
-    CpuOptions, ForwardOptions, GpuRig, MhrInputs, MhrRig, UploadOptions, VertexSet,
-};
+use b3d_model::mhr::{CpuOptions, ForwardOptions, GpuRig, MhrInputs, MhrRig, UploadOptions, VertexSet};
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 
 fn open() -> Gpu {
@@ -28,14 +26,8 @@ struct Inputs {
 fn inputs(gpu: &Gpu, rig: &MhrRig, b: usize, rng: &mut SynthRng) -> Inputs {
     let t = |shape: &[usize], d: Vec<f32>| Tensor::from_f32(gpu, shape, &d).expect("upload");
     Inputs {
-        identity: t(
-            &[b, rig.identity_count],
-            rng.vec(b * rig.identity_count, -1.0, 1.0),
-        ),
-        model_params: t(
-            &[b, rig.model_params],
-            rng.vec(b * rig.model_params, -0.5, 0.5),
-        ),
+        identity: t(&[b, rig.identity_count], rng.vec(b * rig.identity_count, -1.0, 1.0)),
+        model_params: t(&[b, rig.model_params], rng.vec(b * rig.model_params, -0.5, 0.5)),
         expr: t(&[b, rig.expr_count], rng.vec(b * rig.expr_count, 0.0, 0.5)),
     }
 }
@@ -47,11 +39,7 @@ fn timed(gpu: &Gpu, grig: &GpuRig, x: &Inputs, options: &ForwardOptions, iters: 
         let out = grig
             .forward(
                 &mut b,
-                &MhrInputs {
-                    identity: &x.identity,
-                    model_params: &x.model_params,
-                    expr: Some(&x.expr),
-                },
+                &MhrInputs { identity: &x.identity, model_params: &x.model_params, expr: Some(&x.expr) },
                 options,
             )
             .expect("forward");
@@ -81,20 +69,9 @@ fn bench_mhr(c: &mut Criterion) {
     let t0 = Instant::now();
     let full = GpuRig::upload(&gpu, &rig, &UploadOptions::default()).expect("upload");
     gpu.sync().expect("sync");
-    eprintln!(
-        "upload (all vertices): {:.1?}, dense correctives in {} chunks",
-        t0.elapsed(),
-        full.corrective_chunks()
-    );
-    let sub = GpuRig::upload(
-        &gpu,
-        &rig,
-        &UploadOptions {
-            vertices: VertexSet::KeypointSupport,
-            keypoint_rows: None,
-        },
-    )
-    .expect("upload");
+    eprintln!("upload (all vertices): {:.1?}, dense correctives in {} chunks", t0.elapsed(), full.corrective_chunks());
+    let sub = GpuRig::upload(&gpu, &rig, &UploadOptions { vertices: VertexSet::KeypointSupport, keypoint_rows: None })
+        .expect("upload");
     eprintln!(
         "keypoint support: {} of {} vertices for {} keypoint rows",
         sub.vertex_ids().len(),
@@ -104,20 +81,13 @@ fn bench_mhr(c: &mut Criterion) {
 
     let mut rng = SynthRng::new(11);
     let mut g = c.benchmark_group("mhr");
-    g.sample_size(10)
-        .warm_up_time(Duration::from_secs(1))
-        .measurement_time(Duration::from_secs(6));
+    g.sample_size(10).warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(6));
     for b in [1usize, 64] {
         let x = inputs(&gpu, &rig, b, &mut rng);
         g.throughput(Throughput::Elements(b as u64));
         let on = ForwardOptions::default();
-        let off = ForwardOptions {
-            correctives: false,
-            ..Default::default()
-        };
-        g.bench_function(format!("gpu_forward/b{b}"), |bn| {
-            bn.iter_custom(|it| timed(&gpu, &full, &x, &on, it))
-        });
+        let off = ForwardOptions { correctives: false, ..Default::default() };
+        g.bench_function(format!("gpu_forward/b{b}"), |bn| bn.iter_custom(|it| timed(&gpu, &full, &x, &on, it)));
         // Without the 3000→3V layer, to show what the dense correctives cost.
         g.bench_function(format!("gpu_forward_no_correctives/b{b}"), |bn| {
             bn.iter_custom(|it| timed(&gpu, &full, &x, &off, it))
@@ -126,27 +96,12 @@ fn bench_mhr(c: &mut Criterion) {
             bn.iter_custom(|it| timed(&gpu, &sub, &x, &on, it))
         });
     }
-    let id: Vec<f64> = rng
-        .vec(rig.identity_count, -1.0, 1.0)
-        .into_iter()
-        .map(f64::from)
-        .collect();
-    let mp: Vec<f64> = rng
-        .vec(rig.model_params, -0.5, 0.5)
-        .into_iter()
-        .map(f64::from)
-        .collect();
-    let ex: Vec<f64> = rng
-        .vec(rig.expr_count, 0.0, 0.5)
-        .into_iter()
-        .map(f64::from)
-        .collect();
+    let id: Vec<f64> = rng.vec(rig.identity_count, -1.0, 1.0).into_iter().map(f64::from).collect();
+    let mp: Vec<f64> = rng.vec(rig.model_params, -0.5, 0.5).into_iter().map(f64::from).collect();
+    let ex: Vec<f64> = rng.vec(rig.expr_count, 0.0, 0.5).into_iter().map(f64::from).collect();
     g.throughput(Throughput::Elements(1));
     g.bench_function("cpu_f64_forward/b1", |bn| {
-        bn.iter(|| {
-            rig.forward_cpu(&id, &mp, &ex, &CpuOptions::default())
-                .expect("cpu forward")
-        })
+        bn.iter(|| rig.forward_cpu(&id, &mp, &ex, &CpuOptions::default()).expect("cpu forward"))
     });
     g.finish();
 }

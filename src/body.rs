@@ -102,7 +102,12 @@ impl BodyEstimator {
             }
         };
         let vertices = rig.vertices;
-        let backbone = Dinov3::from_bytes(gpu, w.bytes(), &file, &BackboneOptions { precision: opts.backbone_precision, ..Default::default() })?;
+        let backbone = Dinov3::from_bytes(
+            gpu,
+            w.bytes(),
+            &file,
+            &BackboneOptions { precision: opts.backbone_precision, ..Default::default() },
+        )?;
         let context = w.config().context_dim;
         if backbone.config().hidden != context {
             return Err(BodyError::Width { file, backbone: backbone.config().hidden, context });
@@ -136,7 +141,12 @@ impl BodyEstimator {
 
     /// Estimate every person: `boxes` xyxy in full-image pixels (empty = the whole image, as
     /// upstream without a detector), `intrinsics` `None` = the default K (§1.4).
-    pub fn estimate(&self, image: &RgbImage, boxes: &[[f32; 4]], intrinsics: Option<Intrinsics>) -> Result<Vec<PersonEstimate>, BodyError> {
+    pub fn estimate(
+        &self,
+        image: &RgbImage,
+        boxes: &[[f32; 4]],
+        intrinsics: Option<Intrinsics>,
+    ) -> Result<Vec<PersonEstimate>, BodyError> {
         let whole = [[0.0, 0.0, image.width as f32, image.height as f32]];
         let boxes = if boxes.is_empty() { &whole[..] } else { boxes };
         let k = intrinsics.unwrap_or_else(|| Intrinsics::default_for(image.width, image.height));
@@ -149,7 +159,8 @@ impl BodyEstimator {
         // One crop at a time: the ViT-H activations of a batch would grow with the person count.
         for (i, b) in boxes.iter().enumerate() {
             let pc = crop::crop_person(image, i, *b, BODY_PADDING, CROP_SIZE)?;
-            let out = self.backbone.forward_host(&pc.input, [1, 3, CROP_SIZE, CROP_SIZE], &ForwardOptions::default())?;
+            let out =
+                self.backbone.forward_host(&pc.input, [1, 3, CROP_SIZE, CROP_SIZE], &ForwardOptions::default())?;
             let cam = RayCamera { affine: pc.geometry.affine_f32(), k: k.k };
             let mut batch = Batch::new(gpu);
             let cond = self.conditioner.record(&mut batch, &out.patch_grid, &[cam])?;
@@ -165,7 +176,13 @@ impl BodyEstimator {
             .zip(&contexts)
             .zip(&conditions)
             .map(|((g, ctx), cond)| {
-                let camera = CropCamera { bbox_center: g.center, bbox_scale: g.scale, affine: g.affine_f32(), cam_int: k.k, img_size: [CROP_SIZE as f32; 2] };
+                let camera = CropCamera {
+                    bbox_center: g.center,
+                    bbox_scale: g.scale,
+                    affine: g.affine_f32(),
+                    cam_int: k.k,
+                    img_size: [CROP_SIZE as f32; 2],
+                };
                 PersonInputs::body(ctx, &self.dense_pe, [gh, gw], *cond, camera)
             })
             .collect();
@@ -190,7 +207,8 @@ impl PersonEstimate {
     /// path; the hand boxes come from the body pass's hand-box tokens).
     pub fn to_json(&self) -> serde_json::Value {
         let b = &self.body;
-        let rots: Vec<Vec<Vec<f64>>> = b.joint_global_rots.iter().map(|m| m.iter().map(|r| r.to_vec()).collect()).collect();
+        let rots: Vec<Vec<Vec<f64>>> =
+            b.joint_global_rots.iter().map(|m| m.iter().map(|r| r.to_vec()).collect()).collect();
         serde_json::json!({
             "bbox": self.bbox,
             "focal_length": b.focal_length,
@@ -226,7 +244,8 @@ impl PersonEstimate {
 /// x right, y down, z forward), one `o person_i` object each, faces 1-based.
 pub fn mesh_obj(persons: &[PersonEstimate], faces: &[[u32; 3]]) -> String {
     use std::fmt::Write as _;
-    let mut s = String::from("# SAM-3D-Body body meshes (b3d-wgpu mhr), metres, camera frame: x right, y down, z forward\n");
+    let mut s =
+        String::from("# SAM-3D-Body body meshes (b3d-wgpu mhr), metres, camera frame: x right, y down, z forward\n");
     let mut base = 1usize;
     for (i, p) in persons.iter().enumerate() {
         let t = p.body.cam_t;
@@ -287,7 +306,11 @@ mod tests {
         add("norm.weight", vec![d], rng.vec(d, 0.8, 1.2));
         add("norm.bias", vec![d], rng.vec(d, -0.1, 0.1));
         let bytes: Vec<Vec<u8>> = bb.iter().map(|(_, _, v)| v.iter().flat_map(|x| x.to_le_bytes()).collect()).collect();
-        let mut views: Vec<(String, TensorView)> = bb.iter().zip(&bytes).map(|((n, s, _), b)| (n.clone(), TensorView::new(Dtype::F32, s.clone(), b).unwrap())).collect();
+        let mut views: Vec<(String, TensorView)> = bb
+            .iter()
+            .zip(&bytes)
+            .map(|((n, s, _), b)| (n.clone(), TensorView::new(Dtype::F32, s.clone(), b).unwrap()))
+            .collect();
         for st in [&ws, &rs] {
             views.extend(st.tensors());
         }
@@ -308,7 +331,8 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("b3d-body-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let ckpt = checkpoint(&dir);
-        let est = BodyEstimator::load(&gpu, &ckpt, &BodyOptions { decoder_heads: Some(2), ..Default::default() }).unwrap();
+        let est =
+            BodyEstimator::load(&gpu, &ckpt, &BodyOptions { decoder_heads: Some(2), ..Default::default() }).unwrap();
         assert_eq!(est.faces().len(), 1000);
 
         let cb = std::fs::read(format!("{FIX}crop.safetensors")).unwrap();
@@ -337,16 +361,34 @@ mod tests {
         let pe = cw.dense_pe_planes(32, 32);
         for (i, p) in got.iter().enumerate() {
             let pc = crop::crop_person(&img, i, boxes[i], BODY_PADDING, CROP_SIZE).unwrap();
-            let feats = backbone.forward_host(&pc.input, [1, 3, 512, 512], &ForwardOptions::default()).unwrap().patch_grid.read_f32().unwrap();
+            let feats = backbone
+                .forward_host(&pc.input, [1, 3, 512, 512], &ForwardOptions::default())
+                .unwrap()
+                .patch_grid
+                .read_f32()
+                .unwrap();
             let cam = RayCamera { affine: pc.geometry.affine_f32(), k: k.k };
-            let ctx = cpu::context(&cw, &cpu::add_no_mask(&cw, &feats, 1024), &condition::ray_fourier(&cam, 32, 32), 1024);
-            let camera = CropCamera { bbox_center: pc.geometry.center, bbox_scale: pc.geometry.scale, affine: cam.affine, cam_int: k.k, img_size: [512.0; 2] };
+            let ctx =
+                cpu::context(&cw, &cpu::add_no_mask(&cw, &feats, 1024), &condition::ray_fourier(&cam, 32, 32), 1024);
+            let camera = CropCamera {
+                bbox_center: pc.geometry.center,
+                bbox_scale: pc.geometry.scale,
+                affine: cam.affine,
+                cam_int: k.k,
+                img_size: [512.0; 2],
+            };
             let want = dec.run(&PersonInputs::body(&ctx, &pe, [32, 32], p.condition, camera)).unwrap();
             let f = |v: &[f64]| v.iter().map(|&x| x as f32).collect::<Vec<_>>();
             assert_close(&format!("keypoints 2D {i}"), &f(&p.body.keypoints_2d), &f(&want.keypoints_2d), 1e-3, 0.0);
             assert_close(&format!("cam_t {i}"), &f(&p.body.cam_t), &f(&want.cam_t), 1e-5, 1e-4);
             assert_close(&format!("vertices {i}"), &f(&p.body.vertices), &f(&want.vertices), 1e-5, 1e-4);
-            assert_close(&format!("model params {i}"), &f(&p.body.mhr_model_params), &f(&want.mhr_model_params), 1e-5, 1e-4);
+            assert_close(
+                &format!("model params {i}"),
+                &f(&p.body.mhr_model_params),
+                &f(&want.mhr_model_params),
+                1e-5,
+                1e-4,
+            );
         }
 
         // No boxes: the whole image; no K: the default one.
@@ -366,7 +408,8 @@ mod tests {
         assert_eq!(obj.lines().filter(|l| l.starts_with("v ")).count(), 1000);
         assert_eq!(obj.lines().filter(|l| l.starts_with("f ")).count(), 2000);
         // Second person's faces index its own vertices (offset by the first's 500).
-        let last_face: Vec<usize> = obj.lines().rfind(|l| l.starts_with("f ")).unwrap()[2..].split(' ').map(|v| v.parse().unwrap()).collect();
+        let last_face: Vec<usize> =
+            obj.lines().rfind(|l| l.starts_with("f ")).unwrap()[2..].split(' ').map(|v| v.parse().unwrap()).collect();
         assert!(last_face.iter().all(|&v| (501..=1000).contains(&v)), "{last_face:?}");
         std::fs::remove_dir_all(&dir).ok();
     }

@@ -9,8 +9,8 @@ pub use b3d_ik as ik;
 #[cfg(feature = "model")]
 pub use b3d_model as model;
 
-pub mod markers;
 pub mod fit;
+pub mod markers;
 pub mod metrics;
 pub mod tensorio;
 // The image pipeline needs the networks; the browser build (web/, fits only) has no `model`.

@@ -67,7 +67,8 @@ impl TensorFile {
     /// Read `path` and check that it parses as safetensors.
     pub fn open(path: &Path) -> Result<Self, TensorIoError> {
         let bytes = std::fs::read(path).map_err(|source| TensorIoError::Io { file: path.to_path_buf(), source })?;
-        SafeTensors::deserialize(&bytes).map_err(|e| TensorIoError::Format { file: path.to_path_buf(), msg: e.to_string() })?;
+        SafeTensors::deserialize(&bytes)
+            .map_err(|e| TensorIoError::Format { file: path.to_path_buf(), msg: e.to_string() })?;
         Ok(Self { path: path.to_path_buf(), bytes })
     }
 
@@ -94,7 +95,9 @@ impl TensorFile {
         let raw = view.data();
         let data: Vec<f64> = match view.dtype() {
             Dtype::F64 => raw.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap_or([0; 8]))).collect(),
-            Dtype::F32 => raw.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap_or([0; 4])) as f64).collect(),
+            Dtype::F32 => {
+                raw.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap_or([0; 4])) as f64).collect()
+            }
             Dtype::F16 => raw.chunks_exact(2).map(|c| half::f16::from_le_bytes([c[0], c[1]]).to_f64()).collect(),
             Dtype::BF16 => raw.chunks_exact(2).map(|c| half::bf16::from_le_bytes([c[0], c[1]]).to_f64()).collect(),
             other => {
@@ -161,19 +164,20 @@ pub fn write_f32_with_metadata(
     let bytes: Vec<Vec<u8>> = tensors.iter().map(|t| bytemuck_f32(&t.data)).collect();
     let mut views = Vec::with_capacity(tensors.len());
     for (t, b) in tensors.iter().zip(&bytes) {
-        let v = safetensors::tensor::TensorView::new(Dtype::F32, t.shape.clone(), b).map_err(|e| TensorIoError::Mismatch {
-            file: path.to_path_buf(),
-            name: t.name.clone(),
-            expected: format!("{} values for shape {:?}", t.shape.iter().product::<usize>(), t.shape),
-            found: format!("{} values ({e})", t.data.len()),
+        let v = safetensors::tensor::TensorView::new(Dtype::F32, t.shape.clone(), b).map_err(|e| {
+            TensorIoError::Mismatch {
+                file: path.to_path_buf(),
+                name: t.name.clone(),
+                expected: format!("{} values for shape {:?}", t.shape.iter().product::<usize>(), t.shape),
+                found: format!("{} values ({e})", t.data.len()),
+            }
         })?;
         views.push((t.name.clone(), v));
     }
-    let out = safetensors::serialize(views, metadata).map_err(|e| TensorIoError::Format { file: path.to_path_buf(), msg: e.to_string() })?;
-    crate::metrics::write_atomic(path, &out).map_err(|e| TensorIoError::Io {
-        file: path.to_path_buf(),
-        source: std::io::Error::other(e.to_string()),
-    })
+    let out = safetensors::serialize(views, metadata)
+        .map_err(|e| TensorIoError::Format { file: path.to_path_buf(), msg: e.to_string() })?;
+    crate::metrics::write_atomic(path, &out)
+        .map_err(|e| TensorIoError::Io { file: path.to_path_buf(), source: std::io::Error::other(e.to_string()) })
 }
 
 fn bytemuck_f32(v: &[f32]) -> Vec<u8> {
@@ -189,7 +193,8 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("b3d-tensorio-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let p = dir.join("t.safetensors");
-        write_f32(&p, &[OutTensor { name: "qpos".into(), shape: vec![2, 3], data: vec![1., 2., 3., 4., 5., 6.] }]).unwrap();
+        write_f32(&p, &[OutTensor { name: "qpos".into(), shape: vec![2, 3], data: vec![1., 2., 3., 4., 5., 6.] }])
+            .unwrap();
         let f = TensorFile::open(&p).unwrap();
         let t = f.get_matrix("qpos", 3).unwrap();
         assert_eq!(t.shape, vec![2, 3]);

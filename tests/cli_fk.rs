@@ -72,14 +72,22 @@ fn fk_command_names_bad_inputs() {
     let model = root().join("ik/tests/models/joints.xml");
     let o = bin().arg("fk").arg(&model).arg("--qpos").arg(&q).arg("--out").arg(tmp("x.safetensors")).output().unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success() && err.contains("qpos") && err.contains("[N, 23]") && err.contains("bad.safetensors"), "{err}");
+    assert!(
+        !o.status.success() && err.contains("qpos") && err.contains("[N, 23]") && err.contains("bad.safetensors"),
+        "{err}"
+    );
     write_f32(&q, &[OutTensor { name: "q".into(), shape: vec![1, 23], data: vec![0.0; 23] }]).unwrap();
     let o = bin().arg("fk").arg(&model).arg("--qpos").arg(&q).arg("--out").arg(tmp("x.safetensors")).output().unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains("no tensor named `qpos`"), "{err}");
     let bad_model = tmp("bad.xml");
-    std::fs::write(&bad_model, "<mujoco>\n<worldbody>\n<body name=\"a\">\n<joint type=\"spiral\"/>\n</body>\n</worldbody>\n</mujoco>\n").unwrap();
-    let o = bin().arg("fk").arg(&bad_model).arg("--qpos").arg(&q).arg("--out").arg(tmp("x.safetensors")).output().unwrap();
+    std::fs::write(
+        &bad_model,
+        "<mujoco>\n<worldbody>\n<body name=\"a\">\n<joint type=\"spiral\"/>\n</body>\n</worldbody>\n</mujoco>\n",
+    )
+    .unwrap();
+    let o =
+        bin().arg("fk").arg(&bad_model).arg("--qpos").arg(&q).arg("--out").arg(tmp("x.safetensors")).output().unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains("line 4") && err.contains("spiral"), "{err}");
 }

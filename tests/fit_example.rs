@@ -32,7 +32,10 @@ fn shipped_example_is_what_the_generator_writes() {
     for (a, b) in back.frames.iter().zip(&traj.frames) {
         for (p, q) in a.iter().zip(b) {
             for k in 0..3 {
-                assert!((p[k].is_nan() && q[k].is_nan()) || (p[k] - q[k]).abs() < 1e-6, "data/walk.trc is stale: rerun with B3D_BLESS=1");
+                assert!(
+                    (p[k].is_nan() && q[k].is_nan()) || (p[k] - q[k]).abs() < 1e-6,
+                    "data/walk.trc is stale: rerun with B3D_BLESS=1"
+                );
             }
         }
     }
@@ -52,13 +55,21 @@ fn gpu_fit_on_the_example_recovers_the_generating_angles() {
 fn fit_recovers_the_generating_angles(solver: &str) {
     let out = tmp(&format!("example-{solver}"));
     let o = Command::new(env!("CARGO_BIN_EXE_b3d-wgpu"))
-        .args(["fit", root().join("data/walk.trc").to_str().unwrap(), "--out", out.to_str().unwrap(), "--solver", solver])
+        .args([
+            "fit",
+            root().join("data/walk.trc").to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--solver",
+            solver,
+        ])
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let rec = b3d_wgpu::metrics::io::read_recording(&out.join("walk.mot")).unwrap();
     assert_eq!(rec.time.len(), example::FRAMES);
-    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("walk.json")).unwrap()).unwrap();
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("walk.json")).unwrap()).unwrap();
     assert_eq!(json["frames"].as_array().unwrap().len(), example::FRAMES);
     assert!(json["shared"]["delta"].as_array().is_some_and(|d| d.len() == 14));
     let png = std::fs::read(out.join("walk.png")).unwrap();
@@ -91,7 +102,10 @@ fn malformed_trc_lines_are_reported_with_their_line_number() {
     lines[9] = lines[9].replacen('\t', "\tabc\t", 2);
     let bad = dir.join("bad.trc");
     std::fs::write(&bad, lines.join("\n")).unwrap();
-    let o = Command::new(env!("CARGO_BIN_EXE_b3d-wgpu")).args(["fit", bad.to_str().unwrap(), "--out", dir.to_str().unwrap()]).output().unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_b3d-wgpu"))
+        .args(["fit", bad.to_str().unwrap(), "--out", dir.to_str().unwrap()])
+        .output()
+        .unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains("bad.trc:10"), "{err}");
 }

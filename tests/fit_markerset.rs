@@ -91,7 +91,11 @@ fn write_reference(path: &Path) {
     let (qs, times, _) = truth_lab();
     let names = opensim_names();
     let style = MotStyle { knee_flexion_negative: true };
-    let mut s = format!("Coordinates\nversion=1\nnRows={}\nnColumns={}\ninDegrees=yes\nendheader\ntime", qs.len(), names.len() + 1);
+    let mut s = format!(
+        "Coordinates\nversion=1\nnRows={}\nnColumns={}\ninDegrees=yes\nendheader\ntime",
+        qs.len(),
+        names.len() + 1
+    );
     for n in &names {
         s += &format!("\t{n}");
     }
@@ -112,7 +116,14 @@ fn opensim_marker_set_round_trip_recovers_the_angles_and_eval_pairs_the_columns(
     let (trc, osim, tasks) = write_inputs(&dir);
     let out = dir.join("out");
     let o = Command::new(env!("CARGO_BIN_EXE_b3d-wgpu"))
-        .args(["fit", trc.to_str().unwrap(), "--markerset", osim.to_str().unwrap(), "--weights", tasks.to_str().unwrap()])
+        .args([
+            "fit",
+            trc.to_str().unwrap(),
+            "--markerset",
+            osim.to_str().unwrap(),
+            "--weights",
+            tasks.to_str().unwrap(),
+        ])
         .args(["--out", out.to_str().unwrap(), "--no-plot", "--knee-flexion-negative", "--scale-frames", "3"])
         .args(["--cold-iterations", "80,80,80", "--warm-iterations", "50,50,50"])
         .output()
@@ -146,7 +157,8 @@ fn opensim_marker_set_round_trip_recovers_the_angles_and_eval_pairs_the_columns(
     assert!(worst.1 < 2.0, "worst median error {} {:.2}°; all: {}", worst.0, worst.1, report.join(", "));
     // Knee flexion is written negative, as the reference (gait2392) has it.
     assert!(fit.angle("knee_angle_r").unwrap().iter().all(|v| *v < 0.0));
-    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("pig.json")).unwrap()).unwrap();
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("pig.json")).unwrap()).unwrap();
     assert_eq!(json["marker_names"].as_array().unwrap().len(), pig::markers().len());
 
     let eval = dir.join("eval");
@@ -184,7 +196,10 @@ fn opensim_columns_follow_opensims_axes_and_signs() {
     assert!(zero.iter().all(|v| v.abs() < 1e-12), "{zero:?}");
     // ground_pelvis: tilt about Z, list about X, rotation about Y, in that order.
     let mut q = lab_neutral();
-    let r = quat_mul(&quat_mul(&axis_angle(&[0.0, 0.0, 1.0], 0.2), &axis_angle(&[1.0, 0.0, 0.0], -0.1)), &axis_angle(&[0.0, 1.0, 0.0], 0.3));
+    let r = quat_mul(
+        &quat_mul(&axis_angle(&[0.0, 0.0, 1.0], 0.2), &axis_angle(&[1.0, 0.0, 0.0], -0.1)),
+        &axis_angle(&[0.0, 1.0, 0.0], 0.3),
+    );
     q[3..7].copy_from_slice(&r);
     let a = opensim_angles(&q, style).unwrap();
     for (n, v) in [("pelvis_tilt", 0.2), ("pelvis_list", -0.1), ("pelvis_rotation", 0.3)] {
@@ -196,7 +211,10 @@ fn opensim_columns_follow_opensims_axes_and_signs() {
     q[b.qpos_of("l5s1_extension").unwrap()] = 0.05;
     q[b.qpos_of("l1l2_bending").unwrap()] = -0.04;
     let a = opensim_angles(&q, style).unwrap();
-    assert!((a[at("lumbar_extension")] - 0.15).abs() < 1e-12 && (a[at("lumbar_bending")] + 0.04).abs() < 1e-12, "{a:?}");
+    assert!(
+        (a[at("lumbar_extension")] - 0.15).abs() < 1e-12 && (a[at("lumbar_bending")] + 0.04).abs() < 1e-12,
+        "{a:?}"
+    );
     // Knee: + flexion by default (Rajagopal), − flexion for gait2392.
     let mut q = lab_neutral();
     q[b.qpos_of("knee_angle_l").unwrap()] = 0.7;

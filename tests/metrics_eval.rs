@@ -32,7 +32,11 @@ fn bias_correction_zeroes_a_pure_constant_offset() {
     let trials: Vec<Trial> = (0..3)
         .map(|k| {
             let p: Vec<f64> = r.iter().map(|v| v + 7.25).collect();
-            Trial { name: format!("t{k}"), pred: rec("p", t.clone(), vec![("knee", p)]), reference: rec("r", t.clone(), vec![("knee", r.clone())]) }
+            Trial {
+                name: format!("t{k}"),
+                pred: rec("p", t.clone(), vec![("knee", p)]),
+                reference: rec("r", t.clone(), vec![("knee", r.clone())]),
+            }
         })
         .collect();
     let rep = evaluate(&trials, &EvalOptions::default()).unwrap();
@@ -47,13 +51,19 @@ fn bias_correction_zeroes_a_pure_constant_offset() {
 fn bias_correction_leaves_zero_mean_noise_alone() {
     let (t, r) = wave(401);
     // Antisymmetric noise: the pooled median signed error is exactly 0, so nothing may change.
-    let noise: Vec<f64> = (0..401).map(|i| if i == 200 { 0.0 } else { ((i as f64) * 1.7).sin() * 3.0 * if i < 200 { 1.0 } else { -1.0 } }).collect();
+    let noise: Vec<f64> = (0..401)
+        .map(|i| if i == 200 { 0.0 } else { ((i as f64) * 1.7).sin() * 3.0 * if i < 200 { 1.0 } else { -1.0 } })
+        .collect();
     let mut noise = noise;
     for i in 0..200 {
         noise[400 - i] = -noise[i];
     }
     let p: Vec<f64> = r.iter().zip(&noise).map(|(a, b)| a + b).collect();
-    let trials = vec![Trial { name: "n".into(), pred: rec("p", t.clone(), vec![("hip", p)]), reference: rec("r", t.clone(), vec![("hip", r.clone())]) }];
+    let trials = vec![Trial {
+        name: "n".into(),
+        pred: rec("p", t.clone(), vec![("hip", p)]),
+        reference: rec("r", t.clone(), vec![("hip", r.clone())]),
+    }];
     let rep = evaluate(&trials, &EvalOptions::default()).unwrap();
     assert!(rep.joints[0].bias.abs() < 1e-12);
     assert!((rep.trials[0].mjae_corrected[0] - rep.trials[0].mjae_raw[0]).abs() < 1e-12);
@@ -71,7 +81,11 @@ fn bias_correction_leaves_zero_mean_noise_alone() {
 fn no_common_instants_is_named() {
     let (t, r) = wave(50);
     let shifted: Vec<f64> = t.iter().map(|x| x + 100.0).collect();
-    let trials = vec![Trial { name: "walk1".into(), pred: rec("p.json", shifted, vec![("knee", r.clone())]), reference: rec("r.mot", t, vec![("knee", r)]) }];
+    let trials = vec![Trial {
+        name: "walk1".into(),
+        pred: rec("p.json", shifted, vec![("knee", r.clone())]),
+        reference: rec("r.mot", t, vec![("knee", r)]),
+    }];
     let err = evaluate(&trials, &EvalOptions::default()).unwrap_err();
     assert!(matches!(err, MetricsError::NoCommonInstants { .. }));
     let msg = err.to_string();
@@ -81,19 +95,37 @@ fn no_common_instants_is_named() {
 #[test]
 fn missing_joint_and_empty_trial_are_named() {
     let (t, r) = wave(20);
-    let trials = vec![Trial { name: "run3".into(), pred: rec("p.json", t.clone(), vec![("knee", r.clone())]), reference: rec("r.mot", t.clone(), vec![("knee", r.clone())]) }];
+    let trials = vec![Trial {
+        name: "run3".into(),
+        pred: rec("p.json", t.clone(), vec![("knee", r.clone())]),
+        reference: rec("r.mot", t.clone(), vec![("knee", r.clone())]),
+    }];
     let opts = EvalOptions { joints: Some(vec!["knee".into(), "elbow".into()]), ..Default::default() };
     let msg = evaluate(&trials, &opts).unwrap_err().to_string();
-    assert!(msg.contains("run3") && msg.contains("`elbow`") && msg.contains("prediction") && msg.contains("p.json"), "{msg}");
+    assert!(
+        msg.contains("run3") && msg.contains("`elbow`") && msg.contains("prediction") && msg.contains("p.json"),
+        "{msg}"
+    );
 
     let two = vec![
         trials[0].clone(),
-        Trial { name: "run4".into(), pred: rec("p4.json", t.clone(), vec![("knee", r.clone()), ("hip", r.clone())]), reference: rec("r4.mot", t.clone(), vec![("knee", r.clone()), ("hip", r.clone())]) },
+        Trial {
+            name: "run4".into(),
+            pred: rec("p4.json", t.clone(), vec![("knee", r.clone()), ("hip", r.clone())]),
+            reference: rec("r4.mot", t.clone(), vec![("knee", r.clone()), ("hip", r.clone())]),
+        },
     ];
     let msg = evaluate(&two, &EvalOptions::default()).unwrap_err().to_string();
-    assert!(msg.contains("run3") && msg.contains("`hip`"), "a joint missing from one trial must not be dropped silently: {msg}");
+    assert!(
+        msg.contains("run3") && msg.contains("`hip`"),
+        "a joint missing from one trial must not be dropped silently: {msg}"
+    );
 
-    let empty = vec![Trial { name: "e".into(), pred: rec("p.json", vec![], vec![("knee", vec![])]), reference: rec("r.mot", t, vec![("knee", r)]) }];
+    let empty = vec![Trial {
+        name: "e".into(),
+        pred: rec("p.json", vec![], vec![("knee", vec![])]),
+        reference: rec("r.mot", t, vec![("knee", r)]),
+    }];
     let msg = evaluate(&empty, &EvalOptions::default()).unwrap_err().to_string();
     assert!(msg.contains("`e`") && msg.contains("no samples") && msg.contains("p.json"), "{msg}");
     assert!(evaluate(&[], &EvalOptions::default()).unwrap_err().to_string().contains("no trials"));
@@ -104,12 +136,20 @@ fn nan_and_unordered_time_are_named() {
     let (t, r) = wave(20);
     let mut p = r.clone();
     p[7] = f64::NAN;
-    let trials = vec![Trial { name: "hop2".into(), pred: rec("p.json", t.clone(), vec![("knee", p)]), reference: rec("r.mot", t.clone(), vec![("knee", r.clone())]) }];
+    let trials = vec![Trial {
+        name: "hop2".into(),
+        pred: rec("p.json", t.clone(), vec![("knee", p)]),
+        reference: rec("r.mot", t.clone(), vec![("knee", r.clone())]),
+    }];
     let msg = evaluate(&trials, &EvalOptions::default()).unwrap_err().to_string();
     assert!(msg.contains("hop2") && msg.contains("`knee`") && msg.contains("NaN") && msg.contains("t = 0.07"), "{msg}");
     let mut back = t.clone();
     back.swap(3, 4);
-    let trials = vec![Trial { name: "hop3".into(), pred: rec("p.json", back, vec![("knee", r.clone())]), reference: rec("r.mot", t, vec![("knee", r)]) }];
+    let trials = vec![Trial {
+        name: "hop3".into(),
+        pred: rec("p.json", back, vec![("knee", r.clone())]),
+        reference: rec("r.mot", t, vec![("knee", r)]),
+    }];
     let msg = evaluate(&trials, &EvalOptions::default()).unwrap_err().to_string();
     assert!(msg.contains("hop3") && msg.contains("p.json") && msg.contains("increase"), "{msg}");
 }
@@ -154,8 +194,14 @@ fn eval_command_prints_table_and_writes_outputs() {
     let o = cmd.output().unwrap();
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&o.stderr));
-    assert!(stdout.contains("instants scored") && stdout.contains("knee_angle_r") && stdout.contains("PA-MPJPE"), "{stdout}");
-    assert!(stdout.lines().any(|l| l.starts_with("trial1_pred") && l.split_whitespace().nth(1) == Some("10")), "{stdout}");
+    assert!(
+        stdout.contains("instants scored") && stdout.contains("knee_angle_r") && stdout.contains("PA-MPJPE"),
+        "{stdout}"
+    );
+    assert!(
+        stdout.lines().any(|l| l.starts_with("trial1_pred") && l.split_whitespace().nth(1) == Some("10")),
+        "{stdout}"
+    );
     for f in ["joints.csv", "trials.csv", "report.md", "plots/mjae_boxplot.png", "plots/waveforms_trial0_pred.png"] {
         let p = out.join(f);
         assert!(p.metadata().map(|m| m.len() > 0).unwrap_or(false), "{} missing", p.display());

@@ -75,11 +75,23 @@ fn procrustes_matches_umeyama_svd() {
             dev.check(&format!("case {c} rigid t[{i}]"), rigid.translation[i], f(&case["rigid_translation"][i]));
             for j in 0..3 {
                 dev.check(&format!("case {c} R[{i}][{j}]"), t.rotation[i][j], f(&case["rotation"][i][j]));
-                dev.check(&format!("case {c} rigid R[{i}][{j}]"), rigid.rotation[i][j], f(&case["rigid_rotation"][i][j]));
+                dev.check(
+                    &format!("case {c} rigid R[{i}][{j}]"),
+                    rigid.rotation[i][j],
+                    f(&case["rigid_rotation"][i][j]),
+                );
             }
         }
-        dev.check(&format!("case {c} PA-MPJPE"), metrics::pa_mpjpe_frame(&p, &r, &fit, &ev).unwrap(), f(&case["pa_mpjpe"]));
-        dev.check(&format!("case {c} rigid MPJPE"), metrics::rigid_mpjpe_frame(&p, &r, &fit, &ev).unwrap(), f(&case["rigid_mpjpe"]));
+        dev.check(
+            &format!("case {c} PA-MPJPE"),
+            metrics::pa_mpjpe_frame(&p, &r, &fit, &ev).unwrap(),
+            f(&case["pa_mpjpe"]),
+        );
+        dev.check(
+            &format!("case {c} rigid MPJPE"),
+            metrics::rigid_mpjpe_frame(&p, &r, &fit, &ev).unwrap(),
+            f(&case["rigid_mpjpe"]),
+        );
     }
 }
 
@@ -118,7 +130,8 @@ fn check_report(report: &metrics::EvalReport, e: &Value, dev: &Dev) {
 
 fn files(suffix_ref: &str) -> (Vec<PathBuf>, Vec<PathBuf>) {
     let pred = (0..5).map(|k| dir().join(format!("trial{k}_pred.json"))).collect();
-    let refs = (0..5).map(|k| dir().join(format!("trial{k}_ref.{}", if k == 0 { suffix_ref } else { "json" }))).collect();
+    let refs =
+        (0..5).map(|k| dir().join(format!("trial{k}_ref.{}", if k == 0 { suffix_ref } else { "json" }))).collect();
     (pred, refs)
 }
 

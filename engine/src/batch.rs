@@ -54,7 +54,10 @@ impl Batch {
 
     fn params_slot(&mut self, params: &[u8]) -> Result<(Arc<PooledBuffer>, u64)> {
         if params.len() as u64 > self.slot {
-            return Err(EngineError::Invalid { op: "dispatch", detail: format!("kernel parameters of {} bytes exceed one {}-byte slot", params.len(), self.slot) });
+            return Err(EngineError::Invalid {
+                op: "dispatch",
+                detail: format!("kernel parameters of {} bytes exceed one {}-byte slot", params.len(), self.slot),
+            });
         }
         let need_new = self.arenas.last().map(|a| a.data.len() as u64 + self.slot > ARENA_BYTES).unwrap_or(true);
         if need_new {
@@ -80,7 +83,10 @@ impl Batch {
     ) -> Result<()> {
         let max = self.gpu.limits().max_compute_workgroups_per_dimension;
         if groups.iter().any(|&g| g > max) {
-            return Err(EngineError::Invalid { op: "dispatch", detail: format!("workgroup grid {groups:?} exceeds {max} per dimension") });
+            return Err(EngineError::Invalid {
+                op: "dispatch",
+                detail: format!("workgroup grid {groups:?} exceeds {max} per dimension"),
+            });
         }
         if groups.contains(&0) {
             return Ok(());
@@ -110,9 +116,14 @@ impl Batch {
             });
         }
         let layout = pipeline.get_bind_group_layout(0);
-        let bind_group = self.gpu.device().create_bind_group(&wgpu::BindGroupDescriptor { label: None, layout: &layout, entries: &entries });
+        let bind_group = self.gpu.device().create_bind_group(&wgpu::BindGroupDescriptor {
+            label: None,
+            layout: &layout,
+            entries: &entries,
+        });
         {
-            let mut pass = self.encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: None, timestamp_writes: None });
+            let mut pass =
+                self.encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: None, timestamp_writes: None });
             pass.set_pipeline(pipeline);
             pass.set_bind_group(0, &bind_group, &[]);
             pass.dispatch_workgroups(groups[0], groups[1], groups[2]);
@@ -226,7 +237,17 @@ mod tests {
         let c = linear(&mut b, &ta, &tw, Epilogue { residual: Some(&tr), ..Default::default() }).unwrap();
         assert!(b.len() > 1, "expected a split, got {} dispatches", b.len());
         b.submit();
-        let want = mm::matmul(&a, &w, 1, false, m, k, n, Layout::Bt, mm::Epilogue { residual: Some(&res), ..Default::default() });
+        let want = mm::matmul(
+            &a,
+            &w,
+            1,
+            false,
+            m,
+            k,
+            n,
+            Layout::Bt,
+            mm::Epilogue { residual: Some(&res), ..Default::default() },
+        );
         assert_close("split matmul", &c.read_f32().unwrap(), &want, 1e-5, 1e-4);
         // An element-wise op cannot be split: it is refused, naming the operand and the limit.
         let big = Tensor::from_f32(&small, &[20000], &vec![1.0; 20000]).unwrap();
@@ -243,6 +264,12 @@ mod tests {
         let mut b = Batch::new(&small);
         let o = add(&mut b, &t, &t).unwrap();
         b.submit();
-        assert_close("small add", &o.read_f32().unwrap(), &ew::binary(&[1.0, -2.0, 3.0, 0.5, 0.0], &[1.0, -2.0, 3.0, 0.5, 0.0], Binary::Add), 0.0, 0.0);
+        assert_close(
+            "small add",
+            &o.read_f32().unwrap(),
+            &ew::binary(&[1.0, -2.0, 3.0, 0.5, 0.0], &[1.0, -2.0, 3.0, 0.5, 0.0], Binary::Add),
+            0.0,
+            0.0,
+        );
     }
 }

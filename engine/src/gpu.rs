@@ -381,7 +381,8 @@ mod tests {
     #[test]
     fn an_unknown_adapter_name_lists_the_ones_that_exist() {
         let _g = crate::testing::gpu();
-        let e = Gpu::new(GpuOptions { adapter: Some("no-such-adapter-xyz".into()), ..GpuOptions::default() }).unwrap_err();
+        let e =
+            Gpu::new(GpuOptions { adapter: Some("no-such-adapter-xyz".into()), ..GpuOptions::default() }).unwrap_err();
         let msg = e.to_string();
         assert!(matches!(e, EngineError::NoAdapter { .. }), "{msg}");
         assert!(msg.contains("no-such-adapter-xyz") && msg.contains("available adapters"), "{msg}");
@@ -390,7 +391,8 @@ mod tests {
     #[test]
     fn webgpu_default_limits_are_granted_on_request() {
         let _g = crate::testing::gpu();
-        let gpu = Gpu::new(GpuOptions { limits: LimitsRequest::WebGpuDefaults, ..GpuOptions::default().with_env() }).unwrap();
+        let gpu =
+            Gpu::new(GpuOptions { limits: LimitsRequest::WebGpuDefaults, ..GpuOptions::default().with_env() }).unwrap();
         assert!(gpu.info().default_limits);
         let d = wgpu::Limits::default();
         assert!(gpu.limits().max_compute_invocations_per_workgroup <= d.max_compute_invocations_per_workgroup);

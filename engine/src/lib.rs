@@ -16,7 +16,7 @@ pub mod tensor;
 pub mod testing;
 
 pub use batch::Batch;
-pub use wgpu;
 pub use error::{EngineError, Result};
 pub use gpu::{Gpu, GpuFeatures, GpuInfo, GpuOptions, LimitsRequest};
 pub use tensor::{DType, Tensor};
+pub use wgpu;

@@ -108,7 +108,12 @@ fn hoist_directives(text: &str, web: bool) -> String {
 
 impl Gpu {
     /// The pipeline for `kernel`'s `entry` under `defines`, built on first use.
-    pub fn pipeline(&self, kernel: &Kernel, entry: &'static str, defines: &[(&'static str, String)]) -> Result<Arc<wgpu::ComputePipeline>> {
+    pub fn pipeline(
+        &self,
+        kernel: &Kernel,
+        entry: &'static str,
+        defines: &[(&'static str, String)],
+    ) -> Result<Arc<wgpu::ComputePipeline>> {
         self.pipeline_generated(kernel, entry, defines, Vec::new)
     }
 

@@ -78,9 +78,20 @@ impl Tensor {
         let bytes = dtype.bytes(numel(shape));
         let max = gpu.limits().max_buffer_size;
         if bytes > max {
-            return Err(EngineError::TooLarge { what: format!("{shape:?} {dtype:?}"), bytes, limit: max, kind: "buffer" });
+            return Err(EngineError::TooLarge {
+                what: format!("{shape:?} {dtype:?}"),
+                bytes,
+                limit: max,
+                kind: "buffer",
+            });
         }
-        Ok(Tensor { gpu: gpu.clone(), buf: gpu.pool().get(bytes, STORAGE_USAGE), offset: 0, shape: shape.to_vec(), dtype })
+        Ok(Tensor {
+            gpu: gpu.clone(),
+            buf: gpu.pool().get(bytes, STORAGE_USAGE),
+            offset: 0,
+            shape: shape.to_vec(),
+            dtype,
+        })
     }
 
     fn upload_words(gpu: &Gpu, shape: &[usize], dtype: DType, words: &[u32]) -> Result<Tensor> {
@@ -93,7 +104,12 @@ impl Tensor {
 
     fn check_len(what: &str, shape: &[usize], got: usize) -> Result<()> {
         if numel(shape) != got {
-            return Err(EngineError::DataLength { what: what.to_string(), shape: shape.to_vec(), expected: numel(shape), got });
+            return Err(EngineError::DataLength {
+                what: what.to_string(),
+                shape: shape.to_vec(),
+                expected: numel(shape),
+                got,
+            });
         }
         Ok(())
     }
@@ -169,7 +185,13 @@ impl Tensor {
         if numel(shape) != self.numel() {
             return Err(EngineError::Shape {
                 op: "reshape",
-                detail: format!("{:?} ({} elements) cannot become {:?} ({} elements)", self.shape, self.numel(), shape, numel(shape)),
+                detail: format!(
+                    "{:?} ({} elements) cannot become {:?} ({} elements)",
+                    self.shape,
+                    self.numel(),
+                    shape,
+                    numel(shape)
+                ),
             });
         }
         Ok(Tensor { shape: shape.to_vec(), ..self.clone() })
@@ -177,14 +199,21 @@ impl Tensor {
 
     /// Rows `start..start+len` of axis 0 (no copy).
     pub fn narrow(&self, start: usize, len: usize) -> Result<Tensor> {
-        let rows = *self.shape.first().ok_or_else(|| EngineError::Shape { op: "narrow", detail: "scalar tensor".into() })?;
+        let rows =
+            *self.shape.first().ok_or_else(|| EngineError::Shape { op: "narrow", detail: "scalar tensor".into() })?;
         if start + len > rows {
-            return Err(EngineError::Shape { op: "narrow", detail: format!("rows {start}..{} of {:?}", start + len, self.shape) });
+            return Err(EngineError::Shape {
+                op: "narrow",
+                detail: format!("rows {start}..{} of {:?}", start + len, self.shape),
+            });
         }
         let row = numel(&self.shape[1..]);
         let off = self.offset + start * row;
         if !off.is_multiple_of(self.dtype.per_word()) {
-            return Err(EngineError::Shape { op: "narrow", detail: "packed f16 views must start on an even element".into() });
+            return Err(EngineError::Shape {
+                op: "narrow",
+                detail: "packed f16 views must start on an even element".into(),
+            });
         }
         let mut shape = self.shape.clone();
         shape[0] = len;
@@ -210,7 +239,12 @@ impl Tensor {
         let byte_len = end - byte_offset;
         let limit = self.gpu.max_binding();
         if byte_len > limit {
-            return Err(EngineError::TooLarge { what: format!("{what} {:?}", self.shape), bytes: byte_len, limit, kind: "storage binding" });
+            return Err(EngineError::TooLarge {
+                what: format!("{what} {:?}", self.shape),
+                bytes: byte_len,
+                limit,
+                kind: "storage binding",
+            });
         }
         Ok(BindRange { byte_offset, byte_len, word_offset: ((start - byte_offset) / 4) as u32 })
     }
@@ -218,7 +252,10 @@ impl Tensor {
     /// Check the shape, naming the operand on mismatch.
     pub fn expect_shape(&self, op: &'static str, what: &str, shape: &[usize]) -> Result<()> {
         if self.shape != shape {
-            return Err(EngineError::Shape { op, detail: format!("{what} has shape {:?}, expected {:?}", self.shape, shape) });
+            return Err(EngineError::Shape {
+                op,
+                detail: format!("{what} has shape {:?}, expected {:?}", self.shape, shape),
+            });
         }
         Ok(())
     }
@@ -240,7 +277,8 @@ impl Tensor {
         }
         let bytes = 4 * n_words as u64;
         let staging = self.gpu.pool().get(bytes, wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST);
-        let mut enc = self.gpu.device().create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("readback") });
+        let mut enc =
+            self.gpu.device().create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("readback") });
         enc.copy_buffer_to_buffer(self.buf.buffer(), 4 * first_word as u64, staging.buffer(), 0, bytes);
         self.gpu.queue().submit([enc.finish()]);
         let slice = staging.buffer().slice(0..bytes);
@@ -299,17 +337,12 @@ fn dtype_name(d: DType) -> &'static str {
 
 /// Pack halves two per word, low half first (the layout `unpack2x16float` reads).
 pub fn pack_f16(data: &[half::f16]) -> Vec<u32> {
-    data.chunks(2)
-        .map(|c| c[0].to_bits() as u32 | (c.get(1).map(|h| h.to_bits()).unwrap_or(0) as u32) << 16)
-        .collect()
+    data.chunks(2).map(|c| c[0].to_bits() as u32 | (c.get(1).map(|h| h.to_bits()).unwrap_or(0) as u32) << 16).collect()
 }
 
 /// Inverse of [`pack_f16`] (returns an even number of halves).
 pub fn unpack_f16(words: &[u32]) -> Vec<half::f16> {
-    words
-        .iter()
-        .flat_map(|&w| [half::f16::from_bits(w as u16), half::f16::from_bits((w >> 16) as u16)])
-        .collect()
+    words.iter().flat_map(|&w| [half::f16::from_bits(w as u16), half::f16::from_bits((w >> 16) as u16)]).collect()
 }
 
 #[cfg(test)]

@@ -59,7 +59,13 @@ impl Rng {
 pub fn worst(got: &[f32], want: &[f32], atol: f32, rtol: f32) -> (f32, usize) {
     let mut w = (0.0f32, 0usize);
     for (i, (g, e)) in got.iter().zip(want).enumerate() {
-        let r = if g.is_nan() != e.is_nan() { f32::INFINITY } else if g.is_nan() || g == e { 0.0 } else { (g - e).abs() / (atol + rtol * e.abs()) };
+        let r = if g.is_nan() != e.is_nan() {
+            f32::INFINITY
+        } else if g.is_nan() || g == e {
+            0.0
+        } else {
+            (g - e).abs() / (atol + rtol * e.abs())
+        };
         if r > w.0 || r.is_nan() {
             w = (r, i);
         }

@@ -59,16 +59,36 @@ pub fn names() -> Vec<String> {
     let mut v = Vec::new();
     for side in ["r", "l"] {
         for n in [
-            "hip_flexion", "hip_adduction", "hip_rotation", "knee_flexion", "ankle_dorsiflexion", "subtalar_inversion",
-            "shoulder_elevation_plane", "shoulder_elevation", "shoulder_rotation", "arm_flex", "arm_add", "arm_rot",
-            "elbow_flexion", "pro_sup", "wrist_flexion", "wrist_deviation",
+            "hip_flexion",
+            "hip_adduction",
+            "hip_rotation",
+            "knee_flexion",
+            "ankle_dorsiflexion",
+            "subtalar_inversion",
+            "shoulder_elevation_plane",
+            "shoulder_elevation",
+            "shoulder_rotation",
+            "arm_flex",
+            "arm_add",
+            "arm_rot",
+            "elbow_flexion",
+            "pro_sup",
+            "wrist_flexion",
+            "wrist_deviation",
         ] {
             v.push(format!("{n}_{side}"));
         }
     }
     for n in [
-        "pelvis_tilt", "pelvis_list", "pelvis_rotation", "lumbar_extension", "lumbar_bending", "lumbar_rotation",
-        "neck_extension", "neck_bending", "neck_rotation",
+        "pelvis_tilt",
+        "pelvis_list",
+        "pelvis_rotation",
+        "lumbar_extension",
+        "lumbar_bending",
+        "lumbar_rotation",
+        "neck_extension",
+        "neck_bending",
+        "neck_rotation",
     ] {
         v.push(n.to_string());
     }
@@ -141,7 +161,10 @@ mod tests {
     use crate::mjcf::orient::{axis_angle, quat_mul};
 
     fn zxy(a: f64, b: f64, c: f64) -> Quat {
-        quat_mul(&quat_mul(&axis_angle(&[0.0, 0.0, 1.0], a), &axis_angle(&[1.0, 0.0, 0.0], b)), &axis_angle(&[0.0, 1.0, 0.0], c))
+        quat_mul(
+            &quat_mul(&axis_angle(&[0.0, 0.0, 1.0], a), &axis_angle(&[1.0, 0.0, 0.0], b)),
+            &axis_angle(&[0.0, 1.0, 0.0], c),
+        )
     }
 
     #[test]

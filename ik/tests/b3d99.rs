@@ -26,10 +26,30 @@ fn shape_is_as_specified() {
     assert_eq!(b.scale.ngroups(), 14);
     // Spec §A.2 order: MoVi 0–86, right then left fingertips, face.
     let expect = [
-        (0, "backneck"), (4, "umbilicus"), (5, "lfronthead"), (35, "lbum"), (36, "rfronthead"),
-        (52, "RHeel"), (66, "rbum"), (67, "Head"), (68, "mhip"), (69, "CHip"), (70, "Neck"),
-        (71, "LAnkle"), (78, "LFoot"), (79, "RAnkle"), (86, "RFoot"), (87, "r_tip1"), (91, "r_tip5"),
-        (92, "l_tip1"), (96, "l_tip5"), (97, "nose"), (98, "l_eye"), (99, "r_eye"), (100, "l_ear"), (101, "r_ear"),
+        (0, "backneck"),
+        (4, "umbilicus"),
+        (5, "lfronthead"),
+        (35, "lbum"),
+        (36, "rfronthead"),
+        (52, "RHeel"),
+        (66, "rbum"),
+        (67, "Head"),
+        (68, "mhip"),
+        (69, "CHip"),
+        (70, "Neck"),
+        (71, "LAnkle"),
+        (78, "LFoot"),
+        (79, "RAnkle"),
+        (86, "RFoot"),
+        (87, "r_tip1"),
+        (91, "r_tip5"),
+        (92, "l_tip1"),
+        (96, "l_tip5"),
+        (97, "nose"),
+        (98, "l_eye"),
+        (99, "r_eye"),
+        (100, "l_ear"),
+        (101, "r_ear"),
     ];
     for (i, n) in expect {
         assert_eq!(b.marker_names[i], n, "marker {i}");
@@ -44,22 +64,50 @@ fn shape_is_as_specified() {
         m.bodies[m.sites[s].body].name.clone().unwrap()
     };
     for (marker, body) in [
-        ("lasis", "pelvis"), ("rknem", "tibia_r"), ("lankm", "talus_l"), ("RHeel", "calcn_r"), ("LBigToe", "toes_l"),
-        ("lelbm", "ulna_l"), ("rforearm", "radius_r"), ("lfin", "hand_l"), ("rupperarm", "humerus_r"),
-        ("Head", "head"), ("Neck", "thorax"), ("r_tip1", "thumb_dist_r"), ("l_tip5", "little_dist_l"), ("nose", "head"),
+        ("lasis", "pelvis"),
+        ("rknem", "tibia_r"),
+        ("lankm", "talus_l"),
+        ("RHeel", "calcn_r"),
+        ("LBigToe", "toes_l"),
+        ("lelbm", "ulna_l"),
+        ("rforearm", "radius_r"),
+        ("lfin", "hand_l"),
+        ("rupperarm", "humerus_r"),
+        ("Head", "head"),
+        ("Neck", "thorax"),
+        ("r_tip1", "thumb_dist_r"),
+        ("l_tip5", "little_dist_l"),
+        ("nose", "head"),
     ] {
         assert_eq!(on(marker), body, "{marker}");
     }
     // Locked: knee rotation and adduction, both sides.
-    let locked: Vec<String> = b.locked_qpos.iter().map(|&a| {
-        m.joints.iter().find(|j| j.qpos_adr == a).unwrap().name.clone().unwrap()
-    }).collect();
+    let locked: Vec<String> = b
+        .locked_qpos
+        .iter()
+        .map(|&a| m.joints.iter().find(|j| j.qpos_adr == a).unwrap().name.clone().unwrap())
+        .collect();
     assert_eq!(locked, ["knee_rotation_r", "knee_adduction_r", "knee_rotation_l", "knee_adduction_l"]);
     // qpos layout of the module doc.
-    for (joint, adr) in [("root", 0), ("hip_r", 7), ("knee_angle_r", 11), ("ankle_angle_r", 14), ("subtalar_angle_r", 15),
-        ("hip_l", 16), ("l5s1_extension", 25), ("l1l2_rotation", 39), ("neck_extension", 40), ("shoulder_r", 43),
-        ("elbow_flex_r", 47), ("pro_sup_r", 48), ("wrist_flex_r", 49), ("thumb_cmc_flex_r", 51), ("little_dip_flex_r", 70),
-        ("shoulder_l", 71), ("little_dip_flex_l", 98)] {
+    for (joint, adr) in [
+        ("root", 0),
+        ("hip_r", 7),
+        ("knee_angle_r", 11),
+        ("ankle_angle_r", 14),
+        ("subtalar_angle_r", 15),
+        ("hip_l", 16),
+        ("l5s1_extension", 25),
+        ("l1l2_rotation", 39),
+        ("neck_extension", 40),
+        ("shoulder_r", 43),
+        ("elbow_flex_r", 47),
+        ("pro_sup_r", 48),
+        ("wrist_flex_r", 49),
+        ("thumb_cmc_flex_r", 51),
+        ("little_dip_flex_r", 70),
+        ("shoulder_l", 71),
+        ("little_dip_flex_l", 98),
+    ] {
         assert_eq!(b.qpos_of(joint), Some(adr), "{joint}");
     }
     // 14 groups: every body except the world is in exactly one segment group plus "overall".
@@ -103,7 +151,10 @@ fn clinical_angles_read_as_clinicians_expect_on_both_sides() {
     let b = B3d99::get();
     let m = &b.model;
     let zxy = |a: f64, x: f64, c: f64| {
-        quat_mul(&quat_mul(&axis_angle(&[0.0, 0.0, 1.0], a), &axis_angle(&[1.0, 0.0, 0.0], x)), &axis_angle(&[0.0, 1.0, 0.0], c))
+        quat_mul(
+            &quat_mul(&axis_angle(&[0.0, 0.0, 1.0], a), &axis_angle(&[1.0, 0.0, 0.0], x)),
+            &axis_angle(&[0.0, 1.0, 0.0], c),
+        )
     };
     let mut q = b.neutral();
     let r = zxy(0.5, 0.15, 0.25);

@@ -37,7 +37,13 @@ fn tile(rows: &[f64], width: usize, n: usize) -> Vec<f64> {
     (0..n).flat_map(|i| rows[(i % k) * width..(i % k + 1) * width].to_vec()).collect()
 }
 
-fn run_fk(g: &Gpu, gm: &fkg::GpuModel, q: &Tensor, d: Option<&Tensor>, o: Option<&Tensor>) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+fn run_fk(
+    g: &Gpu,
+    gm: &fkg::GpuModel,
+    q: &Tensor,
+    d: Option<&Tensor>,
+    o: Option<&Tensor>,
+) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
     let mut batch = Batch::new(g);
     let out = fkg::forward(&mut batch, gm, &fkg::Inputs { qpos: q, delta: d, offsets: o }).unwrap();
     batch.submit();
@@ -113,7 +119,8 @@ fn batches_larger_than_a_binding_are_split_over_dispatches() {
     let (_, _, sites) = run_fk(&g, &gm, &qt, Some(&dt), None);
     for i in [0, 213, 214, 428, 499] {
         let scales = b.scale.body_scales(&d[i * 14..(i + 1) * 14]).unwrap();
-        let cpu = fk::forward(m, &q[i * m.nq..(i + 1) * m.nq], &Params { scales: Some(&scales), offsets: None }).unwrap();
+        let cpu =
+            fk::forward(m, &q[i * m.nq..(i + 1) * m.nq], &Params { scales: Some(&scales), offsets: None }).unwrap();
         let w = 3 * m.sites.len();
         let e = worst(&sites[i * w..(i + 1) * w], &flat3(&cpu.site_xpos));
         assert!(e < 1e-5, "pose {i}: {e:e}");
@@ -166,7 +173,9 @@ fn gpu_vjp_matches_the_cpu_reference() {
         let (qt, dt, ot) = (t(&[n, m.nq], &q), t(&[n, ng], &d), t(&[n, ns, 3], &o));
         let (gst, gxt) = (t(&[n, ns, 3], &gs), t(&[n, nb, 3], &gx));
         let mut batch = Batch::new(&g);
-        let packed = fkg::vjp(&mut batch, &gm, &fkg::Inputs { qpos: &qt, delta: Some(&dt), offsets: Some(&ot) }, &gst, &gxt).unwrap();
+        let packed =
+            fkg::vjp(&mut batch, &gm, &fkg::Inputs { qpos: &qt, delta: Some(&dt), offsets: Some(&ot) }, &gst, &gxt)
+                .unwrap();
         batch.submit();
         let got = gm.split_grad(&packed.read_f32().unwrap());
         for i in 0..n {
@@ -177,8 +186,12 @@ fn gpu_vjp_matches_the_cpu_reference() {
             let want = fk::vjp(&m, &cpu, &gs[i * ns * 3..(i + 1) * ns * 3], &gx[i * nb * 3..(i + 1) * nb * 3]).unwrap();
             let wd = sm.group_grad(dl, &want.scales).unwrap();
             let scale = want.qvel.iter().chain(&wd).map(|v| v.abs()).fold(1.0, f64::max);
-            let (eq, ed, eo) = (worst(&got[i].qvel, &want.qvel), worst(&got[i].delta, &wd), worst(&got[i].offsets, &want.offsets));
-            assert!(eq < 2e-5 * scale && ed < 2e-5 * scale && eo < 1e-5, "{name} pose {i}: qvel {eq:e}, delta {ed:e}, offsets {eo:e} (scale {scale})");
+            let (eq, ed, eo) =
+                (worst(&got[i].qvel, &want.qvel), worst(&got[i].delta, &wd), worst(&got[i].offsets, &want.offsets));
+            assert!(
+                eq < 2e-5 * scale && ed < 2e-5 * scale && eo < 1e-5,
+                "{name} pose {i}: qvel {eq:e}, delta {ed:e}, offsets {eo:e} (scale {scale})"
+            );
         }
     }
 }
@@ -190,11 +203,15 @@ fn bad_shapes_are_named() {
     let gm = fkg::GpuModel::new(&g, &b.model, &b.scale).unwrap();
     let q = Tensor::from_f32(&g, &[2, 98], &vec![0.0; 196]).unwrap();
     let mut batch = Batch::new(&g);
-    let e = fkg::forward(&mut batch, &gm, &fkg::Inputs { qpos: &q, delta: None, offsets: None }).err().unwrap().to_string();
+    let e =
+        fkg::forward(&mut batch, &gm, &fkg::Inputs { qpos: &q, delta: None, offsets: None }).err().unwrap().to_string();
     assert!(e.contains("qpos") && e.contains("99"), "{e}");
     let q = Tensor::from_f32(&g, &[2, 99], &vec![0.0; 198]).unwrap();
     let d = Tensor::from_f32(&g, &[2, 13], &vec![0.0; 26]).unwrap();
-    let e = fkg::forward(&mut batch, &gm, &fkg::Inputs { qpos: &q, delta: Some(&d), offsets: None }).err().unwrap().to_string();
+    let e = fkg::forward(&mut batch, &gm, &fkg::Inputs { qpos: &q, delta: Some(&d), offsets: None })
+        .err()
+        .unwrap()
+        .to_string();
     assert!(e.contains("delta") && e.contains("14"), "{e}");
 }
 
@@ -207,6 +224,9 @@ fn a_pose_larger_than_one_binding_is_refused_by_name() {
     let gm = fkg::GpuModel::new(&g, &b.model, &b.scale).unwrap();
     let q = Tensor::from_f32(&g, &[1, 99], &f32s(&b.neutral())).unwrap();
     let mut batch = Batch::new(&g);
-    let e = fkg::jacobian(&mut batch, &gm, &fkg::Inputs { qpos: &q, delta: None, offsets: None }).err().unwrap().to_string();
+    let e = fkg::jacobian(&mut batch, &gm, &fkg::Inputs { qpos: &q, delta: None, offsets: None })
+        .err()
+        .unwrap()
+        .to_string();
     assert!(e.contains("jacobian") && e.contains("115056") && e.contains("65536"), "{e}");
 }

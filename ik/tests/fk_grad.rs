@@ -53,7 +53,8 @@ fn vjp_matches_finite_differences() {
             let (mut qp, mut qm) = (q.clone(), q.clone());
             integrate(&m, &mut qp, &e, h);
             integrate(&m, &mut qm, &e, -h);
-            let fd = (loss(&m, &qp, &scales, &offsets, &gs, &gx) - loss(&m, &qm, &scales, &offsets, &gs, &gx)) / (2.0 * h);
+            let fd =
+                (loss(&m, &qp, &scales, &offsets, &gs, &gx) - loss(&m, &qm, &scales, &offsets, &gs, &gx)) / (2.0 * h);
             assert!((fd - g.qvel[d]).abs() < 1e-6 * (1.0 + fd.abs()), "{name} dof {d}: fd {fd} vjp {}", g.qvel[d]);
         }
         for b in 0..nb {
@@ -61,14 +62,22 @@ fn vjp_matches_finite_differences() {
             sp[b] += h;
             sm[b] -= h;
             let fd = (loss(&m, &q, &sp, &offsets, &gs, &gx) - loss(&m, &q, &sm, &offsets, &gs, &gx)) / (2.0 * h);
-            assert!((fd - g.scales[b]).abs() < 1e-6 * (1.0 + fd.abs()), "{name} scale {b}: fd {fd} vjp {}", g.scales[b]);
+            assert!(
+                (fd - g.scales[b]).abs() < 1e-6 * (1.0 + fd.abs()),
+                "{name} scale {b}: fd {fd} vjp {}",
+                g.scales[b]
+            );
         }
         for k in 0..3 * ns {
             let (mut op, mut om) = (offsets.clone(), offsets.clone());
             op[k] += h;
             om[k] -= h;
             let fd = (loss(&m, &q, &scales, &op, &gs, &gx) - loss(&m, &q, &scales, &om, &gs, &gx)) / (2.0 * h);
-            assert!((fd - g.offsets[k]).abs() < 1e-6 * (1.0 + fd.abs()), "{name} offset {k}: fd {fd} vjp {}", g.offsets[k]);
+            assert!(
+                (fd - g.offsets[k]).abs() < 1e-6 * (1.0 + fd.abs()),
+                "{name} offset {k}: fd {fd} vjp {}",
+                g.offsets[k]
+            );
         }
     }
 }
@@ -96,7 +105,11 @@ fn site_jacobians_match_finite_differences() {
                 let (a, b) = (site_at(&qp, &scales, &offsets, k), site_at(&qm, &scales, &offsets, k));
                 for r in 0..3 {
                     let fd = (a[r] - b[r]) / (2.0 * h);
-                    assert!((fd - jq[r * m.nv + d]).abs() < 1e-6, "{name} site {k} dof {d} row {r}: fd {fd} jac {}", jq[r * m.nv + d]);
+                    assert!(
+                        (fd - jq[r * m.nv + d]).abs() < 1e-6,
+                        "{name} site {k} dof {d} row {r}: fd {fd} jac {}",
+                        jq[r * m.nv + d]
+                    );
                 }
             }
             let (js, jo) = fk::site_param_jacobian(&m, &out, k);
@@ -107,7 +120,11 @@ fn site_jacobians_match_finite_differences() {
                 let (a, c) = (site_at(&q, &sp, &offsets, k), site_at(&q, &sm, &offsets, k));
                 for r in 0..3 {
                     let fd = (a[r] - c[r]) / (2.0 * h);
-                    assert!((fd - js[r * nb + b]).abs() < 1e-6, "{name} site {k} scale {b}: fd {fd} jac {}", js[r * nb + b]);
+                    assert!(
+                        (fd - js[r * nb + b]).abs() < 1e-6,
+                        "{name} site {k} scale {b}: fd {fd} jac {}",
+                        js[r * nb + b]
+                    );
                 }
             }
             for c in 0..3 {

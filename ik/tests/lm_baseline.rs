@@ -85,7 +85,9 @@ fn cold_staged_lm_matches_the_scipy_baseline() {
     let cfg = Config::cold();
     let mut failures = Vec::new();
     let mut times = Vec::new();
-    eprintln!("problem  used  baseline Σr²   ours Σr²      ratio   flexion median/max (°)  ours s   baseline s  accepted");
+    eprintln!(
+        "problem  used  baseline Σr²   ours Σr²      ratio   flexion median/max (°)  ours s   baseline s  accepted"
+    );
     for i in 0..n {
         let t = targets(&p, i);
         let start = State { qpos: p.row("start_qpos", i).to_vec(), ..ik.neutral() };
@@ -119,8 +121,13 @@ fn cold_staged_lm_matches_the_scipy_baseline() {
         );
         if ratio > 1.05 {
             // The worst-fitted markers say which part of the body went astray.
-            let mut worst: Vec<(f64, &str)> =
-                sol.residuals.iter().zip(&b.marker_names).filter(|r| r.0.is_finite()).map(|(r, n)| (*r, n.as_str())).collect();
+            let mut worst: Vec<(f64, &str)> = sol
+                .residuals
+                .iter()
+                .zip(&b.marker_names)
+                .filter(|r| r.0.is_finite())
+                .map(|(r, n)| (*r, n.as_str()))
+                .collect();
             worst.sort_by(|a, c| c.0.total_cmp(&a.0));
             let worst: Vec<String> = worst.iter().take(6).map(|(r, n)| format!("{n} {:.1} mm", r * 1e3)).collect();
             failures.push(format!(
@@ -151,7 +158,8 @@ fn batched_gpu_lm_matches_the_scipy_baseline() {
     let n = p.len();
     let cfg = Config::cold();
     let solver = lm::gpu::GpuSolver::new(&g, &ik, &cfg).unwrap();
-    let batch: Vec<(Targets, State)> = (0..n).map(|i| (targets(&p, i), State { qpos: p.row("start_qpos", i).to_vec(), ..ik.neutral() })).collect();
+    let batch: Vec<(Targets, State)> =
+        (0..n).map(|i| (targets(&p, i), State { qpos: p.row("start_qpos", i).to_vec(), ..ik.neutral() })).collect();
     let t0 = Instant::now();
     let sols = solver.solve(&g, &batch).unwrap();
     let dt = t0.elapsed().as_secs_f64();
@@ -160,7 +168,11 @@ fn batched_gpu_lm_matches_the_scipy_baseline() {
         let base_cost = p.row("base_cost", i)[0];
         let errs = flexion_errors(&sol.state.qpos, p.row("true_qpos", i));
         let med = median(errs.iter().map(|e| e.1).collect());
-        eprintln!("{i:3}: baseline {base_cost:.6}  GPU {:.6}  ratio {:.4}  flexion median {med:.2}°", sol.cost, sol.cost / base_cost);
+        eprintln!(
+            "{i:3}: baseline {base_cost:.6}  GPU {:.6}  ratio {:.4}  flexion median {med:.2}°",
+            sol.cost,
+            sol.cost / base_cost
+        );
         if sol.cost > 1.05 * base_cost {
             failures.push(format!("problem {i}: GPU cost {:.6} > 1.05 × baseline {base_cost:.6}", sol.cost));
         }
@@ -213,13 +225,29 @@ fn stages_of_one_problem() {
         show(&format!("stage {k}"), &st.qpos);
     }
     // More iterations of the last stage.
-    let sol = lm::solve(&ik, &Config { stages: vec![lm::Stage { iterations: 2000, ..cold.stages[2] }], ..cold.clone() }, &t, &st).unwrap();
+    let sol = lm::solve(
+        &ik,
+        &Config { stages: vec![lm::Stage { iterations: 2000, ..cold.stages[2] }], ..cold.clone() },
+        &t,
+        &st,
+    )
+    .unwrap();
     eprintln!("+2000 full: cost {:.6} accepted {:?}", sol.cost, sol.accepted);
     // Single full stage from the start (scipy's schedule).
-    let sol = lm::solve(&ik, &Config { stages: vec![lm::Stage { iterations: 400, ..cold.stages[2] }], ..cold.clone() }, &t, &start).unwrap();
+    let sol = lm::solve(
+        &ik,
+        &Config { stages: vec![lm::Stage { iterations: 400, ..cold.stages[2] }], ..cold.clone() },
+        &t,
+        &start,
+    )
+    .unwrap();
     eprintln!("one full stage 400: cost {:.6} accepted {:?}", sol.cost, sol.accepted);
     show("onestage", &sol.state.qpos);
-    let base = State { qpos: p.row("base_qpos", i).to_vec(), delta: p.row("base_delta", i).to_vec(), offsets: p.row("base_offsets", i).to_vec() };
+    let base = State {
+        qpos: p.row("base_qpos", i).to_vec(),
+        delta: p.row("base_delta", i).to_vec(),
+        offsets: p.row("base_offsets", i).to_vec(),
+    };
     let sol = lm::solve(&ik, &Config { stages: vec![cold.stages[2]], ..cold.clone() }, &t, &base).unwrap();
     eprintln!("from scipy: cost {:.6} accepted {:?}", sol.cost, sol.accepted);
     let tr = State { qpos: truth.to_vec(), delta: p.row("true_delta", i).to_vec(), ..ik.neutral() };
@@ -236,7 +264,11 @@ fn staging_variants() {
     let b = B3d99::get();
     let p = Problems::load();
     let cold = Config::cold();
-    let on_hand: Vec<bool> = b.marker_sites.iter().map(|&s| b.scale.groups_of(ik.model.sites[s].body).iter().any(|g| *g == 11 || *g == 12)).collect();
+    let on_hand: Vec<bool> = b
+        .marker_sites
+        .iter()
+        .map(|&s| b.scale.groups_of(ik.model.sites[s].body).iter().any(|g| *g == 11 || *g == 12))
+        .collect();
     eprintln!("hand markers: {}", on_hand.iter().filter(|x| **x).count());
     for i in 0..p.len() {
         let t = targets(&p, i);

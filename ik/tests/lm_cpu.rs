@@ -17,7 +17,12 @@ fn truth() -> State {
     q[0] = 0.3;
     q[1] = -0.2;
     q[3..7].copy_from_slice(&r);
-    let hip = |a: f64, b_: f64, c: f64| quat_mul(&quat_mul(&axis_angle(&[0.0, 0.0, 1.0], a), &axis_angle(&[1.0, 0.0, 0.0], b_)), &axis_angle(&[0.0, 1.0, 0.0], c));
+    let hip = |a: f64, b_: f64, c: f64| {
+        quat_mul(
+            &quat_mul(&axis_angle(&[0.0, 0.0, 1.0], a), &axis_angle(&[1.0, 0.0, 0.0], b_)),
+            &axis_angle(&[0.0, 1.0, 0.0], c),
+        )
+    };
     let h = b.qpos_of("hip_r").unwrap();
     q[h..h + 4].copy_from_slice(&hip(0.5, 0.1, 0.15));
     let h = b.qpos_of("hip_l").unwrap();
@@ -89,7 +94,12 @@ fn cold_fit_recovers_the_clinical_angles_from_noisy_markers() {
     assert!(sol.rms < 0.008, "rms {:.4} m, stages accepted {:?}", sol.rms, sol.accepted);
     // The cost at the truth is an upper bound for a converged fit (up to the priors).
     let at_truth = lm::solve(&ik, &Config { stages: vec![], ..Config::cold() }, &targets, &truth).unwrap();
-    assert!(sol.marker_cost <= at_truth.marker_cost * 1.05, "fit {} vs truth {}", sol.marker_cost, at_truth.marker_cost);
+    assert!(
+        sol.marker_cost <= at_truth.marker_cost * 1.05,
+        "fit {} vs truth {}",
+        sol.marker_cost,
+        at_truth.marker_cost
+    );
 }
 
 #[test]
@@ -111,7 +121,10 @@ fn warm_start_from_a_perturbed_pose_converges_in_the_warm_budget() {
                 let n = rng.normal(3);
                 let l = (n.iter().map(|x| (x * x) as f64).sum::<f64>()).sqrt();
                 let axis = [n[0] as f64 / l, n[1] as f64 / l, n[2] as f64 / l];
-                let q = quat_mul(&[start.qpos[a], start.qpos[a + 1], start.qpos[a + 2], start.qpos[a + 3]], &axis_angle(&axis, 0.1745));
+                let q = quat_mul(
+                    &[start.qpos[a], start.qpos[a + 1], start.qpos[a + 2], start.qpos[a + 3]],
+                    &axis_angle(&axis, 0.1745),
+                );
                 start.qpos[a..a + 4].copy_from_slice(&q);
             }
             _ => {}
@@ -135,7 +148,10 @@ fn missing_and_unweighted_markers_are_masked_and_an_empty_problem_is_flagged() {
     for k in (1..102).step_by(7) {
         targets.weights[k] = 0.0;
     }
-    let cfg = Config { stages: Config::cold().stages.iter().map(|s| lm::Stage { iterations: 60, ..*s }).collect(), ..Config::cold() };
+    let cfg = Config {
+        stages: Config::cold().stages.iter().map(|s| lm::Stage { iterations: 60, ..*s }).collect(),
+        ..Config::cold()
+    };
     let sol = lm::solve(&ik, &cfg, &targets, &ik.neutral()).unwrap();
     assert!(sol.cost.is_finite() && sol.state.qpos.iter().all(|v| v.is_finite()));
     assert!(sol.residuals[0].is_nan() && sol.residuals[2].is_finite());
@@ -145,7 +161,8 @@ fn missing_and_unweighted_markers_are_masked_and_an_empty_problem_is_flagged() {
     assert!(sol.flag.as_deref().is_some_and(|f| f.contains("no usable markers")));
     let same = sol.state.qpos.iter().zip(&ik.neutral().qpos).all(|(a, b)| (a - b).abs() < 1e-12);
     assert!(same && sol.accepted.is_empty(), "an empty problem is returned unchanged");
-    let e = lm::solve(&ik, &cfg, &Targets { positions: vec![[0.0; 3]; 5], weights: vec![1.0; 5] }, &ik.neutral()).unwrap_err();
+    let e = lm::solve(&ik, &cfg, &Targets { positions: vec![[0.0; 3]; 5], weights: vec![1.0; 5] }, &ik.neutral())
+        .unwrap_err();
     assert!(e.to_string().contains("target positions"), "{e}");
 }
 

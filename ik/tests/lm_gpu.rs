@@ -14,14 +14,24 @@ fn problem(seed: u64, missing: bool) -> (State, Targets) {
     let r = quat_mul(&axis_angle(&[0.0, 0.0, 1.0], rng.uniform(-3.0, 3.0) as f64), &[q[3], q[4], q[5], q[6]]);
     q[3..7].copy_from_slice(&r);
     q[0] = rng.uniform(-1.0, 1.0) as f64;
-    for (j, lo, hi) in [("knee_angle_r", 0.0, 1.2), ("knee_angle_l", 0.0, 1.2), ("elbow_flex_r", 0.0, 1.5), ("elbow_flex_l", 0.0, 1.5), ("ankle_angle_r", -0.3, 0.3), ("ankle_angle_l", -0.3, 0.3)] {
+    for (j, lo, hi) in [
+        ("knee_angle_r", 0.0, 1.2),
+        ("knee_angle_l", 0.0, 1.2),
+        ("elbow_flex_r", 0.0, 1.5),
+        ("elbow_flex_l", 0.0, 1.5),
+        ("ankle_angle_r", -0.3, 0.3),
+        ("ankle_angle_l", -0.3, 0.3),
+    ] {
         q[b.qpos_of(j).unwrap()] = rng.uniform(lo, hi) as f64;
     }
     for ball in ["hip_r", "hip_l", "shoulder_r", "shoulder_l"] {
         let a = b.qpos_of(ball).unwrap();
         let n = rng.normal(3);
         let l = n.iter().map(|x| (x * x) as f64).sum::<f64>().sqrt();
-        q[a..a + 4].copy_from_slice(&axis_angle(&[n[0] as f64 / l, n[1] as f64 / l, n[2] as f64 / l], rng.uniform(0.0, 0.6) as f64));
+        q[a..a + 4].copy_from_slice(&axis_angle(
+            &[n[0] as f64 / l, n[1] as f64 / l, n[2] as f64 / l],
+            rng.uniform(0.0, 0.6) as f64,
+        ));
     }
     let delta: Vec<f64> = rng.vec(14, -0.05, 0.05).into_iter().map(f64::from).collect();
     let truth = State { qpos: q, delta, offsets: vec![0.0; 306] };
@@ -55,7 +65,10 @@ fn start(ik: &IkModel, truth: &State) -> State {
 fn gpu_solver_matches_the_cpu_reference() {
     let (_lock, g) = gpu();
     let ik = IkModel::b3d99();
-    let cfg = Config { stages: Config::cold().stages.iter().map(|s| lm::Stage { iterations: 40, ..*s }).collect(), ..Config::cold() };
+    let cfg = Config {
+        stages: Config::cold().stages.iter().map(|s| lm::Stage { iterations: 40, ..*s }).collect(),
+        ..Config::cold()
+    };
     let problems: Vec<(State, Targets)> = (0..3).map(|i| problem(100 + i, i == 1)).collect();
     let input: Vec<(Targets, State)> = problems.iter().map(|(t, tg)| (tg.clone(), start(&ik, t))).collect();
     let solver = GpuSolver::new(&g, &ik, &cfg).unwrap();
@@ -65,10 +78,16 @@ fn gpu_solver_matches_the_cpu_reference() {
     for (i, ((truth, tg), gs)) in problems.iter().zip(&gpu_sols).enumerate() {
         let cs = lm::solve(&ik, &cfg, tg, &start(&ik, truth)).unwrap();
         assert!(gs.cost <= cs.cost * 1.05 + 1e-6, "problem {i}: GPU cost {} vs CPU {}", gs.cost, cs.cost);
-        let (ag, ac) = (angles::clinical_angles(b, &gs.state.qpos).unwrap(), angles::clinical_angles(b, &cs.state.qpos).unwrap());
+        let (ag, ac) =
+            (angles::clinical_angles(b, &gs.state.qpos).unwrap(), angles::clinical_angles(b, &cs.state.qpos).unwrap());
         for n in ["hip_flexion_r", "knee_flexion_l", "elbow_flexion_r", "ankle_dorsiflexion_l"] {
             let k = names.iter().position(|x| x == n).unwrap();
-            assert!((ag[k] - ac[k]).abs().to_degrees() < 1.0, "problem {i} {n}: GPU {} CPU {}", ag[k].to_degrees(), ac[k].to_degrees());
+            assert!(
+                (ag[k] - ac[k]).abs().to_degrees() < 1.0,
+                "problem {i} {n}: GPU {} CPU {}",
+                ag[k].to_degrees(),
+                ac[k].to_degrees()
+            );
         }
         assert!(gs.rms < 0.01, "problem {i}: rms {}", gs.rms);
     }
@@ -84,7 +103,15 @@ fn stage_variants_match_the_cpu_reference() {
     let stage = |hands, scale, offsets| lm::Stage { iterations: 5, root: true, body: true, hands, scale, offsets };
     let mut st = start(&ik, &truth);
     st.qpos = truth.qpos.clone();
-    for (hands, scale, offsets) in [(false, true, false), (true, false, false), (false, false, true), (true, true, false), (true, false, true), (false, true, true), (true, true, true)] {
+    for (hands, scale, offsets) in [
+        (false, true, false),
+        (true, false, false),
+        (false, false, true),
+        (true, true, false),
+        (true, false, true),
+        (false, true, true),
+        (true, true, true),
+    ] {
         let cfg = Config { stages: vec![stage(hands, scale, offsets)], ..Config::cold() };
         let solver = GpuSolver::new(&g, &ik, &cfg).unwrap();
         let gs = &solver.solve(&g, &[(tg.clone(), st.clone())]).unwrap()[0];
@@ -104,13 +131,21 @@ fn stage_variants_match_the_cpu_reference() {
 fn bad_problems_are_flagged_without_touching_the_batch() {
     let (_lock, g) = gpu();
     let ik = IkModel::b3d99();
-    let cfg = Config { stages: Config::cold().stages.iter().map(|s| lm::Stage { iterations: 15, ..*s }).collect(), ..Config::cold() };
+    let cfg = Config {
+        stages: Config::cold().stages.iter().map(|s| lm::Stage { iterations: 15, ..*s }).collect(),
+        ..Config::cold()
+    };
     let solver = GpuSolver::new(&g, &ik, &cfg).unwrap();
     let (t0, tg0) = problem(7, false);
     let (t1, tg1) = problem(8, true);
     let nan = Targets { positions: vec![[f64::NAN; 3]; 102], weights: vec![1.0; 102] };
     let zero = Targets { positions: tg0.positions.clone(), weights: vec![0.0; 102] };
-    let batch = vec![(tg0.clone(), start(&ik, &t0)), (nan, start(&ik, &t0)), (zero, start(&ik, &t1)), (tg1.clone(), start(&ik, &t1))];
+    let batch = vec![
+        (tg0.clone(), start(&ik, &t0)),
+        (nan, start(&ik, &t0)),
+        (zero, start(&ik, &t1)),
+        (tg1.clone(), start(&ik, &t1)),
+    ];
     let sols = solver.solve(&g, &batch).unwrap();
     for i in [1, 2] {
         assert!(sols[i].flag.is_some(), "problem {i} not flagged");
@@ -165,9 +200,24 @@ fn warm_start_converges_within_the_warm_budget() {
     let sols = solver.solve(&g, &batch).unwrap();
     for (i, (sol, truth)) in sols.iter().zip(&truths).enumerate() {
         let reference = lm::solve(&ik, &Config::cold(), &batch[i].0, &start(&ik, truth)).unwrap();
-        assert!(sol.cost <= 1.05 * reference.cost, "problem {i}: warm GPU cost {} vs cold CPU {}", sol.cost, reference.cost);
-        let (a, t) = (angles::clinical_angles(b, &sol.state.qpos).unwrap(), angles::clinical_angles(b, &reference.state.qpos).unwrap());
-        for n in ["hip_flexion_r", "hip_flexion_l", "knee_flexion_r", "knee_flexion_l", "ankle_dorsiflexion_r", "elbow_flexion_l"] {
+        assert!(
+            sol.cost <= 1.05 * reference.cost,
+            "problem {i}: warm GPU cost {} vs cold CPU {}",
+            sol.cost,
+            reference.cost
+        );
+        let (a, t) = (
+            angles::clinical_angles(b, &sol.state.qpos).unwrap(),
+            angles::clinical_angles(b, &reference.state.qpos).unwrap(),
+        );
+        for n in [
+            "hip_flexion_r",
+            "hip_flexion_l",
+            "knee_flexion_r",
+            "knee_flexion_l",
+            "ankle_dorsiflexion_r",
+            "elbow_flexion_l",
+        ] {
             let k = names.iter().position(|x| x == n).unwrap();
             let err = (a[k] - t[k]).abs().to_degrees();
             assert!(err < 2.0, "problem {i} {n}: {err:.2}° from the cold solve");
@@ -182,7 +232,10 @@ fn warm_start_converges_within_the_warm_budget() {
 fn awkward_batch_sizes_solve_each_problem_as_alone() {
     let (_lock, g) = gpu();
     let ik = IkModel::b3d99();
-    let cfg = Config { stages: Config::cold().stages.iter().map(|s| lm::Stage { iterations: 6, ..*s }).collect(), ..Config::cold() };
+    let cfg = Config {
+        stages: Config::cold().stages.iter().map(|s| lm::Stage { iterations: 6, ..*s }).collect(),
+        ..Config::cold()
+    };
     let solver = GpuSolver::new(&g, &ik, &cfg).unwrap();
     let batch: Vec<(Targets, State)> = (0..17)
         .map(|i| {
@@ -196,6 +249,10 @@ fn awkward_batch_sizes_solve_each_problem_as_alone() {
         let alone = solver.solve(&g, &batch[i..i + 1]).unwrap();
         assert_eq!(alone.len(), 1);
         assert_eq!(all[i].state, alone[0].state, "problem {i} of 17 differs from its solve alone");
-        assert!(all[i].cost < lm::solve(&ik, &Config { stages: vec![], ..cfg.clone() }, &batch[i].0, &batch[i].1).unwrap().cost, "problem {i}: no progress");
+        assert!(
+            all[i].cost
+                < lm::solve(&ik, &Config { stages: vec![], ..cfg.clone() }, &batch[i].0, &batch[i].1).unwrap().cost,
+            "problem {i}: no progress"
+        );
     }
 }

@@ -81,10 +81,11 @@ fn appended_sites_move_with_their_body() {
 
 #[test]
 fn both_xml_forms_standalone_and_in_osim_import_the_same_set() {
-    let sets: Vec<opensim::Import> = [pig::markerset_xml(Form::V3), pig::markerset_xml(Form::V4), pig::osim_xml(Form::V3), pig::osim_xml(Form::V4)]
-        .iter()
-        .map(|t| import(t))
-        .collect();
+    let sets: Vec<opensim::Import> =
+        [pig::markerset_xml(Form::V3), pig::markerset_xml(Form::V4), pig::osim_xml(Form::V3), pig::osim_xml(Form::V4)]
+            .iter()
+            .map(|t| import(t))
+            .collect();
     for s in &sets[1..] {
         assert_eq!(s.set, sets[0].set);
     }
@@ -178,9 +179,19 @@ fn malformed_xml_is_an_error_with_its_line() {
     let msg = e.to_string();
     assert!(matches!(e, MarkerSetError::Xml { line, .. } if line > 3), "{msg}");
     assert!(msg.starts_with("bad.xml:") && msg.contains("malformed"), "{msg}");
-    let bad_loc = pig::markerset_xml(Form::V3).replacen("<location>-0.07 0.476 0</location>", "<location>-0.07 abc 0</location>", 1);
+    let bad_loc = pig::markerset_xml(Form::V3).replacen(
+        "<location>-0.07 0.476 0</location>",
+        "<location>-0.07 abc 0</location>",
+        1,
+    );
     let msg = opensim::parse_markerset(&bad_loc, "loc.xml", ImportOptions::default()).unwrap_err().to_string();
-    assert!(msg.contains("<Marker name=\"C7\">") && msg.contains("<location>") && msg.starts_with("loc.xml:7:") && msg.contains("abc"), "{msg}");
+    assert!(
+        msg.contains("<Marker name=\"C7\">")
+            && msg.contains("<location>")
+            && msg.starts_with("loc.xml:7:")
+            && msg.contains("abc"),
+        "{msg}"
+    );
     let no_body = pig::markerset_xml(Form::V3).replacen("<body>torso</body>", "", 1);
     let msg = opensim::parse_markerset(&no_body, "nb.xml", ImportOptions::default()).unwrap_err().to_string();
     assert!(msg.contains("<Marker name=\"C7\">") && msg.contains("socket_parent_frame"), "{msg}");

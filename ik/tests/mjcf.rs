@@ -18,10 +18,7 @@ fn close(what: &str, a: &[f64], b: &[f64]) {
 
 /// Body quaternion of the single body in `<worldbody><body {attrs}/>` under `compiler`.
 fn body_quat(compiler: &str, attrs: &str) -> [f64; 4] {
-    load(&format!(
-        "<mujoco><compiler {compiler}/><worldbody><body name=\"b\" {attrs}/></worldbody></mujoco>"
-    ))
-    .bodies[1]
+    load(&format!("<mujoco><compiler {compiler}/><worldbody><body name=\"b\" {attrs}/></worldbody></mujoco>")).bodies[1]
         .quat
 }
 
@@ -29,16 +26,8 @@ fn body_quat(compiler: &str, attrs: &str) -> [f64; 4] {
 
 #[test]
 fn euler_degrees_default() {
-    close(
-        "euler 90 0 0",
-        &body_quat("", "euler=\"90 0 0\""),
-        &[R2, R2, 0.0, 0.0],
-    );
-    close(
-        "euler 0 0 -90",
-        &body_quat("", "euler=\"0 0 -90\""),
-        &[R2, 0.0, 0.0, -R2],
-    );
+    close("euler 90 0 0", &body_quat("", "euler=\"90 0 0\""), &[R2, R2, 0.0, 0.0]);
+    close("euler 0 0 -90", &body_quat("", "euler=\"0 0 -90\""), &[R2, 0.0, 0.0, -R2]);
 }
 
 #[test]
@@ -50,81 +39,33 @@ fn euler_radian() {
 #[test]
 fn eulerseq_intrinsic_extrinsic_mixed() {
     // x 90° then z 90°. Intrinsic (moving axes): q = qx ⊗ qz; extrinsic (fixed): q = qz ⊗ qx.
-    close(
-        "xyz",
-        &body_quat("", "euler=\"90 0 90\""),
-        &[0.5, 0.5, -0.5, 0.5],
-    );
-    close(
-        "XYZ",
-        &body_quat("eulerseq=\"XYZ\"", "euler=\"90 0 90\""),
-        &[0.5, 0.5, 0.5, 0.5],
-    );
+    close("xyz", &body_quat("", "euler=\"90 0 90\""), &[0.5, 0.5, -0.5, 0.5]);
+    close("XYZ", &body_quat("eulerseq=\"XYZ\"", "euler=\"90 0 90\""), &[0.5, 0.5, 0.5, 0.5]);
     // "zyx" 90 0 0 is 90° about z; "zXz" with only the middle angle is 90° about x.
-    close(
-        "zyx",
-        &body_quat("eulerseq=\"zyx\"", "euler=\"90 0 0\""),
-        &[R2, 0.0, 0.0, R2],
-    );
-    close(
-        "zXz",
-        &body_quat("eulerseq=\"zXz\"", "euler=\"0 90 0\""),
-        &[R2, R2, 0.0, 0.0],
-    );
+    close("zyx", &body_quat("eulerseq=\"zyx\"", "euler=\"90 0 0\""), &[R2, 0.0, 0.0, R2]);
+    close("zXz", &body_quat("eulerseq=\"zXz\"", "euler=\"0 90 0\""), &[R2, R2, 0.0, 0.0]);
     // Mixed: "xYz" 90 90 0 = qY ⊗ qx (fixed Y applied after the x rotation).
     let (c, s) = (R2, R2);
     let qy_qx = [c * c, c * s, s * c, -s * s];
-    close(
-        "xYz",
-        &body_quat("eulerseq=\"xYz\"", "euler=\"90 90 0\""),
-        &qy_qx,
-    );
+    close("xYz", &body_quat("eulerseq=\"xYz\"", "euler=\"90 90 0\""), &qy_qx);
 }
 
 #[test]
 fn axisangle_quat_xyaxes_zaxis() {
-    close(
-        "axisangle",
-        &body_quat("", "axisangle=\"0 0 2 90\""),
-        &[R2, 0.0, 0.0, R2],
-    );
+    close("axisangle", &body_quat("", "axisangle=\"0 0 2 90\""), &[R2, 0.0, 0.0, R2]);
     close(
         "axisangle radian",
         &body_quat("angle=\"radian\"", &format!("axisangle=\"1 0 0 {PI}\"")),
         &[0.0, 1.0, 0.0, 0.0],
     );
-    close(
-        "quat normalised",
-        &body_quat("", "quat=\"2 0 0 2\""),
-        &[R2, 0.0, 0.0, R2],
-    );
-    close(
-        "xyaxes z90",
-        &body_quat("", "xyaxes=\"0 1 0 -1 0 0\""),
-        &[R2, 0.0, 0.0, R2],
-    );
+    close("quat normalised", &body_quat("", "quat=\"2 0 0 2\""), &[R2, 0.0, 0.0, R2]);
+    close("xyaxes z90", &body_quat("", "xyaxes=\"0 1 0 -1 0 0\""), &[R2, 0.0, 0.0, R2]);
     // y is orthogonalised against x: (1,1,0) becomes (0,1,0).
-    close(
-        "xyaxes skew",
-        &body_quat("", "xyaxes=\"2 0 0 1 1 0\""),
-        &[1.0, 0.0, 0.0, 0.0],
-    );
+    close("xyaxes skew", &body_quat("", "xyaxes=\"2 0 0 1 1 0\""), &[1.0, 0.0, 0.0, 0.0]);
     // +z onto +y: axis z × y = -x, 90°.
-    close(
-        "zaxis y",
-        &body_quat("", "zaxis=\"0 3 0\""),
-        &[R2, -R2, 0.0, 0.0],
-    );
-    close(
-        "zaxis -z",
-        &body_quat("", "zaxis=\"0 0 -1\""),
-        &[0.0, 1.0, 0.0, 0.0],
-    );
-    close(
-        "zaxis z",
-        &body_quat("", "zaxis=\"0 0 5\""),
-        &[1.0, 0.0, 0.0, 0.0],
-    );
+    close("zaxis y", &body_quat("", "zaxis=\"0 3 0\""), &[R2, -R2, 0.0, 0.0]);
+    close("zaxis -z", &body_quat("", "zaxis=\"0 0 -1\""), &[0.0, 1.0, 0.0, 0.0]);
+    close("zaxis z", &body_quat("", "zaxis=\"0 0 5\""), &[1.0, 0.0, 0.0, 0.0]);
 }
 
 // ---------------------------------------------------------------- classes, frames, includes
@@ -159,11 +100,7 @@ fn nested_classes_childclass_and_override() {
     let j = |n: &str| &m.joints[m.joint_id(n).unwrap()];
     assert_eq!(j("j_main").kind, JointType::Hinge);
     close("main axis", &j("j_main").axis, &[0.0, 1.0, 0.0]);
-    close(
-        "main range (deg→rad)",
-        &j("j_main").range,
-        &[-10f64.to_radians(), 10f64.to_radians()],
-    );
+    close("main range (deg→rad)", &j("j_main").range, &[-10f64.to_radians(), 10f64.to_radians()]);
     assert!(j("j_main").limited);
     // class b inherits a's axis and main's range, overrides type and range (slide: no conversion).
     assert_eq!(j("j_child").kind, JointType::Slide);
@@ -176,16 +113,8 @@ fn nested_classes_childclass_and_override() {
     close("override axis", &j("j_override").axis, &[0.0, 0.0, 1.0]);
     let s = |n: &str| &m.sites[m.site_id(n).unwrap()];
     close("site main pos", &s("s_main").pos, &[0.0, 0.0, 1.0]);
-    close(
-        "site class orientation",
-        &s("s_child").quat,
-        &[R2, 0.0, 0.0, R2],
-    );
-    close(
-        "site own orientation beats class",
-        &s("s_child_own").quat,
-        &[1.0, 0.0, 0.0, 0.0],
-    );
+    close("site class orientation", &s("s_child").quat, &[R2, 0.0, 0.0, R2]);
+    close("site own orientation beats class", &s("s_child_own").quat, &[1.0, 0.0, 0.0, 0.0]);
     close("site own pos", &s("s_child_own").pos, &[1.0, 2.0, 3.0]);
 }
 
@@ -215,23 +144,20 @@ fn include_through_resolver() {
     let mut resolve = |p: &str| -> Result<String, String> {
         asked.push(p.to_owned());
         match p {
-            "parts/d.xml" => Ok(r#"<mujoco><compiler angle="radian"/><default><joint axis="1 0 0"/></default></mujoco>"#.into()),
-            "parts/j.xml" => Ok(r#"<mujocoinclude><include file="k.xml"/><joint name="j" ref="0.5"/></mujocoinclude>"#.into()),
+            "parts/d.xml" => {
+                Ok(r#"<mujoco><compiler angle="radian"/><default><joint axis="1 0 0"/></default></mujoco>"#.into())
+            }
+            "parts/j.xml" => {
+                Ok(r#"<mujocoinclude><include file="k.xml"/><joint name="j" ref="0.5"/></mujocoinclude>"#.into())
+            }
             "parts/k.xml" => Ok(r#"<mujoco><site name="s"/></mujoco>"#.into()),
             _ => Err("no such file".into()),
         }
     };
     let m = mjcf::from_str_with_resolver(main, &mut resolve).unwrap();
     // k.xml is looked up beside the top-level model first, then beside parts/j.xml.
-    assert_eq!(
-        asked,
-        ["parts/d.xml", "parts/j.xml", "k.xml", "parts/k.xml"]
-    );
-    close(
-        "axis from included default",
-        &m.joints[0].axis,
-        &[1.0, 0.0, 0.0],
-    );
+    assert_eq!(asked, ["parts/d.xml", "parts/j.xml", "k.xml", "parts/k.xml"]);
+    close("axis from included default", &m.joints[0].axis, &[1.0, 0.0, 0.0]);
     assert_eq!(m.joints[0].ref_, 0.5, "radian from included compiler");
     assert_eq!(m.sites[0].body, 1);
 }
@@ -259,33 +185,15 @@ fn joint_table_addresses_and_qpos0() {
     assert_eq!(m.name.as_deref(), Some("j"));
     assert_eq!((m.nq, m.nv), (7 + 1 + 1 + 4 + 1, 6 + 1 + 1 + 3 + 1));
     let kinds: Vec<_> = m.joints.iter().map(|j| j.kind).collect();
-    assert_eq!(
-        kinds,
-        [
-            JointType::Free,
-            JointType::Hinge,
-            JointType::Slide,
-            JointType::Ball,
-            JointType::Hinge
-        ]
-    );
+    assert_eq!(kinds, [JointType::Free, JointType::Hinge, JointType::Slide, JointType::Ball, JointType::Hinge]);
     let qadr: Vec<_> = m.joints.iter().map(|j| j.qpos_adr).collect();
     let dadr: Vec<_> = m.joints.iter().map(|j| j.dof_adr).collect();
     assert_eq!(qadr, [0, 7, 8, 9, 13]);
     assert_eq!(dadr, [0, 6, 7, 8, 11]);
-    assert_eq!(
-        m.joints.iter().map(|j| j.nq()).collect::<Vec<_>>(),
-        [7, 1, 1, 4, 1]
-    );
+    assert_eq!(m.joints.iter().map(|j| j.nq()).collect::<Vec<_>>(), [7, 1, 1, 4, 1]);
     let b = &m.bodies[2];
     assert_eq!((b.jnt_adr, b.jnt_num), (1, 3));
-    assert_eq!(
-        m.body_joints(2)
-            .iter()
-            .map(|j| j.name.as_deref().unwrap())
-            .collect::<Vec<_>>(),
-        ["h1", "sl", "ball"]
-    );
+    assert_eq!(m.body_joints(2).iter().map(|j| j.name.as_deref().unwrap()).collect::<Vec<_>>(), ["h1", "sl", "ball"]);
     let h1 = &m.joints[1];
     close("h1 axis normalised", &h1.axis, &[0.0, 0.0, 1.0]);
     close("h1 pos", &h1.pos, &[0.1, 0.0, 0.0]);
@@ -294,38 +202,13 @@ fn joint_table_addresses_and_qpos0() {
     close("ball axis", &m.joints[3].axis, &[0.0, 0.0, 1.0]);
     close("ball range", &m.joints[3].range, &[0.0, PI / 4.0]);
     assert!(m.joints[3].limited && m.joints[4].limited);
-    let mut q0 = vec![
-        1.0,
-        2.0,
-        3.0,
-        R2,
-        0.0,
-        0.0,
-        R2,
-        PI / 6.0,
-        0.25,
-        1.0,
-        0.0,
-        0.0,
-        0.0,
-        0.0,
-    ];
+    let mut q0 = vec![1.0, 2.0, 3.0, R2, 0.0, 0.0, R2, PI / 6.0, 0.25, 1.0, 0.0, 0.0, 0.0, 0.0];
     q0.truncate(m.nq);
     close("qpos0", &m.qpos0, &q0);
     // Sites by body (world first), then declaration order.
-    let sites: Vec<_> = m
-        .sites
-        .iter()
-        .map(|s| (s.name.as_deref().unwrap(), s.body))
-        .collect();
-    assert_eq!(
-        sites,
-        [("w0", 0), ("m0", 2), ("m1_after_child", 2), ("l0", 3)]
-    );
-    assert_eq!(
-        m.bodies.iter().map(|b| b.parent).collect::<Vec<_>>(),
-        [0, 0, 1, 2]
-    );
+    let sites: Vec<_> = m.sites.iter().map(|s| (s.name.as_deref().unwrap(), s.body)).collect();
+    assert_eq!(sites, [("w0", 0), ("m0", 2), ("m1_after_child", 2), ("l0", 3)]);
+    assert_eq!(m.bodies.iter().map(|b| b.parent).collect::<Vec<_>>(), [0, 0, 1, 2]);
     assert_eq!(m.body_id("world"), Some(0));
     assert_eq!(m.body_id("leaf"), Some(3));
 }
@@ -364,20 +247,9 @@ fn from_file_resolves_includes() {
     let m = mjcf::from_file(dir.join("include_main.xml")).unwrap();
     assert_eq!(m.body_id("arm"), Some(2));
     assert_eq!(m.site_id("hand"), Some(0));
-    assert_eq!(
-        m.site_id("palm"),
-        Some(1),
-        "nested include found beside the including file"
-    );
-    assert!(
-        (m.joints[1].ref_ - 0.2).abs() < 1e-15,
-        "radian from the included compiler"
-    );
-    close(
-        "axis from included default",
-        &m.joints[1].axis,
-        &[1.0, 0.0, 0.0],
-    );
+    assert_eq!(m.site_id("palm"), Some(1), "nested include found beside the including file");
+    assert!((m.joints[1].ref_ - 0.2).abs() < 1e-15, "radian from the included compiler");
+    close("axis from included default", &m.joints[1].axis, &[1.0, 0.0, 0.0]);
 }
 
 // ---------------------------------------------------------------- errors
@@ -396,10 +268,7 @@ fn check(e: &MjcfError, path: &str, line: u32, problem: &str) {
     assert_eq!(e.line, line, "{e}");
     assert!(e.message.contains(problem), "{e}");
     let text = e.to_string();
-    assert!(
-        text.contains(path) && text.contains(&format!("line {line}")) && text.contains(problem),
-        "{text}"
-    );
+    assert!(text.contains(path) && text.contains(&format!("line {line}")) && text.contains(problem), "{text}");
 }
 
 const HEAD: &str = "<mujoco>\n<worldbody>\n<body name=\"pelvis\">\n";
@@ -417,12 +286,7 @@ fn error_bad_number() {
         4,
         "\"x\" is not a finite number",
     );
-    check(
-        &in_body("<site name=\"s\" pos=\"0 nan 0\"/>"),
-        "worldbody/body[pelvis]/site[s]",
-        4,
-        "not a finite number",
-    );
+    check(&in_body("<site name=\"s\" pos=\"0 nan 0\"/>"), "worldbody/body[pelvis]/site[s]", 4, "not a finite number");
 }
 
 #[test]
@@ -475,30 +339,10 @@ fn error_zero_axis_and_zero_quat() {
         4,
         "zero joint axis",
     );
-    check(
-        &in_body("<body quat=\"0 0 0 0\"/>"),
-        "worldbody/body[pelvis]/body",
-        4,
-        "zero-length quaternion",
-    );
-    check(
-        &in_body("<site axisangle=\"0 0 0 30\"/>"),
-        "worldbody/body[pelvis]/site",
-        4,
-        "zero-length axisangle axis",
-    );
-    check(
-        &in_body("<site xyaxes=\"1 0 0 2 0 0\"/>"),
-        "worldbody/body[pelvis]/site",
-        4,
-        "parallel",
-    );
-    check(
-        &in_body("<site zaxis=\"0 0 0\"/>"),
-        "worldbody/body[pelvis]/site",
-        4,
-        "zero-length zaxis",
-    );
+    check(&in_body("<body quat=\"0 0 0 0\"/>"), "worldbody/body[pelvis]/body", 4, "zero-length quaternion");
+    check(&in_body("<site axisangle=\"0 0 0 30\"/>"), "worldbody/body[pelvis]/site", 4, "zero-length axisangle axis");
+    check(&in_body("<site xyaxes=\"1 0 0 2 0 0\"/>"), "worldbody/body[pelvis]/site", 4, "parallel");
+    check(&in_body("<site zaxis=\"0 0 0\"/>"), "worldbody/body[pelvis]/site", 4, "zero-length zaxis");
 }
 
 #[test]
@@ -515,30 +359,10 @@ fn error_multiple_orientations() {
 fn error_compiler_options_that_change_kinematics() {
     let e = fails("<mujoco>\n<compiler coordinate=\"global\"/>\n</mujoco>");
     check(&e, "compiler", 2, "coordinate=\"global\" is not supported");
-    check(
-        &fails("<mujoco>\n\n<compiler fusestatic=\"true\"/></mujoco>"),
-        "compiler",
-        3,
-        "fusestatic=\"true\"",
-    );
-    check(
-        &fails("<mujoco><compiler alignfree=\"true\"/></mujoco>"),
-        "compiler",
-        1,
-        "alignfree=\"true\"",
-    );
-    check(
-        &fails("<mujoco><compiler angle=\"grad\"/></mujoco>"),
-        "compiler",
-        1,
-        "expected degree or radian",
-    );
-    check(
-        &fails("<mujoco><compiler eulerseq=\"xyw\"/></mujoco>"),
-        "compiler",
-        1,
-        "eulerseq must be three of xyzXYZ",
-    );
+    check(&fails("<mujoco>\n\n<compiler fusestatic=\"true\"/></mujoco>"), "compiler", 3, "fusestatic=\"true\"");
+    check(&fails("<mujoco><compiler alignfree=\"true\"/></mujoco>"), "compiler", 1, "alignfree=\"true\"");
+    check(&fails("<mujoco><compiler angle=\"grad\"/></mujoco>"), "compiler", 1, "expected degree or radian");
+    check(&fails("<mujoco><compiler eulerseq=\"xyw\"/></mujoco>"), "compiler", 1, "eulerseq must be three of xyzXYZ");
 }
 
 #[test]
@@ -603,67 +427,31 @@ fn error_names_and_defaults() {
         5,
         "repeated site name \"s\"",
     );
-    check(
-        &in_body("<body name=\"pelvis\"/>"),
-        "worldbody/body[pelvis]/body[pelvis]",
-        4,
-        "repeated body name",
-    );
+    check(&in_body("<body name=\"pelvis\"/>"), "worldbody/body[pelvis]/body[pelvis]", 4, "repeated body name");
     check(
         &fails("<mujoco>\n<default>\n<default><joint/></default></default></mujoco>"),
         "default/default",
         3,
         "needs a class attribute",
     );
-    check(
-        &fails("<mujoco>\n<default class=\"x\"/></mujoco>"),
-        "default",
-        2,
-        "cannot be renamed",
-    );
-    let e =
-        fails("<mujoco><default><default class=\"a\"/>\n<default class=\"a\"/></default></mujoco>");
+    check(&fails("<mujoco>\n<default class=\"x\"/></mujoco>"), "default", 2, "cannot be renamed");
+    let e = fails("<mujoco><default><default class=\"a\"/>\n<default class=\"a\"/></default></mujoco>");
     check(&e, "default/default", 2, "repeated default class \"a\"");
 }
 
 #[test]
 fn error_unknown_and_unsupported_elements() {
-    check(
-        &in_body("<bogus/>"),
-        "worldbody/body[pelvis]/bogus",
-        4,
-        "unknown element <bogus>",
-    );
-    check(
-        &in_body("<composite type=\"grid\"/>"),
-        "worldbody/body[pelvis]/composite",
-        4,
-        "not supported",
-    );
-    check(
-        &in_body("<replicate count=\"2\"/>"),
-        "worldbody/body[pelvis]/replicate",
-        4,
-        "not supported",
-    );
+    check(&in_body("<bogus/>"), "worldbody/body[pelvis]/bogus", 4, "unknown element <bogus>");
+    check(&in_body("<composite type=\"grid\"/>"), "worldbody/body[pelvis]/composite", 4, "not supported");
+    check(&in_body("<replicate count=\"2\"/>"), "worldbody/body[pelvis]/replicate", 4, "not supported");
     check(
         &in_body("<site name=\"s\" fromto=\"0 0 0 1 0 0\"/>"),
         "worldbody/body[pelvis]/site[s]",
         4,
         "fromto is not supported",
     );
-    check(
-        &fails("<mujoco>\n<worldbodyy/></mujoco>"),
-        "worldbodyy",
-        2,
-        "unknown element <worldbodyy>",
-    );
-    check(
-        &fails("<robot/>"),
-        "robot",
-        1,
-        "root element must be <mujoco>",
-    );
+    check(&fails("<mujoco>\n<worldbodyy/></mujoco>"), "worldbodyy", 2, "unknown element <worldbodyy>");
+    check(&fails("<robot/>"), "robot", 1, "root element must be <mujoco>");
 }
 
 #[test]
@@ -683,7 +471,9 @@ fn error_include_without_resolver() {
 fn error_in_included_file_names_that_file() {
     let mut resolve = |p: &str| -> Result<String, String> {
         match p {
-            "legs.xml" => Ok("<mujoco>\n<body name=\"thigh\">\n<joint name=\"hip\" type=\"cardan\"/></body></mujoco>".into()),
+            "legs.xml" => {
+                Ok("<mujoco>\n<body name=\"thigh\">\n<joint name=\"hip\" type=\"cardan\"/></body></mujoco>".into())
+            }
             _ => Err("no such file".into()),
         }
     };
@@ -692,12 +482,7 @@ fn error_in_included_file_names_that_file() {
         &mut resolve,
     )
     .unwrap_err();
-    check(
-        &e,
-        "worldbody/body[thigh]/joint[hip]",
-        3,
-        "unknown joint type \"cardan\"",
-    );
+    check(&e, "worldbody/body[thigh]/joint[hip]", 3, "unknown joint type \"cardan\"");
     assert_eq!(e.file.as_deref(), Some("legs.xml"));
     assert!(e.to_string().starts_with("legs.xml: "), "{e}");
     let e = mjcf::from_str_with_resolver(
@@ -705,17 +490,6 @@ fn error_in_included_file_names_that_file() {
         &mut resolve,
     )
     .unwrap_err();
-    check(
-        &e,
-        "worldbody/include",
-        1,
-        "cannot read included file \"arms.xml\": no such file",
-    );
-    assert_eq!(
-        "<mujoco><include file=\"x.xml\"/></mujoco>"
-            .parse::<Model>()
-            .unwrap_err()
-            .path,
-        "include"
-    );
+    check(&e, "worldbody/include", 1, "cannot read included file \"arms.xml\": no such file");
+    assert_eq!("<mujoco><include file=\"x.xml\"/></mujoco>".parse::<Model>().unwrap_err().path, "include");
 }

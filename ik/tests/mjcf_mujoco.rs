@@ -8,10 +8,7 @@ use std::path::Path;
 const TOL: f64 = 1e-12;
 
 fn arr(v: &Value, key: &str) -> Vec<Value> {
-    v[key]
-        .as_array()
-        .unwrap_or_else(|| panic!("fixture lacks {key}"))
-        .clone()
+    v[key].as_array().unwrap_or_else(|| panic!("fixture lacks {key}")).clone()
 }
 
 fn ints(v: &Value, key: &str) -> Vec<i64> {
@@ -23,23 +20,11 @@ fn floats(v: &Value, key: &str) -> Vec<f64> {
 }
 
 fn matrix(v: &Value, key: &str) -> Vec<Vec<f64>> {
-    arr(v, key)
-        .iter()
-        .map(|r| {
-            r.as_array()
-                .unwrap()
-                .iter()
-                .map(|x| x.as_f64().unwrap())
-                .collect()
-        })
-        .collect()
+    arr(v, key).iter().map(|r| r.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect()).collect()
 }
 
 fn names(v: &Value, key: &str) -> Vec<Option<String>> {
-    arr(v, key)
-        .iter()
-        .map(|x| x.as_str().map(str::to_owned))
-        .collect()
+    arr(v, key).iter().map(|x| x.as_str().map(str::to_owned)).collect()
 }
 
 /// Largest absolute difference between rows; panics past TOL so the failing field is named.
@@ -59,8 +44,7 @@ fn dev(what: &str, ours: &[Vec<f64>], theirs: &[Vec<f64>]) -> f64 {
 fn compare(model: &str) -> f64 {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests");
     let m: Model = mjcf::from_file(dir.join("models").join(format!("{model}.xml"))).unwrap();
-    let text =
-        std::fs::read_to_string(dir.join("fixtures").join(format!("mjcf_{model}.json"))).unwrap();
+    let text = std::fs::read_to_string(dir.join("fixtures").join(format!("mjcf_{model}.json"))).unwrap();
     let f: Value = serde_json::from_str(&text).unwrap();
 
     assert_eq!(m.nq as i64, f["nq"].as_i64().unwrap(), "{model}: nq");
@@ -70,27 +54,16 @@ fn compare(model: &str) -> f64 {
     let parents: Vec<i64> = m.bodies.iter().map(|b| b.parent as i64).collect();
     assert_eq!(parents, ints(&f, "body_parentid"), "{model}: parents");
     // MuJoCo stores -1 as the joint address of a joint-less body.
-    let jntadr: Vec<i64> = m
-        .bodies
-        .iter()
-        .map(|b| if b.jnt_num == 0 { -1 } else { b.jnt_adr as i64 })
-        .collect();
+    let jntadr: Vec<i64> = m.bodies.iter().map(|b| if b.jnt_num == 0 { -1 } else { b.jnt_adr as i64 }).collect();
     assert_eq!(jntadr, ints(&f, "body_jntadr"), "{model}: body_jntadr");
     assert_eq!(
-        m.bodies
-            .iter()
-            .map(|b| b.jnt_num as i64)
-            .collect::<Vec<_>>(),
+        m.bodies.iter().map(|b| b.jnt_num as i64).collect::<Vec<_>>(),
         ints(&f, "body_jntnum"),
         "{model}: body_jntnum"
     );
 
     let mocap: Vec<bool> = ints(&f, "body_mocapid").iter().map(|&id| id >= 0).collect();
-    assert_eq!(
-        m.bodies.iter().map(|b| b.mocap).collect::<Vec<_>>(),
-        mocap,
-        "{model}: mocap"
-    );
+    assert_eq!(m.bodies.iter().map(|b| b.mocap).collect::<Vec<_>>(), mocap, "{model}: mocap");
     let jnames: Vec<_> = m.joints.iter().map(|j| j.name.clone()).collect();
     assert_eq!(jnames, names(&f, "jnt_names"), "{model}: joint order");
     let jtype: Vec<i64> = m.joints.iter().map(|j| j.kind as i64).collect();
@@ -101,26 +74,17 @@ fn compare(model: &str) -> f64 {
         "{model}: jnt_bodyid"
     );
     assert_eq!(
-        m.joints
-            .iter()
-            .map(|j| j.qpos_adr as i64)
-            .collect::<Vec<_>>(),
+        m.joints.iter().map(|j| j.qpos_adr as i64).collect::<Vec<_>>(),
         ints(&f, "jnt_qposadr"),
         "{model}: jnt_qposadr"
     );
     assert_eq!(
-        m.joints
-            .iter()
-            .map(|j| j.dof_adr as i64)
-            .collect::<Vec<_>>(),
+        m.joints.iter().map(|j| j.dof_adr as i64).collect::<Vec<_>>(),
         ints(&f, "jnt_dofadr"),
         "{model}: jnt_dofadr"
     );
     assert_eq!(
-        m.joints
-            .iter()
-            .map(|j| j.limited as i64)
-            .collect::<Vec<_>>(),
+        m.joints.iter().map(|j| j.limited as i64).collect::<Vec<_>>(),
         ints(&f, "jnt_limited"),
         "{model}: jnt_limited"
     );
@@ -144,11 +108,8 @@ fn compare(model: &str) -> f64 {
         &m.bodies.iter().map(|b| b.quat.to_vec()).collect::<Vec<_>>(),
         &matrix(&f, "body_quat"),
     ));
-    worst = worst.max(dev(
-        "jnt_pos",
-        &m.joints.iter().map(|j| j.pos.to_vec()).collect::<Vec<_>>(),
-        &matrix(&f, "jnt_pos"),
-    ));
+    worst =
+        worst.max(dev("jnt_pos", &m.joints.iter().map(|j| j.pos.to_vec()).collect::<Vec<_>>(), &matrix(&f, "jnt_pos")));
     worst = worst.max(dev(
         "jnt_axis",
         &m.joints.iter().map(|j| j.axis.to_vec()).collect::<Vec<_>>(),
@@ -156,17 +117,10 @@ fn compare(model: &str) -> f64 {
     ));
     worst = worst.max(dev(
         "jnt_range",
-        &m.joints
-            .iter()
-            .map(|j| j.range.to_vec())
-            .collect::<Vec<_>>(),
+        &m.joints.iter().map(|j| j.range.to_vec()).collect::<Vec<_>>(),
         &matrix(&f, "jnt_range"),
     ));
-    worst = worst.max(dev(
-        "qpos0",
-        std::slice::from_ref(&m.qpos0),
-        &[floats(&f, "qpos0")],
-    ));
+    worst = worst.max(dev("qpos0", std::slice::from_ref(&m.qpos0), &[floats(&f, "qpos0")]));
     worst = worst.max(dev(
         "site_pos",
         &m.sites.iter().map(|s| s.pos.to_vec()).collect::<Vec<_>>(),

@@ -21,10 +21,7 @@ fn read(path: &Path) -> Map {
     for (name, v) in st.tensors() {
         let d = v.data();
         let vals: Vec<f32> = match v.dtype() {
-            Dtype::F32 => d
-                .chunks_exact(4)
-                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-                .collect(),
+            Dtype::F32 => d.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect(),
             other => panic!("fixture tensor {name} is {other:?}"),
         };
         m.insert(name, (v.shape().to_vec(), vals));
@@ -35,18 +32,9 @@ fn read(path: &Path) -> Map {
 fn encode(vals: &[f32], dtype: Dtype) -> Vec<u8> {
     match dtype {
         Dtype::F32 => vals.iter().flat_map(|v| v.to_le_bytes()).collect(),
-        Dtype::F16 => vals
-            .iter()
-            .flat_map(|v| half::f16::from_f32(*v).to_le_bytes())
-            .collect(),
-        Dtype::BF16 => vals
-            .iter()
-            .flat_map(|v| half::bf16::from_f32(*v).to_le_bytes())
-            .collect(),
-        Dtype::I32 => vals
-            .iter()
-            .flat_map(|v| (*v as i32).to_le_bytes())
-            .collect(),
+        Dtype::F16 => vals.iter().flat_map(|v| half::f16::from_f32(*v).to_le_bytes()).collect(),
+        Dtype::BF16 => vals.iter().flat_map(|v| half::bf16::from_f32(*v).to_le_bytes()).collect(),
+        Dtype::I32 => vals.iter().flat_map(|v| (*v as i32).to_le_bytes()).collect(),
         other => panic!("test cannot encode {other:?}"),
     }
 }
@@ -56,18 +44,12 @@ fn write(path: &Path, m: &Map, dtype: Dtype, overrides: &[(&str, Dtype)]) {
     let encoded: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = m
         .iter()
         .map(|(k, (s, v))| {
-            let dt = overrides
-                .iter()
-                .find(|(n, _)| n == k)
-                .map(|(_, d)| *d)
-                .unwrap_or(dtype);
+            let dt = overrides.iter().find(|(n, _)| n == k).map(|(_, d)| *d).unwrap_or(dtype);
             (k.clone(), dt, s.clone(), encode(v, dt))
         })
         .collect();
-    let views: Vec<(String, TensorView)> = encoded
-        .iter()
-        .map(|(k, dt, s, b)| (k.clone(), TensorView::new(*dt, s.clone(), b).unwrap()))
-        .collect();
+    let views: Vec<(String, TensorView)> =
+        encoded.iter().map(|(k, dt, s, b)| (k.clone(), TensorView::new(*dt, s.clone(), b).unwrap())).collect();
     let bytes = safetensors::serialize(views, None).unwrap();
     std::fs::write(path, bytes).unwrap();
 }
@@ -120,15 +102,13 @@ fn heads(name: &str) -> usize {
 fn assert_rel(what: &str, got: &[f32], want: &[f32], rel: f32) {
     assert_eq!(got.len(), want.len(), "{what}: length");
     let scale = want.iter().fold(0.0f32, |a, v| a.max(v.abs()));
-    let (i, diff) = got
-        .iter()
-        .zip(want)
-        .map(|(g, w)| (g - w).abs())
-        .enumerate()
-        .fold(
-            (0, 0.0f32),
-            |a, (i, d)| if d > a.1 || d.is_nan() { (i, d) } else { a },
-        );
+    let (i, diff) = got.iter().zip(want).map(|(g, w)| (g - w).abs()).enumerate().fold((0, 0.0f32), |a, (i, d)| {
+        if d > a.1 || d.is_nan() {
+            (i, d)
+        } else {
+            a
+        }
+    });
     assert!(
         diff <= rel * scale,
         "{what}: max |Δ| {diff:.3e} at {i} (got {}, want {}) exceeds {rel:e} × max|ref| {scale:.3}",
@@ -139,62 +119,29 @@ fn assert_rel(what: &str, got: &[f32], want: &[f32], rel: f32) {
 
 fn run(model: &Dinov3, io: &Map) -> b3d_model::dinov3::Output {
     let (s, px) = &io["pixel_values"];
-    model
-        .forward_host(
-            px,
-            [s[0], s[1], s[2], s[3]],
-            &ForwardOptions {
-                hidden_states: true,
-            },
-        )
-        .unwrap()
+    model.forward_host(px, [s[0], s[1], s[2], s[3]], &ForwardOptions { hidden_states: true }).unwrap()
 }
 
 /// Every hidden state, the final tokens and the patch grid against the reference.
 fn check_parity(name: &str, precision: Precision, rel: f32) {
     let (_g, gpu) = gpu();
     let (path, io) = fixture(name);
-    let model = Dinov3::load_with(
-        &gpu,
-        &path,
-        &LoadOptions {
-            heads: Some(heads(name)),
-            precision,
-        },
-    )
-    .unwrap();
+    let model = Dinov3::load_with(&gpu, &path, &LoadOptions { heads: Some(heads(name)), precision }).unwrap();
     assert_eq!(model.info().layout, Layout::Hf);
     assert_eq!(model.info().f16, precision == Precision::F16);
     let cfg = model.config();
     assert_eq!((cfg.layers, cfg.registers, cfg.patch), (3, 4, 16));
-    assert_eq!(
-        cfg.ffn,
-        if name == "swiglu" {
-            Ffn::SwiGlu
-        } else {
-            Ffn::Mlp
-        }
-    );
+    assert_eq!(cfg.ffn, if name == "swiglu" { Ffn::SwiGlu } else { Ffn::Mlp });
     let out = run(&model, &io);
     assert_eq!(out.hidden_states.len(), cfg.layers + 1);
     for (i, h) in out.hidden_states.iter().enumerate() {
         let (s, want) = &io[&format!("hidden_state_{i}")];
         assert_eq!(h.shape(), s.as_slice());
-        assert_rel(
-            &format!("{name} hidden_state_{i}"),
-            &h.read_f32().unwrap(),
-            want,
-            rel,
-        );
+        assert_rel(&format!("{name} hidden_state_{i}"), &h.read_f32().unwrap(), want, rel);
     }
     let (s, last) = &io["last_hidden_state"];
     assert_eq!(out.last_hidden_state.shape(), s.as_slice());
-    assert_rel(
-        &format!("{name} last_hidden_state"),
-        &out.last_hidden_state.read_f32().unwrap(),
-        last,
-        rel,
-    );
+    assert_rel(&format!("{name} last_hidden_state"), &out.last_hidden_state.read_f32().unwrap(), last, rel);
     // The grid is the normed patch tokens, channels first: 64×48 → 4×3 patches.
     let (b, n, d) = (s[0], s[1], s[2]);
     let (hp, wp) = out.grid;
@@ -208,12 +155,7 @@ fn check_parity(name: &str, precision: Precision, rel: f32) {
             }
         }
     }
-    assert_rel(
-        &format!("{name} patch grid"),
-        &out.patch_grid.read_f32().unwrap(),
-        &want,
-        rel,
-    );
+    assert_rel(&format!("{name} patch grid"), &out.patch_grid.read_f32().unwrap(), &want, rel);
 }
 
 #[test]
@@ -238,30 +180,14 @@ fn half_precision_files_load_as_f16_and_bf16() {
     let (path, io) = fixture("swiglu");
     let hf = read(&path);
     let (_, last) = &io["last_hidden_state"];
-    for (dtype, file) in [
-        (Dtype::F16, "swiglu_f16.safetensors"),
-        (Dtype::BF16, "swiglu_bf16.safetensors"),
-    ] {
+    for (dtype, file) in [(Dtype::F16, "swiglu_f16.safetensors"), (Dtype::BF16, "swiglu_bf16.safetensors")] {
         let p = tmp(file);
         write(&p, &hf, dtype, &[]);
         // Auto keeps 16-bit matrices 16-bit on the device.
-        let model = Dinov3::load_with(
-            &gpu,
-            &p,
-            &LoadOptions {
-                heads: Some(2),
-                ..Default::default()
-            },
-        )
-        .unwrap();
+        let model = Dinov3::load_with(&gpu, &p, &LoadOptions { heads: Some(2), ..Default::default() }).unwrap();
         assert!(model.info().f16, "{dtype:?} file");
         let out = run(&model, &io);
-        assert_rel(
-            &format!("{dtype:?} file"),
-            &out.last_hidden_state.read_f32().unwrap(),
-            last,
-            2e-2,
-        );
+        assert_rel(&format!("{dtype:?} file"), &out.last_hidden_state.read_f32().unwrap(), last, 2e-2);
     }
 }
 
@@ -275,47 +201,19 @@ fn to_meta(hf: &Map, ffn: Ffn, head_dim: usize) -> Map {
     let mut put = |k: String, s: Vec<usize>, v: Vec<f32>| {
         m.insert(k, (s, v));
     };
-    let get = |k: &str| {
-        hf.get(k)
-            .unwrap_or_else(|| panic!("fixture lacks {k}"))
-            .clone()
-    };
-    put(
-        format!("{p}cls_token"),
-        get("embeddings.cls_token").0,
-        get("embeddings.cls_token").1,
-    );
-    put(
-        format!("{p}storage_tokens"),
-        get("embeddings.register_tokens").0,
-        get("embeddings.register_tokens").1,
-    );
-    put(
-        format!("{p}mask_token"),
-        vec![1, d],
-        get("embeddings.mask_token").1,
-    );
+    let get = |k: &str| hf.get(k).unwrap_or_else(|| panic!("fixture lacks {k}")).clone();
+    put(format!("{p}cls_token"), get("embeddings.cls_token").0, get("embeddings.cls_token").1);
+    put(format!("{p}storage_tokens"), get("embeddings.register_tokens").0, get("embeddings.register_tokens").1);
+    put(format!("{p}mask_token"), vec![1, d], get("embeddings.mask_token").1);
     put(
         format!("{p}patch_embed.proj.weight"),
         get("embeddings.patch_embeddings.weight").0,
         get("embeddings.patch_embeddings.weight").1,
     );
-    put(
-        format!("{p}patch_embed.proj.bias"),
-        vec![d],
-        get("embeddings.patch_embeddings.bias").1,
-    );
-    let periods: Vec<f32> = (0..head_dim / 4)
-        .map(|f| 100f64.powf(4.0 * f as f64 / head_dim as f64) as f32)
-        .collect();
-    put(
-        format!("{p}rope_embed.periods"),
-        vec![head_dim / 4],
-        periods,
-    );
-    let layers = (0..)
-        .take_while(|i| hf.contains_key(&format!("layer.{i}.norm1.weight")))
-        .count();
+    put(format!("{p}patch_embed.proj.bias"), vec![d], get("embeddings.patch_embeddings.bias").1);
+    let periods: Vec<f32> = (0..head_dim / 4).map(|f| 100f64.powf(4.0 * f as f64 / head_dim as f64) as f32).collect();
+    put(format!("{p}rope_embed.periods"), vec![head_dim / 4], periods);
+    let layers = (0..).take_while(|i| hf.contains_key(&format!("layer.{i}.norm1.weight"))).count();
     for i in 0..layers {
         let l = |k: &str| get(&format!("layer.{i}.{k}"));
         let b = format!("{p}blocks.{i}.");
@@ -331,31 +229,13 @@ fn to_meta(hf: &Map, ffn: Ffn, head_dim: usize) -> Map {
         bias.extend(l("attention.v_proj.bias").1);
         put(format!("{b}attn.qkv.bias"), vec![3 * d], bias);
         if i == 0 {
-            let mask: Vec<f32> = (0..3 * d)
-                .map(|j| if (d..2 * d).contains(&j) { 0.0 } else { 1.0 })
-                .collect();
+            let mask: Vec<f32> = (0..3 * d).map(|j| if (d..2 * d).contains(&j) { 0.0 } else { 1.0 }).collect();
             put(format!("{b}attn.qkv.bias_mask"), vec![3 * d], mask);
         }
-        put(
-            format!("{b}attn.proj.weight"),
-            vec![d, d],
-            l("attention.o_proj.weight").1,
-        );
-        put(
-            format!("{b}attn.proj.bias"),
-            vec![d],
-            l("attention.o_proj.bias").1,
-        );
-        put(
-            format!("{b}ls1.gamma"),
-            vec![d],
-            l("layer_scale1.lambda1").1,
-        );
-        put(
-            format!("{b}ls2.gamma"),
-            vec![d],
-            l("layer_scale2.lambda1").1,
-        );
+        put(format!("{b}attn.proj.weight"), vec![d, d], l("attention.o_proj.weight").1);
+        put(format!("{b}attn.proj.bias"), vec![d], l("attention.o_proj.bias").1);
+        put(format!("{b}ls1.gamma"), vec![d], l("layer_scale1.lambda1").1);
+        put(format!("{b}ls2.gamma"), vec![d], l("layer_scale2.lambda1").1);
         let names: &[(&str, &str)] = match ffn {
             Ffn::Mlp => &[("fc1", "up_proj"), ("fc2", "down_proj")],
             Ffn::SwiGlu => &[("w1", "gate_proj"), ("w2", "up_proj"), ("w3", "down_proj")],
@@ -381,10 +261,7 @@ fn to_comfy(hf: &Map) -> Map {
         .filter(|(k, _)| !k.ends_with("mask_token"))
         .map(|(k, v)| (format!("backbone.{k}"), v.clone()))
         .collect();
-    m.insert(
-        "mhr.character.joint_parents".into(),
-        (vec![3], vec![0.0, 0.0, 1.0]),
-    );
+    m.insert("mhr.character.joint_parents".into(), (vec![3], vec![0.0, 0.0, 1.0]));
     m
 }
 
@@ -394,15 +271,8 @@ fn the_three_layouts_load_into_the_same_model() {
     for name in ["mlp", "swiglu"] {
         let (path, io) = fixture(name);
         let hf = read(&path);
-        let reference = Dinov3::load_with(
-            &gpu,
-            &path,
-            &LoadOptions {
-                heads: Some(heads(name)),
-                ..Default::default()
-            },
-        )
-        .unwrap();
+        let reference =
+            Dinov3::load_with(&gpu, &path, &LoadOptions { heads: Some(heads(name)), ..Default::default() }).unwrap();
         let want = run(&reference, &io).last_hidden_state.read_f32().unwrap();
         let ffn = reference.config().ffn;
         let dh = reference.config().head_dim();
@@ -415,42 +285,17 @@ fn the_three_layouts_load_into_the_same_model() {
         assert_eq!(m.info().prefix, "backbone.encoder.");
         assert!(m.info().stored_periods);
         assert_eq!(m.config(), reference.config(), "{name}: Meta config");
-        assert_rel(
-            &format!("{name} Meta layout"),
-            &run(&m, &io).last_hidden_state.read_f32().unwrap(),
-            &want,
-            1e-6,
-        );
+        assert_rel(&format!("{name} Meta layout"), &run(&m, &io).last_hidden_state.read_f32().unwrap(), &want, 1e-6);
 
         // transformers 5 keeps the blocks under `model.layer.N` in memory.
         let nested: Map = hf
             .iter()
-            .map(|(k, v)| {
-                (
-                    if k.starts_with("layer.") {
-                        format!("model.{k}")
-                    } else {
-                        k.clone()
-                    },
-                    v.clone(),
-                )
-            })
+            .map(|(k, v)| (if k.starts_with("layer.") { format!("model.{k}") } else { k.clone() }, v.clone()))
             .collect();
         let np = tmp(&format!("{name}_nested.safetensors"));
         write(&np, &nested, Dtype::F32, &[]);
-        let n = Dinov3::load_with(
-            &gpu,
-            &np,
-            &LoadOptions {
-                heads: Some(heads(name)),
-                ..Default::default()
-            },
-        )
-        .unwrap();
-        assert_eq!(
-            (n.info().layout, n.config()),
-            (Layout::Hf, reference.config())
-        );
+        let n = Dinov3::load_with(&gpu, &np, &LoadOptions { heads: Some(heads(name)), ..Default::default() }).unwrap();
+        assert_eq!((n.info().layout, n.config()), (Layout::Hf, reference.config()));
         assert_rel(
             &format!("{name} model.layer names"),
             &run(&n, &io).last_hidden_state.read_f32().unwrap(),
@@ -460,26 +305,11 @@ fn the_three_layouts_load_into_the_same_model() {
 
         let comfy = tmp(&format!("{name}_comfy.safetensors"));
         write(&comfy, &to_comfy(&hf), Dtype::F32, &[]);
-        let c = Dinov3::load_with(
-            &gpu,
-            &comfy,
-            &LoadOptions {
-                heads: Some(heads(name)),
-                ..Default::default()
-            },
-        )
-        .unwrap();
-        assert_eq!(
-            (c.info().layout, c.info().prefix.as_str()),
-            (Layout::Comfy, "backbone.")
-        );
+        let c =
+            Dinov3::load_with(&gpu, &comfy, &LoadOptions { heads: Some(heads(name)), ..Default::default() }).unwrap();
+        assert_eq!((c.info().layout, c.info().prefix.as_str()), (Layout::Comfy, "backbone."));
         assert_eq!(c.config(), reference.config(), "{name}: Comfy config");
-        assert_rel(
-            &format!("{name} Comfy layout"),
-            &run(&c, &io).last_hidden_state.read_f32().unwrap(),
-            &want,
-            1e-6,
-        );
+        assert_rel(&format!("{name} Comfy layout"), &run(&c, &io).last_hidden_state.read_f32().unwrap(), &want, 1e-6);
     }
 }
 
@@ -487,40 +317,20 @@ fn the_three_layouts_load_into_the_same_model() {
 fn a_repeated_forward_reuses_every_buffer() {
     let (_g, gpu) = gpu();
     let (path, io) = fixture("mlp");
-    let model = Dinov3::load_with(
-        &gpu,
-        &path,
-        &LoadOptions {
-            heads: Some(4),
-            ..Default::default()
-        },
-    )
-    .unwrap();
+    let model = Dinov3::load_with(&gpu, &path, &LoadOptions { heads: Some(4), ..Default::default() }).unwrap();
     let first = run(&model, &io).last_hidden_state.read_f32().unwrap();
     let before = gpu.pool().stats();
     let second = run(&model, &io).last_hidden_state.read_f32().unwrap();
     let after = gpu.pool().stats();
     assert_eq!(first, second);
-    assert_eq!(
-        after.created,
-        before.created,
-        "the second forward created {} buffers",
-        after.created - before.created
-    );
+    assert_eq!(after.created, before.created, "the second forward created {} buffers", after.created - before.created);
 }
 
 fn load_err(m: &Map, file: &str, overrides: &[(&str, Dtype)]) -> Dinov3Error {
     let (_g, gpu) = gpu();
     let p = tmp(file);
     write(&p, m, Dtype::F32, overrides);
-    match Dinov3::load_with(
-        &gpu,
-        &p,
-        &LoadOptions {
-            heads: Some(4),
-            ..Default::default()
-        },
-    ) {
+    match Dinov3::load_with(&gpu, &p, &LoadOptions { heads: Some(4), ..Default::default() }) {
         Ok(_) => panic!("{file} loaded"),
         Err(e) => e,
     }
@@ -533,33 +343,21 @@ fn a_truncated_file_is_a_format_error() {
     let p = tmp("truncated.safetensors");
     std::fs::write(&p, &bytes[..bytes.len() - 1000]).unwrap();
     let (_g, gpu) = gpu();
-    let e = Dinov3::load(&gpu, &p)
-        .err()
-        .expect("a truncated file loaded");
+    let e = Dinov3::load(&gpu, &p).err().expect("a truncated file loaded");
     assert!(matches!(e, Dinov3Error::Format { .. }), "{e:?}");
     let msg = e.to_string();
-    assert!(
-        msg.contains("truncated.safetensors") && msg.contains("truncated or corrupt"),
-        "{msg}"
-    );
+    assert!(msg.contains("truncated.safetensors") && msg.contains("truncated or corrupt"), "{msg}");
 }
 
 #[test]
 fn a_wrong_dtype_names_the_tensor() {
     let (path, _) = fixture("mlp");
-    let e = load_err(
-        &read(&path),
-        "int.safetensors",
-        &[("layer.2.attention.o_proj.weight", Dtype::I32)],
-    );
+    let e = load_err(&read(&path), "int.safetensors", &[("layer.2.attention.o_proj.weight", Dtype::I32)]);
     assert!(
         matches!(&e, Dinov3Error::Dtype { tensor, found: Dtype::I32, .. } if tensor == "layer.2.attention.o_proj.weight"),
         "{e:?}"
     );
-    assert!(
-        e.to_string().contains("I32") && e.to_string().contains("F32, F16 or BF16"),
-        "{e}"
-    );
+    assert!(e.to_string().contains("I32") && e.to_string().contains("F32, F16 or BF16"), "{e}");
 }
 
 #[test]
@@ -568,10 +366,7 @@ fn a_missing_tensor_is_named_with_its_shape() {
     let mut m = read(&path);
     m.remove("layer.1.norm2.bias");
     let e = load_err(&m, "missing.safetensors", &[]);
-    assert!(
-        matches!(&e, Dinov3Error::MissingTensor { tensor, .. } if tensor == "layer.1.norm2.bias"),
-        "{e:?}"
-    );
+    assert!(matches!(&e, Dinov3Error::MissingTensor { tensor, .. } if tensor == "layer.1.norm2.bias"), "{e:?}");
     assert!(e.to_string().contains("[64]"), "{e}");
 }
 
@@ -579,10 +374,7 @@ fn a_missing_tensor_is_named_with_its_shape() {
 fn a_misshaped_tensor_reports_expected_and_found() {
     let (path, _) = fixture("mlp");
     let mut m = read(&path);
-    m.insert(
-        "layer.0.mlp.up_proj.bias".into(),
-        (vec![127], vec![0.0; 127]),
-    );
+    m.insert("layer.0.mlp.up_proj.bias".into(), (vec![127], vec![0.0; 127]));
     let e = load_err(&m, "shape.safetensors", &[]);
     assert!(
         matches!(&e, Dinov3Error::Shape { tensor, found, .. } if tensor == "layer.0.mlp.up_proj.bias" && found == &[127]),
@@ -595,10 +387,7 @@ fn a_misshaped_tensor_reports_expected_and_found() {
 fn an_unknown_tensor_and_an_unknown_layout_are_refused() {
     let (path, _) = fixture("mlp");
     let mut m = read(&path);
-    m.insert(
-        "layer.0.attention.qk_norm.weight".into(),
-        (vec![64], vec![1.0; 64]),
-    );
+    m.insert("layer.0.attention.qk_norm.weight".into(), (vec![64], vec![1.0; 64]));
     let e = load_err(&m, "extra.safetensors", &[]);
     assert!(
         matches!(&e, Dinov3Error::ExtraTensor { tensor, .. } if tensor == "layer.0.attention.qk_norm.weight"),
@@ -614,21 +403,10 @@ fn an_unknown_tensor_and_an_unknown_layout_are_refused() {
 fn bad_images_are_refused_with_their_shape() {
     let (_g, gpu) = gpu();
     let (path, _) = fixture("swiglu");
-    let model = Dinov3::load_with(
-        &gpu,
-        &path,
-        &LoadOptions {
-            heads: Some(2),
-            ..Default::default()
-        },
-    )
-    .unwrap();
+    let model = Dinov3::load_with(&gpu, &path, &LoadOptions { heads: Some(2), ..Default::default() }).unwrap();
     for shape in [[1, 3, 40, 48], [1, 1, 32, 32], [0, 3, 16, 16]] {
         let n: usize = shape.iter().product();
-        let e = model
-            .forward_host(&vec![0.0; n], shape, &ForwardOptions::default())
-            .err()
-            .expect("bad image accepted");
+        let e = model.forward_host(&vec![0.0; n], shape, &ForwardOptions::default()).err().expect("bad image accepted");
         assert!(matches!(e, Dinov3Error::Input(_)), "{e:?}");
         assert!(e.to_string().contains(&format!("{shape:?}")), "{e}");
     }
@@ -642,30 +420,14 @@ fn stored_rope_periods_are_used_instead_of_recomputed_ones() {
     let base = to_meta(&hf, Ffn::Mlp, 16);
     let p = tmp("mlp_meta_periods.safetensors");
     write(&p, &base, Dtype::F32, &[]);
-    let want = run(&Dinov3::load(&gpu, &p).unwrap(), &io)
-        .last_hidden_state
-        .read_f32()
-        .unwrap();
+    let want = run(&Dinov3::load(&gpu, &p).unwrap(), &io).last_hidden_state.read_f32().unwrap();
     // bf16-rounded periods, as in the SAM-3D-Body checkpoint: a small but visible change.
     let mut m = base.clone();
     let key = "backbone.encoder.rope_embed.periods";
-    let rounded: Vec<f32> = m[key]
-        .1
-        .iter()
-        .map(|v| half::bf16::from_f32(*v * 1.01).to_f32())
-        .collect();
+    let rounded: Vec<f32> = m[key].1.iter().map(|v| half::bf16::from_f32(*v * 1.01).to_f32()).collect();
     m.get_mut(key).unwrap().1 = rounded;
     write(&p, &m, Dtype::F32, &[]);
-    let got = run(&Dinov3::load(&gpu, &p).unwrap(), &io)
-        .last_hidden_state
-        .read_f32()
-        .unwrap();
-    let diff = got
-        .iter()
-        .zip(&want)
-        .fold(0.0f32, |a, (g, w)| a.max((g - w).abs()));
-    assert!(
-        diff > 1e-4,
-        "changing the stored periods changed the output by only {diff:e}"
-    );
+    let got = run(&Dinov3::load(&gpu, &p).unwrap(), &io).last_hidden_state.read_f32().unwrap();
+    let diff = got.iter().zip(&want).fold(0.0f32, |a, (g, w)| a.max((g - w).abs()));
+    assert!(diff > 1e-4, "changing the stored periods changed the output by only {diff:e}");
 }

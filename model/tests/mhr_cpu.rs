@@ -12,9 +12,7 @@ const TOL: f64 = 1e-8;
 const BATCH: usize = 4;
 
 fn fixture_path(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures/mhr")
-        .join(name)
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/mhr").join(name)
 }
 
 fn rig_bytes() -> Vec<u8> {
@@ -22,11 +20,7 @@ fn rig_bytes() -> Vec<u8> {
 }
 
 fn rig() -> MhrRig {
-    MhrRig::load(
-        fixture_path("rig_small.safetensors"),
-        &LoadOptions::default(),
-    )
-    .unwrap()
+    MhrRig::load(fixture_path("rig_small.safetensors"), &LoadOptions::default()).unwrap()
 }
 
 /// The io fixture as (shape, f64 data) per tensor.
@@ -39,11 +33,7 @@ impl Io {
         let mut map = HashMap::new();
         for (name, view) in st.tensors() {
             assert_eq!(view.dtype(), Dtype::F64, "{name}");
-            let data = view
-                .data()
-                .chunks_exact(8)
-                .map(|b| f64::from_le_bytes(b.try_into().unwrap()))
-                .collect();
+            let data = view.data().chunks_exact(8).map(|b| f64::from_le_bytes(b.try_into().unwrap())).collect();
             map.insert(name, (view.shape().to_vec(), data));
         }
         Io(map)
@@ -78,10 +68,7 @@ fn traces(rig: &MhrRig, io: &Io, options: &CpuOptions) -> Vec<MhrTrace> {
 
 fn max_abs(a: &[f64], b: &[f64]) -> f64 {
     assert_eq!(a.len(), b.len());
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f64::max)
+    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max)
 }
 
 /// Max deviation of states from packed `[t, q, s]` rows, as (translation/scale, quaternion up to sign).
@@ -92,12 +79,8 @@ fn state_dev(states: &[SkelState], packed: &[f64]) -> (f64, f64) {
     for (s, p) in states.iter().zip(packed.chunks_exact(8)) {
         dt = dt.max(max_abs(&s.t, &p[..3]));
         dt = dt.max((s.s - p[7]).abs());
-        let same = (0..4)
-            .map(|k| (s.q[k] - p[3 + k]).abs())
-            .fold(0.0, f64::max);
-        let flip = (0..4)
-            .map(|k| (s.q[k] + p[3 + k]).abs())
-            .fold(0.0, f64::max);
+        let same = (0..4).map(|k| (s.q[k] - p[3 + k]).abs()).fold(0.0, f64::max);
+        let flip = (0..4).map(|k| (s.q[k] + p[3 + k]).abs()).fold(0.0, f64::max);
         dq = dq.max(same.min(flip));
     }
     (dt, dq)
@@ -109,9 +92,7 @@ fn check(stage: &str, dev: f64) {
 }
 
 fn check_per_batch(stage: &str, io: &Io, name: &str, got: impl Fn(usize) -> Vec<f64>) {
-    let dev = (0..BATCH)
-        .map(|b| max_abs(&got(b), io.row(name, b)))
-        .fold(0.0, f64::max);
+    let dev = (0..BATCH).map(|b| max_abs(&got(b), io.row(name, b))).fold(0.0, f64::max);
     check(stage, dev);
 }
 
@@ -137,24 +118,14 @@ fn loads_small_rig() {
     assert_eq!(rig.skinning.influences.len(), 755);
     assert_eq!(rig.skinning.vertex_start.len(), 301);
     assert_eq!(rig.skinning.vertex_start[300], 755);
-    assert_eq!(
-        (rig.correctives.features, rig.correctives.hidden),
-        (108, 54)
-    );
+    assert_eq!((rig.correctives.features, rig.correctives.hidden), (108, 54));
     assert_eq!(rig.correctives.sparse.len(), 380);
     let sizes: Vec<usize> = rig.skeleton.pmi_levels.iter().map(Vec::len).collect();
     assert_eq!(sizes, [10, 11, 11, 2]);
     let kp = rig.keypoints.as_ref().unwrap();
     assert_eq!((kp.rows.len(), kp.columns), (16, 320));
     // From bytes and from a path must agree.
-    let from_bytes = MhrRig::from_bytes(
-        &rig_bytes(),
-        "rig_small",
-        &LoadOptions {
-            model_params: Some(40),
-        },
-    )
-    .unwrap();
+    let from_bytes = MhrRig::from_bytes(&rig_bytes(), "rig_small", &LoadOptions { model_params: Some(40) }).unwrap();
     assert_eq!(from_bytes.param_transform, rig.param_transform);
     assert_eq!(from_bytes.skinning.influences, rig.skinning.influences);
 }
@@ -170,10 +141,7 @@ fn rest_skeleton_state() {
     let rest = rig.rest_states();
     let m = rig.skin_transforms(&rest).unwrap();
     let (dt, dq) = state_dev(&m, &SkelState::IDENTITY.packed().repeat(rig.joints()));
-    assert!(
-        dt < 1e-4 && dq < 1e-6,
-        "rest ∘ inverse bind pose is not the identity: {dt:e} {dq:e}"
-    );
+    assert!(dt < 1e-4 && dq < 1e-6, "rest ∘ inverse bind pose is not the identity: {dt:e} {dq:e}");
 }
 
 #[test]
@@ -181,40 +149,18 @@ fn every_stage_matches_fixture() {
     let rig = rig();
     let io = Io::load();
     let tr = traces(&rig, &io, &CpuOptions::default());
-    check_per_batch("joint_params", &io, "joint_params", |b| {
-        tr[b].joint_params.clone()
-    });
-    check_states("local_skel_state", &io, "local_skel_state", |b| {
-        tr[b].local_state.clone()
-    });
-    check_states("skel_state", &io, "skel_state", |b| {
-        tr[b].global_state.clone()
-    });
-    check_per_batch("rest_identity", &io, "rest_identity", |b| {
-        tr[b].rest_identity.clone()
-    });
-    check_per_batch("rest_blendshaped", &io, "rest_blendshaped", |b| {
-        tr[b].rest_blendshaped.clone()
-    });
-    check_per_batch("pose_corr_features", &io, "pose_corr_features", |b| {
-        tr[b].corr_features.clone()
-    });
-    check_per_batch("pose_corr_hidden", &io, "pose_corr_hidden", |b| {
-        tr[b].corr_hidden.clone()
-    });
-    check_per_batch("pose_corr_offsets", &io, "pose_corr_offsets", |b| {
-        tr[b].corr_offsets.clone()
-    });
-    check_per_batch("rest_corrected", &io, "rest_corrected", |b| {
-        tr[b].rest_corrected.clone()
-    });
-    check_states("skin_joint_transforms", &io, "skin_joint_transforms", |b| {
-        tr[b].skin_transforms.clone()
-    });
+    check_per_batch("joint_params", &io, "joint_params", |b| tr[b].joint_params.clone());
+    check_states("local_skel_state", &io, "local_skel_state", |b| tr[b].local_state.clone());
+    check_states("skel_state", &io, "skel_state", |b| tr[b].global_state.clone());
+    check_per_batch("rest_identity", &io, "rest_identity", |b| tr[b].rest_identity.clone());
+    check_per_batch("rest_blendshaped", &io, "rest_blendshaped", |b| tr[b].rest_blendshaped.clone());
+    check_per_batch("pose_corr_features", &io, "pose_corr_features", |b| tr[b].corr_features.clone());
+    check_per_batch("pose_corr_hidden", &io, "pose_corr_hidden", |b| tr[b].corr_hidden.clone());
+    check_per_batch("pose_corr_offsets", &io, "pose_corr_offsets", |b| tr[b].corr_offsets.clone());
+    check_per_batch("rest_corrected", &io, "rest_corrected", |b| tr[b].rest_corrected.clone());
+    check_states("skin_joint_transforms", &io, "skin_joint_transforms", |b| tr[b].skin_transforms.clone());
     check_per_batch("vertices", &io, "vertices", |b| tr[b].vertices.clone());
-    check_per_batch("keypoints", &io, "keypoints", |b| {
-        tr[b].keypoints.clone().unwrap()
-    });
+    check_per_batch("keypoints", &io, "keypoints", |b| tr[b].keypoints.clone().unwrap());
 }
 
 #[test]
@@ -225,13 +171,7 @@ fn level_fk_matches_serial_fk_and_fixture() {
     let levels = |b: usize| rig.global_states_levels(&tr[b].local_state).unwrap();
     check_states("skel_state by FK levels", &io, "skel_state", levels);
     for (b, t) in tr.iter().enumerate() {
-        let (dt, dq) = state_dev(
-            &levels(b),
-            &t.global_state
-                .iter()
-                .flat_map(|s| s.packed())
-                .collect::<Vec<_>>(),
-        );
+        let (dt, dq) = state_dev(&levels(b), &t.global_state.iter().flat_map(|s| s.packed()).collect::<Vec<_>>());
         assert!(dt < 1e-12 && dq < 1e-14, "levels vs serial: {dt:e} {dq:e}");
     }
 }
@@ -240,25 +180,10 @@ fn level_fk_matches_serial_fk_and_fixture() {
 fn vertices_without_correctives_match_fixture() {
     let rig = rig();
     let io = Io::load();
-    let tr = traces(
-        &rig,
-        &io,
-        &CpuOptions {
-            correctives: false,
-            ..Default::default()
-        },
-    );
-    check_per_batch(
-        "vertices_no_correctives",
-        &io,
-        "vertices_no_correctives",
-        |b| tr[b].vertices.clone(),
-    );
+    let tr = traces(&rig, &io, &CpuOptions { correctives: false, ..Default::default() });
+    check_per_batch("vertices_no_correctives", &io, "vertices_no_correctives", |b| tr[b].vertices.clone());
     // Row 0 is the rest pose: its features are zero, so correctives must be inactive there.
-    assert!(io
-        .row("pose_corr_features", 0)
-        .iter()
-        .all(|x| x.abs() < 1e-12));
+    assert!(io.row("pose_corr_features", 0).iter().all(|x| x.abs() < 1e-12));
 }
 
 #[test]
@@ -270,10 +195,7 @@ fn keypoint_rows_that_are_joints() {
         let kp = t.keypoints.as_ref().unwrap();
         for (row, joint) in [(0, 1), (1, 11), (2, 19)] {
             let t = t.global_state[joint].t;
-            assert!(
-                max_abs(&kp[3 * row..3 * row + 3], &t) < 1e-9,
-                "keypoint {row} is joint {joint}"
-            );
+            assert!(max_abs(&kp[3 * row..3 * row + 3], &t) < 1e-9, "keypoint {row} is joint {joint}");
         }
     }
 }
@@ -282,20 +204,9 @@ fn keypoint_rows_that_are_joints() {
 fn ablated_dev(ablation: Ablation, correctives: bool) -> (f64, f64) {
     let rig = rig();
     let io = Io::load();
-    let tr = traces(
-        &rig,
-        &io,
-        &CpuOptions {
-            correctives,
-            ablation,
-        },
-    );
-    let v = (1..BATCH)
-        .map(|b| max_abs(&tr[b].vertices, io.row("vertices", b)))
-        .fold(0.0, f64::max);
-    let j = (1..BATCH)
-        .map(|b| state_dev(&tr[b].global_state, io.row("skel_state", b)).0)
-        .fold(0.0, f64::max);
+    let tr = traces(&rig, &io, &CpuOptions { correctives, ablation });
+    let v = (1..BATCH).map(|b| max_abs(&tr[b].vertices, io.row("vertices", b))).fold(0.0, f64::max);
+    let j = (1..BATCH).map(|b| state_dev(&tr[b].global_state, io.row("skel_state", b)).0).fold(0.0, f64::max);
     (v, j)
 }
 
@@ -304,57 +215,27 @@ fn fixture_depends_on_scale_propagation() {
     let io = Io::load();
     let rig = rig();
     // The fixture's poses give joints with children a non-trivial scale.
-    let is_parent: Vec<bool> = (0..rig.joints())
-        .map(|j| rig.skeleton.parents.contains(&Some(j)))
-        .collect();
+    let is_parent: Vec<bool> = (0..rig.joints()).map(|j| rig.skeleton.parents.contains(&Some(j))).collect();
     let sc_max = (1..BATCH)
         .flat_map(|b| {
             let jp = io.row("joint_params", b);
-            (1..rig.joints())
-                .filter(|&j| is_parent[j])
-                .map(move |j| jp[7 * j + 6].abs())
+            (1..rig.joints()).filter(|&j| is_parent[j]).map(move |j| jp[7 * j + 6].abs())
         })
         .fold(0.0, f64::max);
-    assert!(
-        sc_max > 0.05,
-        "fixture has no scale to propagate ({sc_max})"
-    );
-    let (v, j) = ablated_dev(
-        Ablation {
-            no_scale_propagation: true,
-            ..Default::default()
-        },
-        true,
-    );
+    assert!(sc_max > 0.05, "fixture has no scale to propagate ({sc_max})");
+    let (v, j) = ablated_dev(Ablation { no_scale_propagation: true, ..Default::default() }, true);
     eprintln!("without scale propagation: vertices off by {v:.3e} cm, joints by {j:.3e}");
-    assert!(
-        v > 1e-2 && j > 1e-2,
-        "removing scale propagation went unnoticed: {v:e} {j:e}"
-    );
+    assert!(v > 1e-2 && j > 1e-2, "removing scale propagation went unnoticed: {v:e} {j:e}");
 }
 
 #[test]
 fn fixture_depends_on_prerotations() {
     let rig = rig();
-    let nontrivial = rig
-        .skeleton
-        .prerotations
-        .iter()
-        .filter(|q| (q[3].abs() - 1.0).abs() > 1e-6)
-        .count();
+    let nontrivial = rig.skeleton.prerotations.iter().filter(|q| (q[3].abs() - 1.0).abs() > 1e-6).count();
     assert!(nontrivial >= 16, "{nontrivial} non-trivial pre-rotations");
-    let (v, j) = ablated_dev(
-        Ablation {
-            no_prerotations: true,
-            ..Default::default()
-        },
-        true,
-    );
+    let (v, j) = ablated_dev(Ablation { no_prerotations: true, ..Default::default() }, true);
     eprintln!("without pre-rotations: vertices off by {v:.3e} cm, joints by {j:.3e}");
-    assert!(
-        v > 1e-2 && j > 1e-2,
-        "removing pre-rotations went unnoticed: {v:e} {j:e}"
-    );
+    assert!(v > 1e-2 && j > 1e-2, "removing pre-rotations went unnoticed: {v:e} {j:e}");
 }
 
 #[test]
@@ -362,11 +243,7 @@ fn fixture_depends_on_correctives() {
     let io = Io::load();
     let (v, _) = ablated_dev(Ablation::default(), false);
     let offsets = (1..BATCH)
-        .map(|b| {
-            io.row("pose_corr_offsets", b)
-                .iter()
-                .fold(0.0f64, |m, x| m.max(x.abs()))
-        })
+        .map(|b| io.row("pose_corr_offsets", b).iter().fold(0.0f64, |m, x| m.max(x.abs())))
         .fold(0.0, f64::max);
     eprintln!("without correctives: vertices off by {v:.3e} cm (largest offset {offsets:.3e})");
     assert!(v > 1e-2, "removing correctives went unnoticed: {v:e}");
@@ -375,33 +252,10 @@ fn fixture_depends_on_correctives() {
 #[test]
 fn forward_refuses_wrong_input_lengths() {
     let rig = rig();
-    let err = rig
-        .forward_cpu(&[0.0; 45], &[0.0; 41], &[0.0; 72], &CpuOptions::default())
-        .unwrap_err();
-    assert!(
-        matches!(
-            err,
-            MhrError::InputLength {
-                input: "model_parameters",
-                found: 41,
-                expected: 40
-            }
-        ),
-        "{err}"
-    );
-    let err = rig
-        .forward_cpu(&[0.0; 44], &[0.0; 40], &[0.0; 72], &CpuOptions::default())
-        .unwrap_err();
-    assert!(
-        matches!(
-            err,
-            MhrError::InputLength {
-                input: "identity_coeffs",
-                ..
-            }
-        ),
-        "{err}"
-    );
+    let err = rig.forward_cpu(&[0.0; 45], &[0.0; 41], &[0.0; 72], &CpuOptions::default()).unwrap_err();
+    assert!(matches!(err, MhrError::InputLength { input: "model_parameters", found: 41, expected: 40 }), "{err}");
+    let err = rig.forward_cpu(&[0.0; 44], &[0.0; 40], &[0.0; 72], &CpuOptions::default()).unwrap_err();
+    assert!(matches!(err, MhrError::InputLength { input: "identity_coeffs", .. }), "{err}");
 }
 
 // ---- broken files -------------------------------------------------------------------------
@@ -413,20 +267,15 @@ type Owned = (Dtype, Vec<usize>, Vec<u8>);
 fn rig_tensors() -> Vec<(String, Owned)> {
     let bytes = rig_bytes();
     let st = SafeTensors::deserialize(&bytes).unwrap();
-    let mut out: Vec<(String, Owned)> = st
-        .tensors()
-        .into_iter()
-        .map(|(n, v)| (n, (v.dtype(), v.shape().to_vec(), v.data().to_vec())))
-        .collect();
+    let mut out: Vec<(String, Owned)> =
+        st.tensors().into_iter().map(|(n, v)| (n, (v.dtype(), v.shape().to_vec(), v.data().to_vec()))).collect();
     out.sort_by(|a, b| a.0.cmp(&b.0));
     out
 }
 
 fn serialize(tensors: &[(String, Owned)]) -> Vec<u8> {
-    let views: Vec<(String, TensorView<'_>)> = tensors
-        .iter()
-        .map(|(n, (d, s, b))| (n.clone(), TensorView::new(*d, s.clone(), b).unwrap()))
-        .collect();
+    let views: Vec<(String, TensorView<'_>)> =
+        tensors.iter().map(|(n, (d, s, b))| (n.clone(), TensorView::new(*d, s.clone(), b).unwrap())).collect();
     safetensors::serialize(views, None).unwrap()
 }
 
@@ -439,10 +288,7 @@ fn load_broken(name: &str, bytes: &[u8], options: &LoadOptions) -> MhrError {
     let err = MhrRig::load(&path, options).unwrap_err();
     let msg = err.to_string();
     eprintln!("{name}: {msg}");
-    assert!(
-        msg.contains(&path.display().to_string()),
-        "error does not name the file: {msg}"
-    );
+    assert!(msg.contains(&path.display().to_string()), "error does not name the file: {msg}");
     std::fs::remove_file(&path).unwrap();
     err
 }
@@ -454,11 +300,7 @@ fn edit<'a>(tensors: &'a mut [(String, Owned)], name: &str) -> &'a mut Owned {
 #[test]
 fn refuses_truncated_file() {
     let bytes = rig_bytes();
-    let err = load_broken(
-        "truncated",
-        &bytes[..bytes.len() - 100],
-        &LoadOptions::default(),
-    );
+    let err = load_broken("truncated", &bytes[..bytes.len() - 100], &LoadOptions::default());
     assert!(matches!(err, MhrError::Format { .. }), "{err}");
     let err = load_broken("truncated_header", &bytes[..20], &LoadOptions::default());
     assert!(matches!(err, MhrError::Format { .. }), "{err}");
@@ -471,10 +313,7 @@ fn refuses_missing_tensor() {
     let err = load_broken("missing", &serialize(&t), &LoadOptions::default());
     let msg = err.to_string();
     assert!(matches!(err, MhrError::MissingTensor { .. }), "{err}");
-    assert!(
-        msg.contains("mhr.lbs_inverse_bind_pose") && msg.contains("[J=20, 8]"),
-        "{msg}"
-    );
+    assert!(msg.contains("mhr.lbs_inverse_bind_pose") && msg.contains("[J=20, 8]"), "{msg}");
 }
 
 #[test]
@@ -487,9 +326,7 @@ fn refuses_wrong_shape() {
     let msg = err.to_string();
     assert!(matches!(err, MhrError::Shape { .. }), "{err}");
     assert!(
-        msg.contains("mhr.skel_joint_translation_offsets")
-            && msg.contains("[19, 3]")
-            && msg.contains("[J=20, 3]"),
+        msg.contains("mhr.skel_joint_translation_offsets") && msg.contains("[19, 3]") && msg.contains("[J=20, 3]"),
         "{msg}"
     );
 }
@@ -501,65 +338,30 @@ fn refuses_wrong_dtype() {
     *dtype = Dtype::I32;
     let err = load_broken("wrong_dtype", &serialize(&t), &LoadOptions::default());
     let msg = err.to_string();
-    assert!(
-        matches!(err, MhrError::Dtype { .. })
-            && msg.contains("mhr.base_shape")
-            && msg.contains("F32"),
-        "{msg}"
-    );
+    assert!(matches!(err, MhrError::Dtype { .. }) && msg.contains("mhr.base_shape") && msg.contains("F32"), "{msg}");
 }
 
 #[test]
 fn refuses_param_transform_width_mismatch() {
     // The caller's model-parameter count disagrees with the file's width.
-    let err = load_broken(
-        "pt_count",
-        &rig_bytes(),
-        &LoadOptions {
-            model_params: Some(41),
-        },
-    );
+    let err = load_broken("pt_count", &rig_bytes(), &LoadOptions { model_params: Some(41) });
     let msg = err.to_string();
     assert!(matches!(err, MhrError::Shape { .. }), "{err}");
-    assert!(
-        msg.contains("mhr.param_transform")
-            && msg.contains("[140, 85]")
-            && msg.contains("N + I=86"),
-        "{msg}"
-    );
+    assert!(msg.contains("mhr.param_transform") && msg.contains("[140, 85]") && msg.contains("N + I=86"), "{msg}");
 
     // A transform one column narrower: inferred N = 39 would push model parameter 39 into the
     // identity columns, which must be refused rather than silently dropped.
     let mut t = rig_tensors();
     let (_, shape, data) = edit(&mut t, "mhr.param_transform");
-    let narrow: Vec<u8> = data
-        .chunks_exact(85 * 4)
-        .flat_map(|row| row[..84 * 4].to_vec())
-        .collect();
+    let narrow: Vec<u8> = data.chunks_exact(85 * 4).flat_map(|row| row[..84 * 4].to_vec()).collect();
     *shape = vec![140, 84];
     *data = narrow;
     let bytes = serialize(&t);
     let err = load_broken("pt_narrow", &bytes, &LoadOptions::default());
-    assert!(
-        matches!(err, MhrError::Invalid { ref tensor, .. } if tensor == "mhr.param_transform"),
-        "{err}"
-    );
-    assert!(
-        err.to_string()
-            .contains("width does not match the model-parameter count"),
-        "{err}"
-    );
-    let err = load_broken(
-        "pt_narrow_explicit",
-        &bytes,
-        &LoadOptions {
-            model_params: Some(40),
-        },
-    );
-    assert!(
-        err.to_string().contains("[140, 84]") && err.to_string().contains("N + I=85"),
-        "{err}"
-    );
+    assert!(matches!(err, MhrError::Invalid { ref tensor, .. } if tensor == "mhr.param_transform"), "{err}");
+    assert!(err.to_string().contains("width does not match the model-parameter count"), "{err}");
+    let err = load_broken("pt_narrow_explicit", &bytes, &LoadOptions { model_params: Some(40) });
+    assert!(err.to_string().contains("[140, 84]") && err.to_string().contains("N + I=85"), "{err}");
 }
 
 #[test]
@@ -568,26 +370,17 @@ fn refuses_inconsistent_fk_plan_and_indices() {
     let mut t = rig_tensors();
     let (_, _, data) = edit(&mut t, "mhr.skel_pmi");
     let n = data.len() / 16;
-    let mut pmi: Vec<i64> = data
-        .chunks_exact(8)
-        .map(|b| i64::from_le_bytes(b.try_into().unwrap()))
-        .collect();
+    let mut pmi: Vec<i64> = data.chunks_exact(8).map(|b| i64::from_le_bytes(b.try_into().unwrap())).collect();
     pmi[n] = (pmi[n] + 1) % 20;
     *data = pmi.iter().flat_map(|x| x.to_le_bytes()).collect();
     let err = load_broken("bad_pmi", &serialize(&t), &LoadOptions::default());
-    assert!(
-        matches!(err, MhrError::Invalid { ref tensor, .. } if tensor == "mhr.skel_pmi"),
-        "{err}"
-    );
+    assert!(matches!(err, MhrError::Invalid { ref tensor, .. } if tensor == "mhr.skel_pmi"), "{err}");
 
     let mut t = rig_tensors();
     let (_, _, data) = edit(&mut t, "mhr.lbs_skin_indices");
     data[..4].copy_from_slice(&20i32.to_le_bytes());
     let err = load_broken("bad_skin_joint", &serialize(&t), &LoadOptions::default());
-    assert!(
-        err.to_string().contains("mhr.lbs_skin_indices") && err.to_string().contains("0..20"),
-        "{err}"
-    );
+    assert!(err.to_string().contains("mhr.lbs_skin_indices") && err.to_string().contains("0..20"), "{err}");
 }
 
 #[test]
@@ -614,23 +407,13 @@ fn loads_f16_storage() {
 #[test]
 fn keypoint_regressor_from_its_own_tensor() {
     let rig = rig();
-    let reg = b3d_model::mhr::KeypointRegressor::from_bytes(
-        &rig_bytes(),
-        "rig_small",
-        "aux.keypoint_regressor",
-        300,
-        20,
-    )
-    .unwrap();
+    let reg =
+        b3d_model::mhr::KeypointRegressor::from_bytes(&rig_bytes(), "rig_small", "aux.keypoint_regressor", 300, 20)
+            .unwrap();
     assert_eq!(reg.rows, rig.keypoints.as_ref().unwrap().rows);
-    let err = b3d_model::mhr::KeypointRegressor::from_bytes(
-        &rig_bytes(),
-        "rig_small",
-        "aux.keypoint_regressor",
-        300,
-        21,
-    )
-    .unwrap_err();
+    let err =
+        b3d_model::mhr::KeypointRegressor::from_bytes(&rig_bytes(), "rig_small", "aux.keypoint_regressor", 300, 21)
+            .unwrap_err();
     assert!(err.to_string().contains("[R, V + J=321]"), "{err}");
 }
 
@@ -643,23 +426,8 @@ fn camera_metres_flip_y_and_z() {
 #[test]
 fn stage_functions_refuse_wrong_lengths() {
     let rig = rig();
-    let err = rig
-        .local_states(&[0.0; 139], Ablation::default())
-        .unwrap_err();
-    assert!(
-        matches!(
-            err,
-            MhrError::InputLength {
-                input: "joint_params",
-                found: 139,
-                expected: 140
-            }
-        ),
-        "{err}"
-    );
+    let err = rig.local_states(&[0.0; 139], Ablation::default()).unwrap_err();
+    assert!(matches!(err, MhrError::InputLength { input: "joint_params", found: 139, expected: 140 }), "{err}");
     let err = rig.skin(&rig.rest_states(), &[0.0; 3]).unwrap_err();
-    assert!(
-        matches!(err, MhrError::InputLength { expected: 900, .. }),
-        "{err}"
-    );
+    assert!(matches!(err, MhrError::InputLength { expected: 900, .. }), "{err}");
 }

@@ -9,8 +9,8 @@ use std::path::PathBuf;
 use b3d_engine::testing::gpu;
 use b3d_engine::{Batch, Gpu, GpuOptions, LimitsRequest, Tensor};
 use b3d_model::mhr::{
-    to_camera_metres, Ablation, ForwardOptions, GpuRig, LoadOptions, MhrError, MhrInputs,
-    MhrOutputs, MhrRig, UploadOptions, VertexSet,
+    to_camera_metres, Ablation, ForwardOptions, GpuRig, LoadOptions, MhrError, MhrInputs, MhrOutputs, MhrRig,
+    UploadOptions, VertexSet,
 };
 use safetensors::{Dtype, SafeTensors};
 
@@ -19,17 +19,11 @@ const TOL_CM: f64 = 2e-4;
 const BATCH: usize = 4;
 
 fn fixture_path(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures/mhr")
-        .join(name)
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/mhr").join(name)
 }
 
 fn rig() -> MhrRig {
-    MhrRig::load(
-        fixture_path("rig_small.safetensors"),
-        &LoadOptions::default(),
-    )
-    .unwrap()
+    MhrRig::load(fixture_path("rig_small.safetensors"), &LoadOptions::default()).unwrap()
 }
 
 struct Io(HashMap<String, (Vec<usize>, Vec<f64>)>, usize);
@@ -45,11 +39,7 @@ impl Io {
         let mut map = HashMap::new();
         for (name, view) in st.tensors() {
             assert_eq!(view.dtype(), Dtype::F64, "{name}");
-            let data = view
-                .data()
-                .chunks_exact(8)
-                .map(|b| f64::from_le_bytes(b.try_into().unwrap()))
-                .collect();
+            let data = view.data().chunks_exact(8).map(|b| f64::from_le_bytes(b.try_into().unwrap())).collect();
             map.insert(name, (view.shape().to_vec(), data));
         }
         let batch = map["model_parameters"].0[0];
@@ -65,9 +55,7 @@ impl Io {
 
     /// Rows `rows` of a batch-first tensor, stacked.
     fn rows(&self, name: &str, rows: &[usize]) -> Vec<f64> {
-        rows.iter()
-            .flat_map(|&b| self.row(name, b).to_vec())
-            .collect()
+        rows.iter().flat_map(|&b| self.row(name, b).to_vec()).collect()
     }
 }
 
@@ -81,10 +69,7 @@ fn read(t: &Tensor) -> Vec<f64> {
 
 fn max_abs(a: &[f64], b: &[f64]) -> f64 {
     assert_eq!(a.len(), b.len());
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f64::max)
+    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max)
 }
 
 /// (translation/scale, quaternion up to sign) deviation of packed `[t, q, s]` rows.
@@ -112,17 +97,7 @@ fn run(gpu: &Gpu, grig: &GpuRig, io: &Io, rows: &[usize], options: &ForwardOptio
     let mp = Tensor::from_f32(gpu, &[b, 40], &f32s(&io.rows("model_parameters", rows))).unwrap();
     let ex = Tensor::from_f32(gpu, &[b, 72], &f32s(&io.rows("expr_coeffs", rows))).unwrap();
     let mut bt = Batch::new(gpu);
-    let out = grig
-        .forward(
-            &mut bt,
-            &MhrInputs {
-                identity: &id,
-                model_params: &mp,
-                expr: Some(&ex),
-            },
-            options,
-        )
-        .unwrap();
+    let out = grig.forward(&mut bt, &MhrInputs { identity: &id, model_params: &mp, expr: Some(&ex) }, options).unwrap();
     bt.submit();
     out
 }
@@ -135,10 +110,7 @@ fn posed_dev(out: &MhrOutputs, io: &Io) -> (f64, f64) {
         let n = got.len() / BATCH;
         max_abs(&got[n..], &io.rows(name, &[1, 2, 3]))
     };
-    (
-        posed("vertices", &v),
-        state_dev(&g[g.len() / BATCH..], &io.rows("skel_state", &[1, 2, 3])).0,
-    )
+    (posed("vertices", &v), state_dev(&g[g.len() / BATCH..], &io.rows("skel_state", &[1, 2, 3])).0)
 }
 
 #[test]
@@ -149,71 +121,25 @@ fn every_stage_matches_fixture_in_f32() {
     let grig = GpuRig::upload(&gpu, &rig, &UploadOptions::default()).unwrap();
     assert_eq!((grig.vertex_ids().len(), grig.keypoint_rows()), (300, 16));
     let all = [0, 1, 2, 3];
-    let out = run(
-        &gpu,
-        &grig,
-        &io,
-        &all,
-        &ForwardOptions {
-            trace: true,
-            camera: true,
-            ..Default::default()
-        },
-    );
+    let out = run(&gpu, &grig, &io, &all, &ForwardOptions { trace: true, camera: true, ..Default::default() });
     let want = |n: &str| io.rows(n, &all);
-    check(
-        "joint_params",
-        max_abs(&read(&out.joint_params), &want("joint_params")),
-        1e-5,
-    );
+    check("joint_params", max_abs(&read(&out.joint_params), &want("joint_params")), 1e-5);
     let (dt, dq) = state_dev(&read(&out.local_state), &want("local_skel_state"));
     check("local_skel_state (t, s)", dt, 1e-5);
     check("local_skel_state (q up to sign)", dq, 1e-6);
     let (dt, dq) = state_dev(&read(&out.skel_state), &want("skel_state"));
     check("skel_state (t, s)", dt, 1e-4);
     check("skel_state (q up to sign)", dq, 1e-6);
-    check(
-        "rest_identity",
-        max_abs(&read(&out.rest_identity), &want("rest_identity")),
-        1e-4,
-    );
-    check(
-        "rest_blendshaped",
-        max_abs(&read(&out.rest_blendshaped), &want("rest_blendshaped")),
-        1e-4,
-    );
-    check(
-        "pose_corr_features",
-        max_abs(&read(&out.corr_features), &want("pose_corr_features")),
-        1e-6,
-    );
-    check(
-        "pose_corr_hidden",
-        max_abs(
-            &read(out.corr_hidden.as_ref().unwrap()),
-            &want("pose_corr_hidden"),
-        ),
-        1e-5,
-    );
+    check("rest_identity", max_abs(&read(&out.rest_identity), &want("rest_identity")), 1e-4);
+    check("rest_blendshaped", max_abs(&read(&out.rest_blendshaped), &want("rest_blendshaped")), 1e-4);
+    check("pose_corr_features", max_abs(&read(&out.corr_features), &want("pose_corr_features")), 1e-6);
+    check("pose_corr_hidden", max_abs(&read(out.corr_hidden.as_ref().unwrap()), &want("pose_corr_hidden")), 1e-5);
     // The GPU leaves the offsets transposed, [3V, B].
     let off_t = read(out.corr_offsets.as_ref().unwrap());
-    let off: Vec<f64> = (0..BATCH)
-        .flat_map(|b| (0..900).map(move |r| (b, r)))
-        .map(|(b, r)| off_t[r * BATCH + b])
-        .collect();
-    check(
-        "pose_corr_offsets",
-        max_abs(&off, &want("pose_corr_offsets")),
-        1e-5,
-    );
-    check(
-        "rest_corrected",
-        max_abs(
-            &read(out.rest_corrected.as_ref().unwrap()),
-            &want("rest_corrected"),
-        ),
-        1e-4,
-    );
+    let off: Vec<f64> =
+        (0..BATCH).flat_map(|b| (0..900).map(move |r| (b, r))).map(|(b, r)| off_t[r * BATCH + b]).collect();
+    check("pose_corr_offsets", max_abs(&off, &want("pose_corr_offsets")), 1e-5);
+    check("rest_corrected", max_abs(&read(out.rest_corrected.as_ref().unwrap()), &want("rest_corrected")), 1e-4);
     let (dt, dq) = state_dev(&read(&out.skin_transforms), &want("skin_joint_transforms"));
     // `G.t + G.s·R·ibp.t` cancels two ~100 cm terms, so its f32 error is the vertices' scale.
     check("skin_joint_transforms (t, s)", dt, TOL_CM);
@@ -225,33 +151,17 @@ fn every_stage_matches_fixture_in_f32() {
 
     // Metres in SAM-3D-Body's camera axes.
     let cam = out.camera.as_ref().unwrap();
-    check(
-        "camera vertices (m)",
-        max_abs(&read(&cam.vertices), &to_camera_metres(&want("vertices"))),
-        TOL_CM / 100.0,
-    );
+    check("camera vertices (m)", max_abs(&read(&cam.vertices), &to_camera_metres(&want("vertices"))), TOL_CM / 100.0);
     check(
         "camera keypoints (m)",
-        max_abs(
-            &read(cam.keypoints.as_ref().unwrap()),
-            &to_camera_metres(&want("keypoints")),
-        ),
+        max_abs(&read(cam.keypoints.as_ref().unwrap()), &to_camera_metres(&want("keypoints"))),
         TOL_CM / 100.0,
     );
-    let joints_cm: Vec<f64> = want("skel_state")
-        .chunks_exact(8)
-        .flat_map(|s| s[..3].to_vec())
-        .collect();
-    check(
-        "camera joints (m)",
-        max_abs(&read(&cam.joints), &to_camera_metres(&joints_cm)),
-        TOL_CM / 100.0,
-    );
+    let joints_cm: Vec<f64> = want("skel_state").chunks_exact(8).flat_map(|s| s[..3].to_vec()).collect();
+    check("camera joints (m)", max_abs(&read(&cam.joints), &to_camera_metres(&joints_cm)), TOL_CM / 100.0);
     let cv = read(&cam.vertices);
     assert!(
-        (cv[1] + v[1] / 100.0).abs() < 2e-7
-            && (cv[0] - v[0] / 100.0).abs() < 2e-7
-            && v[1].abs() > 1e-3,
+        (cv[1] + v[1] / 100.0).abs() < 2e-7 && (cv[0] - v[0] / 100.0).abs() < 2e-7 && v[1].abs() > 1e-3,
         "y is negated, x is not"
     );
 }
@@ -262,31 +172,14 @@ fn vertices_without_correctives_match_fixture() {
     let io = Io::load();
     let grig = GpuRig::upload(&gpu, &rig(), &UploadOptions::default()).unwrap();
     let all = [0, 1, 2, 3];
-    let out = run(
-        &gpu,
-        &grig,
-        &io,
-        &all,
-        &ForwardOptions {
-            correctives: false,
-            trace: true,
-            ..Default::default()
-        },
-    );
+    let out = run(&gpu, &grig, &io, &all, &ForwardOptions { correctives: false, trace: true, ..Default::default() });
     assert!(out.corr_offsets.is_none() && out.corr_hidden.is_none());
     assert_eq!(
         read(out.rest_corrected.as_ref().unwrap()),
         read(&out.rest_blendshaped),
         "without correctives the skinning input is the blendshaped rest"
     );
-    check(
-        "vertices_no_correctives",
-        max_abs(
-            &read(&out.vertices),
-            &io.rows("vertices_no_correctives", &all),
-        ),
-        TOL_CM,
-    );
+    check("vertices_no_correctives", max_abs(&read(&out.vertices), &io.rows("vertices_no_correctives", &all)), TOL_CM);
 }
 
 #[test]
@@ -305,18 +198,11 @@ fn batch_of_one_seven_and_sixty_five() {
         );
         check(
             &format!("keypoints, batch {}", rows.len()),
-            max_abs(
-                &read(out.keypoints.as_ref().unwrap()),
-                &io.rows("keypoints", rows),
-            ),
+            max_abs(&read(out.keypoints.as_ref().unwrap()), &io.rows("keypoints", rows)),
             TOL_CM,
         );
         let (dt, dq) = state_dev(&read(&out.skel_state), &io.rows("skel_state", rows));
-        check(
-            &format!("skel_state, batch {}", rows.len()),
-            dt.max(dq),
-            1e-4,
-        );
+        check(&format!("skel_state, batch {}", rows.len()), dt.max(dq), 1e-4);
     }
 }
 
@@ -325,17 +211,7 @@ fn ablated(ablation: Ablation, correctives: bool) -> (f64, f64) {
     let (_g, gpu) = gpu();
     let io = Io::load();
     let grig = GpuRig::upload(&gpu, &rig(), &UploadOptions::default()).unwrap();
-    let out = run(
-        &gpu,
-        &grig,
-        &io,
-        &[0, 1, 2, 3],
-        &ForwardOptions {
-            correctives,
-            ablation,
-            ..Default::default()
-        },
-    );
+    let out = run(&gpu, &grig, &io, &[0, 1, 2, 3], &ForwardOptions { correctives, ablation, ..Default::default() });
     posed_dev(&out, &io)
 }
 
@@ -343,34 +219,16 @@ fn ablated(ablation: Ablation, correctives: bool) -> (f64, f64) {
 fn gpu_forward_depends_on_scale_propagation() {
     let (v0, j0) = ablated(Ablation::default(), true);
     assert!(v0 <= TOL_CM && j0 <= 1e-4, "{v0:e} {j0:e}");
-    let (v, j) = ablated(
-        Ablation {
-            no_scale_propagation: true,
-            ..Default::default()
-        },
-        true,
-    );
+    let (v, j) = ablated(Ablation { no_scale_propagation: true, ..Default::default() }, true);
     eprintln!("GPU without scale propagation: vertices off by {v:.3e} cm, joints by {j:.3e}");
-    assert!(
-        v > 1e-2 && j > 1e-2,
-        "removing scale propagation went unnoticed: {v:e} {j:e}"
-    );
+    assert!(v > 1e-2 && j > 1e-2, "removing scale propagation went unnoticed: {v:e} {j:e}");
 }
 
 #[test]
 fn gpu_forward_depends_on_prerotations() {
-    let (v, j) = ablated(
-        Ablation {
-            no_prerotations: true,
-            ..Default::default()
-        },
-        true,
-    );
+    let (v, j) = ablated(Ablation { no_prerotations: true, ..Default::default() }, true);
     eprintln!("GPU without pre-rotations: vertices off by {v:.3e} cm, joints by {j:.3e}");
-    assert!(
-        v > 1e-2 && j > 1e-2,
-        "removing pre-rotations went unnoticed: {v:e} {j:e}"
-    );
+    assert!(v > 1e-2 && j > 1e-2, "removing pre-rotations went unnoticed: {v:e} {j:e}");
 }
 
 #[test]
@@ -395,51 +253,22 @@ fn shared_identity_row_and_absent_expression() {
     let zeros = Tensor::from_f32(&gpu, &[3, 72], &[0.0; 3 * 72]).unwrap();
     let mut bt = Batch::new(&gpu);
     let o = ForwardOptions::default();
-    let shared = grig
-        .forward(
-            &mut bt,
-            &MhrInputs {
-                identity: &tid1,
-                model_params: &tmp,
-                expr: None,
-            },
-            &o,
-        )
-        .unwrap();
-    let full = grig
-        .forward(
-            &mut bt,
-            &MhrInputs {
-                identity: &tid3,
-                model_params: &tmp,
-                expr: Some(&zeros),
-            },
-            &o,
-        )
-        .unwrap();
+    let shared = grig.forward(&mut bt, &MhrInputs { identity: &tid1, model_params: &tmp, expr: None }, &o).unwrap();
+    let full =
+        grig.forward(&mut bt, &MhrInputs { identity: &tid3, model_params: &tmp, expr: Some(&zeros) }, &o).unwrap();
     bt.submit();
     assert_eq!(shared.rest_blendshaped.shape()[0], 1);
-    check(
-        "shared identity vs repeated",
-        max_abs(&read(&shared.vertices), &read(&full.vertices)),
-        1e-5,
-    );
+    check("shared identity vs repeated", max_abs(&read(&shared.vertices), &read(&full.vertices)), 1e-5);
     // And against the f64 CPU forward of the same inputs.
     let r = rig();
     let cpu: Vec<f64> = (0..3)
         .flat_map(|b| {
             let mpb: Vec<f64> = mp[b * 40..(b + 1) * 40].iter().map(|&x| x as f64).collect();
             let idb: Vec<f64> = id.iter().map(|&x| x as f64).collect();
-            r.forward_cpu(&idb, &mpb, &[0.0; 72], &Default::default())
-                .unwrap()
-                .vertices
+            r.forward_cpu(&idb, &mpb, &[0.0; 72], &Default::default()).unwrap().vertices
         })
         .collect();
-    check(
-        "shared identity vs CPU f64",
-        max_abs(&read(&shared.vertices), &cpu),
-        TOL_CM,
-    );
+    check("shared identity vs CPU f64", max_abs(&read(&shared.vertices), &cpu), TOL_CM);
 }
 
 #[test]
@@ -447,24 +276,15 @@ fn keypoint_support_subset_gives_the_same_keypoints() {
     let (_g, gpu) = gpu();
     let io = Io::load();
     let rig = rig();
-    let sub = GpuRig::upload(
-        &gpu,
-        &rig,
-        &UploadOptions {
-            vertices: VertexSet::KeypointSupport,
-            keypoint_rows: Some(10),
-        },
-    )
-    .unwrap();
+    let sub =
+        GpuRig::upload(&gpu, &rig, &UploadOptions { vertices: VertexSet::KeypointSupport, keypoint_rows: Some(10) })
+            .unwrap();
     let n = sub.vertex_ids().len();
     assert!(n > 0 && n < rig.vertices, "subset of {n} vertices");
     let all = [0, 1, 2, 3];
     let out = run(&gpu, &sub, &io, &all, &ForwardOptions::default());
     let kp = read(out.keypoints.as_ref().unwrap());
-    let want: Vec<f64> = all
-        .iter()
-        .flat_map(|&b| io.row("keypoints", b)[..30].to_vec())
-        .collect();
+    let want: Vec<f64> = all.iter().flat_map(|&b| io.row("keypoints", b)[..30].to_vec()).collect();
     check("subset keypoints (10 rows)", max_abs(&kp, &want), TOL_CM);
     let v = read(&out.vertices);
     let mut want_v = Vec::new();
@@ -479,25 +299,12 @@ fn keypoint_support_subset_gives_the_same_keypoints() {
 #[test]
 fn runs_within_webgpu_default_limits() {
     let (_g, _) = gpu();
-    let web = Gpu::new(GpuOptions {
-        limits: LimitsRequest::WebGpuDefaults,
-        ..GpuOptions::default().with_env()
-    })
-    .unwrap();
+    let web =
+        Gpu::new(GpuOptions { limits: LimitsRequest::WebGpuDefaults, ..GpuOptions::default().with_env() }).unwrap();
     assert!(web.limits().max_storage_buffers_per_shader_stage <= 8);
     let io = Io::load();
     let grig = GpuRig::upload(&web, &rig(), &UploadOptions::default()).unwrap();
-    let out = run(
-        &web,
-        &grig,
-        &io,
-        &[0, 1, 2, 3],
-        &ForwardOptions {
-            trace: true,
-            camera: true,
-            ..Default::default()
-        },
-    );
+    let out = run(&web, &grig, &io, &[0, 1, 2, 3], &ForwardOptions { trace: true, camera: true, ..Default::default() });
     check(
         "vertices at WebGPU default limits",
         max_abs(&read(&out.vertices), &io.rows("vertices", &[0, 1, 2, 3])),
@@ -515,57 +322,15 @@ fn forward_refuses_wrong_inputs() {
     let bad_id = Tensor::from_f32(&gpu, &[3, 45], &[0.0; 135]).unwrap();
     let mut bt = Batch::new(&gpu);
     let o = ForwardOptions::default();
-    let err = grig
-        .forward(
-            &mut bt,
-            &MhrInputs {
-                identity: &id,
-                model_params: &bad_mp,
-                expr: None,
-            },
-            &o,
-        )
-        .unwrap_err();
+    let err = grig.forward(&mut bt, &MhrInputs { identity: &id, model_params: &bad_mp, expr: None }, &o).unwrap_err();
     assert!(
-        matches!(
-            err,
-            MhrError::InputShape {
-                input: "model_params",
-                ..
-            }
-        ) && err.to_string().contains("[2, 40]"),
+        matches!(err, MhrError::InputShape { input: "model_params", .. }) && err.to_string().contains("[2, 40]"),
         "{err}"
     );
-    let err = grig
-        .forward(
-            &mut bt,
-            &MhrInputs {
-                identity: &bad_id,
-                model_params: &mp,
-                expr: None,
-            },
-            &o,
-        )
-        .unwrap_err();
-    assert!(
-        err.to_string().contains("identity") && err.to_string().contains("[1 or 2, 45]"),
-        "{err}"
-    );
-    let err = grig
-        .forward(
-            &mut bt,
-            &MhrInputs {
-                identity: &id,
-                model_params: &mp,
-                expr: Some(&id),
-            },
-            &o,
-        )
-        .unwrap_err();
-    assert!(
-        err.to_string().contains("expr") && err.to_string().contains("[2, 72]"),
-        "{err}"
-    );
+    let err = grig.forward(&mut bt, &MhrInputs { identity: &bad_id, model_params: &mp, expr: None }, &o).unwrap_err();
+    assert!(err.to_string().contains("identity") && err.to_string().contains("[1 or 2, 45]"), "{err}");
+    let err = grig.forward(&mut bt, &MhrInputs { identity: &id, model_params: &mp, expr: Some(&id) }, &o).unwrap_err();
+    assert!(err.to_string().contains("expr") && err.to_string().contains("[2, 72]"), "{err}");
 }
 
 /// Our own fixtures (tools/fixtures/mhr.py, rigs in our layout): the f64 CPU forward to 1e-8 and
@@ -574,11 +339,7 @@ fn forward_refuses_wrong_inputs() {
 fn own_fixtures_in_our_layout_cpu_and_gpu() {
     let (_g, gpu) = gpu();
     for case in ["synth_deep", "synth_star"] {
-        let rig = MhrRig::load(
-            fixture_path(&format!("{case}.safetensors")),
-            &LoadOptions::default(),
-        )
-        .unwrap();
+        let rig = MhrRig::load(fixture_path(&format!("{case}.safetensors")), &LoadOptions::default()).unwrap();
         let io = Io::load_file(&format!("{case}.io.safetensors"));
         let (b, n, i, e) = (io.1, rig.model_params, rig.identity_count, rig.expr_count);
         let rows: Vec<usize> = (0..b).collect();
@@ -596,10 +357,7 @@ fn own_fixtures_in_our_layout_cpu_and_gpu() {
             dv = dv
                 .max(max_abs(&tr.vertices, io.row("vertices", r)))
                 .max(max_abs(&tr.corr_offsets, io.row("pose_corr_offsets", r)));
-            dk = dk.max(max_abs(
-                tr.keypoints.as_ref().unwrap(),
-                io.row("keypoints", r),
-            ));
+            dk = dk.max(max_abs(tr.keypoints.as_ref().unwrap(), io.row("keypoints", r)));
             let packed: Vec<f64> = tr.global_state.iter().flat_map(|s| s.packed()).collect();
             let (t, q) = state_dev(&packed, io.row("skel_state", r));
             ds = ds.max(t).max(q);
@@ -615,51 +373,32 @@ fn own_fixtures_in_our_layout_cpu_and_gpu() {
         } else {
             Tensor::from_f32(&gpu, &[b, i], &f32s(&ids)).unwrap()
         };
-        let mp =
-            Tensor::from_f32(&gpu, &[b, n], &f32s(&io.rows("model_parameters", &rows))).unwrap();
+        let mp = Tensor::from_f32(&gpu, &[b, n], &f32s(&io.rows("model_parameters", &rows))).unwrap();
         let ex = Tensor::from_f32(&gpu, &[b, e], &f32s(&io.rows("expr_coeffs", &rows))).unwrap();
         let grig = GpuRig::upload(&gpu, &rig, &UploadOptions::default()).unwrap();
         let mut bt = Batch::new(&gpu);
         let out = grig
             .forward(
                 &mut bt,
-                &MhrInputs {
-                    identity: &id,
-                    model_params: &mp,
-                    expr: Some(&ex),
-                },
+                &MhrInputs { identity: &id, model_params: &mp, expr: Some(&ex) },
                 &ForwardOptions::default(),
             )
             .unwrap();
         let nsp = grig
             .forward(
                 &mut bt,
-                &MhrInputs {
-                    identity: &id,
-                    model_params: &mp,
-                    expr: Some(&ex),
-                },
+                &MhrInputs { identity: &id, model_params: &mp, expr: Some(&ex) },
                 &ForwardOptions {
-                    ablation: Ablation {
-                        no_scale_propagation: true,
-                        ..Default::default()
-                    },
+                    ablation: Ablation { no_scale_propagation: true, ..Default::default() },
                     ..Default::default()
                 },
             )
             .unwrap();
         bt.submit();
-        check(
-            &format!("{case} GPU vertices (cm)"),
-            max_abs(&read(&out.vertices), &io.rows("vertices", &rows)),
-            TOL_CM,
-        );
+        check(&format!("{case} GPU vertices (cm)"), max_abs(&read(&out.vertices), &io.rows("vertices", &rows)), TOL_CM);
         check(
             &format!("{case} GPU keypoints (cm)"),
-            max_abs(
-                &read(out.keypoints.as_ref().unwrap()),
-                &io.rows("keypoints", &rows),
-            ),
+            max_abs(&read(out.keypoints.as_ref().unwrap()), &io.rows("keypoints", &rows)),
             TOL_CM,
         );
         let (t, q) = state_dev(&read(&out.skel_state), &io.rows("skel_state", &rows));
@@ -667,9 +406,6 @@ fn own_fixtures_in_our_layout_cpu_and_gpu() {
         check(&format!("{case} GPU skel_state (q)"), q, 1e-6);
         let dv = max_abs(&read(&nsp.vertices), &io.rows("vertices", &rows));
         eprintln!("{case} GPU without scale propagation: vertices off by {dv:.3e} cm");
-        assert!(
-            dv > 1e-1,
-            "{case}: removing scale propagation went unnoticed ({dv:e})"
-        );
+        assert!(dv > 1e-1, "{case}: removing scale propagation went unnoticed ({dv:e})");
     }
 }

@@ -47,7 +47,10 @@ impl Io {
     fn camera(&self, b: usize) -> RayCamera {
         let m = &self.get("affine_trans")[b * 6..b * 6 + 6];
         let k = self.get("cam_int");
-        RayCamera { affine: [[m[0], m[1], m[2]], [m[3], m[4], m[5]]], k: [[k[0], k[1], k[2]], [k[3], k[4], k[5]], [k[6], k[7], k[8]]] }
+        RayCamera {
+            affine: [[m[0], m[1], m[2]], [m[3], m[4], m[5]]],
+            k: [[k[0], k[1], k[2]], [k[3], k[4], k[5]], [k[6], k[7], k[8]]],
+        }
     }
 }
 
@@ -86,12 +89,17 @@ fn crop_metadata_and_cliff_condition_match() {
     let k = io.get("cam_int");
     let k = Intrinsics::from_matrix([[k[0], k[1], k[2]], [k[3], k[4], k[5]], [k[6], k[7], k[8]]]).unwrap();
     for b in 0..2 {
-        let g = CropGeometry::new(b, boxes[b * 4..b * 4 + 4].try_into().unwrap(), crop::BODY_PADDING, CROP_SIZE).unwrap();
+        let g =
+            CropGeometry::new(b, boxes[b * 4..b * 4 + 4].try_into().unwrap(), crop::BODY_PADDING, CROP_SIZE).unwrap();
         assert_eq!(g.center.to_vec(), io.get("bbox_center")[b * 2..b * 2 + 2], "centre {b}");
         assert_eq!(vec![g.scale; 2], io.get("bbox_scale")[b * 2..b * 2 + 2], "scale {b}");
         let m: Vec<f32> = g.affine_f32().iter().flatten().copied().collect();
         assert_eq!(m, io.get("affine_trans")[b * 6..b * 6 + 6], "affine {b}");
-        assert_rel(&format!("CLIFF condition {b}"), &crop::cliff_condition(&g, &k), &io.get("condition_info")[b * 3..b * 3 + 3]);
+        assert_rel(
+            &format!("CLIFF condition {b}"),
+            &crop::cliff_condition(&g, &k),
+            &io.get("condition_info")[b * 3..b * 3 + 3],
+        );
     }
 }
 
@@ -110,7 +118,11 @@ fn ray_map_downsample_and_fourier_match() {
                 got.extend_from_slice(&map[(ch * CROP_SIZE + r) * CROP_SIZE..][..CROP_SIZE]);
             }
         }
-        assert_rel(&format!("full-resolution rays {b}"), &got, &full[b * 2 * rows.len() * CROP_SIZE..][..2 * rows.len() * CROP_SIZE]);
+        assert_rel(
+            &format!("full-resolution rays {b}"),
+            &got,
+            &full[b * 2 * rows.len() * CROP_SIZE..][..2 * rows.len() * CROP_SIZE],
+        );
         let ds = condition::downsample_aa(&map, 2, CROP_SIZE, CROP_SIZE, 32, 32);
         let want_ds = &io.get("ray_cond_ds")[b * 2 * n..(b + 1) * 2 * n];
         assert_rel(&format!("antialiased 1/16 rays {b}"), &ds, want_ds);
@@ -145,7 +157,11 @@ fn context_cpu_reference_and_dense_pe_match() {
     let feats = io.get("backbone_features");
     for b in 0..2 {
         let f = cpu::add_no_mask(&w, &feats[b * d * n..(b + 1) * d * n], n);
-        assert_rel(&format!("features + no_mask_embed {b}"), &f, &io.get("features_plus_mask_embed")[b * d * n..(b + 1) * d * n]);
+        assert_rel(
+            &format!("features + no_mask_embed {b}"),
+            &f,
+            &io.get("features_plus_mask_embed")[b * d * n..(b + 1) * d * n],
+        );
         let four = condition::ray_fourier(&io.camera(b), 32, 32);
         let ctx = cpu::context(&w, &f, &four, n);
         assert_rel(&format!("context (CPU) {b}"), &ctx, &io.get("context")[b * d * n..(b + 1) * d * n]);
@@ -168,18 +184,29 @@ fn context_on_the_device_matches_the_fixture() {
     let out = cond.record(&mut batch, &feats, &[io.camera(0), io.camera(1)]).unwrap();
     batch.submit();
     assert_eq!(out.context.shape(), &[2, n, d]);
-    assert_rel("features + no_mask_embed (device)", &out.features.read_f32().unwrap(), &to_tokens(io.get("features_plus_mask_embed"), 2, d, n));
+    assert_rel(
+        "features + no_mask_embed (device)",
+        &out.features.read_f32().unwrap(),
+        &to_tokens(io.get("features_plus_mask_embed"), 2, d, n),
+    );
     assert_rel("Fourier (uploaded)", &out.fourier.read_f32().unwrap(), &to_tokens(io.get("ray_fourier"), 2, 99, n));
     assert_rel("context tokens (device)", &out.context.read_f32().unwrap(), &to_tokens(io.get("context"), 2, d, n));
     assert_rel("context map (device)", &out.context_map.read_f32().unwrap(), io.get("context"));
-    assert_rel("dense PE (device)", &cond.dense_pe(32, 32).unwrap().read_f32().unwrap(), &to_tokens(io.get("dense_pe"), 1, d, n));
+    assert_rel(
+        "dense PE (device)",
+        &cond.dense_pe(32, 32).unwrap().read_f32().unwrap(),
+        &to_tokens(io.get("dense_pe"), 1, d, n),
+    );
 }
 
 #[test]
 fn device_context_matches_cpu_at_awkward_sizes() {
     let (_g, gpu) = gpu();
     let mut rng = Rng::new(77);
-    let cam = |s: f32, cx: f32| RayCamera { affine: [[s, 0.0, 10.0], [0.0, s, -4.0]], k: [[300.0, 0.0, cx], [0.0, 300.0, 90.0], [0.0, 0.0, 1.0]] };
+    let cam = |s: f32, cx: f32| RayCamera {
+        affine: [[s, 0.0, 10.0], [0.0, s, -4.0]],
+        k: [[300.0, 0.0, cx], [0.0, 300.0, 90.0], [0.0, 0.0, 1.0]],
+    };
     // (width, batch, h, w): odd widths, a single cell, non-square grids.
     for &(d, b, h, w) in &[(2usize, 1usize, 1usize, 1usize), (6, 2, 3, 5), (34, 1, 7, 2)] {
         let k = d + 99;
@@ -211,9 +238,19 @@ fn device_context_matches_cpu_at_awkward_sizes() {
 #[test]
 fn device_conditioning_refuses_mismatched_inputs() {
     let (_g, gpu) = gpu();
-    let wts = ConditionWeights { dim: 4, no_mask_embed: vec![0.0; 4], conv: vec![0.0; 4 * 103], norm_weight: vec![1.0; 4], norm_bias: vec![0.0; 4], pe_gaussian: vec![0.0; 4] };
+    let wts = ConditionWeights {
+        dim: 4,
+        no_mask_embed: vec![0.0; 4],
+        conv: vec![0.0; 4 * 103],
+        norm_weight: vec![1.0; 4],
+        norm_bias: vec![0.0; 4],
+        pe_gaussian: vec![0.0; 4],
+    };
     let cond = Conditioner::new(&gpu, wts).unwrap();
-    let ok_cam = RayCamera { affine: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]], k: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]] };
+    let ok_cam = RayCamera {
+        affine: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]],
+        k: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+    };
     let mut batch = Batch::new(&gpu);
     let wrong_c = Tensor::from_f32(&gpu, &[1, 3, 2, 2], &[0.0; 12]).unwrap();
     let e = cond.record(&mut batch, &wrong_c, &[ok_cam]).err().unwrap().to_string();

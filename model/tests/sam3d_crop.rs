@@ -17,7 +17,8 @@ impl Fixture {
         let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/sam3d/crop.safetensors");
         let raw = std::fs::read(&path).unwrap();
         let st = SafeTensors::deserialize(&raw).unwrap();
-        let bytes = st.tensors().into_iter().map(|(n, v)| (n, (v.dtype(), v.shape().to_vec(), v.data().to_vec()))).collect();
+        let bytes =
+            st.tensors().into_iter().map(|(n, v)| (n, (v.dtype(), v.shape().to_vec(), v.data().to_vec()))).collect();
         Fixture { bytes }
     }
 
@@ -43,7 +44,9 @@ impl Fixture {
 fn geometries(fx: &Fixture) -> Vec<CropGeometry> {
     let boxes = fx.f32s("boxes_xyxy");
     let pad = fx.f32s("padding");
-    (0..3).map(|i| CropGeometry::new(i, boxes[i * 4..i * 4 + 4].try_into().unwrap(), pad[i], CROP_SIZE).unwrap()).collect()
+    (0..3)
+        .map(|i| CropGeometry::new(i, boxes[i * 4..i * 4 + 4].try_into().unwrap(), pad[i], CROP_SIZE).unwrap())
+        .collect()
 }
 
 #[test]
@@ -56,11 +59,20 @@ fn geometry_matches_the_upstream_transforms_bit_for_bit() {
     let m32 = fx.f32s("affine_trans_f32");
     for (i, g) in geometries(&fx).iter().enumerate() {
         assert_eq!([g.center[0] as f64, g.center[1] as f64], [center[2 * i], center[2 * i + 1]], "centre {i}");
-        assert_eq!([g.scale_padded[0] as f64, g.scale_padded[1] as f64], [padded[2 * i], padded[2 * i + 1]], "padded scale {i}");
+        assert_eq!(
+            [g.scale_padded[0] as f64, g.scale_padded[1] as f64],
+            [padded[2 * i], padded[2 * i + 1]],
+            "padded scale {i}"
+        );
         assert_eq!([g.scale as f64; 2], [scale[2 * i], scale[2 * i + 1]], "square side {i}");
         let got: Vec<f64> = g.affine.iter().flatten().copied().collect();
         // Bitwise, including the -0 and ~1e-16 off-diagonal residues of the LU solve.
-        assert_eq!(got.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), m64[i * 6..i * 6 + 6].iter().map(|v| v.to_bits()).collect::<Vec<_>>(), "matrix {i}: {got:?} vs {:?}", &m64[i * 6..i * 6 + 6]);
+        assert_eq!(
+            got.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+            m64[i * 6..i * 6 + 6].iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+            "matrix {i}: {got:?} vs {:?}",
+            &m64[i * 6..i * 6 + 6]
+        );
         let got32: Vec<f32> = g.affine_f32().iter().flatten().copied().collect();
         assert_eq!(got32, m32[i * 6..i * 6 + 6], "f32 matrix {i}");
     }
@@ -84,7 +96,8 @@ fn warp_reproduces_opencv_4x_fixed_point_bilinear() {
     for (i, g) in geometries(&fx).iter().enumerate() {
         let want = &crops[i * n..(i + 1) * n];
         // From the fixture's own matrix, then through the whole crop path from the box.
-        let m: [[f64; 3]; 2] = [m64[i * 6..i * 6 + 3].try_into().unwrap(), m64[i * 6 + 3..i * 6 + 6].try_into().unwrap()];
+        let m: [[f64; 3]; 2] =
+            [m64[i * 6..i * 6 + 3].try_into().unwrap(), m64[i * 6 + 3..i * 6 + 6].try_into().unwrap()];
         let (worst, count) = compare(&crop::warp_affine_bilinear(&img, &m, CROP_SIZE, CROP_SIZE), want);
         assert!(worst <= 1, "crop {i} from the fixture matrix: {count} values differ, worst by {worst} grey levels");
         let pc = crop::crop_person(&img, i, g.bbox_xyxy, fx.f32s("padding")[i], CROP_SIZE).unwrap();
@@ -125,7 +138,8 @@ fn a_float_bilinear_would_not_pass_so_the_test_can_fail() {
                         img.data[((yy as usize) * 640 + xx as usize) * 3 + c] as f64
                     }
                 };
-                let v = (1.0 - ay) * ((1.0 - ax) * tap(x0, y0) + ax * tap(x0 + 1.0, y0)) + ay * ((1.0 - ax) * tap(x0, y0 + 1.0) + ax * tap(x0 + 1.0, y0 + 1.0));
+                let v = (1.0 - ay) * ((1.0 - ax) * tap(x0, y0) + ax * tap(x0 + 1.0, y0))
+                    + ay * ((1.0 - ax) * tap(x0, y0 + 1.0) + ax * tap(x0 + 1.0, y0 + 1.0));
                 float[(y * CROP_SIZE + x) * 3 + c] = v.round().clamp(0.0, 255.0) as u8;
             }
         }

@@ -30,30 +30,10 @@ fn body_output_is_the_last_layer() {
     let pr = prompts(&io, 1);
     let o = dec.run(&inputs(&io, 1, &pr)).unwrap();
     let mut rep = Report::default();
-    rep.abs(
-        "pred_keypoints_2d",
-        &o.keypoints_2d,
-        io.row("layer2.pred_keypoints_2d", 1),
-        sam3d_decoder_common::PX,
-    );
-    rep.rel(
-        "pred_cam_t",
-        &o.cam_t,
-        io.row("layer2.pred_cam_t", 1),
-        sam3d_decoder_common::REL,
-    );
-    rep.rel(
-        "mhr_model_params",
-        &o.mhr_model_params,
-        io.row("layer2.mhr_model_params", 1),
-        sam3d_decoder_common::REL,
-    );
-    rep.abs(
-        "hand_box_right_xyxy",
-        &o.hand_boxes[1],
-        io.row("hand_box_right_xyxy", 1),
-        sam3d_decoder_common::PX,
-    );
+    rep.abs("pred_keypoints_2d", &o.keypoints_2d, io.row("layer2.pred_keypoints_2d", 1), sam3d_decoder_common::PX);
+    rep.rel("pred_cam_t", &o.cam_t, io.row("layer2.pred_cam_t", 1), sam3d_decoder_common::REL);
+    rep.rel("mhr_model_params", &o.mhr_model_params, io.row("layer2.mhr_model_params", 1), sam3d_decoder_common::REL);
+    rep.abs("hand_box_right_xyxy", &o.hand_boxes[1], io.row("hand_box_right_xyxy", 1), sam3d_decoder_common::PX);
     rep.finish();
     assert_eq!(o.expr_params, vec![0.0; 72]);
     assert_eq!(o.joint_global_rots.len(), 127);
@@ -64,9 +44,7 @@ fn point_prompts_use_their_embeddings() {
     let io = Io::load();
     let dec = decoder();
     // A keypoint prompt is PE(x, y) + its label's embedding; "not a point" ignores coordinates.
-    let e = dec
-        .encode_prompts(&[[0.25, 0.75, 3.0], [0.1, 0.9, -1.0], [0.5, 0.5, -2.0]])
-        .unwrap();
+    let e = dec.encode_prompts(&[[0.25, 0.75, 3.0], [0.1, 0.9, -1.0], [0.5, 0.5, -2.0]]).unwrap();
     let c = 48;
     let pe = dec.point_pe(0.25, 0.75);
     let not_a_point = dec.encode_prompts(&[[0.7, 0.2, -1.0]]).unwrap();
@@ -77,32 +55,21 @@ fn point_prompts_use_their_embeddings() {
         &b3d_model::sam3d::LoadOptions { heads: Some(2) },
     )
     .unwrap();
-    let emb3 = w
-        .tensor("prompt_encoder.point_embeddings.3.weight", &[1, c])
-        .unwrap();
+    let emb3 = w.tensor("prompt_encoder.point_embeddings.3.weight", &[1, c]).unwrap();
     let want: Vec<f32> = pe.iter().zip(&emb3).map(|(a, b)| a + b).collect();
     assert_eq!(&e[..c], &want[..]);
     // PE of the crop centre: u = 0.5 maps to c = 0, so every sin is 0 and every cos is 1.
     let centre = dec.point_pe(0.5, 0.5);
-    assert!(
-        centre[..c / 2].iter().all(|v| v.abs() < 1e-7)
-            && centre[c / 2..].iter().all(|v| (v - 1.0).abs() < 1e-7)
-    );
+    assert!(centre[..c / 2].iter().all(|v| v.abs() < 1e-7) && centre[c / 2..].iter().all(|v| (v - 1.0).abs() < 1e-7));
     let invalid = dec.encode_prompts(&[[0.0, 0.0, -2.0]]).unwrap();
     assert_eq!(&invalid[..], io.row("prompt_embeddings", 0));
     // More prompts make more tokens; the pass still runs.
     let prompts = [[0.25f32, 0.75, 3.0], [0.0, 0.0, -2.0]];
     let t = dec.trace(&inputs(&io, 0, &prompts)).unwrap();
     assert_eq!(t.tokens_init.len(), 146 * 64);
-    let err = dec
-        .encode_prompts(&[[0.0, 0.0, 70.0]])
-        .unwrap_err()
-        .to_string();
+    let err = dec.encode_prompts(&[[0.0, 0.0, 70.0]]).unwrap_err().to_string();
     assert!(err.contains("label 70") && err.contains("0..70"), "{err}");
-    let err = dec
-        .encode_prompts(&[[0.0, 0.0, 0.5]])
-        .unwrap_err()
-        .to_string();
+    let err = dec.encode_prompts(&[[0.0, 0.0, 0.5]]).unwrap_err().to_string();
     assert!(err.contains("not an integer"), "{err}");
 }
 

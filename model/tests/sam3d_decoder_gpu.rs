@@ -25,24 +25,9 @@ fn check_on(gpu: &Gpu) {
     // The untraced run returns the same final outputs.
     let outs = dec.run(&persons).unwrap();
     for (b, o) in outs.iter().enumerate() {
-        rep.abs(
-            &format!("[{b}] run: pred_keypoints_2d"),
-            &o.keypoints_2d,
-            io.row("layer2.pred_keypoints_2d", b),
-            PX,
-        );
-        rep.rel(
-            &format!("[{b}] run: pred_vertices"),
-            &o.vertices,
-            io.row("layer2.pred_vertices", b),
-            REL,
-        );
-        rep.rel(
-            &format!("[{b}] run: pose_token"),
-            &f(&o.pose_token),
-            &io.row("tokens_final_normed", b)[..64],
-            REL,
-        );
+        rep.abs(&format!("[{b}] run: pred_keypoints_2d"), &o.keypoints_2d, io.row("layer2.pred_keypoints_2d", b), PX);
+        rep.rel(&format!("[{b}] run: pred_vertices"), &o.vertices, io.row("layer2.pred_vertices", b), REL);
+        rep.rel(&format!("[{b}] run: pose_token"), &f(&o.pose_token), &io.row("tokens_final_normed", b)[..64], REL);
     }
     rep.finish();
 }
@@ -56,11 +41,8 @@ fn gpu_decoder_matches_every_recorded_stage() {
 #[test]
 fn gpu_decoder_runs_within_webgpu_default_limits() {
     let (_g, _) = gpu();
-    let web = Gpu::new(GpuOptions {
-        limits: LimitsRequest::WebGpuDefaults,
-        ..GpuOptions::default().with_env()
-    })
-    .unwrap();
+    let web =
+        Gpu::new(GpuOptions { limits: LimitsRequest::WebGpuDefaults, ..GpuOptions::default().with_env() }).unwrap();
     assert!(web.limits().max_storage_buffers_per_shader_stage <= 8);
     check_on(&web);
 }
@@ -116,22 +98,15 @@ fn full_width_checkpoint() -> Vec<u8> {
             let a = (3.0 / shape[1..].iter().product::<usize>() as f32).sqrt();
             rng.vec(n, -a, a)
         };
-        owned.push((
-            name,
-            Dtype::F32,
-            shape,
-            data.iter().flat_map(|x| x.to_le_bytes()).collect(),
-        ));
+        owned.push((name, Dtype::F32, shape, data.iter().flat_map(|x| x.to_le_bytes()).collect()));
     }
     for side in ["left", "right"] {
         let n = format!("head_pose.hand_joint_idxs_{side}");
         let v = st.tensor(&n).unwrap();
         owned.push((n, v.dtype(), v.shape().to_vec(), v.data().to_vec()));
     }
-    let views: Vec<(String, TensorView)> = owned
-        .iter()
-        .map(|(n, d, s, b)| (n.clone(), TensorView::new(*d, s.clone(), b).unwrap()))
-        .collect();
+    let views: Vec<(String, TensorView)> =
+        owned.iter().map(|(n, d, s, b)| (n.clone(), TensorView::new(*d, s.clone(), b).unwrap())).collect();
     safetensors::serialize(views, None).unwrap()
 }
 
@@ -140,22 +115,11 @@ fn full_width_gpu_pass_matches_the_cpu_reference() {
     use b3d_model::mhr::{LoadOptions as RigOptions, MhrRig};
     use b3d_model::sam3d::{Decoder, LoadOptions, Sam3dWeights};
     let (_g, gpu) = gpu();
-    let w = Sam3dWeights::from_bytes(
-        full_width_checkpoint(),
-        "full_width",
-        &LoadOptions::default(),
-    )
-    .unwrap();
-    assert_eq!(
-        (w.config().heads, w.config().head_dim, w.config().tokens(1)),
-        (8, 64, 145)
-    );
+    let w = Sam3dWeights::from_bytes(full_width_checkpoint(), "full_width", &LoadOptions::default()).unwrap();
+    assert_eq!((w.config().heads, w.config().head_dim, w.config().tokens(1)), (8, 64, 145));
     let rig = MhrRig::load(
-        std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-            .join("tests/fixtures/sam3d/decoder_small.rig.safetensors"),
-        &RigOptions {
-            model_params: Some(204),
-        },
+        std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/sam3d/decoder_small.rig.safetensors"),
+        &RigOptions { model_params: Some(204) },
     )
     .unwrap();
     let cpu = Decoder::load(&w, rig).unwrap();
@@ -173,37 +137,13 @@ fn full_width_gpu_pass_matches_the_cpu_reference() {
     let mut rep = Report::default();
     for (l, (g, c)) in got.layers.iter().zip(&want.layers).enumerate() {
         let r = |v: &[f32]| v.iter().map(|x| *x as f64).collect::<Vec<_>>();
-        rep.rel(
-            &format!("layer{l}.tokens_out"),
-            &r(&g.tokens_out),
-            &c.tokens_out,
-            REL,
-        );
-        rep.rel(
-            &format!("layer{l}.tokens_normed"),
-            &r(&g.tokens_normed),
-            &c.tokens_normed,
-            REL,
-        );
+        rep.rel(&format!("layer{l}.tokens_out"), &r(&g.tokens_out), &c.tokens_out, REL);
+        rep.rel(&format!("layer{l}.tokens_normed"), &r(&g.tokens_normed), &c.tokens_normed, REL);
         let k: Vec<f32> = c.head.keypoints_2d.iter().map(|v| *v as f32).collect();
-        rep.abs(
-            &format!("layer{l}.pred_keypoints_2d"),
-            &g.head.keypoints_2d,
-            &k,
-            PX,
-        );
+        rep.abs(&format!("layer{l}.pred_keypoints_2d"), &g.head.keypoints_2d, &k, PX);
     }
     let u = (&got.updates[0], &want.updates[0]);
-    rep.rel(
-        "update0.kp_feat_proj",
-        &f(&u.0.kp_feat_proj),
-        &u.1.kp_feat_proj,
-        REL,
-    );
-    assert!(want.layers[1]
-        .head
-        .keypoints_2d_depth
-        .iter()
-        .all(|z| *z > 0.0));
+    rep.rel("update0.kp_feat_proj", &f(&u.0.kp_feat_proj), &u.1.kp_feat_proj, REL);
+    assert!(want.layers[1].head.keypoints_2d_depth.iter().all(|z| *z > 0.0));
     rep.finish();
 }

@@ -10,9 +10,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{bail, Context};
-use b3d_wgpu::model::dinov3::{
-    Dinov3, ForwardOptions, LoadOptions, Precision, Variant, IMAGENET_MEAN, IMAGENET_STD,
-};
+use b3d_wgpu::model::dinov3::{Dinov3, ForwardOptions, LoadOptions, Precision, Variant, IMAGENET_MEAN, IMAGENET_STD};
 use b3d_wgpu::tensorio::{write_f32, OutTensor, TensorFile};
 
 /// Arguments of `backbone`.
@@ -50,15 +48,8 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
         _ => Precision::Auto,
     };
     let t0 = Instant::now();
-    let model = Dinov3::load_with(
-        &gpu,
-        &args.weights,
-        &LoadOptions {
-            heads: args.heads,
-            precision,
-        },
-    )
-    .with_context(|| format!("loading DINOv3 weights from {}", args.weights.display()))?;
+    let model = Dinov3::load_with(&gpu, &args.weights, &LoadOptions { heads: args.heads, precision })
+        .with_context(|| format!("loading DINOv3 weights from {}", args.weights.display()))?;
     let cfg = model.config();
     let info = model.info();
     println!(
@@ -75,22 +66,13 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
         if info.f16 { "f16" } else { "f32" },
         t0.elapsed().as_secs_f64()
     );
-    let (shape, pixels) = read_input(&args.input, &args.size)
-        .with_context(|| format!("reading the input {}", args.input.display()))?;
+    let (shape, pixels) =
+        read_input(&args.input, &args.size).with_context(|| format!("reading the input {}", args.input.display()))?;
     let t1 = Instant::now();
     let out = model
-        .forward_host(
-            &pixels,
-            shape,
-            &ForwardOptions {
-                hidden_states: !args.no_hidden_states,
-            },
-        )
+        .forward_host(&pixels, shape, &ForwardOptions { hidden_states: !args.no_hidden_states })
         .with_context(|| format!("running the backbone on {shape:?}"))?;
-    let last = out
-        .last_hidden_state
-        .read_f32()
-        .context("reading last_hidden_state back")?;
+    let last = out.last_hidden_state.read_f32().context("reading last_hidden_state back")?;
     println!(
         "forward {shape:?} on {}: {:.3} s, grid {}x{}",
         gpu.info().name,
@@ -100,36 +82,21 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
     );
 
     let (b, n, d) = (shape[0], last.len() / (shape[0] * cfg.hidden), cfg.hidden);
-    let pooled: Vec<f32> = (0..b)
-        .flat_map(|i| last[i * n * d..i * n * d + d].to_vec())
-        .collect();
+    let pooled: Vec<f32> = (0..b).flat_map(|i| last[i * n * d..i * n * d + d].to_vec()).collect();
     let mut tensors = vec![
-        OutTensor {
-            name: "last_hidden_state".into(),
-            shape: vec![b, n, d],
-            data: last,
-        },
-        OutTensor {
-            name: "pooler_output".into(),
-            shape: vec![b, d],
-            data: pooled,
-        },
+        OutTensor { name: "last_hidden_state".into(), shape: vec![b, n, d], data: last },
+        OutTensor { name: "pooler_output".into(), shape: vec![b, d], data: pooled },
         OutTensor {
             name: "patch_grid".into(),
             shape: out.patch_grid.shape().to_vec(),
-            data: out
-                .patch_grid
-                .read_f32()
-                .context("reading the patch grid back")?,
+            data: out.patch_grid.read_f32().context("reading the patch grid back")?,
         },
     ];
     for (i, h) in out.hidden_states.iter().enumerate() {
         tensors.push(OutTensor {
             name: format!("hidden_state_{i}"),
             shape: h.shape().to_vec(),
-            data: h
-                .read_f32()
-                .with_context(|| format!("reading hidden_state_{i} back"))?,
+            data: h.read_f32().with_context(|| format!("reading hidden_state_{i} back"))?,
         });
     }
     write_f32(&args.out, &tensors).with_context(|| format!("writing {}", args.out.display()))?;
@@ -139,11 +106,7 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
 
 /// `(H, W)` from `N` or `HxW`.
 fn parse_size(s: &str) -> anyhow::Result<(usize, usize)> {
-    let parse = |v: &str| {
-        v.trim()
-            .parse::<usize>()
-            .with_context(|| format!("--size `{s}`: `{v}` is not a number"))
-    };
+    let parse = |v: &str| v.trim().parse::<usize>().with_context(|| format!("--size `{s}`: `{v}` is not a number"));
     let (h, w) = match s.split_once(['x', 'X']) {
         Some((h, w)) => (parse(h)?, parse(w)?),
         None => {
@@ -159,35 +122,21 @@ fn parse_size(s: &str) -> anyhow::Result<(usize, usize)> {
 
 /// Pixels `[B, 3, H, W]` from a safetensors `pixel_values` or a PNG image.
 fn read_input(path: &Path, size: &str) -> anyhow::Result<([usize; 4], Vec<f32>)> {
-    if path
-        .extension()
-        .is_some_and(|e| e.eq_ignore_ascii_case("safetensors"))
-    {
+    if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("safetensors")) {
         let f = TensorFile::open(path)?;
         let t = f.get("pixel_values")?;
         let &[b, c, h, w] = t.shape.as_slice() else {
-            bail!(
-                "pixel_values has shape {:?}, expected [B, 3, H, W]",
-                t.shape
-            );
+            bail!("pixel_values has shape {:?}, expected [B, 3, H, W]", t.shape);
         };
         return Ok(([b, c, h, w], t.data.iter().map(|&v| v as f32).collect()));
     }
     let (h, w) = parse_size(size)?;
-    let img = image::open(path)
-        .context("decoding the image (PNG)")?
-        .to_rgb8();
-    let img = image::imageops::resize(
-        &img,
-        w as u32,
-        h as u32,
-        image::imageops::FilterType::Triangle,
-    );
+    let img = image::open(path).context("decoding the image (PNG)")?.to_rgb8();
+    let img = image::imageops::resize(&img, w as u32, h as u32, image::imageops::FilterType::Triangle);
     let mut px = vec![0.0f32; 3 * h * w];
     for (x, y, p) in img.enumerate_pixels() {
         for c in 0..3 {
-            px[(c * h + y as usize) * w + x as usize] =
-                (p[c] as f32 / 255.0 - IMAGENET_MEAN[c]) / IMAGENET_STD[c];
+            px[(c * h + y as usize) * w + x as usize] = (p[c] as f32 / 255.0 - IMAGENET_MEAN[c]) / IMAGENET_STD[c];
         }
     }
     Ok(([1, 3, h, w], px))

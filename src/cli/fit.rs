@@ -80,7 +80,8 @@ fn markerset(args: &Args) -> anyhow::Result<MarkerSet> {
         None => MarkerSet::movi(),
         Some(path) => {
             let opts = opensim::ImportOptions { skip_unknown_bodies: args.skip_unknown_bodies };
-            let import = opensim::read_markerset(path, opts).with_context(|| format!("importing the marker set {}", path.display()))?;
+            let import = opensim::read_markerset(path, opts)
+                .with_context(|| format!("importing the marker set {}", path.display()))?;
             eprint!("{}", import.report);
             if args.add_to_builtin {
                 let mut set = MarkerSet::movi();
@@ -95,8 +96,10 @@ fn markerset(args: &Args) -> anyhow::Result<MarkerSet> {
         }
     };
     if let Some(path) = &args.weights {
-        let (tasks, coordinate_tasks) = opensim::read_ik_tasks(path).with_context(|| format!("reading IK tasks {}", path.display()))?;
-        let notes = opensim::apply_ik_tasks(&mut set, &tasks).with_context(|| format!("applying IK tasks {}", path.display()))?;
+        let (tasks, coordinate_tasks) =
+            opensim::read_ik_tasks(path).with_context(|| format!("reading IK tasks {}", path.display()))?;
+        let notes = opensim::apply_ik_tasks(&mut set, &tasks)
+            .with_context(|| format!("applying IK tasks {}", path.display()))?;
         eprintln!("{}:", path.display());
         for n in notes {
             eprintln!("  {n}");
@@ -111,13 +114,17 @@ fn markerset(args: &Args) -> anyhow::Result<MarkerSet> {
 
 /// Fit every frame and write the outputs.
 pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
-    let traj = markers::read(&args.markers, args.units).with_context(|| format!("reading {}", args.markers.display()))?;
+    let traj =
+        markers::read(&args.markers, args.units).with_context(|| format!("reading {}", args.markers.display()))?;
     if traj.is_empty() {
         bail!("{}: no frames", args.markers.display());
     }
     for (flag, v) in [("--cold-iterations", &args.cold_iterations), ("--warm-iterations", &args.warm_iterations)] {
         if v.len() != 3 {
-            bail!("{flag}: expected three comma-separated counts (root; pose + scale; full pose + offsets), got {}", v.len());
+            bail!(
+                "{flag}: expected three comma-separated counts (root; pose + scale; full pose + offsets), got {}",
+                v.len()
+            );
         }
     }
     let markerset = markerset(args)?;
@@ -134,7 +141,8 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
     };
     let bar = indicatif::ProgressBar::new(0);
     bar.set_style(
-        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} frames ({eta})").unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} frames ({eta})")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
     let progress = |done: usize, total: usize| {
         bar.set_length(total as u64);
@@ -165,7 +173,11 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
         result.frames.len(),
         1e3 * rms.get(rms.len() / 2).copied().unwrap_or(f64::NAN),
         1e3 * rms.last().copied().unwrap_or(f64::NAN),
-        if flagged.is_empty() { String::new() } else { format!("; {} flagged:\n  {}", flagged.len(), flagged.join("\n  ")) }
+        if flagged.is_empty() {
+            String::new()
+        } else {
+            format!("; {} flagged:\n  {}", flagged.len(), flagged.join("\n  "))
+        }
     );
     for f in files {
         println!("wrote {}", f.display());

@@ -60,7 +60,11 @@ fn load(args: &Args) -> anyhow::Result<Loaded> {
     let names = file.names();
     let delta = if names.iter().any(|s| s == "delta") {
         if scale.ngroups() == 0 {
-            bail!("{}: `delta` given, but the model {} has no scale groups (only B3D-99 does)", args.qpos.display(), model.name.as_deref().unwrap_or("?"));
+            bail!(
+                "{}: `delta` given, but the model {} has no scale groups (only B3D-99 does)",
+                args.qpos.display(),
+                model.name.as_deref().unwrap_or("?")
+            );
         }
         let d = file.get_matrix("delta", scale.ngroups())?;
         if d.shape[0] != n {
@@ -73,7 +77,12 @@ fn load(args: &Args) -> anyhow::Result<Loaded> {
     let offsets = if names.iter().any(|s| s == "offsets") {
         let o = file.get("offsets")?;
         if o.shape != [n, model.sites.len(), 3] {
-            bail!("{}: `offsets` has shape {:?}, expected [{n}, {}, 3]", args.qpos.display(), o.shape, model.sites.len());
+            bail!(
+                "{}: `offsets` has shape {:?}, expected [{n}, {}, 3]",
+                args.qpos.display(),
+                o.shape,
+                model.sites.len()
+            );
         }
         Some(o.data)
     } else {
@@ -91,7 +100,10 @@ fn run_cpu(l: &Loaded, jac: bool) -> anyhow::Result<Vec<Vec<f64>>> {
             Some(d) => Some(l.scale.body_scales(&d[i * ng..(i + 1) * ng]).with_context(|| format!("pose {i}"))?),
             None => None,
         };
-        let p = fk::Params { scales: scales.as_deref(), offsets: l.offsets.as_ref().map(|o| &o[i * 3 * ns..(i + 1) * 3 * ns]) };
+        let p = fk::Params {
+            scales: scales.as_deref(),
+            offsets: l.offsets.as_ref().map(|o| &o[i * 3 * ns..(i + 1) * 3 * ns]),
+        };
         let r = fk::forward(m, &l.qpos[i * nq..(i + 1) * nq], &p).with_context(|| format!("pose {i}"))?;
         out[0].extend(r.xpos.iter().flatten());
         out[1].extend(r.xquat.iter().flatten());
@@ -122,7 +134,15 @@ fn run_gpu(l: &Loaded, jac: bool, adapter: Option<String>) -> anyhow::Result<Vec
     let j = if jac { Some(fkg::jacobian(&mut batch, &gm, &inp)?) } else { None };
     batch.submit();
     let back = |t: &Tensor| -> anyhow::Result<Vec<f64>> { Ok(t.read_f32()?.into_iter().map(f64::from).collect()) };
-    Ok(vec![back(&r.xpos)?, back(&r.xquat)?, back(&r.site_xpos)?, match &j { Some(t) => back(t)?, None => Vec::new() }])
+    Ok(vec![
+        back(&r.xpos)?,
+        back(&r.xquat)?,
+        back(&r.site_xpos)?,
+        match &j {
+            Some(t) => back(t)?,
+            None => Vec::new(),
+        },
+    ])
 }
 
 /// Run FK for every pose and write the output file.
@@ -141,10 +161,20 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
     }
     let names = |v: Vec<String>| serde_json::to_string(&v).unwrap_or_default();
     let mut meta = HashMap::new();
-    meta.insert("body_names".into(), names(m.bodies.iter().enumerate().map(|(i, b)| b.name.clone().unwrap_or_else(|| format!("#{i}"))).collect()));
-    meta.insert("site_names".into(), names(m.sites.iter().enumerate().map(|(i, s)| s.name.clone().unwrap_or_else(|| format!("#{i}"))).collect()));
+    meta.insert(
+        "body_names".into(),
+        names(m.bodies.iter().enumerate().map(|(i, b)| b.name.clone().unwrap_or_else(|| format!("#{i}"))).collect()),
+    );
+    meta.insert(
+        "site_names".into(),
+        names(m.sites.iter().enumerate().map(|(i, s)| s.name.clone().unwrap_or_else(|| format!("#{i}"))).collect()),
+    );
     meta.insert("precision".into(), if args.cpu { "f64 CPU reference, stored as f32" } else { "f32 GPU" }.into());
     write_f32_with_metadata(&args.out, &t, Some(meta))?;
-    println!("{n} pose(s), {nb} bodies, {ns} sites{} -> {}", if args.jac { ", with Jacobians" } else { "" }, args.out.display());
+    println!(
+        "{n} pose(s), {nb} bodies, {ns} sites{} -> {}",
+        if args.jac { ", with Jacobians" } else { "" },
+        args.out.display()
+    );
     Ok(())
 }

@@ -13,7 +13,8 @@ pub struct Args {
 /// Print the chosen adapter's report (and every adapter with `--all`).
 pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
     if args.all {
-        let backends = b3d_wgpu::engine::wgpu::Backends::from_env().unwrap_or(b3d_wgpu::engine::wgpu::Backends::PRIMARY);
+        let backends =
+            b3d_wgpu::engine::wgpu::Backends::from_env().unwrap_or(b3d_wgpu::engine::wgpu::Backends::PRIMARY);
         for a in pollster::block_on(b3d_wgpu::engine::gpu::list_adapters(backends)) {
             println!("- {} ({:?}, {:?}, driver {} {})", a.name, a.backend, a.device_type, a.driver, a.driver_info);
         }

@@ -47,7 +47,10 @@ fn numbers<const N: usize>(what: &str, s: &str) -> anyhow::Result<[f32; N]> {
         .split(',')
         .map(|p| p.trim().parse::<f32>().with_context(|| format!("{what} `{s}`: `{p}` is not a number")))
         .collect::<anyhow::Result<_>>()?;
-    let arr: [f32; N] = v.as_slice().try_into().map_err(|_| anyhow::anyhow!("{what} `{s}`: expected {N} comma-separated numbers, got {}", v.len()))?;
+    let arr: [f32; N] = v
+        .as_slice()
+        .try_into()
+        .map_err(|_| anyhow::anyhow!("{what} `{s}`: expected {N} comma-separated numbers, got {}", v.len()))?;
     if arr.iter().any(|x| !x.is_finite()) {
         bail!("{what} `{s}`: every number must be finite");
     }
@@ -84,14 +87,19 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
     };
     let t0 = Instant::now();
     let opts = BodyOptions { rig: args.rig.clone(), decoder_heads: args.heads, backbone_precision: precision };
-    let est = BodyEstimator::load(&gpu, &args.weights, &opts).with_context(|| format!("loading SAM-3D-Body from {}", args.weights.display()))?;
+    let est = BodyEstimator::load(&gpu, &args.weights, &opts)
+        .with_context(|| format!("loading SAM-3D-Body from {}", args.weights.display()))?;
     println!("loaded {} on {} ({:.1} s)", est.file(), gpu.info().name, t0.elapsed().as_secs_f64());
     let t1 = Instant::now();
-    let persons = est.estimate(&rgb, &boxes, k).with_context(|| format!("estimating the bodies in {}", args.image.display()))?;
+    let persons =
+        est.estimate(&rgb, &boxes, k).with_context(|| format!("estimating the bodies in {}", args.image.display()))?;
     println!("{} person(s) in {:.2} s", persons.len(), t1.elapsed().as_secs_f64());
     for (i, p) in persons.iter().enumerate() {
         let t = p.body.cam_t;
-        println!("  person {i}: box {:?}, crop side {:.1} px, cam_t ({:.3}, {:.3}, {:.3}) m, focal {:.1}", p.bbox, p.crop.scale, t[0], t[1], t[2], p.body.focal_length);
+        println!(
+            "  person {i}: box {:?}, crop side {:.1} px, cam_t ({:.3}, {:.3}, {:.3}) m, focal {:.1}",
+            p.bbox, p.crop.scale, t[0], t[1], t[2], p.body.focal_length
+        );
     }
     let doc = serde_json::json!({
         "image": args.image.display().to_string(),
@@ -105,7 +113,8 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
     if est.faces().is_empty() {
         println!("the checkpoint has no `head_pose.faces`: the OBJ holds vertices only");
     }
-    write_atomic(&obj_path, mesh_obj(&persons, est.faces()).as_bytes()).with_context(|| format!("writing {}", obj_path.display()))?;
+    write_atomic(&obj_path, mesh_obj(&persons, est.faces()).as_bytes())
+        .with_context(|| format!("writing {}", obj_path.display()))?;
     println!("wrote {} and {}", json_path.display(), obj_path.display());
     Ok(())
 }

@@ -17,7 +17,10 @@ pub const RATE: f64 = 20.0;
 pub const FRAMES: usize = 40;
 
 fn zxy(a: f64, b: f64, c: f64) -> [f64; 4] {
-    quat_mul(&quat_mul(&axis_angle(&[0.0, 0.0, 1.0], a), &axis_angle(&[1.0, 0.0, 0.0], b)), &axis_angle(&[0.0, 1.0, 0.0], c))
+    quat_mul(
+        &quat_mul(&axis_angle(&[0.0, 0.0, 1.0], a), &axis_angle(&[1.0, 0.0, 0.0], b)),
+        &axis_angle(&[0.0, 1.0, 0.0], c),
+    )
 }
 
 /// The true states of the example, frame by frame (one subject: constant scale deltas).
@@ -40,7 +43,9 @@ pub fn truth() -> Vec<State> {
             let rot = quat_mul(&axis_angle(&[0.0, 0.0, 1.0], 0.08 * ph.sin()), &[q[3], q[4], q[5], q[6]]);
             q[3..7].copy_from_slice(&rot);
             let (r, l) = (ph, ph + std::f64::consts::PI);
-            let hip = |p: f64| zxy((12.0 + 22.0 * p.sin()).to_radians(), 3f64.to_radians() * p.cos(), 4f64.to_radians() * p.sin());
+            let hip = |p: f64| {
+                zxy((12.0 + 22.0 * p.sin()).to_radians(), 3f64.to_radians() * p.cos(), 4f64.to_radians() * p.sin())
+            };
             q[at("hip_r")..at("hip_r") + 4].copy_from_slice(&hip(r));
             q[at("hip_l")..at("hip_l") + 4].copy_from_slice(&mirror(&hip(l)));
             let knee = |p: f64| (30.0 + 28.0 * (p - 1.2).sin()).to_radians();
@@ -50,7 +55,12 @@ pub fn truth() -> Vec<State> {
             q[at("ankle_angle_r")] = ankle(r);
             q[at("ankle_angle_l")] = ankle(l);
             // Arms swing opposite to the legs.
-            let arm = |p: f64| quat_mul(&axis_angle(&[0.0, 0.0, 1.0], -(15f64.to_radians()) * p.sin()), &axis_angle(&[1.0, 0.0, 0.0], -0.12));
+            let arm = |p: f64| {
+                quat_mul(
+                    &axis_angle(&[0.0, 0.0, 1.0], -(15f64.to_radians()) * p.sin()),
+                    &axis_angle(&[1.0, 0.0, 0.0], -0.12),
+                )
+            };
             q[at("shoulder_r")..at("shoulder_r") + 4].copy_from_slice(&arm(r));
             q[at("shoulder_l")..at("shoulder_l") + 4].copy_from_slice(&mirror(&arm(l)));
             q[at("elbow_flex_r")] = (30.0 + 12.0 * r.sin()).to_radians();

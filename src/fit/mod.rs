@@ -113,14 +113,23 @@ pub struct FitResult {
 /// Targets of frame `f` in marker-set order (missing = NaN, weight 0; else the set's weight).
 fn targets(map: &NameMap, traj: &MarkerTrajectory, f: usize, set_weights: &[f64]) -> Targets {
     let positions = map.reorder(&traj.frames[f]);
-    let weights = positions.iter().zip(set_weights).map(|(p, w)| if p.iter().all(|v| v.is_finite()) { *w } else { 0.0 }).collect();
+    let weights = positions
+        .iter()
+        .zip(set_weights)
+        .map(|(p, w)| if p.iter().all(|v| v.is_finite()) { *w } else { 0.0 })
+        .collect();
     Targets { positions, weights }
 }
 
 /// Solves the per-frame problems of a fit (async so a GPU read-back can be awaited in the browser).
 pub trait FrameSolver {
     /// Solve every `(targets, start)` problem with the schedule `cfg`.
-    fn solve(&self, ik: &IkModel, cfg: &Config, problems: &[(Targets, State)]) -> impl Future<Output = Result<Vec<Solution>, FitError>>;
+    fn solve(
+        &self,
+        ik: &IkModel,
+        cfg: &Config,
+        problems: &[(Targets, State)],
+    ) -> impl Future<Output = Result<Vec<Solution>, FitError>>;
 
     /// Whether the solver wants all frames as one batch (each from its own cold start) rather
     /// than one at a time, each warm from the one before.
@@ -134,7 +143,12 @@ pub trait FrameSolver {
 pub struct CpuSolver;
 
 impl FrameSolver for CpuSolver {
-    async fn solve(&self, ik: &IkModel, cfg: &Config, problems: &[(Targets, State)]) -> Result<Vec<Solution>, FitError> {
+    async fn solve(
+        &self,
+        ik: &IkModel,
+        cfg: &Config,
+        problems: &[(Targets, State)],
+    ) -> Result<Vec<Solution>, FitError> {
         problems.iter().map(|(t, s)| lm::solve(ik, cfg, t, s).map_err(FitError::from)).collect()
     }
 }
@@ -171,7 +185,12 @@ impl FrameSolver for GpuFrameSolver {
         true
     }
 
-    async fn solve(&self, ik: &IkModel, cfg: &Config, problems: &[(Targets, State)]) -> Result<Vec<Solution>, FitError> {
+    async fn solve(
+        &self,
+        ik: &IkModel,
+        cfg: &Config,
+        problems: &[(Targets, State)],
+    ) -> Result<Vec<Solution>, FitError> {
         let s = self.for_config(ik, cfg)?;
         let sols = s.solve_async(&self.gpu, problems).await?;
         // f32 leaves the end point to the device's rounding (lavapipe and SwiftShader ended
@@ -181,7 +200,12 @@ impl FrameSolver for GpuFrameSolver {
         let Some(last) = cfg.stages.last() else { return Ok(sols) };
         // Started near the minimum: light damping, and no early stop (the last, tiny steps are
         // the ones along the flat directions that f32 left where its rounding put them).
-        let polish = Config { stages: vec![lm::Stage { iterations: POLISH_ITERATIONS, ..*last }], damping: 1e-3, tolerance: 0.0, ..cfg.clone() };
+        let polish = Config {
+            stages: vec![lm::Stage { iterations: POLISH_ITERATIONS, ..*last }],
+            damping: 1e-3,
+            tolerance: 0.0,
+            ..cfg.clone()
+        };
         sols.into_iter()
             .zip(problems)
             .map(|(g, (t, _))| {
@@ -198,7 +222,11 @@ impl FrameSolver for GpuFrameSolver {
 
 /// Fit B3D-99 through `opts.markerset` to every frame of `traj` with the CPU solver;
 /// `progress(done, total)` is called after each frame.
-pub fn fit_trajectory(traj: &MarkerTrajectory, opts: &FitOptions, progress: impl FnMut(usize, usize)) -> Result<FitResult, FitError> {
+pub fn fit_trajectory(
+    traj: &MarkerTrajectory,
+    opts: &FitOptions,
+    progress: impl FnMut(usize, usize),
+) -> Result<FitResult, FitError> {
     lm::run_ready(fit_trajectory_async(traj, opts, &CpuSolver, progress))
 }
 
@@ -230,7 +258,14 @@ pub async fn fit_trajectory_async(
         let k = opts.scale_frames.clamp(1, n);
         let picks: Vec<usize> = (0..k).map(|i| i * n / k).collect();
         let frames: Vec<(State, &Targets)> = picks.iter().map(|&f| (start_of(&all[f]), &all[f])).collect();
-        let (s, _) = shared::fit_subject_batched(&ik, &opts.cold, &frames, opts.rounds, async |c: &Config, p: &[(Targets, State)]| solver.solve(&ik, c, p).await).await?;
+        let (s, _) = shared::fit_subject_batched(
+            &ik,
+            &opts.cold,
+            &frames,
+            opts.rounds,
+            async |c: &Config, p: &[(Targets, State)]| solver.solve(&ik, c, p).await,
+        )
+        .await?;
         done += k;
         progress(done, total);
         Some(s)
@@ -263,7 +298,11 @@ pub async fn fit_trajectory_async(
                 Some(p) => (p.state.clone(), &warm),
                 None => (start_of(t), &cold),
             };
-            let sol = solver.solve(&ik, cfg, &[(t.clone(), with_shared(start))]).await?.pop().ok_or(FitError::NoSolution(frames.len()))?;
+            let sol = solver
+                .solve(&ik, cfg, &[(t.clone(), with_shared(start))])
+                .await?
+                .pop()
+                .ok_or(FitError::NoSolution(frames.len()))?;
             frames.push(sol);
             done += 1;
             progress(done, total);

@@ -45,8 +45,19 @@ pub fn opensim_names() -> Vec<String> {
     let mut v: Vec<String> = ["pelvis_tilt", "pelvis_list", "pelvis_rotation"].iter().map(|s| s.to_string()).collect();
     for side in ["r", "l"] {
         for n in [
-            "hip_flexion", "hip_adduction", "hip_rotation", "knee_angle", "ankle_angle", "subtalar_angle", "arm_flex", "arm_add",
-            "arm_rot", "elbow_flex", "pro_sup", "wrist_flex", "wrist_dev",
+            "hip_flexion",
+            "hip_adduction",
+            "hip_rotation",
+            "knee_angle",
+            "ankle_angle",
+            "subtalar_angle",
+            "arm_flex",
+            "arm_add",
+            "arm_rot",
+            "elbow_flex",
+            "pro_sup",
+            "wrist_flex",
+            "wrist_dev",
         ] {
             v.push(format!("{n}_{side}"));
         }
@@ -142,7 +153,11 @@ pub fn mot_columns(fit: &FitResult) -> (Vec<String>, Vec<Vec<f64>>) {
 
 fn mot_text(stem: &str, fit: &FitResult) -> String {
     let (names, rows) = mot_columns(fit);
-    let mut s = format!("{stem}\nversion=1\nnRows={}\nnColumns={}\ninDegrees=yes\nendheader\ntime", rows.len(), names.len() + 1);
+    let mut s = format!(
+        "{stem}\nversion=1\nnRows={}\nnColumns={}\ninDegrees=yes\nendheader\ntime",
+        rows.len(),
+        names.len() + 1
+    );
     for n in &names {
         s.push('\t');
         s.push_str(n);
@@ -222,14 +237,23 @@ pub fn write_outputs(fit: &FitResult, dir: &Path, stem: &str, plot: bool) -> Res
             let i = names.iter().position(|x| x == n);
             rows.iter().map(|r| i.map_or(f64::NAN, |i| r[i])).collect()
         };
-        let series: Vec<(String, Vec<f64>, Vec<f64>)> = ["hip_flexion", "hip_adduction", "knee_flexion", "ankle_dorsiflexion", "shoulder_elevation", "elbow_flexion"]
-            .iter()
-            .map(|n| (n.replace('_', " "), col(&format!("{n}_r")), col(&format!("{n}_l"))))
-            .collect();
-        let panels: Vec<(&str, &[f64], &[f64])> = series.iter().map(|(n, r, l)| (n.as_str(), r.as_slice(), l.as_slice())).collect();
+        let series: Vec<(String, Vec<f64>, Vec<f64>)> = [
+            "hip_flexion",
+            "hip_adduction",
+            "knee_flexion",
+            "ankle_dorsiflexion",
+            "shoulder_elevation",
+            "elbow_flexion",
+        ]
+        .iter()
+        .map(|n| (n.replace('_', " "), col(&format!("{n}_r")), col(&format!("{n}_l"))))
+        .collect();
+        let panels: Vec<(&str, &[f64], &[f64])> =
+            series.iter().map(|(n, r, l)| (n.as_str(), r.as_slice(), l.as_slice())).collect();
         let img = plot::series_panels(&format!("{stem}: B3D-99 FIT, {} FRAMES", fit.frames.len()), &fit.times, &panels);
         let mut bytes = Vec::new();
-        img.write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png).map_err(|e| err(&png, e.to_string()))?;
+        img.write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png)
+            .map_err(|e| err(&png, e.to_string()))?;
         write_atomic(&png, &bytes).map_err(|e| err(&png, e.to_string()))?;
         out.push(png);
     }

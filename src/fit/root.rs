@@ -37,7 +37,8 @@ pub fn initialise(ik: &IkModel, t: &Targets) -> State {
     let mut st = ik.neutral();
     let m = &ik.model;
     let Ok(out) = fk::forward(m, &st.qpos, &Default::default()) else { return st };
-    let present: Vec<usize> = (0..ik.nmarkers()).filter(|&k| t.weights[k] > 0.0 && t.positions[k].iter().all(|v| v.is_finite())).collect();
+    let present: Vec<usize> =
+        (0..ik.nmarkers()).filter(|&k| t.weights[k] > 0.0 && t.positions[k].iter().all(|v| v.is_finite())).collect();
     let on_trunk = |k: &usize| {
         let b = m.sites[ik.marker_sites[*k]].body;
         m.bodies[b].name.as_deref().is_some_and(|n| TRUNK.contains(&n))

@@ -65,17 +65,12 @@ impl MarkerTrajectory {
 
     /// Whether marker `m` was seen in frame `f` (all three coordinates finite).
     pub fn is_present(&self, f: usize, m: usize) -> bool {
-        self.frames
-            .get(f)
-            .and_then(|fr| fr.get(m))
-            .is_some_and(|p| p.iter().all(|c| c.is_finite()))
+        self.frames.get(f).and_then(|fr| fr.get(m)).is_some_and(|p| p.iter().all(|c| c.is_finite()))
     }
 
     /// How many frames each marker was seen in, in marker order.
     pub fn present_counts(&self) -> Vec<usize> {
-        (0..self.names.len())
-            .map(|m| (0..self.len()).filter(|&f| self.is_present(f, m)).count())
-            .collect()
+        (0..self.names.len()).map(|m| (0..self.len()).filter(|&f| self.is_present(f, m)).count()).collect()
     }
 
     /// Check the invariants the readers guarantee, so hand-built trajectories can be checked
@@ -94,19 +89,11 @@ impl MarkerTrajectory {
             }
         }
         if self.frames.len() != self.times.len() {
-            return Err(format!(
-                "{} frames but {} time stamps",
-                self.frames.len(),
-                self.times.len()
-            ));
+            return Err(format!("{} frames but {} time stamps", self.frames.len(), self.times.len()));
         }
         for (f, fr) in self.frames.iter().enumerate() {
             if fr.len() != self.names.len() {
-                return Err(format!(
-                    "frame {f} has {} points but there are {} markers",
-                    fr.len(),
-                    self.names.len()
-                ));
+                return Err(format!("frame {f} has {} points but there are {} markers", fr.len(), self.names.len()));
             }
             for (m, p) in fr.iter().enumerate() {
                 let finite = p.iter().filter(|c| c.is_finite()).count();
@@ -125,12 +112,7 @@ impl MarkerTrajectory {
         for (f, w) in self.times.windows(2).enumerate() {
             // Finite by the check above, so `<=` is the negation of `>`.
             if w[1] <= w[0] {
-                return Err(format!(
-                    "time stamps not strictly increasing at frame {}: {} then {}",
-                    f + 1,
-                    w[0],
-                    w[1]
-                ));
+                return Err(format!("time stamps not strictly increasing at frame {}: {} then {}", f + 1, w[0], w[1]));
             }
         }
         if let Some(r) = self.rate.filter(|r| !(r.is_finite() && *r > 0.0)) {
@@ -157,12 +139,8 @@ impl Units {
     pub fn parse(s: &str) -> Option<Units> {
         match s.trim().to_ascii_lowercase().as_str() {
             "m" | "meter" | "meters" | "metre" | "metres" => Some(Units::Metres),
-            "cm" | "centimeter" | "centimeters" | "centimetre" | "centimetres" => {
-                Some(Units::Centimetres)
-            }
-            "mm" | "millimeter" | "millimeters" | "millimetre" | "millimetres" => {
-                Some(Units::Millimetres)
-            }
+            "cm" | "centimeter" | "centimeters" | "centimetre" | "centimetres" => Some(Units::Centimetres),
+            "mm" | "millimeter" | "millimeters" | "millimetre" | "millimetres" => Some(Units::Millimetres),
             _ => None,
         }
     }
@@ -308,18 +286,11 @@ pub type Result<T> = std::result::Result<T, MarkerError>;
 /// `units_override` replaces the units the file declares (TRC header, JSON `units`) or, for CSV,
 /// which declares none, the default of metres.
 pub fn read(path: &Path, units_override: Option<Units>) -> Result<MarkerTrajectory> {
-    match path
-        .extension()
-        .and_then(|e| e.to_str())
-        .map(|e| e.to_ascii_lowercase())
-        .as_deref()
-    {
+    match path.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase()).as_deref() {
         Some("trc") => read_trc(path, units_override),
         Some("csv") => read_csv(path, units_override),
         Some("json") => read_json(path, units_override),
-        _ => Err(MarkerError::Extension {
-            file: path.to_path_buf(),
-        }),
+        _ => Err(MarkerError::Extension { file: path.to_path_buf() }),
     }
 }
 
@@ -328,10 +299,7 @@ pub fn read(path: &Path, units_override: Option<Units>) -> Result<MarkerTrajecto
 /// Bytes that are not UTF-8 (Latin-1 marker names from older lab software) become U+FFFD
 /// rather than failing the whole file; numbers are ASCII either way.
 pub(crate) fn read_text(path: &Path) -> Result<String> {
-    let bytes = std::fs::read(path).map_err(|source| MarkerError::Io {
-        file: path.to_path_buf(),
-        source,
-    })?;
+    let bytes = std::fs::read(path).map_err(|source| MarkerError::Io { file: path.to_path_buf(), source })?;
     let text = String::from_utf8_lossy(&bytes);
     Ok(text.strip_prefix('\u{feff}').unwrap_or(&text).to_string())
 }
@@ -388,7 +356,10 @@ pub(crate) fn parse_point(
         return Err(MarkerError::Syntax {
             file: file.to_path_buf(),
             line,
-            msg: format!("{what}{span} has {given} of its 3 coordinates; expected all of {}, {}, {} or none (a missing marker)", cols[0].1, cols[1].1, cols[2].1),
+            msg: format!(
+                "{what}{span} has {given} of its 3 coordinates; expected all of {}, {}, {} or none (a missing marker)",
+                cols[0].1, cols[1].1, cols[2].1
+            ),
         });
     }
     Ok(if given == 3 { p } else { [f64::NAN; 3] })
@@ -396,9 +367,6 @@ pub(crate) fn parse_point(
 
 /// Check a freshly parsed trajectory, reporting a failure against `file`.
 pub(crate) fn checked(file: &Path, traj: MarkerTrajectory) -> Result<MarkerTrajectory> {
-    traj.validate().map_err(|msg| MarkerError::Content {
-        file: file.to_path_buf(),
-        msg,
-    })?;
+    traj.validate().map_err(|msg| MarkerError::Content { file: file.to_path_buf(), msg })?;
     Ok(traj)
 }

@@ -89,18 +89,10 @@ impl NameMap {
     pub fn summary(&self) -> String {
         let mut s = format!("{} of {} markers matched", self.matched(), self.n_targets);
         if !self.unknown.is_empty() {
-            s += &format!(
-                "; {} unknown (ignored): {}",
-                self.unknown.len(),
-                self.unknown.join(", ")
-            );
+            s += &format!("; {} unknown (ignored): {}", self.unknown.len(), self.unknown.join(", "));
         }
         if !self.duplicates.is_empty() {
-            let d: Vec<String> = self
-                .duplicates
-                .iter()
-                .map(|(f, t)| format!("{f} (→ {t})"))
-                .collect();
+            let d: Vec<String> = self.duplicates.iter().map(|(f, t)| format!("{f} (→ {t})")).collect();
             s += &format!("; {} duplicates (ignored): {}", d.len(), d.join(", "));
         }
         if !self.absent.is_empty() {
@@ -115,10 +107,7 @@ fn lookup(name: &str, targets: &[String], kind: MatchKind) -> Option<usize> {
     match kind {
         MatchKind::Exact => targets.iter().position(|t| t == name),
         MatchKind::CaseInsensitive => {
-            let mut hits = targets
-                .iter()
-                .enumerate()
-                .filter(|(_, t)| t.eq_ignore_ascii_case(name));
+            let mut hits = targets.iter().enumerate().filter(|(_, t)| t.eq_ignore_ascii_case(name));
             match (hits.next(), hits.next()) {
                 (Some((i, _)), None) => Some(i),
                 _ => None,
@@ -130,13 +119,9 @@ fn lookup(name: &str, targets: &[String], kind: MatchKind) -> Option<usize> {
             .and_then(|(_, canonical)| targets.iter().position(|t| t == canonical)),
         MatchKind::Prefixed => {
             let (_, bare) = name.rsplit_once(':')?;
-            [
-                MatchKind::Exact,
-                MatchKind::CaseInsensitive,
-                MatchKind::Alias,
-            ]
-            .into_iter()
-            .find_map(|k| lookup(bare, targets, k))
+            [MatchKind::Exact, MatchKind::CaseInsensitive, MatchKind::Alias]
+                .into_iter()
+                .find_map(|k| lookup(bare, targets, k))
         }
     }
 }
@@ -147,12 +132,7 @@ pub fn map_names(file_names: &[String], targets: &[String]) -> NameMap {
     let mut kind = vec![None; file_names.len()];
     let mut claimed = vec![false; targets.len()];
     let mut wanted: Vec<Option<usize>> = vec![None; file_names.len()];
-    for rule in [
-        MatchKind::Exact,
-        MatchKind::CaseInsensitive,
-        MatchKind::Alias,
-        MatchKind::Prefixed,
-    ] {
+    for rule in [MatchKind::Exact, MatchKind::CaseInsensitive, MatchKind::Alias, MatchKind::Prefixed] {
         for (f, name) in file_names.iter().enumerate() {
             if index[f].is_some() {
                 continue;
@@ -177,20 +157,8 @@ pub fn map_names(file_names: &[String], targets: &[String]) -> NameMap {
             (None, None) => unknown.push(name.clone()),
         }
     }
-    let absent = targets
-        .iter()
-        .zip(&claimed)
-        .filter(|(_, c)| !**c)
-        .map(|(t, _)| t.clone())
-        .collect();
-    NameMap {
-        index,
-        kind,
-        unknown,
-        duplicates,
-        absent,
-        n_targets: targets.len(),
-    }
+    let absent = targets.iter().zip(&claimed).filter(|(_, c)| !**c).map(|(t, _)| t.clone()).collect();
+    NameMap { index, kind, unknown, duplicates, absent, n_targets: targets.len() }
 }
 
 /// Match file marker names onto the 102 B3D-99 markers, in `B3d99::get().marker_names` order.

@@ -59,29 +59,19 @@ fn split_axis(header: &str) -> Option<(&str, usize)> {
 
 fn unquote(s: &str) -> &str {
     let s = s.trim();
-    s.strip_prefix('"')
-        .and_then(|r| r.strip_suffix('"'))
-        .unwrap_or(s)
-        .trim()
+    s.strip_prefix('"').and_then(|r| r.strip_suffix('"')).unwrap_or(s).trim()
 }
 
 /// Parse CSV text in `units` (default metres); `file` is used in messages only.
 pub fn parse_csv(text: &str, file: &Path, units: Option<Units>) -> Result<MarkerTrajectory> {
-    let syntax = |line: usize, msg: String| MarkerError::Syntax {
-        file: file.to_path_buf(),
-        line,
-        msg,
-    };
+    let syntax = |line: usize, msg: String| MarkerError::Syntax { file: file.to_path_buf(), line, msg };
     let mut lines = text
         .lines()
         .enumerate()
         .map(|(i, l)| (i + 1, l.trim_end_matches('\r')))
         .filter(|(_, l)| !l.trim().is_empty() && !l.trim_start().starts_with('#'));
     let Some((hn, header_line)) = lines.next() else {
-        return Err(syntax(
-            1,
-            "empty file: expected a header row `time,<marker>_x,<marker>_y,<marker>_z,…`".into(),
-        ));
+        return Err(syntax(1, "empty file: expected a header row `time,<marker>_x,<marker>_y,<marker>_z,…`".into()));
     };
     let delim = if header_line.contains(',') {
         ','
@@ -93,11 +83,7 @@ pub fn parse_csv(text: &str, file: &Path, units: Option<Units>) -> Result<Marker
         ','
     };
     let header: Vec<&str> = header_line.split(delim).map(unquote).collect();
-    let is = |i: usize, want: &[&str]| {
-        header
-            .get(i)
-            .is_some_and(|h| want.iter().any(|w| h.eq_ignore_ascii_case(w)))
-    };
+    let is = |i: usize, want: &[&str]| header.get(i).is_some_and(|h| want.iter().any(|w| h.eq_ignore_ascii_case(w)));
     let time_col = if is(0, &["time", "t", "time_s"]) {
         0
     } else if is(0, &["frame", "frame#"]) && is(1, &["time", "t", "time_s"]) {
@@ -115,15 +101,15 @@ pub fn parse_csv(text: &str, file: &Path, units: Option<Units>) -> Result<Marker
     let mut names: Vec<String> = Vec::new();
     let mut cols: Vec<[Option<usize>; 3]> = Vec::new();
     // Trailing empty header fields come from a trailing separator, not from columns.
-    let last = header
-        .iter()
-        .rposition(|h| !h.is_empty())
-        .map_or(0, |i| i + 1);
+    let last = header.iter().rposition(|h| !h.is_empty()).map_or(0, |i| i + 1);
     for (c, h) in header.iter().enumerate().take(last).skip(time_col + 1) {
         let Some((name, axis)) = split_axis(h) else {
             return Err(syntax(
                 hn,
-                format!("column {}: expected a marker coordinate `<marker>_x`, `<marker>.y` or `<marker>:Z`, found `{h}`", c + 1),
+                format!(
+                    "column {}: expected a marker coordinate `<marker>_x`, `<marker>.y` or `<marker>:Z`, found `{h}`",
+                    c + 1
+                ),
             ));
         };
         let m = match names.iter().position(|n| n == name) {
@@ -137,12 +123,7 @@ pub fn parse_csv(text: &str, file: &Path, units: Option<Units>) -> Result<Marker
         if let Some(prev) = cols[m][axis] {
             return Err(syntax(
                 hn,
-                format!(
-                    "column {}: `{h}` repeats column {} (`{}`)",
-                    c + 1,
-                    prev + 1,
-                    header[prev]
-                ),
+                format!("column {}: `{h}` repeats column {} (`{}`)", c + 1, prev + 1, header[prev]),
             ));
         }
         cols[m][axis] = Some(c);
@@ -152,15 +133,14 @@ pub fn parse_csv(text: &str, file: &Path, units: Option<Units>) -> Result<Marker
         match c {
             [Some(x), Some(y), Some(z)] => triplets.push([*x, *y, *z]),
             _ => {
-                let lacking: Vec<&str> = ["x", "y", "z"]
-                    .iter()
-                    .zip(c)
-                    .filter(|(_, c)| c.is_none())
-                    .map(|(a, _)| *a)
-                    .collect();
+                let lacking: Vec<&str> =
+                    ["x", "y", "z"].iter().zip(c).filter(|(_, c)| c.is_none()).map(|(a, _)| *a).collect();
                 return Err(syntax(
                     hn,
-                    format!("marker `{name}` has no {} column; expected `{name}_x`, `{name}_y` and `{name}_z`", lacking.join(", ")),
+                    format!(
+                        "marker `{name}` has no {} column; expected `{name}_x`, `{name}_y` and `{name}_z`",
+                        lacking.join(", ")
+                    ),
                 ));
             }
         }
@@ -178,10 +158,7 @@ pub fn parse_csv(text: &str, file: &Path, units: Option<Units>) -> Result<Marker
                 file: file.to_path_buf(),
                 line: n,
                 found: if used > last { used } else { row.len() },
-                expected: format!(
-                    "at least {} and at most {last}, one per header column (line {hn})",
-                    time_col + 1
-                ),
+                expected: format!("at least {} and at most {last}, one per header column (line {hn})", time_col + 1),
             });
         }
         let number = |c: usize, what: &str| -> Result<f64> {
@@ -203,27 +180,30 @@ pub fn parse_csv(text: &str, file: &Path, units: Option<Units>) -> Result<Marker
         if let Some(&prev) = times.last() {
             // Both are finite, so `<=` is the negation of `>`.
             if t <= prev {
-                return Err(syntax(n, format!("time {t} is not after {prev} on line {prev_line}; expected strictly increasing times")));
+                return Err(syntax(
+                    n,
+                    format!("time {t} is not after {prev} on line {prev_line}; expected strictly increasing times"),
+                ));
             }
         }
         let mut frame = Vec::with_capacity(names.len());
         for (name, tri) in names.iter().zip(&triplets) {
-            let p = super::parse_point(&row, [(tri[0], "x"), (tri[1], "y"), (tri[2], "z")], scale, file, n, &format!("marker `{name}`"), "")?;
+            let p = super::parse_point(
+                &row,
+                [(tri[0], "x"), (tri[1], "y"), (tri[2], "z")],
+                scale,
+                file,
+                n,
+                &format!("marker `{name}`"),
+                "",
+            )?;
             frame.push(p);
         }
         times.push(t);
         frames.push(frame);
         prev_line = n;
     }
-    checked(
-        file,
-        MarkerTrajectory {
-            names,
-            times,
-            rate: None,
-            frames,
-        },
-    )
+    checked(file, MarkerTrajectory { names, times, rate: None, frames })
 }
 
 /// One marker's samples as written: a point, or null; a null coordinate marks the point missing.
@@ -240,20 +220,14 @@ impl<'de> Deserialize<'de> for OrderedMarkers {
             fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
                 f.write_str("an object mapping marker names to arrays of [x, y, z] or null")
             }
-            fn visit_map<A: MapAccess<'de>>(
-                self,
-                mut map: A,
-            ) -> std::result::Result<Self::Value, A::Error> {
+            fn visit_map<A: MapAccess<'de>>(self, mut map: A) -> std::result::Result<Self::Value, A::Error> {
                 let mut out: Vec<(String, Samples)> = Vec::new();
                 while let Some(name) = map.next_key::<String>()? {
                     if out.iter().any(|(n, _)| *n == name) {
-                        return Err(de::Error::custom(format!(
-                            "marker `{name}` appears twice in `markers`"
-                        )));
+                        return Err(de::Error::custom(format!("marker `{name}` appears twice in `markers`")));
                     }
-                    let samples: Samples = map
-                        .next_value()
-                        .map_err(|e| de::Error::custom(format!("marker `{name}`: {e}")))?;
+                    let samples: Samples =
+                        map.next_value().map_err(|e| de::Error::custom(format!("marker `{name}`: {e}")))?;
                     out.push((name, samples));
                 }
                 Ok(OrderedMarkers(out))
@@ -332,17 +306,9 @@ fn locate(text: &str, needle: &str) -> (usize, usize) {
 }
 
 /// Parse JSON marker text; `file` is used in messages only.
-pub fn parse_json(
-    text: &str,
-    file: &Path,
-    units_override: Option<Units>,
-) -> Result<MarkerTrajectory> {
-    let json_err = |(line, column): (usize, usize), msg: String| MarkerError::Json {
-        file: file.to_path_buf(),
-        line,
-        column,
-        msg,
-    };
+pub fn parse_json(text: &str, file: &Path, units_override: Option<Units>) -> Result<MarkerTrajectory> {
+    let json_err =
+        |(line, column): (usize, usize), msg: String| MarkerError::Json { file: file.to_path_buf(), line, column, msg };
     let doc: JsonDoc = serde_json::from_str(&nan_to_null(text)).map_err(|e| {
         let msg = e.to_string();
         let msg = strip_position(&msg);
@@ -365,10 +331,7 @@ pub fn parse_json(
         })?,
     };
     if let Some(r) = doc.rate.filter(|r| !(r.is_finite() && *r > 0.0)) {
-        return Err(json_err(
-            locate(text, "\"rate\""),
-            format!("`rate` is {r}; expected a positive number of Hz"),
-        ));
+        return Err(json_err(locate(text, "\"rate\""), format!("`rate` is {r}; expected a positive number of Hz")));
     }
     let n = match (&doc.time, doc.markers.0.first()) {
         (Some(t), _) => t.len(),
@@ -381,8 +344,7 @@ pub fn parse_json(
         (None, None) => {
             return Err(json_err(
                 (0, 0),
-                "no `time` array and no `rate`; expected one of them to give the time stamps"
-                    .into(),
+                "no `time` array and no `rate`; expected one of them to give the time stamps".into(),
             ))
         }
     };
@@ -403,13 +365,5 @@ pub fn parse_json(
             });
         }
     }
-    checked(
-        file,
-        MarkerTrajectory {
-            names,
-            times,
-            rate: doc.rate,
-            frames,
-        },
-    )
+    checked(file, MarkerTrajectory { names, times, rate: doc.rate, frames })
 }

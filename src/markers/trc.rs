@@ -43,21 +43,10 @@ fn tokens(line: &str) -> Vec<&str> {
 }
 
 /// Parse `.trc` text; `file` is used in messages only.
-pub fn parse_trc(
-    text: &str,
-    file: &Path,
-    units_override: Option<Units>,
-) -> Result<MarkerTrajectory> {
-    let syntax = |line: usize, msg: String| MarkerError::Syntax {
-        file: file.to_path_buf(),
-        line,
-        msg,
-    };
-    let mut lines = text
-        .lines()
-        .enumerate()
-        .map(|(i, l)| (i + 1, l.trim_end_matches('\r')))
-        .filter(|(_, l)| !l.trim().is_empty());
+pub fn parse_trc(text: &str, file: &Path, units_override: Option<Units>) -> Result<MarkerTrajectory> {
+    let syntax = |line: usize, msg: String| MarkerError::Syntax { file: file.to_path_buf(), line, msg };
+    let mut lines =
+        text.lines().enumerate().map(|(i, l)| (i + 1, l.trim_end_matches('\r'))).filter(|(_, l)| !l.trim().is_empty());
     let mut last_line = 0;
     let mut next_header = |what: &str| -> Result<(usize, &str)> {
         match lines.next() {
@@ -65,24 +54,15 @@ pub fn parse_trc(
                 last_line = n;
                 Ok((n, l))
             }
-            None => Err(syntax(
-                last_line + 1,
-                format!("file ends before the {what}"),
-            )),
+            None => Err(syntax(last_line + 1, format!("file ends before the {what}"))),
         }
     };
 
     let (n1, l1) = next_header("`PathFileType 4 (X/Y/Z) <file>` line")?;
-    if !tokens(l1)
-        .first()
-        .is_some_and(|t| t.eq_ignore_ascii_case("PathFileType"))
-    {
+    if !tokens(l1).first().is_some_and(|t| t.eq_ignore_ascii_case("PathFileType")) {
         return Err(syntax(
             n1,
-            format!(
-                "expected the `PathFileType 4 (X/Y/Z) <file>` line of a .trc file, found `{}`",
-                clip(l1)
-            ),
+            format!("expected the `PathFileType 4 (X/Y/Z) <file>` line of a .trc file, found `{}`", clip(l1)),
         ));
     }
 
@@ -95,36 +75,17 @@ pub fn parse_trc(
             file: file.to_path_buf(),
             line: n3,
             found: values.len(),
-            expected: format!(
-                "one value per header key of line {n2} ({}: {})",
-                keys.len(),
-                keys.join(" ")
-            ),
+            expected: format!("one value per header key of line {n2} ({}: {})", keys.len(), keys.join(" ")),
         });
     }
     let find = |key: &str| keys.iter().position(|k| k.eq_ignore_ascii_case(key));
     let need = |key: &str| {
-        find(key).ok_or_else(|| {
-            syntax(
-                n2,
-                format!(
-                    "expected header key `{key}` (keys found: {})",
-                    keys.join(" ")
-                ),
-            )
-        })
+        find(key).ok_or_else(|| syntax(n2, format!("expected header key `{key}` (keys found: {})", keys.join(" "))))
     };
     let count = |key: &str| -> Result<usize> {
         let j = need(key)?;
         values[j].parse::<usize>().map_err(|_| {
-            syntax(
-                n3,
-                format!(
-                    "column {} ({key}): expected a whole number, found `{}`",
-                    j + 1,
-                    values[j]
-                ),
-            )
+            syntax(n3, format!("column {} ({key}): expected a whole number, found `{}`", j + 1, values[j]))
         })
     };
     let num_frames = count("NumFrames")?;
@@ -158,33 +119,16 @@ pub fn parse_trc(
 
     let (n4, l4) = next_header("marker-name row (`Frame# Time <marker> …`)")?;
     let head = fields(l4);
-    let named = |i: usize, want: &[&str]| {
-        head.get(i)
-            .is_some_and(|h| want.iter().any(|w| h.eq_ignore_ascii_case(w)))
-    };
+    let named = |i: usize, want: &[&str]| head.get(i).is_some_and(|h| want.iter().any(|w| h.eq_ignore_ascii_case(w)));
     if !named(0, &["Frame#", "Frame"]) || !named(1, &["Time"]) {
-        return Err(syntax(
-            n4,
-            format!(
-                "expected the marker-name row `Frame# Time <marker> …`, found `{}`",
-                clip(l4)
-            ),
-        ));
+        return Err(syntax(n4, format!("expected the marker-name row `Frame# Time <marker> …`, found `{}`", clip(l4))));
     }
-    let names: Vec<String> = head[2..]
-        .iter()
-        .filter(|h| !h.is_empty())
-        .map(|h| h.to_string())
-        .collect();
+    let names: Vec<String> = head[2..].iter().filter(|h| !h.is_empty()).map(|h| h.to_string()).collect();
     for (i, n) in names.iter().enumerate() {
         if let Some(j) = names[..i].iter().position(|m| m == n) {
             return Err(syntax(
                 n4,
-                format!(
-                    "marker `{n}` is named twice (markers {} and {}); names must be unique",
-                    j + 1,
-                    i + 1
-                ),
+                format!("marker `{n}` is named twice (markers {} and {}); names must be unique", j + 1, i + 1),
             ));
         }
     }
@@ -204,9 +148,7 @@ pub fn parse_trc(
     if axes.first().is_some_and(|a| a.parse::<f64>().is_ok()) {
         return Err(syntax(
             n5,
-            format!(
-                "expected the coordinate-label row `X1 Y1 Z1 …` for {nm} markers, found a data row"
-            ),
+            format!("expected the coordinate-label row `X1 Y1 Z1 …` for {nm} markers, found a data row"),
         ));
     }
     if axes.len() != 3 * nm {
@@ -214,10 +156,7 @@ pub fn parse_trc(
             file: file.to_path_buf(),
             line: n5,
             found: axes.len(),
-            expected: format!(
-                "3 coordinate labels (X1 Y1 Z1 …) for each of the {nm} markers = {}",
-                3 * nm
-            ),
+            expected: format!("3 coordinate labels (X1 Y1 Z1 …) for each of the {nm} markers = {}", 3 * nm),
         });
     }
 
@@ -277,7 +216,10 @@ pub fn parse_trc(
         if let Some(&prev) = times.last() {
             // Both are finite, so `<=` is the negation of `>`.
             if t <= prev {
-                return Err(syntax(n, format!("Time {t} is not after {prev} on line {prev_line}; expected strictly increasing times")));
+                return Err(syntax(
+                    n,
+                    format!("Time {t} is not after {prev} on line {prev_line}; expected strictly increasing times"),
+                ));
             }
         }
         let mut frame = Vec::with_capacity(nm);
@@ -304,15 +246,7 @@ pub fn parse_trc(
             actual: rows,
         });
     }
-    checked(
-        file,
-        MarkerTrajectory {
-            names,
-            times,
-            rate,
-            frames,
-        },
-    )
+    checked(file, MarkerTrajectory { names, times, rate, frames })
 }
 
 /// The start of a line, for messages about lines that may be long.
@@ -328,29 +262,21 @@ fn clip(line: &str) -> String {
 ///
 /// Without a declared rate, `DataRate` is estimated from the time span (0 for a single frame).
 /// Values are written in their shortest exact form, so metres survive a round trip bit for bit.
-pub fn format_trc(
-    traj: &MarkerTrajectory,
-    units: Units,
-    file_name: &str,
-) -> std::result::Result<String, String> {
+pub fn format_trc(traj: &MarkerTrajectory, units: Units, file_name: &str) -> std::result::Result<String, String> {
     traj.validate()?;
     let n = traj.len();
-    let rate = traj
-        .rate
-        .unwrap_or_else(|| match (traj.times.first(), traj.times.last()) {
-            (Some(a), Some(b)) if n > 1 => (n - 1) as f64 / (b - a),
-            _ => 0.0,
-        });
+    let rate = traj.rate.unwrap_or_else(|| match (traj.times.first(), traj.times.last()) {
+        (Some(a), Some(b)) if n > 1 => (n - 1) as f64 / (b - a),
+        _ => 0.0,
+    });
     let mut s = String::with_capacity(64 * (n + 6) * (1 + traj.n_markers()));
     // Writing into a String cannot fail; the results are discarded for that reason.
     let _ = writeln!(s, "PathFileType\t4\t(X/Y/Z)\t{file_name}");
-    let _ = writeln!(s, "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames");
     let _ = writeln!(
         s,
-        "{rate}\t{rate}\t{n}\t{}\t{}\t{rate}\t1\t{n}",
-        traj.n_markers(),
-        units.label()
+        "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames"
     );
+    let _ = writeln!(s, "{rate}\t{rate}\t{n}\t{}\t{}\t{rate}\t1\t{n}", traj.n_markers(), units.label());
     s.push_str("Frame#\tTime");
     for name in &traj.names {
         let _ = write!(s, "\t{name}\t\t");
@@ -377,19 +303,10 @@ pub fn format_trc(
 
 /// Write a trajectory as a `.trc` file in `units`, atomically (temporary file, then rename).
 pub fn write_trc(path: &Path, traj: &MarkerTrajectory, units: Units) -> Result<()> {
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let text = format_trc(traj, units, &name).map_err(|msg| MarkerError::Content {
-        file: path.to_path_buf(),
-        msg,
-    })?;
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let text = format_trc(traj, units, &name).map_err(|msg| MarkerError::Content { file: path.to_path_buf(), msg })?;
     crate::metrics::write_atomic(path, text.as_bytes()).map_err(|e| match e {
         crate::metrics::MetricsError::Io { file, source } => MarkerError::Io { file, source },
-        other => MarkerError::Io {
-            file: path.to_path_buf(),
-            source: std::io::Error::other(other.to_string()),
-        },
+        other => MarkerError::Io { file: path.to_path_buf(), source: std::io::Error::other(other.to_string()) },
     })
 }

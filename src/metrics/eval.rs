@@ -12,8 +12,25 @@ use super::{MetricsError, Result};
 
 /// The 19 joint centres common to every method in the paper (Appendix A.10), as body names.
 pub const COMMON_19: [&str; 19] = [
-    "pelvis", "femur_r", "femur_l", "tibia_r", "tibia_l", "talus_r", "talus_l", "calcn_r", "calcn_l", "toes_r", "toes_l",
-    "humerus_r", "humerus_l", "ulna_r", "ulna_l", "radius_r", "radius_l", "hand_r", "hand_l",
+    "pelvis",
+    "femur_r",
+    "femur_l",
+    "tibia_r",
+    "tibia_l",
+    "talus_r",
+    "talus_l",
+    "calcn_r",
+    "calcn_l",
+    "toes_r",
+    "toes_l",
+    "humerus_r",
+    "humerus_l",
+    "ulna_r",
+    "ulna_l",
+    "radius_r",
+    "radius_l",
+    "hand_r",
+    "hand_l",
 ];
 
 /// One trial: a prediction and its reference.
@@ -46,7 +63,14 @@ pub struct EvalOptions {
 
 impl Default for EvalOptions {
     fn default() -> Self {
-        Self { method: "pred".into(), joints: None, tolerance: DEFAULT_TIME_TOLERANCE, centre_fit: None, centre_eval: None, plots: true }
+        Self {
+            method: "pred".into(),
+            joints: None,
+            tolerance: DEFAULT_TIME_TOLERANCE,
+            centre_fit: None,
+            centre_eval: None,
+            plots: true,
+        }
     }
 }
 
@@ -70,11 +94,21 @@ fn default_joints(trials: &[Trial]) -> Vec<String> {
 }
 
 fn angle_of<'a>(t: &Trial, r: &'a Recording, joint: &str, side: &'static str) -> Result<&'a [f64]> {
-    r.angle(joint).ok_or_else(|| MetricsError::MissingJoint { trial: t.name.clone(), joint: joint.into(), side, file: file(r) })
+    r.angle(joint).ok_or_else(|| MetricsError::MissingJoint {
+        trial: t.name.clone(),
+        joint: joint.into(),
+        side,
+        file: file(r),
+    })
 }
 
 fn centre_of<'a>(t: &Trial, r: &'a Recording, joint: &str, side: &'static str) -> Result<&'a [Point]> {
-    r.centre(joint).ok_or_else(|| MetricsError::MissingJoint { trial: t.name.clone(), joint: joint.into(), side, file: file(r) })
+    r.centre(joint).ok_or_else(|| MetricsError::MissingJoint {
+        trial: t.name.clone(),
+        joint: joint.into(),
+        side,
+        file: file(r),
+    })
 }
 
 fn names_in_both(t: &Trial) -> Vec<String> {
@@ -90,11 +124,17 @@ pub fn evaluate(trials: &[Trial], opts: &EvalOptions) -> Result<EvalReport> {
     for t in trials {
         for (side, r) in [("prediction", &t.pred), ("reference", &t.reference)] {
             if r.time.is_empty() {
-                return Err(MetricsError::Empty(format!("trial `{}`: the {side} ({}) has no samples", t.name, file(r))));
+                return Err(MetricsError::Empty(format!(
+                    "trial `{}`: the {side} ({}) has no samples",
+                    t.name,
+                    file(r)
+                )));
             }
         }
         let m = match_instants(&t.pred.time, &t.reference.time, opts.tolerance).map_err(|e| match e {
-            MetricsError::Shape(msg) => MetricsError::Shape(format!("trial `{}` ({} vs {}): {msg}", t.name, file(&t.pred), file(&t.reference))),
+            MetricsError::Shape(msg) => {
+                MetricsError::Shape(format!("trial `{}` ({} vs {}): {msg}", t.name, file(&t.pred), file(&t.reference)))
+            }
             MetricsError::NonFinite(msg) => MetricsError::NonFinite(format!("trial `{}`: {msg}", t.name)),
             other => other,
         })?;
@@ -128,7 +168,10 @@ pub fn evaluate(trials: &[Trial], opts: &EvalOptions) -> Result<EvalReport> {
         for j in &joints {
             let (p, r) = (angle_of(t, &t.pred, j, "prediction")?, angle_of(t, &t.reference, j, "reference")?);
             if p.len() != t.pred.time.len() || r.len() != t.reference.time.len() {
-                return Err(MetricsError::Shape(format!("trial `{}`: joint `{j}` and the time base differ in length", t.name)));
+                return Err(MetricsError::Shape(format!(
+                    "trial `{}`: joint `{j}` and the time base differ in length",
+                    t.name
+                )));
             }
             let pm: Vec<f64> = m.iter().map(|&(i, _)| p[i]).collect();
             let rm: Vec<f64> = m.iter().map(|&(_, k)| r[k]).collect();
@@ -190,7 +233,11 @@ pub fn evaluate(trials: &[Trial], opts: &EvalOptions) -> Result<EvalReport> {
             let fit = opts.centre_fit.clone().unwrap_or_else(|| both.clone());
             let eval = opts.centre_eval.clone().unwrap_or_else(|| {
                 let c: Vec<String> = COMMON_19.iter().map(|s| s.to_string()).filter(|n| both.contains(n)).collect();
-                if c.is_empty() { both.clone() } else { c }
+                if c.is_empty() {
+                    both.clone()
+                } else {
+                    c
+                }
             });
             // Index the union of the two sets once, so each frame is a single point list.
             let mut names: Vec<String> = fit.clone();
@@ -272,7 +319,9 @@ pub fn run_eval(pred: &[PathBuf], reference: &[PathBuf], out: &Path, opts: &Eval
     let trials = pred
         .iter()
         .zip(reference)
-        .map(|(p, r)| Ok(Trial { name: trial_name(p, &mut used), pred: read_recording(p)?, reference: read_recording(r)? }))
+        .map(|(p, r)| {
+            Ok(Trial { name: trial_name(p, &mut used), pred: read_recording(p)?, reference: read_recording(r)? })
+        })
         .collect::<Result<Vec<_>>>()?;
     let report = evaluate(&trials, opts)?;
     report.write(out, opts.plots)?;

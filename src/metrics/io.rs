@@ -79,13 +79,18 @@ pub fn parse_mot(text: &str, path: &Path) -> Result<Recording> {
     }
     let (label_line, labels) = loop {
         match lines.next() {
-            Some((n, l)) if !l.trim().is_empty() => break (n, l.split_whitespace().map(str::to_owned).collect::<Vec<_>>()),
+            Some((n, l)) if !l.trim().is_empty() => {
+                break (n, l.split_whitespace().map(str::to_owned).collect::<Vec<_>>())
+            }
             Some(_) => continue,
             None => return Err(err(0, "no column labels after `endheader`".into())),
         }
     };
     if !labels.first().is_some_and(|l| l.eq_ignore_ascii_case("time")) {
-        return Err(err(label_line, format!("first column must be `time`, found `{}`", labels.first().map_or("", |s| s))));
+        return Err(err(
+            label_line,
+            format!("first column must be `time`, found `{}`", labels.first().map_or("", |s| s)),
+        ));
     }
     let mut cols: Vec<Vec<f64>> = vec![Vec::new(); labels.len()];
     for (n, l) in lines {
@@ -152,7 +157,11 @@ pub fn parse_json(text: &str, path: &Path) -> Result<Recording> {
         if vals.len() != time.len() {
             return Err(err(0, format!("angle `{name}` has {} samples but `time` has {}", vals.len(), time.len())));
         }
-        let mut v = vals.iter().enumerate().map(|(i, &x)| finite(x, &format!("angle `{name}`"), i)).collect::<Result<Vec<_>>>()?;
+        let mut v = vals
+            .iter()
+            .enumerate()
+            .map(|(i, &x)| finite(x, &format!("angle `{name}`"), i))
+            .collect::<Result<Vec<_>>>()?;
         if !r.in_degrees && !is_translation(&name) {
             v.iter_mut().for_each(|x| *x = x.to_degrees());
         }
@@ -166,13 +175,18 @@ pub fn parse_json(text: &str, path: &Path) -> Result<Recording> {
     let mut centres = Vec::new();
     for (name, pts) in r.joint_centres {
         if pts.len() != time.len() {
-            return Err(err(0, format!("joint centre `{name}` has {} samples but `time` has {}", pts.len(), time.len())));
+            return Err(err(
+                0,
+                format!("joint centre `{name}` has {} samples but `time` has {}", pts.len(), time.len()),
+            ));
         }
         let what = format!("joint centre `{name}`");
         let p = pts
             .iter()
             .enumerate()
-            .map(|(i, q)| Ok([finite(q[0], &what, i)? * to_mm, finite(q[1], &what, i)? * to_mm, finite(q[2], &what, i)? * to_mm]))
+            .map(|(i, q)| {
+                Ok([finite(q[0], &what, i)? * to_mm, finite(q[1], &what, i)? * to_mm, finite(q[2], &what, i)? * to_mm])
+            })
             .collect::<Result<Vec<Point>>>()?;
         centres.push((name, p));
     }

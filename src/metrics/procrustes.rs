@@ -56,7 +56,10 @@ fn jacobi4(mut a: [[f64; 4]; 4]) -> ([f64; 4], [[f64; 4]; 4]) {
         row[i] = 1.0;
     }
     for _sweep in 0..64 {
-        let off: f64 = (0..4).flat_map(|i| (0..4).filter(move |&j| j != i).map(move |j| (i, j))).map(|(i, j)| a[i][j] * a[i][j]).sum();
+        let off: f64 = (0..4)
+            .flat_map(|i| (0..4).filter(move |&j| j != i).map(move |j| (i, j)))
+            .map(|(i, j)| a[i][j] * a[i][j])
+            .sum();
         let scale: f64 = (0..4).map(|i| a[i][i] * a[i][i]).sum::<f64>() + off;
         if off <= f64::EPSILON * f64::EPSILON * scale || off == 0.0 {
             break;
@@ -95,7 +98,11 @@ fn jacobi4(mut a: [[f64; 4]; 4]) -> ([f64; 4], [[f64; 4]; 4]) {
 
 fn fit(src: &[Point], dst: &[Point], with_scale: bool) -> Result<Transform> {
     if src.len() != dst.len() {
-        return Err(MetricsError::Shape(format!("alignment: {} predicted points vs {} reference points", src.len(), dst.len())));
+        return Err(MetricsError::Shape(format!(
+            "alignment: {} predicted points vs {} reference points",
+            src.len(),
+            dst.len()
+        )));
     }
     if src.len() < 3 {
         return Err(MetricsError::Empty(format!("alignment needs at least 3 points, got {}", src.len())));
@@ -166,9 +173,19 @@ pub fn fit_rigid(pred: &[Point], reference: &[Point]) -> Result<Transform> {
     fit(pred, reference, false)
 }
 
-fn aligned_error(pred: &[Point], reference: &[Point], fit_set: &[usize], eval_set: &[usize], with_scale: bool) -> Result<f64> {
+fn aligned_error(
+    pred: &[Point],
+    reference: &[Point],
+    fit_set: &[usize],
+    eval_set: &[usize],
+    with_scale: bool,
+) -> Result<f64> {
     if pred.len() != reference.len() {
-        return Err(MetricsError::Shape(format!("{} predicted joints vs {} reference joints", pred.len(), reference.len())));
+        return Err(MetricsError::Shape(format!(
+            "{} predicted joints vs {} reference joints",
+            pred.len(),
+            reference.len()
+        )));
     }
     if eval_set.is_empty() {
         return Err(MetricsError::Empty("evaluation joint set".into()));

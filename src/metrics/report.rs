@@ -111,9 +111,17 @@ fn csv_field(s: &str) -> String {
 impl EvalReport {
     /// Rows of the summary table: (label, raw, bias-corrected, bias) as display strings.
     fn summary_rows(&self) -> Vec<[String; 4]> {
-        let mut rows: Vec<[String; 4]> =
-            self.joints.iter().map(|j| [j.joint.clone(), cell(&j.raw), cell(&j.corrected), format!("{:+.2}", j.bias)]).collect();
-        rows.push(["Avg MJAE (°)".into(), format!("{:.2}", self.avg_raw), format!("{:.2}", self.avg_corrected), String::new()]);
+        let mut rows: Vec<[String; 4]> = self
+            .joints
+            .iter()
+            .map(|j| [j.joint.clone(), cell(&j.raw), cell(&j.corrected), format!("{:+.2}", j.bias)])
+            .collect();
+        rows.push([
+            "Avg MJAE (°)".into(),
+            format!("{:.2}", self.avg_raw),
+            format!("{:.2}", self.avg_corrected),
+            String::new(),
+        ]);
         if let Some(p) = &self.pa_mpjpe {
             rows.push(["PA-MPJPE (mm)".into(), cell(p), String::new(), String::new()]);
         }
@@ -147,9 +155,22 @@ impl EvalReport {
         let _ = writeln!(s, "method `{}`: {n} trial(s); MJAE in degrees as median (nIQR) over trials", self.method);
         let head = ["joint", "MJAE raw", "MJAE bias-corr.", "bias (°)"];
         let rows = self.summary_rows();
-        let w: Vec<usize> = (0..4).map(|c| rows.iter().map(|r| r[c].chars().count()).chain([head[c].len()]).max().unwrap_or(0)).collect();
+        let w: Vec<usize> = (0..4)
+            .map(|c| rows.iter().map(|r| r[c].chars().count()).chain([head[c].len()]).max().unwrap_or(0))
+            .collect();
         let line = |s: &mut String, r: &[String]| {
-            let _ = writeln!(s, "{:<a$}  {:>b$}  {:>c$}  {:>d$}", r[0], r[1], r[2], r[3], a = w[0], b = w[1], c = w[2], d = w[3]);
+            let _ = writeln!(
+                s,
+                "{:<a$}  {:>b$}  {:>c$}  {:>d$}",
+                r[0],
+                r[1],
+                r[2],
+                r[3],
+                a = w[0],
+                b = w[1],
+                c = w[2],
+                d = w[3]
+            );
         };
         line(&mut s, &head.map(String::from));
         for r in &rows {
@@ -158,7 +179,9 @@ impl EvalReport {
         let _ = writeln!(s);
         let head = ["trial", "instants scored", "samples pred/ref", "mean MJAE corr.", "PA-MPJPE", "rigid MPJPE"];
         let rows = self.trial_rows();
-        let w: Vec<usize> = (0..6).map(|c| rows.iter().map(|r| r[c].chars().count()).chain([head[c].len()]).max().unwrap_or(0)).collect();
+        let w: Vec<usize> = (0..6)
+            .map(|c| rows.iter().map(|r| r[c].chars().count()).chain([head[c].len()]).max().unwrap_or(0))
+            .collect();
         let line = |s: &mut String, r: &[String]| {
             let mut l = format!("{:<a$}", r[0], a = w[0]);
             for c in 1..6 {

@@ -12,8 +12,8 @@ use std::path::Path;
 use b3d_engine::{Batch, Gpu, Tensor};
 use b3d_ik::b3d99::B3d99;
 use b3d_ik::fk::{self, gpu::GpuModel, Params};
-use b3d_wgpu::fit::{self, FitError, FitOptions, FitResult};
 pub use b3d_wgpu::fit::GpuFrameSolver;
+use b3d_wgpu::fit::{self, FitError, FitOptions, FitResult};
 use b3d_wgpu::markers::{self, MarkerTrajectory};
 
 /// The shipped example trajectory (`data/walk.trc`), so the page works without a file.
@@ -127,14 +127,23 @@ pub async fn gpu_fk(gpu: &Gpu, gm: &GpuModel, fit: &FitResult) -> Result<(Vec<f3
     let delta = Tensor::from_f32(gpu, &[n, gm.ngroups], &d)?;
     let offsets = Tensor::from_f32(gpu, &[n, gm.nsite, 3], &o)?;
     let mut batch = Batch::new(gpu);
-    let out = fk::gpu::forward(&mut batch, gm, &fk::gpu::Inputs { qpos: &qpos, delta: Some(&delta), offsets: Some(&offsets) })?;
+    let out = fk::gpu::forward(
+        &mut batch,
+        gm,
+        &fk::gpu::Inputs { qpos: &qpos, delta: Some(&delta), offsets: Some(&offsets) },
+    )?;
     batch.submit();
     Ok((out.xpos.read_f32_async().await?, out.site_xpos.read_f32_async().await?))
 }
 
 /// The arrays of a finished fit; `gpu_fk` holds the GPU FK's body origins and sites when a GPU
 /// ran it (checked against the f64 FK, and then drawn).
-pub fn output(traj: &MarkerTrajectory, fit: &FitResult, gpu_fk: Option<(Vec<f32>, Vec<f32>)>, solver: &str) -> Result<FitOutput, WebError> {
+pub fn output(
+    traj: &MarkerTrajectory,
+    fit: &FitResult,
+    gpu_fk: Option<(Vec<f32>, Vec<f32>)>,
+    solver: &str,
+) -> Result<FitOutput, WebError> {
     let b = B3d99::get();
     let m = &b.model;
     let n = fit.frames.len();
@@ -150,13 +159,21 @@ pub fn output(traj: &MarkerTrajectory, fit: &FitResult, gpu_fk: Option<(Vec<f32>
                     cpu_sites.len()
                 )));
             }
-            let err = gx.iter().zip(&cpu_xpos).chain(gs.iter().zip(&cpu_sites)).map(|(g, c)| (*g as f64 - c).abs()).fold(0.0f64, |a, e| if e.is_nan() { f64::INFINITY } else { a.max(e) });
+            let err = gx
+                .iter()
+                .zip(&cpu_xpos)
+                .chain(gs.iter().zip(&cpu_sites))
+                .map(|(g, c)| (*g as f64 - c).abs())
+                .fold(0.0f64, |a, e| if e.is_nan() { f64::INFINITY } else { a.max(e) });
             (gx.iter().map(|&v| v as f64).collect(), gs.iter().map(|&v| v as f64).collect::<Vec<f64>>(), err)
         }
         None => (cpu_xpos, cpu_sites, f64::NAN),
     };
     let ns = m.sites.len();
-    let fitted = (0..n).flat_map(|f| fit.marker_sites.iter().flat_map(move |&s| (0..3).map(move |c| (f, s, c)))).map(|(f, s, c)| sites[(f * ns + s) * 3 + c]).collect();
+    let fitted = (0..n)
+        .flat_map(|f| fit.marker_sites.iter().flat_map(move |&s| (0..3).map(move |c| (f, s, c))))
+        .map(|(f, s, c)| sites[(f * ns + s) * 3 + c])
+        .collect();
     let observed = (0..n).flat_map(|f| fit.names.reorder(&traj.frames[f])).flatten().collect();
     let (columns, rows) = fit::mot_columns(fit);
     let mut rms: Vec<f64> = fit.frames.iter().map(|s| s.rms).filter(|v| v.is_finite()).collect();
@@ -171,11 +188,21 @@ pub fn output(traj: &MarkerTrajectory, fit: &FitResult, gpu_fk: Option<(Vec<f32>
         marker_names: fit.marker_names.clone(),
         observed,
         fitted,
-        body_names: m.bodies.iter().enumerate().map(|(i, b)| b.name.clone().unwrap_or_else(|| format!("body{i}"))).collect(),
+        body_names: m
+            .bodies
+            .iter()
+            .enumerate()
+            .map(|(i, b)| b.name.clone().unwrap_or_else(|| format!("body{i}")))
+            .collect(),
         parents: m.bodies.iter().map(|b| b.parent as u32).collect(),
         body_xpos,
         rms: fit.frames.iter().map(|s| s.rms).collect(),
-        flags: fit.frames.iter().zip(&fit.times).filter_map(|(s, t)| s.flag.as_ref().map(|r| format!("t={t:.3}s: {r}"))).collect(),
+        flags: fit
+            .frames
+            .iter()
+            .zip(&fit.times)
+            .filter_map(|(s, t)| s.flag.as_ref().map(|r| format!("t={t:.3}s: {r}")))
+            .collect(),
         fk_max_error,
         solver: solver.to_string(),
         summary: format!(
@@ -201,13 +228,20 @@ mod tests {
     /// A short schedule so the test runs in seconds; the arrays' layout is what is checked.
     fn quick() -> FitOptions {
         let few = |c: Config| Config { stages: c.stages.iter().map(|s| Stage { iterations: 4, ..*s }).collect(), ..c };
-        FitOptions { cold: few(Config::cold()), warm: few(Config::warm()), scale_frames: 2, rounds: 1, ..FitOptions::default() }
+        FitOptions {
+            cold: few(Config::cold()),
+            warm: few(Config::warm()),
+            scale_frames: 2,
+            rounds: 1,
+            ..FitOptions::default()
+        }
     }
 
     #[test]
     fn example_parses_like_the_file_reader() {
         let text = parse_markers("walk.trc", EXAMPLE_TRC).expect("parse");
-        let file = markers::read(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../data/walk.trc")), None).expect("read");
+        let file =
+            markers::read(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../data/walk.trc")), None).expect("read");
         assert_eq!(text.names, file.names);
         assert_eq!(text.times, file.times);
         assert_eq!(format!("{:?}", text.frames), format!("{:?}", file.frames));
@@ -228,14 +262,22 @@ mod tests {
         let out = output(&traj, &fit, None, "cpu").expect("output");
         let b = B3d99::get();
         let (nb, nm) = (b.model.bodies.len(), fit.marker_names.len());
-        assert_eq!((out.frames, out.qpos.len(), out.body_xpos.len(), out.fitted.len(), out.observed.len()), (3, 3 * b.model.nq, 3 * nb * 3, 3 * nm * 3, 3 * nm * 3));
+        assert_eq!(
+            (out.frames, out.qpos.len(), out.body_xpos.len(), out.fitted.len(), out.observed.len()),
+            (3, 3 * b.model.nq, 3 * nb * 3, 3 * nm * 3, 3 * nm * 3)
+        );
         let (cols, rows) = fit::mot_columns(&fit);
         assert_eq!(out.columns, cols);
         assert_eq!(out.values[cols.len()..2 * cols.len()], rows[1][..]);
         // Frame 2's fitted sites are its FK with the shared scale and offsets, at the marker sites.
         let s = fit.shared.as_ref().expect("shared mode");
         let scales = b.scale.body_scales(&s.delta).expect("scales");
-        let fk2 = fk::forward(&b.model, &fit.frames[2].state.qpos, &Params { scales: Some(&scales), offsets: Some(&s.offsets) }).expect("fk");
+        let fk2 = fk::forward(
+            &b.model,
+            &fit.frames[2].state.qpos,
+            &Params { scales: Some(&scales), offsets: Some(&s.offsets) },
+        )
+        .expect("fk");
         for (k, &site) in fit.marker_sites.iter().enumerate() {
             for c in 0..3 {
                 assert_eq!(out.fitted[(2 * nm + k) * 3 + c], fk2.site_xpos[site][c]);

@@ -45,7 +45,12 @@ impl<S: FrameSolver> FrameSolver for Yielding<'_, S> {
         self.0.batched()
     }
 
-    async fn solve(&self, ik: &IkModel, cfg: &Config, problems: &[(Targets, State)]) -> Result<Vec<Solution>, FitError> {
+    async fn solve(
+        &self,
+        ik: &IkModel,
+        cfg: &Config,
+        problems: &[(Targets, State)],
+    ) -> Result<Vec<Solution>, FitError> {
         // A rejected timer promise only means the yield did not happen; the solve goes on.
         let _ = JsFuture::from(b3d_yield()).await;
         self.0.solve(ik, cfg, problems).await
@@ -89,7 +94,8 @@ pub async fn connect(webgpu: bool) -> B3d {
             let i = gpu.info();
             // wgpu's WebGPU backend leaves the name empty; the page adds the browser's GPUAdapterInfo.
             let name = if i.name.is_empty() { String::new() } else { format!("{}, ", i.name) };
-            let adapter = format!("{name}{:?}{}", i.backend, if i.default_limits { ", WebGPU default limits" } else { "" });
+            let adapter =
+                format!("{name}{:?}{}", i.backend, if i.default_limits { ", WebGPU default limits" } else { "" });
             B3d { inner: Rc::new(Inner { gpu: Some((gpu, gm)) }), adapter, gpu_error: None }
         }
         Err(e) => B3d { inner: Rc::new(Inner { gpu: None }), adapter: String::new(), gpu_error: Some(e) },
@@ -129,7 +135,13 @@ impl B3d {
 
     /// B3D-99's bodies (world first).
     pub fn body_names(&self) -> Vec<String> {
-        B3d99::get().model.bodies.iter().enumerate().map(|(i, b)| b.name.clone().unwrap_or_else(|| format!("body{i}"))).collect()
+        B3d99::get()
+            .model
+            .bodies
+            .iter()
+            .enumerate()
+            .map(|(i, b)| b.name.clone().unwrap_or_else(|| format!("body{i}")))
+            .collect()
     }
 
     /// Parent of each body (the world is its own).
@@ -152,14 +164,25 @@ impl B3d {
     pub fn fk(&self, qpos: Vec<f32>) -> Promise {
         let inner = self.inner.clone();
         future_to_promise(async move {
-            let Some((gpu, gm)) = &inner.gpu else { return Err(js_err("no WebGPU device: FK on the GPU is unavailable")) };
+            let Some((gpu, gm)) = &inner.gpu else {
+                return Err(js_err("no WebGPU device: FK on the GPU is unavailable"));
+            };
             if qpos.is_empty() || !qpos.len().is_multiple_of(gm.nq) {
-                return Err(js_err(format!("fk: qpos has {} values, expected a multiple of nq = {}", qpos.len(), gm.nq)));
+                return Err(js_err(format!(
+                    "fk: qpos has {} values, expected a multiple of nq = {}",
+                    qpos.len(),
+                    gm.nq
+                )));
             }
             let n = qpos.len() / gm.nq;
             let q = Tensor::from_f32(gpu, &[n, gm.nq], &qpos).map_err(js_err)?;
             let mut batch = Batch::new(gpu);
-            let out = b3d_ik::fk::gpu::forward(&mut batch, gm, &b3d_ik::fk::gpu::Inputs { qpos: &q, delta: None, offsets: None }).map_err(js_err)?;
+            let out = b3d_ik::fk::gpu::forward(
+                &mut batch,
+                gm,
+                &b3d_ik::fk::gpu::Inputs { qpos: &q, delta: None, offsets: None },
+            )
+            .map_err(js_err)?;
             batch.submit();
             let xpos = out.xpos.read_f32_async().await.map_err(js_err)?;
             let site_xpos = out.site_xpos.read_f32_async().await.map_err(js_err)?;

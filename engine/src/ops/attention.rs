@@ -16,10 +16,15 @@ use crate::gpu::Gpu;
 use crate::registry::{Defines, Kernel};
 use crate::tensor::{DType, Tensor};
 
-use super::{bytes_of, index_u32};
 use super::rope::HeadView;
+use super::{bytes_of, index_u32};
 
-const KERNEL: Kernel = Kernel { name: "attention", source: include_str!("../../../shaders/attention.wgsl"), includes: &[], unchecked: false };
+const KERNEL: Kernel = Kernel {
+    name: "attention",
+    source: include_str!("../../../shaders/attention.wgsl"),
+    includes: &[],
+    unchecked: false,
+};
 
 /// Largest head_dim the kernel takes (the accumulators live in registers).
 pub const MAX_HEAD_DIM: usize = 128;
@@ -66,19 +71,36 @@ impl Plan {
 
     fn check(&self, gpu: &Gpu) -> Result<()> {
         let bad = |d: String| Err(EngineError::Invalid { op: "attention", detail: d });
-        if self.wg == 0 || self.wg > gpu.limits().max_compute_invocations_per_workgroup || self.rows == 0 || self.rows > 8 || self.kb == 0 || self.kb > 16 {
-            return bad(format!("plan {self:?} is outside the device's workgroup limits or the kernel's unroll limits"));
+        if self.wg == 0
+            || self.wg > gpu.limits().max_compute_invocations_per_workgroup
+            || self.rows == 0
+            || self.rows > 8
+            || self.kb == 0
+            || self.kb > 16
+        {
+            return bad(format!(
+                "plan {self:?} is outside the device's workgroup limits or the kernel's unroll limits"
+            ));
         }
         if self.subgroup {
             match subgroup_size(gpu) {
                 None => {
                     let f = gpu.features();
                     if !f.subgroups {
-                        return Err(EngineError::MissingFeature { kernel: "attention", feature: "subgroups", adapter: gpu.info().name.clone() });
+                        return Err(EngineError::MissingFeature {
+                            kernel: "attention",
+                            feature: "subgroups",
+                            adapter: gpu.info().name.clone(),
+                        });
                     }
-                    return bad(format!("the subgroup plan needs a fixed subgroup size (device: {}..{})", f.subgroup_min_size, f.subgroup_max_size));
+                    return bad(format!(
+                        "the subgroup plan needs a fixed subgroup size (device: {}..{})",
+                        f.subgroup_min_size, f.subgroup_max_size
+                    ));
                 }
-                Some(s) if !self.wg.is_multiple_of(s) => return bad(format!("plan {self:?}: workgroup size must be a multiple of the subgroup size {s}")),
+                Some(s) if !self.wg.is_multiple_of(s) => {
+                    return bad(format!("plan {self:?}: workgroup size must be a multiple of the subgroup size {s}"))
+                }
                 Some(_) => {}
             }
         }
@@ -89,7 +111,8 @@ impl Plan {
 /// The subgroup size when subgroups are on and it cannot vary.
 fn subgroup_size(gpu: &Gpu) -> Option<u32> {
     let f = gpu.features();
-    (f.subgroups && f.subgroup_min_size == f.subgroup_max_size && f.subgroup_min_size > 0 && f.subgroup_min_size <= 128).then_some(f.subgroup_min_size)
+    (f.subgroups && f.subgroup_min_size == f.subgroup_max_size && f.subgroup_min_size > 0 && f.subgroup_min_size <= 128)
+        .then_some(f.subgroup_min_size)
 }
 
 #[repr(C)]
@@ -151,7 +174,12 @@ fn generate(plan: &Plan, dh: usize, sg: Option<u32>) -> [String; 3] {
         }
         let chunk = |o: &mut String, name: &str, ld: &str, row: &str, jj: usize, c: usize| match sg {
             Some(s) => {
-                let _ = writeln!(o, "        let {name}{jj}_{c} = subgroupBroadcast({name}l{jj}_{}, {}u);", c / s as usize, c % s as usize);
+                let _ = writeln!(
+                    o,
+                    "        let {name}{jj}_{c} = subgroupBroadcast({name}l{jj}_{}, {}u);",
+                    c / s as usize,
+                    c % s as usize
+                );
             }
             None => {
                 let _ = writeln!(o, "        let {name}{jj}_{c} = {ld}({row}{jj} + {}u);", 4 * c);
@@ -253,19 +281,31 @@ fn defines(plan: &Plan, dh: usize, sg: Option<u32>, vec4: bool) -> Defines {
     ]
 }
 
-
 fn bad_shape(detail: String) -> EngineError {
     EngineError::Shape { op: "attention", detail }
 }
 
 /// `softmax(scale·q·kᵀ)·v` for every batch item and head; returns `[batch, q_tokens, heads·head_dim]`.
 /// q, k and v must agree on batch, heads and head_dim (a multiple of 4, at most 128), k and v on tokens.
-pub fn attention(batch: &mut Batch, q: (&Tensor, HeadView), k: (&Tensor, HeadView), v: (&Tensor, HeadView), scale: f32) -> Result<Tensor> {
+pub fn attention(
+    batch: &mut Batch,
+    q: (&Tensor, HeadView),
+    k: (&Tensor, HeadView),
+    v: (&Tensor, HeadView),
+    scale: f32,
+) -> Result<Tensor> {
     attention_with(batch, q, k, v, scale, None)
 }
 
 /// [`attention`] with an explicit plan (`None` = [`Plan::best`]).
-pub fn attention_with(batch: &mut Batch, q: (&Tensor, HeadView), k: (&Tensor, HeadView), v: (&Tensor, HeadView), scale: f32, plan: Option<Plan>) -> Result<Tensor> {
+pub fn attention_with(
+    batch: &mut Batch,
+    q: (&Tensor, HeadView),
+    k: (&Tensor, HeadView),
+    v: (&Tensor, HeadView),
+    scale: f32,
+    plan: Option<Plan>,
+) -> Result<Tensor> {
     let gpu = batch.gpu().clone();
     let ((tq, vq), (tk, vk), (tv, vv)) = (q, k, v);
     vq.check("attention", "q", tq)?;
@@ -284,7 +324,10 @@ pub fn attention_with(batch: &mut Batch, q: (&Tensor, HeadView), k: (&Tensor, He
     }
     let dh = vq.head_dim;
     if dh == 0 || !dh.is_multiple_of(4) || dh > MAX_HEAD_DIM {
-        return Err(EngineError::Invalid { op: "attention", detail: format!("head_dim {dh} must be a positive multiple of 4 and at most {MAX_HEAD_DIM}") });
+        return Err(EngineError::Invalid {
+            op: "attention",
+            detail: format!("head_dim {dh} must be a positive multiple of 4 and at most {MAX_HEAD_DIM}"),
+        });
     }
     if vk.tokens == 0 && vq.tokens > 0 {
         return Err(bad_shape("k and v views have 0 tokens; attention needs at least one key".into()));
@@ -297,11 +340,26 @@ pub fn attention_with(batch: &mut Batch, q: (&Tensor, HeadView), k: (&Tensor, He
     plan.check(&gpu)?;
     let sg = if plan.subgroup { subgroup_size(&gpu) } else { None };
     let (bq, bk, bv, bo) = (tq.bind_range("q")?, tk.bind_range("k")?, tv.bind_range("v")?, out.bind_range("out")?);
-    let (off_q, off_k, off_v) = (bq.word_offset as usize + vq.offset, bk.word_offset as usize + vk.offset, bv.word_offset as usize + vv.offset);
-    let aligned = [off_q, vq.batch_stride, vq.token_stride, vq.head_stride, off_k, vk.batch_stride, vk.token_stride, vk.head_stride, off_v, vv.batch_stride, vv.token_stride, vv.head_stride]
-        .iter()
-        .all(|s| s.is_multiple_of(4));
-    let pipe = gpu.pipeline_generated(&KERNEL, "main", &defines(&plan, dh, sg, aligned), || generated(&plan, dh, sg))?;
+    let (off_q, off_k, off_v) =
+        (bq.word_offset as usize + vq.offset, bk.word_offset as usize + vk.offset, bv.word_offset as usize + vv.offset);
+    let aligned = [
+        off_q,
+        vq.batch_stride,
+        vq.token_stride,
+        vq.head_stride,
+        off_k,
+        vk.batch_stride,
+        vk.token_stride,
+        vk.head_stride,
+        off_v,
+        vv.batch_stride,
+        vv.token_stride,
+        vv.head_stride,
+    ]
+    .iter()
+    .all(|s| s.is_multiple_of(4));
+    let pipe =
+        gpu.pipeline_generated(&KERNEL, "main", &defines(&plan, dh, sg, aligned), || generated(&plan, dh, sg))?;
     let p = Params {
         nq: index_u32("attention", "q tokens", vq.tokens)?,
         nk: index_u32("attention", "k tokens", vk.tokens)?,
@@ -325,7 +383,11 @@ pub fn attention_with(batch: &mut Batch, q: (&Tensor, HeadView), k: (&Tensor, He
         _p2: 0,
     };
     index_u32("attention", "output elements", out.numel())?;
-    let groups = [index_u32("attention", "query blocks", vq.tokens.div_ceil((plan.wg * plan.rows) as usize))?, p.heads, index_u32("attention", "batch", vq.batch)?];
+    let groups = [
+        index_u32("attention", "query blocks", vq.tokens.div_ceil((plan.wg * plan.rows) as usize))?,
+        p.heads,
+        index_u32("attention", "batch", vq.batch)?,
+    ];
     batch.dispatch(&pipe, bytes_of(&p), &[("q", tq), ("k", tk), ("v", tv), ("out", &out)], groups)?;
     Ok(out)
 }
@@ -378,7 +440,11 @@ mod tests {
 
     /// The device's two best plans (subgroup and plain) and two odd ones for the generator's corners.
     fn plans(gpu: &Gpu) -> Vec<Plan> {
-        let mut p = vec![Plan::best_plain(gpu), Plan { rows: 3, wg: 16, kb: 5, subgroup: false }, Plan { rows: 1, wg: 32, kb: 1, subgroup: false }];
+        let mut p = vec![
+            Plan::best_plain(gpu),
+            Plan { rows: 3, wg: 16, kb: 5, subgroup: false },
+            Plan { rows: 1, wg: 32, kb: 1, subgroup: false },
+        ];
         if Plan::best(gpu).subgroup {
             p.push(Plan::best(gpu));
             p.push(Plan { rows: 1, wg: 16, kb: 3, subgroup: true });
@@ -431,7 +497,16 @@ mod tests {
             let tq = Tensor::from_f32(&gpu, &[pad + bsz * nq * c], &qd).unwrap();
             let tkv = Tensor::from_f32(&gpu, &[kvd.len()], &kvd).unwrap();
             let vq = HeadView { offset: pad, ..HeadView::contiguous(bsz, nq, heads, dh) };
-            let kv = |which: usize| HeadView { batch: bsz, tokens: nk, heads, head_dim: dh, offset: which * c, batch_stride: nk * 2 * c, token_stride: 2 * c, head_stride: dh };
+            let kv = |which: usize| HeadView {
+                batch: bsz,
+                tokens: nk,
+                heads,
+                head_dim: dh,
+                offset: which * c,
+                batch_stride: nk * 2 * c,
+                token_stride: 2 * c,
+                head_stride: dh,
+            };
             let (vk, vv) = (kv(0), kv(1));
             let scale = 1.0 / (dh as f32).sqrt();
             let want = cpu::attention((&qd, &vq), (&kvd, &vk), (&kvd, &vv), scale);
@@ -475,7 +550,10 @@ mod tests {
         let [vq, vk, vv] = [0, 1, 2].map(|w| HeadView::qkv(1, 4, 2, 8, w));
         let mut b = Batch::new(&gpu);
         let e = attention(&mut b, (&t, vq), (&t, HeadView { heads: 1, ..vk }), (&t, vv), 1.0).unwrap_err().to_string();
-        assert!(e.contains("k view has [batch 1, heads 1, head_dim 8], expected q's [batch 1, heads 2, head_dim 8]"), "{e}");
+        assert!(
+            e.contains("k view has [batch 1, heads 1, head_dim 8], expected q's [batch 1, heads 2, head_dim 8]"),
+            "{e}"
+        );
         let e = attention(&mut b, (&t, vq), (&t, vk), (&t, HeadView { tokens: 3, ..vv }), 1.0).unwrap_err().to_string();
         assert!(e.contains("v view has 3 tokens, expected k's 4"), "{e}");
         let e = attention(&mut b, (&t, HeadView { tokens: 5, ..vq }), (&t, vk), (&t, vv), 1.0).unwrap_err().to_string();
@@ -541,7 +619,12 @@ mod tests {
                 best = best.min(t0.elapsed().as_secs_f64());
             }
             let pk = peak(8);
-            eprintln!("{plan:?}: {:.3} s, {:.2} GFLOP/s ({:.0}% of the vec4x8 peak {pk:.2} measured right after)", best, flops / best / 1e9, 100.0 * flops / best / 1e9 / pk);
+            eprintln!(
+                "{plan:?}: {:.3} s, {:.2} GFLOP/s ({:.0}% of the vec4x8 peak {pk:.2} measured right after)",
+                best,
+                flops / best / 1e9,
+                100.0 * flops / best / 1e9 / pk
+            );
         }
     }
 }

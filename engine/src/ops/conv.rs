@@ -10,7 +10,12 @@ use crate::tensor::{DType, Tensor};
 
 use super::{bytes_of, index_u32};
 
-const KERNEL: Kernel = Kernel { name: "patch_embed", source: include_str!("../../../shaders/patch_embed.wgsl"), includes: &[], unchecked: false };
+const KERNEL: Kernel = Kernel {
+    name: "patch_embed",
+    source: include_str!("../../../shaders/patch_embed.wgsl"),
+    includes: &[],
+    unchecked: false,
+};
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
@@ -28,7 +33,6 @@ struct Params {
     _p: [u32; 2],
 }
 
-
 fn bad_shape(detail: String) -> EngineError {
     EngineError::Shape { op: "patch_embed", detail }
 }
@@ -36,10 +40,21 @@ fn bad_shape(detail: String) -> EngineError {
 /// Record the patch embedding of an NCHW f32 `image [B, C, H, W]` with `weight [D, C, P, P]`
 /// (f32 or packed f16) and optional `bias [D]`; returns tokens `[B, (H/P)·(W/P), D]` in
 /// row-major patch order.
-pub fn patch_embed(batch: &mut Batch, image: &Tensor, weight: &Tensor, bias: Option<&Tensor>, patch: usize) -> Result<Tensor> {
+pub fn patch_embed(
+    batch: &mut Batch,
+    image: &Tensor,
+    weight: &Tensor,
+    bias: Option<&Tensor>,
+    patch: usize,
+) -> Result<Tensor> {
     image.expect_dtype("patch_embed", "image", DType::F32)?;
     if weight.dtype() == DType::U32 {
-        return Err(EngineError::DType { op: "patch_embed", what: "weight", got: weight.dtype(), expected: "F32 or F16Packed" });
+        return Err(EngineError::DType {
+            op: "patch_embed",
+            what: "weight",
+            got: weight.dtype(),
+            expected: "F32 or F16Packed",
+        });
     }
     if patch == 0 {
         return Err(EngineError::Invalid { op: "patch_embed", detail: "patch size 0".into() });
@@ -48,7 +63,10 @@ pub fn patch_embed(batch: &mut Batch, image: &Tensor, weight: &Tensor, bias: Opt
         return Err(bad_shape(format!("image has shape {:?}, expected [B, C, H, W]", image.shape())));
     };
     if !h.is_multiple_of(patch) || !w.is_multiple_of(patch) {
-        return Err(bad_shape(format!("image {:?} has H = {h}, W = {w}, which must be multiples of the patch size {patch}", image.shape())));
+        return Err(bad_shape(format!(
+            "image {:?} has H = {h}, W = {w}, which must be multiples of the patch size {patch}",
+            image.shape()
+        )));
     }
     let d = weight.shape().first().copied().unwrap_or(0);
     weight.expect_shape("patch_embed", "weight", &[d, c, patch, patch])?;
@@ -85,7 +103,17 @@ pub fn patch_embed(batch: &mut Batch, image: &Tensor, weight: &Tensor, bias: Opt
 pub mod cpu {
     /// Direct convolution with stride = kernel = `patch`, accumulated in f64; `[B, (H/P)·(W/P), D]`.
     #[allow(clippy::too_many_arguments)]
-    pub fn patch_embed(image: &[f32], weight: &[f32], bias: Option<&[f32]>, b: usize, c: usize, h: usize, w: usize, d: usize, patch: usize) -> Vec<f32> {
+    pub fn patch_embed(
+        image: &[f32],
+        weight: &[f32],
+        bias: Option<&[f32]>,
+        b: usize,
+        c: usize,
+        h: usize,
+        w: usize,
+        d: usize,
+        patch: usize,
+    ) -> Vec<f32> {
         let (hp, wp) = (h / patch, w / patch);
         let mut out = vec![0.0f32; b * hp * wp * d];
         for bi in 0..b {
@@ -120,7 +148,11 @@ mod tests {
     fn patch_embed_matches_direct_convolution() {
         let (_g, gpu) = gpu();
         let mut rng = Rng::new(31);
-        for &(b, c, p, h, w, d, with_bias) in &[(2usize, 3usize, 4usize, 8usize, 12usize, 5usize, true), (1, 3, 16, 32, 32, 7, false), (1, 3, 16, 32, 32, 7, true)] {
+        for &(b, c, p, h, w, d, with_bias) in &[
+            (2usize, 3usize, 4usize, 8usize, 12usize, 5usize, true),
+            (1, 3, 16, 32, 32, 7, false),
+            (1, 3, 16, 32, 32, 7, true),
+        ] {
             let img = rng.vec(b * c * h * w, -1.0, 1.0);
             let wt = rng.vec(d * c * p * p, -0.5, 0.5);
             let bias = rng.vec(d, -1.0, 1.0);
@@ -132,7 +164,13 @@ mod tests {
             bt.submit();
             assert_eq!(o.shape(), &[b, (h / p) * (w / p), d]);
             let want = cpu::patch_embed(&img, &wt, with_bias.then_some(&bias[..]), b, c, h, w, d, p);
-            assert_close(&format!("patch_embed B{b} C{c} P{p} {h}x{w} D{d} bias {with_bias}"), &o.read_f32().unwrap(), &want, 1e-4, 1e-4);
+            assert_close(
+                &format!("patch_embed B{b} C{c} P{p} {h}x{w} D{d} bias {with_bias}"),
+                &o.read_f32().unwrap(),
+                &want,
+                1e-4,
+                1e-4,
+            );
         }
     }
 

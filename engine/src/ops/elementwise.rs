@@ -7,7 +7,12 @@ use crate::tensor::{DType, Tensor};
 
 use super::{bytes_of, index_u32, ACTIVATIONS};
 
-const KERNEL: Kernel = Kernel { name: "elementwise", source: include_str!("../../../shaders/elementwise.wgsl"), includes: &[ACTIVATIONS], unchecked: false };
+const KERNEL: Kernel = Kernel {
+    name: "elementwise",
+    source: include_str!("../../../shaders/elementwise.wgsl"),
+    includes: &[ACTIVATIONS],
+    unchecked: false,
+};
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
@@ -72,7 +77,6 @@ impl Binary {
     }
 }
 
-
 /// Record `op(x)`.
 pub fn unary(batch: &mut Batch, x: &Tensor, op: Unary) -> Result<Tensor> {
     x.expect_dtype("unary", "x", DType::F32)?;
@@ -83,7 +87,16 @@ pub fn unary(batch: &mut Batch, x: &Tensor, op: Unary) -> Result<Tensor> {
         Unary::Scale { alpha, beta } => (alpha, beta),
         _ => (1.0, 0.0),
     };
-    let p = Params { n, nb: 1, off_x: x.bind_range("x")?.word_offset, off_y: 0, off_o: out.bind_range("out")?.word_offset, alpha, beta, _pad: 0 };
+    let p = Params {
+        n,
+        nb: 1,
+        off_x: x.bind_range("x")?.word_offset,
+        off_y: 0,
+        off_o: out.bind_range("out")?.word_offset,
+        alpha,
+        beta,
+        _pad: 0,
+    };
     let pipe = gpu.pipeline(&KERNEL, "main", &[("EXPR", op.expr().into())])?;
     batch.dispatch(&pipe, bytes_of(&p), &[("x", x), ("out", &out)], grid(&gpu, n.div_ceil(256)))?;
     Ok(out)
@@ -96,7 +109,10 @@ pub fn binary(batch: &mut Batch, x: &Tensor, y: &Tensor, op: Binary) -> Result<T
     let xs = x.shape();
     let ys = y.shape();
     if ys.len() > xs.len() || xs[xs.len() - ys.len()..] != *ys || y.numel() == 0 {
-        return Err(EngineError::Shape { op: "binary", detail: format!("y {ys:?} must equal a trailing part of x {xs:?}") });
+        return Err(EngineError::Shape {
+            op: "binary",
+            detail: format!("y {ys:?} must equal a trailing part of x {xs:?}"),
+        });
     }
     let gpu = batch.gpu().clone();
     let n = index_u32("binary", "elements", x.numel())?;
@@ -129,7 +145,10 @@ pub fn mul(batch: &mut Batch, x: &Tensor, y: &Tensor) -> Result<Tensor> {
 /// SiLU(x) · y, the SwiGLU gate.
 pub fn swiglu(batch: &mut Batch, x: &Tensor, y: &Tensor) -> Result<Tensor> {
     if x.shape() != y.shape() {
-        return Err(EngineError::Shape { op: "swiglu", detail: format!("gate {:?} and value {:?} differ", x.shape(), y.shape()) });
+        return Err(EngineError::Shape {
+            op: "swiglu",
+            detail: format!("gate {:?} and value {:?} differ", x.shape(), y.shape()),
+        });
     }
     binary(batch, x, y, Binary::SwiGlu)
 }
@@ -239,7 +258,12 @@ mod tests {
     #[test]
     fn erf_reference_matches_known_values() {
         // Values from tables of erf (A&S Table 7.1).
-        for (x, e) in [(0.5, 0.520_499_877_813_046_5), (1.0, 0.842_700_792_949_714_9), (2.0, 0.995_322_265_018_952_7), (3.0, 0.999_977_909_503_001_4)] {
+        for (x, e) in [
+            (0.5, 0.520_499_877_813_046_5),
+            (1.0, 0.842_700_792_949_714_9),
+            (2.0, 0.995_322_265_018_952_7),
+            (3.0, 0.999_977_909_503_001_4),
+        ] {
             assert!((cpu::erf(x) - e).abs() < 1e-13, "erf({x}) = {}", cpu::erf(x));
             assert!((cpu::erf(-x) + e).abs() < 1e-13);
         }
@@ -274,7 +298,13 @@ mod tests {
                 let mut b = Batch::new(&gpu);
                 let o = binary(&mut b, &tx, &ty, op).unwrap();
                 b.submit();
-                assert_close(&format!("{op:?} {rows}x{cols}"), &o.read_f32().unwrap(), &cpu::binary(&x, &y, op), 1e-6, 1e-6);
+                assert_close(
+                    &format!("{op:?} {rows}x{cols}"),
+                    &o.read_f32().unwrap(),
+                    &cpu::binary(&x, &y, op),
+                    1e-6,
+                    1e-6,
+                );
             }
         }
         // A view that starts mid-buffer (not binding-aligned) must read from its own offset.

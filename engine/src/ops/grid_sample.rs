@@ -8,7 +8,12 @@ use crate::tensor::{DType, Tensor};
 
 use super::{bytes_of, index_u32};
 
-const KERNEL: Kernel = Kernel { name: "grid_sample", source: include_str!("../../../shaders/grid_sample.wgsl"), includes: &[], unchecked: false };
+const KERNEL: Kernel = Kernel {
+    name: "grid_sample",
+    source: include_str!("../../../shaders/grid_sample.wgsl"),
+    includes: &[],
+    unchecked: false,
+};
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
@@ -23,7 +28,6 @@ struct Params {
     hw_out: u32,
 }
 
-
 /// Record `F.grid_sample(input, grid, mode='bilinear', padding_mode='zeros', align_corners=False)`
 /// for f32 `input [B, C, H, W]` and `grid [B, Ho, Wo, 2]` holding (x, y) in [-1, 1]; returns
 /// `[B, C, Ho, Wo]`. Neighbours outside the image contribute 0.
@@ -31,11 +35,19 @@ pub fn grid_sample(batch: &mut Batch, input: &Tensor, grid_xy: &Tensor) -> Resul
     input.expect_dtype("grid_sample", "input", DType::F32)?;
     grid_xy.expect_dtype("grid_sample", "grid", DType::F32)?;
     let &[b, c, h, w] = input.shape() else {
-        return Err(EngineError::Shape { op: "grid_sample", detail: format!("input has shape {:?}, expected [B, C, H, W]", input.shape()) });
+        return Err(EngineError::Shape {
+            op: "grid_sample",
+            detail: format!("input has shape {:?}, expected [B, C, H, W]", input.shape()),
+        });
     };
     let (ho, wo) = match *grid_xy.shape() {
         [gb, ho, wo, 2] if gb == b => (ho, wo),
-        ref s => return Err(EngineError::Shape { op: "grid_sample", detail: format!("grid has shape {s:?}, expected [{b}, Ho, Wo, 2]") }),
+        ref s => {
+            return Err(EngineError::Shape {
+                op: "grid_sample",
+                detail: format!("grid has shape {s:?}, expected [{b}, Ho, Wo, 2]"),
+            })
+        }
     };
     let gpu = batch.gpu().clone();
     let out = Tensor::empty(&gpu, &[b, c, ho, wo], DType::F32)?;
@@ -47,7 +59,10 @@ pub fn grid_sample(batch: &mut Batch, input: &Tensor, grid_xy: &Tensor) -> Resul
     index_u32("grid_sample", "grid size", grid_xy.numel())?;
     // The kernel compares taps against H and W as i32.
     if h > i32::MAX as usize / 2 || w > i32::MAX as usize / 2 {
-        return Err(EngineError::Invalid { op: "grid_sample", detail: format!("input {:?} is too large for 32-bit pixel coordinates", input.shape()) });
+        return Err(EngineError::Invalid {
+            op: "grid_sample",
+            detail: format!("input {:?} is too large for 32-bit pixel coordinates", input.shape()),
+        });
     }
     let p = Params {
         n: index_u32("grid_sample", "output size", n)?,
@@ -60,7 +75,12 @@ pub fn grid_sample(batch: &mut Batch, input: &Tensor, grid_xy: &Tensor) -> Resul
         hw_out: index_u32("grid_sample", "Ho·Wo", ho * wo)?,
     };
     let pipe = gpu.pipeline(&KERNEL, "main", &[])?;
-    batch.dispatch(&pipe, bytes_of(&p), &[("input", input), ("grid", grid_xy), ("out", &out)], grid(&gpu, p.n.div_ceil(256)))?;
+    batch.dispatch(
+        &pipe,
+        bytes_of(&p),
+        &[("input", input), ("grid", grid_xy), ("out", &out)],
+        grid(&gpu, p.n.div_ceil(256)),
+    )?;
     Ok(out)
 }
 
@@ -69,7 +89,16 @@ pub mod cpu {
     /// Bilinear, zero padding, align_corners=False, in f64; `input [B, C, H, W]`,
     /// `grid [B, Ho, Wo, 2]` → `[B, C, Ho, Wo]`.
     #[allow(clippy::too_many_arguments)]
-    pub fn grid_sample(input: &[f32], grid: &[f32], b: usize, c: usize, h: usize, w: usize, ho: usize, wo: usize) -> Vec<f32> {
+    pub fn grid_sample(
+        input: &[f32],
+        grid: &[f32],
+        b: usize,
+        c: usize,
+        h: usize,
+        w: usize,
+        ho: usize,
+        wo: usize,
+    ) -> Vec<f32> {
         let mut out = vec![0.0f32; b * c * ho * wo];
         for bi in 0..b {
             for pt in 0..ho * wo {
@@ -117,7 +146,17 @@ mod tests {
         let img = rng.vec(b * c * h * w, -2.0, 2.0);
         let mut grid = rng.vec(b * ho * wo * 2, -1.3, 1.3);
         // Exact borders, corners, pixel centres and points just outside.
-        let special = [(-1.0f32, -1.0f32), (1.0, 1.0), (-1.0, 1.0), (1.0, -1.0), (1.2, 0.0), (0.0, -1.3), (1.0 / 5.0 - 1.0, 1.0 / 7.0 - 1.0), (0.0, 0.0), (-1.3, -1.3)];
+        let special = [
+            (-1.0f32, -1.0f32),
+            (1.0, 1.0),
+            (-1.0, 1.0),
+            (1.0, -1.0),
+            (1.2, 0.0),
+            (0.0, -1.3),
+            (1.0 / 5.0 - 1.0, 1.0 / 7.0 - 1.0),
+            (0.0, 0.0),
+            (-1.3, -1.3),
+        ];
         for (k, &(x, y)) in special.iter().enumerate() {
             grid[2 * k] = x;
             grid[2 * k + 1] = y;
@@ -125,7 +164,13 @@ mod tests {
         let ti = Tensor::from_f32(&gpu, &[b, c, h, w], &img).unwrap();
         let tg = Tensor::from_f32(&gpu, &[b, ho, wo, 2], &grid).unwrap();
         let got = sample(&gpu, &ti, &tg);
-        assert_close("grid_sample 2x3x7x5 -> 4x9", &got, &cpu::grid_sample(&img, &grid, b, c, h, w, ho, wo), 1e-5, 1e-5);
+        assert_close(
+            "grid_sample 2x3x7x5 -> 4x9",
+            &got,
+            &cpu::grid_sample(&img, &grid, b, c, h, w, ho, wo),
+            1e-5,
+            1e-5,
+        );
 
         // Unaligned views of both operands.
         let big_img = Tensor::from_f32(&gpu, &[b * c * h + 1, w], &[vec![0.0; w], img.clone()].concat()).unwrap();

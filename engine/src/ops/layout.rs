@@ -13,7 +13,8 @@ use crate::tensor::{DType, Tensor};
 
 use super::{bytes_of, index_u32};
 
-const KERNEL: Kernel = Kernel { name: "layout", source: include_str!("../../../shaders/layout.wgsl"), includes: &[], unchecked: false };
+const KERNEL: Kernel =
+    Kernel { name: "layout", source: include_str!("../../../shaders/layout.wgsl"), includes: &[], unchecked: false };
 
 /// Highest tensor rank the layout ops take.
 pub const MAX_RANK: usize = 6;
@@ -43,13 +44,20 @@ fn contiguous_strides(shape: &[usize]) -> Vec<usize> {
     s
 }
 
-
 fn check_input(op: &'static str, what: &'static str, t: &Tensor) -> Result<()> {
     if t.dtype() == DType::F16Packed {
-        return Err(EngineError::DType { op, what, got: t.dtype(), expected: "F32 or U32 (packed halves share words)" });
+        return Err(EngineError::DType {
+            op,
+            what,
+            got: t.dtype(),
+            expected: "F32 or U32 (packed halves share words)",
+        });
     }
     if t.shape().len() > MAX_RANK {
-        return Err(EngineError::Invalid { op, detail: format!("{what} has rank {} ({:?}); at most {MAX_RANK} is supported", t.shape().len(), t.shape()) });
+        return Err(EngineError::Invalid {
+            op,
+            detail: format!("{what} has rank {} ({:?}); at most {MAX_RANK} is supported", t.shape().len(), t.shape()),
+        });
     }
     Ok(())
 }
@@ -88,14 +96,23 @@ impl Plan {
 
 /// Record one strided copy from `x` (starting `x_start` elements into the view) into `out`
 /// (starting `o_start` elements into the view).
-fn strided_copy(batch: &mut Batch, op: &'static str, (x, x_start): (&Tensor, usize), (out, o_start): (&Tensor, usize), plan: &Plan) -> Result<()> {
+fn strided_copy(
+    batch: &mut Batch,
+    op: &'static str,
+    (x, x_start): (&Tensor, usize),
+    (out, o_start): (&Tensor, usize),
+    plan: &Plan,
+) -> Result<()> {
     let n: usize = plan.dims.iter().product();
     if n == 0 {
         return Ok(());
     }
     let axes = plan.merged();
     if axes.len() > SLOTS {
-        return Err(EngineError::Invalid { op, detail: format!("{} axes remain after merging; at most {SLOTS} fit the kernel", axes.len()) });
+        return Err(EngineError::Invalid {
+            op,
+            detail: format!("{} axes remain after merging; at most {SLOTS} fit the kernel", axes.len()),
+        });
     }
     let mut p = Params {
         n: index_u32(op, "element count", n)?,
@@ -122,14 +139,22 @@ pub fn permute(batch: &mut Batch, x: &Tensor, perm: &[usize]) -> Result<Tensor> 
     check_input("permute", "x", x)?;
     let shape = x.shape();
     let mut seen = vec![false; shape.len()];
-    let valid = perm.len() == shape.len() && perm.iter().all(|&a| a < shape.len() && !std::mem::replace(&mut seen[a], true));
+    let valid =
+        perm.len() == shape.len() && perm.iter().all(|&a| a < shape.len() && !std::mem::replace(&mut seen[a], true));
     if !valid {
-        return Err(EngineError::Invalid { op: "permute", detail: format!("{perm:?} is not a permutation of the {} axes of x {shape:?}", shape.len()) });
+        return Err(EngineError::Invalid {
+            op: "permute",
+            detail: format!("{perm:?} is not a permutation of the {} axes of x {shape:?}", shape.len()),
+        });
     }
     let out_shape: Vec<usize> = perm.iter().map(|&a| shape[a]).collect();
     let out = Tensor::empty(batch.gpu(), &out_shape, x.dtype())?;
     let xs = contiguous_strides(shape);
-    let plan = Plan { xstride: perm.iter().map(|&a| xs[a]).collect(), ostride: contiguous_strides(&out_shape), dims: out_shape };
+    let plan = Plan {
+        xstride: perm.iter().map(|&a| xs[a]).collect(),
+        ostride: contiguous_strides(&out_shape),
+        dims: out_shape,
+    };
     strided_copy(batch, "permute", (x, 0), (&out, 0), &plan)?;
     Ok(out)
 }
@@ -138,7 +163,10 @@ pub fn permute(batch: &mut Batch, x: &Tensor, perm: &[usize]) -> Result<Tensor> 
 pub fn transpose(batch: &mut Batch, x: &Tensor, a: usize, b: usize) -> Result<Tensor> {
     let rank = x.shape().len();
     if a >= rank || b >= rank {
-        return Err(EngineError::Invalid { op: "transpose", detail: format!("axes {a} and {b} for x {:?} of rank {rank}", x.shape()) });
+        return Err(EngineError::Invalid {
+            op: "transpose",
+            detail: format!("axes {a} and {b} for x {:?} of rank {rank}", x.shape()),
+        });
     }
     let mut perm: Vec<usize> = (0..rank).collect();
     perm.swap(a, b);
@@ -150,10 +178,20 @@ pub fn slice(batch: &mut Batch, x: &Tensor, axis: usize, start: usize, len: usiz
     check_input("slice", "x", x)?;
     let shape = x.shape();
     if axis >= shape.len() {
-        return Err(EngineError::Invalid { op: "slice", detail: format!("axis {axis} of x {shape:?} (rank {})", shape.len()) });
+        return Err(EngineError::Invalid {
+            op: "slice",
+            detail: format!("axis {axis} of x {shape:?} (rank {})", shape.len()),
+        });
     }
     if start.checked_add(len).is_none_or(|end| end > shape[axis]) {
-        return Err(EngineError::Shape { op: "slice", detail: format!("range {start}..{} along axis {axis} of x {shape:?} (size {})", start.saturating_add(len), shape[axis]) });
+        return Err(EngineError::Shape {
+            op: "slice",
+            detail: format!(
+                "range {start}..{} along axis {axis} of x {shape:?} (size {})",
+                start.saturating_add(len),
+                shape[axis]
+            ),
+        });
     }
     let mut out_shape = shape.to_vec();
     out_shape[axis] = len;
@@ -173,17 +211,34 @@ pub fn concat(batch: &mut Batch, xs: &[&Tensor], axis: usize) -> Result<Tensor> 
     }
     let rank = first.shape().len();
     if axis >= rank {
-        return Err(EngineError::Invalid { op: "concat", detail: format!("axis {axis} of input 0 {:?} (rank {rank})", first.shape()) });
+        return Err(EngineError::Invalid {
+            op: "concat",
+            detail: format!("axis {axis} of input 0 {:?} (rank {rank})", first.shape()),
+        });
     }
-    let expected: Vec<String> = first.shape().iter().enumerate().map(|(k, d)| if k == axis { "*".to_string() } else { d.to_string() }).collect();
+    let expected: Vec<String> = first
+        .shape()
+        .iter()
+        .enumerate()
+        .map(|(k, d)| if k == axis { "*".to_string() } else { d.to_string() })
+        .collect();
     let mut total = 0usize;
     for (i, x) in xs.iter().enumerate() {
         if x.dtype() != first.dtype() {
-            return Err(EngineError::Invalid { op: "concat", detail: format!("input {i} has dtype {:?} but input 0 has {:?}", x.dtype(), first.dtype()) });
+            return Err(EngineError::Invalid {
+                op: "concat",
+                detail: format!("input {i} has dtype {:?} but input 0 has {:?}", x.dtype(), first.dtype()),
+            });
         }
         let s = x.shape();
         if s.len() != rank || (0..rank).any(|k| k != axis && s[k] != first.shape()[k]) {
-            return Err(EngineError::Shape { op: "concat", detail: format!("input {i} has shape {s:?}, expected [{}] (concat along axis {axis})", expected.join(", ")) });
+            return Err(EngineError::Shape {
+                op: "concat",
+                detail: format!(
+                    "input {i} has shape {s:?}, expected [{}] (concat along axis {axis})",
+                    expected.join(", ")
+                ),
+            });
         }
         total += s[axis];
     }
@@ -208,10 +263,16 @@ pub fn gather_rows(batch: &mut Batch, table: &Tensor, idx: &Tensor) -> Result<Te
     check_input("gather_rows", "table", table)?;
     idx.expect_dtype("gather_rows", "idx", DType::U32)?;
     let &[rows, cols] = table.shape() else {
-        return Err(EngineError::Shape { op: "gather_rows", detail: format!("table has shape {:?}, expected [rows, cols]", table.shape()) });
+        return Err(EngineError::Shape {
+            op: "gather_rows",
+            detail: format!("table has shape {:?}, expected [rows, cols]", table.shape()),
+        });
     };
     let &[n] = idx.shape() else {
-        return Err(EngineError::Shape { op: "gather_rows", detail: format!("idx has shape {:?}, expected [n]", idx.shape()) });
+        return Err(EngineError::Shape {
+            op: "gather_rows",
+            detail: format!("idx has shape {:?}, expected [n]", idx.shape()),
+        });
     };
     let out = Tensor::empty(batch.gpu(), &[n, cols], table.dtype())?;
     let total = n * cols;
@@ -233,7 +294,12 @@ pub fn gather_rows(batch: &mut Batch, table: &Tensor, idx: &Tensor) -> Result<Te
     };
     let gpu = batch.gpu().clone();
     let pipe = gpu.pipeline(&KERNEL, "main", &[("GATHER", "1".into())])?;
-    batch.dispatch(&pipe, bytes_of(&p), &[("table", table), ("idx", idx), ("out", &out)], grid(&gpu, p.n.div_ceil(256)))?;
+    batch.dispatch(
+        &pipe,
+        bytes_of(&p),
+        &[("table", table), ("idx", idx), ("out", &out)],
+        grid(&gpu, p.n.div_ceil(256)),
+    )?;
     Ok(out)
 }
 
@@ -346,7 +412,11 @@ mod tests {
                 let o = run(&gpu, |b| permute(b, &t, perm));
                 let want_shape: Vec<usize> = perm.iter().map(|&a| shape[a]).collect();
                 assert_eq!(o.shape(), &want_shape[..]);
-                assert_eq!(o.read_f32().unwrap(), cpu::permute(&x, shape, perm), "permute {shape:?} by {perm:?}, pad {pad}");
+                assert_eq!(
+                    o.read_f32().unwrap(),
+                    cpu::permute(&x, shape, perm),
+                    "permute {shape:?} by {perm:?}, pad {pad}"
+                );
             }
         }
     }
@@ -386,7 +456,11 @@ mod tests {
                 let mut want_shape = shape.to_vec();
                 want_shape[axis] = len;
                 assert_eq!(o.shape(), &want_shape[..]);
-                assert_eq!(o.read_f32().unwrap(), cpu::slice(&x, shape, axis, start, len), "slice {shape:?} axis {axis} {start}+{len}, pad {pad}");
+                assert_eq!(
+                    o.read_f32().unwrap(),
+                    cpu::slice(&x, shape, axis, start, len),
+                    "slice {shape:?} axis {axis} {start}+{len}, pad {pad}"
+                );
             }
         }
     }
@@ -405,7 +479,8 @@ mod tests {
                     sh
                 })
                 .collect();
-            let ins: Vec<(Vec<f32>, Tensor)> = shapes.iter().enumerate().map(|(i, s)| upload(&gpu, &mut rng, s, i)).collect();
+            let ins: Vec<(Vec<f32>, Tensor)> =
+                shapes.iter().enumerate().map(|(i, s)| upload(&gpu, &mut rng, s, i)).collect();
             let refs: Vec<&Tensor> = ins.iter().map(|(_, t)| t).collect();
             let o = run(&gpu, |b| concat(b, &refs, axis));
             let mut want_shape = [3, 2, 5];

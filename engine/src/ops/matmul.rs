@@ -16,7 +16,12 @@ use crate::tensor::{DType, Tensor};
 
 use super::{bytes_of, index_u32, ACTIVATIONS};
 
-const KERNEL: Kernel = Kernel { name: "matmul", source: include_str!("../../../shaders/matmul.wgsl"), includes: &[ACTIVATIONS], unchecked: true };
+const KERNEL: Kernel = Kernel {
+    name: "matmul",
+    source: include_str!("../../../shaders/matmul.wgsl"),
+    includes: &[ACTIVATIONS],
+    unchecked: true,
+};
 
 /// Activation applied in the epilogue.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
@@ -98,13 +103,22 @@ impl Tile {
     fn check(&self, gpu: &Gpu) -> Result<()> {
         let inv = self.wgx * self.wgy;
         let bad = |d: String| Err(EngineError::Invalid { op: "matmul", detail: d });
-        if inv == 0 || inv > gpu.limits().max_compute_invocations_per_workgroup || self.tm == 0 || self.tn == 0 || self.tm * self.tn > 256 {
+        if inv == 0
+            || inv > gpu.limits().max_compute_invocations_per_workgroup
+            || self.tm == 0
+            || self.tn == 0
+            || self.tm * self.tn > 256
+        {
             return bad(format!("tile {self:?} is outside the device's workgroup limits"));
         }
         if self.subgroup {
             let f = gpu.features();
             if !f.subgroups {
-                return Err(EngineError::MissingFeature { kernel: "matmul", feature: "subgroups", adapter: gpu.info().name.clone() });
+                return Err(EngineError::MissingFeature {
+                    kernel: "matmul",
+                    feature: "subgroups",
+                    adapter: gpu.info().name.clone(),
+                });
             }
             if f.subgroup_min_size != self.wgx || f.subgroup_max_size != self.wgx || !self.tm.is_multiple_of(self.wgx) {
                 return bad(format!(
@@ -239,7 +253,11 @@ fn defines(tile: &Tile, layout: Layout, b_f16: bool, vec4: bool, ep: &Epilogue) 
         ("LAYOUT", format!("{layout:?}")),
     ];
     let mut next = 4;
-    for (name, bind, present) in [("HAS_BIAS", "BIND_BIAS", ep.bias.is_some()), ("HAS_SCALE", "BIND_SCALE", ep.scale.is_some()), ("HAS_RES", "BIND_RES", ep.residual.is_some())] {
+    for (name, bind, present) in [
+        ("HAS_BIAS", "BIND_BIAS", ep.bias.is_some()),
+        ("HAS_SCALE", "BIND_SCALE", ep.scale.is_some()),
+        ("HAS_RES", "BIND_RES", ep.residual.is_some()),
+    ] {
         d.push((name, (present as u32).to_string()));
         if present {
             d.push((bind, next.to_string()));
@@ -248,7 +266,6 @@ fn defines(tile: &Tile, layout: Layout, b_f16: bool, vec4: bool, ep: &Epilogue) 
     }
     d
 }
-
 
 fn bad_shape(detail: String) -> EngineError {
     EngineError::Shape { op: "matmul", detail }
@@ -290,7 +307,14 @@ pub fn matmul(batch: &mut Batch, a: &Tensor, b: &Tensor, ep: Epilogue) -> Result
 
 /// The general entry: any layout, any tile (`None` = [`Tile::best`]). Splits along M when an
 /// operand exceeds one storage binding; refuses (with sizes) what cannot be split.
-pub fn matmul_with(batch: &mut Batch, a: &Tensor, b: &Tensor, layout: Layout, ep: Epilogue, tile: Option<Tile>) -> Result<Tensor> {
+pub fn matmul_with(
+    batch: &mut Batch,
+    a: &Tensor,
+    b: &Tensor,
+    layout: Layout,
+    ep: Epilogue,
+    tile: Option<Tile>,
+) -> Result<Tensor> {
     let gpu = batch.gpu().clone();
     a.expect_dtype("matmul", "A", DType::F32)?;
     if b.dtype() == DType::U32 {
@@ -303,7 +327,11 @@ pub fn matmul_with(batch: &mut Batch, a: &Tensor, b: &Tensor, layout: Layout, ep
         Layout::Nn => (r1, r2),
     };
     if kb != k {
-        return Err(bad_shape(format!("A {:?} and B {:?} ({layout:?}) disagree on K ({k} vs {kb})", a.shape(), b.shape())));
+        return Err(bad_shape(format!(
+            "A {:?} and B {:?} ({layout:?}) disagree on K ({k} vs {kb})",
+            a.shape(),
+            b.shape()
+        )));
     }
     if bb != 1 && bb != ba {
         return Err(bad_shape(format!("B batch {bb} must be 1 or A's batch {ba}")));
@@ -337,18 +365,29 @@ pub fn matmul_with(batch: &mut Batch, a: &Tensor, b: &Tensor, layout: Layout, ep
     } else if ba == 1 {
         let rows = (limit / row_bytes) as usize / 64 * 64;
         if rows == 0 {
-            return Err(EngineError::TooLarge { what: format!("matmul row of {} floats", k.max(n)), bytes: row_bytes * 64, limit, kind: "storage binding" });
+            return Err(EngineError::TooLarge {
+                what: format!("matmul row of {} floats", k.max(n)),
+                bytes: row_bytes * 64,
+                limit,
+                kind: "storage binding",
+            });
         }
         rows
     } else {
-        return Err(EngineError::TooLarge { what: format!("batched matmul operand {:?}", a.shape()), bytes: whole, limit, kind: "storage binding" });
+        return Err(EngineError::TooLarge {
+            what: format!("batched matmul operand {:?}", a.shape()),
+            bytes: whole,
+            limit,
+            kind: "storage binding",
+        });
     };
     let b_f16 = b.dtype() == DType::F16Packed;
     // vec4 words need every row start on a 4-element boundary. Binding offsets are multiples of
     // a power-of-two alignment and row chunks start at multiples of 64 rows, so the element
     // offsets decide it.
     let vec4 = k.is_multiple_of(4) && a.offset().is_multiple_of(4) && b.offset().is_multiple_of(4);
-    let pipe = gpu.pipeline_generated(&KERNEL, "main", &defines(&tile, layout, b_f16, vec4, &ep), || generated(&tile, layout))?;
+    let pipe = gpu
+        .pipeline_generated(&KERNEL, "main", &defines(&tile, layout, b_f16, vec4, &ep), || generated(&tile, layout))?;
     let mut start = 0;
     while start < m {
         let rows = chunk.min(m - start);
@@ -373,8 +412,14 @@ pub fn matmul_with(batch: &mut Batch, a: &Tensor, b: &Tensor, layout: Layout, ep
         if let Some(t) = rv.as_ref() {
             tensors.push(("residual", t));
         }
-        let word = |t: Option<&Tensor>, what: &str| -> Result<u32> { Ok(match t { Some(t) => t.bind_range(what)?.word_offset, None => 0 }) };
-        let b_word = b.bind_range("B")?.word_offset * if b_f16 { 2 } else { 1 } + (b.offset() % 2) as u32 * b_f16 as u32;
+        let word = |t: Option<&Tensor>, what: &str| -> Result<u32> {
+            Ok(match t {
+                Some(t) => t.bind_range(what)?.word_offset,
+                None => 0,
+            })
+        };
+        let b_word =
+            b.bind_range("B")?.word_offset * if b_f16 { 2 } else { 1 } + (b.offset() % 2) as u32 * b_f16 as u32;
         let p = Params {
             m: index_u32("matmul", "M", rows)?,
             n: index_u32("matmul", "N", n)?,
@@ -393,7 +438,12 @@ pub fn matmul_with(batch: &mut Batch, a: &Tensor, b: &Tensor, layout: Layout, ep
         };
         let gx = n.div_ceil((tile.tn * tile.wgx) as usize);
         let gy = rows.div_ceil((tile.tm * tile.wgy) as usize);
-        batch.dispatch(&pipe, bytes_of(&p), &tensors, [index_u32("matmul", "grid x", gx)?, index_u32("matmul", "grid y", gy)?, index_u32("matmul", "batch", ba)?])?;
+        batch.dispatch(
+            &pipe,
+            bytes_of(&p),
+            &tensors,
+            [index_u32("matmul", "grid x", gx)?, index_u32("matmul", "grid y", gy)?, index_u32("matmul", "batch", ba)?],
+        )?;
         start += rows;
     }
     Ok(out)
@@ -419,7 +469,17 @@ pub mod cpu {
 
     /// `C[b] = res + scale ⊙ act(A[b]·op(B[b]) + bias)`, accumulated in f64.
     #[allow(clippy::too_many_arguments)]
-    pub fn matmul(a: &[f32], b: &[f32], batch: usize, b_batched: bool, m: usize, k: usize, n: usize, layout: Layout, ep: Epilogue) -> Vec<f32> {
+    pub fn matmul(
+        a: &[f32],
+        b: &[f32],
+        batch: usize,
+        b_batched: bool,
+        m: usize,
+        k: usize,
+        n: usize,
+        layout: Layout,
+        ep: Epilogue,
+    ) -> Vec<f32> {
         let mut c = vec![0.0f32; batch * m * n];
         for bi in 0..batch {
             let ab = &a[bi * m * k..];
@@ -465,7 +525,11 @@ mod tests {
     use crate::testing::{assert_close, gpu, Rng};
 
     fn tiles(gpu: &Gpu) -> Vec<Tile> {
-        let mut t = vec![Tile::PORTABLE, Tile { tm: 4, tn: 4, wgx: 16, wgy: 16, subgroup: false }, Tile { tm: 1, tn: 1, wgx: 64, wgy: 1, subgroup: false }];
+        let mut t = vec![
+            Tile::PORTABLE,
+            Tile { tm: 4, tn: 4, wgx: 16, wgy: 16, subgroup: false },
+            Tile { tm: 1, tn: 1, wgx: 64, wgy: 1, subgroup: false },
+        ];
         let best = Tile::best(gpu);
         if best.subgroup {
             t.push(best);
@@ -498,7 +562,9 @@ mod tests {
         let (_g, gpu) = gpu();
         let mut rng = Rng::new(12);
         for tile in tiles(&gpu) {
-            for &(batch, m, k, n, b_batched) in &[(3usize, 7usize, 13usize, 5usize, true), (2, 65, 33, 17, false), (1, 1, 257, 1, false)] {
+            for &(batch, m, k, n, b_batched) in
+                &[(3usize, 7usize, 13usize, 5usize, true), (2, 65, 33, 17, false), (1, 1, 257, 1, false)]
+            {
                 let a = rng.vec(batch * m * k, -1.0, 1.0);
                 let bm = rng.vec(if b_batched { batch } else { 1 } * k * n, -1.0, 1.0);
                 let bias = rng.vec(n, -1.0, 1.0);
@@ -516,7 +582,13 @@ mod tests {
                     b.submit();
                     let cep = cpu::Epilogue { bias: Some(&bias), act, scale: Some(&scale), residual: Some(&res) };
                     let want = cpu::matmul(&a, &bm, batch, b_batched, m, k, n, Layout::Nn, cep);
-                    assert_close(&format!("A·B {batch}x{m}x{k}x{n} {act:?} {tile:?}"), &c.read_f32().unwrap(), &want, 1e-5, 1e-4);
+                    assert_close(
+                        &format!("A·B {batch}x{m}x{k}x{n} {act:?} {tile:?}"),
+                        &c.read_f32().unwrap(),
+                        &want,
+                        1e-5,
+                        1e-4,
+                    );
                 }
             }
         }

@@ -1,21 +1,21 @@
 //! The kernels: one module per op family, each with its dispatch, CPU reference and tests.
 
+pub mod attention;
+pub mod conv;
 pub mod elementwise;
+pub mod grid_sample;
+pub mod layout;
 pub mod matmul;
 pub mod norm;
 pub mod peak;
-pub mod attention;
-pub mod conv;
-pub mod grid_sample;
-pub mod layout;
 pub mod rope;
 
-pub use elementwise::{add, gelu, mul, relu, scale, silu, swiglu, Binary, Unary};
-pub use matmul::{linear, matmul, matmul_with, Act, Epilogue, Layout, Tile};
 pub use attention::attention;
 pub use conv::patch_embed;
+pub use elementwise::{add, gelu, mul, relu, scale, silu, swiglu, Binary, Unary};
 pub use grid_sample::grid_sample;
 pub use layout::{concat, gather_rows, permute, slice, transpose};
+pub use matmul::{linear, matmul, matmul_with, Act, Epilogue, Layout, Tile};
 pub use norm::{layer_norm, softmax};
 pub use rope::{rope, rope_tables, HeadView};
 
@@ -24,7 +24,8 @@ pub(crate) const ACTIVATIONS: &str = include_str!("../../../shaders/activations.
 
 /// A size or offset as the `u32` kernels index with, or an error naming it.
 pub(crate) fn index_u32(op: &'static str, what: &str, v: usize) -> crate::Result<u32> {
-    u32::try_from(v).map_err(|_| crate::EngineError::Invalid { op, detail: format!("{what} = {v} exceeds the 32-bit index range") })
+    u32::try_from(v)
+        .map_err(|_| crate::EngineError::Invalid { op, detail: format!("{what} = {v} exceeds the 32-bit index range") })
 }
 
 /// View a Pod parameter struct as bytes.

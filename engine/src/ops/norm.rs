@@ -8,7 +8,8 @@ use crate::tensor::{DType, Tensor};
 use super::{bytes_of, index_u32};
 
 const REDUCE: &str = include_str!("../../../shaders/reduce.wgsl");
-const KERNEL: Kernel = Kernel { name: "norm", source: include_str!("../../../shaders/norm.wgsl"), includes: &[REDUCE], unchecked: false };
+const KERNEL: Kernel =
+    Kernel { name: "norm", source: include_str!("../../../shaders/norm.wgsl"), includes: &[REDUCE], unchecked: false };
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
@@ -63,7 +64,16 @@ pub fn softmax(batch: &mut Batch, x: &Tensor) -> Result<Tensor> {
     let (rows, cols) = rows_cols("softmax", x)?;
     let gpu = batch.gpu().clone();
     let y = Tensor::empty(&gpu, x.shape(), DType::F32)?;
-    let p = Params { rows, cols, off_x: x.bind_range("x")?.word_offset, off_y: y.bind_range("y")?.word_offset, off_g: 0, off_b: 0, eps: 0.0, _pad: 0 };
+    let p = Params {
+        rows,
+        cols,
+        off_x: x.bind_range("x")?.word_offset,
+        off_y: y.bind_range("y")?.word_offset,
+        off_g: 0,
+        off_b: 0,
+        eps: 0.0,
+        _pad: 0,
+    };
     let vec4 = cols.is_multiple_of(4) && p.off_x.is_multiple_of(4) && p.off_y.is_multiple_of(4);
     let pipe = gpu.pipeline(&KERNEL, "main", &[("VEC4", (vec4 as u32).to_string())])?;
     batch.dispatch(&pipe, bytes_of(&p), &[("x", x), ("y", &y)], grid(&gpu, rows))?;
@@ -79,7 +89,11 @@ pub mod cpu {
             let mean = row.iter().map(|&v| v as f64).sum::<f64>() / cols as f64;
             let var = row.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / cols as f64;
             let inv = 1.0 / (var + eps as f64).sqrt();
-            y.extend(row.iter().enumerate().map(|(c, &v)| ((v as f64 - mean) * inv * gamma[c] as f64 + beta[c] as f64) as f32));
+            y.extend(
+                row.iter()
+                    .enumerate()
+                    .map(|(c, &v)| ((v as f64 - mean) * inv * gamma[c] as f64 + beta[c] as f64) as f32),
+            );
         }
         y
     }
@@ -117,7 +131,13 @@ mod tests {
                 let mut bt = Batch::new(&gpu);
                 let y = layer_norm(&mut bt, &tx, &tg, &tb, eps).unwrap();
                 bt.submit();
-                assert_close(&format!("layer_norm {rows}x{cols} eps {eps}"), &y.read_f32().unwrap(), &cpu::layer_norm(&x, cols, &g, &b, eps), 2e-4, 2e-4);
+                assert_close(
+                    &format!("layer_norm {rows}x{cols} eps {eps}"),
+                    &y.read_f32().unwrap(),
+                    &cpu::layer_norm(&x, cols, &g, &b, eps),
+                    2e-4,
+                    2e-4,
+                );
             }
         }
     }
@@ -131,14 +151,27 @@ mod tests {
         let g = rng.vec(cols, 0.5, 1.5);
         let b = rng.vec(cols, -1.0, 1.0);
         // One extra leading element makes the view start off a vec4 boundary.
-        let tx = Tensor::from_f32(&gpu, &[rows * cols + 1], &x).unwrap().reshape(&[rows * cols + 1, 1]).unwrap().narrow(1, rows * cols).unwrap().reshape(&[rows, cols]).unwrap();
+        let tx = Tensor::from_f32(&gpu, &[rows * cols + 1], &x)
+            .unwrap()
+            .reshape(&[rows * cols + 1, 1])
+            .unwrap()
+            .narrow(1, rows * cols)
+            .unwrap()
+            .reshape(&[rows, cols])
+            .unwrap();
         let tg = Tensor::from_f32(&gpu, &[cols], &g).unwrap();
         let tb = Tensor::from_f32(&gpu, &[cols], &b).unwrap();
         let mut bt = Batch::new(&gpu);
         let y = layer_norm(&mut bt, &tx, &tg, &tb, 1e-6).unwrap();
         let s = softmax(&mut bt, &tx).unwrap();
         bt.submit();
-        assert_close("layer_norm view", &y.read_f32().unwrap(), &cpu::layer_norm(&x[1..], cols, &g, &b, 1e-6), 2e-4, 2e-4);
+        assert_close(
+            "layer_norm view",
+            &y.read_f32().unwrap(),
+            &cpu::layer_norm(&x[1..], cols, &g, &b, 1e-6),
+            2e-4,
+            2e-4,
+        );
         assert_close("softmax view", &s.read_f32().unwrap(), &cpu::softmax(&x[1..], cols), 1e-6, 1e-4);
     }
 
@@ -153,7 +186,13 @@ mod tests {
         let mut bt = Batch::new(&gpu);
         let y = layer_norm(&mut bt, &tx, &one, &zero, 1e-2).unwrap();
         bt.submit();
-        assert_close("eps", &y.read_f32().unwrap(), &cpu::layer_norm(&x, 2, &[1.0, 1.0], &[0.0, 0.0], 1e-2), 1e-5, 1e-4);
+        assert_close(
+            "eps",
+            &y.read_f32().unwrap(),
+            &cpu::layer_norm(&x, 2, &[1.0, 1.0], &[0.0, 0.0], 1e-2),
+            1e-5,
+            1e-4,
+        );
     }
 
     #[test]
@@ -166,7 +205,13 @@ mod tests {
             let mut bt = Batch::new(&gpu);
             let y = softmax(&mut bt, &tx).unwrap();
             bt.submit();
-            assert_close(&format!("softmax {rows}x{cols}"), &y.read_f32().unwrap(), &cpu::softmax(&x, cols), 1e-6, 1e-4);
+            assert_close(
+                &format!("softmax {rows}x{cols}"),
+                &y.read_f32().unwrap(),
+                &cpu::softmax(&x, cols),
+                1e-6,
+                1e-4,
+            );
         }
     }
 

@@ -9,7 +9,12 @@ use crate::tensor::{DType, Tensor};
 
 use super::bytes_of;
 
-const KERNEL: Kernel = Kernel { name: "fma_peak", source: include_str!("../../../shaders/fma_peak.wgsl"), includes: &[], unchecked: false };
+const KERNEL: Kernel = Kernel {
+    name: "fma_peak",
+    source: include_str!("../../../shaders/fma_peak.wgsl"),
+    includes: &[],
+    unchecked: false,
+};
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
@@ -74,7 +79,13 @@ mod tests {
             let mut b = Batch::new(&gpu);
             let o = fma_peak(&mut b, &t, nacc, iters).unwrap();
             b.submit();
-            assert_close(&format!("fma_peak n={n} nacc={nacc}"), &o.read_f32().unwrap(), &fma_peak_cpu(&x, nacc, iters), 1e-4, 1e-4);
+            assert_close(
+                &format!("fma_peak n={n} nacc={nacc}"),
+                &o.read_f32().unwrap(),
+                &fma_peak_cpu(&x, nacc, iters),
+                1e-4,
+                1e-4,
+            );
         }
     }
 }

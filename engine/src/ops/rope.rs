@@ -9,7 +9,8 @@ use crate::tensor::{DType, Tensor};
 
 use super::{bytes_of, index_u32};
 
-const KERNEL: Kernel = Kernel { name: "rope", source: include_str!("../../../shaders/rope.wgsl"), includes: &[], unchecked: false };
+const KERNEL: Kernel =
+    Kernel { name: "rope", source: include_str!("../../../shaders/rope.wgsl"), includes: &[], unchecked: false };
 
 /// A strided `[batch, tokens, heads, head_dim]` view: element `(b, t, h, d)` lives at element
 /// `offset + b·batch_stride + t·token_stride + h·head_stride + d` of the tensor.
@@ -38,13 +39,31 @@ impl HeadView {
     /// whose channels are ordered (which, head, d), as DINOv3's qkv Linear produces them.
     pub fn qkv(batch: usize, tokens: usize, heads: usize, head_dim: usize, which: usize) -> HeadView {
         let c = heads * head_dim;
-        HeadView { batch, tokens, heads, head_dim, offset: which * c, batch_stride: tokens * 3 * c, token_stride: 3 * c, head_stride: head_dim }
+        HeadView {
+            batch,
+            tokens,
+            heads,
+            head_dim,
+            offset: which * c,
+            batch_stride: tokens * 3 * c,
+            token_stride: 3 * c,
+            head_stride: head_dim,
+        }
     }
 
     /// A contiguous `[batch, tokens, heads·head_dim]` tensor seen as heads.
     pub fn contiguous(batch: usize, tokens: usize, heads: usize, head_dim: usize) -> HeadView {
         let c = heads * head_dim;
-        HeadView { batch, tokens, heads, head_dim, offset: 0, batch_stride: tokens * c, token_stride: c, head_stride: head_dim }
+        HeadView {
+            batch,
+            tokens,
+            heads,
+            head_dim,
+            offset: 0,
+            batch_stride: tokens * c,
+            token_stride: c,
+            head_stride: head_dim,
+        }
     }
 
     /// Element index of `(b, t, h, d)` relative to the tensor's start.
@@ -67,11 +86,19 @@ impl HeadView {
         if ext > t.numel() {
             return Err(EngineError::Shape {
                 op,
-                detail: format!("{what} view {self:?} reaches element {} but the tensor {:?} holds {}", ext - 1, t.shape(), t.numel()),
+                detail: format!(
+                    "{what} view {self:?} reaches element {} but the tensor {:?} holds {}",
+                    ext - 1,
+                    t.shape(),
+                    t.numel()
+                ),
             });
         }
         if (t.offset() + ext) as u64 > u32::MAX as u64 {
-            return Err(EngineError::Invalid { op, detail: format!("{what} view {self:?} exceeds the 32-bit index range") });
+            return Err(EngineError::Invalid {
+                op,
+                detail: format!("{what} view {self:?} exceeds the 32-bit index range"),
+            });
         }
         Ok(())
     }
@@ -125,7 +152,6 @@ struct Params {
     off_cos: u32,
     off_sin: u32,
 }
-
 
 /// Rotate, in place, tokens `prefix..prefix + h·w` of every batch item and head of `view` with
 /// the `[h·w, head_dim]` tables from [`rope_tables`]; the prefix tokens (CLS, registers) stay as they are.
@@ -206,8 +232,18 @@ mod tests {
         let want = [tau * 0.5, tau * 0.05, tau * -0.75, tau * -0.075];
         for (k, &a) in want.iter().enumerate() {
             for col in [k, k + 4] {
-                assert!((cos[row + col] as f64 - a.cos()).abs() < 1e-6, "cos col {col}: {} vs {}", cos[row + col], a.cos());
-                assert!((sin[row + col] as f64 - a.sin()).abs() < 1e-6, "sin col {col}: {} vs {}", sin[row + col], a.sin());
+                assert!(
+                    (cos[row + col] as f64 - a.cos()).abs() < 1e-6,
+                    "cos col {col}: {} vs {}",
+                    cos[row + col],
+                    a.cos()
+                );
+                assert!(
+                    (sin[row + col] as f64 - a.sin()).abs() < 1e-6,
+                    "sin col {col}: {} vs {}",
+                    sin[row + col],
+                    a.sin()
+                );
             }
         }
         // The last token sits at the mirrored coordinates of the first.

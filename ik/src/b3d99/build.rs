@@ -74,7 +74,16 @@ impl Builder {
 
     // One argument per table column keeps the call sites reading like the table rows.
     #[allow(clippy::too_many_arguments)]
-    fn push(&mut self, name: String, parent: &str, pos: [f64; 3], joints: Vec<JointRow>, group: usize, mass: f64, radius: f64) {
+    fn push(
+        &mut self,
+        name: String,
+        parent: &str,
+        pos: [f64; 3],
+        joints: Vec<JointRow>,
+        group: usize,
+        mass: f64,
+        radius: f64,
+    ) {
         let parent = self.index(parent);
         self.rows.push(BodyRow { name, parent, pos, joints, group, mass, radius, sites: Vec::new() });
     }
@@ -94,7 +103,15 @@ impl Builder {
                 other => Self::hinges(fixed_joint(other).unwrap_or(&[]), sfx, right),
             };
             let parent = if parent == "pelvis" { parent.to_string() } else { format!("{parent}{sfx}") };
-            self.push(format!("{name}{sfx}"), &parent, mirror_pos(pos, right), joints, group.index(right), mass, radius);
+            self.push(
+                format!("{name}{sfx}"),
+                &parent,
+                mirror_pos(pos, right),
+                joints,
+                group.index(right),
+                mass,
+                radius,
+            );
         }
     }
 
@@ -110,7 +127,15 @@ impl Builder {
                 other => (pos, Self::hinges(fixed_joint(other).unwrap_or(&[]), sfx, right)),
             };
             let parent = if parent == "thorax" { parent.to_string() } else { format!("{parent}{sfx}") };
-            self.push(format!("{name}{sfx}"), &parent, mirror_pos(pos, right), joints, group.index(right), mass, radius);
+            self.push(
+                format!("{name}{sfx}"),
+                &parent,
+                mirror_pos(pos, right),
+                joints,
+                group.index(right),
+                mass,
+                radius,
+            );
         }
         let hand = format!("hand{sfx}");
         let g = Group::Hand.index(right);
@@ -121,7 +146,15 @@ impl Builder {
         let offsets = [THUMB_CMC, scale(dir, len[0]), scale(dir, len[1])];
         for (k, joints) in thumb_joints().into_iter().enumerate() {
             let parent = if k == 0 { hand.clone() } else { format!("{}{sfx}", names[k - 1]) };
-            self.push(format!("{}{sfx}", names[k]), &parent, mirror_pos(offsets[k], right), Self::hinges(joints, sfx, right), g, PHALANX_MASS, 0.01);
+            self.push(
+                format!("{}{sfx}", names[k]),
+                &parent,
+                mirror_pos(offsets[k], right),
+                Self::hinges(joints, sfx, right),
+                g,
+                PHALANX_MASS,
+                0.01,
+            );
         }
         let tip = format!("{}_tip1", &sfx[1..]);
         self.site(&format!("thumb_dist{sfx}"), &tip, mirror_pos(scale(dir, len[3]), right));
@@ -133,7 +166,15 @@ impl Builder {
             let names = [format!("{f}_prox{sfx}"), format!("{f}_mid{sfx}"), format!("{f}_dist{sfx}")];
             for (k, joints) in finger_joints(i).into_iter().enumerate() {
                 let parent = if k == 0 { hand.clone() } else { names[k - 1].clone() };
-                self.push(names[k].clone(), &parent, mirror_pos(offsets[k], right), Self::hinges(joints, sfx, right), g, PHALANX_MASS, 0.008);
+                self.push(
+                    names[k].clone(),
+                    &parent,
+                    mirror_pos(offsets[k], right),
+                    Self::hinges(joints, sfx, right),
+                    g,
+                    PHALANX_MASS,
+                    0.008,
+                );
             }
             let tip = format!("{}_tip{}", &sfx[1..], i + 2);
             self.site(&names[2], &tip, [0.0, -len[3], 0.0]);
@@ -218,7 +259,15 @@ pub fn bodies() -> Vec<BodyRow> {
     b.push("thorax".into(), &parent, pos, Vec::new(), Group::Trunk.index(true), m_thorax, 0.11);
     let spine_top: f64 = LUMBAR_HEIGHT.iter().sum();
     let neck = Builder::hinges(fixed_joint("head").unwrap_or(&[]), "", true);
-    b.push("head".into(), "thorax", sub(NECK_FROM_L5S1, [0.0, spine_top, 0.0]), neck, Group::Trunk.index(true), m_head, 0.05);
+    b.push(
+        "head".into(),
+        "thorax",
+        sub(NECK_FROM_L5S1, [0.0, spine_top, 0.0]),
+        neck,
+        Group::Trunk.index(true),
+        m_head,
+        0.05,
+    );
     b.arm(true);
     b.arm(false);
     for (name, body, pos) in markers() {

@@ -285,11 +285,11 @@ const fn m(name: &'static str, body: &'static str, x: f64, y: f64, z: f64) -> Ma
 
 /// Markers 0–4: the midline trunk markers of BML-MoVi.
 pub const MIDLINE_MARKERS: [MarkerSpec; 5] = [
-    m("backneck", "thorax", -0.060, 0.290, 0.0),        // C7 spinous process
-    m("upperback", "thorax", -0.085, 0.120, 0.0),       // T8–T10 spinous processes
-    m("clavicle", "thorax", 0.070, 0.250, 0.0),         // jugular notch
-    m("sternum", "thorax", 0.115, 0.090, 0.0),          // xiphoid process
-    m("umbilicus", "lumbar3", 0.117, -0.051, 0.0),      // navel, at the L3/L4 level
+    m("backneck", "thorax", -0.060, 0.290, 0.0),   // C7 spinous process
+    m("upperback", "thorax", -0.085, 0.120, 0.0),  // T8–T10 spinous processes
+    m("clavicle", "thorax", 0.070, 0.250, 0.0),    // jugular notch
+    m("sternum", "thorax", 0.115, 0.090, 0.0),     // xiphoid process
+    m("umbilicus", "lumbar3", 0.117, -0.051, 0.0), // navel, at the L3/L4 level
 ];
 
 /// Markers 5–35: the left-side skin markers of BML-MoVi in their order (right side 36–66 is
@@ -297,43 +297,43 @@ pub const MIDLINE_MARKERS: [MarkerSpec; 5] = [
 pub const LEFT_MARKERS: [MarkerSpec; 31] = [
     m("lfronthead", "head", 0.085, 0.160, -0.045),
     m("lbackhead", "head", -0.090, 0.130, -0.050),
-    m("lback", "thorax", -0.085, 0.230, -0.060),          // beside the spine, top of scapula
-    m("lshom", "thorax", 0.000, 0.255, -0.195),           // acromion
-    m("lupperarm", "humerus_l", 0.000, -0.150, -0.045),   // lateral mid upper arm
-    m("lelbm", "ulna_l", 0.000, 0.005, -0.035),           // lateral epicondyle
-    m("lforearm", "radius_l", 0.020, -0.130, -0.030),     // forearm shaft
-    m("lwrithumbside", "hand_l", 0.005, -0.010, -0.030),  // radial styloid
+    m("lback", "thorax", -0.085, 0.230, -0.060), // beside the spine, top of scapula
+    m("lshom", "thorax", 0.000, 0.255, -0.195),  // acromion
+    m("lupperarm", "humerus_l", 0.000, -0.150, -0.045), // lateral mid upper arm
+    m("lelbm", "ulna_l", 0.000, 0.005, -0.035),  // lateral epicondyle
+    m("lforearm", "radius_l", 0.020, -0.130, -0.030), // forearm shaft
+    m("lwrithumbside", "hand_l", 0.005, -0.010, -0.030), // radial styloid
     m("lwripinkieside", "hand_l", -0.005, -0.010, 0.025), // ulnar styloid
-    m("lfin", "hand_l", -0.015, -0.085, 0.020),           // dorsum, 4th/5th knuckles
-    m("lasis", "pelvis", -0.022, -0.002, -0.144),         // anterior superior iliac spine
-    m("lpsis", "pelvis", -0.155, 0.025, -0.045),          // posterior superior iliac spine
-    m("lfrontthigh", "femur_l", 0.070, -0.210, -0.010),   // anterior mid thigh
-    m("lthigh", "femur_l", -0.010, -0.070, -0.090),       // greater trochanter region
-    m("lknem", "tibia_l", 0.000, 0.000, -0.050),          // lateral knee
-    m("lankm", "talus_l", -0.010, -0.010, -0.040),        // lateral malleolus
-    m("LHeel", "calcn_l", -0.015, 0.030, 0.000),          // posterior heel
+    m("lfin", "hand_l", -0.015, -0.085, 0.020),  // dorsum, 4th/5th knuckles
+    m("lasis", "pelvis", -0.022, -0.002, -0.144), // anterior superior iliac spine
+    m("lpsis", "pelvis", -0.155, 0.025, -0.045), // posterior superior iliac spine
+    m("lfrontthigh", "femur_l", 0.070, -0.210, -0.010), // anterior mid thigh
+    m("lthigh", "femur_l", -0.010, -0.070, -0.090), // greater trochanter region
+    m("lknem", "tibia_l", 0.000, 0.000, -0.050), // lateral knee
+    m("lankm", "talus_l", -0.010, -0.010, -0.040), // lateral malleolus
+    m("LHeel", "calcn_l", -0.015, 0.030, 0.000), // posterior heel
     m("lfifthmetatarsal", "calcn_l", 0.150, 0.005, -0.045),
     m("LBigToe", "toes_l", 0.055, 0.005, 0.025),
     m("lcheek", "head", 0.075, 0.050, -0.055),
-    m("lbreast", "thorax", 0.130, 0.160, -0.090),         // pectoral
-    m("lelbinner", "ulna_l", 0.000, 0.005, 0.045),        // medial epicondyle
-    m("lwaist", "lumbar3", 0.027, -0.041, -0.150),        // flank above the iliac crest
-    m("lthumb", "hand_l", 0.020, -0.060, -0.045),         // thumb ray (on the hand, as in MoVi)
+    m("lbreast", "thorax", 0.130, 0.160, -0.090),  // pectoral
+    m("lelbinner", "ulna_l", 0.000, 0.005, 0.045), // medial epicondyle
+    m("lwaist", "lumbar3", 0.027, -0.041, -0.150), // flank above the iliac crest
+    m("lthumb", "hand_l", 0.020, -0.060, -0.045),  // thumb ray (on the hand, as in MoVi)
     m("lfrontinnerthigh", "femur_l", 0.050, -0.300, 0.040),
-    m("linnerknee", "tibia_l", 0.000, 0.000, 0.050),      // medial knee
-    m("lshin", "tibia_l", 0.045, -0.170, -0.010),         // antero-lateral tibia
+    m("linnerknee", "tibia_l", 0.000, 0.000, 0.050), // medial knee
+    m("lshin", "tibia_l", 0.045, -0.170, -0.010),    // antero-lateral tibia
     m("lfirstmetatarsal", "calcn_l", 0.170, 0.010, 0.035),
     m("lfourthtoe", "toes_l", 0.035, 0.000, -0.030),
     m("lscapula", "thorax", -0.100, 0.170, -0.100),
-    m("lbum", "pelvis", -0.160, -0.090, -0.090),          // buttock
+    m("lbum", "pelvis", -0.160, -0.090, -0.090), // buttock
 ];
 
 /// Markers 67–70: midline virtual points.
 pub const VIRTUAL_MIDLINE: [MarkerSpec; 4] = [
-    m("Head", "head", 0.020, 0.100, 0.0),                 // head centre
-    m("mhip", "pelvis", -0.07219, -0.06749, 0.0),         // midway between the hip centres
-    m("CHip", "pelvis", -0.089, 0.012, 0.0),              // pelvis centre (ASIS/PSIS centroid)
-    m("Neck", "thorax", 0.000, 0.300, 0.0),               // neck base
+    m("Head", "head", 0.020, 0.100, 0.0),         // head centre
+    m("mhip", "pelvis", -0.07219, -0.06749, 0.0), // midway between the hip centres
+    m("CHip", "pelvis", -0.089, 0.012, 0.0),      // pelvis centre (ASIS/PSIS centroid)
+    m("Neck", "thorax", 0.000, 0.300, 0.0),       // neck base
 ];
 
 /// Markers 71–78: left virtual joint centres (79–86: right mirror, `L`→`R`).
@@ -341,11 +341,11 @@ pub const LEFT_VIRTUAL: [MarkerSpec; 8] = [
     m("LAnkle", "talus_l", 0.0, 0.0, 0.0),
     m("LElbow", "ulna_l", 0.0, 0.0, 0.0),
     m("LHip", "pelvis", -0.07219, -0.06749, -0.08526),
-    m("LHand", "hand_l", 0.0, -0.075, 0.0),               // mid palm
+    m("LHand", "hand_l", 0.0, -0.075, 0.0), // mid palm
     m("LKnee", "tibia_l", 0.0, 0.0, 0.0),
     m("LShoulder", "humerus_l", 0.0, 0.0, 0.0),
     m("LWrist", "hand_l", 0.0, 0.0, 0.0),
-    m("LFoot", "calcn_l", 0.170, 0.0, -0.005),            // forefoot end of the foot segment
+    m("LFoot", "calcn_l", 0.170, 0.0, -0.005), // forefoot end of the foot segment
 ];
 
 /// Markers 97–101: face.

@@ -75,7 +75,12 @@ fn body(s: &mut String, rows: &[BodyRow], i: usize, depth: usize) {
                 let _ = writeln!(s, "{pad}  <joint name=\"{name}\" type=\"ball\" range=\"0 {}\"/>", num(*cone));
             }
             JointRow::Hinge(name, axis, range, _) => {
-                let _ = writeln!(s, "{pad}  <joint name=\"{name}\" type=\"hinge\" axis=\"{}\" range=\"{}\"/>", vec(axis), vec(range));
+                let _ = writeln!(
+                    s,
+                    "{pad}  <joint name=\"{name}\" type=\"hinge\" axis=\"{}\" range=\"{}\"/>",
+                    vec(axis),
+                    vec(range)
+                );
             }
         }
     }
@@ -83,11 +88,21 @@ fn body(s: &mut String, rows: &[BodyRow], i: usize, depth: usize) {
     // Inertia of a rod of the segment's length; only there so MuJoCo accepts moving bodies.
     let length = children.iter().map(|&c| norm(&rows[c].pos)).fold(2.0 * r.radius, f64::max);
     let inertia = (r.mass * length * length / 12.0).max(1e-6);
-    let _ = writeln!(s, "{pad}  <inertial pos=\"0 0 0\" mass=\"{}\" diaginertia=\"{i} {i} {i}\"/>", num(r.mass), i = num(inertia));
+    let _ = writeln!(
+        s,
+        "{pad}  <inertial pos=\"0 0 0\" mass=\"{}\" diaginertia=\"{i} {i} {i}\"/>",
+        num(r.mass),
+        i = num(inertia)
+    );
     let mut drew = false;
     for &c in &children {
         if norm(&rows[c].pos) > 0.02 {
-            let _ = writeln!(s, "{pad}  <geom type=\"capsule\" fromto=\"0 0 0 {}\" size=\"{}\"/>", vec(&rows[c].pos), num(r.radius));
+            let _ = writeln!(
+                s,
+                "{pad}  <geom type=\"capsule\" fromto=\"0 0 0 {}\" size=\"{}\"/>",
+                vec(&rows[c].pos),
+                num(r.radius)
+            );
             drew = true;
         }
     }
@@ -95,7 +110,12 @@ fn body(s: &mut String, rows: &[BodyRow], i: usize, depth: usize) {
         let tip = r.sites.iter().find(|(n, _)| n.contains("_tip")).map(|(_, p)| *p);
         match tip {
             Some(p) => {
-                let _ = writeln!(s, "{pad}  <geom type=\"capsule\" fromto=\"0 0 0 {}\" size=\"{}\"/>", vec(&p), num(r.radius));
+                let _ = writeln!(
+                    s,
+                    "{pad}  <geom type=\"capsule\" fromto=\"0 0 0 {}\" size=\"{}\"/>",
+                    vec(&p),
+                    num(r.radius)
+                );
             }
             None => {
                 let _ = writeln!(s, "{pad}  <geom type=\"sphere\" size=\"{}\"/>", num(r.radius));

@@ -118,7 +118,8 @@ fn body(m: &Model, scale: &ScaleMatrix, variant: Variant) -> String {
         if free(m, b) {
             let j = &joints[0];
             let (a, d) = (j.qpos_adr, j.dof_adr);
-            let _ = writeln!(w, "    var pos{b} = vec3<f32>(q_at(qb, {a}u), q_at(qb, {}u), q_at(qb, {}u));", a + 1, a + 2);
+            let _ =
+                writeln!(w, "    var pos{b} = vec3<f32>(q_at(qb, {a}u), q_at(qb, {}u), q_at(qb, {}u));", a + 1, a + 2);
             let _ = writeln!(w, "    var rot{b} = unit_quat(q4(qb, {}u));\n    let m{b} = qmat(rot{b});", a + 3);
             if dofs {
                 for i in 0..6 {
@@ -161,7 +162,11 @@ fn body(m: &Model, scale: &ScaleMatrix, variant: Variant) -> String {
                 let jp = v3(&j.pos);
                 let off_centre = !is_zero(&j.pos);
                 let anchor = if off_centre { format!("pos{b} + qrot(rot{b}, {jp})") } else { format!("pos{b}") };
-                let angle = if j.ref_ == 0.0 { format!("q_at(qb, {a}u)") } else { format!("(q_at(qb, {a}u) - {})", lit(j.ref_)) };
+                let angle = if j.ref_ == 0.0 {
+                    format!("q_at(qb, {a}u)")
+                } else {
+                    format!("(q_at(qb, {a}u) - {})", lit(j.ref_))
+                };
                 match j.kind {
                     JointType::Slide => {
                         let _ = writeln!(w, "    let sax{d} = qrot(rot{b}, {});", v3(&j.axis));
@@ -173,7 +178,11 @@ fn body(m: &Model, scale: &ScaleMatrix, variant: Variant) -> String {
                     JointType::Hinge => {
                         if dofs {
                             dof_rot[d] = true;
-                            let _ = writeln!(w, "    let ax{d} = qrot(rot{b}, {});\n    let an{d} = {anchor};", v3(&j.axis));
+                            let _ = writeln!(
+                                w,
+                                "    let ax{d} = qrot(rot{b}, {});\n    let an{d} = {anchor};",
+                                v3(&j.axis)
+                            );
                         }
                         if off_centre {
                             let _ = writeln!(w, "    let anc{d} = {anchor};");
@@ -209,7 +218,11 @@ fn body(m: &Model, scale: &ScaleMatrix, variant: Variant) -> String {
     // Site positions.
     for (k, site) in m.sites.iter().enumerate() {
         let b = site.body;
-        let local = if b == 0 { format!("{} + offset_of(pose, {k}u)", v3(&site.pos)) } else { format!("s{b} * {} + offset_of(pose, {k}u)", v3(&site.pos)) };
+        let local = if b == 0 {
+            format!("{} + offset_of(pose, {k}u)", v3(&site.pos))
+        } else {
+            format!("s{b} * {} + offset_of(pose, {k}u)", v3(&site.pos))
+        };
         if b == 0 {
             let _ = writeln!(w, "    let site{k} = {local};");
         } else {
@@ -229,7 +242,10 @@ fn forward_stores(w: &mut String, m: &Model) {
     let nb = m.bodies.len();
     let _ = writeln!(w, "    let xb = p.off_a + pose * {}u;\n    let qo = p.off_b + pose * {}u;", 3 * nb, 4 * nb);
     let _ = writeln!(w, "    xpos[xb] = 0.0;\n    xpos[xb + 1u] = 0.0;\n    xpos[xb + 2u] = 0.0;");
-    let _ = writeln!(w, "    xquat[qo] = 1.0;\n    xquat[qo + 1u] = 0.0;\n    xquat[qo + 2u] = 0.0;\n    xquat[qo + 3u] = 0.0;");
+    let _ = writeln!(
+        w,
+        "    xquat[qo] = 1.0;\n    xquat[qo + 1u] = 0.0;\n    xquat[qo + 2u] = 0.0;\n    xquat[qo + 3u] = 0.0;"
+    );
     for b in 1..nb {
         for (i, c) in ["x", "y", "z"].iter().enumerate() {
             let _ = writeln!(w, "    xpos[xb + {}u] = pos{b}.{c};", 3 * b + i);
@@ -318,18 +334,31 @@ fn vjp_sweep(w: &mut String, m: &Model, scale: &ScaleMatrix, dof_rot: &[bool]) {
     let _ = writeln!(w, "    let g0 = p.off_c + pose * {}u;", nv + ng + 3 * ns);
     // Per body: S = Σ g over its subtree's points, T = Σ x × g, and dL/ds of its own scale.
     for b in 1..nb {
-        let _ = writeln!(w, "    var S{b} = g3(false, gxb, {b}u);\n    var T{b} = cross(pos{b}, S{b});\n    var gs{b} = 0.0;");
+        let _ = writeln!(
+            w,
+            "    var S{b} = g3(false, gxb, {b}u);\n    var T{b} = cross(pos{b}, S{b});\n    var gs{b} = 0.0;"
+        );
     }
     for (k, site) in m.sites.iter().enumerate() {
         let b = site.body;
         let _ = writeln!(w, "    let gk{k} = g3(true, gsb, {k}u);");
         let go = nv + ng + 3 * k;
         if b == 0 {
-            let _ = writeln!(w, "    grad[g0 + {go}u] = gk{k}.x;\n    grad[g0 + {}u] = gk{k}.y;\n    grad[g0 + {}u] = gk{k}.z;", go + 1, go + 2);
+            let _ = writeln!(
+                w,
+                "    grad[g0 + {go}u] = gk{k}.x;\n    grad[g0 + {}u] = gk{k}.y;\n    grad[g0 + {}u] = gk{k}.z;",
+                go + 1,
+                go + 2
+            );
             continue;
         }
         let _ = writeln!(w, "    let gl{k} = gk{k} * m{b};");
-        let _ = writeln!(w, "    grad[g0 + {go}u] = gl{k}.x;\n    grad[g0 + {}u] = gl{k}.y;\n    grad[g0 + {}u] = gl{k}.z;", go + 1, go + 2);
+        let _ = writeln!(
+            w,
+            "    grad[g0 + {go}u] = gl{k}.x;\n    grad[g0 + {}u] = gl{k}.y;\n    grad[g0 + {}u] = gl{k}.z;",
+            go + 1,
+            go + 2
+        );
         let _ = writeln!(w, "    S{b} = S{b} + gk{k};\n    T{b} = T{b} + cross(site{k}, gk{k});");
         if !is_zero(&site.pos) {
             let _ = writeln!(w, "    gs{b} = gs{b} + dot(m{b} * {}, gk{k});", v3(&site.pos));
@@ -341,7 +370,11 @@ fn vjp_sweep(w: &mut String, m: &Model, scale: &ScaleMatrix, dof_rot: &[bool]) {
         let body = &m.bodies[b];
         for j in &m.joints[body.jnt_adr..body.jnt_adr + body.jnt_num] {
             for d in j.dof_adr..j.dof_adr + j.nv() {
-                let g = if dof_rot[d] { format!("dot(ax{d}, T{b} - cross(an{d}, S{b}))") } else { format!("dot(ax{d}, S{b})") };
+                let g = if dof_rot[d] {
+                    format!("dot(ax{d}, T{b} - cross(an{d}, S{b}))")
+                } else {
+                    format!("dot(ax{d}, S{b})")
+                };
                 let _ = writeln!(w, "    grad[g0 + {d}u] = {g};");
             }
         }

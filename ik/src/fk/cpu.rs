@@ -325,11 +325,8 @@ pub fn vjp(m: &Model, fk: &Fk, g_site: &[f64], g_xpos: &[f64]) -> Result<FkGrad,
         for j in &m.joints[body.jnt_adr..body.jnt_adr + body.jnt_num] {
             for d in j.dof_adr..j.dof_adr + j.nv() {
                 let a = &fk.dof_axis[d];
-                grad.qvel[d] = if fk.dof_rot[d] {
-                    dot(a, &sub(&t[b], &cross(&fk.dof_anchor[d], &s[b])))
-                } else {
-                    dot(a, &s[b])
-                };
+                grad.qvel[d] =
+                    if fk.dof_rot[d] { dot(a, &sub(&t[b], &cross(&fk.dof_anchor[d], &s[b]))) } else { dot(a, &s[b]) };
             }
         }
         s[par] = add(&s[par], &s[b]);

@@ -21,7 +21,8 @@ use crate::scale::ScaleMatrix;
 // stores would otherwise dominate on llvmpipe.
 /// Quaternion helpers shared with the LM kernel.
 pub(crate) const QUAT: &str = include_str!("../../../shaders/quat.wgsl");
-const KERNEL: Kernel = Kernel { name: "fk", source: include_str!("../../../shaders/fk.wgsl"), includes: &[QUAT], unchecked: true };
+const KERNEL: Kernel =
+    Kernel { name: "fk", source: include_str!("../../../shaders/fk.wgsl"), includes: &[QUAT], unchecked: true };
 const WORKGROUP: u32 = 64;
 
 #[repr(C)]
@@ -155,7 +156,13 @@ fn check(gm: &GpuModel, inp: &Inputs) -> Result<usize, FkError> {
     q.expect_dtype("fk", "qpos", DType::F32)?;
     let b = match q.shape() {
         [b, n] if *n == gm.nq => *b,
-        s => return Err(EngineError::Shape { op: "fk", detail: format!("qpos has shape {s:?}, expected [batch, {}]", gm.nq) }.into()),
+        s => {
+            return Err(EngineError::Shape {
+                op: "fk",
+                detail: format!("qpos has shape {s:?}, expected [batch, {}]", gm.nq),
+            }
+            .into())
+        }
     };
     if let Some(d) = inp.delta {
         d.expect_dtype("fk", "delta", DType::F32)?;
@@ -230,7 +237,8 @@ pub fn forward(batch: &mut Batch, gm: &GpuModel, inp: &Inputs) -> Result<FkOut, 
         let len = step.min(b - start);
         let run = Run { gm, inp: *inp, start, len };
         let (mut p, q, d, o) = run.params()?;
-        let (xp, xq, xs) = (out.xpos.narrow(start, len)?, out.xquat.narrow(start, len)?, out.site_xpos.narrow(start, len)?);
+        let (xp, xq, xs) =
+            (out.xpos.narrow(start, len)?, out.xquat.narrow(start, len)?, out.site_xpos.narrow(start, len)?);
         p.off_a = xp.bind_range("xpos")?.word_offset;
         p.off_b = xq.bind_range("xquat")?.word_offset;
         p.off_c = xs.bind_range("site_xpos")?.word_offset;
@@ -256,7 +264,14 @@ pub fn jacobian(batch: &mut Batch, gm: &GpuModel, inp: &Inputs) -> Result<Tensor
         let j = jac.narrow(start, len)?;
         let scratch = Tensor::empty(&gpu, &[len, frames], DType::F32)?;
         p.off_a = j.bind_range("jacobian")?.word_offset;
-        let t = [("qpos", &q), ("delta", &d), ("offsets", &o), ("jacobian", &j), ("scratch", &scratch), ("tables", &gm.tables)];
+        let t = [
+            ("qpos", &q),
+            ("delta", &d),
+            ("offsets", &o),
+            ("jacobian", &j),
+            ("scratch", &scratch),
+            ("tables", &gm.tables),
+        ];
         batch.dispatch(&pipe, bytemuck::bytes_of(&p), &t, groups(&gpu, len))?;
         start += len;
     }
@@ -266,7 +281,13 @@ pub fn jacobian(batch: &mut Batch, gm: &GpuModel, inp: &Inputs) -> Result<Tensor
 /// Reverse-mode product through FK: from ∂L/∂site_xpos [B, nsite, 3] and ∂L/∂xpos
 /// [B, nbody, 3] to the packed per-pose gradient [B, nv + ngroups + 3·nsite] (qvel, δ,
 /// offsets; see [`GpuModel::split_grad`]).
-pub fn vjp(batch: &mut Batch, gm: &GpuModel, inp: &Inputs, g_site: &Tensor, g_xpos: &Tensor) -> Result<Tensor, FkError> {
+pub fn vjp(
+    batch: &mut Batch,
+    gm: &GpuModel,
+    inp: &Inputs,
+    g_site: &Tensor,
+    g_xpos: &Tensor,
+) -> Result<Tensor, FkError> {
     let b = check(gm, inp)?;
     g_site.expect_dtype("fk_vjp", "site gradient", DType::F32)?;
     g_site.expect_shape("fk_vjp", "site gradient", &[b, gm.nsite, 3])?;

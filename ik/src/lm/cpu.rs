@@ -57,7 +57,13 @@ impl IkModel {
                 j.is_some_and(|j| b.scale.groups_of(j.body).iter().any(|g| hand_groups.contains(g)))
             })
             .collect();
-        IkModel { model: m.clone(), scale: b.scale.clone(), marker_sites: b.marker_sites.clone(), locked_dofs: b.locked_dofs.clone(), hand_dofs }
+        IkModel {
+            model: m.clone(),
+            scale: b.scale.clone(),
+            marker_sites: b.marker_sites.clone(),
+            locked_dofs: b.locked_dofs.clone(),
+            hand_dofs,
+        }
     }
 
     /// Number of markers.
@@ -67,7 +73,11 @@ impl IkModel {
 
     /// The neutral start state (qpos0, zero deltas and offsets).
     pub fn neutral(&self) -> State {
-        State { qpos: self.model.qpos0.clone(), delta: vec![0.0; self.scale.ngroups()], offsets: vec![0.0; 3 * self.model.sites.len()] }
+        State {
+            qpos: self.model.qpos0.clone(),
+            delta: vec![0.0; self.scale.ngroups()],
+            offsets: vec![0.0; 3 * self.model.sites.len()],
+        }
     }
 }
 
@@ -156,7 +166,8 @@ impl Solver<'_> {
         for &k in &self.used {
             let x = fk.site_xpos[self.ik.marker_sites[k]];
             let t = self.targets.positions[k];
-            marker_cost += self.targets.weights[k] * ((x[0] - t[0]).powi(2) + (x[1] - t[1]).powi(2) + (x[2] - t[2]).powi(2));
+            marker_cost +=
+                self.targets.weights[k] * ((x[0] - t[0]).powi(2) + (x[1] - t[1]).powi(2) + (x[2] - t[2]).powi(2));
         }
         let mut cost = marker_cost;
         cost += self.cfg.w_scale * st.delta.iter().map(|d| d * d).sum::<f64>();
@@ -206,7 +217,10 @@ impl Solver<'_> {
                     let mut c = [0.0; 3];
                     for b in 0..nb {
                         let raw = 1.0 + self.ik.scale.groups_of(b).iter().map(|&q| st.delta[q]).sum::<f64>();
-                        if self.ik.scale.groups_of(b).contains(&gi) && raw > crate::scale::MIN_SCALE && raw < crate::scale::MAX_SCALE {
+                        if self.ik.scale.groups_of(b).contains(&gi)
+                            && raw > crate::scale::MIN_SCALE
+                            && raw < crate::scale::MAX_SCALE
+                        {
                             for r in 0..3 {
                                 c[r] += js[r * nb + b];
                             }
@@ -326,7 +340,13 @@ fn stage_dofs(ik: &IkModel, stage: &Stage) -> Vec<usize> {
         let is_root = j.kind == JointType::Free;
         for d in j.dof_adr..j.dof_adr + j.nv() {
             let hand = ik.hand_dofs.contains(&d);
-            let take = if is_root { stage.root } else if hand { stage.hands } else { stage.body };
+            let take = if is_root {
+                stage.root
+            } else if hand {
+                stage.hands
+            } else {
+                stage.body
+            };
             if take && !ik.locked_dofs.contains(&d) {
                 out.push(d);
             }
@@ -372,19 +392,32 @@ pub fn solve(ik: &IkModel, cfg: &Config, targets: &Targets, start: &State) -> Re
         }
     }
     let used: Vec<usize> = (0..nm)
-        .filter(|&k| targets.weights[k] > 0.0 && targets.weights[k].is_finite() && targets.positions[k].iter().all(|v| v.is_finite()))
+        .filter(|&k| {
+            targets.weights[k] > 0.0
+                && targets.weights[k].is_finite()
+                && targets.positions[k].iter().all(|v| v.is_finite())
+        })
         .collect();
     let solver = Solver { ik, cfg, targets, used };
     let mut st = start.clone();
     // Start from unit quaternions (the step retracts onto them from there on).
     normalize_quats(m, &mut st.qpos);
     let mut accepted = Vec::new();
-    let flag = if solver.used.is_empty() { Some("no usable markers (all missing, non-finite or zero weight)".to_string()) } else { None };
+    let flag = if solver.used.is_empty() {
+        Some("no usable markers (all missing, non-finite or zero weight)".to_string())
+    } else {
+        None
+    };
     if flag.is_none() {
         // Markers that move with the hand joints: while those joints are frozen (the stages
         // before the full pose), they could only be matched by twisting the whole arm, which
         // leaves it in a wrong basin the later stages do not climb out of.
-        let hand_bodies: Vec<usize> = ik.hand_dofs.iter().filter_map(|&d| m.joints.iter().find(|j| j.dof_adr <= d && d < j.dof_adr + j.nv())).map(|j| j.body).collect();
+        let hand_bodies: Vec<usize> = ik
+            .hand_dofs
+            .iter()
+            .filter_map(|&d| m.joints.iter().find(|j| j.dof_adr <= d && d < j.dof_adr + j.nv()))
+            .map(|j| j.body)
+            .collect();
         let on_hand = |k: usize| {
             let b = m.sites[ik.marker_sites[k]].body;
             hand_bodies.iter().any(|&h| crate::fk::cpu::is_ancestor(m, h, b))
@@ -392,7 +425,10 @@ pub fn solve(ik: &IkModel, cfg: &Config, targets: &Targets, start: &State) -> Re
         for stage in &cfg.stages {
             let dofs = stage_dofs(ik, stage);
             let staged_used: Vec<usize> = solver.used.iter().copied().filter(|&k| stage.hands || !on_hand(k)).collect();
-            let staged = Solver { used: if staged_used.is_empty() { solver.used.clone() } else { staged_used }, ..solver.clone() };
+            let staged = Solver {
+                used: if staged_used.is_empty() { solver.used.clone() } else { staged_used },
+                ..solver.clone()
+            };
             let solver = &staged;
             let mut ev = solver.eval(&st);
             let mut lambda = cfg.damping;

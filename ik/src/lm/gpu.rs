@@ -16,7 +16,12 @@ use crate::mjcf::JointType;
 
 // Checked: the solver's loops index the scratch and tables with runtime indices whose bounds
 // come from tables the host builds, so keep the runtime's bounds checks.
-const KERNEL: Kernel = Kernel { name: "lm", source: include_str!("../../../shaders/lm.wgsl"), includes: &[crate::fk::gpu::QUAT], unchecked: false };
+const KERNEL: Kernel = Kernel {
+    name: "lm",
+    source: include_str!("../../../shaders/lm.wgsl"),
+    includes: &[crate::fk::gpu::QUAT],
+    unchecked: false,
+};
 const NONE: u32 = u32::MAX;
 
 #[repr(C)]
@@ -106,7 +111,13 @@ fn stage_dofs(ik: &IkModel, s: &super::Stage) -> Vec<usize> {
     for j in &m.joints {
         for d in j.dof_adr..j.dof_adr + j.nv() {
             let hand = ik.hand_dofs.contains(&d);
-            let take = if j.kind == JointType::Free { s.root } else if hand { s.hands } else { s.body };
+            let take = if j.kind == JointType::Free {
+                s.root
+            } else if hand {
+                s.hands
+            } else {
+                s.body
+            };
             if take && !ik.locked_dofs.contains(&d) {
                 out.push(d);
             }
@@ -121,7 +132,11 @@ impl GpuSolver {
         let m = &ik.model;
         let (nm, nb, nv, ng) = (ik.nmarkers(), m.bodies.len(), m.nv, ik.scale.ngroups());
         if ng > 16 || nv + ng > 0xffff {
-            return Err(EngineError::Invalid { op: "lm", detail: format!("{ng} groups / {nv} DOFs exceed the kernel's packing") }.into());
+            return Err(EngineError::Invalid {
+                op: "lm",
+                detail: format!("{ng} groups / {nv} DOFs exceed the kernel's packing"),
+            }
+            .into());
         }
         let mut t: Vec<u32> = Vec::new();
         t.extend(ik.marker_sites.iter().map(|&s| s as u32));
@@ -131,7 +146,12 @@ impl GpuSolver {
         let free = |b: usize| m.bodies[b].jnt_num == 1 && m.joints[m.bodies[b].jnt_adr].kind == JointType::Free;
         t.extend((0..nb).map(|b| free(b) as u32));
         for j in &m.joints {
-            t.extend([j.kind as u32, j.qpos_adr as u32, j.dof_adr as u32, (j.limited && j.kind != JointType::Free) as u32]);
+            t.extend([
+                j.kind as u32,
+                j.qpos_adr as u32,
+                j.dof_adr as u32,
+                (j.limited && j.kind != JointType::Free) as u32,
+            ]);
         }
         // Chains: the site's body and its ancestors (world excluded).
         let chain = |k: usize| {
@@ -153,12 +173,19 @@ impl GpuSolver {
         for c in &chains {
             t.extend(c.iter().map(|&b| b as u32));
         }
-        let hand_bodies: Vec<usize> = ik.hand_dofs.iter().filter_map(|&d| m.joints.iter().find(|j| j.dof_adr <= d && d < j.dof_adr + j.nv())).map(|j| j.body).collect();
+        let hand_bodies: Vec<usize> = ik
+            .hand_dofs
+            .iter()
+            .filter_map(|&d| m.joints.iter().find(|j| j.dof_adr <= d && d < j.dof_adr + j.nv()))
+            .map(|j| j.body)
+            .collect();
         let on_hand = |k: usize| {
             let b = m.sites[ik.marker_sites[k]].body;
             hand_bodies.iter().any(|&h| crate::fk::cpu::is_ancestor(m, h, b))
         };
-        let dof_body: Vec<usize> = (0..nv).map(|d| m.joints.iter().find(|j| j.dof_adr <= d && d < j.dof_adr + j.nv()).map_or(0, |j| j.body)).collect();
+        let dof_body: Vec<usize> = (0..nv)
+            .map(|d| m.joints.iter().find(|j| j.dof_adr <= d && d < j.dof_adr + j.nv()).map_or(0, |j| j.body))
+            .collect();
         // Per marker, its nonzero columns in a stage: the chain's DOFs, then the scale groups.
         let entries_of = |s: &super::Stage, dofs: &[usize], colmap: &[u32]| -> Vec<Vec<u32>> {
             chains
@@ -174,7 +201,9 @@ impl GpuSolver {
                     if s.scale {
                         let sb = m.sites[ik.marker_sites[k]].body;
                         let mut bodies = vec![sb];
-                        bodies.extend(ch.iter().filter(|&&c| !free(c) && m.bodies[c].parent != 0).map(|&c| m.bodies[c].parent));
+                        bodies.extend(
+                            ch.iter().filter(|&&c| !free(c) && m.bodies[c].parent != 0).map(|&c| m.bodies[c].parent),
+                        );
                         for g in 0..ng {
                             if bodies.iter().any(|&b| ik.scale.groups_of(b).contains(&g)) {
                                 e.push((dofs.len() + g) as u32 | 0x10000 | ((g as u32) << 17));
@@ -346,10 +375,23 @@ impl GpuSolver {
                         plan.extend(tab.markers.iter().map(|&(k0, k1)| Params { mode: 5, k0, k1, ..base }));
                     }
                     let nr = tab.rows.len();
-                    plan.extend(tab.rows.iter().enumerate().map(|(c, &(r0, r1))| Params { mode: 2, r0, r1, last: (c + 1 == nr) as u32, ..base }));
+                    plan.extend(tab.rows.iter().enumerate().map(|(c, &(r0, r1))| Params {
+                        mode: 2,
+                        r0,
+                        r1,
+                        last: (c + 1 == nr) as u32,
+                        ..base
+                    }));
                     plan.push(Params { mode: 1, ..base });
                     for p in &plan {
-                        let t = [("states", &st), ("targets", &tg), ("control", &ctl), ("scratch", &scratch), ("tables", &self.tables), ("consts", &self.consts)];
+                        let t = [
+                            ("states", &st),
+                            ("targets", &tg),
+                            ("control", &ctl),
+                            ("scratch", &scratch),
+                            ("tables", &self.tables),
+                            ("consts", &self.consts),
+                        ];
                         batch.dispatch(&pipe, bytemuck::bytes_of(p), &t, groups)?;
                     }
                 }

@@ -69,7 +69,14 @@ pub struct Config {
 
 impl Config {
     fn staged(iters: [usize; 3]) -> Self {
-        let stage = |iterations, root, body, scale, offsets| Stage { iterations, root, body, hands: body && offsets, scale, offsets };
+        let stage = |iterations, root, body, scale, offsets| Stage {
+            iterations,
+            root,
+            body,
+            hands: body && offsets,
+            scale,
+            offsets,
+        };
         Config {
             stages: vec![
                 stage(iters[0], true, false, false, false),

@@ -27,9 +27,12 @@ fn used(t: &Targets) -> Vec<usize> {
 fn cost(ik: &IkModel, cfg: &Config, frames: &[(&[f64], &Targets)], delta: &[f64], offsets: &[f64]) -> f64 {
     let m = &ik.model;
     let Ok(scales) = ik.scale.body_scales(delta) else { return f64::INFINITY };
-    let mut c = cfg.w_scale * delta.iter().map(|d| d * d).sum::<f64>() + cfg.w_offset * offsets.iter().map(|o| o * o).sum::<f64>();
+    let mut c = cfg.w_scale * delta.iter().map(|d| d * d).sum::<f64>()
+        + cfg.w_offset * offsets.iter().map(|o| o * o).sum::<f64>();
     for (q, t) in frames {
-        let Ok(out) = fk::forward(m, q, &Params { scales: Some(&scales), offsets: Some(offsets) }) else { return f64::INFINITY };
+        let Ok(out) = fk::forward(m, q, &Params { scales: Some(&scales), offsets: Some(offsets) }) else {
+            return f64::INFINITY;
+        };
         for k in used(t) {
             let x = out.site_xpos[ik.marker_sites[k]];
             let p = t.positions[k];
@@ -40,7 +43,13 @@ fn cost(ik: &IkModel, cfg: &Config, frames: &[(&[f64], &Targets)], delta: &[f64]
 }
 
 /// M-step: LM over the shared deltas and offsets with each frame's qpos fixed.
-pub fn fit_shared(ik: &IkModel, cfg: &Config, frames: &[(&[f64], &Targets)], start: &Shared, iterations: usize) -> Result<Shared, LmError> {
+pub fn fit_shared(
+    ik: &IkModel,
+    cfg: &Config,
+    frames: &[(&[f64], &Targets)],
+    start: &Shared,
+    iterations: usize,
+) -> Result<Shared, LmError> {
     let m = &ik.model;
     let (ng, ns, nb) = (ik.scale.ngroups(), m.sites.len(), m.bodies.len());
     for (q, t) in frames {
@@ -48,7 +57,11 @@ pub fn fit_shared(ik: &IkModel, cfg: &Config, frames: &[(&[f64], &Targets)], sta
             return Err(LmError::Length { what: "qpos", expected: m.nq, got: q.len() });
         }
         if t.positions.len() != ik.nmarkers() || t.weights.len() != ik.nmarkers() {
-            return Err(LmError::Length { what: "targets", expected: ik.nmarkers(), got: t.positions.len().min(t.weights.len()) });
+            return Err(LmError::Length {
+                what: "targets",
+                expected: ik.nmarkers(),
+                got: t.positions.len().min(t.weights.len()),
+            });
         }
     }
     let mut delta = start.delta.clone();
@@ -89,10 +102,12 @@ pub fn fit_shared(ik: &IkModel, cfg: &Config, frames: &[(&[f64], &Targets)], sta
                 for a in 0..ng {
                     g[a] += w * (cols[a][0] * r[0] + cols[a][1] * r[1] + cols[a][2] * r[2]);
                     for b in 0..ng {
-                        h[a * ng + b] += w * (cols[a][0] * cols[b][0] + cols[a][1] * cols[b][1] + cols[a][2] * cols[b][2]);
+                        h[a * ng + b] +=
+                            w * (cols[a][0] * cols[b][0] + cols[a][1] * cols[b][1] + cols[a][2] * cols[b][2]);
                     }
                     for j in 0..3 {
-                        a_blk[site * ng + a][j] += w * (cols[a][0] * rot[j] + cols[a][1] * rot[3 + j] + cols[a][2] * rot[6 + j]);
+                        a_blk[site * ng + a][j] +=
+                            w * (cols[a][0] * rot[j] + cols[a][1] * rot[3 + j] + cols[a][2] * rot[6 + j]);
                     }
                 }
                 for j in 0..3 {
@@ -202,7 +217,9 @@ pub async fn fit_subject_batched<E: From<LmError>>(
         let batch: Vec<(Targets, State)> = starts
             .iter()
             .zip(frames)
-            .map(|(s, (_, t))| (Targets::clone(t), State { delta: shared.delta.clone(), offsets: shared.offsets.clone(), ..s.clone() }))
+            .map(|(s, (_, t))| {
+                (Targets::clone(t), State { delta: shared.delta.clone(), offsets: shared.offsets.clone(), ..s.clone() })
+            })
             .collect();
         sols = solve(if round == 0 { &cold } else { &warm }, &batch).await?;
         if sols.len() != batch.len() {
@@ -214,7 +231,8 @@ pub async fn fit_subject_batched<E: From<LmError>>(
         if round == rounds {
             break;
         }
-        let fixed: Vec<(&[f64], &Targets)> = starts.iter().zip(frames).map(|(s, (_, t))| (s.qpos.as_slice(), *t)).collect();
+        let fixed: Vec<(&[f64], &Targets)> =
+            starts.iter().zip(frames).map(|(s, (_, t))| (s.qpos.as_slice(), *t)).collect();
         shared = fit_shared(ik, cfg, &fixed, &shared, 50)?;
     }
     Ok((shared, sols))

@@ -230,7 +230,10 @@ impl MarkerSet {
         let mut ik = IkModel::b3d99();
         let mut sites = Vec::with_capacity(self.markers.len());
         for m in &self.markers {
-            let body = b.model.body_id(&m.body).ok_or_else(|| MarkerSetError::NotB3d99Body { marker: m.name.clone(), body: m.body.clone() })?;
+            let body = b
+                .model
+                .body_id(&m.body)
+                .ok_or_else(|| MarkerSetError::NotB3d99Body { marker: m.name.clone(), body: m.body.clone() })?;
             let reuse = b.marker(&m.name).map(|k| b.marker_sites[k]).filter(|&s| {
                 let site = &b.model.sites[s];
                 site.body == body && (0..3).all(|i| (site.pos[i] - m.location[i]).abs() < SAME_SITE)

@@ -101,9 +101,11 @@ impl fmt::Display for ImportReport {
             let to = e.body.as_deref().unwrap_or("-");
             match &e.fate {
                 Fate::Mapped => writeln!(f, "  {:<16} {} -> {to}: mapped", e.marker, e.opensim_body)?,
-                Fate::ReExpressed { offset: o } => {
-                    writeln!(f, "  {:<16} {} -> {to}: re-expressed (location - [{:.5}, {:.5}, {:.5}] m)", e.marker, e.opensim_body, o[0], o[1], o[2])?
-                }
+                Fate::ReExpressed { offset: o } => writeln!(
+                    f,
+                    "  {:<16} {} -> {to}: re-expressed (location - [{:.5}, {:.5}, {:.5}] m)",
+                    e.marker, e.opensim_body, o[0], o[1], o[2]
+                )?,
                 Fate::Skipped { reason } => writeln!(f, "  {:<16} {}: skipped ({reason})", e.marker, e.opensim_body)?,
             }
         }
@@ -202,13 +204,18 @@ fn body_of_frame(path: &str) -> String {
 }
 
 fn parse_doc<'i>(text: &'i str, file: &str) -> Result<Document<'i>, MarkerSetError> {
-    Document::parse(text).map_err(|e| MarkerSetError::Xml { file: file.into(), line: e.pos().row, message: format!("malformed XML: {e}") })
+    Document::parse(text).map_err(|e| MarkerSetError::Xml {
+        file: file.into(),
+        line: e.pos().row,
+        message: format!("malformed XML: {e}"),
+    })
 }
 
 /// Import the marker set of an OpenSim MarkerSet file or `.osim` model (`file` labels messages).
 pub fn parse_markerset(text: &str, file: &str, opts: ImportOptions) -> Result<Import, MarkerSetError> {
     let doc = parse_doc(text, file)?;
-    let xml = |node: Node, message: String| MarkerSetError::Xml { file: file.into(), line: line_of(&doc, node), message };
+    let xml =
+        |node: Node, message: String| MarkerSetError::Xml { file: file.into(), line: line_of(&doc, node), message };
     let set_node = doc
         .descendants()
         .find(|n| n.is_element() && n.tag_name().name() == "MarkerSet")
@@ -217,13 +224,21 @@ pub fn parse_markerset(text: &str, file: &str, opts: ImportOptions) -> Result<Im
     let mut report = ImportReport { file: file.into(), ..Default::default() };
     for node in set_node.descendants().filter(|n| n.is_element() && n.tag_name().name() == "Marker") {
         let line = line_of(&doc, node);
-        let name =
-            node.attribute("name").map(str::trim).filter(|s| !s.is_empty()).ok_or_else(|| xml(node, "<Marker> without a name attribute".into()))?;
+        let name = node
+            .attribute("name")
+            .map(str::trim)
+            .filter(|s| !s.is_empty())
+            .ok_or_else(|| xml(node, "<Marker> without a name attribute".into()))?;
         let what = format!("<Marker name=\"{name}\">");
         let opensim_body = match (child_text(node, "socket_parent_frame"), child_text(node, "body")) {
             (Some(frame), _) => body_of_frame(frame),
             (None, Some(body)) => body.to_string(),
-            (None, None) => return Err(xml(node, format!("{what}: neither <socket_parent_frame> (OpenSim 4) nor <body> (OpenSim 3)"))),
+            (None, None) => {
+                return Err(xml(
+                    node,
+                    format!("{what}: neither <socket_parent_frame> (OpenSim 4) nor <body> (OpenSim 3)"),
+                ))
+            }
         };
         let loc_node = child(node, "location").ok_or_else(|| xml(node, format!("{what}: no <location>")))?;
         let loc_text = loc_node.text().unwrap_or("").trim();
@@ -232,31 +247,45 @@ pub fn parse_markerset(text: &str, file: &str, opts: ImportOptions) -> Result<Im
             .map(str::parse)
             .collect::<Result<_, _>>()
             .map_err(|e| xml(loc_node, format!("{what}: <location> `{loc_text}`: {e}")))?;
-        let location: [f64; 3] = values
-            .as_slice()
-            .try_into()
-            .ok()
-            .filter(|v: &[f64; 3]| v.iter().all(|x| x.is_finite()))
-            .ok_or_else(|| xml(loc_node, format!("{what}: <location> needs three finite numbers, found {values:?}")))?;
+        let location: [f64; 3] =
+            values.as_slice().try_into().ok().filter(|v: &[f64; 3]| v.iter().all(|x| x.is_finite())).ok_or_else(
+                || xml(loc_node, format!("{what}: <location> needs three finite numbers, found {values:?}")),
+            )?;
         if set.get(name).is_some() || report.entries.iter().any(|e| e.marker == name) {
             return Err(xml(node, format!("{what}: duplicate marker name")));
         }
-        let entry = |body: Option<String>, fate: Fate| ReportEntry { marker: name.into(), line, opensim_body: opensim_body.clone(), body, fate };
+        let entry = |body: Option<String>, fate: Fate| ReportEntry {
+            marker: name.into(),
+            line,
+            opensim_body: opensim_body.clone(),
+            body,
+            fate,
+        };
         let (body, loc, fate) = match map_body(&opensim_body, location) {
             BodyMapping::Same(b) => (b, location, Fate::Mapped),
-            BodyMapping::Offset { body, offset } => {
-                (body, [location[0] - offset[0], location[1] - offset[1], location[2] - offset[2]], Fate::ReExpressed { offset })
-            }
+            BodyMapping::Offset { body, offset } => (
+                body,
+                [location[0] - offset[0], location[1] - offset[1], location[2] - offset[2]],
+                Fate::ReExpressed { offset },
+            ),
             BodyMapping::Skip(reason) => {
                 report.entries.push(entry(None, Fate::Skipped { reason: reason.into() }));
                 continue;
             }
             BodyMapping::Unknown if opts.skip_unknown_bodies => {
-                report.entries.push(entry(None, Fate::Skipped { reason: format!("body `{opensim_body}` has no B3D-99 counterpart") }));
+                report.entries.push(entry(
+                    None,
+                    Fate::Skipped { reason: format!("body `{opensim_body}` has no B3D-99 counterpart") },
+                ));
                 continue;
             }
             BodyMapping::Unknown => {
-                return Err(MarkerSetError::UnknownBody { file: file.into(), line, marker: name.into(), body: opensim_body });
+                return Err(MarkerSetError::UnknownBody {
+                    file: file.into(),
+                    line,
+                    marker: name.into(),
+                    body: opensim_body,
+                });
             }
         };
         report.entries.push(entry(Some(body.clone()), fate));
@@ -272,7 +301,11 @@ pub fn parse_markerset(text: &str, file: &str, opts: ImportOptions) -> Result<Im
 /// Read and import an OpenSim MarkerSet file or `.osim` model.
 pub fn read_markerset(path: &Path, opts: ImportOptions) -> Result<Import, MarkerSetError> {
     let file = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|e| MarkerSetError::Xml { file: file.clone(), line: 0, message: e.to_string() })?;
+    let text = std::fs::read_to_string(path).map_err(|e| MarkerSetError::Xml {
+        file: file.clone(),
+        line: 0,
+        message: e.to_string(),
+    })?;
     parse_markerset(&text, &file, opts)
 }
 
@@ -293,7 +326,8 @@ pub struct IkMarkerTask {
 /// standalone `<IKTaskSet>` file; coordinate tasks are counted, not used.
 pub fn parse_ik_tasks(text: &str, file: &str) -> Result<(Vec<IkMarkerTask>, usize), MarkerSetError> {
     let doc = parse_doc(text, file)?;
-    let xml = |node: Node, message: String| MarkerSetError::Xml { file: file.into(), line: line_of(&doc, node), message };
+    let xml =
+        |node: Node, message: String| MarkerSetError::Xml { file: file.into(), line: line_of(&doc, node), message };
     let mut tasks = Vec::new();
     let mut coordinate_tasks = 0;
     for node in doc.descendants().filter(|n| n.is_element()) {
@@ -314,11 +348,9 @@ pub fn parse_ik_tasks(text: &str, file: &str) -> Result<(Vec<IkMarkerTask>, usiz
                 };
                 let weight = match child_text(node, "weight") {
                     None => 0.0,
-                    Some(t) => t
-                        .parse::<f64>()
-                        .ok()
-                        .filter(|w| w.is_finite() && *w >= 0.0)
-                        .ok_or_else(|| xml(node, format!("{what}: <weight> must be a finite number ≥ 0, found `{t}`")))?,
+                    Some(t) => t.parse::<f64>().ok().filter(|w| w.is_finite() && *w >= 0.0).ok_or_else(|| {
+                        xml(node, format!("{what}: <weight> must be a finite number ≥ 0, found `{t}`"))
+                    })?,
                 };
                 tasks.push(IkMarkerTask { name: name.into(), apply, weight, line: line_of(&doc, node) });
             }
@@ -334,7 +366,11 @@ pub fn parse_ik_tasks(text: &str, file: &str) -> Result<(Vec<IkMarkerTask>, usiz
 /// Read an OpenSim IK setup or task-set file.
 pub fn read_ik_tasks(path: &Path) -> Result<(Vec<IkMarkerTask>, usize), MarkerSetError> {
     let file = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|e| MarkerSetError::Xml { file: file.clone(), line: 0, message: e.to_string() })?;
+    let text = std::fs::read_to_string(path).map_err(|e| MarkerSetError::Xml {
+        file: file.clone(),
+        line: 0,
+        message: e.to_string(),
+    })?;
     parse_ik_tasks(&text, &file)
 }
 
@@ -365,7 +401,10 @@ pub fn apply_ik_tasks(set: &mut MarkerSet, tasks: &[IkMarkerTask]) -> Result<Vec
             }
             None => {
                 m.weight = Some(0.0);
-                notes.push(format!("{}: no IKMarkerTask, not used (OpenSim IK tracks only markers with a task)", m.name));
+                notes.push(format!(
+                    "{}: no IKMarkerTask, not used (OpenSim IK tracks only markers with a task)",
+                    m.name
+                ));
             }
         }
     }

@@ -34,12 +34,7 @@ pub struct MjcfError {
 
 impl MjcfError {
     pub(crate) fn at(elem: &parse::Elem, path: &str, message: String) -> Self {
-        MjcfError {
-            path: path.to_owned(),
-            line: elem.line,
-            file: elem.file.as_deref().map(str::to_owned),
-            message,
-        }
+        MjcfError { path: path.to_owned(), line: elem.line, file: elem.file.as_deref().map(str::to_owned), message }
     }
 }
 
@@ -183,21 +178,15 @@ pub struct Model {
 impl Model {
     /// Index of the body with this name.
     pub fn body_id(&self, name: &str) -> Option<usize> {
-        self.bodies
-            .iter()
-            .position(|b| b.name.as_deref() == Some(name))
+        self.bodies.iter().position(|b| b.name.as_deref() == Some(name))
     }
     /// Index of the joint with this name.
     pub fn joint_id(&self, name: &str) -> Option<usize> {
-        self.joints
-            .iter()
-            .position(|j| j.name.as_deref() == Some(name))
+        self.joints.iter().position(|j| j.name.as_deref() == Some(name))
     }
     /// Index of the site with this name.
     pub fn site_id(&self, name: &str) -> Option<usize> {
-        self.sites
-            .iter()
-            .position(|s| s.name.as_deref() == Some(name))
+        self.sites.iter().position(|s| s.name.as_deref() == Some(name))
     }
     /// Joints of body `b`.
     pub fn body_joints(&self, b: usize) -> &[Joint] {
@@ -241,11 +230,7 @@ pub fn from_file(path: impl AsRef<std::path::Path>) -> Result<Model, MjcfError> 
     load(&text, Some(Arc::from(path.as_str())), Some(&mut read))
 }
 
-fn load(
-    xml: &str,
-    file: Option<Arc<str>>,
-    resolver: Option<&mut Resolver<'_>>,
-) -> Result<Model, MjcfError> {
+fn load(xml: &str, file: Option<Arc<str>>, resolver: Option<&mut Resolver<'_>>) -> Result<Model, MjcfError> {
     let mut resolver = resolver;
     let main_dir = parse::dir_of(file.as_deref()).to_owned();
     let root = parse::parse_document(xml, file, &main_dir, &mut resolver, 0)?;

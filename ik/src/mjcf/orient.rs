@@ -22,10 +22,7 @@ pub fn quat_mul(a: &Quat, b: &Quat) -> Quat {
 
 /// Rotates `v` by the unit quaternion `q`.
 pub fn quat_rotate(q: &Quat, v: &Vec3) -> Vec3 {
-    let p = quat_mul(
-        &quat_mul(q, &[0.0, v[0], v[1], v[2]]),
-        &[q[0], -q[1], -q[2], -q[3]],
-    );
+    let p = quat_mul(&quat_mul(q, &[0.0, v[0], v[1], v[2]]), &[q[0], -q[1], -q[2], -q[3]]);
     [p[1], p[2], p[3]]
 }
 
@@ -54,11 +51,7 @@ pub fn normalize_vec(v: &Vec3) -> Option<Vec3> {
 }
 
 fn cross(a: &Vec3, b: &Vec3) -> Vec3 {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
+    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 }
 
 /// Rotation by `angle` radians about the unit vector `axis`.
@@ -105,11 +98,7 @@ pub fn from_euler(angles: &Vec3, seq: &[u8; 3]) -> Quat {
             _ => [0.0, 0.0, 1.0],
         };
         let r = axis_angle(&axis, *angle);
-        q = if c.is_ascii_lowercase() {
-            quat_mul(&q, &r)
-        } else {
-            quat_mul(&r, &q)
-        };
+        q = if c.is_ascii_lowercase() { quat_mul(&q, &r) } else { quat_mul(&r, &q) };
     }
     q
 }
@@ -119,8 +108,7 @@ pub fn from_xyaxes(v: &[f64; 6]) -> Result<Quat, OrientError> {
     let x = normalize_vec(&[v[0], v[1], v[2]]).ok_or(OrientError::Degenerate)?;
     let y0 = [v[3], v[4], v[5]];
     let d = x[0] * y0[0] + x[1] * y0[1] + x[2] * y0[2];
-    let y = normalize_vec(&[y0[0] - d * x[0], y0[1] - d * x[1], y0[2] - d * x[2]])
-        .ok_or(OrientError::Degenerate)?;
+    let y = normalize_vec(&[y0[0] - d * x[0], y0[1] - d * x[1], y0[2] - d * x[2]]).ok_or(OrientError::Degenerate)?;
     let z = cross(&x, &y);
     Ok(frame_to_quat(&x, &y, &z))
 }
@@ -190,22 +178,13 @@ mod tests {
 
     #[test]
     fn frame_branches_roundtrip() {
-        for q in [
-            [0.1, 0.9, 0.3, -0.2],
-            [0.1, 0.2, 0.95, 0.1],
-            [0.05, 0.1, 0.2, 0.97],
-            [0.9, 0.1, 0.2, 0.3],
-        ] {
+        for q in [[0.1, 0.9, 0.3, -0.2], [0.1, 0.2, 0.95, 0.1], [0.05, 0.1, 0.2, 0.97], [0.9, 0.1, 0.2, 0.3]] {
             let q = normalize_quat(&q).unwrap();
             let x = quat_rotate(&q, &[1.0, 0.0, 0.0]);
             let y = quat_rotate(&q, &[0.0, 1.0, 0.0]);
             let z = quat_rotate(&q, &[0.0, 0.0, 1.0]);
             let r = frame_to_quat(&x, &y, &z);
-            let s = if r[0] * q[0] + r[1] * q[1] + r[2] * q[2] + r[3] * q[3] < 0.0 {
-                -1.0
-            } else {
-                1.0
-            };
+            let s = if r[0] * q[0] + r[1] * q[1] + r[2] * q[2] + r[3] * q[3] < 0.0 { -1.0 } else { 1.0 };
             close(&r.map(|v| v * s), &q);
         }
     }

@@ -22,10 +22,7 @@ pub struct Elem {
 impl Elem {
     /// The attribute's value, if present.
     pub fn attr(&self, name: &str) -> Option<&str> {
-        self.attrs
-            .iter()
-            .find(|(k, _)| k == name)
-            .map(|(_, v)| v.as_str())
+        self.attrs.iter().find(|(k, _)| k == name).map(|(_, v)| v.as_str())
     }
 }
 
@@ -50,11 +47,7 @@ pub(crate) fn parse_document(
         file: file.as_deref().map(str::to_owned),
         message: format!("XML syntax error: {e}"),
     })?;
-    let ctx = Ctx {
-        doc: &doc,
-        file: &file,
-        main_dir,
-    };
+    let ctx = Ctx { doc: &doc, file: &file, main_dir };
     convert(&ctx, doc.root_element(), resolver, depth, "")
 }
 
@@ -81,35 +74,22 @@ fn convert(
 ) -> Result<Elem, MjcfError> {
     let (doc, file) = (ctx.doc, ctx.file);
     let tag = node.tag_name().name().to_owned();
-    let attrs: Vec<(String, String)> = node
-        .attributes()
-        .map(|a| (a.name().to_owned(), a.value().to_owned()))
-        .collect();
+    let attrs: Vec<(String, String)> = node.attributes().map(|a| (a.name().to_owned(), a.value().to_owned())).collect();
     let line = doc.text_pos_at(node.range().start).row;
-    let mut elem = Elem {
-        tag,
-        attrs,
-        children: Vec::new(),
-        line,
-        file: file.clone(),
-    };
+    let mut elem = Elem { tag, attrs, children: Vec::new(), line, file: file.clone() };
     let path = super::join_path(parent_path, &elem);
     for child in node.children().filter(|n| n.is_element()) {
         if child.tag_name().name() == "include" {
             let inc = convert(ctx, child, &mut None, depth, &path)?;
             let err = |msg: String| MjcfError::at(&inc, &super::join_path(&path, &inc), msg);
-            let name = inc
-                .attr("file")
-                .ok_or_else(|| err("missing attribute \"file\"".into()))?;
+            let name = inc.attr("file").ok_or_else(|| err("missing attribute \"file\"".into()))?;
             let Some(res) = resolver.as_deref_mut() else {
                 return Err(err(format!(
                     "cannot include \"{name}\": the model was loaded from a string without an include resolver"
                 )));
             };
             if depth >= MAX_INCLUDE_DEPTH {
-                return Err(err(format!(
-                    "include nesting deeper than {MAX_INCLUDE_DEPTH} (cycle?)"
-                )));
+                return Err(err(format!("include nesting deeper than {MAX_INCLUDE_DEPTH} (cycle?)")));
             }
             let candidates: Vec<String> = if name.starts_with('/') || name.contains(":\\") {
                 vec![name.to_owned()]
@@ -133,24 +113,14 @@ fn convert(
                 }
             }
             let Some((joined, text)) = found else {
-                return Err(err(format!(
-                    "cannot read included file {}",
-                    reasons.join("; ")
-                )));
+                return Err(err(format!("cannot read included file {}", reasons.join("; "))));
             };
-            let sub = parse_document(
-                &text,
-                Some(Arc::from(joined.as_str())),
-                ctx.main_dir,
-                resolver,
-                depth + 1,
-            )?;
+            let sub = parse_document(&text, Some(Arc::from(joined.as_str())), ctx.main_dir, resolver, depth + 1)?;
             if sub.tag != "mujoco" && sub.tag != "mujocoinclude" {
                 return Err(MjcfError::at(
                     &sub,
                     &sub.tag,
-                    "the root element of an included file must be <mujoco> or <mujocoinclude>"
-                        .into(),
+                    "the root element of an included file must be <mujoco> or <mujocoinclude>".into(),
                 ));
             }
             elem.children.extend(sub.children);

@@ -77,43 +77,24 @@ impl Frame {
         let r = orient::quat_rotate(&self.quat, pos);
         let q = orient::quat_mul(&self.quat, quat);
         let q = orient::normalize_quat(&q).unwrap_or(IDENTITY);
-        (
-            [self.pos[0] + r[0], self.pos[1] + r[1], self.pos[2] + r[2]],
-            q,
-        )
+        ([self.pos[0] + r[0], self.pos[1] + r[1], self.pos[2] + r[2]], q)
     }
 }
 
-const NO_FRAME: Frame = Frame {
-    pos: [0.0; 3],
-    quat: IDENTITY,
-    inside: false,
-};
+const NO_FRAME: Frame = Frame { pos: [0.0; 3], quat: IDENTITY, inside: false };
 
 fn err(e: &Elem, path: &str, msg: impl Into<String>) -> MjcfError {
     MjcfError::at(e, path, msg.into())
 }
 
 /// Parses `n` finite numbers from an attribute value.
-fn numbers<const N: usize>(
-    e: &Elem,
-    path: &str,
-    key: &str,
-    value: &str,
-) -> Result<[f64; N], MjcfError> {
+fn numbers<const N: usize>(e: &Elem, path: &str, key: &str, value: &str) -> Result<[f64; N], MjcfError> {
     let mut out = [0.0; N];
     let mut count = 0;
     for tok in value.split_whitespace() {
-        let v: f64 = tok
-            .parse()
-            .ok()
-            .filter(|v: &f64| v.is_finite())
-            .ok_or_else(|| {
-                err(
-                    e,
-                    path,
-                    format!("attribute {key}=\"{value}\": \"{tok}\" is not a finite number"),
-                )
+        let v: f64 =
+            tok.parse().ok().filter(|v: &f64| v.is_finite()).ok_or_else(|| {
+                err(e, path, format!("attribute {key}=\"{value}\": \"{tok}\" is not a finite number"))
             })?;
         if count < N {
             out[count] = v;
@@ -121,11 +102,7 @@ fn numbers<const N: usize>(
         count += 1;
     }
     if count != N {
-        return Err(err(
-            e,
-            path,
-            format!("attribute {key}=\"{value}\": expected {N} numbers, found {count}"),
-        ));
+        return Err(err(e, path, format!("attribute {key}=\"{value}\": expected {N} numbers, found {count}")));
     }
     Ok(out)
 }
@@ -134,21 +111,14 @@ fn boolean(e: &Elem, path: &str, key: &str, value: &str) -> Result<bool, MjcfErr
     match value {
         "true" => Ok(true),
         "false" => Ok(false),
-        _ => Err(err(
-            e,
-            path,
-            format!("attribute {key}=\"{value}\": expected \"true\" or \"false\""),
-        )),
+        _ => Err(err(e, path, format!("attribute {key}=\"{value}\": expected \"true\" or \"false\""))),
     }
 }
 
 /// Element attributes over its class defaults. Orientation is one choice: an element that
 /// gives any orientation attribute ignores every orientation attribute of its defaults.
 fn effective<'a>(e: &'a Elem, defaults: &'a [(String, String)]) -> Vec<(&'a str, &'a str)> {
-    let own_orient = e
-        .attrs
-        .iter()
-        .any(|(k, _)| ORIENT_KEYS.contains(&k.as_str()));
+    let own_orient = e.attrs.iter().any(|(k, _)| ORIENT_KEYS.contains(&k.as_str()));
     let mut out: Vec<(&str, &str)> = defaults
         .iter()
         .filter(|(k, _)| !(own_orient && ORIENT_KEYS.contains(&k.as_str())))
@@ -177,77 +147,49 @@ impl Builder {
     }
 
     /// Reads `pos` and the orientation attributes of a body, site or frame.
-    fn pose(
-        &self,
-        e: &Elem,
-        path: &str,
-        attrs: &[(&str, &str)],
-    ) -> Result<(Vec3, Quat), MjcfError> {
+    fn pose(&self, e: &Elem, path: &str, attrs: &[(&str, &str)]) -> Result<(Vec3, Quat), MjcfError> {
         let pos = match get(attrs, "pos") {
             Some(v) => numbers::<3>(e, path, "pos", v)?,
             None => [0.0; 3],
         };
-        let given: Vec<&str> = ORIENT_KEYS
-            .iter()
-            .copied()
-            .filter(|k| get(attrs, k).is_some())
-            .collect();
+        let given: Vec<&str> = ORIENT_KEYS.iter().copied().filter(|k| get(attrs, k).is_some()).collect();
         if given.len() > 1 {
-            return Err(err(
-                e,
-                path,
-                format!("multiple orientation specifiers: {}", given.join(", ")),
-            ));
+            return Err(err(e, path, format!("multiple orientation specifiers: {}", given.join(", "))));
         }
-        let bad =
-            |what: &str, o: OrientError| err(e, path, format!("attribute {what}: {}", describe(o)));
-        let quat =
-            match given.first().copied() {
-                None => IDENTITY,
-                Some(k) => {
-                    let v = get(attrs, k).unwrap_or_default();
-                    match k {
-                        "quat" => {
-                            let q = numbers::<4>(e, path, k, v)?;
-                            orient::normalize_quat(&q)
-                                .ok_or_else(|| bad("quat", OrientError::ZeroLength("quaternion")))?
-                        }
-                        "axisangle" => {
-                            let a = numbers::<4>(e, path, k, v)?;
-                            orient::from_axisangle(&[a[0], a[1], a[2]], self.angle(a[3]))
-                                .map_err(|o| bad(k, o))?
-                        }
-                        "euler" => {
-                            let a = numbers::<3>(e, path, k, v)?;
-                            orient::from_euler(&a.map(|x| self.angle(x)), &self.compiler.eulerseq)
-                        }
-                        "xyaxes" => orient::from_xyaxes(&numbers::<6>(e, path, k, v)?)
-                            .map_err(|o| bad(k, o))?,
-                        _ => orient::from_zaxis(&numbers::<3>(e, path, k, v)?)
-                            .map_err(|o| bad(k, o))?,
+        let bad = |what: &str, o: OrientError| err(e, path, format!("attribute {what}: {}", describe(o)));
+        let quat = match given.first().copied() {
+            None => IDENTITY,
+            Some(k) => {
+                let v = get(attrs, k).unwrap_or_default();
+                match k {
+                    "quat" => {
+                        let q = numbers::<4>(e, path, k, v)?;
+                        orient::normalize_quat(&q).ok_or_else(|| bad("quat", OrientError::ZeroLength("quaternion")))?
                     }
+                    "axisangle" => {
+                        let a = numbers::<4>(e, path, k, v)?;
+                        orient::from_axisangle(&[a[0], a[1], a[2]], self.angle(a[3])).map_err(|o| bad(k, o))?
+                    }
+                    "euler" => {
+                        let a = numbers::<3>(e, path, k, v)?;
+                        orient::from_euler(&a.map(|x| self.angle(x)), &self.compiler.eulerseq)
+                    }
+                    "xyaxes" => orient::from_xyaxes(&numbers::<6>(e, path, k, v)?).map_err(|o| bad(k, o))?,
+                    _ => orient::from_zaxis(&numbers::<3>(e, path, k, v)?).map_err(|o| bad(k, o))?,
                 }
-            };
+            }
+        };
         Ok((pos, quat))
     }
 
-    fn class<'a>(
-        &'a self,
-        e: &Elem,
-        path: &str,
-        active: &str,
-    ) -> Result<&'a ClassDefaults, MjcfError> {
+    fn class<'a>(&'a self, e: &Elem, path: &str, active: &str) -> Result<&'a ClassDefaults, MjcfError> {
         let name = e.attr("class").unwrap_or(active);
-        self.classes
-            .get(name)
-            .ok_or_else(|| err(e, path, format!("unknown default class \"{name}\"")))
+        self.classes.get(name).ok_or_else(|| err(e, path, format!("unknown default class \"{name}\"")))
     }
 
     fn childclass(&self, e: &Elem, path: &str, inherited: &str) -> Result<String, MjcfError> {
         match e.attr("childclass") {
-            Some(c) if !self.classes.contains_key(c) => {
-                Err(err(e, path, format!("unknown childclass \"{c}\"")))
-            }
+            Some(c) if !self.classes.contains_key(c) => Err(err(e, path, format!("unknown childclass \"{c}\""))),
             Some(c) => Ok(c.to_owned()),
             None => Ok(inherited.to_owned()),
         }
@@ -269,23 +211,12 @@ impl Builder {
     }
 
     /// Walks the children of a body (or worldbody, or a frame inside a body).
-    fn walk(
-        &mut self,
-        parent: &Elem,
-        path: &str,
-        body: usize,
-        class: &str,
-        frame: Frame,
-    ) -> Result<(), MjcfError> {
+    fn walk(&mut self, parent: &Elem, path: &str, body: usize, class: &str, frame: Frame) -> Result<(), MjcfError> {
         for e in &parent.children {
             let p = join_path(path, e);
             match e.tag.as_str() {
                 "body" => {
-                    let attrs: Vec<(&str, &str)> = e
-                        .attrs
-                        .iter()
-                        .map(|(k, v)| (k.as_str(), v.as_str()))
-                        .collect();
+                    let attrs: Vec<(&str, &str)> = e.attrs.iter().map(|(k, v)| (k.as_str(), v.as_str())).collect();
                     let (pos, quat) = self.pose(e, &p, &attrs)?;
                     let (pos, quat) = frame.apply(&pos, &quat);
                     let name = name_of(e);
@@ -296,46 +227,20 @@ impl Builder {
                     };
                     let cc = self.childclass(e, &p, class)?;
                     let id = self.bodies.len();
-                    self.bodies.push(Body {
-                        name,
-                        parent: body,
-                        pos,
-                        quat,
-                        jnt_adr: 0,
-                        jnt_num: 0,
-                        mocap,
-                    });
+                    self.bodies.push(Body { name, parent: body, pos, quat, jnt_adr: 0, jnt_num: 0, mocap });
                     self.body_joints.push(Vec::new());
                     self.body_sites.push(Vec::new());
                     self.walk(e, &p, id, &cc, NO_FRAME)?;
                     if mocap && (body != 0 || !self.body_joints[id].is_empty()) {
-                        return Err(err(
-                            e,
-                            &p,
-                            "a mocap body must be a joint-less child of worldbody",
-                        ));
+                        return Err(err(e, &p, "a mocap body must be a joint-less child of worldbody"));
                     }
                 }
                 "frame" => {
-                    let attrs: Vec<(&str, &str)> = e
-                        .attrs
-                        .iter()
-                        .map(|(k, v)| (k.as_str(), v.as_str()))
-                        .collect();
+                    let attrs: Vec<(&str, &str)> = e.attrs.iter().map(|(k, v)| (k.as_str(), v.as_str())).collect();
                     let (pos, quat) = self.pose(e, &p, &attrs)?;
                     let (pos, quat) = frame.apply(&pos, &quat);
                     let cc = self.childclass(e, &p, class)?;
-                    self.walk(
-                        e,
-                        &p,
-                        body,
-                        &cc,
-                        Frame {
-                            pos,
-                            quat,
-                            inside: true,
-                        },
-                    )?;
+                    self.walk(e, &p, body, &cc, Frame { pos, quat, inside: true })?;
                 }
                 "joint" | "freejoint" => {
                     if body == 0 {
@@ -343,11 +248,7 @@ impl Builder {
                     }
                     let mut j = self.joint(e, &p, body, class)?;
                     if j.joint.kind == JointType::Free && self.bodies[body].parent != 0 {
-                        return Err(err(
-                            e,
-                            &p,
-                            "a free joint can only be used in a top-level body",
-                        ));
+                        return Err(err(e, &p, "a free joint can only be used in a top-level body"));
                     }
                     if frame.inside {
                         // MuJoCo folds the frame into the joint's anchor and axis like any child.
@@ -364,30 +265,17 @@ impl Builder {
                     let defaults = self.class(e, &p, class)?;
                     let attrs = effective(e, &defaults.site);
                     if get(&attrs, "fromto").is_some() {
-                        return Err(err(
-                            e,
-                            &p,
-                            "site fromto is not supported (give pos and an orientation)",
-                        ));
+                        return Err(err(e, &p, "site fromto is not supported (give pos and an orientation)"));
                     }
                     let (pos, quat) = self.pose(e, &p, &attrs)?;
                     let (pos, quat) = frame.apply(&pos, &quat);
                     let name = name_of(e);
                     Self::unique(&mut self.site_names, e, &p, "site", &name)?;
-                    self.body_sites[body].push(Site {
-                        name,
-                        body,
-                        pos,
-                        quat,
-                    });
+                    self.body_sites[body].push(Site { name, body, pos, quat });
                 }
                 t if IGNORED_BODY_CHILDREN.contains(&t) => {}
                 t if UNSUPPORTED_BODY_CHILDREN.contains(&t) => {
-                    return Err(err(
-                        e,
-                        &p,
-                        format!("<{t}> is not supported (it would add bodies or joints)"),
-                    ));
+                    return Err(err(e, &p, format!("<{t}> is not supported (it would add bodies or joints)")));
                 }
                 t => return Err(err(e, &p, format!("unknown element <{t}>"))),
             }
@@ -397,51 +285,26 @@ impl Builder {
 
     /// MuJoCo's per-body joint rules: a free joint is alone, at most 6 DOFs, and nothing
     /// rotational follows a ball joint.
-    fn check_joint_sequence(
-        &self,
-        e: &Elem,
-        p: &str,
-        body: usize,
-        kind: JointType,
-    ) -> Result<(), MjcfError> {
+    fn check_joint_sequence(&self, e: &Elem, p: &str, body: usize, kind: JointType) -> Result<(), MjcfError> {
         let earlier = &self.body_joints[body];
         let dofs: usize = earlier.iter().map(|j| j.joint.nv()).sum::<usize>() + kind.nv();
         if dofs > 6
             || (kind == JointType::Free && !earlier.is_empty())
             || earlier.iter().any(|j| j.joint.kind == JointType::Free)
         {
-            return Err(err(
-                e,
-                p,
-                "more than 6 DOFs in one body (a free joint must be the body's only joint)",
-            ));
+            return Err(err(e, p, "more than 6 DOFs in one body (a free joint must be the body's only joint)"));
         }
-        if matches!(kind, JointType::Hinge | JointType::Ball)
-            && earlier.iter().any(|j| j.joint.kind == JointType::Ball)
+        if matches!(kind, JointType::Hinge | JointType::Ball) && earlier.iter().any(|j| j.joint.kind == JointType::Ball)
         {
-            return Err(err(
-                e,
-                p,
-                "a rotational joint may not follow a ball joint in the same body",
-            ));
+            return Err(err(e, p, "a rotational joint may not follow a ball joint in the same body"));
         }
         Ok(())
     }
 
-    fn joint(
-        &mut self,
-        e: &Elem,
-        p: &str,
-        body: usize,
-        class: &str,
-    ) -> Result<PendingJoint, MjcfError> {
+    fn joint(&mut self, e: &Elem, p: &str, body: usize, class: &str) -> Result<PendingJoint, MjcfError> {
         let is_free_elem = e.tag == "freejoint";
         // <freejoint> takes no defaults: it has no class and every other joint attribute is moot.
-        let defaults: &[(String, String)] = if is_free_elem {
-            &[]
-        } else {
-            &self.class(e, p, class)?.joint
-        };
+        let defaults: &[(String, String)] = if is_free_elem { &[] } else { &self.class(e, p, class)?.joint };
         let attrs = effective(e, defaults);
         let kind = if is_free_elem {
             JointType::Free
@@ -452,18 +315,12 @@ impl Builder {
                 "slide" => JointType::Slide,
                 "hinge" => JointType::Hinge,
                 t => {
-                    return Err(err(
-                        e,
-                        p,
-                        format!("unknown joint type \"{t}\" (expected free, ball, slide or hinge)"),
-                    ))
+                    return Err(err(e, p, format!("unknown joint type \"{t}\" (expected free, ball, slide or hinge)")))
                 }
             }
         };
         let num = |key: &str| -> Result<Option<f64>, MjcfError> {
-            get(&attrs, key)
-                .map(|v| numbers::<1>(e, p, key, v).map(|a| a[0]))
-                .transpose()
+            get(&attrs, key).map(|v| numbers::<1>(e, p, key, v).map(|a| a[0])).transpose()
         };
         let pos = match get(&attrs, "pos") {
             Some(v) => numbers::<3>(e, p, "pos", v)?,
@@ -490,29 +347,17 @@ impl Builder {
             None => [0.0, 0.0],
         };
         let limited = match get(&attrs, "limited").unwrap_or("auto") {
-            "true" if kind == JointType::Free => {
-                return Err(err(e, p, "a free joint cannot be limited"))
-            }
+            "true" if kind == JointType::Free => return Err(err(e, p, "a free joint cannot be limited")),
             _ if kind == JointType::Free => false,
             "true" => true,
             "false" => false,
             // MuJoCo's rule: auto means limited iff the range is non-empty.
             "auto" if self.compiler.autolimits => range[0] < range[1],
             "auto" if range_given.is_some() => {
-                return Err(err(
-                    e,
-                    p,
-                    "range is given but limited is \"auto\" and compiler autolimits is \"false\"",
-                ));
+                return Err(err(e, p, "range is given but limited is \"auto\" and compiler autolimits is \"false\""));
             }
             "auto" => false,
-            v => {
-                return Err(err(
-                    e,
-                    p,
-                    format!("attribute limited=\"{v}\": expected true, false or auto"),
-                ))
-            }
+            v => return Err(err(e, p, format!("attribute limited=\"{v}\": expected true, false or auto"))),
         };
         // MuJoCo converts the range of rotational joints to radians only when it is in force;
         // an unlimited joint keeps the numbers as written (checked against mujoco 4.0.1).
@@ -523,62 +368,29 @@ impl Builder {
             return Err(err(e, p, "range[0] must be smaller than range[1]"));
         }
         if limited && kind == JointType::Ball && range[0] != 0.0 {
-            return Err(err(
-                e,
-                p,
-                "range[0] must be 0 for a ball joint (range is [0, max angle])",
-            ));
+            return Err(err(e, p, "range[0] must be 0 for a ball joint (range is [0, max angle])"));
         }
         let name = name_of(e);
         Self::unique(&mut self.joint_names, e, p, "joint", &name)?;
-        Ok(PendingJoint {
-            joint: Joint {
-                name,
-                kind,
-                body,
-                pos,
-                axis,
-                ref_,
-                range,
-                limited,
-                qpos_adr: 0,
-                dof_adr: 0,
-            },
-        })
+        Ok(PendingJoint { joint: Joint { name, kind, body, pos, axis, ref_, range, limited, qpos_adr: 0, dof_adr: 0 } })
     }
 
     /// Reads one `<default>` element (and its nested classes) on top of `parent`.
-    fn default_class(
-        &mut self,
-        e: &Elem,
-        path: &str,
-        parent: &ClassDefaults,
-        top: bool,
-    ) -> Result<(), MjcfError> {
+    fn default_class(&mut self, e: &Elem, path: &str, parent: &ClassDefaults, top: bool) -> Result<(), MjcfError> {
         let name = match (e.attr("class"), top) {
             (Some(c), true) if c != "main" => {
                 return Err(err(
                     e,
                     path,
-                    format!(
-                        "the top-level default class is \"main\" and cannot be renamed to \"{c}\""
-                    ),
+                    format!("the top-level default class is \"main\" and cannot be renamed to \"{c}\""),
                 ));
             }
             (Some(c), _) => c.to_owned(),
             (None, true) => "main".to_owned(),
-            (None, false) => {
-                return Err(err(e, path, "a nested <default> needs a class attribute"))
-            }
+            (None, false) => return Err(err(e, path, "a nested <default> needs a class attribute")),
         };
-        let mut own = if top {
-            self.classes
-                .get(&name)
-                .cloned()
-                .unwrap_or_else(|| parent.clone())
-        } else {
-            parent.clone()
-        };
+        let mut own =
+            if top { self.classes.get(&name).cloned().unwrap_or_else(|| parent.clone()) } else { parent.clone() };
         if !top && self.classes.contains_key(&name) {
             return Err(err(e, path, format!("repeated default class \"{name}\"")));
         }
@@ -619,39 +431,18 @@ fn read_compiler(c: &mut Compiler, e: &Elem, path: &str) -> Result<(), MjcfError
                 c.degrees = match v.as_str() {
                     "degree" => true,
                     "radian" => false,
-                    _ => {
-                        return Err(err(
-                            e,
-                            path,
-                            format!("attribute angle=\"{v}\": expected degree or radian"),
-                        ))
-                    }
+                    _ => return Err(err(e, path, format!("attribute angle=\"{v}\": expected degree or radian"))),
                 }
             }
             "eulerseq" => {
-                c.eulerseq = orient::check_eulerseq(v).map_err(|o| {
-                    err(
-                        e,
-                        path,
-                        format!("attribute eulerseq=\"{v}\": {}", describe(o)),
-                    )
-                })?
+                c.eulerseq = orient::check_eulerseq(v)
+                    .map_err(|o| err(e, path, format!("attribute eulerseq=\"{v}\": {}", describe(o))))?
             }
             "autolimits" => c.autolimits = boolean(e, path, k, v)?,
             "coordinate" if v == "local" => {}
-            "coordinate" => {
-                return Err(err(
-                    e,
-                    path,
-                    format!("coordinate=\"{v}\" is not supported (only local)"),
-                ))
-            }
+            "coordinate" => return Err(err(e, path, format!("coordinate=\"{v}\" is not supported (only local)"))),
             "fusestatic" | "alignfree" if boolean(e, path, k, v)? => {
-                return Err(err(
-                    e,
-                    path,
-                    format!("{k}=\"true\" changes the kinematic tree and is not supported"),
-                ));
+                return Err(err(e, path, format!("{k}=\"true\" changes the kinematic tree and is not supported")));
             }
             _ => {}
         }
@@ -661,17 +452,9 @@ fn read_compiler(c: &mut Compiler, e: &Elem, path: &str) -> Result<(), MjcfError
 
 pub(crate) fn compile(root: &Elem) -> Result<Model, MjcfError> {
     if root.tag != "mujoco" {
-        return Err(err(
-            root,
-            &root.tag,
-            format!("the root element must be <mujoco>, found <{}>", root.tag),
-        ));
+        return Err(err(root, &root.tag, format!("the root element must be <mujoco>, found <{}>", root.tag)));
     }
-    let mut compiler = Compiler {
-        degrees: true,
-        eulerseq: *b"xyz",
-        autolimits: true,
-    };
+    let mut compiler = Compiler { degrees: true, eulerseq: *b"xyz", autolimits: true };
     // Compiler settings and defaults apply model-wide wherever they appear, so read them first.
     for e in root.children.iter().filter(|e| e.tag == "compiler") {
         read_compiler(&mut compiler, e, &join_path("", e))?;
@@ -718,12 +501,7 @@ pub(crate) fn compile(root: &Elem) -> Result<Model, MjcfError> {
 fn finish(mut b: Builder) -> Model {
     let (mut joints, mut sites, mut qpos0) = (Vec::new(), Vec::new(), Vec::new());
     let (mut nq, mut nv) = (0, 0);
-    for (id, (pending, body_sites)) in b
-        .body_joints
-        .drain(..)
-        .zip(b.body_sites.drain(..))
-        .enumerate()
-    {
+    for (id, (pending, body_sites)) in b.body_joints.drain(..).zip(b.body_sites.drain(..)).enumerate() {
         let body = &mut b.bodies[id];
         body.jnt_adr = joints.len();
         body.jnt_num = pending.len();
@@ -744,13 +522,5 @@ fn finish(mut b: Builder) -> Model {
         }
         sites.extend(body_sites);
     }
-    Model {
-        name: None,
-        bodies: b.bodies,
-        joints,
-        sites,
-        nq,
-        nv,
-        qpos0,
-    }
+    Model { name: None, bodies: b.bodies, joints, sites, nq, nv, qpos0 }
 }

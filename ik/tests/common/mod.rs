@@ -16,8 +16,12 @@ impl Fixture {
         let mut tensors = HashMap::new();
         for (n, v) in st.tensors() {
             let data: Vec<f64> = match v.dtype() {
-                safetensors::Dtype::F64 => v.data().chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap())).collect(),
-                safetensors::Dtype::F32 => v.data().chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap()) as f64).collect(),
+                safetensors::Dtype::F64 => {
+                    v.data().chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap())).collect()
+                }
+                safetensors::Dtype::F32 => {
+                    v.data().chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap()) as f64).collect()
+                }
                 d => panic!("{n}: dtype {d:?}"),
             };
             tensors.insert(n.to_string(), (v.shape().to_vec(), data));

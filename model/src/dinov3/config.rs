@@ -157,16 +157,11 @@ impl Config {
     /// Refuse configurations the kernels cannot run, naming the offending value.
     pub fn validate(&self) -> Result<(), String> {
         if self.hidden == 0 || self.heads == 0 || !self.hidden.is_multiple_of(self.heads) {
-            return Err(format!(
-                "hidden size {} is not a positive multiple of {} heads",
-                self.hidden, self.heads
-            ));
+            return Err(format!("hidden size {} is not a positive multiple of {} heads", self.hidden, self.heads));
         }
         let dh = self.head_dim();
         if !dh.is_multiple_of(4) || dh > 128 {
-            return Err(format!(
-                "head_dim {dh} must be a multiple of 4 and at most 128"
-            ));
+            return Err(format!("head_dim {dh} must be a multiple of 4 and at most 128"));
         }
         if self.patch == 0 || self.layers == 0 || self.intermediate == 0 {
             return Err(format!(
@@ -207,10 +202,7 @@ mod tests {
             assert_eq!(Variant::of(&c), Some(v));
         }
         let g = Variant::G7B16.config();
-        assert_eq!(
-            (g.intermediate, g.head_dim(), g.qkv_bias),
-            (8192, 128, false)
-        );
+        assert_eq!((g.intermediate, g.head_dim(), g.qkv_bias), (8192, 128, false));
         assert_eq!(Config::default_heads(4096), 32);
         assert_eq!(Config::default_heads(1280), 20);
     }

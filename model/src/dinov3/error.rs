@@ -42,9 +42,7 @@ pub enum Dinov3Error {
         expected: String,
     },
     /// A tensor under the backbone's prefix that the model does not know.
-    #[error(
-        "{file}: unexpected tensor `{tensor}` with shape {found:?} in a {layout} DINOv3 checkpoint"
-    )]
+    #[error("{file}: unexpected tensor `{tensor}` with shape {found:?} in a {layout} DINOv3 checkpoint")]
     ExtraTensor {
         /// File that failed.
         file: String,

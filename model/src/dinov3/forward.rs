@@ -53,43 +53,23 @@ impl Dinov3 {
     }
 
     /// Load a checkpoint with explicit options (heads, device precision).
-    pub fn load_with(
-        gpu: &Gpu,
-        path: impl AsRef<Path>,
-        opts: &LoadOptions,
-    ) -> Result<Dinov3, Dinov3Error> {
+    pub fn load_with(gpu: &Gpu, path: impl AsRef<Path>, opts: &LoadOptions) -> Result<Dinov3, Dinov3Error> {
         let path = path.as_ref();
         let file = path.display().to_string();
-        let bytes = std::fs::read(path).map_err(|err| Dinov3Error::Io {
-            file: file.clone(),
-            err,
-        })?;
+        let bytes = std::fs::read(path).map_err(|err| Dinov3Error::Io { file: file.clone(), err })?;
         Self::from_bytes(gpu, &bytes, &file, opts)
     }
 
     /// Load from safetensors bytes; `file` names the source in errors.
-    pub fn from_bytes(
-        gpu: &Gpu,
-        bytes: &[u8],
-        file: &str,
-        opts: &LoadOptions,
-    ) -> Result<Dinov3, Dinov3Error> {
+    pub fn from_bytes(gpu: &Gpu, bytes: &[u8], file: &str, opts: &LoadOptions) -> Result<Dinov3, Dinov3Error> {
         let (weights, info) = weights::load(gpu, bytes, file, opts)?;
-        Ok(Dinov3 {
-            gpu: gpu.clone(),
-            info,
-            weights,
-            rope: Mutex::new(HashMap::new()),
-        })
+        Ok(Dinov3 { gpu: gpu.clone(), info, weights, rope: Mutex::new(HashMap::new()) })
     }
 
     /// A backbone of `config` with random weights (benches, smoke tests); `f16` stores the
     /// matrices as halves.
     pub fn random(gpu: &Gpu, config: &Config, seed: u64, f16: bool) -> Result<Dinov3, Dinov3Error> {
-        config.validate().map_err(|detail| Dinov3Error::Invalid {
-            file: "(random weights)".into(),
-            detail,
-        })?;
+        config.validate().map_err(|detail| Dinov3Error::Invalid { file: "(random weights)".into(), detail })?;
         let weights = weights::random(gpu, config, seed, f16)?;
         let info = LoadInfo {
             layout: super::Layout::Hf,
@@ -98,12 +78,7 @@ impl Dinov3 {
             f16,
             stored_periods: false,
         };
-        Ok(Dinov3 {
-            gpu: gpu.clone(),
-            info,
-            weights,
-            rope: Mutex::new(HashMap::new()),
-        })
+        Ok(Dinov3 { gpu: gpu.clone(), info, weights, rope: Mutex::new(HashMap::new()) })
     }
 
     /// The configuration inferred from the checkpoint.
@@ -145,11 +120,7 @@ impl Dinov3 {
     }
 
     /// [`Dinov3::forward`] with options (per-layer hidden states).
-    pub fn forward_with(
-        &self,
-        images: &Tensor,
-        opts: &ForwardOptions,
-    ) -> Result<Output, Dinov3Error> {
+    pub fn forward_with(&self, images: &Tensor, opts: &ForwardOptions) -> Result<Output, Dinov3Error> {
         let cfg = &self.info.config;
         let (b, h, w) = self.check_input(images)?;
         let (hp, wp) = (h / cfg.patch, w / cfg.patch);
@@ -158,13 +129,7 @@ impl Dinov3 {
         let wts = &self.weights;
 
         let mut batch = Batch::new(&self.gpu);
-        let patches = ops::patch_embed(
-            &mut batch,
-            images,
-            &wts.patch_w,
-            Some(&wts.patch_b),
-            cfg.patch,
-        )?;
+        let patches = ops::patch_embed(&mut batch, images, &wts.patch_w, Some(&wts.patch_b), cfg.patch)?;
         let copies: Vec<&Tensor> = (0..b).map(|_| &wts.prefix_tokens).collect();
         let prefix_b = ops::concat(&mut batch, &copies, 0)?;
         let mut x = ops::concat(&mut batch, &[&prefix_b, &patches], 1)?;
@@ -188,15 +153,9 @@ impl Dinov3 {
         let mut batch = Batch::new(&self.gpu);
         let y = ops::layer_norm(&mut batch, &x, &wts.norm.0, &wts.norm.1, cfg.eps)?;
         let tokens = ops::slice(&mut batch, &y, 1, prefix, hw)?;
-        let patch_grid =
-            ops::permute(&mut batch, &tokens.reshape(&[b, hp, wp, d])?, &[0, 3, 1, 2])?;
+        let patch_grid = ops::permute(&mut batch, &tokens.reshape(&[b, hp, wp, d])?, &[0, 3, 1, 2])?;
         batch.submit();
-        Ok(Output {
-            last_hidden_state: y,
-            hidden_states: hidden,
-            patch_grid,
-            grid: (hp, wp),
-        })
+        Ok(Output { last_hidden_state: y, hidden_states: hidden, patch_grid, grid: (hp, wp) })
     }
 
     /// `(B, H, W)` of a valid input, or why it is refused.
@@ -210,10 +169,7 @@ impl Dinov3 {
             )));
         };
         if images.dtype() != DType::F32 {
-            return Err(Dinov3Error::Input(format!(
-                "images have dtype {:?}, expected F32",
-                images.dtype()
-            )));
+            return Err(Dinov3Error::Input(format!("images have dtype {:?}, expected F32", images.dtype())));
         }
         if c != cfg.channels
             || b == 0
@@ -239,10 +195,7 @@ impl Dinov3 {
         }
         let dh = self.info.config.head_dim();
         let (c, s) = rope_tables(hp, wp, dh, &self.weights.periods);
-        let t = (
-            Tensor::from_f32(&self.gpu, &[hp * wp, dh], &c)?,
-            Tensor::from_f32(&self.gpu, &[hp * wp, dh], &s)?,
-        );
+        let t = (Tensor::from_f32(&self.gpu, &[hp * wp, dh], &c)?, Tensor::from_f32(&self.gpu, &[hp * wp, dh], &s)?);
         cache.insert((hp, wp), t.clone());
         Ok(t)
     }
@@ -258,36 +211,17 @@ impl Dinov3 {
         let cfg = &self.info.config;
         let (heads, dh) = (cfg.heads, cfg.head_dim());
         let h1 = ops::layer_norm(batch, x, &blk.norm1.0, &blk.norm1.1, cfg.eps)?;
-        let qkv = ops::linear(
-            batch,
-            &h1,
-            &blk.qkv_w,
-            Epilogue {
-                bias: blk.qkv_b.as_ref(),
-                ..Default::default()
-            },
-        )?;
+        let qkv = ops::linear(batch, &h1, &blk.qkv_w, Epilogue { bias: blk.qkv_b.as_ref(), ..Default::default() })?;
         let view = |which| HeadView::qkv(b, n, heads, dh, which);
         // RoPE rotates the patch tokens of q and k in place inside the fused tensor.
         ops::rope(batch, &qkv, view(0), cos, sin, cfg.prefix())?;
         ops::rope(batch, &qkv, view(1), cos, sin, cfg.prefix())?;
-        let att = ops::attention(
-            batch,
-            (&qkv, view(0)),
-            (&qkv, view(1)),
-            (&qkv, view(2)),
-            1.0 / (dh as f32).sqrt(),
-        )?;
+        let att = ops::attention(batch, (&qkv, view(0)), (&qkv, view(1)), (&qkv, view(2)), 1.0 / (dh as f32).sqrt())?;
         let x1 = ops::linear(
             batch,
             &att,
             &blk.o.0,
-            Epilogue {
-                bias: Some(&blk.o.1),
-                scale: Some(&blk.ls1),
-                residual: Some(x),
-                ..Default::default()
-            },
+            Epilogue { bias: Some(&blk.o.1), scale: Some(&blk.ls1), residual: Some(x), ..Default::default() },
         )?;
         let h2 = ops::layer_norm(batch, &x1, &blk.norm2.0, &blk.norm2.1, cfg.eps)?;
         let x2 = match &blk.ffn {
@@ -296,54 +230,24 @@ impl Dinov3 {
                     batch,
                     &h2,
                     &fc1.0,
-                    Epilogue {
-                        bias: Some(&fc1.1),
-                        act: Act::Gelu,
-                        ..Default::default()
-                    },
+                    Epilogue { bias: Some(&fc1.1), act: Act::Gelu, ..Default::default() },
                 )?;
                 ops::linear(
                     batch,
                     &a,
                     &fc2.0,
-                    Epilogue {
-                        bias: Some(&fc2.1),
-                        scale: Some(&blk.ls2),
-                        residual: Some(&x1),
-                        act: Act::None,
-                    },
+                    Epilogue { bias: Some(&fc2.1), scale: Some(&blk.ls2), residual: Some(&x1), act: Act::None },
                 )?
             }
             FfnWeights::SwiGlu { w1, w2, w3 } => {
-                let g = ops::linear(
-                    batch,
-                    &h2,
-                    &w1.0,
-                    Epilogue {
-                        bias: Some(&w1.1),
-                        ..Default::default()
-                    },
-                )?;
-                let u = ops::linear(
-                    batch,
-                    &h2,
-                    &w2.0,
-                    Epilogue {
-                        bias: Some(&w2.1),
-                        ..Default::default()
-                    },
-                )?;
+                let g = ops::linear(batch, &h2, &w1.0, Epilogue { bias: Some(&w1.1), ..Default::default() })?;
+                let u = ops::linear(batch, &h2, &w2.0, Epilogue { bias: Some(&w2.1), ..Default::default() })?;
                 let a = ops::swiglu(batch, &g, &u)?;
                 ops::linear(
                     batch,
                     &a,
                     &w3.0,
-                    Epilogue {
-                        bias: Some(&w3.1),
-                        scale: Some(&blk.ls2),
-                        residual: Some(&x1),
-                        act: Act::None,
-                    },
+                    Epilogue { bias: Some(&w3.1), scale: Some(&blk.ls2), residual: Some(&x1), act: Act::None },
                 )?
             }
         };

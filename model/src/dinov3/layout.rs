@@ -87,28 +87,12 @@ impl Names {
         let mut found = Vec::new();
         for n in names {
             if let Some(p) = n.strip_suffix("embeddings.cls_token") {
-                let layout = if p.is_empty() {
-                    Layout::Hf
-                } else {
-                    Layout::Comfy
-                };
+                let layout = if p.is_empty() { Layout::Hf } else { Layout::Comfy };
                 let nested = format!("{p}model.layer.");
-                let blocks = if names.iter().any(|m| m.starts_with(&nested)) {
-                    nested
-                } else {
-                    format!("{p}layer.")
-                };
-                found.push(Names {
-                    layout,
-                    prefix: p.to_string(),
-                    blocks,
-                });
+                let blocks = if names.iter().any(|m| m.starts_with(&nested)) { nested } else { format!("{p}layer.") };
+                found.push(Names { layout, prefix: p.to_string(), blocks });
             } else if let Some(p) = n.strip_suffix("storage_tokens") {
-                found.push(Names {
-                    layout: Layout::Meta,
-                    prefix: p.to_string(),
-                    blocks: format!("{p}blocks."),
-                });
+                found.push(Names { layout: Layout::Meta, prefix: p.to_string(), blocks: format!("{p}blocks.") });
             }
         }
         match found.len() {
@@ -189,44 +173,18 @@ impl Names {
     pub fn expected(&self, cfg: &Config) -> Vec<Expect> {
         let (d, h, r) = (cfg.hidden, cfg.intermediate, cfg.registers);
         let mut e = Vec::new();
-        let mut add = |name: String, shape: Vec<usize>, required: bool| {
-            e.push(Expect {
-                name,
-                shape,
-                required,
-            })
-        };
+        let mut add = |name: String, shape: Vec<usize>, required: bool| e.push(Expect { name, shape, required });
         add(self.cls(), vec![1, 1, d], true);
         add(self.registers(), vec![1, r, d], true);
-        add(
-            self.mask_token(),
-            if self.layout == Layout::Meta {
-                vec![1, d]
-            } else {
-                vec![1, 1, d]
-            },
-            false,
-        );
-        add(
-            self.patch_weight(),
-            vec![d, cfg.channels, cfg.patch, cfg.patch],
-            true,
-        );
+        add(self.mask_token(), if self.layout == Layout::Meta { vec![1, d] } else { vec![1, 1, d] }, false);
+        add(self.patch_weight(), vec![d, cfg.channels, cfg.patch, cfg.patch], true);
         add(self.patch_bias(), vec![d], true);
         if let Some(p) = self.periods() {
             add(p, vec![cfg.head_dim() / 4], false);
         }
         for i in 0..cfg.layers {
             let b = |p: &str| self.block(i, p, cfg.ffn);
-            for p in [
-                part::NORM1_W,
-                part::NORM1_B,
-                part::NORM2_W,
-                part::NORM2_B,
-                part::O_B,
-                part::LS1,
-                part::LS2,
-            ] {
+            for p in [part::NORM1_W, part::NORM1_B, part::NORM2_W, part::NORM2_B, part::O_B, part::LS1, part::LS2] {
                 add(b(p), vec![d], true);
             }
             add(b(part::O_W), vec![d, d], true);
@@ -259,16 +217,8 @@ impl Names {
         add(self.norm("bias"), vec![d], true);
         if self.layout == Layout::Meta {
             // Train-only norm of the 7B and ViT-L SAT checkpoints; never used at inference.
-            add(
-                format!("{}local_cls_norm.weight", self.prefix),
-                vec![d],
-                false,
-            );
-            add(
-                format!("{}local_cls_norm.bias", self.prefix),
-                vec![d],
-                false,
-            );
+            add(format!("{}local_cls_norm.weight", self.prefix), vec![d], false);
+            add(format!("{}local_cls_norm.bias", self.prefix), vec![d], false);
         }
         e
     }

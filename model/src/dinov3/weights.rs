@@ -37,16 +37,9 @@ pub struct LoadOptions {
 /// Weights of one FFN.
 pub(crate) enum FfnWeights {
     /// fc1 (+bias), fc2 (+bias).
-    Mlp {
-        fc1: (Tensor, Tensor),
-        fc2: (Tensor, Tensor),
-    },
+    Mlp { fc1: (Tensor, Tensor), fc2: (Tensor, Tensor) },
     /// w1 (SiLU branch), w2, w3, each with bias.
-    SwiGlu {
-        w1: (Tensor, Tensor),
-        w2: (Tensor, Tensor),
-        w3: (Tensor, Tensor),
-    },
+    SwiGlu { w1: (Tensor, Tensor), w2: (Tensor, Tensor), w3: (Tensor, Tensor) },
 }
 
 /// Device weights of one block.
@@ -104,10 +97,7 @@ impl<'a> Reader<'a> {
         match self.st.tensor(name) {
             Ok(v) => Ok(Some(v)),
             Err(SafeTensorError::TensorNotFound(_)) => Ok(None),
-            Err(err) => Err(Dinov3Error::Format {
-                file: self.file.clone(),
-                err,
-            }),
+            Err(err) => Err(Dinov3Error::Format { file: self.file.clone(), err }),
         }
     }
 
@@ -119,10 +109,7 @@ impl<'a> Reader<'a> {
             expected: shape_str(dims),
         })?;
         let s = v.shape().to_vec();
-        let fixed_ok = dims
-            .iter()
-            .zip(&s)
-            .all(|(d, &n)| d.parse::<usize>().map(|want| want == n).unwrap_or(true));
+        let fixed_ok = dims.iter().zip(&s).all(|(d, &n)| d.parse::<usize>().map(|want| want == n).unwrap_or(true));
         if s.len() != dims.len() || !fixed_ok {
             return Err(Dinov3Error::Shape {
                 file: self.file.clone(),
@@ -142,25 +129,10 @@ impl<'a> Reader<'a> {
         })?;
         let data = v.data();
         Ok(match v.dtype() {
-            Dtype::F32 => data
-                .chunks_exact(4)
-                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-                .collect(),
-            Dtype::F16 => data
-                .chunks_exact(2)
-                .map(|b| half::f16::from_le_bytes([b[0], b[1]]).to_f32())
-                .collect(),
-            Dtype::BF16 => data
-                .chunks_exact(2)
-                .map(|b| half::bf16::from_le_bytes([b[0], b[1]]).to_f32())
-                .collect(),
-            found => {
-                return Err(Dinov3Error::Dtype {
-                    file: self.file.clone(),
-                    tensor: name.into(),
-                    found,
-                })
-            }
+            Dtype::F32 => data.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect(),
+            Dtype::F16 => data.chunks_exact(2).map(|b| half::f16::from_le_bytes([b[0], b[1]]).to_f32()).collect(),
+            Dtype::BF16 => data.chunks_exact(2).map(|b| half::bf16::from_le_bytes([b[0], b[1]]).to_f32()).collect(),
+            found => return Err(Dinov3Error::Dtype { file: self.file.clone(), tensor: name.into(), found }),
         })
     }
 
@@ -179,60 +151,27 @@ pub(crate) fn load(
     file: &str,
     opts: &LoadOptions,
 ) -> Result<(Weights, LoadInfo), Dinov3Error> {
-    let st = SafeTensors::deserialize(bytes).map_err(|err| Dinov3Error::Format {
-        file: file.into(),
-        err,
-    })?;
-    let r = Reader {
-        file: file.into(),
-        st,
-    };
+    let st = SafeTensors::deserialize(bytes).map_err(|err| Dinov3Error::Format { file: file.into(), err })?;
+    let r = Reader { file: file.into(), st };
     let all: Vec<&str> = r.st.names().into_iter().collect();
-    let names = Names::detect(&all).map_err(|detail| Dinov3Error::Layout {
-        file: file.into(),
-        detail,
-    })?;
+    let names = Names::detect(&all).map_err(|detail| Dinov3Error::Layout { file: file.into(), detail })?;
     let config = infer_config(&r, &names, &all, opts)?;
-    config.validate().map_err(|detail| Dinov3Error::Invalid {
-        file: file.into(),
-        detail,
-    })?;
+    config.validate().map_err(|detail| Dinov3Error::Invalid { file: file.into(), detail })?;
     check(&r, &names, &config, &all)?;
 
-    let sixteen = matches!(
-        r.get(&names.patch_weight())?.map(|v| v.dtype()),
-        Some(Dtype::F16 | Dtype::BF16)
-    );
+    let sixteen = matches!(r.get(&names.patch_weight())?.map(|v| v.dtype()), Some(Dtype::F16 | Dtype::BF16));
     let f16 = match opts.precision {
         Precision::Auto => sixteen,
         Precision::F32 => false,
         Precision::F16 => true,
     };
     let up = Uploader { gpu, r: &r, f16 };
-    let stored_periods = names
-        .periods()
-        .map(|p| r.get(&p).map(|v| v.is_some()))
-        .transpose()?
-        .unwrap_or(false);
+    let stored_periods = names.periods().map(|p| r.get(&p).map(|v| v.is_some())).transpose()?.unwrap_or(false);
     let weights = upload(&up, &names, &config)?;
-    Ok((
-        weights,
-        LoadInfo {
-            layout: names.layout,
-            prefix: names.prefix.clone(),
-            config,
-            f16,
-            stored_periods,
-        },
-    ))
+    Ok((weights, LoadInfo { layout: names.layout, prefix: names.prefix.clone(), config, f16, stored_periods }))
 }
 
-fn infer_config(
-    r: &Reader,
-    names: &Names,
-    all: &[&str],
-    opts: &LoadOptions,
-) -> Result<Config, Dinov3Error> {
+fn infer_config(r: &Reader, names: &Names, all: &[&str], opts: &LoadOptions) -> Result<Config, Dinov3Error> {
     let cls = r.probe(&names.cls(), &["1", "1", "D"])?;
     let d = cls[2];
     let reg = r.probe(&names.registers(), &["1", "R", &d.to_string()])?;
@@ -254,18 +193,11 @@ fn infer_config(
         });
     }
     let swiglu_probe = names.block(0, part::GATE_W, Ffn::SwiGlu);
-    let ffn = if r.get(&swiglu_probe)?.is_some() {
-        Ffn::SwiGlu
-    } else {
-        Ffn::Mlp
-    };
+    let ffn = if r.get(&swiglu_probe)?.is_some() { Ffn::SwiGlu } else { Ffn::Mlp };
     let up = r.probe(&names.block(0, part::UP_W, ffn), &["H", &d.to_string()])?;
     let qkv_bias = match names.layout {
         Layout::Meta => r.get(&names.block(0, part::QKV_B, ffn))?.is_some(),
-        _ => {
-            r.get(&names.block(0, part::Q_B, ffn))?.is_some()
-                || r.get(&names.block(0, part::V_B, ffn))?.is_some()
-        }
+        _ => r.get(&names.block(0, part::Q_B, ffn))?.is_some() || r.get(&names.block(0, part::V_B, ffn))?.is_some(),
     };
     let stored = match names.periods() {
         Some(p) => r.get(&p)?.map(|v| v.shape().to_vec()),
@@ -316,20 +248,14 @@ fn check(r: &Reader, names: &Names, cfg: &Config, all: &[&str]) -> Result<(), Di
                     });
                 }
                 if !matches!(v.dtype(), Dtype::F32 | Dtype::F16 | Dtype::BF16) {
-                    return Err(Dinov3Error::Dtype {
-                        file: r.file.clone(),
-                        tensor: e.name.clone(),
-                        found: v.dtype(),
-                    });
+                    return Err(Dinov3Error::Dtype { file: r.file.clone(), tensor: e.name.clone(), found: v.dtype() });
                 }
             }
         }
     }
     let known: HashSet<&str> = expected.iter().map(|e| e.name.as_str()).collect();
-    let mut extra: Vec<&&str> = all
-        .iter()
-        .filter(|n| n.starts_with(names.prefix.as_str()) && !known.contains(**n))
-        .collect();
+    let mut extra: Vec<&&str> =
+        all.iter().filter(|n| n.starts_with(names.prefix.as_str()) && !known.contains(**n)).collect();
     extra.sort();
     if let Some(n) = extra.first() {
         let found = r.get(n)?.map(|v| v.shape().to_vec()).unwrap_or_default();
@@ -379,17 +305,9 @@ fn upload(up: &Uploader, names: &Names, cfg: &Config) -> Result<Weights, Dinov3E
     let mut prefix = r.floats(&names.cls())?;
     prefix.extend(r.floats(&names.registers())?);
     let prefix_tokens = Tensor::from_f32(up.gpu, &[1, cfg.prefix(), d], &prefix)?;
-    let patch_w = up.matrix(
-        &names.patch_weight(),
-        &[d, cfg.channels, cfg.patch, cfg.patch],
-    )?;
+    let patch_w = up.matrix(&names.patch_weight(), &[d, cfg.channels, cfg.patch, cfg.patch])?;
     let patch_b = up.vector(&names.patch_bias())?;
-    let periods = match names
-        .periods()
-        .map(|p| r.optional_floats(&p))
-        .transpose()?
-        .flatten()
-    {
+    let periods = match names.periods().map(|p| r.optional_floats(&p)).transpose()?.flatten() {
         Some(p) => {
             if p.iter().any(|v| !v.is_finite() || *v <= 0.0) {
                 return Err(Dinov3Error::Invalid {
@@ -430,35 +348,18 @@ fn upload(up: &Uploader, names: &Names, cfg: &Config) -> Result<Weights, Dinov3E
             ls2: up.vector(&b(part::LS2))?,
         });
     }
-    let norm = (
-        up.vector(&names.norm("weight"))?,
-        up.vector(&names.norm("bias"))?,
-    );
-    Ok(Weights {
-        prefix_tokens,
-        patch_w,
-        patch_b,
-        periods,
-        blocks,
-        norm,
-    })
+    let norm = (up.vector(&names.norm("weight"))?, up.vector(&names.norm("bias"))?);
+    Ok(Weights { prefix_tokens, patch_w, patch_b, periods, blocks, norm })
 }
 
 /// RoPE periods `base^(4f / head_dim)` as DINOv3 initialises its `periods` buffer.
 pub(crate) fn default_periods(cfg: &Config) -> Vec<f32> {
     let dh = cfg.head_dim();
-    (0..dh / 4)
-        .map(|f| (cfg.rope_base as f64).powf(4.0 * f as f64 / dh as f64) as f32)
-        .collect()
+    (0..dh / 4).map(|f| (cfg.rope_base as f64).powf(4.0 * f as f64 / dh as f64) as f32).collect()
 }
 
 /// The fused qkv weight `[3D, D]` and its bias with the K third masked to zero.
-fn qkv(
-    up: &Uploader,
-    names: &Names,
-    cfg: &Config,
-    i: usize,
-) -> Result<(Tensor, Option<Tensor>), Dinov3Error> {
+fn qkv(up: &Uploader, names: &Names, cfg: &Config, i: usize) -> Result<(Tensor, Option<Tensor>), Dinov3Error> {
     let d = cfg.hidden;
     let r = up.r;
     let b = |p: &str| names.block(i, p, cfg.ffn);
@@ -472,10 +373,7 @@ fn qkv(
                         if mask.iter().any(|m| !m.is_finite()) {
                             return Err(Dinov3Error::Invalid {
                                 file: r.file.clone(),
-                                detail: format!(
-                                    "tensor `{}` holds non-finite values",
-                                    b(part::QKV_MASK)
-                                ),
+                                detail: format!("tensor `{}` holds non-finite values", b(part::QKV_MASK)),
                             });
                         }
                         bias.iter_mut().zip(&mask).for_each(|(v, m)| *v *= m);
@@ -493,10 +391,7 @@ fn qkv(
         w.extend(r.floats(&b(part::V_W))?);
         let bias = if cfg.qkv_bias {
             let mut bias = r.floats(&b(part::Q_B))?;
-            bias.extend(
-                r.optional_floats(&b(part::K_B))?
-                    .unwrap_or_else(|| vec![0.0; d]),
-            );
+            bias.extend(r.optional_floats(&b(part::K_B))?.unwrap_or_else(|| vec![0.0; d]));
             bias.extend(r.floats(&b(part::V_B))?);
             Some(bias)
         } else {
@@ -532,32 +427,19 @@ impl SplitMix {
 
 /// Random weights of `cfg` (for benches and smoke tests): matrices uniform in ±1/√fan_in,
 /// norms near 1, small biases and layer scales, so activations stay finite at any depth.
-pub(crate) fn random(
-    gpu: &Gpu,
-    cfg: &Config,
-    seed: u64,
-    f16: bool,
-) -> Result<Weights, Dinov3Error> {
+pub(crate) fn random(gpu: &Gpu, cfg: &Config, seed: u64, f16: bool) -> Result<Weights, Dinov3Error> {
     let (d, h) = (cfg.hidden, cfg.intermediate);
     let mut rng = SplitMix(seed);
     let mat = |rng: &mut SplitMix, shape: &[usize]| -> Result<Tensor, Dinov3Error> {
         let fan_in: usize = shape[1..].iter().product();
         let a = 1.0 / (fan_in as f32).sqrt();
         let v = rng.uniform(shape.iter().product(), -a, a);
-        Ok(if f16 {
-            Tensor::from_f32_as_f16(gpu, shape, &v)?
-        } else {
-            Tensor::from_f32(gpu, shape, &v)?
-        })
+        Ok(if f16 { Tensor::from_f32_as_f16(gpu, shape, &v)? } else { Tensor::from_f32(gpu, shape, &v)? })
     };
     let v = |rng: &mut SplitMix, n: usize, lo: f32, hi: f32| -> Result<Tensor, Dinov3Error> {
         Ok(Tensor::from_f32(gpu, &[n], &rng.uniform(n, lo, hi))?)
     };
-    let prefix_tokens = Tensor::from_f32(
-        gpu,
-        &[1, cfg.prefix(), d],
-        &rng.uniform(cfg.prefix() * d, -1.0, 1.0),
-    )?;
+    let prefix_tokens = Tensor::from_f32(gpu, &[1, cfg.prefix(), d], &rng.uniform(cfg.prefix() * d, -1.0, 1.0))?;
     let patch_w = mat(&mut rng, &[d, cfg.channels, cfg.patch, cfg.patch])?;
     let patch_b = v(&mut rng, d, -0.1, 0.1)?;
     let lin = |r: &mut SplitMix, out: usize, inp: usize| -> Result<(Tensor, Tensor), Dinov3Error> {
@@ -567,15 +449,8 @@ pub(crate) fn random(
     for _ in 0..cfg.layers {
         let r = &mut rng;
         let ffn = match cfg.ffn {
-            Ffn::Mlp => FfnWeights::Mlp {
-                fc1: lin(r, h, d)?,
-                fc2: lin(r, d, h)?,
-            },
-            Ffn::SwiGlu => FfnWeights::SwiGlu {
-                w1: lin(r, h, d)?,
-                w2: lin(r, h, d)?,
-                w3: lin(r, d, h)?,
-            },
+            Ffn::Mlp => FfnWeights::Mlp { fc1: lin(r, h, d)?, fc2: lin(r, d, h)? },
+            Ffn::SwiGlu => FfnWeights::SwiGlu { w1: lin(r, h, d)?, w2: lin(r, h, d)?, w3: lin(r, d, h)? },
         };
         let (qkv_w, qkv_b) = lin(r, 3 * d, d)?;
         blocks.push(BlockWeights {
@@ -590,12 +465,5 @@ pub(crate) fn random(
         });
     }
     let norm = (v(&mut rng, d, 0.9, 1.1)?, v(&mut rng, d, -0.1, 0.1)?);
-    Ok(Weights {
-        prefix_tokens,
-        patch_w,
-        patch_b,
-        periods: default_periods(cfg),
-        blocks,
-        norm,
-    })
+    Ok(Weights { prefix_tokens, patch_w, patch_b, periods: default_periods(cfg), blocks, norm })
 }

@@ -19,26 +19,16 @@ pub struct SkelState {
 
 impl SkelState {
     /// The identity transform.
-    pub const IDENTITY: Self = Self {
-        t: [0.0; 3],
-        q: [0.0, 0.0, 0.0, 1.0],
-        s: 1.0,
-    };
+    pub const IDENTITY: Self = Self { t: [0.0; 3], q: [0.0, 0.0, 0.0, 1.0], s: 1.0 };
 
     /// From the packed `[t(3), q xyzw(4), s]` layout.
     pub fn from_packed(p: &[f64; 8]) -> Self {
-        Self {
-            t: [p[0], p[1], p[2]],
-            q: [p[3], p[4], p[5], p[6]],
-            s: p[7],
-        }
+        Self { t: [p[0], p[1], p[2]], q: [p[3], p[4], p[5], p[6]], s: p[7] }
     }
 
     /// To the packed `[t(3), q xyzw(4), s]` layout.
     pub fn packed(&self) -> [f64; 8] {
-        [
-            self.t[0], self.t[1], self.t[2], self.q[0], self.q[1], self.q[2], self.q[3], self.s,
-        ]
+        [self.t[0], self.t[1], self.t[2], self.q[0], self.q[1], self.q[2], self.q[3], self.s]
     }
 
     /// `self ∘ child`, renormalising both quaternions first as upstream does.
@@ -47,11 +37,7 @@ impl SkelState {
         let q2 = quat_normalize(child.q);
         let r = quat_rotate(q1, child.t);
         Self {
-            t: [
-                self.t[0] + self.s * r[0],
-                self.t[1] + self.s * r[1],
-                self.t[2] + self.s * r[2],
-            ],
+            t: [self.t[0] + self.s * r[0], self.t[1] + self.s * r[1], self.t[2] + self.s * r[2]],
             q: quat_mul(q1, q2),
             s: self.s * child.s,
         }
@@ -78,9 +64,7 @@ pub fn quat_mul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
 
 /// Unit quaternion (torch's `F.normalize` with eps 1e-12).
 pub fn quat_normalize(q: [f64; 4]) -> [f64; 4] {
-    let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-        .sqrt()
-        .max(1e-12);
+    let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt().max(1e-12);
     [q[0] / n, q[1] / n, q[2] / n, q[3] / n]
 }
 
@@ -89,19 +73,11 @@ pub fn quat_rotate(q: [f64; 4], v: [f64; 3]) -> [f64; 3] {
     let a = [q[0], q[1], q[2]];
     let av = cross(a, v);
     let aav = cross(a, av);
-    [
-        v[0] + 2.0 * (av[0] * q[3] + aav[0]),
-        v[1] + 2.0 * (av[1] * q[3] + aav[1]),
-        v[2] + 2.0 * (av[2] * q[3] + aav[2]),
-    ]
+    [v[0] + 2.0 * (av[0] * q[3] + aav[0]), v[1] + 2.0 * (av[1] * q[3] + aav[1]), v[2] + 2.0 * (av[2] * q[3] + aav[2])]
 }
 
 fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
+    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 }
 
 /// Quaternion of `Rz(rz)·Ry(ry)·Rx(rx)` (x applied first).
@@ -109,12 +85,7 @@ pub fn euler_xyz_to_quat(r: [f64; 3]) -> [f64; 4] {
     let (sr, cr) = (0.5 * r[0]).sin_cos();
     let (sp, cp) = (0.5 * r[1]).sin_cos();
     let (sy, cy) = (0.5 * r[2]).sin_cos();
-    [
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-        cr * cp * cy + sr * sp * sy,
-    ]
+    [sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy]
 }
 
 /// Corrective 6D feature of one joint: first two columns of `Rz·Ry·Rx`, with R00 and R11 minus 1.
@@ -122,23 +93,13 @@ pub fn corrective_feature(r: [f64; 3]) -> [f64; 6] {
     let (sx, cx) = r[0].sin_cos();
     let (sy, cy) = r[1].sin_cos();
     let (sz, cz) = r[2].sin_cos();
-    [
-        cy * cz - 1.0,
-        cy * sz,
-        -sy,
-        -cx * sz + sx * sy * cz,
-        cx * cz + sx * sy * sz - 1.0,
-        sx * cy,
-    ]
+    [cy * cz - 1.0, cy * sz, -sy, -cx * sz + sx * sy * cz, cx * cz + sx * sy * sz - 1.0, sx * cy]
 }
 
 /// Converts rig points `[N·3]` (cm, model axes, Y up) to SAM-3D-Body's camera frame: metres with
 /// y and z negated (spec sam3d_body.md §4.5 step 8); rotations are not flipped upstream.
 pub fn to_camera_metres(points_cm: &[f64]) -> Vec<f64> {
-    points_cm
-        .chunks_exact(3)
-        .flat_map(|p| [p[0] / 100.0, -p[1] / 100.0, -p[2] / 100.0])
-        .collect()
+    points_cm.chunks_exact(3).flat_map(|p| [p[0] / 100.0, -p[1] / 100.0, -p[2] / 100.0]).collect()
 }
 
 /// Pieces of the computation that tests can remove, to prove the fixture depends on each.
@@ -163,10 +124,7 @@ pub struct CpuOptions {
 
 impl Default for CpuOptions {
     fn default() -> Self {
-        Self {
-            correctives: true,
-            ablation: Ablation::default(),
-        }
+        Self { correctives: true, ablation: Ablation::default() }
     }
 }
 
@@ -214,21 +172,13 @@ fn check_len<T>(input: &'static str, v: &[T], expected: usize) -> Result<(), Mhr
     if v.len() == expected {
         Ok(())
     } else {
-        Err(MhrError::InputLength {
-            input,
-            found: v.len(),
-            expected,
-        })
+        Err(MhrError::InputLength { input, found: v.len(), expected })
     }
 }
 
 impl MhrRig {
     /// `base + Σ identity·I_k + Σ expr·E_k`; returns (identity-only, full) rest shapes `[V·3]`.
-    pub fn blendshapes(
-        &self,
-        identity: &[f64],
-        expr: &[f64],
-    ) -> Result<(Vec<f64>, Vec<f64>), MhrError> {
+    pub fn blendshapes(&self, identity: &[f64], expr: &[f64]) -> Result<(Vec<f64>, Vec<f64>), MhrError> {
         check_len("identity_coeffs", identity, self.identity_count)?;
         check_len("expr_coeffs", expr, self.expr_count)?;
         let n = self.vertices * 3;
@@ -254,37 +204,20 @@ impl MhrRig {
             .param_transform
             .chunks_exact(self.model_params.max(1))
             .take(self.joints() * PARAMS_PER_JOINT)
-            .map(|row| {
-                row.iter()
-                    .zip(model_params)
-                    .map(|(w, p)| *w as f64 * p)
-                    .sum()
-            })
+            .map(|row| row.iter().zip(model_params).map(|(w, p)| *w as f64 * p).sum())
             .collect())
     }
 
     /// Local joint states from joint parameters: `t = offset + txyz`, `q = pre · q_xyz`, `s = 2^sc`.
-    pub fn local_states(
-        &self,
-        joint_params: &[f64],
-        ablation: Ablation,
-    ) -> Result<Vec<SkelState>, MhrError> {
-        check_len(
-            "joint_params",
-            joint_params,
-            self.joints() * PARAMS_PER_JOINT,
-        )?;
+    pub fn local_states(&self, joint_params: &[f64], ablation: Ablation) -> Result<Vec<SkelState>, MhrError> {
+        check_len("joint_params", joint_params, self.joints() * PARAMS_PER_JOINT)?;
         let sk = &self.skeleton;
         Ok((0..sk.len())
             .map(|j| {
                 let p = &joint_params[j * PARAMS_PER_JOINT..(j + 1) * PARAMS_PER_JOINT];
                 let o = sk.offsets[j];
                 let qe = euler_xyz_to_quat([p[3], p[4], p[5]]);
-                let q = if ablation.no_prerotations {
-                    qe
-                } else {
-                    quat_mul(sk.prerotations[j].map(|x| x as f64), qe)
-                };
+                let q = if ablation.no_prerotations { qe } else { quat_mul(sk.prerotations[j].map(|x| x as f64), qe) };
                 SkelState {
                     t: [o[0] as f64 + p[0], o[1] as f64 + p[1], o[2] as f64 + p[2]],
                     q,
@@ -295,24 +228,14 @@ impl MhrRig {
     }
 
     /// Global joint states by serial FK over parents (which precede children).
-    pub fn global_states(
-        &self,
-        local: &[SkelState],
-        ablation: Ablation,
-    ) -> Result<Vec<SkelState>, MhrError> {
+    pub fn global_states(&self, local: &[SkelState], ablation: Ablation) -> Result<Vec<SkelState>, MhrError> {
         check_len("local_state", local, self.joints())?;
         let mut global: Vec<SkelState> = Vec::with_capacity(local.len());
         for (j, l) in local.iter().enumerate() {
             let g = match self.skeleton.parents[j] {
-                None => SkelState {
-                    q: quat_normalize(l.q),
-                    ..*l
-                },
+                None => SkelState { q: quat_normalize(l.q), ..*l },
                 Some(p) if ablation.no_scale_propagation => {
-                    let parent = SkelState {
-                        s: 1.0,
-                        ..global[p]
-                    };
+                    let parent = SkelState { s: 1.0, ..global[p] };
                     parent.compose(l)
                 }
                 Some(p) => global[p].compose(l),
@@ -340,20 +263,13 @@ impl MhrRig {
     /// Global joint states at all-zero joint parameters (the bind pose).
     pub fn rest_states(&self) -> Vec<SkelState> {
         let zeros = vec![0.0; self.joints() * PARAMS_PER_JOINT];
-        let local = self
-            .local_states(&zeros, Ablation::default())
-            .expect("invariant: zeros are sized 7·J");
-        self.global_states(&local, Ablation::default())
-            .expect("invariant: local_states returns J states")
+        let local = self.local_states(&zeros, Ablation::default()).expect("invariant: zeros are sized 7·J");
+        self.global_states(&local, Ablation::default()).expect("invariant: local_states returns J states")
     }
 
     /// Pose correctives from joint parameters: features, ReLU hidden units and vertex offsets.
     pub fn correctives(&self, joint_params: &[f64]) -> Result<CorrectiveStages, MhrError> {
-        check_len(
-            "joint_params",
-            joint_params,
-            self.joints() * PARAMS_PER_JOINT,
-        )?;
+        check_len("joint_params", joint_params, self.joints() * PARAMS_PER_JOINT)?;
         let c = &self.correctives;
         let features: Vec<f64> = (CORRECTIVE_SKIPPED_JOINTS..self.joints())
             .flat_map(|j| {
@@ -371,19 +287,9 @@ impl MhrRig {
         let offsets = c
             .dense
             .chunks_exact(c.hidden)
-            .map(|row| {
-                row.iter()
-                    .zip(&hidden)
-                    .filter(|(_, h)| **h != 0.0)
-                    .map(|(w, h)| *w as f64 * h)
-                    .sum()
-            })
+            .map(|row| row.iter().zip(&hidden).filter(|(_, h)| **h != 0.0).map(|(w, h)| *w as f64 * h).sum())
             .collect();
-        Ok(CorrectiveStages {
-            features,
-            hidden,
-            offsets,
-        })
+        Ok(CorrectiveStages { features, hidden, offsets })
     }
 
     /// Skinning transforms `global ∘ inverse bind pose`, quaternion renormalised.
@@ -394,10 +300,7 @@ impl MhrRig {
             .zip(&self.skinning.inverse_bind_pose)
             .map(|(g, ibp)| {
                 let m = g.compose(&SkelState::from_packed(&ibp.map(|x| x as f64)));
-                SkelState {
-                    q: quat_normalize(m.q),
-                    ..m
-                }
+                SkelState { q: quat_normalize(m.q), ..m }
             })
             .collect())
     }
@@ -418,11 +321,7 @@ impl MhrRig {
     }
 
     /// Keypoints `[R·3]` from vertices `[V·3]` and global joint states; `None` without a regressor.
-    pub fn keypoints(
-        &self,
-        vertices: &[f64],
-        global: &[SkelState],
-    ) -> Result<Option<Vec<f64>>, MhrError> {
+    pub fn keypoints(&self, vertices: &[f64], global: &[SkelState]) -> Result<Option<Vec<f64>>, MhrError> {
         let Some(reg) = self.keypoints.as_ref() else {
             return Ok(None);
         };
@@ -471,16 +370,8 @@ impl MhrRig {
                 offsets: vec![0.0; self.vertices * 3],
             }
         };
-        let CorrectiveStages {
-            features: corr_features,
-            hidden: corr_hidden,
-            offsets: corr_offsets,
-        } = corr;
-        let rest_corrected: Vec<f64> = rest_blendshaped
-            .iter()
-            .zip(&corr_offsets)
-            .map(|(a, b)| a + b)
-            .collect();
+        let CorrectiveStages { features: corr_features, hidden: corr_hidden, offsets: corr_offsets } = corr;
+        let rest_corrected: Vec<f64> = rest_blendshaped.iter().zip(&corr_offsets).map(|(a, b)| a + b).collect();
         let skin_transforms = self.skin_transforms(&global_state)?;
         let vertices = self.skin(&skin_transforms, &rest_corrected)?;
         let keypoints = self.keypoints(&vertices, &global_state)?;

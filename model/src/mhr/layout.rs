@@ -33,8 +33,8 @@ use safetensors::{Dtype, SafeTensors};
 
 use super::cpu::SkelState;
 use super::rig::{
-    check_pmi, Dim, KeypointRegressor, LoadOptions, MhrError, MhrRig, PoseCorrectives, Reader,
-    Skeleton, Skinning, CORRECTIVE_SKIPPED_JOINTS, FLOAT, PARAMS_PER_JOINT,
+    check_pmi, Dim, KeypointRegressor, LoadOptions, MhrError, MhrRig, PoseCorrectives, Reader, Skeleton, Skinning,
+    CORRECTIVE_SKIPPED_JOINTS, FLOAT, PARAMS_PER_JOINT,
 };
 use super::synth::fk_levels;
 
@@ -54,10 +54,7 @@ pub(crate) fn from_reader(r: &Reader<'_>, options: &LoadOptions) -> Result<MhrRi
     let (shape, parents_raw) = r.ints("skeleton.parents", &[Any("J")])?;
     let j = shape[0];
     if j < CORRECTIVE_SKIPPED_JOINTS + 1 {
-        return Err(r.invalid(
-            "skeleton.parents",
-            format!("{j} joints; the rig needs at least 3"),
-        ));
+        return Err(r.invalid("skeleton.parents", format!("{j} joints; the rig needs at least 3")));
     }
     let mut parents = Vec::with_capacity(j);
     for (i, &p) in parents_raw.iter().enumerate() {
@@ -77,10 +74,7 @@ pub(crate) fn from_reader(r: &Reader<'_>, options: &LoadOptions) -> Result<MhrRi
     for (i, q) in prerot.chunks_exact(4).enumerate() {
         let n = q.iter().map(|x| (*x as f64).powi(2)).sum::<f64>().sqrt();
         if (n - 1.0).abs() > 1e-3 {
-            return Err(r.invalid(
-                "skeleton.prerotations",
-                format!("joint {i} quaternion has norm {n}, expected 1"),
-            ));
+            return Err(r.invalid("skeleton.prerotations", format!("joint {i} quaternion has norm {n}, expected 1")));
         }
     }
     let pmi_levels = fk_levels(&parents);
@@ -88,11 +82,9 @@ pub(crate) fn from_reader(r: &Reader<'_>, options: &LoadOptions) -> Result<MhrRi
 
     let (shape, base_shape) = r.floats("blendshapes.base", &[Any("V"), Is("", 3)])?;
     let v = shape[0];
-    let (shape, identity_basis) =
-        r.floats("blendshapes.identity", &[Any("I"), Is("V", v), Is("", 3)])?;
+    let (shape, identity_basis) = r.floats("blendshapes.identity", &[Any("I"), Is("V", v), Is("", 3)])?;
     let identity_count = shape[0];
-    let (shape, expr_basis) =
-        r.floats("blendshapes.expression", &[Any("E"), Is("V", v), Is("", 3)])?;
+    let (shape, expr_basis) = r.floats("blendshapes.expression", &[Any("E"), Is("V", v), Is("", 3)])?;
     let expr_count = shape[0];
 
     let pt_dims: Vec<Dim> = match options.model_params {
@@ -102,10 +94,7 @@ pub(crate) fn from_reader(r: &Reader<'_>, options: &LoadOptions) -> Result<MhrRi
     let (shape, param_transform) = r.floats("parameter_transform", &pt_dims)?;
     let model_params = shape[1];
     if model_params == 0 {
-        return Err(r.invalid(
-            "parameter_transform",
-            "has no columns; a rig needs at least one model parameter",
-        ));
+        return Err(r.invalid("parameter_transform", "has no columns; a rig needs at least one model parameter"));
     }
 
     let (influences, vertex_start) = r.skin(["skin.weights", "skin.joints", "skin.vertices"], j, v)?;
@@ -120,12 +109,7 @@ pub(crate) fn from_reader(r: &Reader<'_>, options: &LoadOptions) -> Result<MhrRi
     let (shape, sw) = r.floats("correctives.sparse_weights", &[Any("K")])?;
     let k = shape[0];
     let (_, si) = r.ints("correctives.sparse_indices", &[Is("", 2), Is("K", k)])?;
-    let rows = r.indices(
-        "correctives.sparse_indices",
-        &si[..k],
-        hidden,
-        "hidden-unit",
-    )?;
+    let rows = r.indices("correctives.sparse_indices", &si[..k], hidden, "hidden-unit")?;
     let cols = r.indices("correctives.sparse_indices", &si[k..], features, "feature")?;
     let sparse = (0..k).map(|i| (rows[i], cols[i], sw[i])).collect();
 
@@ -148,42 +132,22 @@ pub(crate) fn from_reader(r: &Reader<'_>, options: &LoadOptions) -> Result<MhrRi
         param_transform,
         skeleton: Skeleton {
             parents,
-            offsets: offsets
-                .chunks_exact(3)
-                .map(|c| [c[0], c[1], c[2]])
-                .collect(),
-            prerotations: prerot
-                .chunks_exact(4)
-                .map(|c| [c[0], c[1], c[2], c[3]])
-                .collect(),
+            offsets: offsets.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
+            prerotations: prerot.chunks_exact(4).map(|c| [c[0], c[1], c[2], c[3]]).collect(),
             pmi_levels,
         },
-        skinning: Skinning {
-            influences,
-            vertex_start,
-            inverse_bind_pose: Vec::new(),
-        },
-        correctives: PoseCorrectives {
-            hidden,
-            features,
-            sparse,
-            dense,
-        },
+        skinning: Skinning { influences, vertex_start, inverse_bind_pose: Vec::new() },
+        correctives: PoseCorrectives { hidden, features, sparse, dense },
         keypoints,
     };
-    rig.skinning.inverse_bind_pose =
-        match r.view("skeleton.inverse_bind_pose", &[Is("J", j), Is("", 8)])? {
-            Some(view) => r
-                .to_f32("skeleton.inverse_bind_pose", &view)?
-                .chunks_exact(8)
-                .map(|c| [c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]])
-                .collect(),
-            None => rig
-                .rest_states()
-                .iter()
-                .map(|s| s.inverse().packed().map(|x| x as f32))
-                .collect(),
-        };
+    rig.skinning.inverse_bind_pose = match r.view("skeleton.inverse_bind_pose", &[Is("J", j), Is("", 8)])? {
+        Some(view) => r
+            .to_f32("skeleton.inverse_bind_pose", &view)?
+            .chunks_exact(8)
+            .map(|c| [c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]])
+            .collect(),
+        None => rig.rest_states().iter().map(|s| s.inverse().packed().map(|x| x as f32)).collect(),
+    };
     Ok(rig)
 }
 
@@ -194,9 +158,8 @@ fn f32_bytes(d: &[f32]) -> Vec<u8> {
 fn i32_bytes(what: &str, d: impl IntoIterator<Item = i64>) -> Result<Vec<u8>, MhrError> {
     let mut out = Vec::new();
     for x in d {
-        let x = i32::try_from(x).map_err(|_| {
-            MhrError::Unsupported(format!("{what}: index {x} does not fit an I32 tensor"))
-        })?;
+        let x = i32::try_from(x)
+            .map_err(|_| MhrError::Unsupported(format!("{what}: index {x} does not fit an I32 tensor")))?;
         out.extend_from_slice(&x.to_le_bytes());
     }
     Ok(out)
@@ -215,23 +178,10 @@ impl MhrRig {
                 "skeleton.parents",
                 Dtype::I32,
                 vec![j],
-                i32_bytes(
-                    "parents",
-                    sk.parents.iter().map(|p| p.map_or(-1, |p| p as i64)),
-                )?,
+                i32_bytes("parents", sk.parents.iter().map(|p| p.map_or(-1, |p| p as i64)))?,
             ),
-            (
-                "skeleton.offsets",
-                Dtype::F32,
-                vec![j, 3],
-                f32_bytes(&sk.offsets.concat()),
-            ),
-            (
-                "skeleton.prerotations",
-                Dtype::F32,
-                vec![j, 4],
-                f32_bytes(&sk.prerotations.concat()),
-            ),
+            ("skeleton.offsets", Dtype::F32, vec![j, 3], f32_bytes(&sk.offsets.concat())),
+            ("skeleton.prerotations", Dtype::F32, vec![j, 4], f32_bytes(&sk.prerotations.concat())),
             (
                 "skeleton.inverse_bind_pose",
                 Dtype::F32,
@@ -244,52 +194,24 @@ impl MhrRig {
                 vec![PARAMS_PER_JOINT * j, self.model_params],
                 f32_bytes(&self.param_transform),
             ),
-            (
-                "blendshapes.base",
-                Dtype::F32,
-                vec![v, 3],
-                f32_bytes(&self.base_shape),
-            ),
-            (
-                "blendshapes.identity",
-                Dtype::F32,
-                vec![self.identity_count, v, 3],
-                f32_bytes(&self.identity_basis),
-            ),
-            (
-                "blendshapes.expression",
-                Dtype::F32,
-                vec![self.expr_count, v, 3],
-                f32_bytes(&self.expr_basis),
-            ),
+            ("blendshapes.base", Dtype::F32, vec![v, 3], f32_bytes(&self.base_shape)),
+            ("blendshapes.identity", Dtype::F32, vec![self.identity_count, v, 3], f32_bytes(&self.identity_basis)),
+            ("blendshapes.expression", Dtype::F32, vec![self.expr_count, v, 3], f32_bytes(&self.expr_basis)),
             (
                 "skin.vertices",
                 Dtype::I32,
                 vec![inf.len()],
                 i32_bytes("skin vertices", inf.iter().map(|x| x.vertex as i64))?,
             ),
-            (
-                "skin.joints",
-                Dtype::I32,
-                vec![inf.len()],
-                i32_bytes("skin joints", inf.iter().map(|x| x.joint as i64))?,
-            ),
-            (
-                "skin.weights",
-                Dtype::F32,
-                vec![inf.len()],
-                f32_bytes(&inf.iter().map(|x| x.weight).collect::<Vec<_>>()),
-            ),
+            ("skin.joints", Dtype::I32, vec![inf.len()], i32_bytes("skin joints", inf.iter().map(|x| x.joint as i64))?),
+            ("skin.weights", Dtype::F32, vec![inf.len()], f32_bytes(&inf.iter().map(|x| x.weight).collect::<Vec<_>>())),
             (
                 "correctives.sparse_indices",
                 Dtype::I32,
                 vec![2, c.sparse.len()],
                 i32_bytes(
                     "corrective indices",
-                    c.sparse
-                        .iter()
-                        .map(|x| x.0 as i64)
-                        .chain(c.sparse.iter().map(|x| x.1 as i64)),
+                    c.sparse.iter().map(|x| x.0 as i64).chain(c.sparse.iter().map(|x| x.1 as i64)),
                 )?,
             ),
             (
@@ -298,12 +220,7 @@ impl MhrRig {
                 vec![c.sparse.len()],
                 f32_bytes(&c.sparse.iter().map(|x| x.2).collect::<Vec<_>>()),
             ),
-            (
-                "correctives.dense",
-                Dtype::F32,
-                vec![3 * v, c.hidden],
-                f32_bytes(&c.dense),
-            ),
+            ("correctives.dense", Dtype::F32, vec![3 * v, c.hidden], f32_bytes(&c.dense)),
         ];
         if let Some(reg) = &self.keypoints {
             let mut dense = vec![0.0f32; reg.rows.len() * reg.columns];
@@ -312,30 +229,17 @@ impl MhrRig {
                     dense[r * reg.columns + col] += w;
                 }
             }
-            tensors.push((
-                "keypoints.regressor",
-                Dtype::F32,
-                vec![reg.rows.len(), reg.columns],
-                f32_bytes(&dense),
-            ));
+            tensors.push(("keypoints.regressor", Dtype::F32, vec![reg.rows.len(), reg.columns], f32_bytes(&dense)));
         }
         let views = tensors
             .iter()
             .map(|(n, d, s, b)| TensorView::new(*d, s.clone(), b).map(|v| (n.to_string(), v)))
             .collect::<Result<Vec<_>, _>>()
-            .map_err(|err| MhrError::Format {
-                file: "<b3d-mhr writer>".into(),
-                err,
-            })?;
-        let meta: HashMap<String, String> = [
-            ("format".to_string(), FORMAT.to_string()),
-            ("version".to_string(), VERSION.to_string()),
-        ]
-        .into();
-        safetensors::serialize(views, Some(meta)).map_err(|err| MhrError::Format {
-            file: "<b3d-mhr writer>".into(),
-            err,
-        })
+            .map_err(|err| MhrError::Format { file: "<b3d-mhr writer>".into(), err })?;
+        let meta: HashMap<String, String> =
+            [("format".to_string(), FORMAT.to_string()), ("version".to_string(), VERSION.to_string())].into();
+        safetensors::serialize(views, Some(meta))
+            .map_err(|err| MhrError::Format { file: "<b3d-mhr writer>".into(), err })
     }
 }
 
@@ -346,11 +250,7 @@ impl SkelState {
         let qi = [-q[0], -q[1], -q[2], q[3]];
         let s = 1.0 / self.s;
         let r = super::cpu::quat_rotate(qi, self.t);
-        Self {
-            t: [-s * r[0], -s * r[1], -s * r[2]],
-            q: qi,
-            s,
-        }
+        Self { t: [-s * r[0], -s * r[1], -s * r[2]], q: qi, s }
     }
 }
 
@@ -360,29 +260,21 @@ mod tests {
     use crate::mhr::CpuOptions;
 
     fn comfy() -> (Vec<u8>, MhrRig) {
-        let path = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-            .join("tests/fixtures/mhr/rig_small.safetensors");
+        let path =
+            std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/mhr/rig_small.safetensors");
         let bytes = std::fs::read(&path).unwrap();
         let rig = MhrRig::from_bytes(&bytes, "rig_small", &LoadOptions::default()).unwrap();
         (bytes, rig)
     }
 
     /// Rewrites a file with `edit` applied to its tensor list.
-    fn edited(
-        bytes: &[u8],
-        edit: impl FnOnce(&mut Vec<(String, Dtype, Vec<usize>, Vec<u8>)>),
-    ) -> Vec<u8> {
+    fn edited(bytes: &[u8], edit: impl FnOnce(&mut Vec<(String, Dtype, Vec<usize>, Vec<u8>)>)) -> Vec<u8> {
         let st = SafeTensors::deserialize(bytes).unwrap();
-        let mut t: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = st
-            .tensors()
-            .into_iter()
-            .map(|(n, v)| (n, v.dtype(), v.shape().to_vec(), v.data().to_vec()))
-            .collect();
+        let mut t: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> =
+            st.tensors().into_iter().map(|(n, v)| (n, v.dtype(), v.shape().to_vec(), v.data().to_vec())).collect();
         edit(&mut t);
-        let views: Vec<(String, TensorView<'_>)> = t
-            .iter()
-            .map(|(n, d, s, b)| (n.clone(), TensorView::new(*d, s.clone(), b).unwrap()))
-            .collect();
+        let views: Vec<(String, TensorView<'_>)> =
+            t.iter().map(|(n, d, s, b)| (n.clone(), TensorView::new(*d, s.clone(), b).unwrap())).collect();
         safetensors::serialize(views, None).unwrap()
     }
 
@@ -391,26 +283,14 @@ mod tests {
         let (_, rig) = comfy();
         let ours = rig.to_b3d_bytes().unwrap();
         let (_, meta) = SafeTensors::read_metadata(&ours).unwrap();
-        assert_eq!(
-            meta.metadata()
-                .as_ref()
-                .and_then(|m| m.get("format"))
-                .map(String::as_str),
-            Some(FORMAT)
-        );
+        assert_eq!(meta.metadata().as_ref().and_then(|m| m.get("format")).map(String::as_str), Some(FORMAT));
         let back = MhrRig::from_bytes(&ours, "ours", &LoadOptions::default()).unwrap();
         assert_eq!(back.param_transform, rig.param_transform);
         assert_eq!(back.model_params, 40);
         assert_eq!(back.skinning.influences, rig.skinning.influences);
-        assert_eq!(
-            back.skinning.inverse_bind_pose,
-            rig.skinning.inverse_bind_pose
-        );
+        assert_eq!(back.skinning.inverse_bind_pose, rig.skinning.inverse_bind_pose);
         assert_eq!(back.correctives.sparse, rig.correctives.sparse);
-        assert_eq!(
-            back.keypoints.as_ref().unwrap().rows,
-            rig.keypoints.as_ref().unwrap().rows
-        );
+        assert_eq!(back.keypoints.as_ref().unwrap().rows, rig.keypoints.as_ref().unwrap().rows);
         let mut a = back.skeleton.pmi_levels.clone();
         let mut b = rig.skeleton.pmi_levels.clone();
         a.iter_mut().chain(b.iter_mut()).for_each(|l| l.sort());
@@ -418,28 +298,17 @@ mod tests {
         let x: Vec<f64> = (0..40).map(|i| 0.3 * ((i as f64) * 0.7).sin()).collect();
         let id = vec![0.5; 45];
         let ex = vec![0.2; 72];
-        let f0 = rig
-            .forward_cpu(&id, &x, &ex, &CpuOptions::default())
-            .unwrap();
-        let f1 = back
-            .forward_cpu(&id, &x, &ex, &CpuOptions::default())
-            .unwrap();
+        let f0 = rig.forward_cpu(&id, &x, &ex, &CpuOptions::default()).unwrap();
+        let f1 = back.forward_cpu(&id, &x, &ex, &CpuOptions::default()).unwrap();
         assert_eq!(f0.vertices, f1.vertices);
     }
 
     #[test]
     fn derives_the_inverse_bind_pose_when_absent() {
         let (_, rig) = comfy();
-        let ours = edited(&rig.to_b3d_bytes().unwrap(), |t| {
-            t.retain(|x| x.0 != "skeleton.inverse_bind_pose")
-        });
+        let ours = edited(&rig.to_b3d_bytes().unwrap(), |t| t.retain(|x| x.0 != "skeleton.inverse_bind_pose"));
         let back = MhrRig::from_bytes(&ours, "ours", &LoadOptions::default()).unwrap();
-        for (a, b) in back
-            .skinning
-            .inverse_bind_pose
-            .iter()
-            .zip(&rig.skinning.inverse_bind_pose)
-        {
+        for (a, b) in back.skinning.inverse_bind_pose.iter().zip(&rig.skinning.inverse_bind_pose) {
             let same = (0..8).map(|k| (a[k] - b[k]).abs()).fold(0.0f32, f32::max);
             let flip = (0..3)
                 .chain(7..8)
@@ -467,14 +336,7 @@ mod tests {
             "{err}"
         );
         // A parameter transform whose width is not the caller's model-parameter count.
-        let err = MhrRig::from_bytes(
-            &ours,
-            "f",
-            &LoadOptions {
-                model_params: Some(41),
-            },
-        )
-        .unwrap_err();
+        let err = MhrRig::from_bytes(&ours, "f", &LoadOptions { model_params: Some(41) }).unwrap_err();
         assert!(
             matches!(err, MhrError::Shape { .. })
                 && err.to_string().contains("parameter_transform")
@@ -491,8 +353,7 @@ mod tests {
         )
         .unwrap_err();
         assert!(
-            err.to_string().contains("skeleton.parents")
-                && err.to_string().contains("joint 1 has parent 5"),
+            err.to_string().contains("skeleton.parents") && err.to_string().contains("joint 1 has parent 5"),
             "{err}"
         );
         let err = MhrRig::from_bytes(
@@ -504,9 +365,6 @@ mod tests {
             &LoadOptions::default(),
         )
         .unwrap_err();
-        assert!(
-            err.to_string().contains("skin.joints") && err.to_string().contains("0..20"),
-            "{err}"
-        );
+        assert!(err.to_string().contains("skin.joints") && err.to_string().contains("0..20"), "{err}");
     }
 }

@@ -9,10 +9,9 @@ pub mod synth;
 
 pub use cpu::{to_camera_metres, Ablation, CorrectiveStages, CpuOptions, MhrTrace, SkelState};
 pub use gpu::{
-    CameraOutputs, ForwardOptions, GpuRig, MhrInputs, MhrOutputs, PackedRig, UploadOptions,
-    VertexSet, MHR_KEYPOINTS,
+    CameraOutputs, ForwardOptions, GpuRig, MhrInputs, MhrOutputs, PackedRig, UploadOptions, VertexSet, MHR_KEYPOINTS,
 };
 pub use rig::{
-    KeypointRegressor, LoadOptions, MhrError, MhrRig, PoseCorrectives, Skeleton, SkinInfluence,
-    Skinning, MHR_JOINTS, MHR_MODEL_PARAMS, PARAMS_PER_JOINT,
+    KeypointRegressor, LoadOptions, MhrError, MhrRig, PoseCorrectives, Skeleton, SkinInfluence, Skinning, MHR_JOINTS,
+    MHR_MODEL_PARAMS, PARAMS_PER_JOINT,
 };

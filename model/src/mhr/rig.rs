@@ -223,13 +223,7 @@ impl KeypointRegressor {
         let rows = dense
             .chunks_exact(columns)
             .take(rows)
-            .map(|r| {
-                r.iter()
-                    .enumerate()
-                    .filter(|(_, w)| **w != 0.0)
-                    .map(|(c, w)| (c, *w))
-                    .collect()
-            })
+            .map(|r| r.iter().enumerate().filter(|(_, w)| **w != 0.0).map(|(c, w)| (c, *w)).collect())
             .collect();
         Ok(Self { rows, columns })
     }
@@ -243,10 +237,7 @@ impl KeypointRegressor {
         vertices: usize,
         joints: usize,
     ) -> Result<Self, MhrError> {
-        let st = SafeTensors::deserialize(bytes).map_err(|err| MhrError::Format {
-            file: file.into(),
-            err,
-        })?;
+        let st = SafeTensors::deserialize(bytes).map_err(|err| MhrError::Format { file: file.into(), err })?;
         let r = Reader { file, st };
         let dims = [Dim::Any("R"), Dim::Is("V + J", vertices + joints)];
         let (shape, dense) = r.floats(tensor, &dims)?;
@@ -320,20 +311,11 @@ pub(crate) struct Reader<'a> {
 }
 
 impl<'a> Reader<'a> {
-    pub(crate) fn view(
-        &self,
-        name: &str,
-        dims: &[Dim],
-    ) -> Result<Option<TensorView<'a>>, MhrError> {
+    pub(crate) fn view(&self, name: &str, dims: &[Dim]) -> Result<Option<TensorView<'a>>, MhrError> {
         let view = match self.st.tensor(name) {
             Ok(v) => v,
             Err(SafeTensorError::TensorNotFound(_)) => return Ok(None),
-            Err(err) => {
-                return Err(MhrError::Format {
-                    file: self.file.into(),
-                    err,
-                })
-            }
+            Err(err) => return Err(MhrError::Format { file: self.file.into(), err }),
         };
         let shape = view.shape();
         let ok = shape.len() == dims.len()
@@ -352,54 +334,30 @@ impl<'a> Reader<'a> {
         Ok(Some(view))
     }
 
-    pub(crate) fn required(
-        &self,
-        name: &str,
-        dims: &[Dim],
-        dtype: &'static str,
-    ) -> Result<TensorView<'a>, MhrError> {
-        self.view(name, dims)?
-            .ok_or_else(|| MhrError::MissingTensor {
-                file: self.file.into(),
-                tensor: name.into(),
-                expected: Expected(dims).to_string(),
-                dtype,
-            })
+    pub(crate) fn required(&self, name: &str, dims: &[Dim], dtype: &'static str) -> Result<TensorView<'a>, MhrError> {
+        self.view(name, dims)?.ok_or_else(|| MhrError::MissingTensor {
+            file: self.file.into(),
+            tensor: name.into(),
+            expected: Expected(dims).to_string(),
+            dtype,
+        })
     }
 
-    pub(crate) fn floats(
-        &self,
-        name: &str,
-        dims: &[Dim],
-    ) -> Result<(Vec<usize>, Vec<f32>), MhrError> {
+    pub(crate) fn floats(&self, name: &str, dims: &[Dim]) -> Result<(Vec<usize>, Vec<f32>), MhrError> {
         let v = self.required(name, dims, FLOAT)?;
         Ok((v.shape().to_vec(), self.to_f32(name, &v)?))
     }
 
-    pub(crate) fn ints(
-        &self,
-        name: &str,
-        dims: &[Dim],
-    ) -> Result<(Vec<usize>, Vec<i64>), MhrError> {
+    pub(crate) fn ints(&self, name: &str, dims: &[Dim]) -> Result<(Vec<usize>, Vec<i64>), MhrError> {
         let v = self.required(name, dims, INT)?;
         let data = v.data();
         let out = match v.dtype() {
-            Dtype::I32 => data
-                .chunks_exact(4)
-                .map(|b| i32::from_le_bytes([b[0], b[1], b[2], b[3]]) as i64)
-                .collect(),
+            Dtype::I32 => data.chunks_exact(4).map(|b| i32::from_le_bytes([b[0], b[1], b[2], b[3]]) as i64).collect(),
             Dtype::I64 => data
                 .chunks_exact(8)
                 .map(|b| i64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]))
                 .collect(),
-            found => {
-                return Err(MhrError::Dtype {
-                    file: self.file.into(),
-                    tensor: name.into(),
-                    found,
-                    expected: INT,
-                })
-            }
+            found => return Err(MhrError::Dtype { file: self.file.into(), tensor: name.into(), found, expected: INT }),
         };
         Ok((v.shape().to_vec(), out))
     }
@@ -407,48 +365,33 @@ impl<'a> Reader<'a> {
     pub(crate) fn to_f32(&self, name: &str, v: &TensorView<'_>) -> Result<Vec<f32>, MhrError> {
         let data = v.data();
         Ok(match v.dtype() {
-            Dtype::F32 => data
-                .chunks_exact(4)
-                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-                .collect(),
+            Dtype::F32 => data.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect(),
             // Upstream stores f32; an f64 file is rounded to the storage type the GPU uses.
             Dtype::F64 => data
                 .chunks_exact(8)
-                .map(|b| {
-                    f64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]) as f32
-                })
+                .map(|b| f64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]) as f32)
                 .collect(),
-            Dtype::F16 => data
-                .chunks_exact(2)
-                .map(|b| half::f16::from_le_bytes([b[0], b[1]]).to_f32())
-                .collect(),
-            Dtype::BF16 => data
-                .chunks_exact(2)
-                .map(|b| half::bf16::from_le_bytes([b[0], b[1]]).to_f32())
-                .collect(),
+            Dtype::F16 => data.chunks_exact(2).map(|b| half::f16::from_le_bytes([b[0], b[1]]).to_f32()).collect(),
+            Dtype::BF16 => data.chunks_exact(2).map(|b| half::bf16::from_le_bytes([b[0], b[1]]).to_f32()).collect(),
             found => {
-                return Err(MhrError::Dtype {
-                    file: self.file.into(),
-                    tensor: name.into(),
-                    found,
-                    expected: FLOAT,
-                })
+                return Err(MhrError::Dtype { file: self.file.into(), tensor: name.into(), found, expected: FLOAT })
             }
         })
     }
 
     pub(crate) fn invalid(&self, tensor: &str, reason: impl Into<String>) -> MhrError {
-        MhrError::Invalid {
-            file: self.file.into(),
-            tensor: tensor.into(),
-            reason: reason.into(),
-        }
+        MhrError::Invalid { file: self.file.into(), tensor: tensor.into(), reason: reason.into() }
     }
 
     /// Skin triplets from the tensors `[weights, joints, vertices]`: indices checked against
     /// `j` joints and `v` vertices and the vertex-major order the skinning kernel relies on;
     /// returns the influences and each vertex's first influence (length V + 1).
-    pub(crate) fn skin(&self, names: [&str; 3], j: usize, v: usize) -> Result<(Vec<SkinInfluence>, Vec<usize>), MhrError> {
+    pub(crate) fn skin(
+        &self,
+        names: [&str; 3],
+        j: usize,
+        v: usize,
+    ) -> Result<(Vec<SkinInfluence>, Vec<usize>), MhrError> {
         use Dim::{Any, Is};
         let [wn, jn, vn] = names;
         let (shape, weights) = self.floats(wn, &[Any("T")])?;
@@ -467,7 +410,8 @@ impl<'a> Reader<'a> {
         for i in 0..v {
             vertex_start[i + 1] += vertex_start[i];
         }
-        let influences = (0..t).map(|k| SkinInfluence { vertex: verts[k], joint: joints[k], weight: weights[k] }).collect();
+        let influences =
+            (0..t).map(|k| SkinInfluence { vertex: verts[k], joint: joints[k], weight: weights[k] }).collect();
         Ok((influences, vertex_start))
     }
 
@@ -486,12 +430,7 @@ impl<'a> Reader<'a> {
                 usize::try_from(x)
                     .ok()
                     .filter(|&u| u < bound)
-                    .ok_or_else(|| {
-                        self.invalid(
-                            tensor,
-                            format!("entry {i} = {x} is not a {what} index in 0..{bound}"),
-                        )
-                    })
+                    .ok_or_else(|| self.invalid(tensor, format!("entry {i} = {x} is not a {what} index in 0..{bound}")))
             })
             .collect()
     }
@@ -500,26 +439,17 @@ impl<'a> Reader<'a> {
 impl MhrRig {
     /// Loads a rig from a safetensors file (not available on wasm32; use [`MhrRig::from_bytes`]).
     #[cfg(not(target_arch = "wasm32"))]
-    pub fn load(
-        path: impl AsRef<std::path::Path>,
-        options: &LoadOptions,
-    ) -> Result<Self, MhrError> {
+    pub fn load(path: impl AsRef<std::path::Path>, options: &LoadOptions) -> Result<Self, MhrError> {
         let path = path.as_ref();
         let file = path.display().to_string();
-        let bytes = std::fs::read(path).map_err(|err| MhrError::Io {
-            file: file.clone(),
-            err,
-        })?;
+        let bytes = std::fs::read(path).map_err(|err| MhrError::Io { file: file.clone(), err })?;
         Self::from_bytes(&bytes, &file, options)
     }
 
     /// Parses a rig from safetensors bytes in either layout (the Comfy-Org `mhr.*` one above, or
     /// ours, see [`super::layout`]); `file` names the source in errors.
     pub fn from_bytes(bytes: &[u8], file: &str, options: &LoadOptions) -> Result<Self, MhrError> {
-        let st = SafeTensors::deserialize(bytes).map_err(|err| MhrError::Format {
-            file: file.into(),
-            err,
-        })?;
+        let st = SafeTensors::deserialize(bytes).map_err(|err| MhrError::Format { file: file.into(), err })?;
         let r = Reader { file, st };
         if super::layout::is_b3d(&r.st) {
             return super::layout::from_reader(&r, options);
@@ -529,10 +459,7 @@ impl MhrRig {
         let (shape, parents_raw) = r.ints("mhr.skel_joint_parents", &[Any("J")])?;
         let j = shape[0];
         if j < CORRECTIVE_SKIPPED_JOINTS + 1 {
-            return Err(r.invalid(
-                "mhr.skel_joint_parents",
-                format!("{j} joints; the rig needs at least 3"),
-            ));
+            return Err(r.invalid("mhr.skel_joint_parents", format!("{j} joints; the rig needs at least 3")));
         }
         let mut parents = Vec::with_capacity(j);
         for (i, &p) in parents_raw.iter().enumerate() {
@@ -549,18 +476,14 @@ impl MhrRig {
             };
             parents.push(parent);
         }
-        let (_, offsets) = r.floats(
-            "mhr.skel_joint_translation_offsets",
-            &[Is("J", j), Is("", 3)],
-        )?;
+        let (_, offsets) = r.floats("mhr.skel_joint_translation_offsets", &[Is("J", j), Is("", 3)])?;
         let (_, prerot) = r.floats("mhr.skel_joint_prerotations", &[Is("J", j), Is("", 4)])?;
         for (i, q) in prerot.chunks_exact(4).enumerate() {
             let n = q.iter().map(|x| (*x as f64).powi(2)).sum::<f64>().sqrt();
             if (n - 1.0).abs() > 1e-3 {
-                return Err(r.invalid(
-                    "mhr.skel_joint_prerotations",
-                    format!("joint {i} quaternion has norm {n}, expected 1"),
-                ));
+                return Err(
+                    r.invalid("mhr.skel_joint_prerotations", format!("joint {i} quaternion has norm {n}, expected 1"))
+                );
             }
         }
         let (_, sizes) = r.ints("mhr.skel_pmi_buffer_sizes", &[Any("L")])?;
@@ -568,10 +491,7 @@ impl MhrRig {
         if sizes.iter().any(|&s| s < 0) {
             return Err(r.invalid("mhr.skel_pmi_buffer_sizes", "negative level size"));
         }
-        let (_, pmi) = r.ints(
-            "mhr.skel_pmi",
-            &[Is("", 2), Is("sum(skel_pmi_buffer_sizes)", total as usize)],
-        )?;
+        let (_, pmi) = r.ints("mhr.skel_pmi", &[Is("", 2), Is("sum(skel_pmi_buffer_sizes)", total as usize)])?;
         let pairs_j = r.indices("mhr.skel_pmi", &pmi, j, "joint")?;
         let p = total as usize;
         let mut pmi_levels = Vec::with_capacity(sizes.len());
@@ -585,8 +505,7 @@ impl MhrRig {
 
         let (shape, base_shape) = r.floats("mhr.base_shape", &[Any("V"), Is("", 3)])?;
         let v = shape[0];
-        let (shape, identity_basis) =
-            r.floats("mhr.identity_basis", &[Any("I"), Is("V", v), Is("", 3)])?;
+        let (shape, identity_basis) = r.floats("mhr.identity_basis", &[Any("I"), Is("V", v), Is("", 3)])?;
         let identity_count = shape[0];
         let (shape, expr_basis) = r.floats("mhr.expr_basis", &[Any("E"), Is("V", v), Is("", 3)])?;
         let expr_count = shape[0];
@@ -602,18 +521,12 @@ impl MhrRig {
                 ))
             }
             Some(n) => n,
-            None => width
-                .checked_sub(identity_count)
-                .filter(|n| *n > 0)
-                .ok_or_else(|| MhrError::Shape {
-                    file: file.into(),
-                    tensor: "mhr.param_transform".into(),
-                    found: pt_view.shape().to_vec(),
-                    expected: format!(
-                        "[7·J={}, N + I] with N > 0 model parameters and I={identity_count}",
-                        7 * j
-                    ),
-                })?,
+            None => width.checked_sub(identity_count).filter(|n| *n > 0).ok_or_else(|| MhrError::Shape {
+                file: file.into(),
+                tensor: "mhr.param_transform".into(),
+                found: pt_view.shape().to_vec(),
+                expected: format!("[7·J={}, N + I] with N > 0 model parameters and I={identity_count}", 7 * j),
+            })?,
         };
         if width != model_params + identity_count {
             return Err(MhrError::Shape {
@@ -661,29 +574,15 @@ impl MhrRig {
         let (shape, sw) = r.floats("mhr.pose_corr_sparse_weight", &[Any("K")])?;
         let k = shape[0];
         let (_, si) = r.ints("mhr.pose_corr_sparse_indices", &[Is("", 2), Is("K", k)])?;
-        let rows = r.indices(
-            "mhr.pose_corr_sparse_indices",
-            &si[..k],
-            hidden,
-            "hidden-unit",
-        )?;
-        let cols = r.indices(
-            "mhr.pose_corr_sparse_indices",
-            &si[k..],
-            features,
-            "feature",
-        )?;
+        let rows = r.indices("mhr.pose_corr_sparse_indices", &si[..k], hidden, "hidden-unit")?;
+        let cols = r.indices("mhr.pose_corr_sparse_indices", &si[k..], features, "feature")?;
         let sparse = (0..k).map(|i| (rows[i], cols[i], sw[i])).collect();
         let (_, dense) = r.floats("mhr.pose_corr_weight", &[Is("3·V", 3 * v), Is("H", hidden)])?;
 
         let keypoints = match r.view("aux.keypoint_regressor", &[Any("R"), Is("V + J", v + j)])? {
             Some(view) => {
                 let dense = r.to_f32("aux.keypoint_regressor", &view)?;
-                Some(KeypointRegressor::from_dense(
-                    view.shape()[0],
-                    v + j,
-                    &dense,
-                )?)
+                Some(KeypointRegressor::from_dense(view.shape()[0], v + j, &dense)?)
             }
             None => None,
         };
@@ -699,14 +598,8 @@ impl MhrRig {
             param_transform,
             skeleton: Skeleton {
                 parents,
-                offsets: offsets
-                    .chunks_exact(3)
-                    .map(|c| [c[0], c[1], c[2]])
-                    .collect(),
-                prerotations: prerot
-                    .chunks_exact(4)
-                    .map(|c| [c[0], c[1], c[2], c[3]])
-                    .collect(),
+                offsets: offsets.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
+                prerotations: prerot.chunks_exact(4).map(|c| [c[0], c[1], c[2], c[3]]).collect(),
                 pmi_levels,
             },
             skinning: Skinning {
@@ -717,12 +610,7 @@ impl MhrRig {
                     .map(|c| [c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]])
                     .collect(),
             },
-            correctives: PoseCorrectives {
-                hidden,
-                features,
-                sparse,
-                dense,
-            },
+            correctives: PoseCorrectives { hidden, features, sparse, dense },
             keypoints,
         })
     }
@@ -737,10 +625,7 @@ impl MhrRig {
 ///
 /// `top[j]` is the highest joint whose local transform is already folded into `G[j]`; a pair
 /// `(j, a)` is valid only when `a` is the parent of `top[j]`, and afterwards `top[j] = top[a]`.
-pub(crate) fn check_pmi(
-    parents: &[Option<usize>],
-    levels: &[Vec<(usize, usize)>],
-) -> Result<(), String> {
+pub(crate) fn check_pmi(parents: &[Option<usize>], levels: &[Vec<(usize, usize)>]) -> Result<(), String> {
     let mut top: Vec<usize> = (0..parents.len()).collect();
     for (l, level) in levels.iter().enumerate() {
         let before = top.clone();
@@ -759,9 +644,7 @@ pub(crate) fn check_pmi(
         }
     }
     match top.iter().enumerate().find(|(_, t)| parents[**t].is_some()) {
-        Some((joint, t)) => Err(format!(
-            "joint {joint}'s chain stops at joint {t}, not at the root"
-        )),
+        Some((joint, t)) => Err(format!("joint {joint}'s chain stops at joint {t}, not at the root")),
         None => Ok(()),
     }
 }

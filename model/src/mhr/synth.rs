@@ -5,8 +5,8 @@
 //! a sparse corrective layer and a keypoint regressor) but geometrically meaningless.
 
 use super::rig::{
-    KeypointRegressor, MhrRig, PoseCorrectives, Skeleton, SkinInfluence, Skinning,
-    CORRECTIVE_SKIPPED_JOINTS, PARAMS_PER_JOINT,
+    KeypointRegressor, MhrRig, PoseCorrectives, Skeleton, SkinInfluence, Skinning, CORRECTIVE_SKIPPED_JOINTS,
+    PARAMS_PER_JOINT,
 };
 
 /// Sizes of a synthetic rig.
@@ -138,12 +138,7 @@ pub fn fk_levels(parents: &[Option<usize>]) -> Vec<Vec<(usize, usize)>> {
 
 fn random_unit_quat(rng: &mut SynthRng) -> [f32; 4] {
     loop {
-        let q = [
-            rng.uniform(-1.0, 1.0),
-            rng.uniform(-1.0, 1.0),
-            rng.uniform(-1.0, 1.0),
-            rng.uniform(-1.0, 1.0),
-        ];
+        let q = [rng.uniform(-1.0, 1.0), rng.uniform(-1.0, 1.0), rng.uniform(-1.0, 1.0), rng.uniform(-1.0, 1.0)];
         let n = q.iter().map(|x| x * x).sum::<f64>().sqrt();
         if n > 0.2 && n <= 1.0 {
             return q.map(|x| (x / n) as f32);
@@ -167,27 +162,10 @@ pub fn random_rig(spec: &SynthSpec, seed: u64) -> MhrRig {
         })
         .collect();
     let offsets: Vec<[f32; 3]> = (0..j)
-        .map(|i| {
-            if i == 0 {
-                [0.0; 3]
-            } else {
-                [
-                    rng.f32(-12.0, 12.0),
-                    rng.f32(-12.0, 12.0),
-                    rng.f32(-12.0, 12.0),
-                ]
-            }
-        })
+        .map(|i| if i == 0 { [0.0; 3] } else { [rng.f32(-12.0, 12.0), rng.f32(-12.0, 12.0), rng.f32(-12.0, 12.0)] })
         .collect();
-    let prerotations: Vec<[f32; 4]> = (0..j)
-        .map(|i| {
-            if i == 0 {
-                [0.0, 0.0, 0.0, 1.0]
-            } else {
-                random_unit_quat(&mut rng)
-            }
-        })
-        .collect();
+    let prerotations: Vec<[f32; 4]> =
+        (0..j).map(|i| if i == 0 { [0.0, 0.0, 0.0, 1.0] } else { random_unit_quat(&mut rng) }).collect();
 
     // Parameter transform: the first six parameters drive joint 1 like MHR's global transform,
     // the rest land sparsely on the other channels (translations in cm, scales small).
@@ -254,11 +232,7 @@ pub fn random_rig(spec: &SynthSpec, seed: u64) -> MhrRig {
         w.sort_by(|a, b| b.total_cmp(a));
         let sum: f32 = w.iter().sum();
         for (jj, wi) in joints.into_iter().zip(w) {
-            influences.push(SkinInfluence {
-                vertex: vi,
-                joint: jj,
-                weight: wi / sum,
-            });
+            influences.push(SkinInfluence { vertex: vi, joint: jj, weight: wi / sum });
         }
         vertex_start[vi + 1] = influences.len();
     }
@@ -288,10 +262,7 @@ pub fn random_rig(spec: &SynthSpec, seed: u64) -> MhrRig {
                 }
             })
             .collect();
-        KeypointRegressor {
-            rows,
-            columns: cols,
-        }
+        KeypointRegressor { rows, columns: cols }
     });
 
     let mut rig = MhrRig {
@@ -303,30 +274,16 @@ pub fn random_rig(spec: &SynthSpec, seed: u64) -> MhrRig {
         expr_basis,
         expr_count: spec.expr,
         param_transform,
-        skeleton: Skeleton {
-            pmi_levels: fk_levels(&parents),
-            parents,
-            offsets,
-            prerotations,
-        },
+        skeleton: Skeleton { pmi_levels: fk_levels(&parents), parents, offsets, prerotations },
         skinning: Skinning {
             influences,
             vertex_start,
             inverse_bind_pose: vec![[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0]; j],
         },
-        correctives: PoseCorrectives {
-            hidden,
-            features,
-            sparse,
-            dense,
-        },
+        correctives: PoseCorrectives { hidden, features, sparse, dense },
         keypoints,
     };
-    rig.skinning.inverse_bind_pose = rig
-        .rest_states()
-        .iter()
-        .map(|s| s.inverse().packed().map(|x| x as f32))
-        .collect();
+    rig.skinning.inverse_bind_pose = rig.rest_states().iter().map(|s| s.inverse().packed().map(|x| x as f32)).collect();
     rig
 }
 
@@ -336,17 +293,7 @@ mod tests {
 
     #[test]
     fn levels_compose_every_chain_and_inverse_bind_pose_inverts_rest() {
-        for (spec, seed) in [
-            (SynthSpec::TINY, 1),
-            (
-                SynthSpec {
-                    joints: 40,
-                    parent_span: 1,
-                    ..SynthSpec::TINY
-                },
-                2,
-            ),
-        ] {
+        for (spec, seed) in [(SynthSpec::TINY, 1), (SynthSpec { joints: 40, parent_span: 1, ..SynthSpec::TINY }, 2)] {
             let rig = random_rig(&spec, seed);
             super::super::rig::check_pmi(&rig.skeleton.parents, &rig.skeleton.pmi_levels).unwrap();
             let levels = rig.global_states_levels(&rig.rest_states()).unwrap();
@@ -355,28 +302,18 @@ mod tests {
             let m = rig.skin_transforms(&rest).unwrap();
             for s in m {
                 assert!(s.t.iter().all(|x| x.abs() < 1e-4), "{s:?}");
-                assert!(
-                    (s.s - 1.0).abs() < 1e-6 && (s.q[3].abs() - 1.0).abs() < 1e-6,
-                    "{s:?}"
-                );
+                assert!((s.s - 1.0).abs() < 1e-6 && (s.q[3].abs() - 1.0).abs() < 1e-6, "{s:?}");
             }
         }
         // A 40-joint chain has depth 39: six levels.
-        let chain = random_rig(
-            &SynthSpec {
-                joints: 40,
-                parent_span: 1,
-                ..SynthSpec::TINY
-            },
-            3,
-        );
+        let chain = random_rig(&SynthSpec { joints: 40, parent_span: 1, ..SynthSpec::TINY }, 3);
         assert_eq!(chain.skeleton.pmi_levels.len(), 6);
     }
 
     #[test]
     fn levels_match_the_fixture_plan() {
-        let path = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-            .join("tests/fixtures/mhr/rig_small.safetensors");
+        let path =
+            std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/mhr/rig_small.safetensors");
         let rig = MhrRig::load(path, &Default::default()).unwrap();
         let mut ours = fk_levels(&rig.skeleton.parents);
         let mut theirs = rig.skeleton.pmi_levels.clone();

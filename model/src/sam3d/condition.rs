@@ -100,7 +100,8 @@ pub fn aa_bilinear_taps(n_in: usize, n_out: usize) -> Vec<(usize, Vec<f32>)> {
             // Truncation toward zero, as the reference's int64 cast.
             let lo = ((center - support + 0.5) as i64).max(0) as usize;
             let hi = ((center + support + 0.5) as i64).min(n_in as i64).max(lo as i64) as usize;
-            let mut w: Vec<f32> = (lo..hi).map(|j| (1.0 - ((j as f32 - center + 0.5) * invscale).abs()).max(0.0)).collect();
+            let mut w: Vec<f32> =
+                (lo..hi).map(|j| (1.0 - ((j as f32 - center + 0.5) * invscale).abs()).max(0.0)).collect();
             let total: f32 = w.iter().sum();
             if total != 0.0 {
                 w.iter_mut().for_each(|v| *v /= total);
@@ -126,7 +127,8 @@ pub fn downsample_aa(x: &[f32], c: usize, h: usize, w: usize, ho: usize, wo: usi
         }
         for (o, (lo, wt)) in ty.iter().enumerate() {
             for col in 0..wo {
-                out[(ch * ho + o) * wo + col] = wt.iter().enumerate().fold(0.0f32, |a, (j, wv)| a + wv * tmp[(lo + j) * wo + col]);
+                out[(ch * ho + o) * wo + col] =
+                    wt.iter().enumerate().fold(0.0f32, |a, (j, wv)| a + wv * tmp[(lo + j) * wo + col]);
             }
         }
     }
@@ -198,7 +200,8 @@ pub fn pe_encode(g: &[f32], feats: usize, xy: &[[f32; 2]]) -> Vec<f32> {
 /// Dense positional encoding of an `h × w` grid (cell centres ((j+0.5)/w, (i+0.5)/h)), token-major
 /// `[h·w, 2F]` (row-major cells), the layout the decoder's cross-attention keys use.
 pub fn dense_pe(g: &[f32], feats: usize, h: usize, w: usize) -> Vec<f32> {
-    let pts: Vec<[f32; 2]> = (0..h * w).map(|t| [((t % w) as f32 + 0.5) / w as f32, ((t / w) as f32 + 0.5) / h as f32]).collect();
+    let pts: Vec<[f32; 2]> =
+        (0..h * w).map(|t| [((t % w) as f32 + 0.5) / w as f32, ((t / w) as f32 + 0.5) / h as f32]).collect();
     pe_encode(g, feats, &pts)
 }
 
@@ -239,9 +242,14 @@ impl ConditionWeights {
     /// Check the vector lengths agree with `dim` (for weights built by hand).
     pub fn check(&self) -> Result<(), Sam3dError> {
         let d = self.dim;
-        let bad = |what: &'static str, got: usize, want: usize| Err(Sam3dError::input(what, format!("has {got} values, expected {want} for context width {d}")));
+        let bad = |what: &'static str, got: usize, want: usize| {
+            Err(Sam3dError::input(what, format!("has {got} values, expected {want} for context width {d}")))
+        };
         if d == 0 || !d.is_multiple_of(2) {
-            return Err(Sam3dError::input("condition.dim", format!("context width {d} must be even and positive (the PE has sin and cos halves)")));
+            return Err(Sam3dError::input(
+                "condition.dim",
+                format!("context width {d} must be even and positive (the PE has sin and cos halves)"),
+            ));
         }
         if self.no_mask_embed.len() != d {
             return bad("no_mask_embed", self.no_mask_embed.len(), d);
@@ -350,7 +358,8 @@ impl Conditioner {
         let d = weights.dim;
         let no_mask = Tensor::from_f32(gpu, &[d], &weights.no_mask_embed)?;
         let conv = Tensor::from_f32(gpu, &[d, d + RAY_FOURIER], &weights.conv)?;
-        let norm = (Tensor::from_f32(gpu, &[d], &weights.norm_weight)?, Tensor::from_f32(gpu, &[d], &weights.norm_bias)?);
+        let norm =
+            (Tensor::from_f32(gpu, &[d], &weights.norm_weight)?, Tensor::from_f32(gpu, &[d], &weights.norm_bias)?);
         Ok(Conditioner { gpu: gpu.clone(), weights, no_mask, conv, norm })
     }
 
@@ -369,10 +378,16 @@ impl Conditioner {
     pub fn record(&self, batch: &mut Batch, features: &Tensor, cams: &[RayCamera]) -> Result<Conditioned, Sam3dError> {
         let d = self.weights.dim;
         let &[b, c, h, w] = features.shape() else {
-            return Err(Sam3dError::input("features", format!("has shape {:?}, expected [B, {d}, h, w]", features.shape())));
+            return Err(Sam3dError::input(
+                "features",
+                format!("has shape {:?}, expected [B, {d}, h, w]", features.shape()),
+            ));
         };
         if c != d {
-            return Err(Sam3dError::input("features", format!("has {c} channels, the checkpoint's context width is {d}")));
+            return Err(Sam3dError::input(
+                "features",
+                format!("has {c} channels, the checkpoint's context width is {d}"),
+            ));
         }
         if cams.len() != b {
             return Err(Sam3dError::input("cameras", format!("{} ray cameras for a batch of {b} crops", cams.len())));
@@ -380,8 +395,16 @@ impl Conditioner {
         for (i, cam) in cams.iter().enumerate() {
             let m = cam.affine;
             let k = cam.k;
-            if m.iter().flatten().chain(k.iter().flatten()).any(|v| !v.is_finite()) || m[0][0] == 0.0 || m[1][1] == 0.0 || k[0][0] == 0.0 || k[1][1] == 0.0 {
-                return Err(Sam3dError::input("cameras", format!("crop {i}: affine {m:?} / K {k:?} must be finite with non-zero scales and focal lengths")));
+            if m.iter().flatten().chain(k.iter().flatten()).any(|v| !v.is_finite())
+                || m[0][0] == 0.0
+                || m[1][1] == 0.0
+                || k[0][0] == 0.0
+                || k[1][1] == 0.0
+            {
+                return Err(Sam3dError::input(
+                    "cameras",
+                    format!("crop {i}: affine {m:?} / K {k:?} must be finite with non-zero scales and focal lengths"),
+                ));
             }
         }
         let n = h * w;
@@ -409,7 +432,10 @@ mod tests {
 
     /// Weighted mean input index of each output: where an affine map is effectively sampled.
     fn centres(n_in: usize, n_out: usize) -> Vec<f64> {
-        aa_bilinear_taps(n_in, n_out).iter().map(|(lo, w)| w.iter().enumerate().map(|(j, &v)| v as f64 * (lo + j) as f64).sum()).collect()
+        aa_bilinear_taps(n_in, n_out)
+            .iter()
+            .map(|(lo, w)| w.iter().enumerate().map(|(j, &v)| v as f64 * (lo + j) as f64).sum())
+            .collect()
     }
 
     #[test]
@@ -454,7 +480,14 @@ mod tests {
 
     #[test]
     fn hand_built_weights_with_wrong_lengths_are_refused() {
-        let w = ConditionWeights { dim: 4, no_mask_embed: vec![0.0; 4], conv: vec![0.0; 4 * 103], norm_weight: vec![1.0; 4], norm_bias: vec![0.0; 3], pe_gaussian: vec![0.0; 4] };
+        let w = ConditionWeights {
+            dim: 4,
+            no_mask_embed: vec![0.0; 4],
+            conv: vec![0.0; 4 * 103],
+            norm_weight: vec![1.0; 4],
+            norm_bias: vec![0.0; 3],
+            pe_gaussian: vec![0.0; 4],
+        };
         let e = w.check().unwrap_err().to_string();
         assert!(e.contains("ray_cond_emb.norm.bias") && e.contains("expected 4"), "{e}");
     }

@@ -315,7 +315,8 @@ pub fn warp_affine_bilinear(img: &RgbImage, m: &[[f64; 3]; 2], out_w: usize, out
             // 1/32-step linear weights multiplied out are exact in 15 bits, so OpenCV's table
             // needs no sum correction: w = (32 − f or f) products × 32.
             let scale = (1i64 << COEF_BITS) / (TAB * TAB);
-            let w = [(TAB - fy) * (TAB - fx) * scale, (TAB - fy) * fx * scale, fy * (TAB - fx) * scale, fy * fx * scale];
+            let w =
+                [(TAB - fy) * (TAB - fx) * scale, (TAB - fy) * fx * scale, fy * (TAB - fx) * scale, fy * fx * scale];
             let taps = [(sx, sy), (sx + 1, sy), (sx, sy + 1), (sx + 1, sy + 1)];
             let mut acc = [0i64; 3];
             for (&(tx, ty), &wt) in taps.iter().zip(&w) {
@@ -372,7 +373,13 @@ pub struct PersonCrop {
 }
 
 /// Crop, warp and normalise person box `index` of `img` (body: `padding` = [`BODY_PADDING`]).
-pub fn crop_person(img: &RgbImage, index: usize, bbox_xyxy: [f32; 4], padding: f32, size: usize) -> Result<PersonCrop, CropError> {
+pub fn crop_person(
+    img: &RgbImage,
+    index: usize,
+    bbox_xyxy: [f32; 4],
+    padding: f32,
+    size: usize,
+) -> Result<PersonCrop, CropError> {
     let geometry = CropGeometry::new(index, bbox_xyxy, padding, size)?;
     let pixels = warp_affine_bilinear(img, &geometry.affine, size, size);
     let input = normalize_imagenet(&pixels, size, size);

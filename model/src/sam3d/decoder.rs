@@ -204,10 +204,7 @@ pub struct BodyOutput {
 impl BodyOutput {
     /// Collects the outputs from a finished trace.
     pub fn from_trace(t: &DecoderTrace, dim: usize) -> Result<Self, Sam3dError> {
-        let last = t
-            .layers
-            .last()
-            .ok_or_else(|| Sam3dError::input("decoder", "the decoder has no layers"))?;
+        let last = t.layers.last().ok_or_else(|| Sam3dError::input("decoder", "the decoder has no layers"))?;
         let h = &last.head;
         Ok(Self {
             focal_length: h.focal_length,
@@ -300,12 +297,7 @@ impl Decoder {
             });
         }
         let point_embeddings = (0..cfg.point_labels)
-            .map(|i| {
-                w.tensor(
-                    &format!("prompt_encoder.point_embeddings.{i}.weight"),
-                    &[1, c],
-                )
-            })
+            .map(|i| w.tensor(&format!("prompt_encoder.point_embeddings.{i}.weight"), &[1, c]))
             .collect::<Result<_, _>>()?;
         Ok(Self {
             layers,
@@ -316,10 +308,7 @@ impl Decoder {
             hand_box_embedding: w.tensor("hand_box_embedding.weight", &[cfg.hand_tokens, d])?,
             keypoint_embedding: w.tensor("keypoint_embedding.weight", &[cfg.keypoints, d])?,
             keypoint3d_embedding: w.tensor("keypoint3d_embedding.weight", &[cfg.keypoints, d])?,
-            pe_gaussian: w.tensor(
-                "prompt_encoder.pe_layer.positional_encoding_gaussian_matrix",
-                &[2, c / 2],
-            )?,
+            pe_gaussian: w.tensor("prompt_encoder.pe_layer.positional_encoding_gaussian_matrix", &[2, c / 2])?,
             point_embeddings,
             not_a_point: w.tensor("prompt_encoder.not_a_point_embed.weight", &[1, c])?,
             invalid_point: w.tensor("prompt_encoder.invalid_point_embed.weight", &[1, c])?,
@@ -348,14 +337,10 @@ impl Decoder {
         let (cx, cy) = (2.0 * x as f64 - 1.0, 2.0 * y as f64 - 1.0);
         let a: Vec<f64> = (0..half)
             .map(|j| {
-                2.0 * std::f64::consts::PI
-                    * (cx * self.pe_gaussian[j] as f64 + cy * self.pe_gaussian[half + j] as f64)
+                2.0 * std::f64::consts::PI * (cx * self.pe_gaussian[j] as f64 + cy * self.pe_gaussian[half + j] as f64)
             })
             .collect();
-        a.iter()
-            .map(|v| v.sin() as f32)
-            .chain(a.iter().map(|v| v.cos() as f32))
-            .collect()
+        a.iter().map(|v| v.sin() as f32).chain(a.iter().map(|v| v.cos() as f32)).collect()
     }
 
     /// Prompt-encoder embedding of each point prompt `[P·Dc]`.
@@ -364,10 +349,7 @@ impl Decoder {
         for p in prompts {
             let label = p[2];
             if label.fract() != 0.0 || !label.is_finite() {
-                return Err(Sam3dError::input(
-                    "prompts",
-                    format!("label {label} is not an integer"),
-                ));
+                return Err(Sam3dError::input("prompts", format!("label {label} is not an integer")));
             }
             match label as i64 {
                 -2 => out.extend_from_slice(&self.invalid_point),
@@ -397,10 +379,7 @@ impl Decoder {
             return Err(Sam3dError::input("grid", format!("{h}×{w} is empty")));
         }
         if p.context.len() != n {
-            return Err(Sam3dError::input(
-                "context",
-                format!("has {} values, expected Dc·H·W = {n}", p.context.len()),
-            ));
+            return Err(Sam3dError::input("context", format!("has {} values, expected Dc·H·W = {n}", p.context.len())));
         }
         if p.dense_pe.len() != n {
             return Err(Sam3dError::input(
@@ -409,10 +388,7 @@ impl Decoder {
             ));
         }
         if p.prompts.is_empty() {
-            return Err(Sam3dError::input(
-                "prompts",
-                "at least one prompt is needed (the default is (0, 0, -2))",
-            ));
+            return Err(Sam3dError::input("prompts", "at least one prompt is needed (the default is (0, 0, -2))"));
         }
         if let Some(prev) = p.prev_estimate {
             if prev.len() != POSE_DIM + CAM_DIM {
@@ -444,13 +420,7 @@ impl Decoder {
     ) -> Result<(Vec<f32>, Vec<f32>), Sam3dError> {
         let d = self.cfg.dim;
         let (init_pose, init_cam) = self.head.init_estimate();
-        t.init_input = p
-            .condition
-            .iter()
-            .chain(init_pose)
-            .chain(init_cam)
-            .copied()
-            .collect();
+        t.init_input = p.condition.iter().chain(init_pose).chain(init_cam).copied().collect();
         t.pose_token_init = self.init_to_token.forward(&t.init_input);
         t.prev_estimate = match p.prev_estimate {
             Some(v) => v.to_vec(),
@@ -490,18 +460,11 @@ impl Decoder {
         let scale = 1.0 / (cfg.head_dim as f32).sqrt();
         let xp = ly.ln_pe_1.forward(aug);
         let cp = ly.ln_pe_2.forward(ctx_pe);
-        let attend = |a: &Attn,
-                      q_in: &[f32],
-                      k_in: &[f32],
-                      v_in: &[f32],
-                      nq: usize,
-                      nk: usize|
-         -> Vec<f32> {
+        let attend = |a: &Attn, q_in: &[f32], k_in: &[f32], v_in: &[f32], nq: usize, nk: usize| -> Vec<f32> {
             let (q, k, v) = (a.q.forward(q_in), a.k.forward(k_in), a.v.forward(v_in));
             let vq = HeadView::contiguous(1, nq, cfg.heads, cfg.head_dim);
             let vk = HeadView::contiguous(1, nk, cfg.heads, cfg.head_dim);
-            a.proj
-                .forward(&attention((&q, &vq), (&k, &vk), (&v, &vk), scale))
+            a.proj.forward(&attention((&q, &vq), (&k, &vk), (&v, &vk), scale))
         };
         let h = ly.ln1.forward(x);
         let qk = if l == 0 { h.clone() } else { add(&h, &xp) };
@@ -520,37 +483,20 @@ impl Decoder {
     /// features sampled at the 2D keypoints added to the 2D keypoint tokens.
     pub(crate) fn update_inputs(&self, head: &HeadOutput) -> (Vec<f32>, Vec<bool>, Vec<f32>) {
         let k = self.cfg.keypoints;
-        let k2: Vec<f32> = head
-            .keypoints_2d_cropped
-            .iter()
-            .map(|v| *v as f32)
-            .collect();
+        let k2: Vec<f32> = head.keypoints_2d_cropped.iter().map(|v| *v as f32).collect();
         let valid: Vec<bool> = (0..k)
             .map(|i| {
                 let (x, y) = (k2[2 * i] as f64 + 0.5, k2[2 * i + 1] as f64 + 0.5);
-                (0.0..=1.0).contains(&x)
-                    && (0.0..=1.0).contains(&y)
-                    && head.keypoints_2d_depth[i] >= MIN_DEPTH
+                (0.0..=1.0).contains(&x) && (0.0..=1.0).contains(&y) && head.keypoints_2d_depth[i] >= MIN_DEPTH
             })
             .collect();
         let k3 = &head.keypoints_3d;
-        let mid: Vec<f64> = (0..3)
-            .map(|d| (k3[9 * 3 + d] + k3[10 * 3 + d]) / 2.0)
-            .collect();
-        let k3c: Vec<f32> = k3
-            .chunks_exact(3)
-            .flat_map(|p| [0, 1, 2].map(|d| (p[d] - mid[d]) as f32))
-            .collect();
+        let mid: Vec<f64> = (0..3).map(|d| (k3[9 * 3 + d] + k3[10 * 3 + d]) / 2.0).collect();
+        let k3c: Vec<f32> = k3.chunks_exact(3).flat_map(|p| [0, 1, 2].map(|d| (p[d] - mid[d]) as f32)).collect();
         (k2, valid, k3c)
     }
 
-    fn update_cpu(
-        &self,
-        head: &HeadOutput,
-        p: &PersonInputs,
-        x: &mut [f32],
-        aug: &mut [f32],
-    ) -> UpdateTrace {
+    fn update_cpu(&self, head: &HeadOutput, p: &PersonInputs, x: &mut [f32], aug: &mut [f32]) -> UpdateTrace {
         let (d, c, k) = (self.cfg.dim, self.cfg.context_dim, self.cfg.keypoints);
         let [h, w] = p.grid;
         let (k2, valid, k3c) = self.update_inputs(head);
@@ -560,9 +506,7 @@ impl Decoder {
         let mut sampled = to_tokens(&s, c, k);
         for (i, ok) in valid.iter().enumerate() {
             if !ok {
-                sampled[i * c..(i + 1) * c]
-                    .iter_mut()
-                    .for_each(|v| *v = 0.0);
+                sampled[i * c..(i + 1) * c].iter_mut().for_each(|v| *v = 0.0);
             }
         }
         // Upstream masks the samples, not the projection: an invalid keypoint still gets the bias.
@@ -608,18 +552,9 @@ impl Decoder {
             if l + 1 < self.layers.len() {
                 t.updates.push(self.update_cpu(&head, p, &mut x, &mut aug));
             }
-            t.layers.push(LayerTrace {
-                tokens_in,
-                token_augment_in,
-                tokens_out,
-                tokens_normed,
-                head,
-            });
+            t.layers.push(LayerTrace { tokens_in, token_augment_in, tokens_out, tokens_normed, head });
         }
-        let last = t
-            .layers
-            .last()
-            .ok_or_else(|| Sam3dError::input("decoder", "the decoder has no layers"))?;
+        let last = t.layers.last().ok_or_else(|| Sam3dError::input("decoder", "the decoder has no layers"))?;
         let hs = self.kp2d_start(p.prompts.len()) - self.cfg.hand_tokens;
         let hand_tokens = last.tokens_normed[hs * d..(hs + self.cfg.hand_tokens) * d].to_vec();
         t.hands = self.hand_head.run(&hand_tokens, &p.camera);

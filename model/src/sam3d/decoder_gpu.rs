@@ -29,30 +29,11 @@ struct GLinear {
 
 impl GLinear {
     fn new(gpu: &Gpu, l: &Linear) -> Result<Self, Sam3dError> {
-        Ok(Self {
-            w: Tensor::from_f32(gpu, &[l.out, l.inp], &l.w)?,
-            b: Tensor::from_f32(gpu, &[l.out], &l.b)?,
-        })
+        Ok(Self { w: Tensor::from_f32(gpu, &[l.out, l.inp], &l.w)?, b: Tensor::from_f32(gpu, &[l.out], &l.b)? })
     }
 
-    fn run(
-        &self,
-        batch: &mut Batch,
-        x: &Tensor,
-        act: Act,
-        residual: Option<&Tensor>,
-    ) -> Result<Tensor, Sam3dError> {
-        Ok(linear(
-            batch,
-            x,
-            &self.w,
-            Epilogue {
-                bias: Some(&self.b),
-                act,
-                scale: None,
-                residual,
-            },
-        )?)
+    fn run(&self, batch: &mut Batch, x: &Tensor, act: Act, residual: Option<&Tensor>) -> Result<Tensor, Sam3dError> {
+        Ok(linear(batch, x, &self.w, Epilogue { bias: Some(&self.b), act, scale: None, residual })?)
     }
 }
 
@@ -63,10 +44,7 @@ struct GNorm {
 
 impl GNorm {
     fn new(gpu: &Gpu, n: &Norm) -> Result<Self, Sam3dError> {
-        Ok(Self {
-            w: Tensor::from_f32(gpu, &[n.w.len()], &n.w)?,
-            b: Tensor::from_f32(gpu, &[n.b.len()], &n.b)?,
-        })
+        Ok(Self { w: Tensor::from_f32(gpu, &[n.w.len()], &n.w)?, b: Tensor::from_f32(gpu, &[n.b.len()], &n.b)? })
     }
 
     fn run(&self, batch: &mut Batch, x: &Tensor) -> Result<Tensor, Sam3dError> {
@@ -89,12 +67,7 @@ impl GMlp {
         })
     }
 
-    fn run(
-        &self,
-        batch: &mut Batch,
-        x: &Tensor,
-        residual: Option<&Tensor>,
-    ) -> Result<Tensor, Sam3dError> {
+    fn run(&self, batch: &mut Batch, x: &Tensor, residual: Option<&Tensor>) -> Result<Tensor, Sam3dError> {
         let h = self.l1.run(batch, x, self.act, None)?;
         self.l2.run(batch, &h, Act::None, residual)
     }
@@ -181,19 +154,9 @@ impl GpuDecoder {
             rig_keypoints: GpuRig::upload(
                 gpu,
                 rig,
-                &UploadOptions {
-                    vertices: VertexSet::KeypointSupport,
-                    keypoint_rows: kp,
-                },
+                &UploadOptions { vertices: VertexSet::KeypointSupport, keypoint_rows: kp },
             )?,
-            rig_full: GpuRig::upload(
-                gpu,
-                rig,
-                &UploadOptions {
-                    vertices: VertexSet::All,
-                    keypoint_rows: kp,
-                },
-            )?,
+            rig_full: GpuRig::upload(gpu, rig, &UploadOptions { vertices: VertexSet::All, keypoint_rows: kp })?,
             host,
         })
     }
@@ -205,10 +168,7 @@ impl GpuDecoder {
 
     /// The whole pass for a batch of persons, returning the final outputs.
     pub fn run(&self, persons: &[PersonInputs]) -> Result<Vec<BodyOutput>, Sam3dError> {
-        self.pass(persons, false)?
-            .iter()
-            .map(|t| BodyOutput::from_trace(t, self.host.cfg.dim))
-            .collect()
+        self.pass(persons, false)?.iter().map(|t| BodyOutput::from_trace(t, self.host.cfg.dim)).collect()
     }
 
     /// The whole pass keeping every stage (reads back all intermediate tensors).
@@ -219,9 +179,7 @@ impl GpuDecoder {
     fn pass(&self, persons: &[PersonInputs], keep: bool) -> Result<Vec<DecoderTrace>, Sam3dError> {
         let host = &self.host;
         let cfg = &host.cfg;
-        let first = persons
-            .first()
-            .ok_or_else(|| Sam3dError::input("persons", "no person to decode"))?;
+        let first = persons.first().ok_or_else(|| Sam3dError::input("persons", "no person to decode"))?;
         let (bsz, d, c, k) = (persons.len(), cfg.dim, cfg.context_dim, cfg.keypoints);
         let prompts = first.prompts.len();
         for p in persons {
@@ -240,10 +198,7 @@ impl GpuDecoder {
         let gpu = &self.gpu;
 
         let mut traces: Vec<DecoderTrace> = Vec::with_capacity(bsz);
-        let (mut x0, mut a0) = (
-            Vec::with_capacity(bsz * n * d),
-            Vec::with_capacity(bsz * n * d),
-        );
+        let (mut x0, mut a0) = (Vec::with_capacity(bsz * n * d), Vec::with_capacity(bsz * n * d));
         let mut ctx_host = Vec::with_capacity(bsz * c * hw);
         for p in persons {
             let mut t = DecoderTrace::default();
@@ -275,11 +230,7 @@ impl GpuDecoder {
             let xp = g.ln_pe_1.run(&mut b, &aug)?;
             let cp = g.ln_pe_2.run(&mut b, &pe)?;
             let h = g.ln1.run(&mut b, &x)?;
-            let qk = if l == 0 {
-                h.clone()
-            } else {
-                add(&mut b, &h, &xp)?
-            };
+            let qk = if l == 0 { h.clone() } else { add(&mut b, &h, &xp)? };
             let sa = &g.self_attn;
             let (q, kk, v) = (
                 sa.q.run(&mut b, &qk, Act::None, None)?,
@@ -294,17 +245,8 @@ impl GpuDecoder {
             let q = ca.q.run(&mut b, &qi, Act::None, None)?;
             let kc = g.ln2_2.run(&mut b, &ctx)?;
             let ki = add(&mut b, &kc, &cp)?;
-            let (kk, v) = (
-                ca.k.run(&mut b, &ki, Act::None, None)?,
-                ca.v.run(&mut b, &kc, Act::None, None)?,
-            );
-            let o = attention(
-                &mut b,
-                (&q, view(n)),
-                (&kk, view(hw)),
-                (&v, view(hw)),
-                scale,
-            )?;
+            let (kk, v) = (ca.k.run(&mut b, &ki, Act::None, None)?, ca.v.run(&mut b, &kc, Act::None, None)?);
+            let o = attention(&mut b, (&q, view(n)), (&kk, view(hw)), (&v, view(hw)), scale)?;
             let x2 = ca.proj.run(&mut b, &o, Act::None, Some(&x1))?;
             let f = g.ln3.run(&mut b, &x2)?;
             let x3 = g.ffn.run(&mut b, &f, Some(&x2))?;
@@ -315,17 +257,9 @@ impl GpuDecoder {
             b.submit();
             x = x3;
             let (pose, cam) = (pose.read_f32()?, cam.read_f32()?);
-            let normed_host = if keep || last {
-                Some(normed.read_f32()?)
-            } else {
-                None
-            };
+            let normed_host = if keep || last { Some(normed.read_f32()?) } else { None };
             let (xin_h, ain_h, xout_h) = if keep {
-                (
-                    Some(x_in.read_f32()?),
-                    Some(aug_in.read_f32()?),
-                    Some(x.read_f32()?),
-                )
+                (Some(x_in.read_f32()?), Some(aug_in.read_f32()?), Some(x.read_f32()?))
             } else {
                 (None, None, None)
             };
@@ -335,8 +269,7 @@ impl GpuDecoder {
             let mut params = Vec::with_capacity(bsz * cfg.model_params());
             let mut shapes = Vec::with_capacity(bsz * super::weights::SHAPE_DIM);
             for i in 0..bsz {
-                let pp =
-                    pose[i * super::weights::POSE_DIM..(i + 1) * super::weights::POSE_DIM].to_vec();
+                let pp = pose[i * super::weights::POSE_DIM..(i + 1) * super::weights::POSE_DIM].to_vec();
                 let cc = cam[i * 3..(i + 1) * 3].to_vec();
                 let h = host.head.params_only(pp, cc);
                 params.extend(h.model_params.iter().map(|v| *v as f32));
@@ -360,11 +293,7 @@ impl GpuDecoder {
                 for h in &heads {
                     let (k2, valid, k3c) = host.update_inputs(h);
                     for (i, ok) in valid.iter().enumerate() {
-                        let (gx, gy) = if *ok {
-                            (2.0 * k2[2 * i], 2.0 * k2[2 * i + 1])
-                        } else {
-                            (OUTSIDE, OUTSIDE)
-                        };
+                        let (gx, gy) = if *ok { (2.0 * k2[2 * i], 2.0 * k2[2 * i + 1]) } else { (OUTSIDE, OUTSIDE) };
                         grid.extend([gx, gy]);
                         mask.extend(std::iter::repeat_n(if *ok { 1.0 } else { 0.0 }, d));
                     }
@@ -392,12 +321,8 @@ impl GpuDecoder {
                 let a_next = concat(&mut b, &[&head_a, &pos2m, &pos3], 1)?;
                 b.submit();
                 if keep {
-                    let (pos2, samp, proj, pos3) = (
-                        pos2.read_f32()?,
-                        samp.read_f32()?,
-                        proj.read_f32()?,
-                        pos3.read_f32()?,
-                    );
+                    let (pos2, samp, proj, pos3) =
+                        (pos2.read_f32()?, samp.read_f32()?, proj.read_f32()?, pos3.read_f32()?);
                     for (i, valid) in valids.into_iter().enumerate() {
                         updates.push(UpdateTrace {
                             kp2d_posemb_in: k2s[i * k * 2..(i + 1) * k * 2].to_vec(),
@@ -416,11 +341,8 @@ impl GpuDecoder {
 
             let per = n * d;
             for (i, (t, head)) in traces.iter_mut().zip(heads).enumerate() {
-                let part = |v: &Option<Vec<f32>>| {
-                    v.as_ref()
-                        .map(|v| v[i * per..(i + 1) * per].to_vec())
-                        .unwrap_or_default()
-                };
+                let part =
+                    |v: &Option<Vec<f32>>| v.as_ref().map(|v| v[i * per..(i + 1) * per].to_vec()).unwrap_or_default();
                 t.layers.push(LayerTrace {
                     tokens_in: part(&xin_h),
                     token_augment_in: part(&ain_h),
@@ -434,10 +356,7 @@ impl GpuDecoder {
             }
         }
         for (t, p) in traces.iter_mut().zip(persons) {
-            let last = t
-                .layers
-                .last()
-                .ok_or_else(|| Sam3dError::input("decoder", "the decoder has no layers"))?;
+            let last = t.layers.last().ok_or_else(|| Sam3dError::input("decoder", "the decoder has no layers"))?;
             let hs = s2 - cfg.hand_tokens;
             let hand_tokens = last.tokens_normed[hs * d..s2 * d].to_vec();
             t.hands = host.hand_head.run(&hand_tokens, &p.camera);
@@ -447,43 +366,22 @@ impl GpuDecoder {
 
     /// The rig on the device for every person; fills keypoints (and, for the last layer,
     /// vertices, joints and rotations) of each head output.
-    fn mhr(
-        &self,
-        heads: &mut [HeadOutput],
-        params: &[f32],
-        shapes: &[f32],
-        last: bool,
-    ) -> Result<(), Sam3dError> {
+    fn mhr(&self, heads: &mut [HeadOutput], params: &[f32], shapes: &[f32], last: bool) -> Result<(), Sam3dError> {
         let bsz = heads.len();
         let gpu = &self.gpu;
-        let rig = if last {
-            &self.rig_full
-        } else {
-            &self.rig_keypoints
-        };
+        let rig = if last { &self.rig_full } else { &self.rig_keypoints };
         let mp = Tensor::from_f32(gpu, &[bsz, params.len() / bsz], params)?;
         let id = Tensor::from_f32(gpu, &[bsz, shapes.len() / bsz], shapes)?;
         let mut b = Batch::new(gpu);
         let out = rig.forward(
             &mut b,
-            &MhrInputs {
-                identity: &id,
-                model_params: &mp,
-                expr: None,
-            },
-            &ForwardOptions {
-                camera: true,
-                ..Default::default()
-            },
+            &MhrInputs { identity: &id, model_params: &mp, expr: None },
+            &ForwardOptions { camera: true, ..Default::default() },
         )?;
         b.submit();
-        let cam = out.camera.ok_or_else(|| {
-            Sam3dError::input("rig", "the GPU rig returned no camera-frame outputs")
-        })?;
-        let kp = cam
-            .keypoints
-            .ok_or_else(|| Sam3dError::input("rig", "the GPU rig returned no keypoints"))?
-            .read_f32()?;
+        let cam = out.camera.ok_or_else(|| Sam3dError::input("rig", "the GPU rig returned no camera-frame outputs"))?;
+        let kp =
+            cam.keypoints.ok_or_else(|| Sam3dError::input("rig", "the GPU rig returned no keypoints"))?.read_f32()?;
         let per = kp.len() / bsz;
         let (verts, verts_cm, joints, skel) = if last {
             (

@@ -100,55 +100,15 @@ impl Sam3dError {
         match e {
             MhrError::Io { file, err } => Self::Io { file, err },
             MhrError::Format { file, err } => Self::Format { file, err },
-            MhrError::MissingTensor {
-                file,
-                tensor,
-                expected,
-                ..
-            } => Self::MissingTensor {
-                file,
-                tensor,
-                expected,
-            },
-            MhrError::Shape {
-                file,
-                tensor,
-                found,
-                expected,
-            } => Self::Shape {
-                file,
-                tensor,
-                found,
-                expected,
-            },
-            MhrError::Dtype {
-                file,
-                tensor,
-                found,
-                expected,
-            } => Self::Dtype {
-                file,
-                tensor,
-                found,
-                expected,
-            },
-            MhrError::Invalid {
-                file,
-                tensor,
-                reason,
-            } => Self::Invalid {
-                file,
-                tensor,
-                reason,
-            },
+            MhrError::MissingTensor { file, tensor, expected, .. } => Self::MissingTensor { file, tensor, expected },
+            MhrError::Shape { file, tensor, found, expected } => Self::Shape { file, tensor, found, expected },
+            MhrError::Dtype { file, tensor, found, expected } => Self::Dtype { file, tensor, found, expected },
+            MhrError::Invalid { file, tensor, reason } => Self::Invalid { file, tensor, reason },
             other => Self::Mhr(other),
         }
     }
 
     pub(crate) fn input(input: &'static str, reason: impl Into<String>) -> Self {
-        Self::Input {
-            input,
-            reason: reason.into(),
-        }
+        Self::Input { input, reason: reason.into() }
     }
 }

@@ -9,8 +9,7 @@ use crate::mhr::{KeypointRegressor, MhrRig, SkelState};
 use super::error::Sam3dError;
 use super::nn::{Linear, Mlp};
 use super::weights::{
-    Sam3dConfig, Sam3dWeights, BODY_CONT, CAM_DIM, FACE_DIM, HAND_ANGLES, HAND_CONT, KEYPOINTS,
-    POSE_DIM, SHAPE_DIM,
+    Sam3dConfig, Sam3dWeights, BODY_CONT, CAM_DIM, FACE_DIM, HAND_ANGLES, HAND_CONT, KEYPOINTS, POSE_DIM, SHAPE_DIM,
 };
 
 /// Offsets of the pose vector's parts.
@@ -61,9 +60,9 @@ pub const BODY_TRIPLES: [[usize; 3]; 23] = [
 
 /// 1-DoF joints of the body continuous pose (one (sin, cos) pair each), in order.
 pub const BODY_SINGLES: [usize; 58] = [
-    1, 3, 5, 7, 9, 11, 30, 31, 32, 33, 40, 41, 42, 43, 47, 48, 49, 50, 51, 52, 56, 57, 58, 59, 60,
-    61, 62, 63, 67, 68, 74, 75, 77, 78, 80, 81, 83, 84, 89, 90, 94, 95, 101, 102, 104, 105, 107,
-    108, 110, 111, 116, 117, 118, 119, 120, 121, 122, 123,
+    1, 3, 5, 7, 9, 11, 30, 31, 32, 33, 40, 41, 42, 43, 47, 48, 49, 50, 51, 52, 56, 57, 58, 59, 60, 61, 62, 63, 67, 68,
+    74, 75, 77, 78, 80, 81, 83, 84, 89, 90, 94, 95, 101, 102, 104, 105, 107, 108, 110, 111, 116, 117, 118, 119, 120,
+    121, 122, 123,
 ];
 
 /// Translation slots of the body pose.
@@ -81,11 +80,7 @@ fn norm3(a: [f64; 3]) -> [f64; 3] {
 }
 
 fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
+    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 }
 
 fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
@@ -93,11 +88,7 @@ fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
 }
 
 fn columns(c0: [f64; 3], c1: [f64; 3], c2: [f64; 3]) -> Mat3 {
-    [
-        [c0[0], c1[0], c2[0]],
-        [c0[1], c1[1], c2[1]],
-        [c0[2], c1[2], c2[2]],
-    ]
+    [[c0[0], c1[0], c2[0]], [c0[1], c1[1], c2[1]], [c0[2], c1[2], c2[2]]]
 }
 
 /// Global-rotation 6D → matrix (Gram–Schmidt): columns b1 = n(a1), b2 = n(a2 − (b1·a2) b1), b1×b2.
@@ -136,11 +127,7 @@ pub fn rotmat_to_euler_xyz(r: &Mat3) -> [f64; 3] {
     if c < 1e-6 {
         return [(-r[1][2]).atan2(r[1][1]), (-r[2][0]).atan2(c), 0.0];
     }
-    [
-        r[2][1].atan2(r[2][2]),
-        (-r[2][0]).atan2(c),
-        r[1][0].atan2(r[0][0]),
-    ]
+    [r[2][1].atan2(r[2][2]), (-r[2][0]).atan2(c), r[1][0].atan2(r[0][0])]
 }
 
 fn six(p: &[f64]) -> [f64; 3] {
@@ -193,26 +180,12 @@ pub fn hand_cont_to_angles(h: &[f64]) -> Vec<f64> {
 
 /// Quaternion xyzw → rotation matrix (normalised first).
 pub fn quat_to_rotmat(q: [f64; 4]) -> Mat3 {
-    let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-        .sqrt()
-        .max(1e-12);
+    let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt().max(1e-12);
     let (x, y, z, w) = (q[0] / n, q[1] / n, q[2] / n, q[3] / n);
     [
-        [
-            1.0 - 2.0 * (y * y + z * z),
-            2.0 * (x * y - z * w),
-            2.0 * (x * z + y * w),
-        ],
-        [
-            2.0 * (x * y + z * w),
-            1.0 - 2.0 * (x * x + z * z),
-            2.0 * (y * z - x * w),
-        ],
-        [
-            2.0 * (x * z - y * w),
-            2.0 * (y * z + x * w),
-            1.0 - 2.0 * (x * x + y * y),
-        ],
+        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - z * w), 2.0 * (x * z + y * w)],
+        [2.0 * (x * y + z * w), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - x * w)],
+        [2.0 * (x * z - y * w), 2.0 * (y * z + x * w), 1.0 - 2.0 * (x * x + y * y)],
     ]
 }
 
@@ -306,10 +279,7 @@ impl MhrHead {
     pub fn load(w: &Sam3dWeights, rig: MhrRig) -> Result<Self, Sam3dError> {
         let c: &Sam3dConfig = w.config();
         let file = w.file().to_string();
-        if rig.joints() != c.joints
-            || rig.vertices != c.mapping_vertices
-            || rig.model_params != c.model_params()
-        {
+        if rig.joints() != c.joints || rig.vertices != c.mapping_vertices || rig.model_params != c.model_params() {
             return Err(Sam3dError::Architecture {
                 file,
                 detail: format!(
@@ -333,11 +303,7 @@ impl MhrHead {
         let mapping = w.tensor("head_pose.keypoint_mapping", &[c.keypoint_rows, cols])?;
         // The rig evaluates the first 70 mapping rows itself (CPU and GPU forwards alike).
         let mut rig = rig;
-        rig.keypoints = Some(KeypointRegressor::from_dense(
-            KEYPOINTS,
-            cols,
-            &mapping[..KEYPOINTS * cols],
-        )?);
+        rig.keypoints = Some(KeypointRegressor::from_dense(KEYPOINTS, cols, &mapping[..KEYPOINTS * cols])?);
         let pose_params = 136;
         Ok(Self {
             pose_proj: Mlp::load_relu(w, "head_pose.proj", c.dim, c.pose_hidden, POSE_DIM)?,
@@ -349,16 +315,8 @@ impl MhrHead {
             hand_mean: f64s(w.tensor("head_pose.hand_pose_mean", &[HAND_CONT])?),
             hand_comps: f64s(w.tensor("head_pose.hand_pose_comps", &[HAND_CONT, HAND_CONT])?),
             hand_idx: [
-                w.indices(
-                    "head_pose.hand_joint_idxs_left",
-                    &[HAND_ANGLES],
-                    pose_params,
-                )?,
-                w.indices(
-                    "head_pose.hand_joint_idxs_right",
-                    &[HAND_ANGLES],
-                    pose_params,
-                )?,
+                w.indices("head_pose.hand_joint_idxs_left", &[HAND_ANGLES], pose_params)?,
+                w.indices("head_pose.hand_joint_idxs_right", &[HAND_ANGLES], pose_params)?,
             ],
             scales: c.scales,
             rig,
@@ -391,10 +349,7 @@ impl MhrHead {
         out.shape = pred[split::SHAPE..split::SCALE].to_vec();
         out.scale = pred[split::SCALE..split::HAND].to_vec();
         out.hand = pred[split::HAND..split::FACE].to_vec();
-        out.face = pred[split::FACE..POSE_DIM]
-            .iter()
-            .map(|v| v * 0.0)
-            .collect();
+        out.face = pred[split::FACE..POSE_DIM].iter().map(|v| v * 0.0).collect();
         let mut pose = vec![0.0; 136];
         pose[3..6].copy_from_slice(&out.global_rot);
         pose[6..136].copy_from_slice(&out.body_pose[..130]);
@@ -402,10 +357,7 @@ impl MhrHead {
             let x = &p[split::HAND + side * HAND_CONT..split::HAND + (side + 1) * HAND_CONT];
             let h: Vec<f64> = (0..HAND_CONT)
                 .map(|j| {
-                    self.hand_mean[j]
-                        + (0..HAND_CONT)
-                            .map(|i| x[i] * self.hand_comps[i * HAND_CONT + j])
-                            .sum::<f64>()
+                    self.hand_mean[j] + (0..HAND_CONT).map(|i| x[i] * self.hand_comps[i * HAND_CONT + j]).sum::<f64>()
                 })
                 .collect();
             for (a, &slot) in hand_cont_to_angles(&h).iter().zip(idx) {
@@ -414,12 +366,8 @@ impl MhrHead {
         }
         let nc = self.scale_comps.len() / self.scales;
         let s = &p[split::SCALE..split::SCALE + nc];
-        let scales = (0..self.scales).map(|j| {
-            self.scale_mean[j]
-                + (0..nc)
-                    .map(|i| s[i] * self.scale_comps[i * self.scales + j])
-                    .sum::<f64>()
-        });
+        let scales = (0..self.scales)
+            .map(|j| self.scale_mean[j] + (0..nc).map(|i| s[i] * self.scale_comps[i * self.scales + j]).sum::<f64>());
         pose.extend(scales);
         out.model_params = pose;
     }
@@ -432,15 +380,11 @@ impl MhrHead {
             &shape,
             &out.model_params,
             &expr,
-            &CpuOptions {
-                correctives: true,
-                ..Default::default()
-            },
+            &CpuOptions { correctives: true, ..Default::default() },
         )?;
         let joints_cm: Vec<f64> = t.global_state.iter().flat_map(|s| s.t).collect();
-        let kp_cm = t.keypoints.ok_or_else(|| {
-            Sam3dError::input("rig", "the MHR head's rig lost its keypoint regressor")
-        })?;
+        let kp_cm =
+            t.keypoints.ok_or_else(|| Sam3dError::input("rig", "the MHR head's rig lost its keypoint regressor"))?;
         out.vertices = crate::mhr::to_camera_metres(&t.vertices);
         out.joint_coords = crate::mhr::to_camera_metres(&joints_cm);
         out.keypoints_3d = crate::mhr::to_camera_metres(&kp_cm);
@@ -454,11 +398,7 @@ impl MhrHead {
     /// vertices to full-image pixels and crop coordinates.
     pub fn camera(&self, pred_cam: [f32; 3], cam: &CropCamera, out: &mut HeadOutput) {
         let k = cam.cam_int.map(|r| r.map(f64::from));
-        let (s, tx, ty) = (
-            -(pred_cam[0] as f64),
-            pred_cam[1] as f64,
-            -(pred_cam[2] as f64),
-        );
+        let (s, tx, ty) = (-(pred_cam[0] as f64), pred_cam[1] as f64, -(pred_cam[2] as f64));
         let bs = cam.bbox_scale as f64 * s * self.cam_scale_factor + 1e-8;
         let f = k[0][0];
         let tz = 2.0 * f / bs;
@@ -487,11 +427,7 @@ impl MhrHead {
                 out.keypoints_2d_cropped.push(c / *size as f64 - 0.5);
             }
         }
-        out.vertices_2d = out
-            .vertices
-            .chunks_exact(3)
-            .flat_map(|p| project(p).0)
-            .collect();
+        out.vertices_2d = out.vertices.chunks_exact(3).flat_map(|p| project(p).0).collect();
     }
 
     /// The pose-head MLP (`head_pose.proj`).
@@ -511,16 +447,8 @@ impl MhrHead {
 
     /// Head outputs up to the 204 model parameters (no rig, no camera) from the raw MLP outputs.
     pub fn params_only(&self, pose_proj: Vec<f32>, cam_proj: Vec<f32>) -> HeadOutput {
-        let pred: Vec<f32> = pose_proj
-            .iter()
-            .zip(&self.init_pose)
-            .map(|(a, b)| a + b)
-            .collect();
-        let mut out = HeadOutput {
-            pose_proj,
-            cam_proj,
-            ..Default::default()
-        };
+        let pred: Vec<f32> = pose_proj.iter().zip(&self.init_pose).map(|(a, b)| a + b).collect();
+        let mut out = HeadOutput { pose_proj, cam_proj, ..Default::default() };
         self.model_params(&pred, &mut out);
         out
     }
@@ -532,12 +460,7 @@ impl MhrHead {
     }
 
     /// The head after its MLPs (shared by the CPU and GPU paths).
-    pub fn finish(
-        &self,
-        pose_proj: Vec<f32>,
-        cam_proj: Vec<f32>,
-        cam: &CropCamera,
-    ) -> Result<HeadOutput, Sam3dError> {
+    pub fn finish(&self, pose_proj: Vec<f32>, cam_proj: Vec<f32>, cam: &CropCamera) -> Result<HeadOutput, Sam3dError> {
         let pc = self.pred_cam(&cam_proj);
         let mut out = self.params_only(pose_proj, cam_proj);
         self.mhr(&mut out)?;
@@ -617,9 +540,7 @@ mod tests {
         let ry = [[cy, 0.0, sy], [0.0, 1.0, 0.0], [-sy, 0.0, cy]];
         let rx = [[1.0, 0.0, 0.0], [0.0, cx, -sx], [0.0, sx, cx]];
         let mul = |a: Mat3, b: Mat3| -> Mat3 {
-            std::array::from_fn(|i| {
-                std::array::from_fn(|j| (0..3).map(|k| a[i][k] * b[k][j]).sum())
-            })
+            std::array::from_fn(|i| std::array::from_fn(|j| (0..3).map(|k| a[i][k] * b[k][j]).sum()))
         };
         mul(mul(rz, ry), rx)
     }
@@ -653,10 +574,7 @@ mod tests {
         for i in 0..3 {
             for j in 0..3 {
                 let e = if i == j { 1.0 } else { 0.0 };
-                assert!(
-                    (r[i][j] - e).abs() < 1e-15 && (c[i][j] - e).abs() < 1e-15,
-                    "{r:?} {c:?}"
-                );
+                assert!((r[i][j] - e).abs() < 1e-15 && (c[i][j] - e).abs() < 1e-15, "{r:?} {c:?}");
             }
         }
     }
@@ -664,27 +582,15 @@ mod tests {
     #[test]
     fn body_and_hand_tables_fill_every_slot_once() {
         let mut seen = [0usize; BODY_PARAMS];
-        BODY_TRIPLES
-            .iter()
-            .flatten()
-            .chain(&BODY_SINGLES)
-            .chain(&BODY_TRANSLATIONS)
-            .for_each(|&i| seen[i] += 1);
+        BODY_TRIPLES.iter().flatten().chain(&BODY_SINGLES).chain(&BODY_TRANSLATIONS).for_each(|&i| seen[i] += 1);
         assert!(seen.iter().all(|&n| n == 1), "{seen:?}");
-        assert_eq!(
-            6 * BODY_TRIPLES.len() + 2 * BODY_SINGLES.len() + BODY_TRANSLATIONS.len(),
-            BODY_CONT
-        );
-        let cont: Vec<f64> = (0..BODY_CONT)
-            .map(|i| (i as f64 * 0.37).sin() + 0.1)
-            .collect();
+        assert_eq!(6 * BODY_TRIPLES.len() + 2 * BODY_SINGLES.len() + BODY_TRANSLATIONS.len(), BODY_CONT);
+        let cont: Vec<f64> = (0..BODY_CONT).map(|i| (i as f64 * 0.37).sin() + 0.1).collect();
         let p = body_cont_to_params(&cont);
         assert!(p[62..116].iter().chain(&p[130..]).all(|v| *v == 0.0));
         assert_eq!(p[124], cont[254]);
         assert_eq!(p[1], cont[138].atan2(cont[139]));
-        let h: Vec<f64> = (0..HAND_CONT)
-            .map(|i| (i as f64 * 0.71).cos() + 0.2)
-            .collect();
+        let h: Vec<f64> = (0..HAND_CONT).map(|i| (i as f64 * 0.71).cos() + 0.2).collect();
         let a = hand_cont_to_angles(&h);
         assert_eq!(a.len(), HAND_ANGLES);
         assert_eq!(a[3], h[6].atan2(h[7]));

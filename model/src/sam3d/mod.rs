@@ -4,14 +4,14 @@
 pub mod condition;
 pub mod crop;
 pub mod decoder;
+pub mod error;
 pub mod heads;
 pub mod weights;
-pub mod error;
 
 pub use error::Sam3dError;
 pub use weights::{LoadOptions, Sam3dConfig, Sam3dWeights};
-pub mod nn;
 pub mod decoder_gpu;
+pub mod nn;
 pub use decoder::{BodyOutput, Decoder, DecoderTrace, PersonInputs};
 pub use decoder_gpu::GpuDecoder;
 pub use heads::CropCamera;

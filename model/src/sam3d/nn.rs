@@ -62,10 +62,7 @@ pub struct Norm {
 impl Norm {
     /// Loads `{name}.weight` and `{name}.bias`, both `[width]`.
     pub fn load(w: &Sam3dWeights, name: &str, width: usize) -> Result<Self, Sam3dError> {
-        Ok(Self {
-            w: w.tensor(&format!("{name}.weight"), &[width])?,
-            b: w.tensor(&format!("{name}.bias"), &[width])?,
-        })
+        Ok(Self { w: w.tensor(&format!("{name}.weight"), &[width])?, b: w.tensor(&format!("{name}.bias"), &[width])? })
     }
 
     /// Normalises each row of `x`.
@@ -87,13 +84,7 @@ pub struct Mlp {
 
 impl Mlp {
     /// Loads the upstream `{name}.layers.0.0` / `{name}.layers.1` pair with a ReLU between.
-    pub fn load_relu(
-        w: &Sam3dWeights,
-        name: &str,
-        inp: usize,
-        hidden: usize,
-        out: usize,
-    ) -> Result<Self, Sam3dError> {
+    pub fn load_relu(w: &Sam3dWeights, name: &str, inp: usize, hidden: usize, out: usize) -> Result<Self, Sam3dError> {
         Ok(Self {
             l1: Linear::load(w, &format!("{name}.layers.0.0"), hidden, inp)?,
             l2: Linear::load(w, &format!("{name}.layers.1"), out, hidden)?,

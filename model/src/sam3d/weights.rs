@@ -162,24 +162,14 @@ impl Sam3dWeights {
     pub fn open(path: impl AsRef<Path>, options: &LoadOptions) -> Result<Self, Sam3dError> {
         let path = path.as_ref();
         let file = path.display().to_string();
-        let bytes = std::fs::read(path).map_err(|err| Sam3dError::Io {
-            file: file.clone(),
-            err,
-        })?;
+        let bytes = std::fs::read(path).map_err(|err| Sam3dError::Io { file: file.clone(), err })?;
         Self::from_bytes(bytes, &file, options)
     }
 
     /// Parses checkpoint bytes; `file` names the source in errors.
-    pub fn from_bytes(
-        bytes: Vec<u8>,
-        file: &str,
-        options: &LoadOptions,
-    ) -> Result<Self, Sam3dError> {
+    pub fn from_bytes(bytes: Vec<u8>, file: &str, options: &LoadOptions) -> Result<Self, Sam3dError> {
         let (prefix, layout) = {
-            let st = SafeTensors::deserialize(&bytes).map_err(|err| Sam3dError::Format {
-                file: file.into(),
-                err,
-            })?;
+            let st = SafeTensors::deserialize(&bytes).map_err(|err| Sam3dError::Format { file: file.into(), err })?;
             let names = st.names();
             let mut prefixes: Vec<String> = names
                 .iter()
@@ -193,7 +183,8 @@ impl Sam3dWeights {
                 0 => {
                     return Err(Sam3dError::Architecture {
                         file: file.into(),
-                        detail: "no SAM-3D-Body decoder found: expected a tensor named `[prefix]init_pose.weight`".into(),
+                        detail: "no SAM-3D-Body decoder found: expected a tensor named `[prefix]init_pose.weight`"
+                            .into(),
                     })
                 }
                 _ => {
@@ -271,14 +262,9 @@ impl Sam3dWeights {
     }
 
     fn reader(&self) -> Result<Reader<'_>, Sam3dError> {
-        let st = SafeTensors::deserialize(&self.bytes).map_err(|err| Sam3dError::Format {
-            file: self.file.clone(),
-            err,
-        })?;
-        Ok(Reader {
-            file: &self.file,
-            st,
-        })
+        let st =
+            SafeTensors::deserialize(&self.bytes).map_err(|err| Sam3dError::Format { file: self.file.clone(), err })?;
+        Ok(Reader { file: &self.file, st })
     }
 
     fn full(&self, name: &str) -> String {
@@ -291,10 +277,7 @@ impl Sam3dWeights {
         match r.st.tensor(&self.full(name)) {
             Ok(v) => Ok(Some(v.shape().to_vec())),
             Err(safetensors::SafeTensorError::TensorNotFound(_)) => Ok(None),
-            Err(err) => Err(Sam3dError::Format {
-                file: self.file.clone(),
-                err,
-            }),
+            Err(err) => Err(Sam3dError::Format { file: self.file.clone(), err }),
         }
     }
 
@@ -307,25 +290,15 @@ impl Sam3dWeights {
     /// the error names the tensor and the expected shape.
     pub fn tensor(&self, name: &str, expected: &[usize]) -> Result<Vec<f32>, Sam3dError> {
         let r = self.reader()?;
-        r.floats(&self.full(name), &dims(expected))
-            .map(|(_, v)| v)
-            .map_err(Sam3dError::from_reader)
+        r.floats(&self.full(name), &dims(expected)).map(|(_, v)| v).map_err(Sam3dError::from_reader)
     }
 
     /// Integer tensor `name` of shape `expected`, each entry checked to lie in `0..bound`.
-    pub fn indices(
-        &self,
-        name: &str,
-        expected: &[usize],
-        bound: usize,
-    ) -> Result<Vec<usize>, Sam3dError> {
+    pub fn indices(&self, name: &str, expected: &[usize], bound: usize) -> Result<Vec<usize>, Sam3dError> {
         let r = self.reader()?;
         let full = self.full(name);
-        let (_, v) = r
-            .ints(&full, &dims(expected))
-            .map_err(Sam3dError::from_reader)?;
-        r.indices(&full, &v, bound, "valid")
-            .map_err(Sam3dError::from_reader)
+        let (_, v) = r.ints(&full, &dims(expected)).map_err(Sam3dError::from_reader)?;
+        r.indices(&full, &v, bound, "valid").map_err(Sam3dError::from_reader)
     }
 
     /// The MHR rig stored in the same file (`mhr.*`, Comfy-Org layout), `None` if it has none.
@@ -334,9 +307,7 @@ impl Sam3dWeights {
         if self.reader()?.st.tensor("mhr.base_shape").is_err() {
             return Ok(None);
         }
-        let opts = RigLoadOptions {
-            model_params: Some(self.config.model_params()),
-        };
+        let opts = RigLoadOptions { model_params: Some(self.config.model_params()) };
         Ok(Some(MhrRig::from_bytes(&self.bytes, &self.file, &opts)?))
     }
 
@@ -344,26 +315,17 @@ impl Sam3dWeights {
         let r = self.reader()?;
         let full = self.full(name);
         let any: Vec<Dim> = (0..rank).map(|_| Dim::Any("?")).collect();
-        r.required(&full, &any, crate::mhr::rig::FLOAT)
-            .map(|v| v.shape().to_vec())
-            .map_err(Sam3dError::from_reader)
+        r.required(&full, &any, crate::mhr::rig::FLOAT).map(|v| v.shape().to_vec()).map_err(Sam3dError::from_reader)
     }
 
     fn arch(&self, detail: String) -> Sam3dError {
-        Sam3dError::Architecture {
-            file: self.file.clone(),
-            detail,
-        }
+        Sam3dError::Architecture { file: self.file.clone(), detail }
     }
 
     fn count(&self, head: &str, tail: &str) -> Result<usize, Sam3dError> {
         let r = self.reader()?;
         let mut n = 0;
-        while r
-            .st
-            .tensor(&format!("{}{head}{n}{tail}", self.prefix))
-            .is_ok()
-        {
+        while r.st.tensor(&format!("{}{head}{n}{tail}", self.prefix)).is_ok() {
             n += 1;
         }
         Ok(n)
@@ -443,9 +405,7 @@ impl Sam3dWeights {
         let km = self.probe("head_pose.keypoint_mapping", 2)?;
         let joints = jr[0];
         if jr[1..] != [3, 3] {
-            return Err(self.arch(format!(
-                "`head_pose.joint_rotation` is {jr:?}, expected [J, 3, 3]"
-            )));
+            return Err(self.arch(format!("`head_pose.joint_rotation` is {jr:?}, expected [J, 3, 3]")));
         }
         let cfg = Sam3dConfig {
             dim,
@@ -527,34 +487,20 @@ impl Sam3dWeights {
         ln(&mut e, "decoder.norm_final", d);
         e.push(("init_pose.weight".into(), vec![1, POSE_DIM]));
         e.push(("init_camera.weight".into(), vec![1, CAM_DIM]));
-        lin(
-            &mut e,
-            "init_to_token_mhr",
-            d,
-            COND_DIM + POSE_DIM + CAM_DIM,
-        );
+        lin(&mut e, "init_to_token_mhr", d, COND_DIM + POSE_DIM + CAM_DIM);
         lin(&mut e, "prev_to_token_mhr", d, POSE_DIM + CAM_DIM);
         lin(&mut e, "prompt_to_token", d, c);
         e.push(("hand_box_embedding.weight".into(), vec![cfg.hand_tokens, d]));
         e.push(("keypoint_embedding.weight".into(), vec![cfg.keypoints, d]));
         e.push(("keypoint3d_embedding.weight".into(), vec![cfg.keypoints, d]));
-        e.push((
-            "prompt_encoder.pe_layer.positional_encoding_gaussian_matrix".into(),
-            vec![2, c / 2],
-        ));
+        e.push(("prompt_encoder.pe_layer.positional_encoding_gaussian_matrix".into(), vec![2, c / 2]));
         for i in 0..cfg.point_labels {
-            e.push((
-                format!("prompt_encoder.point_embeddings.{i}.weight"),
-                vec![1, c],
-            ));
+            e.push((format!("prompt_encoder.point_embeddings.{i}.weight"), vec![1, c]));
         }
         for n in ["not_a_point_embed", "invalid_point_embed", "no_mask_embed"] {
             e.push((format!("prompt_encoder.{n}.weight"), vec![1, c]));
         }
-        e.push((
-            "ray_cond_emb.conv.weight".into(),
-            vec![c, c + RAY_FOURIER, 1, 1],
-        ));
+        e.push(("ray_cond_emb.conv.weight".into(), vec![c, c + RAY_FOURIER, 1, 1]));
         ln(&mut e, "ray_cond_emb.norm", c);
         let k = cfg.kp_hidden;
         lin(&mut e, "keypoint_posemb_linear.layers.0.0", k, 2);
@@ -572,48 +518,31 @@ impl Sam3dWeights {
         lin(&mut e, "hand_cls_embed", 2, d);
         e.push(("head_pose.joint_rotation".into(), vec![cfg.joints, 3, 3]));
         e.push(("head_pose.scale_mean".into(), vec![cfg.scales]));
-        e.push((
-            "head_pose.scale_comps".into(),
-            vec![cfg.scale_comps, cfg.scales],
-        ));
+        e.push(("head_pose.scale_comps".into(), vec![cfg.scale_comps, cfg.scales]));
         e.push(("head_pose.hand_pose_mean".into(), vec![HAND_CONT]));
-        e.push((
-            "head_pose.hand_pose_comps".into(),
-            vec![HAND_CONT, HAND_CONT],
-        ));
-        e.push((
-            "head_pose.keypoint_mapping".into(),
-            vec![cfg.keypoint_rows, cfg.mapping_vertices + cfg.joints],
-        ));
+        e.push(("head_pose.hand_pose_comps".into(), vec![HAND_CONT, HAND_CONT]));
+        e.push(("head_pose.keypoint_mapping".into(), vec![cfg.keypoint_rows, cfg.mapping_vertices + cfg.joints]));
         e
     }
 
     fn check_all(&self, cfg: &Sam3dConfig) -> Result<(), Sam3dError> {
         let r = self.reader()?;
         for (name, shape) in Self::expected(cfg) {
-            r.required(&self.full(&name), &dims(&shape), crate::mhr::rig::FLOAT)
-                .map_err(Sam3dError::from_reader)?;
+            r.required(&self.full(&name), &dims(&shape), crate::mhr::rig::FLOAT).map_err(Sam3dError::from_reader)?;
         }
         for side in ["left", "right"] {
             let n = self.full(&format!("head_pose.hand_joint_idxs_{side}"));
-            r.required(&n, &dims(&[HAND_ANGLES]), crate::mhr::rig::INT)
-                .map_err(Sam3dError::from_reader)?;
+            r.required(&n, &dims(&[HAND_ANGLES]), crate::mhr::rig::INT).map_err(Sam3dError::from_reader)?;
         }
         // Extra decoder layers beyond the counted ones would mean a gap in the numbering.
         let next = self.full(&format!("decoder.layers.{}.ln1.weight", cfg.layers + 1));
         if r.st.tensor(&next).is_ok() {
-            return Err(self.arch(format!(
-                "decoder layer {} is missing but `{next}` exists",
-                cfg.layers
-            )));
+            return Err(self.arch(format!("decoder layer {} is missing but `{next}` exists", cfg.layers)));
         }
         for (n, what) in [
             ("head_pose.proj.layers.2.weight", "pose head"),
             ("head_camera.proj.layers.2.weight", "camera head"),
-            (
-                "keypoint_posemb_linear.layers.2.weight",
-                "2D keypoint PE MLP",
-            ),
+            ("keypoint_posemb_linear.layers.2.weight", "2D keypoint PE MLP"),
         ] {
             if r.st.tensor(&self.full(n)).is_ok() {
                 return Err(self.arch(format!(

@@ -14,9 +14,7 @@ pub const REL: f64 = 1e-4;
 pub const PX: f64 = 1e-3;
 
 fn path(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures/sam3d")
-        .join(name)
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/sam3d").join(name)
 }
 
 /// The io fixture: name → (shape, data).
@@ -29,48 +27,27 @@ impl Io {
         let mut m = HashMap::new();
         for (n, v) in st.tensors() {
             assert_eq!(v.dtype(), Dtype::F32, "{n}");
-            let d = v
-                .data()
-                .chunks_exact(4)
-                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-                .collect();
+            let d = v.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
             m.insert(n, (v.shape().to_vec(), d));
         }
         Io(m)
     }
 
     pub fn all(&self, n: &str) -> &[f32] {
-        &self
-            .0
-            .get(n)
-            .unwrap_or_else(|| panic!("fixture has no `{n}`"))
-            .1
+        &self.0.get(n).unwrap_or_else(|| panic!("fixture has no `{n}`")).1
     }
 
     /// Item `b` of a tensor whose first axis is the person.
     pub fn row(&self, n: &str, b: usize) -> &[f32] {
-        let (s, d) = &self
-            .0
-            .get(n)
-            .unwrap_or_else(|| panic!("fixture has no `{n}`"));
+        let (s, d) = &self.0.get(n).unwrap_or_else(|| panic!("fixture has no `{n}`"));
         let k = d.len() / s[0];
         &d[b * k..(b + 1) * k]
     }
 }
 
 pub fn decoder() -> Decoder {
-    let w = Sam3dWeights::open(
-        path("decoder_small.weights.safetensors"),
-        &LoadOptions { heads: Some(2) },
-    )
-    .unwrap();
-    let rig = MhrRig::load(
-        path("decoder_small.rig.safetensors"),
-        &RigOptions {
-            model_params: Some(204),
-        },
-    )
-    .unwrap();
+    let w = Sam3dWeights::open(path("decoder_small.weights.safetensors"), &LoadOptions { heads: Some(2) }).unwrap();
+    let rig = MhrRig::load(path("decoder_small.rig.safetensors"), &RigOptions { model_params: Some(204) }).unwrap();
     Decoder::load(&w, rig).unwrap()
 }
 
@@ -87,10 +64,7 @@ pub fn camera(io: &Io, b: usize) -> CropCamera {
 }
 
 pub fn prompts(io: &Io, b: usize) -> Vec<[f32; 3]> {
-    io.row("prompt_keypoints", b)
-        .chunks_exact(3)
-        .map(|c| [c[0], c[1], c[2]])
-        .collect()
+    io.row("prompt_keypoints", b).chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect()
 }
 
 pub fn inputs<'a>(io: &'a Io, b: usize, prompts: &'a [[f32; 3]]) -> PersonInputs<'a> {
@@ -117,18 +91,10 @@ impl Report {
     /// max |got − want| / max |want| ≤ tol.
     pub fn rel(&mut self, name: &str, got: &[f64], want: &[f32], tol: f64) {
         assert_eq!(got.len(), want.len(), "{name}: length");
-        let scale = want
-            .iter()
-            .fold(0.0f64, |a, v| a.max(v.abs() as f64))
-            .max(1e-30);
-        let err = got
-            .iter()
-            .zip(want)
-            .fold(0.0f64, |a, (g, w)| a.max((g - *w as f64).abs()));
+        let scale = want.iter().fold(0.0f64, |a, v| a.max(v.abs() as f64)).max(1e-30);
+        let err = got.iter().zip(want).fold(0.0f64, |a, (g, w)| a.max((g - *w as f64).abs()));
         let r = err / scale;
-        self.lines.push(format!(
-            "{name:40} rel {r:.2e} (max abs {err:.2e}, scale {scale:.2e})"
-        ));
+        self.lines.push(format!("{name:40} rel {r:.2e} (max abs {err:.2e}, scale {scale:.2e})"));
         if !(r <= tol) {
             self.failed.push(format!("{name}: rel {r:.3e} > {tol:.0e}"));
         }
@@ -137,14 +103,10 @@ impl Report {
     /// max |got − want| ≤ tol.
     pub fn abs(&mut self, name: &str, got: &[f64], want: &[f32], tol: f64) {
         assert_eq!(got.len(), want.len(), "{name}: length");
-        let err = got
-            .iter()
-            .zip(want)
-            .fold(0.0f64, |a, (g, w)| a.max((g - *w as f64).abs()));
+        let err = got.iter().zip(want).fold(0.0f64, |a, (g, w)| a.max((g - *w as f64).abs()));
         self.lines.push(format!("{name:40} abs {err:.2e}"));
         if !(err <= tol) {
-            self.failed
-                .push(format!("{name}: abs {err:.3e} > {tol:.0e}"));
+            self.failed.push(format!("{name}: abs {err:.3e} > {tol:.0e}"));
         }
     }
 
@@ -152,11 +114,7 @@ impl Report {
         for l in &self.lines {
             println!("{l}");
         }
-        assert!(
-            self.failed.is_empty(),
-            "stages off:\n{}",
-            self.failed.join("\n")
-        );
+        assert!(self.failed.is_empty(), "stages off:\n{}", self.failed.join("\n"));
     }
 }
 
@@ -169,152 +127,37 @@ pub fn f(v: &[f32]) -> Vec<f64> {
 /// only the keypoints' vertices there).
 pub fn compare(io: &Io, b: usize, t: &DecoderTrace, rep: &mut Report, mesh_every_layer: bool) {
     let p = |n: &str| format!("[{b}] {n}");
-    rep.rel(
-        &p("prompt_embeddings"),
-        &f(&t.prompt_embeddings),
-        io.row("prompt_embeddings", b),
-        REL,
-    );
-    rep.rel(
-        &p("prompt_token"),
-        &f(&t.prompt_token),
-        io.row("prompt_token", b),
-        REL,
-    );
-    rep.rel(
-        &p("init_input"),
-        &f(&t.init_input),
-        io.row("init_input", b),
-        REL,
-    );
-    rep.rel(
-        &p("pose_token_init"),
-        &f(&t.pose_token_init),
-        io.row("pose_token_init", b),
-        REL,
-    );
-    rep.rel(
-        &p("prev_estimate"),
-        &f(&t.prev_estimate),
-        io.row("prev_estimate", b),
-        REL,
-    );
-    rep.rel(
-        &p("prev_token"),
-        &f(&t.prev_token),
-        io.row("prev_token", b),
-        REL,
-    );
-    rep.rel(
-        &p("tokens_init"),
-        &f(&t.tokens_init),
-        io.row("tokens_init", b),
-        REL,
-    );
-    rep.rel(
-        &p("token_augment_init"),
-        &f(&t.token_augment_init),
-        io.row("token_augment_init", b),
-        REL,
-    );
+    rep.rel(&p("prompt_embeddings"), &f(&t.prompt_embeddings), io.row("prompt_embeddings", b), REL);
+    rep.rel(&p("prompt_token"), &f(&t.prompt_token), io.row("prompt_token", b), REL);
+    rep.rel(&p("init_input"), &f(&t.init_input), io.row("init_input", b), REL);
+    rep.rel(&p("pose_token_init"), &f(&t.pose_token_init), io.row("pose_token_init", b), REL);
+    rep.rel(&p("prev_estimate"), &f(&t.prev_estimate), io.row("prev_estimate", b), REL);
+    rep.rel(&p("prev_token"), &f(&t.prev_token), io.row("prev_token", b), REL);
+    rep.rel(&p("tokens_init"), &f(&t.tokens_init), io.row("tokens_init", b), REL);
+    rep.rel(&p("token_augment_init"), &f(&t.token_augment_init), io.row("token_augment_init", b), REL);
     assert_eq!(t.layers.len(), 3);
     for (l, lt) in t.layers.iter().enumerate() {
         let n = |s: &str| format!("layer{l}.{s}");
         let h = &lt.head;
-        rep.rel(
-            &p(&n("tokens_in")),
-            &f(&lt.tokens_in),
-            io.row(&n("tokens_in"), b),
-            REL,
-        );
-        rep.rel(
-            &p(&n("token_augment_in")),
-            &f(&lt.token_augment_in),
-            io.row(&n("token_augment_in"), b),
-            REL,
-        );
-        rep.rel(
-            &p(&n("tokens_out")),
-            &f(&lt.tokens_out),
-            io.row(&n("tokens_out"), b),
-            REL,
-        );
-        rep.rel(
-            &p(&n("tokens_normed")),
-            &f(&lt.tokens_normed),
-            io.row(&n("tokens_normed"), b),
-            REL,
-        );
-        rep.rel(
-            &p(&n("pose_proj")),
-            &f(&h.pose_proj),
-            io.row(&n("pose_proj"), b),
-            REL,
-        );
-        rep.rel(
-            &p(&n("cam_proj")),
-            &f(&h.cam_proj),
-            io.row(&n("cam_proj"), b),
-            REL,
-        );
-        rep.rel(
-            &p(&n("pred_pose_raw")),
-            &f(&h.pred_pose_raw),
-            io.row(&n("pred_pose_raw"), b),
-            REL,
-        );
-        rep.rel(
-            &p(&n("global_rot")),
-            &h.global_rot,
-            io.row(&n("global_rot"), b),
-            REL,
-        );
-        rep.rel(
-            &p(&n("body_pose")),
-            &h.body_pose,
-            io.row(&n("body_pose"), b),
-            REL,
-        );
+        rep.rel(&p(&n("tokens_in")), &f(&lt.tokens_in), io.row(&n("tokens_in"), b), REL);
+        rep.rel(&p(&n("token_augment_in")), &f(&lt.token_augment_in), io.row(&n("token_augment_in"), b), REL);
+        rep.rel(&p(&n("tokens_out")), &f(&lt.tokens_out), io.row(&n("tokens_out"), b), REL);
+        rep.rel(&p(&n("tokens_normed")), &f(&lt.tokens_normed), io.row(&n("tokens_normed"), b), REL);
+        rep.rel(&p(&n("pose_proj")), &f(&h.pose_proj), io.row(&n("pose_proj"), b), REL);
+        rep.rel(&p(&n("cam_proj")), &f(&h.cam_proj), io.row(&n("cam_proj"), b), REL);
+        rep.rel(&p(&n("pred_pose_raw")), &f(&h.pred_pose_raw), io.row(&n("pred_pose_raw"), b), REL);
+        rep.rel(&p(&n("global_rot")), &h.global_rot, io.row(&n("global_rot"), b), REL);
+        rep.rel(&p(&n("body_pose")), &h.body_pose, io.row(&n("body_pose"), b), REL);
         rep.rel(&p(&n("shape")), &f(&h.shape), io.row(&n("shape"), b), REL);
         rep.rel(&p(&n("scale")), &f(&h.scale), io.row(&n("scale"), b), REL);
         rep.rel(&p(&n("hand")), &f(&h.hand), io.row(&n("hand"), b), REL);
         rep.abs(&p(&n("face")), &f(&h.face), io.row(&n("face"), b), 0.0);
-        rep.rel(
-            &p(&n("mhr_model_params")),
-            &h.model_params,
-            io.row(&n("mhr_model_params"), b),
-            REL,
-        );
-        rep.rel(
-            &p(&n("pred_keypoints_3d")),
-            &h.keypoints_3d,
-            io.row(&n("pred_keypoints_3d"), b),
-            REL,
-        );
-        rep.rel(
-            &p(&n("pred_cam")),
-            &f(&h.pred_cam),
-            io.row(&n("pred_cam"), b),
-            REL,
-        );
-        rep.rel(
-            &p(&n("pred_cam_t")),
-            &h.cam_t,
-            io.row(&n("pred_cam_t"), b),
-            REL,
-        );
-        rep.rel(
-            &p(&n("focal_length")),
-            &[h.focal_length],
-            io.row(&n("focal_length"), b),
-            REL,
-        );
-        rep.abs(
-            &p(&n("pred_keypoints_2d")),
-            &h.keypoints_2d,
-            io.row(&n("pred_keypoints_2d"), b),
-            PX,
-        );
+        rep.rel(&p(&n("mhr_model_params")), &h.model_params, io.row(&n("mhr_model_params"), b), REL);
+        rep.rel(&p(&n("pred_keypoints_3d")), &h.keypoints_3d, io.row(&n("pred_keypoints_3d"), b), REL);
+        rep.rel(&p(&n("pred_cam")), &f(&h.pred_cam), io.row(&n("pred_cam"), b), REL);
+        rep.rel(&p(&n("pred_cam_t")), &h.cam_t, io.row(&n("pred_cam_t"), b), REL);
+        rep.rel(&p(&n("focal_length")), &[h.focal_length], io.row(&n("focal_length"), b), REL);
+        rep.abs(&p(&n("pred_keypoints_2d")), &h.keypoints_2d, io.row(&n("pred_keypoints_2d"), b), PX);
         rep.rel(
             &p(&n("pred_keypoints_2d_depth")),
             &h.keypoints_2d_depth,
@@ -330,22 +173,10 @@ pub fn compare(io: &Io, b: usize, t: &DecoderTrace, rep: &mut Report, mesh_every
         if !mesh_every_layer && l + 1 < t.layers.len() {
             continue;
         }
-        rep.rel(
-            &p(&n("mhr_verts_cm")),
-            &h.verts_cm,
-            io.row(&n("mhr_verts_cm"), b),
-            REL,
-        );
+        rep.rel(&p(&n("mhr_verts_cm")), &h.verts_cm, io.row(&n("mhr_verts_cm"), b), REL);
         let skel = io.row(&n("mhr_skel_state"), b);
-        let ts: Vec<f64> = h
-            .skel_state
-            .iter()
-            .flat_map(|s| [s.t[0], s.t[1], s.t[2], s.s])
-            .collect();
-        let ws: Vec<f32> = skel
-            .chunks_exact(8)
-            .flat_map(|s| [s[0], s[1], s[2], s[7]])
-            .collect();
+        let ts: Vec<f64> = h.skel_state.iter().flat_map(|s| [s.t[0], s.t[1], s.t[2], s.s]).collect();
+        let ws: Vec<f32> = skel.chunks_exact(8).flat_map(|s| [s[0], s[1], s[2], s[7]]).collect();
         rep.rel(&p(&n("mhr_skel_state t,s")), &ts, &ws, REL);
         let qerr = h
             .skel_state
@@ -353,107 +184,32 @@ pub fn compare(io: &Io, b: usize, t: &DecoderTrace, rep: &mut Report, mesh_every
             .zip(skel.chunks_exact(8))
             .map(|(s, w)| 1.0 - (0..4).map(|i| s.q[i] * w[3 + i] as f64).sum::<f64>().abs())
             .fold(0.0f64, f64::max);
-        rep.lines.push(format!(
-            "{:40} 1-|q.q'| {qerr:.2e}",
-            p(&n("mhr_skel_state q"))
-        ));
+        rep.lines.push(format!("{:40} 1-|q.q'| {qerr:.2e}", p(&n("mhr_skel_state q"))));
         if !(qerr <= 1e-6) {
-            rep.failed.push(format!(
-                "{}: quaternion 1-|q.q'| {qerr:.3e}",
-                p(&n("mhr_skel_state q"))
-            ));
+            rep.failed.push(format!("{}: quaternion 1-|q.q'| {qerr:.3e}", p(&n("mhr_skel_state q"))));
         }
-        rep.rel(
-            &p(&n("pred_vertices")),
-            &h.vertices,
-            io.row(&n("pred_vertices"), b),
-            REL,
-        );
-        rep.rel(
-            &p(&n("pred_joint_coords")),
-            &h.joint_coords,
-            io.row(&n("pred_joint_coords"), b),
-            REL,
-        );
-        let rots: Vec<f64> = h
-            .joint_global_rots
-            .iter()
-            .flat_map(|m| m.iter().flatten().copied())
-            .collect();
-        rep.rel(
-            &p(&n("joint_global_rots")),
-            &rots,
-            io.row(&n("joint_global_rots"), b),
-            REL,
-        );
-        rep.abs(
-            &p(&n("pred_keypoints_2d_verts")),
-            &h.vertices_2d,
-            io.row(&n("pred_keypoints_2d_verts"), b),
-            PX,
-        );
+        rep.rel(&p(&n("pred_vertices")), &h.vertices, io.row(&n("pred_vertices"), b), REL);
+        rep.rel(&p(&n("pred_joint_coords")), &h.joint_coords, io.row(&n("pred_joint_coords"), b), REL);
+        let rots: Vec<f64> = h.joint_global_rots.iter().flat_map(|m| m.iter().flatten().copied()).collect();
+        rep.rel(&p(&n("joint_global_rots")), &rots, io.row(&n("joint_global_rots"), b), REL);
+        rep.abs(&p(&n("pred_keypoints_2d_verts")), &h.vertices_2d, io.row(&n("pred_keypoints_2d_verts"), b), PX);
     }
     assert_eq!(t.updates.len(), 2);
     for (l, u) in t.updates.iter().enumerate() {
         let n = |s: &str| format!("update{l}.{s}");
-        rep.rel(
-            &p(&n("kp2d_posemb_in")),
-            &f(&u.kp2d_posemb_in),
-            io.row(&n("kp2d_posemb_in"), b),
-            REL,
-        );
-        rep.rel(
-            &p(&n("kp2d_posemb_out")),
-            &f(&u.kp2d_posemb_out),
-            io.row(&n("kp2d_posemb_out"), b),
-            REL,
-        );
-        rep.rel(
-            &p(&n("kp_feat_sampled")),
-            &f(&u.kp_feat_sampled),
-            io.row(&n("kp_feat_sampled"), b),
-            REL,
-        );
-        rep.rel(
-            &p(&n("kp_feat_proj")),
-            &f(&u.kp_feat_proj),
-            io.row(&n("kp_feat_proj"), b),
-            REL,
-        );
-        rep.rel(
-            &p(&n("kp3d_posemb_in")),
-            &f(&u.kp3d_posemb_in),
-            io.row(&n("kp3d_posemb_in"), b),
-            REL,
-        );
-        rep.rel(
-            &p(&n("kp3d_posemb_out")),
-            &f(&u.kp3d_posemb_out),
-            io.row(&n("kp3d_posemb_out"), b),
-            REL,
-        );
+        rep.rel(&p(&n("kp2d_posemb_in")), &f(&u.kp2d_posemb_in), io.row(&n("kp2d_posemb_in"), b), REL);
+        rep.rel(&p(&n("kp2d_posemb_out")), &f(&u.kp2d_posemb_out), io.row(&n("kp2d_posemb_out"), b), REL);
+        rep.rel(&p(&n("kp_feat_sampled")), &f(&u.kp_feat_sampled), io.row(&n("kp_feat_sampled"), b), REL);
+        rep.rel(&p(&n("kp_feat_proj")), &f(&u.kp_feat_proj), io.row(&n("kp_feat_proj"), b), REL);
+        rep.rel(&p(&n("kp3d_posemb_in")), &f(&u.kp3d_posemb_in), io.row(&n("kp3d_posemb_in"), b), REL);
+        rep.rel(&p(&n("kp3d_posemb_out")), &f(&u.kp3d_posemb_out), io.row(&n("kp3d_posemb_out"), b), REL);
     }
     let last = t.layers.last().unwrap();
-    rep.rel(
-        &p("tokens_final_normed"),
-        &f(&last.tokens_normed),
-        io.row("tokens_final_normed", b),
-        REL,
-    );
+    rep.rel(&p("tokens_final_normed"), &f(&last.tokens_normed), io.row("tokens_final_normed", b), REL);
     let hb: Vec<f64> = t.hands.boxes.iter().flatten().copied().collect();
     rep.rel(&p("hand_box"), &hb, io.row("hand_box", b), REL);
     let hl: Vec<f64> = t.hands.logits.iter().flatten().map(|v| *v as f64).collect();
     rep.rel(&p("hand_logits"), &hl, io.row("hand_logits", b), REL);
-    rep.abs(
-        &p("hand_box_left_xyxy"),
-        &t.hands.xyxy[0],
-        io.row("hand_box_left_xyxy", b),
-        PX,
-    );
-    rep.abs(
-        &p("hand_box_right_xyxy"),
-        &t.hands.xyxy[1],
-        io.row("hand_box_right_xyxy", b),
-        PX,
-    );
+    rep.abs(&p("hand_box_left_xyxy"), &t.hands.xyxy[0], io.row("hand_box_left_xyxy", b), PX);
+    rep.abs(&p("hand_box_right_xyxy"), &t.hands.xyxy[1], io.row("hand_box_right_xyxy", b), PX);
 }

@@ -8,12 +8,8 @@ use super::u32_of;
 use crate::mhr::cpu::Ablation;
 use crate::mhr::rig::{MhrError, CORRECTIVE_SKIPPED_JOINTS};
 
-const KERNEL: Kernel = Kernel {
-    name: "mhr",
-    source: include_str!("../../../../shaders/mhr.wgsl"),
-    includes: &[],
-    unchecked: false,
-};
+const KERNEL: Kernel =
+    Kernel { name: "mhr", source: include_str!("../../../../shaders/mhr.wgsl"), includes: &[], unchecked: false };
 
 /// Invocations per workgroup of every MHR kernel (matches `WG` in `shaders/mhr.wgsl`).
 const WG: usize = 64;
@@ -23,9 +19,7 @@ const WG: usize = 64;
 fn wide_word(t: &Tensor, what: &str, width: u32) -> Result<u32, MhrError> {
     let w = word(t, what)?;
     if w % width != 0 {
-        return Err(MhrError::Unsupported(format!(
-            "{what} starts at word {w}, not on a {width}-word boundary"
-        )));
+        return Err(MhrError::Unsupported(format!("{what} starts at word {w}, not on a {width}-word boundary")));
     }
     Ok(w / width)
 }
@@ -63,11 +57,7 @@ pub(crate) fn record_sparse(
     let gpu = batch.gpu().clone();
     let (b, cols) = match x.shape() {
         [b, c] => (*b, *c),
-        s => {
-            return Err(MhrError::Unsupported(format!(
-                "sparse rows: input must be [B, cols], got {s:?}"
-            )))
-        }
+        s => return Err(MhrError::Unsupported(format!("sparse rows: input must be [B, cols], got {s:?}"))),
     };
     let y = Tensor::empty(&gpu, &[b, rows], DType::F32)?;
     let p = SparseParams {
@@ -81,11 +71,7 @@ pub(crate) fn record_sparse(
         _pad: 0,
     };
     u32_of("sparse outputs", b * rows)?;
-    let pipe = gpu.pipeline(
-        &KERNEL,
-        "main",
-        &[("SPARSE", "1".into()), ("RELU", (relu as u32).to_string())],
-    )?;
+    let pipe = gpu.pipeline(&KERNEL, "main", &[("SPARSE", "1".into()), ("RELU", (relu as u32).to_string())])?;
     batch.dispatch(
         &pipe,
         bytemuck::bytes_of(&p),
@@ -149,14 +135,8 @@ pub(crate) fn record_skeleton(
     };
     let defines = [
         ("SKELETON", "1".to_string()),
-        (
-            "NO_PREROTATIONS",
-            (ablation.no_prerotations as u32).to_string(),
-        ),
-        (
-            "NO_SCALE_PROPAGATION",
-            (ablation.no_scale_propagation as u32).to_string(),
-        ),
+        ("NO_PREROTATIONS", (ablation.no_prerotations as u32).to_string()),
+        ("NO_SCALE_PROPAGATION", (ablation.no_scale_propagation as u32).to_string()),
     ];
     let pipe = gpu.pipeline(&KERNEL, "main", &defines)?;
     batch.dispatch(
@@ -173,12 +153,7 @@ pub(crate) fn record_skeleton(
         ],
         groups(&gpu, b)?,
     )?;
-    Ok(SkeletonOut {
-        local,
-        global,
-        skin,
-        features,
-    })
+    Ok(SkeletonOut { local, global, skin, features })
 }
 
 #[repr(C)]
@@ -213,17 +188,10 @@ pub(crate) struct SkinArgs<'a> {
 }
 
 /// Linear blend skinning of `rest (+ corr)` → `[B, Vs, 3]` (and the corrected rest on request).
-pub(crate) fn record_skin(
-    batch: &mut Batch,
-    a: &SkinArgs<'_>,
-) -> Result<(Tensor, Option<Tensor>), MhrError> {
+pub(crate) fn record_skin(batch: &mut Batch, a: &SkinArgs<'_>) -> Result<(Tensor, Option<Tensor>), MhrError> {
     let gpu = batch.gpu().clone();
     let out = Tensor::empty(&gpu, &[a.batch, a.verts, 3], DType::F32)?;
-    let restc = if a.write_rest {
-        Some(Tensor::empty(&gpu, &[a.batch, 3 * a.verts], DType::F32)?)
-    } else {
-        None
-    };
+    let restc = if a.write_rest { Some(Tensor::empty(&gpu, &[a.batch, 3 * a.verts], DType::F32)?) } else { None };
     let p = SkinParams {
         verts: u32_of("vertices", a.verts)?,
         batch: u32_of("batch", a.batch)?,
@@ -265,12 +233,7 @@ pub(crate) fn record_skin(
         ("BIND_RESTC", (tensors.len()).to_string()),
     ];
     let pipe = gpu.pipeline(&KERNEL, "main", &defines)?;
-    batch.dispatch(
-        &pipe,
-        bytemuck::bytes_of(&p),
-        &tensors,
-        groups(&gpu, a.batch * a.verts)?,
-    )?;
+    batch.dispatch(&pipe, bytemuck::bytes_of(&p), &tensors, groups(&gpu, a.batch * a.verts)?)?;
     Ok((out, restc))
 }
 
@@ -342,12 +305,7 @@ struct CameraParams {
 }
 
 /// `[points, 3]` camera metres from the first three floats of every `stride` floats of `src`.
-pub(crate) fn record_camera(
-    batch: &mut Batch,
-    src: &Tensor,
-    stride: usize,
-    points: usize,
-) -> Result<Tensor, MhrError> {
+pub(crate) fn record_camera(batch: &mut Batch, src: &Tensor, stride: usize, points: usize) -> Result<Tensor, MhrError> {
     let gpu = batch.gpu().clone();
     let out = Tensor::empty(&gpu, &[points, 3], DType::F32)?;
     let p = CameraParams {

@@ -21,9 +21,7 @@ pub mod reference;
 #[cfg(test)]
 mod tests;
 
-use kernels::{
-    record_camera, record_keypoints, record_skeleton, record_skin, record_sparse, SkinArgs,
-};
+use kernels::{record_camera, record_keypoints, record_skeleton, record_skin, record_sparse, SkinArgs};
 pub use pack::{Csr, PackedRig, UploadOptions, VertexSet};
 
 /// Parent index of the root in the uploaded parent table.
@@ -35,11 +33,8 @@ pub(crate) const SKEL_STRIDE: usize = 16;
 pub const MHR_KEYPOINTS: usize = 70;
 
 pub(crate) fn u32_of(what: &str, v: usize) -> Result<u32, MhrError> {
-    u32::try_from(v).map_err(|_| {
-        MhrError::Unsupported(format!(
-            "{what} = {v} exceeds the 32-bit index range of the kernels"
-        ))
-    })
+    u32::try_from(v)
+        .map_err(|_| MhrError::Unsupported(format!("{what} = {v} exceeds the 32-bit index range of the kernels")))
 }
 
 /// Options of one GPU forward.
@@ -57,12 +52,7 @@ pub struct ForwardOptions {
 
 impl Default for ForwardOptions {
     fn default() -> Self {
-        Self {
-            correctives: true,
-            camera: false,
-            trace: false,
-            ablation: Ablation::default(),
-        }
+        Self { correctives: true, camera: false, trace: false, ablation: Ablation::default() }
     }
 }
 
@@ -170,10 +160,7 @@ impl GpuRig {
         let mut start = 0;
         while start < vs3 {
             let rows = rows_per_chunk.min(vs3 - start);
-            corr_dense.push((
-                start,
-                f32t(&[rows, h], &p.corr_dense[start * h..(start + rows) * h])?,
-            ));
+            corr_dense.push((start, f32t(&[rows, h], &p.corr_dense[start * h..(start + rows) * h])?));
             start += rows;
         }
         let keypoints = match &p.keypoints {
@@ -225,17 +212,9 @@ impl GpuRig {
         self.corr_dense.len()
     }
 
-    fn check_input(
-        &self,
-        input: &'static str,
-        t: &Tensor,
-        rows: &[usize],
-        cols: usize,
-    ) -> Result<(), MhrError> {
-        let ok = t.dtype() == DType::F32
-            && t.shape().len() == 2
-            && rows.contains(&t.shape()[0])
-            && t.shape()[1] == cols;
+    fn check_input(&self, input: &'static str, t: &Tensor, rows: &[usize], cols: usize) -> Result<(), MhrError> {
+        let ok =
+            t.dtype() == DType::F32 && t.shape().len() == 2 && rows.contains(&t.shape()[0]) && t.shape()[1] == cols;
         if ok {
             return Ok(());
         }
@@ -284,66 +263,35 @@ impl GpuRig {
                 inputs.identity,
                 &self.identity_basis,
                 Layout::Nn,
-                Epilogue {
-                    bias: Some(&self.base),
-                    ..Default::default()
-                },
+                Epilogue { bias: Some(&self.base), ..Default::default() },
                 blend_tile(inputs.identity.shape()[0]),
             )?
         };
         let rest_blendshaped = match inputs.expr {
             Some(e) if self.expr_count > 0 => {
                 let ep = if rest_identity.shape()[0] == b {
-                    Epilogue {
-                        residual: Some(&rest_identity),
-                        ..Default::default()
-                    }
+                    Epilogue { residual: Some(&rest_identity), ..Default::default() }
                 } else {
                     // One shared identity row broadcasts as a bias.
-                    Epilogue {
-                        bias: Some(&rest_identity.reshape(&[vs3])?),
-                        ..Default::default()
-                    }
+                    Epilogue { bias: Some(&rest_identity.reshape(&[vs3])?), ..Default::default() }
                 };
                 matmul_with(batch, e, &self.expr_basis, Layout::Nn, ep, blend_tile(b))?
             }
             _ => rest_identity.clone(),
         };
 
-        let joint_params = record_sparse(
-            batch,
-            mp,
-            &self.pt_ptr,
-            &self.pt_ent,
-            PARAMS_PER_JOINT * j,
-            false,
-        )?;
-        let sk = record_skeleton(
-            batch,
-            &joint_params,
-            &self.skeleton,
-            &self.parents,
-            j,
-            options.ablation,
-        )?;
+        let joint_params = record_sparse(batch, mp, &self.pt_ptr, &self.pt_ent, PARAMS_PER_JOINT * j, false)?;
+        let sk = record_skeleton(batch, &joint_params, &self.skeleton, &self.parents, j, options.ablation)?;
 
         let (corr_hidden, corr_offsets) = if options.correctives {
-            let hidden = record_sparse(
-                batch,
-                &sk.features,
-                &self.corr_ptr,
-                &self.corr_ent,
-                self.hidden,
-                true,
-            )?;
+            let hidden = record_sparse(batch, &sk.features, &self.corr_ptr, &self.corr_ent, self.hidden, true)?;
             let tile = corrective_tile(b);
             let offsets = if let [(_, w)] = &self.corr_dense[..] {
                 matmul_with(batch, w, &hidden, Layout::Bt, Epilogue::default(), tile)?
             } else {
                 let all = Tensor::empty(&self.gpu, &[vs3, b], DType::F32)?;
                 for (start, w) in &self.corr_dense {
-                    let part =
-                        matmul_with(batch, w, &hidden, Layout::Bt, Epilogue::default(), tile)?;
+                    let part = matmul_with(batch, w, &hidden, Layout::Bt, Epilogue::default(), tile)?;
                     batch.copy(&part, &all.narrow(*start, w.shape()[0])?)?;
                 }
                 all
@@ -353,11 +301,7 @@ impl GpuRig {
             (None, None)
         };
 
-        let rest_stride = if rest_blendshaped.shape()[0] == 1 {
-            0
-        } else {
-            vs3
-        };
+        let rest_stride = if rest_blendshaped.shape()[0] == 1 { 0 } else { vs3 };
         let (vertices, rest_corrected) = record_skin(
             batch,
             &SkinArgs {
@@ -393,13 +337,11 @@ impl GpuRig {
                 vertices: record_camera(batch, &vertices, 3, b * nv)?.reshape(&[b, nv, 3])?,
                 joints: record_camera(batch, &sk.global, 8, b * j)?.reshape(&[b, j, 3])?,
                 keypoints: match &keypoints {
-                    Some(k) => Some(
-                        record_camera(batch, k, 3, b * self.keypoint_rows)?.reshape(&[
-                            b,
-                            self.keypoint_rows,
-                            3,
-                        ])?,
-                    ),
+                    Some(k) => Some(record_camera(batch, k, 3, b * self.keypoint_rows)?.reshape(&[
+                        b,
+                        self.keypoint_rows,
+                        3,
+                    ])?),
                     None => None,
                 },
             })
@@ -428,23 +370,11 @@ impl GpuRig {
 /// 64 columns per workgroup, so small batches get narrow tiles (one column per invocation row)
 /// instead of computing up to 64× the useful work.
 fn corrective_tile(b: usize) -> Option<Tile> {
-    (b < 64).then(|| Tile {
-        tm: 4,
-        tn: b.clamp(1, 8) as u32,
-        wgx: 1,
-        wgy: 64,
-        subgroup: false,
-    })
+    (b < 64).then(|| Tile { tm: 4, tn: b.clamp(1, 8) as u32, wgx: 1, wgy: 64, subgroup: false })
 }
 
 /// The matmul tile for `coeffs [B, K] · basis [K, 3V]`: the default tiles are 128 rows tall, so
 /// small batches get one tile row of B rows.
 fn blend_tile(b: usize) -> Option<Tile> {
-    (b < 16).then(|| Tile {
-        tm: b.clamp(1, 8) as u32,
-        tn: 4,
-        wgx: 64,
-        wgy: 1,
-        subgroup: false,
-    })
+    (b < 16).then(|| Tile { tm: b.clamp(1, 8) as u32, tn: 4, wgx: 64, wgy: 1, subgroup: false })
 }

@@ -52,12 +52,7 @@ impl Csr {
     /// Entries of row `r` as `(column, weight)`.
     pub fn row(&self, r: usize) -> impl Iterator<Item = (usize, f32)> + '_ {
         let (a, b) = (self.ptr[r] as usize, self.ptr[r + 1] as usize);
-        (a..b).map(move |k| {
-            (
-                self.ent[2 * k] as usize,
-                f32::from_bits(self.ent[2 * k + 1]),
-            )
-        })
+        (a..b).map(move |k| (self.ent[2 * k] as usize, f32::from_bits(self.ent[2 * k + 1])))
     }
 }
 
@@ -147,28 +142,21 @@ impl<'a> PackedRig<'a> {
             VertexSet::All => None,
             VertexSet::KeypointSupport => {
                 let reg = reg.filter(|_| kp_rows > 0).ok_or_else(|| {
-                    MhrError::Unsupported("skinning only the keypoints' vertices needs a keypoint regressor with at least one kept row".into())
+                    MhrError::Unsupported(
+                        "skinning only the keypoints' vertices needs a keypoint regressor with at least one kept row"
+                            .into(),
+                    )
                 })?;
-                let mut ids: Vec<usize> = reg.rows[..kp_rows]
-                    .iter()
-                    .flatten()
-                    .map(|&(c, _)| c)
-                    .filter(|&c| c < v)
-                    .collect();
+                let mut ids: Vec<usize> =
+                    reg.rows[..kp_rows].iter().flatten().map(|&(c, _)| c).filter(|&c| c < v).collect();
                 ids.sort_unstable();
                 ids.dedup();
-                Some(
-                    ids.into_iter()
-                        .map(|c| u32_of("vertex", c))
-                        .collect::<Result<_, _>>()?,
-                )
+                Some(ids.into_iter().map(|c| u32_of("vertex", c)).collect::<Result<_, _>>()?)
             }
         };
         let vertex_ids: Vec<u32> = match &subset {
             Some(ids) => ids.clone(),
-            None => (0..v)
-                .map(|c| u32_of("vertex", c))
-                .collect::<Result<_, _>>()?,
+            None => (0..v).map(|c| u32_of("vertex", c)).collect::<Result<_, _>>()?,
         };
         let vs = vertex_ids.len();
         // Gathers the three coordinates of every kept vertex out of `[rows, V·3]` data.
@@ -178,9 +166,7 @@ impl<'a> PackedRig<'a> {
                 Some(ids) => Cow::Owned(
                     (0..rows)
                         .flat_map(|r| {
-                            ids.iter().flat_map(move |&i| {
-                                (0..3).map(move |d| data[(r * v + i as usize) * 3 + d])
-                            })
+                            ids.iter().flat_map(move |&i| (0..3).map(move |d| data[(r * v + i as usize) * 3 + d]))
                         })
                         .collect(),
                 ),
@@ -196,8 +182,7 @@ impl<'a> PackedRig<'a> {
                 ids.iter()
                     .flat_map(|&i| {
                         (0..3).flat_map(move |d| {
-                            rig.correctives.dense
-                                [(3 * i as usize + d) * hidden..(3 * i as usize + d + 1) * hidden]
+                            rig.correctives.dense[(3 * i as usize + d) * hidden..(3 * i as usize + d + 1) * hidden]
                                 .iter()
                                 .copied()
                         })
@@ -209,16 +194,9 @@ impl<'a> PackedRig<'a> {
         let n = rig.model_params;
         let param_transform = Csr::from_rows(
             "parameter transform column",
-            rig.param_transform
-                .chunks_exact(n.max(1))
-                .take(PARAMS_PER_JOINT * j)
-                .map(|row| {
-                    row.iter()
-                        .enumerate()
-                        .filter(|(_, w)| **w != 0.0)
-                        .map(|(c, w)| (c, *w))
-                        .collect::<Vec<_>>()
-                }),
+            rig.param_transform.chunks_exact(n.max(1)).take(PARAMS_PER_JOINT * j).map(|row| {
+                row.iter().enumerate().filter(|(_, w)| **w != 0.0).map(|(c, w)| (c, *w)).collect::<Vec<_>>()
+            }),
         )?;
         let sk = &rig.skeleton;
         let mut skeleton = Vec::with_capacity(SKEL_STRIDE * j);
@@ -228,11 +206,8 @@ impl<'a> PackedRig<'a> {
             skeleton.extend_from_slice(&sk.prerotations[i]);
             skeleton.extend_from_slice(&rig.skinning.inverse_bind_pose[i]);
         }
-        let parents = sk
-            .parents
-            .iter()
-            .map(|p| p.map_or(Ok(NO_PARENT), |p| u32_of("parent", p)))
-            .collect::<Result<_, _>>()?;
+        let parents =
+            sk.parents.iter().map(|p| p.map_or(Ok(NO_PARENT), |p| u32_of("parent", p))).collect::<Result<_, _>>()?;
 
         let mut by_hidden: Vec<Vec<(usize, f32)>> = vec![Vec::new(); hidden];
         for &(h, f, w) in &rig.correctives.sparse {
@@ -244,11 +219,7 @@ impl<'a> PackedRig<'a> {
         let st = &rig.skinning.vertex_start;
         let skin = Csr::from_rows(
             "skin joint",
-            vertex_ids.iter().map(|&i| {
-                inf[st[i as usize]..st[i as usize + 1]]
-                    .iter()
-                    .map(|x| (x.joint, x.weight))
-            }),
+            vertex_ids.iter().map(|&i| inf[st[i as usize]..st[i as usize + 1]].iter().map(|x| (x.joint, x.weight))),
         )?;
 
         let keypoints = match reg {
@@ -263,9 +234,7 @@ impl<'a> PackedRig<'a> {
                 };
                 Some(Csr::from_rows(
                     "keypoint column",
-                    reg.rows[..kp_rows]
-                        .iter()
-                        .map(|row| row.iter().map(|&(c, w)| (slot(c), w))),
+                    reg.rows[..kp_rows].iter().map(|row| row.iter().map(|&(c, w)| (slot(c), w))),
                 )?)
             }
             _ => None,
@@ -306,73 +275,33 @@ fn check_consistent(rig: &MhrRig) -> Result<(), MhrError> {
     let sk = &rig.skeleton;
     let sizes = [
         ("base_shape", rig.base_shape.len(), 3 * v),
-        (
-            "identity_basis",
-            rig.identity_basis.len(),
-            rig.identity_count * 3 * v,
-        ),
+        ("identity_basis", rig.identity_basis.len(), rig.identity_count * 3 * v),
         ("expr_basis", rig.expr_basis.len(), rig.expr_count * 3 * v),
-        (
-            "param_transform",
-            rig.param_transform.len(),
-            PARAMS_PER_JOINT * j * n,
-        ),
+        ("param_transform", rig.param_transform.len(), PARAMS_PER_JOINT * j * n),
         ("skeleton.offsets", sk.offsets.len(), j),
         ("skeleton.prerotations", sk.prerotations.len(), j),
-        (
-            "skinning.inverse_bind_pose",
-            rig.skinning.inverse_bind_pose.len(),
-            j,
-        ),
-        (
-            "skinning.vertex_start",
-            rig.skinning.vertex_start.len(),
-            v + 1,
-        ),
+        ("skinning.inverse_bind_pose", rig.skinning.inverse_bind_pose.len(), j),
+        ("skinning.vertex_start", rig.skinning.vertex_start.len(), v + 1),
         ("correctives.dense", c.dense.len(), 3 * v * c.hidden),
-        (
-            "correctives.features",
-            c.features,
-            6 * j.saturating_sub(CORRECTIVE_SKIPPED_JOINTS),
-        ),
+        ("correctives.features", c.features, 6 * j.saturating_sub(CORRECTIVE_SKIPPED_JOINTS)),
     ];
     for (what, got, want) in sizes {
         if got != want {
-            return Err(MhrError::Unsupported(format!(
-                "rig field {what} holds {got} values, expected {want}"
-            )));
+            return Err(MhrError::Unsupported(format!("rig field {what} holds {got} values, expected {want}")));
         }
     }
-    let bad = |what: &str| {
-        Err(MhrError::Unsupported(format!(
-            "rig field {what} indexes out of range"
-        )))
-    };
-    if j < CORRECTIVE_SKIPPED_JOINTS + 1
-        || sk
-            .parents
-            .iter()
-            .enumerate()
-            .any(|(i, p)| p.is_some_and(|p| p >= i))
-    {
+    let bad = |what: &str| Err(MhrError::Unsupported(format!("rig field {what} indexes out of range")));
+    if j < CORRECTIVE_SKIPPED_JOINTS + 1 || sk.parents.iter().enumerate().any(|(i, p)| p.is_some_and(|p| p >= i)) {
         return bad("skeleton.parents");
     }
     let st = &rig.skinning.vertex_start;
     if st.windows(2).any(|w| w[0] > w[1]) || st.last() != Some(&rig.skinning.influences.len()) {
         return bad("skinning.vertex_start");
     }
-    if rig
-        .skinning
-        .influences
-        .iter()
-        .any(|x| x.joint >= j || x.vertex >= v)
-    {
+    if rig.skinning.influences.iter().any(|x| x.joint >= j || x.vertex >= v) {
         return bad("skinning.influences");
     }
-    if c.sparse
-        .iter()
-        .any(|&(h, f, _)| h >= c.hidden || f >= c.features)
-    {
+    if c.sparse.iter().any(|&(h, f, _)| h >= c.hidden || f >= c.features) {
         return bad("correctives.sparse");
     }
     if let Some(reg) = &rig.keypoints {

@@ -2,9 +2,7 @@
 //! in f64 (the whole forward's reference is [`crate::mhr::MhrRig::forward_cpu`]).
 
 use super::{Csr, NO_PARENT, SKEL_STRIDE};
-use crate::mhr::cpu::{
-    corrective_feature, euler_xyz_to_quat, quat_mul, quat_normalize, Ablation, SkelState,
-};
+use crate::mhr::cpu::{corrective_feature, euler_xyz_to_quat, quat_mul, quat_normalize, Ablation, SkelState};
 use crate::mhr::rig::CORRECTIVE_SKIPPED_JOINTS;
 
 /// `y[b, r] = Σ w · x[b, col]` (`x: [B, cols]`), optional ReLU.
@@ -12,10 +10,7 @@ pub fn sparse_rows(csr: &Csr, x: &[f32], cols: usize, batch: usize, relu: bool) 
     let mut y = Vec::with_capacity(batch * csr.rows());
     for b in 0..batch {
         for r in 0..csr.rows() {
-            let s: f64 = csr
-                .row(r)
-                .map(|(c, w)| w as f64 * x[b * cols + c] as f64)
-                .sum();
+            let s: f64 = csr.row(r).map(|(c, w)| w as f64 * x[b * cols + c] as f64).sum();
             y.push(if relu { s.max(0.0) } else { s } as f32);
         }
     }
@@ -32,16 +27,9 @@ fn state(p: &[f32]) -> SkelState {
 
 /// Local states, global states, skinning transforms (each `[B, J, 8]`) and corrective features
 /// `[B, 6·(J − 2)]` from joint parameters `[B, 7·J]` and the packed skeleton.
-pub fn skeleton(
-    skel: &[f32],
-    parents: &[u32],
-    jp: &[f32],
-    batch: usize,
-    ablation: Ablation,
-) -> [Vec<f32>; 4] {
+pub fn skeleton(skel: &[f32], parents: &[u32], jp: &[f32], batch: usize, ablation: Ablation) -> [Vec<f32>; 4] {
     let j = parents.len();
-    let (mut local, mut global, mut skin, mut feats) =
-        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut local, mut global, mut skin, mut feats) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for b in 0..batch {
         let mut g: Vec<SkelState> = Vec::with_capacity(j);
         for i in 0..j {
@@ -51,23 +39,12 @@ pub fn skeleton(
             let qe = euler_xyz_to_quat(r);
             let pre = [k[4] as f64, k[5] as f64, k[6] as f64, k[7] as f64];
             let l = SkelState {
-                t: [
-                    k[0] as f64 + p[0] as f64,
-                    k[1] as f64 + p[1] as f64,
-                    k[2] as f64 + p[2] as f64,
-                ],
-                q: if ablation.no_prerotations {
-                    qe
-                } else {
-                    quat_mul(pre, qe)
-                },
+                t: [k[0] as f64 + p[0] as f64, k[1] as f64 + p[1] as f64, k[2] as f64 + p[2] as f64],
+                q: if ablation.no_prerotations { qe } else { quat_mul(pre, qe) },
                 s: (p[6] as f64).exp2(),
             };
             let gi = if parents[i] == NO_PARENT {
-                SkelState {
-                    q: quat_normalize(l.q),
-                    ..l
-                }
+                SkelState { q: quat_normalize(l.q), ..l }
             } else {
                 let mut par = g[parents[i] as usize];
                 if ablation.no_scale_propagation {
@@ -78,14 +55,7 @@ pub fn skeleton(
             let m = gi.compose(&state(&k[8..16]));
             local.extend(l.packed().map(|x| x as f32));
             global.extend(gi.packed().map(|x| x as f32));
-            skin.extend(
-                SkelState {
-                    q: quat_normalize(m.q),
-                    ..m
-                }
-                .packed()
-                .map(|x| x as f32),
-            );
+            skin.extend(SkelState { q: quat_normalize(m.q), ..m }.packed().map(|x| x as f32));
             if i >= CORRECTIVE_SKIPPED_JOINTS {
                 feats.extend(corrective_feature(r).map(|x| x as f32));
             }
@@ -107,16 +77,13 @@ pub fn skin(
     batch: usize,
 ) -> (Vec<f32>, Vec<f32>) {
     let nv = csr.rows();
-    let (mut out, mut restc) = (
-        Vec::with_capacity(batch * nv * 3),
-        Vec::with_capacity(batch * nv * 3),
-    );
+    let (mut out, mut restc) = (Vec::with_capacity(batch * nv * 3), Vec::with_capacity(batch * nv * 3));
     for b in 0..batch {
         for v in 0..nv {
             let mut x = [0.0f64; 3];
             for d in 0..3 {
-                x[d] = rest[b * rest_stride + 3 * v + d] as f64
-                    + corr.map_or(0.0, |c| c[(3 * v + d) * batch + b] as f64);
+                x[d] =
+                    rest[b * rest_stride + 3 * v + d] as f64 + corr.map_or(0.0, |c| c[(3 * v + d) * batch + b] as f64);
             }
             restc.extend(x.map(|e| e as f32));
             let mut acc = [0.0f64; 3];
@@ -133,24 +100,13 @@ pub fn skin(
 }
 
 /// Keypoints `[B, R, 3]` over `[vertices (nv); joint translations]`.
-pub fn keypoints(
-    csr: &Csr,
-    verts: &[f32],
-    global: &[f32],
-    nv: usize,
-    joints: usize,
-    batch: usize,
-) -> Vec<f32> {
+pub fn keypoints(csr: &Csr, verts: &[f32], global: &[f32], nv: usize, joints: usize, batch: usize) -> Vec<f32> {
     let mut out = Vec::with_capacity(batch * csr.rows() * 3);
     for b in 0..batch {
         for r in 0..csr.rows() {
             let mut acc = [0.0f64; 3];
             for (c, w) in csr.row(r) {
-                let base = if c < nv {
-                    &verts[(b * nv + c) * 3..]
-                } else {
-                    &global[(b * joints + c - nv) * 8..]
-                };
+                let base = if c < nv { &verts[(b * nv + c) * 3..] } else { &global[(b * joints + c - nv) * 8..] };
                 for d in 0..3 {
                     acc[d] += w as f64 * base[d] as f64;
                 }
@@ -164,12 +120,6 @@ pub fn keypoints(
 /// Camera metres `[points, 3]` from every `stride` floats of `src`.
 pub fn camera(src: &[f32], stride: usize, points: usize) -> Vec<f32> {
     (0..points)
-        .flat_map(|i| {
-            [
-                src[i * stride] / 100.0,
-                -src[i * stride + 1] / 100.0,
-                -src[i * stride + 2] / 100.0,
-            ]
-        })
+        .flat_map(|i| [src[i * stride] / 100.0, -src[i * stride + 1] / 100.0, -src[i * stride + 2] / 100.0])
         .collect()
 }
