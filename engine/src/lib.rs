@@ -11,6 +11,7 @@ pub mod gpu;
 pub mod ops;
 pub mod pool;
 pub mod registry;
+pub mod rng;
 pub mod tensor;
 #[cfg(not(target_arch = "wasm32"))]
 pub mod testing;

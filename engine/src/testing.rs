@@ -20,40 +20,7 @@ pub fn gpu() -> (MutexGuard<'static, ()>, Gpu) {
     (guard, gpu.clone())
 }
 
-/// Small deterministic generator (SplitMix64) so tests need no extra crates.
-pub struct Rng(u64);
-
-impl Rng {
-    /// Seeded generator.
-    pub fn new(seed: u64) -> Rng {
-        Rng(seed)
-    }
-
-    /// Next 64 random bits.
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform in [lo, hi).
-    pub fn uniform(&mut self, lo: f32, hi: f32) -> f32 {
-        let u = (self.next_u64() >> 40) as f32 / (1u64 << 24) as f32;
-        lo + (hi - lo) * u
-    }
-
-    /// `n` values uniform in [lo, hi).
-    pub fn vec(&mut self, n: usize, lo: f32, hi: f32) -> Vec<f32> {
-        (0..n).map(|_| self.uniform(lo, hi)).collect()
-    }
-
-    /// `n` roughly standard-normal values (sum of uniforms).
-    pub fn normal(&mut self, n: usize) -> Vec<f32> {
-        (0..n).map(|_| (0..4).map(|_| self.uniform(-1.0, 1.0)).sum::<f32>() * 0.866).collect()
-    }
-}
+pub use crate::rng::Rng;
 
 /// Largest |got − want| / (atol + rtol·|want|) and where it happens; ≤ 1 means within tolerance.
 pub fn worst(got: &[f32], want: &[f32], atol: f32, rtol: f32) -> (f32, usize) {
