@@ -6,18 +6,15 @@
 //!
 //! `B3D_BENCH_HPLUS_RUNS` (default 2) sets the timed ViT-H+ runs; 0 skips it.
 
+mod common;
+
 use std::time::{Duration, Instant};
 
 use b3d_engine::ops::peak::fma_peak;
-use b3d_engine::{Batch, Gpu, GpuOptions, Tensor};
+use b3d_engine::{Batch, Gpu, Tensor};
 use b3d_model::dinov3::{Dinov3, Variant};
+use common::open;
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
-
-fn open() -> Gpu {
-    let gpu = Gpu::new(GpuOptions::default().with_env()).expect("benches need a GPU adapter");
-    eprintln!("bench device: {}", gpu.info());
-    gpu
-}
 
 fn images(gpu: &Gpu, h: usize, w: usize) -> Tensor {
     let n = 3 * h * w;

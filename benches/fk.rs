@@ -3,71 +3,16 @@
 //! MuJoCo's C `mj_kinematics` loop, runs from tools/bench_mujoco_fk.py on the same machine.
 //! Throughput is in poses ("elements") per second. Each iteration records, submits and waits.
 
-use std::time::{Duration, Instant};
+mod common;
+
+use std::time::Duration;
 
 use b3d_engine::testing::Rng;
-use b3d_engine::{Batch, Gpu, GpuOptions, Tensor};
+use b3d_engine::Tensor;
 use b3d_wgpu::ik::b3d99::B3d99;
 use b3d_wgpu::ik::fk::{self, gpu as fkg};
-use b3d_wgpu::ik::mjcf::{JointType, Model};
+use common::{open, poses, timed};
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
-
-fn open() -> Gpu {
-    let gpu = Gpu::new(GpuOptions::default().with_env()).expect("benches need a GPU adapter");
-    eprintln!("bench device: {}", gpu.info());
-    gpu
-}
-
-fn timed(gpu: &Gpu, iters: u64, mut f: impl FnMut(&mut Batch)) -> Duration {
-    let start = Instant::now();
-    for _ in 0..iters {
-        let mut b = Batch::new(gpu);
-        f(&mut b);
-        b.submit();
-    }
-    gpu.sync().expect("device sync");
-    start.elapsed()
-}
-
-fn random_quat(rng: &mut Rng, p: &mut [f32], max: f32) {
-    let axis = rng.normal(3);
-    let len = axis.iter().map(|x| x * x).sum::<f32>().sqrt().max(1e-6);
-    let h = 0.5 * rng.uniform(0.0, max);
-    p[0] = h.cos();
-    for k in 0..3 {
-        p[1 + k] = h.sin() * axis[k] / len;
-    }
-}
-
-/// Random in-range poses (hinges uniform in their range, balls within 60°, free root near the
-/// origin), the same distribution as tools/bench_mujoco_fk.py.
-fn poses(m: &Model, n: usize, rng: &mut Rng) -> Vec<f32> {
-    let mut q = Vec::with_capacity(n * m.nq);
-    for _ in 0..n {
-        let mut p = vec![0.0f32; m.nq];
-        for j in &m.joints {
-            let a = j.qpos_adr;
-            match j.kind {
-                JointType::Free => {
-                    p[a] = rng.uniform(-0.5, 0.5);
-                    p[a + 1] = rng.uniform(-0.5, 0.5);
-                    p[a + 2] = rng.uniform(0.8, 1.2);
-                    random_quat(rng, &mut p[a + 3..a + 7], 3.14);
-                }
-                JointType::Ball => random_quat(rng, &mut p[a..a + 4], 1.05),
-                _ => {
-                    p[a] = if j.limited {
-                        rng.uniform(j.range[0] as f32, j.range[1] as f32)
-                    } else {
-                        rng.uniform(-3.14, 3.14)
-                    }
-                }
-            }
-        }
-        q.extend(p);
-    }
-    q
-}
 
 fn bench_fk(c: &mut Criterion) {
     let gpu = open();

@@ -2,6 +2,8 @@
 //! the FMA-peak microkernel they are quoted against. Throughput is reported as FLOP/s
 //! (criterion's "elements" are FLOPs here). Each iteration records, submits and waits.
 
+mod common;
+
 use std::time::{Duration, Instant};
 
 use b3d_engine::ops::attention::{attention_with, Plan};
@@ -10,26 +12,9 @@ use b3d_engine::ops::norm::layer_norm;
 use b3d_engine::ops::peak::fma_peak;
 use b3d_engine::ops::rope::HeadView;
 use b3d_engine::testing::Rng;
-use b3d_engine::{Batch, Gpu, GpuOptions, Tensor};
+use b3d_engine::{Gpu, Tensor};
+use common::{open, timed};
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
-
-fn open() -> Gpu {
-    let gpu = Gpu::new(GpuOptions::default().with_env()).expect("benches need a GPU adapter");
-    eprintln!("bench device: {}", gpu.info());
-    gpu
-}
-
-/// Time `iters` runs of `f`, each recorded into its own batch, with one device sync at the end.
-fn timed(gpu: &Gpu, iters: u64, mut f: impl FnMut(&mut Batch)) -> Duration {
-    let start = Instant::now();
-    for _ in 0..iters {
-        let mut b = Batch::new(gpu);
-        f(&mut b);
-        b.submit();
-    }
-    gpu.sync().expect("device sync");
-    start.elapsed()
-}
 
 /// The peak is measured at the start and again at the end: the machine's speed drifts, and a
 /// ratio is only meaningful against a peak taken in the same run.

@@ -4,18 +4,15 @@
 //! reference at batch 1. Criterion's "elem/s" counts rig forwards (batch items) here. Each GPU
 //! iteration records one batch, submits it, and the timing ends with a device sync.
 
+mod common;
+
 use std::time::{Duration, Instant};
 
-use b3d_engine::{Batch, Gpu, GpuOptions, Tensor};
+use b3d_engine::{Batch, Gpu, Tensor};
 use b3d_model::mhr::synth::{random_rig, SynthRng, SynthSpec};
 use b3d_model::mhr::{CpuOptions, ForwardOptions, GpuRig, MhrInputs, MhrRig, UploadOptions, VertexSet};
+use common::open;
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
-
-fn open() -> Gpu {
-    let gpu = Gpu::new(GpuOptions::default().with_env()).expect("benches need a GPU adapter");
-    eprintln!("bench device: {}", gpu.info());
-    gpu
-}
 
 struct Inputs {
     identity: Tensor,

@@ -160,10 +160,11 @@ fn gpu_vjp_matches_the_cpu_reference() {
     }
     let mut rng = b3d_engine::testing::Rng::new(7);
     for (name, m, sm) in cases {
-        let fxm = if name == "b3d99" { fx.tensors.clone() } else { Fixture::load(&name).tensors };
+        let other = (name != "b3d99").then(|| Fixture::load(&name));
+        let fxm = other.as_ref().unwrap_or(&fx);
         let (nb, ns, ng) = (m.bodies.len(), m.sites.len(), sm.ngroups());
         let n = 7;
-        let q = tile(&fxm["qpos"].1, m.nq, n);
+        let q = tile(fxm.f64("qpos"), m.nq, n);
         let d: Vec<f64> = rng.vec(n * ng, -0.1, 0.1).iter().map(|&x| x as f64).collect();
         let o: Vec<f64> = rng.vec(n * ns * 3, -0.01, 0.01).iter().map(|&x| x as f64).collect();
         let gs: Vec<f64> = rng.vec(n * ns * 3, -1.0, 1.0).iter().map(|&x| x as f64).collect();

@@ -4,6 +4,7 @@
 
 mod common;
 
+use b3d_engine::testing::{check_gradient, check_jacobian};
 use b3d_ik::fk::{self, integrate, Params};
 use b3d_ik::mjcf::Model;
 use common::{flat3, Fixture};
@@ -15,14 +16,10 @@ fn loss(m: &Model, q: &[f64], scales: &[f64], offsets: &[f64], gs: &[f64], gx: &
     a + b
 }
 
+/// `n` values uniform in [−1, 1) from the project's seeded generator.
 fn pseudo(n: usize, seed: u64) -> Vec<f64> {
-    let mut s = seed;
-    (0..n)
-        .map(|_| {
-            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            ((s >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
-        })
-        .collect()
+    let mut rng = b3d_engine::testing::Rng::new(seed);
+    (0..n).map(|_| rng.uniform_f64(-1.0, 1.0)).collect()
 }
 
 fn cases() -> Vec<(String, Model, Vec<f64>)> {
@@ -32,6 +29,22 @@ fn cases() -> Vec<(String, Model, Vec<f64>)> {
         let q = Fixture::load(name).row("qpos", 2).to_vec();
         v.push((name.to_string(), m, q));
     }
+    v
+}
+
+/// `q` moved by `t` along tangent direction `d` (quaternion coordinates stay unit).
+fn step(m: &Model, q: &[f64], d: usize, t: f64) -> Vec<f64> {
+    let mut e = vec![0.0; m.nv];
+    e[d] = 1.0;
+    let mut q = q.to_vec();
+    integrate(m, &mut q, &e, t);
+    q
+}
+
+/// `v` with element `k` moved by `t`.
+fn moved(v: &[f64], k: usize, t: f64) -> Vec<f64> {
+    let mut v = v.to_vec();
+    v[k] += t;
     v
 }
 
@@ -47,38 +60,15 @@ fn vjp_matches_finite_differences() {
         let out = fk::forward(&m, &q, &p).unwrap();
         let g = fk::vjp(&m, &out, &gs, &gx).unwrap();
         let h = 1e-6;
-        for d in 0..m.nv {
-            let mut e = vec![0.0; m.nv];
-            e[d] = 1.0;
-            let (mut qp, mut qm) = (q.clone(), q.clone());
-            integrate(&m, &mut qp, &e, h);
-            integrate(&m, &mut qm, &e, -h);
-            let fd =
-                (loss(&m, &qp, &scales, &offsets, &gs, &gx) - loss(&m, &qm, &scales, &offsets, &gs, &gx)) / (2.0 * h);
-            assert!((fd - g.qvel[d]).abs() < 1e-6 * (1.0 + fd.abs()), "{name} dof {d}: fd {fd} vjp {}", g.qvel[d]);
-        }
-        for b in 0..nb {
-            let (mut sp, mut sm) = (scales.clone(), scales.clone());
-            sp[b] += h;
-            sm[b] -= h;
-            let fd = (loss(&m, &q, &sp, &offsets, &gs, &gx) - loss(&m, &q, &sm, &offsets, &gs, &gx)) / (2.0 * h);
-            assert!(
-                (fd - g.scales[b]).abs() < 1e-6 * (1.0 + fd.abs()),
-                "{name} scale {b}: fd {fd} vjp {}",
-                g.scales[b]
-            );
-        }
-        for k in 0..3 * ns {
-            let (mut op, mut om) = (offsets.clone(), offsets.clone());
-            op[k] += h;
-            om[k] -= h;
-            let fd = (loss(&m, &q, &scales, &op, &gs, &gx) - loss(&m, &q, &scales, &om, &gs, &gx)) / (2.0 * h);
-            assert!(
-                (fd - g.offsets[k]).abs() < 1e-6 * (1.0 + fd.abs()),
-                "{name} offset {k}: fd {fd} vjp {}",
-                g.offsets[k]
-            );
-        }
+        check_gradient(&format!("{name} dof"), &g.qvel, h, 1e-6, |d, t| {
+            loss(&m, &step(&m, &q, d, t), &scales, &offsets, &gs, &gx)
+        });
+        check_gradient(&format!("{name} scale"), &g.scales, h, 1e-6, |b, t| {
+            loss(&m, &q, &moved(&scales, b, t), &offsets, &gs, &gx)
+        });
+        check_gradient(&format!("{name} offset"), &g.offsets, h, 1e-6, |k, t| {
+            loss(&m, &q, &scales, &moved(&offsets, k, t), &gs, &gx)
+        });
     }
 }
 
@@ -92,51 +82,37 @@ fn site_jacobians_match_finite_differences() {
         let out = fk::forward(&m, &q, &p).unwrap();
         let h = 1e-6;
         let site_at = |q: &[f64], s: &[f64], o: &[f64], k: usize| {
-            fk::forward(&m, q, &Params { scales: Some(s), offsets: Some(o) }).unwrap().site_xpos[k]
+            fk::forward(&m, q, &Params { scales: Some(s), offsets: Some(o) }).unwrap().site_xpos[k].to_vec()
         };
+        // Row-major 3×n Jacobians: column c is rows (0, 1, 2) at c, n + c, 2n + c.
+        let col = |j: &[f64], n: usize, c: usize| (0..3).map(|r| j[r * n + c]).collect::<Vec<f64>>();
         for k in 0..ns {
             let jq = fk::jac_site(&m, &out, k);
-            for d in 0..m.nv {
-                let mut e = vec![0.0; m.nv];
-                e[d] = 1.0;
-                let (mut qp, mut qm) = (q.clone(), q.clone());
-                integrate(&m, &mut qp, &e, h);
-                integrate(&m, &mut qm, &e, -h);
-                let (a, b) = (site_at(&qp, &scales, &offsets, k), site_at(&qm, &scales, &offsets, k));
-                for r in 0..3 {
-                    let fd = (a[r] - b[r]) / (2.0 * h);
-                    assert!(
-                        (fd - jq[r * m.nv + d]).abs() < 1e-6,
-                        "{name} site {k} dof {d} row {r}: fd {fd} jac {}",
-                        jq[r * m.nv + d]
-                    );
-                }
-            }
+            check_jacobian(
+                &format!("{name} site {k} dof"),
+                m.nv,
+                h,
+                1e-6,
+                |d| col(&jq, m.nv, d),
+                |d, t| site_at(&step(&m, &q, d, t), &scales, &offsets, k),
+            );
             let (js, jo) = fk::site_param_jacobian(&m, &out, k);
-            for b in 0..nb {
-                let (mut sp, mut sm) = (scales.clone(), scales.clone());
-                sp[b] += h;
-                sm[b] -= h;
-                let (a, c) = (site_at(&q, &sp, &offsets, k), site_at(&q, &sm, &offsets, k));
-                for r in 0..3 {
-                    let fd = (a[r] - c[r]) / (2.0 * h);
-                    assert!(
-                        (fd - js[r * nb + b]).abs() < 1e-6,
-                        "{name} site {k} scale {b}: fd {fd} jac {}",
-                        js[r * nb + b]
-                    );
-                }
-            }
-            for c in 0..3 {
-                let (mut op, mut om) = (offsets.clone(), offsets.clone());
-                op[3 * k + c] += h;
-                om[3 * k + c] -= h;
-                let (a, b) = (site_at(&q, &scales, &op, k), site_at(&q, &scales, &om, k));
-                for r in 0..3 {
-                    let fd = (a[r] - b[r]) / (2.0 * h);
-                    assert!((fd - jo[3 * r + c]).abs() < 1e-8, "{name} site {k} offset {c}");
-                }
-            }
+            check_jacobian(
+                &format!("{name} site {k} scale"),
+                nb,
+                h,
+                1e-6,
+                |b| col(&js, nb, b),
+                |b, t| site_at(&q, &moved(&scales, b, t), &offsets, k),
+            );
+            check_jacobian(
+                &format!("{name} site {k} offset"),
+                3,
+                h,
+                1e-8,
+                |c| col(&jo, 3, c),
+                |c, t| site_at(&q, &scales, &moved(&offsets, 3 * k + c, t), k),
+            );
         }
     }
 }
@@ -155,15 +131,9 @@ fn group_delta_gradient_matches_finite_differences_and_vanishes_when_clipped() {
     let out = fk::forward(m, q, &Params { scales: Some(&scales), offsets: Some(&offsets) }).unwrap();
     let g = fk::vjp(m, &out, &gs, &gx).unwrap();
     let gd = b.scale.group_grad(&delta, &g.scales).unwrap();
-    let h = 1e-6;
-    for k in 0..delta.len() {
-        let (mut dp, mut dm) = (delta.clone(), delta.clone());
-        dp[k] += h;
-        dm[k] -= h;
-        let l = |d: &[f64]| loss(m, q, &b.scale.body_scales(d).unwrap(), &offsets, &gs, &gx);
-        let fd = (l(&dp) - l(&dm)) / (2.0 * h);
-        assert!((fd - gd[k]).abs() < 1e-6 * (1.0 + fd.abs()), "group {k}: fd {fd} grad {}", gd[k]);
-    }
+    check_gradient("group", &gd, 1e-6, 1e-6, |k, t| {
+        loss(m, q, &b.scale.body_scales(&moved(&delta, k, t)).unwrap(), &offsets, &gs, &gx)
+    });
     // Pose 3 drives the right shank (group 3) below the clip: no gradient flows to it.
     let tibia = m.body_id("tibia_r").unwrap();
     assert_eq!(scales[tibia], b3d_ik::scale::MIN_SCALE);

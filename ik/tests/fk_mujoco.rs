@@ -42,7 +42,7 @@ fn scaled_b3d99_matches_mujoco_with_scaled_model_arrays() {
     let b = b3d_ik::b3d99::B3d99::get();
     let fx = Fixture::load("b3d99");
     let (shape, want_m) = fx.get("group_matrix");
-    assert_eq!(shape, &vec![b.model.bodies.len(), 14]);
+    assert_eq!(shape, &[b.model.bodies.len(), 14]);
     assert_eq!(&b.scale.dense(), want_m, "group table differs from the one re-derived from body names");
     for i in 0..fx.poses() {
         let scales = b.scale.body_scales(fx.row("delta", i)).unwrap();

@@ -1,47 +1,27 @@
 //! Shared helpers of the FK tests: reading the MuJoCo fixtures.
 #![allow(dead_code)]
 
-use std::collections::HashMap;
-
-/// A fixture file's tensors as f64 with shapes.
-pub struct Fixture {
-    pub tensors: HashMap<String, (Vec<usize>, Vec<f64>)>,
-}
+/// A MuJoCo fixture of `tests/fixtures/fk_<name>.safetensors` (the engine's fixture reader).
+pub struct Fixture(b3d_engine::testing::Fixture);
 
 impl Fixture {
     pub fn load(name: &str) -> Fixture {
-        let path = format!("{}/tests/fixtures/fk_{name}.safetensors", env!("CARGO_MANIFEST_DIR"));
-        let bytes = std::fs::read(&path).unwrap();
-        let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
-        let mut tensors = HashMap::new();
-        for (n, v) in st.tensors() {
-            let data: Vec<f64> = match v.dtype() {
-                safetensors::Dtype::F64 => {
-                    v.data().chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap())).collect()
-                }
-                safetensors::Dtype::F32 => {
-                    v.data().chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap()) as f64).collect()
-                }
-                d => panic!("{n}: dtype {d:?}"),
-            };
-            tensors.insert(n.to_string(), (v.shape().to_vec(), data));
-        }
-        Fixture { tensors }
+        Fixture(b3d_engine::testing::Fixture::load(format!(
+            "{}/tests/fixtures/fk_{name}.safetensors",
+            env!("CARGO_MANIFEST_DIR")
+        )))
     }
 
-    pub fn get(&self, n: &str) -> &(Vec<usize>, Vec<f64>) {
-        &self.tensors[n]
-    }
-
-    /// Row `i` (first axis) of tensor `n`.
-    pub fn row(&self, n: &str, i: usize) -> &[f64] {
-        let (shape, data) = self.get(n);
-        let w: usize = shape[1..].iter().product();
-        &data[i * w..(i + 1) * w]
-    }
-
+    /// Poses recorded (rows of `qpos`).
     pub fn poses(&self) -> usize {
-        self.get("qpos").0[0]
+        self.0.shape("qpos")[0]
+    }
+}
+
+impl std::ops::Deref for Fixture {
+    type Target = b3d_engine::testing::Fixture;
+    fn deref(&self) -> &Self::Target {
+        &self.0
     }
 }
 
@@ -67,7 +47,4 @@ pub fn flat3(v: &[[f64; 3]]) -> Vec<f64> {
     v.iter().flatten().copied().collect()
 }
 
-pub fn max_diff(a: &[f64], b: &[f64]) -> f64 {
-    assert_eq!(a.len(), b.len());
-    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max)
-}
+pub use b3d_engine::testing::max_abs_diff as max_diff;
