@@ -240,7 +240,7 @@ mod tests {
 
     #[test]
     fn gradient_checker_accepts_a_right_gradient_and_rejects_a_wrong_one() {
-        let x = [0.3, -1.2, 2.0];
+        let x = [0.3f64, -1.2, 2.0];
         let loss = |x: &[f64]| x[0] * x[0] * x[1] + x[2].sin();
         let grad = [2.0 * x[0] * x[1], x[0] * x[0], x[2].cos()];
         let at = |k: usize, t: f64| {
@@ -257,7 +257,7 @@ mod tests {
 
     #[test]
     fn jacobian_checker_compares_every_row() {
-        let x = [0.5, 0.25];
+        let x = [0.5f64, 0.25];
         let f = |x: &[f64]| vec![x[0] * x[1], x[0] + 3.0 * x[1], x[1].exp()];
         let cols = |k: usize| if k == 0 { vec![x[1], 1.0, 0.0] } else { vec![x[0], 3.0, x[1].exp()] };
         let at = |k: usize, t: f64| {

@@ -61,7 +61,7 @@ fn gpu_fk_and_jacobians_match_mujoco_on_every_model() {
         let (xpos, xquat, sites) = run_fk(&g, &gm, &q, None, None);
         // 1e-5 m for bodies within 2 m of the origin (B3D-99, the hand-written models); the
         // seeded random trees reach 100 m, where one f32 ulp is already ~8e-6 m.
-        let extent = fx.get("xpos").1.iter().chain(&fx.get("site_xpos").1).fold(0.0f64, |a, v| a.max(v.abs()));
+        let extent = fx.f64("xpos").iter().chain(fx.f64("site_xpos")).fold(0.0f64, |a, v| a.max(v.abs()));
         let tol = 1e-5 * (extent / 2.0).max(1.0);
         let e = worst(&xpos, &fx.get("xpos").1);
         assert!(e < tol, "{name}: xpos off by {e:e} (tolerance {tol:e})");

@@ -47,4 +47,5 @@ pub fn flat3(v: &[[f64; 3]]) -> Vec<f64> {
     v.iter().flatten().copied().collect()
 }
 
+#[allow(unused_imports)]
 pub use b3d_engine::testing::max_abs_diff as max_diff;
