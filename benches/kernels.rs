@@ -4,7 +4,7 @@
 
 mod common;
 
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use b3d_engine::ops::attention::{attention_with, Plan};
 use b3d_engine::ops::matmul::{matmul_with, Epilogue, Layout, Tile};
