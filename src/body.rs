@@ -1,4 +1,4 @@
-//! Photo + person boxes → SAM-3D-Body "body" outputs per person (spec sam3d_body.md §1): crop
+//! Photo + person boxes → SAM-3D-Body "body" outputs per person (docs/architecture.md#data-flow): crop
 //! and normalise each person ([`crop`]), DINOv3 backbone, ray conditioning ([`condition`]), the
 //! promptable decoder with the pose/camera heads and MHR after every layer ([`GpuDecoder`]).
 //!
@@ -74,7 +74,7 @@ pub struct PersonEstimate {
     pub crop: CropGeometry,
     /// The CLIFF condition the decoder received.
     pub condition: [f32; 3],
-    /// The §1.6 outputs.
+    /// The per-person outputs upstream's "body" inference returns.
     pub body: BodyOutput,
 }
 
@@ -140,7 +140,7 @@ impl BodyEstimator {
     }
 
     /// Estimate every person: `boxes` xyxy in full-image pixels (empty = the whole image, as
-    /// upstream without a detector), `intrinsics` `None` = the default K (§1.4).
+    /// upstream without a detector), `intrinsics` `None` = the default K (docs/conventions.md, camera frame).
     pub fn estimate(
         &self,
         image: &RgbImage,
@@ -203,7 +203,7 @@ fn rows(v: &[f64], k: usize) -> serde_json::Value {
 }
 
 impl PersonEstimate {
-    /// The §1.6 outputs as a JSON object with upstream's key names (`mask` is null: no mask
+    /// The per-person outputs as a JSON object with upstream's key names (`mask` is null: no mask
     /// path; the hand boxes come from the body pass's hand-box tokens).
     pub fn to_json(&self) -> serde_json::Value {
         let b = &self.body;

@@ -1,4 +1,4 @@
-//! Named clinical angles of B3D-99 from a qpos (biomech spec §A.5), in radians.
+//! Named clinical angles of B3D-99 from a qpos (docs/conventions.md#clinical-angles), in radians.
 //!
 //! Hinges read directly. Ball joints are decomposed from their quaternion (the child relative
 //! to the parent, both frames OpenSim-style: +X anterior, +Y up, +Z right); left-side joints are

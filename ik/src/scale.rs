@@ -1,4 +1,4 @@
-//! Segment scaling (biomech spec §A.3): a 0/1 group→body matrix maps zero-centred group
+//! Segment scaling (docs/b3d99.md#scale-groups): a 0/1 group→body matrix maps zero-centred group
 //! deltas δ to per-body isotropic scales `s_b = clip(1 + Σ_g M[b,g] δ_g, 0.05, 5)`.
 //!
 //! A body's scale acts on the positions of its children (a child's origin is written in this

@@ -1,4 +1,4 @@
-//! B3D-99: the committed MJCF is the table's output, and the model has the specified shape.
+//! B3D-99: the committed MJCF is the table's output, and the model has the shape docs/b3d99.md states.
 
 use b3d_ik::b3d99::{self, B3d99};
 
@@ -24,7 +24,7 @@ fn shape_is_as_specified() {
     assert_eq!(m.sites.len(), 102);
     assert_eq!(b.marker_names.len(), 102);
     assert_eq!(b.scale.ngroups(), 14);
-    // Spec §A.2 order: MoVi 0–86, right then left fingertips, face.
+    // The model's marker order (docs/b3d99.md#markers): MoVi 0–86, right then left fingertips, face.
     let expect = [
         (0, "backneck"),
         (4, "umbilicus"),

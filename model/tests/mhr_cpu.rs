@@ -1,5 +1,5 @@
 //! MHR rig loader and f64 CPU forward against the upstream float64 forward of the small rig
-//! (`tests/fixtures/mhr/rig_small*.safetensors`, copied from shared/fixtures/mhr).
+//! (`tests/fixtures/mhr/rig_small*.safetensors`, recorded with the upstream MHR code).
 
 use std::collections::HashMap;
 use std::path::PathBuf;

@@ -1,6 +1,6 @@
 //! Image-side conditioning against the upstream "body" run with small widths
-//! (`tests/fixtures/sam3d/decoder_small.{weights,io}.safetensors`, copied from
-//! shared/fixtures/sam3d): crop metadata and CLIFF condition, ray map, antialiased downsample,
+//! (`tests/fixtures/sam3d/decoder_small.{weights,io}.safetensors`, recorded from
+//! facebookresearch/sam-3d-body): crop metadata and CLIFF condition, ray map, antialiased downsample,
 //! Fourier channels, features + `no_mask_embed`, context (CPU reference and device) and dense PE.
 
 use std::collections::HashMap;

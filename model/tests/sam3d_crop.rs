@@ -1,5 +1,5 @@
 //! Person-crop pre-processing against crops the upstream transforms made with OpenCV 4.13
-//! (`tests/fixtures/sam3d/crop.safetensors`, copied from shared/fixtures/sam3d): geometry, the
+//! (`tests/fixtures/sam3d/crop.safetensors`, recorded from facebookresearch/sam-3d-body): geometry, the
 //! `getAffineTransform` matrix and the fixed-point `warpAffine` pixels.
 
 use std::collections::HashMap;

@@ -1,6 +1,6 @@
 //! SAM-3D-Body body decoder, heads and MHR-in-the-loop on the CPU against every stage the
-//! upstream run recorded in `tests/fixtures/sam3d/decoder_small.io.safetensors` (copied from
-//! shared/fixtures/sam3d): ≤ 1e-4 relative on tensors, ≤ 1e-3 px on 2D keypoints.
+//! upstream run recorded in `tests/fixtures/sam3d/decoder_small.io.safetensors` (made with
+//! facebookresearch/sam-3d-body): ≤ 1e-4 relative on tensors, ≤ 1e-3 px on 2D keypoints.
 
 mod sam3d_decoder_common;
 

@@ -1,4 +1,4 @@
-//! `b3d-wgpu mhr`: one image → SAM-3D-Body "body" estimate per person (spec sam3d_body.md §1.6)
+//! `b3d-wgpu mhr`: one image → SAM-3D-Body "body" estimate per person (upstream's per-person outputs)
 //! as JSON, plus the meshes as a Wavefront OBJ in the camera frame.
 
 use std::path::{Path, PathBuf};

@@ -205,7 +205,7 @@ fn right_body(left: &str) -> String {
     }
 }
 
-/// The 102 markers in the specified order: name, body, position in the body frame.
+/// The 102 markers in the model's order (docs/b3d99.md#markers): name, body, position in the body frame.
 pub fn markers() -> Vec<(String, String, [f64; 3])> {
     let mut out = Vec::with_capacity(102);
     let put = |out: &mut Vec<_>, m: &MarkerSpec| out.push((m.name.to_string(), m.body.to_string(), m.pos));

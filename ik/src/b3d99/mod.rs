@@ -1,4 +1,4 @@
-//! B3D-99, the project's full-body biomechanical model (biomech spec §A): 99 qpos (nv 94),
+//! B3D-99, the project's full-body biomechanical model (docs/b3d99.md): 99 qpos (nv 94),
 //! 102 marker sites, 14 scale groups, knee rotation and varus/valgus locked.
 //!
 //! The model is generated from the table in [`table`] ([`generate_mjcf`]) and the generated
@@ -26,7 +26,7 @@ pub use build::{bodies, markers, BodyRow, JointRow};
 /// Number of generalized coordinates.
 pub const NQ: usize = 99;
 /// Number of velocity DOFs: 99 − 1 (free: quaternion 4 → angular velocity 3) − 4 (balls). The
-/// spec's "nv = 98" miscounts; 94 is what MuJoCo compiles.
+/// count of 98 once quoted for it is wrong; 94 is what MuJoCo compiles (docs/b3d99.md).
 pub const NV: usize = 94;
 /// Number of marker sites.
 pub const NMARKERS: usize = 102;
@@ -46,7 +46,7 @@ pub fn generate_mjcf() -> String {
 pub struct B3d99 {
     /// The compiled kinematic tree (MuJoCo order).
     pub model: Model,
-    /// Marker names in the specified order (87 MoVi, 10 fingertips, 5 face).
+    /// Marker names in the model's order (87 MoVi, 10 fingertips, 5 face; docs/b3d99.md#markers).
     pub marker_names: Vec<String>,
     /// Site index (MuJoCo order) of each marker.
     pub marker_sites: Vec<usize>,

@@ -8,7 +8,7 @@
 //!
 //! Geometry (metres, for a 1.75 m / 75 kg adult):
 //! - pelvis, feet, torso→head/shoulder and arm offsets: the OpenSim Rajagopal (2015) skeleton as
-//!   used by the public PBL MuJoCo humanoid (biomech spec §D);
+//!   used by the public PBL MuJoCo humanoid (docs/b3d99.md#where-the-geometry-comes-from);
 //! - thigh and shank: Winter's segment fractions of stature (0.245 H, 0.246 H), split as
 //!   0.41 m / 0.42 m so the pelvis height 0.975 m leaves the sole at about ground level;
 //! - lumbar spine: the L5/S1→T12/L1 span (0.186 m) split over five levels of 40, 38, 37, 36,
@@ -30,7 +30,7 @@ pub enum Side {
     Both,
 }
 
-/// Scale groups (spec §A.3), in the order of the 14 group values δ.
+/// Scale groups (docs/b3d99.md#scale-groups), in the order of the 14 group values δ.
 pub const GROUPS: [&str; 14] = [
     "trunk",
     "thigh_r",
@@ -93,7 +93,7 @@ pub struct HingeSpec {
     /// Range in radians; positive values follow the sign convention in the joint's doc.
     pub range: [f64; 2],
     /// Present in the model but held at 0 unless the caller frees it (knee rotation and
-    /// varus/valgus, paper §Methods).
+    /// varus/valgus, the B3D paper, Methods).
     pub locked: bool,
 }
 

@@ -128,7 +128,7 @@ fn check_params(m: &Model, qpos: &[f64], p: &Params) -> Result<(), FkError> {
     Ok(())
 }
 
-/// FK of one pose (MuJoCo `mj_kinematics`, with scales and offsets as in spec §A.3).
+/// FK of one pose (MuJoCo `mj_kinematics`, with scales and offsets as in docs/b3d99.md#scale-groups).
 pub fn forward(m: &Model, qpos: &[f64], p: &Params) -> Result<Fk, FkError> {
     check_params(m, qpos, p)?;
     let nb = m.bodies.len();

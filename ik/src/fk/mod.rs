@@ -1,7 +1,7 @@
 //! Forward kinematics of a compiled MJCF model with per-body scales and marker offsets, its
 //! derivatives, and the batched GPU version.
 //!
-//! Semantics are MuJoCo's `mj_kinematics` (biomech spec §E): a body's frame is its parent's
+//! Semantics are MuJoCo's `mj_kinematics`: a body's frame is its parent's
 //! frame moved by `s_parent · body_pos` and turned by `body_quat`, then each of its joints in
 //! declaration order (slides translate along the current axis; hinges and balls rotate about
 //! the current frame, keeping the joint anchor fixed); free joints take the pose from qpos.

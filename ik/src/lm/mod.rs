@@ -1,4 +1,4 @@
-//! Staged Levenberg–Marquardt inverse kinematics (biomech spec §C, paper Methods and A.8):
+//! Staged Levenberg–Marquardt inverse kinematics (the B3D paper, Methods and Appendix A.8):
 //! fit pose, scale-group deltas and marker offsets of a body model to observed markers.
 //!
 //! Objective, as a sum of squared residuals:

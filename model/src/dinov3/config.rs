@@ -179,7 +179,7 @@ mod tests {
 
     #[test]
     fn hub_hidden_widths_and_parameter_counts_match_the_spec() {
-        // FFN widths from the hub rules; parameter counts of the original checkpoints (spec §1).
+        // FFN widths from the hub rules; parameter counts of the original checkpoints (DINOv3 release).
         let want = [
             (Variant::S16, 1536, 21_601_152u64),
             (Variant::SPlus16, 1536, 28_697_472),

@@ -97,7 +97,7 @@ pub fn corrective_feature(r: [f64; 3]) -> [f64; 6] {
 }
 
 /// Converts rig points `[N·3]` (cm, model axes, Y up) to SAM-3D-Body's camera frame: metres with
-/// y and z negated (spec sam3d_body.md §4.5 step 8); rotations are not flipped upstream.
+/// y and z negated (docs/conventions.md#camera-frame-sam-3d-body-and-mhr); rotations are not flipped upstream.
 pub fn to_camera_metres(points_cm: &[f64]) -> Vec<f64> {
     points_cm.chunks_exact(3).flat_map(|p| [p[0] / 100.0, -p[1] / 100.0, -p[2] / 100.0]).collect()
 }

@@ -1,4 +1,4 @@
-//! Image-side conditioning between the backbone and the decoder (spec sam3d_body.md §3): the
+//! Image-side conditioning between the backbone and the decoder (docs/architecture.md#data-flow): the
 //! `no_mask_embed` added to the features, the per-pixel camera-ray map of each crop, its
 //! antialiased ×1/16 bilinear downsample, the 99 ray Fourier channels, the 1×1 conv over
 //! `[features; Fourier]` with its channel LayerNorm (the decoder context and the map the keypoint
@@ -441,7 +441,7 @@ mod tests {
     #[test]
     fn antialias_taps_are_biased_at_the_borders_only() {
         let c = centres(512, 32);
-        // Spec §3.3: interior outputs sit at 16i + 7.5, the truncated border windows at
+        // As upstream's antialiased resize: interior outputs sit at 16i + 7.5, the truncated border windows at
         // 9.027 and 501.973.
         assert!((c[0] - 9.027).abs() < 1e-3, "{}", c[0]);
         assert!((c[31] - 501.973).abs() < 1e-3, "{}", c[31]);

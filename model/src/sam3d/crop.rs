@@ -1,5 +1,5 @@
-//! Person-crop pre-processing as SAM-3D-Body's data pipeline does it (spec sam3d_body.md §1.2–§1.4,
-//! §3.4): box → centre and square side S, the affine matrix `cv2.getAffineTransform` returns for
+//! Person-crop pre-processing as SAM-3D-Body's data pipeline does it (docs/architecture.md#data-flow):
+//! box → centre and square side S, the affine matrix `cv2.getAffineTransform` returns for
 //! the three reference points, OpenCV 4.x `warpAffine(INTER_LINEAR)` with its fixed-point
 //! arithmetic, ImageNet normalisation, default intrinsics and the CLIFF condition vector.
 //!

@@ -1,5 +1,5 @@
-//! The promptable body decoder of SAM-3D-Body ("body" inference type, spec sam3d_body.md §1.5,
-//! §4.1–§4.4): token construction, the transformer layers, the heads with MHR after every layer,
+//! The promptable body decoder of SAM-3D-Body ("body" inference type, docs/architecture.md#data-flow):
+//! token construction, the transformer layers, the heads with MHR after every layer,
 //! the keypoint-token updates between layers and the hand-box head — on the CPU (this file, the
 //! plain-Rust reference) and on the GPU ([`super::decoder_gpu`]).
 //!
@@ -162,7 +162,7 @@ pub struct DecoderTrace {
     pub hands: HandBoxes,
 }
 
-/// SAM-3D-Body outputs for one person (spec §1.6, "body" inference type).
+/// SAM-3D-Body outputs for one person ("body" inference type, upstream's per-person outputs).
 #[derive(Clone, Debug)]
 pub struct BodyOutput {
     /// Focal length K[0,0].

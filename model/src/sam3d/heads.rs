@@ -1,4 +1,4 @@
-//! Pose and camera heads with MHR in the loop (spec sam3d_body.md §4.3, §4.5, §4.6, §5.1 step 1):
+//! Pose and camera heads with MHR in the loop (frames and rotation orders: docs/conventions.md):
 //! the 519-number pose vector → 204 MHR model parameters (6D global rotation as roma "ZYX",
 //! body continuous pose → 133 Euler parameters, hand PCA → 27 angles per hand, scale PCA), the MHR
 //! rig forward, 70 keypoints, weak-perspective camera → translation and the 2D projection.

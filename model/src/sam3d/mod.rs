@@ -1,5 +1,5 @@
 //! SAM-3D-Body "body" path: person crop and camera conditioning, the promptable decoder, the
-//! pose/camera heads and the MHR rig in the loop (spec: sam3d_body.md).
+//! pose/camera heads and the MHR rig in the loop (docs/architecture.md#image-to-mhr).
 
 pub mod condition;
 pub mod crop;

@@ -1,6 +1,6 @@
 //! Batched GPU forward of the MHR rig, in the reference order: blendshapes → parameter transform
-//! → skeleton FK → pose correctives → linear blend skinning → keypoints (spec: shared/specs/mhr.md
-//! §1–§7, sam3d_body.md §4.5 and appendix A).
+//! → skeleton FK → pose correctives → linear blend skinning → keypoints (as upstream MHR's forward
+//! and SAM-3D-Body's MHR head run it; docs/architecture.md#image-to-mhr).
 //!
 //! The rig goes to the device once ([`GpuRig::upload`]); [`GpuRig::forward`] records every stage
 //! into one engine [`Batch`]. Dense products use the engine's matmul: the blendshapes as
