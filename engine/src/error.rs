@@ -76,6 +76,15 @@ pub enum EngineError {
         /// Elements given.
         got: usize,
     },
+    /// `B3D_DUMP_WGSL` asked for kernel texts that could not be written.
+    #[error("B3D_DUMP_WGSL: could not write {path}: {source}")]
+    DumpWgsl {
+        /// The dump file.
+        path: String,
+        /// The I/O error.
+        #[source]
+        source: std::io::Error,
+    },
     /// A WGSL kernel failed to compile or a pipeline failed validation.
     #[error("kernel '{kernel}' failed to build: {message}")]
     Kernel {

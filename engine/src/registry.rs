@@ -137,6 +137,7 @@ impl Gpu {
         full.push_str(kernel.source);
         let web = self.info().backend == wgpu::Backend::BrowserWebGpu;
         let text = hoist_directives(&preprocess(kernel.name, &full, &defines)?, web);
+        crate::dump::dump_if_asked(kernel.name, entry, &text)?;
         let label = format!("{}::{entry}", kernel.name);
         let device = self.device();
         #[cfg(not(target_arch = "wasm32"))]
