@@ -4,6 +4,8 @@
 //! is assembled from three crates: [`engine`] (GPU context, tensors, WGSL kernels), [`model`]
 //! (networks and body rig) and [`ik`] (body model, kinematics, Levenberg–Marquardt).
 
+#![cfg_attr(not(test), warn(clippy::unwrap_used))]
+
 pub use b3d_engine as engine;
 pub use b3d_ik as ik;
 #[cfg(feature = "model")]

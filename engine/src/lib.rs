@@ -5,6 +5,8 @@
 //! [`registry`]; a [`Batch`] records many kernels into one submission. Every kernel in [`ops`]
 //! has a plain-Rust reference next to its dispatch code.
 
+#![cfg_attr(not(test), warn(clippy::unwrap_used))]
+
 pub mod batch;
 pub mod dump;
 pub mod error;

@@ -1,6 +1,8 @@
 //! b3d-ik: the MJCF loader, the B3D-99 body model, segment scaling, forward kinematics,
 //! Jacobians and Levenberg–Marquardt inverse kinematics, built on `b3d-engine`.
 
+#![cfg_attr(not(test), warn(clippy::unwrap_used))]
+
 pub use b3d_engine as engine;
 pub mod angles;
 pub mod b3d99;

@@ -3,6 +3,8 @@
 //!
 //! Filled by the DINOv3, SAM-3D-Body and MHR issues; the engine's ops are its building blocks.
 
+#![cfg_attr(not(test), warn(clippy::unwrap_used))]
+
 pub use b3d_engine as engine;
 pub mod dinov3;
 pub mod mhr;

@@ -4,6 +4,8 @@
 //! fit of one file give the same angles). This module is the target-independent core under
 //! those bindings: marker text in, flat arrays out, testable natively.
 
+#![cfg_attr(not(test), warn(clippy::unwrap_used))]
+
 #[cfg(target_arch = "wasm32")]
 mod wasm;
 
