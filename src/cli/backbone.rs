@@ -10,7 +10,9 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{bail, Context};
-use b3d_wgpu::model::dinov3::{Dinov3, ForwardOptions, LoadOptions, Precision, Variant, IMAGENET_MEAN, IMAGENET_STD};
+use b3d_wgpu::model::dinov3::{Dinov3, ForwardOptions, LoadOptions, Variant, IMAGENET_MEAN, IMAGENET_STD};
+
+use super::PrecisionArg;
 use b3d_wgpu::tensorio::{write_f32, OutTensor, TensorFile};
 
 /// Arguments of `backbone`.
@@ -32,8 +34,8 @@ pub struct Args {
     #[arg(long)]
     heads: Option<usize>,
     /// Weight matrices on the device: auto (f16 for 16-bit files), f32 or f16.
-    #[arg(long, default_value = "auto", value_parser = ["auto", "f32", "f16"])]
-    precision: String,
+    #[arg(long, value_enum, default_value_t = PrecisionArg::Auto)]
+    precision: PrecisionArg,
     /// Skip the per-layer hidden states (smaller output).
     #[arg(long)]
     no_hidden_states: bool,
@@ -42,11 +44,7 @@ pub struct Args {
 /// Load the backbone, run it once and write its outputs.
 pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
     let gpu = b3d_wgpu::open_gpu(adapter).context("opening a GPU")?;
-    let precision = match args.precision.as_str() {
-        "f32" => Precision::F32,
-        "f16" => Precision::F16,
-        _ => Precision::Auto,
-    };
+    let precision = args.precision.into();
     let t0 = Instant::now();
     let model = Dinov3::load_with(&gpu, &args.weights, &LoadOptions { heads: args.heads, precision })
         .with_context(|| format!("loading DINOv3 weights from {}", args.weights.display()))?;

@@ -4,10 +4,10 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use super::PrecisionArg;
 use anyhow::{bail, Context};
 use b3d_wgpu::body::{mesh_obj, BodyEstimator, BodyOptions};
 use b3d_wgpu::metrics::write_atomic;
-use b3d_wgpu::model::dinov3::Precision;
 use b3d_wgpu::model::sam3d::crop::{Intrinsics, RgbImage};
 
 /// Arguments of `mhr`.
@@ -37,8 +37,8 @@ pub struct Args {
     #[arg(long)]
     heads: Option<usize>,
     /// Backbone weight matrices on the device: auto (f16 for 16-bit files), f32 or f16.
-    #[arg(long, default_value = "auto", value_parser = ["auto", "f32", "f16"])]
-    precision: String,
+    #[arg(long, value_enum, default_value_t = PrecisionArg::Auto)]
+    precision: PrecisionArg,
 }
 
 /// `n` comma-separated finite numbers.
@@ -80,11 +80,7 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
     let obj_path = args.obj.clone().unwrap_or_else(|| with_suffix(&args.image, ".mhr.obj"));
 
     let gpu = b3d_wgpu::open_gpu(adapter).context("opening a GPU")?;
-    let precision = match args.precision.as_str() {
-        "f32" => Precision::F32,
-        "f16" => Precision::F16,
-        _ => Precision::Auto,
-    };
+    let precision = args.precision.into();
     let t0 = Instant::now();
     let opts = BodyOptions { rig: args.rig.clone(), decoder_heads: args.heads, backbone_precision: precision };
     let est = BodyEstimator::load(&gpu, &args.weights, &opts)
