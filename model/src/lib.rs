@@ -1,9 +1,11 @@
-//! b3d-model: weights, the DINOv3 backbone, the SAM-3D-Body decoder and heads, the MHR body rig
-//! and the biomechanical head, built on `b3d-engine` kernels.
+//! b3d-model: safetensors weights, the DINOv3 backbone, the SAM-3D-Body decoder and heads and the
+//! MHR body rig, built on `b3d-engine` kernels.
 //!
-//! Filled by the DINOv3, SAM-3D-Body and MHR issues; the engine's ops are its building blocks.
+//! The biomechanical head (MHR outputs → B3D-99 coordinates) does not exist yet; it will live in
+//! this crate, on top of `b3d-ik`.
 
 pub use b3d_engine as engine;
 pub mod dinov3;
 pub mod mhr;
 pub mod sam3d;
+pub mod weights;
