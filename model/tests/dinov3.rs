@@ -4,8 +4,10 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+use b3d_engine::rng::Rng;
 use b3d_engine::testing::gpu;
 use b3d_model::dinov3::{Dinov3, Dinov3Error, Ffn, ForwardOptions, Layout, LoadOptions, Precision};
+use b3d_model::weights::{WeightsError, WeightsWriter};
 use safetensors::tensor::TensorView;
 use safetensors::{Dtype, SafeTensors};
 
@@ -126,7 +128,9 @@ fn run(model: &Dinov3, io: &Map) -> b3d_model::dinov3::Output {
 fn check_parity(name: &str, precision: Precision, rel: f32) {
     let (_g, gpu) = gpu();
     let (path, io) = fixture(name);
-    let model = Dinov3::load_with(&gpu, &path, &LoadOptions { heads: Some(heads(name)), precision }).unwrap();
+    let model =
+        Dinov3::load_with(&gpu, &path, &LoadOptions { heads: Some(heads(name)), precision, ..Default::default() })
+            .unwrap();
     assert_eq!(model.info().layout, Layout::Hf);
     assert_eq!(model.info().f16, precision == Precision::F16);
     let cfg = model.config();
@@ -344,7 +348,7 @@ fn a_truncated_file_is_a_format_error() {
     std::fs::write(&p, &bytes[..bytes.len() - 1000]).unwrap();
     let (_g, gpu) = gpu();
     let e = Dinov3::load(&gpu, &p).err().expect("a truncated file loaded");
-    assert!(matches!(e, Dinov3Error::Format { .. }), "{e:?}");
+    assert!(matches!(e, Dinov3Error::Weights(WeightsError::Format { .. })), "{e:?}");
     let msg = e.to_string();
     assert!(msg.contains("truncated.safetensors") && msg.contains("truncated or corrupt"), "{msg}");
 }
@@ -354,10 +358,12 @@ fn a_wrong_dtype_names_the_tensor() {
     let (path, _) = fixture("mlp");
     let e = load_err(&read(&path), "int.safetensors", &[("layer.2.attention.o_proj.weight", Dtype::I32)]);
     assert!(
-        matches!(&e, Dinov3Error::Dtype { tensor, found: Dtype::I32, .. } if tensor == "layer.2.attention.o_proj.weight"),
+        matches!(&e, Dinov3Error::Weights(WeightsError::Dtype { tensor, found: Dtype::I32, .. })
+            if tensor == "layer.2.attention.o_proj.weight"),
         "{e:?}"
     );
-    assert!(e.to_string().contains("I32") && e.to_string().contains("F32, F16 or BF16"), "{e}");
+    let msg = e.to_string();
+    assert!(msg.contains("int.safetensors") && msg.contains("I32") && msg.contains("F32, F64, F16 or BF16"), "{msg}");
 }
 
 #[test]
@@ -366,8 +372,11 @@ fn a_missing_tensor_is_named_with_its_shape() {
     let mut m = read(&path);
     m.remove("layer.1.norm2.bias");
     let e = load_err(&m, "missing.safetensors", &[]);
-    assert!(matches!(&e, Dinov3Error::MissingTensor { tensor, .. } if tensor == "layer.1.norm2.bias"), "{e:?}");
-    assert!(e.to_string().contains("[64]"), "{e}");
+    assert!(
+        matches!(&e, Dinov3Error::Weights(WeightsError::MissingTensor { tensor, .. }) if tensor == "layer.1.norm2.bias"),
+        "{e:?}"
+    );
+    assert!(e.to_string().contains("missing.safetensors") && e.to_string().contains("[64]"), "{e}");
 }
 
 #[test]
@@ -377,10 +386,11 @@ fn a_misshaped_tensor_reports_expected_and_found() {
     m.insert("layer.0.mlp.up_proj.bias".into(), (vec![127], vec![0.0; 127]));
     let e = load_err(&m, "shape.safetensors", &[]);
     assert!(
-        matches!(&e, Dinov3Error::Shape { tensor, found, .. } if tensor == "layer.0.mlp.up_proj.bias" && found == &[127]),
+        matches!(&e, Dinov3Error::Weights(WeightsError::Shape { tensor, found, .. })
+            if tensor == "layer.0.mlp.up_proj.bias" && found == &[127]),
         "{e:?}"
     );
-    assert!(e.to_string().contains("[128]"), "{e}");
+    assert!(e.to_string().contains("shape.safetensors") && e.to_string().contains("[128]"), "{e}");
 }
 
 #[test]
@@ -430,4 +440,129 @@ fn stored_rope_periods_are_used_instead_of_recomputed_ones() {
     let got = run(&Dinov3::load(&gpu, &p).unwrap(), &io).last_hidden_state.read_f32().unwrap();
     let diff = got.iter().zip(&want).fold(0.0f32, |a, (g, w)| a.max((g - w).abs()));
     assert!(diff > 1e-4, "changing the stored periods changed the output by only {diff:e}");
+}
+
+/// A directory of its own for a test that puts a `config.json` beside its weights (the shared
+/// temp directory of the other tests must not get one).
+fn own_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("b3d-dinov3-{name}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// The mlp fixture's tensors, shapes and names with random values: a transformers checkpoint of
+/// D 64, 3 layers, MLP 128 that the fixture's generator did not see.
+fn random_checkpoint(seed: u64) -> WeightsWriter {
+    let (path, _) = fixture("mlp");
+    let mut rng = Rng::new(seed);
+    let mut w = WeightsWriter::new();
+    for (name, (shape, _)) in read(&path) {
+        let n: usize = shape.iter().product();
+        let vals = if name.ends_with("norm1.weight") || name.ends_with("norm2.weight") || name == "norm.weight" {
+            rng.vec(n, 0.9, 1.1)
+        } else if name.contains("layer_scale") {
+            // Large layer scales, so that attention (and with it the head split) shapes the output.
+            rng.vec(n, 0.5, 1.0)
+        } else {
+            let fan_in: usize = shape[1..].iter().product::<usize>().max(1);
+            // Sharp attention (large q and k) makes the head split matter; near-uniform
+            // attention would average the same tokens whatever the heads.
+            let gain = if name.contains("q_proj.weight") || name.contains("k_proj.weight") { 4.0 } else { 1.0 };
+            let a = gain / (fan_in as f32).sqrt();
+            rng.vec(n, -a, a)
+        };
+        w.f32(&name, &shape, &vals).unwrap();
+    }
+    w
+}
+
+fn config_json(heads: usize, layers: usize) -> String {
+    let text = std::fs::read_to_string(Path::new(FIXTURES).join("mlp_config.json")).unwrap();
+    text.replace("\"num_attention_heads\": 4", &format!("\"num_attention_heads\": {heads}"))
+        .replace("\"num_hidden_layers\": 3", &format!("\"num_hidden_layers\": {layers}"))
+}
+
+#[test]
+fn config_json_beside_a_transformers_checkpoint_gives_the_heads() {
+    let (_g, gpu) = gpu();
+    let (path, io) = fixture("mlp");
+    let dir = own_dir("config-fixture");
+    let weights = dir.join("model.safetensors");
+    std::fs::copy(&path, &weights).unwrap();
+    std::fs::copy(Path::new(FIXTURES).join("mlp_config.json"), dir.join("config.json")).unwrap();
+    // No heads option: 4 heads of 16 channels come from config.json (the guess would be 1 × 64).
+    let model = Dinov3::load(&gpu, &weights).unwrap();
+    assert_eq!(model.config().heads, 4);
+    assert_eq!(model.info().config_file.as_deref(), Some(dir.join("config.json").display().to_string().as_str()));
+    assert!(model.info().assumed.is_empty(), "{:?}", model.info().assumed);
+    let (_, want) = &io["last_hidden_state"];
+    assert_rel("config.json heads", &run(&model, &io).last_hidden_state.read_f32().unwrap(), want, 1e-4);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn heads_of_a_random_head_dim_32_checkpoint_come_from_its_config() {
+    let (_g, gpu) = gpu();
+    let (_, io) = fixture("mlp");
+    let ckpt = random_checkpoint(32);
+    let with = own_dir("config-hd32");
+    ckpt.write(with.join("model.safetensors")).unwrap();
+    std::fs::write(with.join("config.json"), config_json(2, 3)).unwrap();
+    let bare = own_dir("config-hd32-bare");
+    ckpt.write(bare.join("model.safetensors")).unwrap();
+
+    let from_config = Dinov3::load(&gpu, with.join("model.safetensors")).unwrap();
+    assert_eq!((from_config.config().heads, from_config.config().head_dim()), (2, 32));
+    assert!(from_config.info().assumed.is_empty(), "{:?}", from_config.info().assumed);
+    let got = run(&from_config, &io).last_hidden_state.read_f32().unwrap();
+    let explicit =
+        Dinov3::load_with(&gpu, bare.join("model.safetensors"), &LoadOptions { heads: Some(2), ..Default::default() })
+            .unwrap();
+    assert_eq!(got, run(&explicit, &io).last_hidden_state.read_f32().unwrap());
+
+    // Without the config the head count is a guess (one 64-wide head), which changes the output
+    // well beyond rounding, and the loader says so.
+    let guessed = Dinov3::load(&gpu, bare.join("model.safetensors")).unwrap();
+    assert_eq!(guessed.config().heads, 1);
+    let assumed = &guessed.info().assumed;
+    let heads = assumed.iter().find(|a| a.starts_with("num_attention_heads")).expect("heads not reported");
+    assert!(heads.contains("64-wide") && heads.contains("config.json"), "{heads}");
+    for key in ["layer_norm_eps", "rope_theta", "hidden_act"] {
+        assert!(assumed.iter().any(|a| a.starts_with(key)), "{key} not reported: {assumed:?}");
+    }
+    let other = run(&guessed, &io).last_hidden_state.read_f32().unwrap();
+    let scale = got.iter().fold(0.0f32, |a, v| a.max(v.abs()));
+    let diff = got.iter().zip(&other).fold(0.0f32, |a, (x, y)| a.max((x - y).abs()));
+    eprintln!("one 64-wide head instead of two 32-wide: max |Δ| {diff:e}, max |out| {scale}");
+    assert!(diff > 0.05 * scale, "one 64-wide head changed the output by only {diff:e} (max {scale})");
+    std::fs::remove_dir_all(&with).unwrap();
+    std::fs::remove_dir_all(&bare).unwrap();
+}
+
+#[test]
+fn a_config_that_disagrees_with_the_tensors_is_named() {
+    let (_g, gpu) = gpu();
+    let dir = own_dir("config-bad");
+    random_checkpoint(5).write(dir.join("model.safetensors")).unwrap();
+    let config = dir.join("config.json");
+    std::fs::write(&config, config_json(2, 4)).unwrap();
+    let e = Dinov3::load(&gpu, dir.join("model.safetensors")).err().expect("a 4-layer config loaded 3 layers");
+    assert!(matches!(&e, Dinov3Error::Config { key, .. } if key == "num_hidden_layers"), "{e:?}");
+    let msg = e.to_string();
+    assert!(msg.contains(&config.display().to_string()) && msg.contains("is 4") && msg.contains("have 3"), "{msg}");
+
+    std::fs::write(&config, config_json(3, 3)).unwrap();
+    let e = Dinov3::load(&gpu, dir.join("model.safetensors")).err().expect("3 heads of a width 64 loaded");
+    assert!(matches!(&e, Dinov3Error::Config { key, .. } if key == "num_attention_heads"), "{e:?}");
+    let e =
+        Dinov3::load_with(&gpu, dir.join("model.safetensors"), &LoadOptions { heads: Some(4), ..Default::default() })
+            .err()
+            .expect("the heads option and config.json disagree");
+    assert!(e.to_string().contains("num_attention_heads"), "{e}");
+
+    std::fs::write(&config, "{ not json").unwrap();
+    let e = Dinov3::load(&gpu, dir.join("model.safetensors")).err().expect("a broken config.json was ignored");
+    assert!(matches!(&e, Dinov3Error::Config { key, .. } if key == "config.json"), "{e:?}");
+    assert!(e.to_string().contains(&config.display().to_string()), "{e}");
+    std::fs::remove_dir_all(&dir).unwrap();
 }

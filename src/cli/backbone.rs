@@ -28,7 +28,8 @@ pub struct Args {
     /// Size an image is resized to: `N` (square) or `HxW`, multiples of 16.
     #[arg(long, default_value = "224")]
     size: String,
-    /// Attention heads, for checkpoints whose head_dim is not the released variants' 64 (128 for the 7B).
+    /// Attention heads, for checkpoints without a config.json beside them whose head_dim is not the
+    /// released variants' 64 (128 for the 7B).
     #[arg(long)]
     heads: Option<usize>,
     /// Weight matrices on the device: auto (f16 for 16-bit files), f32 or f16.
@@ -48,7 +49,8 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
         _ => Precision::Auto,
     };
     let t0 = Instant::now();
-    let model = Dinov3::load_with(&gpu, &args.weights, &LoadOptions { heads: args.heads, precision })
+    let opts = LoadOptions { heads: args.heads, precision, ..Default::default() };
+    let model = Dinov3::load_with(&gpu, &args.weights, &opts)
         .with_context(|| format!("loading DINOv3 weights from {}", args.weights.display()))?;
     let cfg = model.config();
     let info = model.info();
@@ -66,6 +68,17 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
         if info.f16 { "f16" } else { "f32" },
         t0.elapsed().as_secs_f64()
     );
+    if let Some(c) = &info.config_file {
+        println!("config: {c}");
+    }
+    for a in &info.assumed {
+        println!("warning: {a}");
+    }
+    if info.assumed.iter().any(|a| a.starts_with("num_attention_heads")) {
+        println!(
+            "warning: pass --heads N or put the checkpoint's config.json beside the weights if the guess is wrong"
+        );
+    }
     let (shape, pixels) =
         read_input(&args.input, &args.size).with_context(|| format!("reading the input {}", args.input.display()))?;
     let t1 = Instant::now();

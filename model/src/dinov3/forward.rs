@@ -7,6 +7,7 @@
 //! block's activations, whatever the depth.
 
 use std::collections::HashMap;
+#[cfg(not(target_arch = "wasm32"))]
 use std::path::Path;
 use std::sync::Mutex;
 
@@ -15,7 +16,9 @@ use b3d_engine::{Batch, DType, Gpu, Tensor};
 
 use super::config::Config;
 use super::error::Dinov3Error;
+use super::hf_config::HfConfig;
 use super::weights::{self, BlockWeights, FfnWeights, LoadInfo, LoadOptions, Weights};
+use crate::weights::WeightsFile;
 
 /// A DINOv3 ViT backbone with its weights on one device.
 pub struct Dinov3 {
@@ -48,21 +51,38 @@ pub struct Output {
 
 impl Dinov3 {
     /// Load a checkpoint in any supported layout and dtype with default options.
+    #[cfg(not(target_arch = "wasm32"))]
     pub fn load(gpu: &Gpu, path: impl AsRef<Path>) -> Result<Dinov3, Dinov3Error> {
         Self::load_with(gpu, path, &LoadOptions::default())
     }
 
-    /// Load a checkpoint with explicit options (heads, device precision).
+    /// Load a checkpoint with explicit options (heads, device precision, config); a
+    /// transformers-layout file reads the `config.json` beside it unless `opts` gives a config.
+    #[cfg(not(target_arch = "wasm32"))]
     pub fn load_with(gpu: &Gpu, path: impl AsRef<Path>, opts: &LoadOptions) -> Result<Dinov3, Dinov3Error> {
         let path = path.as_ref();
-        let file = path.display().to_string();
-        let bytes = std::fs::read(path).map_err(|err| Dinov3Error::Io { file: file.clone(), err })?;
-        Self::from_bytes(gpu, &bytes, &file, opts)
+        let r = WeightsFile::open(path)?;
+        Self::build(gpu, &r, opts, || HfConfig::beside(path))
     }
 
-    /// Load from safetensors bytes; `file` names the source in errors.
+    /// Load from safetensors bytes; `file` names the source in errors. No config file is looked
+    /// for (give one in `opts`).
     pub fn from_bytes(gpu: &Gpu, bytes: &[u8], file: &str, opts: &LoadOptions) -> Result<Dinov3, Dinov3Error> {
-        let (weights, info) = weights::load(gpu, bytes, file, opts)?;
+        Self::from_weights(gpu, &WeightsFile::from_slice(bytes, file)?, opts)
+    }
+
+    /// Load from an opened weights file (which may hold other networks too).
+    pub fn from_weights(gpu: &Gpu, weights: &WeightsFile<'_>, opts: &LoadOptions) -> Result<Dinov3, Dinov3Error> {
+        Self::build(gpu, weights, opts, || Ok(None))
+    }
+
+    fn build(
+        gpu: &Gpu,
+        r: &WeightsFile<'_>,
+        opts: &LoadOptions,
+        find_config: impl FnOnce() -> Result<Option<HfConfig>, Dinov3Error>,
+    ) -> Result<Dinov3, Dinov3Error> {
+        let (weights, info) = weights::load(gpu, r, opts, find_config)?;
         Ok(Dinov3 { gpu: gpu.clone(), info, weights, rope: Mutex::new(HashMap::new()) })
     }
 
@@ -77,11 +97,13 @@ impl Dinov3 {
             config: config.clone(),
             f16,
             stored_periods: false,
+            config_file: None,
+            assumed: Vec::new(),
         };
         Ok(Dinov3 { gpu: gpu.clone(), info, weights, rope: Mutex::new(HashMap::new()) })
     }
 
-    /// The configuration inferred from the checkpoint.
+    /// The configuration inferred from the checkpoint (and its config, when there is one).
     pub fn config(&self) -> &Config {
         &self.info.config
     }

@@ -1,5 +1,5 @@
 //! DINOv3 ViT backbones (S/16 … 7B/16) on the engine's kernels, loading transformers, Meta and
-//! Comfy-Org checkpoints.
+//! Comfy-Org checkpoints (with the transformers `config.json` beside the weights when there is one).
 //!
 //! ```no_run
 //! # fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -14,12 +14,14 @@
 pub mod config;
 pub mod error;
 pub mod forward;
+pub mod hf_config;
 pub mod layout;
 pub mod weights;
 
 pub use config::{Config, Ffn, Variant};
 pub use error::Dinov3Error;
 pub use forward::{rope_tables, Dinov3, ForwardOptions, Output};
+pub use hf_config::HfConfig;
 pub use layout::Layout;
 pub use weights::{LoadInfo, LoadOptions, Precision};
 

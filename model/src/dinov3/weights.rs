@@ -1,16 +1,19 @@
-//! Loading a DINOv3 checkpoint (f32, f16 or bf16 safetensors, any of the three layouts) onto the
-//! device: the configuration is inferred from the tensors, every tensor is checked by name and
-//! shape before anything is uploaded, and q/k/v are fused into one qkv matrix per block.
+//! Loading a DINOv3 checkpoint (f32, f64, f16 or bf16 safetensors, any of the three layouts)
+//! onto the device: the configuration is inferred from the tensors (and a transformers
+//! `config.json` where one is given), every tensor is checked by name and shape before anything is
+//! uploaded, and q/k/v are fused into one qkv matrix per block.
 
 use std::collections::HashSet;
 
+use b3d_engine::rng::Rng;
 use b3d_engine::{Gpu, Tensor};
-use safetensors::tensor::TensorView;
-use safetensors::{Dtype, SafeTensorError, SafeTensors};
+use safetensors::Dtype;
 
 use super::config::{Config, Ffn};
 use super::error::Dinov3Error;
+use super::hf_config::{HfConfig, TensorFacts};
 use super::layout::{part, Layout, Names};
+use crate::weights::{Shape, WeightsError, WeightsFile};
 
 /// How the weight matrices are stored on the device (vectors are always f32).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -27,11 +30,15 @@ pub enum Precision {
 /// Options for [`super::Dinov3::load_with`].
 #[derive(Clone, Debug, Default)]
 pub struct LoadOptions {
-    /// Attention heads; `None` infers them (from Meta's stored RoPE periods, else head_dim 64,
-    /// or 128 for the 7B's width 4096, as in every released variant).
+    /// Attention heads; `None` takes them from the config, else infers them (from Meta's stored
+    /// RoPE periods, else head_dim 64, or 128 for the 7B's width 4096, as in every released
+    /// variant) and reports the guess in [`LoadInfo::assumed`].
     pub heads: Option<usize>,
     /// Storage of the weight matrices on the device.
     pub precision: Precision,
+    /// A transformers config to apply; `None` makes [`super::Dinov3::load_with`] read the
+    /// `config.json` beside a transformers-layout file, when there is one.
+    pub config: Option<HfConfig>,
 }
 
 /// Weights of one FFN.
@@ -68,151 +75,130 @@ pub(crate) struct Weights {
     pub norm: (Tensor, Tensor),
 }
 
-/// What was loaded: layout, prefix, configuration and storage.
+/// What was loaded: layout, prefix, configuration, where it came from and storage.
 #[derive(Clone, Debug)]
 pub struct LoadInfo {
     /// The naming layout found.
     pub layout: Layout,
     /// Prefix of the backbone's tensors in the file.
     pub prefix: String,
-    /// The configuration inferred from the tensors.
+    /// The configuration inferred from the tensors (and the config, when there is one).
     pub config: Config,
     /// True when the matrices live on the device as f16.
     pub f16: bool,
     /// True when the file stores RoPE periods (which are then used instead of recomputed ones).
     pub stored_periods: bool,
+    /// The transformers config applied, if any.
+    pub config_file: Option<String>,
+    /// Settings neither the tensors nor a config gave, each as `key: value assumed (why)`.
+    pub assumed: Vec<String>,
 }
 
-struct Reader<'a> {
-    file: String,
-    st: SafeTensors<'a>,
-}
-
-fn shape_str(s: &[&str]) -> String {
-    format!("[{}]", s.join(", "))
-}
-
-impl<'a> Reader<'a> {
-    fn get(&self, name: &str) -> Result<Option<TensorView<'a>>, Dinov3Error> {
-        match self.st.tensor(name) {
-            Ok(v) => Ok(Some(v)),
-            Err(SafeTensorError::TensorNotFound(_)) => Ok(None),
-            Err(err) => Err(Dinov3Error::Format { file: self.file.clone(), err }),
-        }
-    }
-
-    /// A tensor needed to infer the configuration: present and of rank `dims.len()`.
-    fn probe(&self, name: &str, dims: &[&str]) -> Result<Vec<usize>, Dinov3Error> {
-        let v = self.get(name)?.ok_or_else(|| Dinov3Error::MissingTensor {
-            file: self.file.clone(),
-            tensor: name.into(),
-            expected: shape_str(dims),
-        })?;
-        let s = v.shape().to_vec();
-        let fixed_ok = dims.iter().zip(&s).all(|(d, &n)| d.parse::<usize>().map(|want| want == n).unwrap_or(true));
-        if s.len() != dims.len() || !fixed_ok {
-            return Err(Dinov3Error::Shape {
-                file: self.file.clone(),
-                tensor: name.into(),
-                found: s,
-                expected: shape_str(dims),
-            });
-        }
-        Ok(s)
-    }
-
-    fn floats(&self, name: &str) -> Result<Vec<f32>, Dinov3Error> {
-        let v = self.get(name)?.ok_or_else(|| Dinov3Error::MissingTensor {
-            file: self.file.clone(),
-            tensor: name.into(),
-            expected: "(any)".into(),
-        })?;
-        let data = v.data();
-        Ok(match v.dtype() {
-            Dtype::F32 => data.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect(),
-            Dtype::F16 => data.chunks_exact(2).map(|b| half::f16::from_le_bytes([b[0], b[1]]).to_f32()).collect(),
-            Dtype::BF16 => data.chunks_exact(2).map(|b| half::bf16::from_le_bytes([b[0], b[1]]).to_f32()).collect(),
-            found => return Err(Dinov3Error::Dtype { file: self.file.clone(), tensor: name.into(), found }),
-        })
-    }
-
-    fn optional_floats(&self, name: &str) -> Result<Option<Vec<f32>>, Dinov3Error> {
-        if self.get(name)?.is_none() {
-            return Ok(None);
-        }
-        self.floats(name).map(Some)
-    }
-}
-
-/// Infer the configuration, check every tensor, then upload. `file` names the source in errors.
+/// Infer the configuration, check every tensor, then upload. `find_config` is asked for the
+/// transformers config beside the file when the file has transformers names and `opts` gives none.
 pub(crate) fn load(
     gpu: &Gpu,
-    bytes: &[u8],
-    file: &str,
+    r: &WeightsFile<'_>,
     opts: &LoadOptions,
+    find_config: impl FnOnce() -> Result<Option<HfConfig>, Dinov3Error>,
 ) -> Result<(Weights, LoadInfo), Dinov3Error> {
-    let st = SafeTensors::deserialize(bytes).map_err(|err| Dinov3Error::Format { file: file.into(), err })?;
-    let r = Reader { file: file.into(), st };
-    let all: Vec<&str> = r.st.names().into_iter().collect();
+    let file = r.file();
+    let all: Vec<&str> = r.names().iter().map(String::as_str).collect();
     let names = Names::detect(&all).map_err(|detail| Dinov3Error::Layout { file: file.into(), detail })?;
-    let config = infer_config(&r, &names, &all, opts)?;
+    let hf = match &opts.config {
+        Some(c) => Some(c.clone()),
+        None if names.layout == Layout::Hf => find_config()?,
+        None => None,
+    };
+    let (config, assumed) = infer_config(r, &names, &all, opts, hf.as_ref())?;
     config.validate().map_err(|detail| Dinov3Error::Invalid { file: file.into(), detail })?;
-    check(&r, &names, &config, &all)?;
+    check(r, &names, &config, &all)?;
 
-    let sixteen = matches!(r.get(&names.patch_weight())?.map(|v| v.dtype()), Some(Dtype::F16 | Dtype::BF16));
+    let sixteen = matches!(r.get(&names.patch_weight()).map(|v| v.dtype()), Some(Dtype::F16 | Dtype::BF16));
     let f16 = match opts.precision {
         Precision::Auto => sixteen,
         Precision::F32 => false,
         Precision::F16 => true,
     };
-    let up = Uploader { gpu, r: &r, f16 };
-    let stored_periods = names.periods().map(|p| r.get(&p).map(|v| v.is_some())).transpose()?.unwrap_or(false);
+    let up = Uploader { gpu, r, f16 };
+    let stored_periods = names.periods().is_some_and(|p| r.contains(&p));
     let weights = upload(&up, &names, &config)?;
-    Ok((weights, LoadInfo { layout: names.layout, prefix: names.prefix.clone(), config, f16, stored_periods }))
+    let info = LoadInfo {
+        layout: names.layout,
+        prefix: names.prefix.clone(),
+        config,
+        f16,
+        stored_periods,
+        config_file: hf.map(|c| c.file),
+        assumed,
+    };
+    Ok((weights, info))
 }
 
-fn infer_config(r: &Reader, names: &Names, all: &[&str], opts: &LoadOptions) -> Result<Config, Dinov3Error> {
-    let cls = r.probe(&names.cls(), &["1", "1", "D"])?;
+/// Shape of a tensor needed to infer the configuration, checked against `pattern`.
+fn probe(r: &WeightsFile<'_>, name: &str, pattern: impl Into<Shape>) -> Result<Vec<usize>, WeightsError> {
+    Ok(r.require::<f32>(name, pattern)?.shape().to_vec())
+}
+
+fn floats(r: &WeightsFile<'_>, name: &str) -> Result<Vec<f32>, WeightsError> {
+    r.values(name, Shape::any())
+}
+
+fn optional_floats(r: &WeightsFile<'_>, name: &str) -> Result<Option<Vec<f32>>, WeightsError> {
+    Ok(r.read_optional(name, Shape::any())?.map(|(_, v)| v))
+}
+
+fn infer_config(
+    r: &WeightsFile<'_>,
+    names: &Names,
+    all: &[&str],
+    opts: &LoadOptions,
+    hf: Option<&HfConfig>,
+) -> Result<(Config, Vec<String>), Dinov3Error> {
+    let cls = probe(r, &names.cls(), "[1, 1, D]")?;
     let d = cls[2];
-    let reg = r.probe(&names.registers(), &["1", "R", &d.to_string()])?;
-    let pw = r.probe(&names.patch_weight(), &[&d.to_string(), "C", "P", "P"])?;
+    let reg = probe(r, &names.registers(), format!("[1, R, D={d}]"))?;
+    let pw = probe(r, &names.patch_weight(), format!("[D={d}, C, P, P]"))?;
     if pw[2] != pw[3] {
-        return Err(Dinov3Error::Shape {
-            file: r.file.clone(),
+        return Err(WeightsError::Shape {
+            file: r.file().into(),
             tensor: names.patch_weight(),
             found: pw,
-            expected: format!("[{d}, C, P, P]"),
-        });
+            expected: format!("[D={d}, C, P, P] (square patches)"),
+        }
+        .into());
     }
     let layers = names.block_count(all);
     if layers == 0 {
-        return Err(Dinov3Error::MissingTensor {
-            file: r.file.clone(),
+        return Err(WeightsError::MissingTensor {
+            file: r.file().into(),
             tensor: names.block(0, part::NORM1_W, Ffn::Mlp),
             expected: format!("[{d}]"),
-        });
+            dtype: <f32 as crate::weights::Element>::ACCEPTS,
+        }
+        .into());
     }
-    let swiglu_probe = names.block(0, part::GATE_W, Ffn::SwiGlu);
-    let ffn = if r.get(&swiglu_probe)?.is_some() { Ffn::SwiGlu } else { Ffn::Mlp };
-    let up = r.probe(&names.block(0, part::UP_W, ffn), &["H", &d.to_string()])?;
+    let ffn = if r.contains(&names.block(0, part::GATE_W, Ffn::SwiGlu)) { Ffn::SwiGlu } else { Ffn::Mlp };
+    let up = probe(r, &names.block(0, part::UP_W, ffn), format!("[H, D={d}]"))?;
     let qkv_bias = match names.layout {
-        Layout::Meta => r.get(&names.block(0, part::QKV_B, ffn))?.is_some(),
-        _ => r.get(&names.block(0, part::Q_B, ffn))?.is_some() || r.get(&names.block(0, part::V_B, ffn))?.is_some(),
+        Layout::Meta => r.contains(&names.block(0, part::QKV_B, ffn)),
+        _ => r.contains(&names.block(0, part::Q_B, ffn)) || r.contains(&names.block(0, part::V_B, ffn)),
     };
-    let stored = match names.periods() {
-        Some(p) => r.get(&p)?.map(|v| v.shape().to_vec()),
-        None => None,
-    };
-    let heads = match (opts.heads, &stored) {
-        (Some(h), _) => h,
+    let stored = names.periods().and_then(|p| r.shape(&p).map(<[usize]>::to_vec));
+    let facts = TensorFacts {
+        heads_option: opts.heads,
         // Meta stores head_dim / 4 periods.
-        (None, Some(s)) if s.len() == 1 && s[0] > 0 && d.is_multiple_of(4 * s[0]) => d / (4 * s[0]),
-        _ => Config::default_heads(d),
+        heads_from_periods: match &stored {
+            Some(s) if s.len() == 1 && s[0] > 0 && d.is_multiple_of(4 * s[0]) => Some(d / (4 * s[0])),
+            _ => None,
+        },
+        stored_periods: stored.is_some(),
+        key_bias: names.layout != Layout::Meta && r.contains(&names.block(0, part::K_B, ffn)),
     };
-    Ok(Config {
+    let mut cfg = Config {
         hidden: d,
         layers,
-        heads,
+        heads: opts.heads.or(facts.heads_from_periods).unwrap_or_else(|| Config::default_heads(d)),
         intermediate: up[0],
         ffn,
         registers: reg[1],
@@ -221,48 +207,32 @@ fn infer_config(r: &Reader, names: &Names, all: &[&str], opts: &LoadOptions) -> 
         eps: 1e-5,
         rope_base: 100.0,
         qkv_bias,
-    })
+    };
+    if let Some(hf) = hf {
+        hf.apply(&mut cfg, &facts)?;
+    }
+    let assumed = HfConfig::missing(hf, &cfg, &facts);
+    Ok((cfg, assumed))
 }
 
 /// Every expected tensor present (unless optional) with its shape and a float dtype, and no
 /// tensor under the prefix that the model would silently ignore.
-fn check(r: &Reader, names: &Names, cfg: &Config, all: &[&str]) -> Result<(), Dinov3Error> {
+fn check(r: &WeightsFile<'_>, names: &Names, cfg: &Config, all: &[&str]) -> Result<(), Dinov3Error> {
     let expected = names.expected(cfg);
     for e in &expected {
-        match r.get(&e.name)? {
-            None if e.required => {
-                return Err(Dinov3Error::MissingTensor {
-                    file: r.file.clone(),
-                    tensor: e.name.clone(),
-                    expected: format!("{:?}", e.shape),
-                });
-            }
-            None => {}
-            Some(v) => {
-                if v.shape() != e.shape.as_slice() {
-                    return Err(Dinov3Error::Shape {
-                        file: r.file.clone(),
-                        tensor: e.name.clone(),
-                        found: v.shape().to_vec(),
-                        expected: format!("{:?}", e.shape),
-                    });
-                }
-                if !matches!(v.dtype(), Dtype::F32 | Dtype::F16 | Dtype::BF16) {
-                    return Err(Dinov3Error::Dtype { file: r.file.clone(), tensor: e.name.clone(), found: v.dtype() });
-                }
-            }
+        if e.required {
+            r.require::<f32>(&e.name, &e.shape)?;
+        } else {
+            r.find::<f32>(&e.name, &e.shape)?;
         }
     }
     let known: HashSet<&str> = expected.iter().map(|e| e.name.as_str()).collect();
-    let mut extra: Vec<&&str> =
-        all.iter().filter(|n| n.starts_with(names.prefix.as_str()) && !known.contains(**n)).collect();
-    extra.sort();
-    if let Some(n) = extra.first() {
-        let found = r.get(n)?.map(|v| v.shape().to_vec()).unwrap_or_default();
+    let extra = all.iter().find(|n| n.starts_with(names.prefix.as_str()) && !known.contains(**n));
+    if let Some(n) = extra {
         return Err(Dinov3Error::ExtraTensor {
-            file: r.file.clone(),
+            file: r.file().into(),
             tensor: n.to_string(),
-            found,
+            found: r.shape(n).map(<[usize]>::to_vec).unwrap_or_default(),
             layout: names.layout.name(),
         });
     }
@@ -271,13 +241,13 @@ fn check(r: &Reader, names: &Names, cfg: &Config, all: &[&str]) -> Result<(), Di
 
 struct Uploader<'a, 'b> {
     gpu: &'a Gpu,
-    r: &'a Reader<'b>,
+    r: &'a WeightsFile<'b>,
     f16: bool,
 }
 
 impl Uploader<'_, '_> {
     fn vector(&self, name: &str) -> Result<Tensor, Dinov3Error> {
-        let v = self.r.floats(name)?;
+        let v = floats(self.r, name)?;
         Ok(Tensor::from_f32(self.gpu, &[v.len()], &v)?)
     }
 
@@ -290,7 +260,7 @@ impl Uploader<'_, '_> {
     }
 
     fn matrix(&self, name: &str, shape: &[usize]) -> Result<Tensor, Dinov3Error> {
-        let v = self.r.floats(name)?;
+        let v = floats(self.r, name)?;
         self.matrix_data(shape, &v)
     }
 
@@ -302,21 +272,19 @@ impl Uploader<'_, '_> {
 fn upload(up: &Uploader, names: &Names, cfg: &Config) -> Result<Weights, Dinov3Error> {
     let (d, h) = (cfg.hidden, cfg.intermediate);
     let r = up.r;
-    let mut prefix = r.floats(&names.cls())?;
-    prefix.extend(r.floats(&names.registers())?);
+    let mut prefix = floats(r, &names.cls())?;
+    prefix.extend(floats(r, &names.registers())?);
     let prefix_tokens = Tensor::from_f32(up.gpu, &[1, cfg.prefix(), d], &prefix)?;
     let patch_w = up.matrix(&names.patch_weight(), &[d, cfg.channels, cfg.patch, cfg.patch])?;
     let patch_b = up.vector(&names.patch_bias())?;
-    let periods = match names.periods().map(|p| r.optional_floats(&p)).transpose()?.flatten() {
-        Some(p) => {
+    let stored = match names.periods() {
+        Some(name) => optional_floats(r, &name)?.map(|p| (name, p)),
+        None => None,
+    };
+    let periods = match stored {
+        Some((name, p)) => {
             if p.iter().any(|v| !v.is_finite() || *v <= 0.0) {
-                return Err(Dinov3Error::Invalid {
-                    file: r.file.clone(),
-                    detail: format!(
-                        "tensor `{}` holds a non-positive or non-finite RoPE period",
-                        names.periods().unwrap_or_default()
-                    ),
-                });
+                return Err(r.invalid(&name, "holds a non-positive or non-finite RoPE period").into());
             }
             p
         }
@@ -364,17 +332,14 @@ fn qkv(up: &Uploader, names: &Names, cfg: &Config, i: usize) -> Result<(Tensor, 
     let r = up.r;
     let b = |p: &str| names.block(i, p, cfg.ffn);
     let (w, bias) = if names.layout == Layout::Meta {
-        let w = r.floats(&b(part::QKV_W))?;
-        let bias = match r.optional_floats(&b(part::QKV_B))? {
+        let w = floats(r, &b(part::QKV_W))?;
+        let bias = match optional_floats(r, &b(part::QKV_B))? {
             Some(mut bias) => {
-                match r.optional_floats(&b(part::QKV_MASK))? {
+                match optional_floats(r, &b(part::QKV_MASK))? {
                     // The original multiplies the bias by this buffer (1 for q and v, 0 for k).
                     Some(mask) => {
                         if mask.iter().any(|m| !m.is_finite()) {
-                            return Err(Dinov3Error::Invalid {
-                                file: r.file.clone(),
-                                detail: format!("tensor `{}` holds non-finite values", b(part::QKV_MASK)),
-                            });
+                            return Err(r.invalid(&b(part::QKV_MASK), "holds non-finite values").into());
                         }
                         bias.iter_mut().zip(&mask).for_each(|(v, m)| *v *= m);
                     }
@@ -386,13 +351,13 @@ fn qkv(up: &Uploader, names: &Names, cfg: &Config, i: usize) -> Result<(Tensor, 
         };
         (w, bias)
     } else {
-        let mut w = r.floats(&b(part::Q_W))?;
-        w.extend(r.floats(&b(part::K_W))?);
-        w.extend(r.floats(&b(part::V_W))?);
+        let mut w = floats(r, &b(part::Q_W))?;
+        w.extend(floats(r, &b(part::K_W))?);
+        w.extend(floats(r, &b(part::V_W))?);
         let bias = if cfg.qkv_bias {
-            let mut bias = r.floats(&b(part::Q_B))?;
-            bias.extend(r.optional_floats(&b(part::K_B))?.unwrap_or_else(|| vec![0.0; d]));
-            bias.extend(r.floats(&b(part::V_B))?);
+            let mut bias = floats(r, &b(part::Q_B))?;
+            bias.extend(optional_floats(r, &b(part::K_B))?.unwrap_or_else(|| vec![0.0; d]));
+            bias.extend(floats(r, &b(part::V_B))?);
             Some(bias)
         } else {
             None
@@ -407,42 +372,24 @@ fn qkv(up: &Uploader, names: &Names, cfg: &Config, i: usize) -> Result<(Tensor, 
     Ok((wt, bt))
 }
 
-/// Deterministic SplitMix64 uniform numbers (no dependency needed for random weights).
-struct SplitMix(u64);
-
-impl SplitMix {
-    fn uniform(&mut self, n: usize, lo: f32, hi: f32) -> Vec<f32> {
-        (0..n)
-            .map(|_| {
-                self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-                let mut z = self.0;
-                z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-                z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-                z ^= z >> 31;
-                lo + (hi - lo) * ((z >> 40) as f32 / (1u64 << 24) as f32)
-            })
-            .collect()
-    }
-}
-
 /// Random weights of `cfg` (for benches and smoke tests): matrices uniform in ±1/√fan_in,
 /// norms near 1, small biases and layer scales, so activations stay finite at any depth.
 pub(crate) fn random(gpu: &Gpu, cfg: &Config, seed: u64, f16: bool) -> Result<Weights, Dinov3Error> {
     let (d, h) = (cfg.hidden, cfg.intermediate);
-    let mut rng = SplitMix(seed);
-    let mat = |rng: &mut SplitMix, shape: &[usize]| -> Result<Tensor, Dinov3Error> {
+    let mut rng = Rng::new(seed);
+    let mat = |rng: &mut Rng, shape: &[usize]| -> Result<Tensor, Dinov3Error> {
         let fan_in: usize = shape[1..].iter().product();
         let a = 1.0 / (fan_in as f32).sqrt();
-        let v = rng.uniform(shape.iter().product(), -a, a);
+        let v = rng.vec(shape.iter().product(), -a, a);
         Ok(if f16 { Tensor::from_f32_as_f16(gpu, shape, &v)? } else { Tensor::from_f32(gpu, shape, &v)? })
     };
-    let v = |rng: &mut SplitMix, n: usize, lo: f32, hi: f32| -> Result<Tensor, Dinov3Error> {
-        Ok(Tensor::from_f32(gpu, &[n], &rng.uniform(n, lo, hi))?)
+    let v = |rng: &mut Rng, n: usize, lo: f32, hi: f32| -> Result<Tensor, Dinov3Error> {
+        Ok(Tensor::from_f32(gpu, &[n], &rng.vec(n, lo, hi))?)
     };
-    let prefix_tokens = Tensor::from_f32(gpu, &[1, cfg.prefix(), d], &rng.uniform(cfg.prefix() * d, -1.0, 1.0))?;
+    let prefix_tokens = Tensor::from_f32(gpu, &[1, cfg.prefix(), d], &rng.vec(cfg.prefix() * d, -1.0, 1.0))?;
     let patch_w = mat(&mut rng, &[d, cfg.channels, cfg.patch, cfg.patch])?;
     let patch_b = v(&mut rng, d, -0.1, 0.1)?;
-    let lin = |r: &mut SplitMix, out: usize, inp: usize| -> Result<(Tensor, Tensor), Dinov3Error> {
+    let lin = |r: &mut Rng, out: usize, inp: usize| -> Result<(Tensor, Tensor), Dinov3Error> {
         Ok((mat(r, &[out, inp])?, v(r, out, -0.1, 0.1)?))
     };
     let mut blocks = Vec::with_capacity(cfg.layers);
