@@ -7,7 +7,8 @@
 use std::time::{Duration, Instant};
 
 use b3d_engine::{Batch, Gpu, GpuOptions, Tensor};
-use b3d_model::mhr::synth::{random_rig, SynthRng, SynthSpec};
+use b3d_model::engine::rng::Rng;
+use b3d_model::mhr::synth::{random_rig, uniform_vec, SynthSpec};
 use b3d_model::mhr::{CpuOptions, ForwardOptions, GpuRig, MhrInputs, MhrRig, UploadOptions, VertexSet};
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 
@@ -23,12 +24,12 @@ struct Inputs {
     expr: Tensor,
 }
 
-fn inputs(gpu: &Gpu, rig: &MhrRig, b: usize, rng: &mut SynthRng) -> Inputs {
+fn inputs(gpu: &Gpu, rig: &MhrRig, b: usize, rng: &mut Rng) -> Inputs {
     let t = |shape: &[usize], d: Vec<f32>| Tensor::from_f32(gpu, shape, &d).expect("upload");
     Inputs {
-        identity: t(&[b, rig.identity_count], rng.vec(b * rig.identity_count, -1.0, 1.0)),
-        model_params: t(&[b, rig.model_params], rng.vec(b * rig.model_params, -0.5, 0.5)),
-        expr: t(&[b, rig.expr_count], rng.vec(b * rig.expr_count, 0.0, 0.5)),
+        identity: t(&[b, rig.identity_count], uniform_vec(rng, b * rig.identity_count, -1.0, 1.0)),
+        model_params: t(&[b, rig.model_params], uniform_vec(rng, b * rig.model_params, -0.5, 0.5)),
+        expr: t(&[b, rig.expr_count], uniform_vec(rng, b * rig.expr_count, 0.0, 0.5)),
     }
 }
 
@@ -79,7 +80,7 @@ fn bench_mhr(c: &mut Criterion) {
         sub.keypoint_rows()
     );
 
-    let mut rng = SynthRng::new(11);
+    let mut rng = Rng::new(11);
     let mut g = c.benchmark_group("mhr");
     g.sample_size(10).warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(6));
     for b in [1usize, 64] {
@@ -96,9 +97,9 @@ fn bench_mhr(c: &mut Criterion) {
             bn.iter_custom(|it| timed(&gpu, &sub, &x, &on, it))
         });
     }
-    let id: Vec<f64> = rng.vec(rig.identity_count, -1.0, 1.0).into_iter().map(f64::from).collect();
-    let mp: Vec<f64> = rng.vec(rig.model_params, -0.5, 0.5).into_iter().map(f64::from).collect();
-    let ex: Vec<f64> = rng.vec(rig.expr_count, 0.0, 0.5).into_iter().map(f64::from).collect();
+    let id: Vec<f64> = uniform_vec(&mut rng, rig.identity_count, -1.0, 1.0).into_iter().map(f64::from).collect();
+    let mp: Vec<f64> = uniform_vec(&mut rng, rig.model_params, -0.5, 0.5).into_iter().map(f64::from).collect();
+    let ex: Vec<f64> = uniform_vec(&mut rng, rig.expr_count, 0.0, 0.5).into_iter().map(f64::from).collect();
     g.throughput(Throughput::Elements(1));
     g.bench_function("cpu_f64_forward/b1", |bn| {
         bn.iter(|| rig.forward_cpu(&id, &mp, &ex, &CpuOptions::default()).expect("cpu forward"))

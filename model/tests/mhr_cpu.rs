@@ -5,6 +5,7 @@ use std::collections::HashMap;
 use std::path::PathBuf;
 
 use b3d_model::mhr::{Ablation, CpuOptions, LoadOptions, MhrError, MhrRig, MhrTrace, SkelState};
+use b3d_model::weights::WeightsError;
 use safetensors::tensor::TensorView;
 use safetensors::{Dtype, SafeTensors};
 
@@ -301,9 +302,9 @@ fn edit<'a>(tensors: &'a mut [(String, Owned)], name: &str) -> &'a mut Owned {
 fn refuses_truncated_file() {
     let bytes = rig_bytes();
     let err = load_broken("truncated", &bytes[..bytes.len() - 100], &LoadOptions::default());
-    assert!(matches!(err, MhrError::Format { .. }), "{err}");
+    assert!(matches!(err, MhrError::Weights(WeightsError::Format { .. })), "{err}");
     let err = load_broken("truncated_header", &bytes[..20], &LoadOptions::default());
-    assert!(matches!(err, MhrError::Format { .. }), "{err}");
+    assert!(matches!(err, MhrError::Weights(WeightsError::Format { .. })), "{err}");
 }
 
 #[test]
@@ -312,7 +313,7 @@ fn refuses_missing_tensor() {
     t.retain(|(n, _)| n != "mhr.lbs_inverse_bind_pose");
     let err = load_broken("missing", &serialize(&t), &LoadOptions::default());
     let msg = err.to_string();
-    assert!(matches!(err, MhrError::MissingTensor { .. }), "{err}");
+    assert!(matches!(err, MhrError::Weights(WeightsError::MissingTensor { .. })), "{err}");
     assert!(msg.contains("mhr.lbs_inverse_bind_pose") && msg.contains("[J=20, 8]"), "{msg}");
 }
 
@@ -324,7 +325,7 @@ fn refuses_wrong_shape() {
     data.truncate(19 * 3 * 4);
     let err = load_broken("wrong_shape", &serialize(&t), &LoadOptions::default());
     let msg = err.to_string();
-    assert!(matches!(err, MhrError::Shape { .. }), "{err}");
+    assert!(matches!(err, MhrError::Weights(WeightsError::Shape { .. })), "{err}");
     assert!(
         msg.contains("mhr.skel_joint_translation_offsets") && msg.contains("[19, 3]") && msg.contains("[J=20, 3]"),
         "{msg}"
@@ -338,7 +339,12 @@ fn refuses_wrong_dtype() {
     *dtype = Dtype::I32;
     let err = load_broken("wrong_dtype", &serialize(&t), &LoadOptions::default());
     let msg = err.to_string();
-    assert!(matches!(err, MhrError::Dtype { .. }) && msg.contains("mhr.base_shape") && msg.contains("F32"), "{msg}");
+    assert!(
+        matches!(err, MhrError::Weights(WeightsError::Dtype { .. }))
+            && msg.contains("mhr.base_shape")
+            && msg.contains("F32"),
+        "{msg}"
+    );
 }
 
 #[test]
@@ -346,7 +352,7 @@ fn refuses_param_transform_width_mismatch() {
     // The caller's model-parameter count disagrees with the file's width.
     let err = load_broken("pt_count", &rig_bytes(), &LoadOptions { model_params: Some(41) });
     let msg = err.to_string();
-    assert!(matches!(err, MhrError::Shape { .. }), "{err}");
+    assert!(matches!(err, MhrError::Weights(WeightsError::Shape { .. })), "{err}");
     assert!(msg.contains("mhr.param_transform") && msg.contains("[140, 85]") && msg.contains("N + I=86"), "{msg}");
 
     // A transform one column narrower: inferred N = 39 would push model parameter 39 into the
@@ -358,7 +364,10 @@ fn refuses_param_transform_width_mismatch() {
     *data = narrow;
     let bytes = serialize(&t);
     let err = load_broken("pt_narrow", &bytes, &LoadOptions::default());
-    assert!(matches!(err, MhrError::Invalid { ref tensor, .. } if tensor == "mhr.param_transform"), "{err}");
+    assert!(
+        matches!(err, MhrError::Weights(WeightsError::Invalid { ref tensor, .. }) if tensor == "mhr.param_transform"),
+        "{err}"
+    );
     assert!(err.to_string().contains("width does not match the model-parameter count"), "{err}");
     let err = load_broken("pt_narrow_explicit", &bytes, &LoadOptions { model_params: Some(40) });
     assert!(err.to_string().contains("[140, 84]") && err.to_string().contains("N + I=85"), "{err}");
@@ -374,7 +383,10 @@ fn refuses_inconsistent_fk_plan_and_indices() {
     pmi[n] = (pmi[n] + 1) % 20;
     *data = pmi.iter().flat_map(|x| x.to_le_bytes()).collect();
     let err = load_broken("bad_pmi", &serialize(&t), &LoadOptions::default());
-    assert!(matches!(err, MhrError::Invalid { ref tensor, .. } if tensor == "mhr.skel_pmi"), "{err}");
+    assert!(
+        matches!(err, MhrError::Weights(WeightsError::Invalid { ref tensor, .. }) if tensor == "mhr.skel_pmi"),
+        "{err}"
+    );
 
     let mut t = rig_tensors();
     let (_, _, data) = edit(&mut t, "mhr.lbs_skin_indices");

@@ -4,6 +4,7 @@
 use std::path::PathBuf;
 
 use b3d_model::sam3d::{LoadOptions, Sam3dError, Sam3dWeights};
+use b3d_model::weights::WeightsError;
 use safetensors::tensor::TensorView;
 use safetensors::Dtype;
 
@@ -58,7 +59,7 @@ fn getter_names_tensor_and_expected_shape() {
     let w = Sam3dWeights::open(fixture(), &opts()).unwrap();
     let e = w.tensor("prompt_to_token.weight", &[64, 49]).unwrap_err();
     let s = e.to_string();
-    assert!(matches!(e, Sam3dError::Shape { .. }), "{s}");
+    assert!(matches!(e, Sam3dError::Weights(WeightsError::Shape { .. })), "{s}");
     assert!(s.contains("`prompt_to_token.weight`") && s.contains("[64, 48]") && s.contains("[64, 49]"), "{s}");
     let e = w.tensor("no_such.weight", &[3]).unwrap_err().to_string();
     assert!(e.contains("missing tensor `no_such.weight`") && e.contains("[3]"), "{e}");
@@ -78,7 +79,7 @@ fn missing_tensor_is_named() {
     ts.retain(|t| t.0 != "decoder.layers.1.ln3.bias");
     let e = Sam3dWeights::from_bytes(serialize(&ts), "cut.safetensors", &opts()).unwrap_err();
     let s = e.to_string();
-    assert!(matches!(e, Sam3dError::MissingTensor { .. }), "{s}");
+    assert!(matches!(e, Sam3dError::Weights(WeightsError::MissingTensor { .. })), "{s}");
     assert!(s.contains("cut.safetensors") && s.contains("`decoder.layers.1.ln3.bias`") && s.contains("[64]"), "{s}");
 }
 
@@ -91,7 +92,7 @@ fn wrong_shape_is_named() {
     }
     let e = Sam3dWeights::from_bytes(serialize(&ts), "bad.safetensors", &opts()).unwrap_err();
     let s = e.to_string();
-    assert!(matches!(e, Sam3dError::Shape { .. }), "{s}");
+    assert!(matches!(e, Sam3dError::Weights(WeightsError::Shape { .. })), "{s}");
     assert!(s.contains("`keypoint_feat_linear.weight`") && s.contains("[64, 47]") && s.contains("[64, 48]"), "{s}");
 }
 
@@ -101,7 +102,7 @@ fn truncated_file_is_named() {
     let cut = bytes[..bytes.len() - 100].to_vec();
     let e = Sam3dWeights::from_bytes(cut, "trunc.safetensors", &opts()).unwrap_err();
     let s = e.to_string();
-    assert!(matches!(e, Sam3dError::Format { .. }), "{s}");
+    assert!(matches!(e, Sam3dError::Weights(WeightsError::Format { .. })), "{s}");
     assert!(s.contains("trunc.safetensors") && s.contains("truncated"), "{s}");
 }
 

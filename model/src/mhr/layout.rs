@@ -26,17 +26,13 @@
 //! may carry `joint_names` and `model_parameter_names` (newline-separated), which the loader
 //! ignores. The FK prefix-multiplication plan is derived from the parents.
 
-use std::collections::HashMap;
-
-use safetensors::tensor::TensorView;
-use safetensors::{Dtype, SafeTensors};
-
 use super::cpu::SkelState;
-use super::rig::{
-    check_pmi, Dim, KeypointRegressor, LoadOptions, MhrError, MhrRig, PoseCorrectives, Reader, Skeleton, Skinning,
-    CORRECTIVE_SKIPPED_JOINTS, FLOAT, PARAMS_PER_JOINT,
+use super::rig::load::{
+    blendshapes, check_pmi, correctives, inverse_bind_pose, joint_frames, keypoints, parents, skin,
 };
+use super::rig::{LoadOptions, MhrError, MhrRig, Skeleton, PARAMS_PER_JOINT};
 use super::synth::fk_levels;
+use crate::weights::{WeightsFile, WeightsWriter};
 
 /// Value of the `format` metadata entry.
 pub const FORMAT: &str = "b3d-mhr";
@@ -44,125 +40,53 @@ pub const FORMAT: &str = "b3d-mhr";
 pub const VERSION: &str = "1";
 
 /// Whether the file is in our layout.
-pub(crate) fn is_b3d(st: &SafeTensors<'_>) -> bool {
-    st.tensor("skeleton.parents").is_ok()
+pub(crate) fn is_b3d(r: &WeightsFile<'_>) -> bool {
+    r.contains("skeleton.parents")
 }
 
 /// Reads our layout (see the module docs).
-pub(crate) fn from_reader(r: &Reader<'_>, options: &LoadOptions) -> Result<MhrRig, MhrError> {
-    use Dim::{Any, Is};
-    let (shape, parents_raw) = r.ints("skeleton.parents", &[Any("J")])?;
-    let j = shape[0];
-    if j < CORRECTIVE_SKIPPED_JOINTS + 1 {
-        return Err(r.invalid("skeleton.parents", format!("{j} joints; the rig needs at least 3")));
-    }
-    let mut parents = Vec::with_capacity(j);
-    for (i, &p) in parents_raw.iter().enumerate() {
-        parents.push(match p {
-            -1 if i == 0 => None,
-            p if p >= 0 && (p as usize) < i => Some(p as usize),
-            _ => {
-                return Err(r.invalid(
-                    "skeleton.parents",
-                    format!("joint {i} has parent {p}; expected -1 for joint 0 and an earlier joint otherwise"),
-                ))
-            }
-        });
-    }
-    let (_, offsets) = r.floats("skeleton.offsets", &[Is("J", j), Is("", 3)])?;
-    let (_, prerot) = r.floats("skeleton.prerotations", &[Is("J", j), Is("", 4)])?;
-    for (i, q) in prerot.chunks_exact(4).enumerate() {
-        let n = q.iter().map(|x| (*x as f64).powi(2)).sum::<f64>().sqrt();
-        if (n - 1.0).abs() > 1e-3 {
-            return Err(r.invalid("skeleton.prerotations", format!("joint {i} quaternion has norm {n}, expected 1")));
-        }
-    }
+pub(crate) fn read(r: &WeightsFile<'_>, options: &LoadOptions) -> Result<MhrRig, MhrError> {
+    let parents = parents(r, "skeleton.parents")?;
+    let j = parents.len();
+    let (offsets, prerotations) = joint_frames(r, ["skeleton.offsets", "skeleton.prerotations"], j)?;
     let pmi_levels = fk_levels(&parents);
     check_pmi(&parents, &pmi_levels).map_err(|reason| r.invalid("skeleton.parents", reason))?;
 
-    let (shape, base_shape) = r.floats("blendshapes.base", &[Any("V"), Is("", 3)])?;
-    let v = shape[0];
-    let (shape, identity_basis) = r.floats("blendshapes.identity", &[Any("I"), Is("V", v), Is("", 3)])?;
-    let identity_count = shape[0];
-    let (shape, expr_basis) = r.floats("blendshapes.expression", &[Any("E"), Is("V", v), Is("", 3)])?;
-    let expr_count = shape[0];
-
-    let pt_dims: Vec<Dim> = match options.model_params {
-        Some(n) => vec![Is("7·J", PARAMS_PER_JOINT * j), Is("N", n)],
-        None => vec![Is("7·J", PARAMS_PER_JOINT * j), Any("N")],
+    let shapes = blendshapes(r, ["blendshapes.base", "blendshapes.identity", "blendshapes.expression"])?;
+    let v = shapes.vertices;
+    let pt_shape = match options.model_params {
+        Some(n) => format!("[7·J={}, N={n}]", PARAMS_PER_JOINT * j),
+        None => format!("[7·J={}, N]", PARAMS_PER_JOINT * j),
     };
-    let (shape, param_transform) = r.floats("parameter_transform", &pt_dims)?;
+    let (shape, param_transform) = r.read::<f32>("parameter_transform", pt_shape)?;
     let model_params = shape[1];
     if model_params == 0 {
-        return Err(r.invalid("parameter_transform", "has no columns; a rig needs at least one model parameter"));
+        return Err(r
+            .invalid("parameter_transform", "has no columns; a rig needs at least one model parameter")
+            .into());
     }
 
-    let (influences, vertex_start) = r.skin(["skin.weights", "skin.joints", "skin.vertices"], j, v)?;
+    let mut skinning = skin(r, ["skin.weights", "skin.joints", "skin.vertices"], j, v)?;
+    // Absent: MhrRig::assemble derives it from the rest pose.
+    skinning.inverse_bind_pose = inverse_bind_pose(r, "skeleton.inverse_bind_pose", j)?.unwrap_or_default();
 
-    let features = 6 * (j - CORRECTIVE_SKIPPED_JOINTS);
-    let dense_view = r.required("correctives.dense", &[Is("3·V", 3 * v), Any("H")], FLOAT)?;
-    let hidden = dense_view.shape()[1];
+    let hidden = r.require::<f32>("correctives.dense", format!("[3·V={}, H]", 3 * v))?.shape()[1];
     if hidden == 0 {
-        return Err(r.invalid("correctives.dense", "has no hidden units"));
+        return Err(r.invalid("correctives.dense", "has no hidden units").into());
     }
-    let dense = r.to_f32("correctives.dense", &dense_view)?;
-    let (shape, sw) = r.floats("correctives.sparse_weights", &[Any("K")])?;
-    let k = shape[0];
-    let (_, si) = r.ints("correctives.sparse_indices", &[Is("", 2), Is("K", k)])?;
-    let rows = r.indices("correctives.sparse_indices", &si[..k], hidden, "hidden-unit")?;
-    let cols = r.indices("correctives.sparse_indices", &si[k..], features, "feature")?;
-    let sparse = (0..k).map(|i| (rows[i], cols[i], sw[i])).collect();
-
-    let keypoints = match r.view("keypoints.regressor", &[Any("R"), Is("V + J", v + j)])? {
-        Some(view) => {
-            let d = r.to_f32("keypoints.regressor", &view)?;
-            Some(KeypointRegressor::from_dense(view.shape()[0], v + j, &d)?)
-        }
-        None => None,
-    };
-
-    let mut rig = MhrRig {
-        vertices: v,
-        model_params,
-        base_shape,
-        identity_basis,
-        identity_count,
-        expr_basis,
-        expr_count,
-        param_transform,
-        skeleton: Skeleton {
-            parents,
-            offsets: offsets.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
-            prerotations: prerot.chunks_exact(4).map(|c| [c[0], c[1], c[2], c[3]]).collect(),
-            pmi_levels,
-        },
-        skinning: Skinning { influences, vertex_start, inverse_bind_pose: Vec::new() },
-        correctives: PoseCorrectives { hidden, features, sparse, dense },
-        keypoints,
-    };
-    rig.skinning.inverse_bind_pose = match r.view("skeleton.inverse_bind_pose", &[Is("J", j), Is("", 8)])? {
-        Some(view) => r
-            .to_f32("skeleton.inverse_bind_pose", &view)?
-            .chunks_exact(8)
-            .map(|c| [c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]])
-            .collect(),
-        None => rig.rest_states().iter().map(|s| s.inverse().packed().map(|x| x as f32)).collect(),
-    };
-    Ok(rig)
+    let names = ["correctives.sparse_indices", "correctives.sparse_weights", "correctives.dense"];
+    let correctives = correctives(r, names, hidden, j, v)?;
+    let keypoints = keypoints(r, "keypoints.regressor", v, j)?;
+    let skeleton = Skeleton { parents, offsets, prerotations, pmi_levels };
+    Ok(MhrRig::assemble(skeleton, shapes, model_params, param_transform, skinning, correctives, keypoints))
 }
 
-fn f32_bytes(d: &[f32]) -> Vec<u8> {
-    d.iter().flat_map(|x| x.to_le_bytes()).collect()
-}
-
-fn i32_bytes(what: &str, d: impl IntoIterator<Item = i64>) -> Result<Vec<u8>, MhrError> {
-    let mut out = Vec::new();
-    for x in d {
-        let x = i32::try_from(x)
-            .map_err(|_| MhrError::Unsupported(format!("{what}: index {x} does not fit an I32 tensor")))?;
-        out.extend_from_slice(&x.to_le_bytes());
-    }
-    Ok(out)
+fn i32s(what: &str, d: impl IntoIterator<Item = i64>) -> Result<Vec<i32>, MhrError> {
+    d.into_iter()
+        .map(|x| {
+            i32::try_from(x).map_err(|_| MhrError::Unsupported(format!("{what}: index {x} does not fit an I32 tensor")))
+        })
+        .collect()
 }
 
 impl MhrRig {
@@ -173,73 +97,40 @@ impl MhrRig {
         let sk = &self.skeleton;
         let inf = &self.skinning.influences;
         let c = &self.correctives;
-        let mut tensors: Vec<(&str, Dtype, Vec<usize>, Vec<u8>)> = vec![
-            (
-                "skeleton.parents",
-                Dtype::I32,
-                vec![j],
-                i32_bytes("parents", sk.parents.iter().map(|p| p.map_or(-1, |p| p as i64)))?,
-            ),
-            ("skeleton.offsets", Dtype::F32, vec![j, 3], f32_bytes(&sk.offsets.concat())),
-            ("skeleton.prerotations", Dtype::F32, vec![j, 4], f32_bytes(&sk.prerotations.concat())),
-            (
-                "skeleton.inverse_bind_pose",
-                Dtype::F32,
-                vec![j, 8],
-                f32_bytes(&self.skinning.inverse_bind_pose.concat()),
-            ),
-            (
-                "parameter_transform",
-                Dtype::F32,
-                vec![PARAMS_PER_JOINT * j, self.model_params],
-                f32_bytes(&self.param_transform),
-            ),
-            ("blendshapes.base", Dtype::F32, vec![v, 3], f32_bytes(&self.base_shape)),
-            ("blendshapes.identity", Dtype::F32, vec![self.identity_count, v, 3], f32_bytes(&self.identity_basis)),
-            ("blendshapes.expression", Dtype::F32, vec![self.expr_count, v, 3], f32_bytes(&self.expr_basis)),
-            (
-                "skin.vertices",
-                Dtype::I32,
-                vec![inf.len()],
-                i32_bytes("skin vertices", inf.iter().map(|x| x.vertex as i64))?,
-            ),
-            ("skin.joints", Dtype::I32, vec![inf.len()], i32_bytes("skin joints", inf.iter().map(|x| x.joint as i64))?),
-            ("skin.weights", Dtype::F32, vec![inf.len()], f32_bytes(&inf.iter().map(|x| x.weight).collect::<Vec<_>>())),
-            (
+        let parents = i32s("parents", sk.parents.iter().map(|p| p.map_or(-1, |p| p as i64)))?;
+        let mut w = WeightsWriter::new();
+        w.metadata("format", FORMAT).metadata("version", VERSION);
+        w.i32("skeleton.parents", &[j], &parents)?
+            .f32("skeleton.offsets", &[j, 3], &sk.offsets.concat())?
+            .f32("skeleton.prerotations", &[j, 4], &sk.prerotations.concat())?
+            .f32("skeleton.inverse_bind_pose", &[j, 8], &self.skinning.inverse_bind_pose.concat())?
+            .f32("parameter_transform", &[PARAMS_PER_JOINT * j, self.model_params], &self.param_transform)?
+            .f32("blendshapes.base", &[v, 3], &self.base_shape)?
+            .f32("blendshapes.identity", &[self.identity_count, v, 3], &self.identity_basis)?
+            .f32("blendshapes.expression", &[self.expr_count, v, 3], &self.expr_basis)?
+            .i32("skin.vertices", &[inf.len()], &i32s("skin vertices", inf.iter().map(|x| x.vertex as i64))?)?
+            .i32("skin.joints", &[inf.len()], &i32s("skin joints", inf.iter().map(|x| x.joint as i64))?)?
+            .f32("skin.weights", &[inf.len()], &inf.iter().map(|x| x.weight).collect::<Vec<_>>())?
+            .i32(
                 "correctives.sparse_indices",
-                Dtype::I32,
-                vec![2, c.sparse.len()],
-                i32_bytes(
+                &[2, c.sparse.len()],
+                &i32s(
                     "corrective indices",
                     c.sparse.iter().map(|x| x.0 as i64).chain(c.sparse.iter().map(|x| x.1 as i64)),
                 )?,
-            ),
-            (
-                "correctives.sparse_weights",
-                Dtype::F32,
-                vec![c.sparse.len()],
-                f32_bytes(&c.sparse.iter().map(|x| x.2).collect::<Vec<_>>()),
-            ),
-            ("correctives.dense", Dtype::F32, vec![3 * v, c.hidden], f32_bytes(&c.dense)),
-        ];
+            )?
+            .f32("correctives.sparse_weights", &[c.sparse.len()], &c.sparse.iter().map(|x| x.2).collect::<Vec<_>>())?
+            .f32("correctives.dense", &[3 * v, c.hidden], &c.dense)?;
         if let Some(reg) = &self.keypoints {
             let mut dense = vec![0.0f32; reg.rows.len() * reg.columns];
             for (r, row) in reg.rows.iter().enumerate() {
-                for &(col, w) in row {
-                    dense[r * reg.columns + col] += w;
+                for &(col, wt) in row {
+                    dense[r * reg.columns + col] += wt;
                 }
             }
-            tensors.push(("keypoints.regressor", Dtype::F32, vec![reg.rows.len(), reg.columns], f32_bytes(&dense)));
+            w.f32("keypoints.regressor", &[reg.rows.len(), reg.columns], &dense)?;
         }
-        let views = tensors
-            .iter()
-            .map(|(n, d, s, b)| TensorView::new(*d, s.clone(), b).map(|v| (n.to_string(), v)))
-            .collect::<Result<Vec<_>, _>>()
-            .map_err(|err| MhrError::Format { file: "<b3d-mhr writer>".into(), err })?;
-        let meta: HashMap<String, String> =
-            [("format".to_string(), FORMAT.to_string()), ("version".to_string(), VERSION.to_string())].into();
-        safetensors::serialize(views, Some(meta))
-            .map_err(|err| MhrError::Format { file: "<b3d-mhr writer>".into(), err })
+        Ok(w.to_bytes()?)
     }
 }
 
@@ -256,8 +147,12 @@ impl SkelState {
 
 #[cfg(test)]
 mod tests {
+    use safetensors::tensor::TensorView;
+    use safetensors::{Dtype, SafeTensors};
+
     use super::*;
     use crate::mhr::CpuOptions;
+    use crate::weights::WeightsError;
 
     fn comfy() -> (Vec<u8>, MhrRig) {
         let path =
@@ -330,7 +225,7 @@ mod tests {
         )
         .unwrap_err();
         assert!(
-            matches!(err, MhrError::MissingTensor { .. })
+            matches!(err, MhrError::Weights(WeightsError::MissingTensor { .. }))
                 && err.to_string().contains("correctives.dense")
                 && err.to_string().contains("[3·V=900, H]"),
             "{err}"
@@ -338,7 +233,7 @@ mod tests {
         // A parameter transform whose width is not the caller's model-parameter count.
         let err = MhrRig::from_bytes(&ours, "f", &LoadOptions { model_params: Some(41) }).unwrap_err();
         assert!(
-            matches!(err, MhrError::Shape { .. })
+            matches!(err, MhrError::Weights(WeightsError::Shape { .. }))
                 && err.to_string().contains("parameter_transform")
                 && err.to_string().contains("N=41"),
             "{err}"

@@ -1,5 +1,5 @@
 //! MHR (Momentum Human Rig) body model: rig data, its safetensors loader, an f64 CPU reference
-//! forward and the batched GPU forward (spec: shared/specs/mhr.md).
+//! forward and the batched GPU forward.
 
 pub mod cpu;
 pub mod gpu;

@@ -4,9 +4,11 @@
 //! inverse bind poses that invert the rest pose, vertex-major skinning with normalised weights,
 //! a sparse corrective layer and a keypoint regressor) but geometrically meaningless.
 
+use b3d_engine::rng::Rng;
+
 use super::rig::{
-    KeypointRegressor, MhrRig, PoseCorrectives, Skeleton, SkinInfluence, Skinning, CORRECTIVE_SKIPPED_JOINTS,
-    PARAMS_PER_JOINT,
+    Blendshapes, KeypointRegressor, MhrRig, PoseCorrectives, Skeleton, SkinInfluence, Skinning,
+    CORRECTIVE_SKIPPED_JOINTS, PARAMS_PER_JOINT,
 };
 
 /// Sizes of a synthetic rig.
@@ -65,43 +67,11 @@ impl SynthSpec {
     };
 }
 
-/// SplitMix64, so the rig is reproducible without extra crates.
-pub struct SynthRng(u64);
-
-impl SynthRng {
-    /// Seeded generator.
-    pub fn new(seed: u64) -> Self {
-        Self(seed)
-    }
-
-    /// Next 64 random bits.
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform in [lo, hi).
-    pub fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
-        lo + (hi - lo) * ((self.next_u64() >> 11) as f64 / (1u64 << 53) as f64)
-    }
-
-    /// Uniform f32 in [lo, hi).
-    pub fn f32(&mut self, lo: f32, hi: f32) -> f32 {
-        self.uniform(lo as f64, hi as f64) as f32
-    }
-
-    /// Uniform integer in `0..n` (`n > 0`).
-    pub fn below(&mut self, n: usize) -> usize {
-        (self.next_u64() % n.max(1) as u64) as usize
-    }
-
-    /// `n` values uniform in [lo, hi).
-    pub fn vec(&mut self, n: usize, lo: f32, hi: f32) -> Vec<f32> {
-        (0..n).map(|_| self.f32(lo, hi)).collect()
-    }
+/// `n` f32 values uniform in [lo, hi), each drawn at 53 bits and rounded
+/// ([`Rng::uniform_f64_as_f32`]): the stream every synthetic rig, test input and bench input of
+/// the MHR code is generated from (unlike [`Rng::vec`], which draws 24-bit f32s).
+pub fn uniform_vec(rng: &mut Rng, n: usize, lo: f32, hi: f32) -> Vec<f32> {
+    (0..n).map(|_| rng.uniform_f64_as_f32(lo, hi)).collect()
 }
 
 /// The FK prefix-multiplication plan of a skeleton (pymomentum's scheme): at level ℓ every
@@ -136,9 +106,14 @@ pub fn fk_levels(parents: &[Option<usize>]) -> Vec<Vec<(usize, usize)>> {
     levels
 }
 
-fn random_unit_quat(rng: &mut SynthRng) -> [f32; 4] {
+fn random_unit_quat(rng: &mut Rng) -> [f32; 4] {
     loop {
-        let q = [rng.uniform(-1.0, 1.0), rng.uniform(-1.0, 1.0), rng.uniform(-1.0, 1.0), rng.uniform(-1.0, 1.0)];
+        let q = [
+            rng.uniform_f64(-1.0, 1.0),
+            rng.uniform_f64(-1.0, 1.0),
+            rng.uniform_f64(-1.0, 1.0),
+            rng.uniform_f64(-1.0, 1.0),
+        ];
         let n = q.iter().map(|x| x * x).sum::<f64>().sqrt();
         if n > 0.2 && n <= 1.0 {
             return q.map(|x| (x / n) as f32);
@@ -148,7 +123,7 @@ fn random_unit_quat(rng: &mut SynthRng) -> [f32; 4] {
 
 /// A random rig of the given sizes; the same seed gives the same rig.
 pub fn random_rig(spec: &SynthSpec, seed: u64) -> MhrRig {
-    let mut rng = SynthRng::new(seed);
+    let mut rng = Rng::new(seed);
     let j = spec.joints.max(CORRECTIVE_SKIPPED_JOINTS + 1);
     let v = spec.vertices.max(1);
     let n = spec.model_params.max(1);
@@ -162,7 +137,17 @@ pub fn random_rig(spec: &SynthSpec, seed: u64) -> MhrRig {
         })
         .collect();
     let offsets: Vec<[f32; 3]> = (0..j)
-        .map(|i| if i == 0 { [0.0; 3] } else { [rng.f32(-12.0, 12.0), rng.f32(-12.0, 12.0), rng.f32(-12.0, 12.0)] })
+        .map(|i| {
+            if i == 0 {
+                [0.0; 3]
+            } else {
+                [
+                    rng.uniform_f64_as_f32(-12.0, 12.0),
+                    rng.uniform_f64_as_f32(-12.0, 12.0),
+                    rng.uniform_f64_as_f32(-12.0, 12.0),
+                ]
+            }
+        })
         .collect();
     let prerotations: Vec<[f32; 4]> =
         (0..j).map(|i| if i == 0 { [0.0, 0.0, 0.0, 1.0] } else { random_unit_quat(&mut rng) }).collect();
@@ -186,24 +171,24 @@ pub fn random_rig(spec: &SynthSpec, seed: u64) -> MhrRig {
             for _ in 0..entries {
                 let col = rng.below(n);
                 let w = match ch {
-                    0..=2 => rng.f32(-2.0, 2.0),
-                    6 => rng.f32(-0.4, 0.4),
-                    _ => rng.f32(-1.0, 1.0),
+                    0..=2 => rng.uniform_f64_as_f32(-2.0, 2.0),
+                    6 => rng.uniform_f64_as_f32(-0.4, 0.4),
+                    _ => rng.uniform_f64_as_f32(-1.0, 1.0),
                 };
                 param_transform[row * n + col] += w;
             }
         }
     }
 
-    let base_shape = rng.vec(3 * v, -60.0, 60.0);
-    let identity_basis = rng.vec(spec.identity * 3 * v, -1.0, 1.0);
+    let base_shape = uniform_vec(&mut rng, 3 * v, -60.0, 60.0);
+    let identity_basis = uniform_vec(&mut rng, spec.identity * 3 * v, -1.0, 1.0);
     // Expression shapes touch a few vertices each, like the real ones.
     let mut expr_basis = vec![0.0f32; spec.expr * 3 * v];
     for e in 0..spec.expr {
         for vi in 0..v {
             if rng.below(8) == 0 {
                 for d in 0..3 {
-                    expr_basis[(e * v + vi) * 3 + d] = rng.f32(-0.5, 0.5);
+                    expr_basis[(e * v + vi) * 3 + d] = rng.uniform_f64_as_f32(-0.5, 0.5);
                 }
             }
         }
@@ -228,7 +213,7 @@ pub fn random_rig(spec: &SynthSpec, seed: u64) -> MhrRig {
                 joints.push(jj);
             }
         }
-        let mut w: Vec<f32> = (0..count).map(|_| rng.f32(0.05, 1.0)).collect();
+        let mut w: Vec<f32> = (0..count).map(|_| rng.uniform_f64_as_f32(0.05, 1.0)).collect();
         w.sort_by(|a, b| b.total_cmp(a));
         let sum: f32 = w.iter().sum();
         for (jj, wi) in joints.into_iter().zip(w) {
@@ -242,10 +227,10 @@ pub fn random_rig(spec: &SynthSpec, seed: u64) -> MhrRig {
     let mut sparse = Vec::with_capacity(hidden * spec.corr_nnz_per_hidden);
     for h in 0..hidden {
         for _ in 0..spec.corr_nnz_per_hidden {
-            sparse.push((h, rng.below(features), rng.f32(-1.0, 1.0)));
+            sparse.push((h, rng.below(features), rng.uniform_f64_as_f32(-1.0, 1.0)));
         }
     }
-    let dense = rng.vec(3 * v * hidden, -0.02, 0.02);
+    let dense = uniform_vec(&mut rng, 3 * v * hidden, -0.02, 0.02);
 
     let keypoints = (spec.keypoint_rows > 0).then(|| {
         let cols = v + j;
@@ -256,7 +241,7 @@ pub fn random_rig(spec: &SynthSpec, seed: u64) -> MhrRig {
                     vec![(v + rng.below(j), 1.0f32)]
                 } else {
                     let k = 1 + rng.below(8);
-                    let w: Vec<f32> = (0..k).map(|_| rng.f32(0.1, 1.0)).collect();
+                    let w: Vec<f32> = (0..k).map(|_| rng.uniform_f64_as_f32(0.1, 1.0)).collect();
                     let s: f32 = w.iter().sum();
                     w.into_iter().map(|wi| (rng.below(cols), wi / s)).collect()
                 }
@@ -265,26 +250,17 @@ pub fn random_rig(spec: &SynthSpec, seed: u64) -> MhrRig {
         KeypointRegressor { rows, columns: cols }
     });
 
-    let mut rig = MhrRig {
+    let shapes = Blendshapes {
         vertices: v,
-        model_params: n,
-        base_shape,
-        identity_basis,
-        identity_count: spec.identity,
-        expr_basis,
-        expr_count: spec.expr,
-        param_transform,
-        skeleton: Skeleton { pmi_levels: fk_levels(&parents), parents, offsets, prerotations },
-        skinning: Skinning {
-            influences,
-            vertex_start,
-            inverse_bind_pose: vec![[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0]; j],
-        },
-        correctives: PoseCorrectives { hidden, features, sparse, dense },
-        keypoints,
+        base: base_shape,
+        identity: (identity_basis, spec.identity),
+        expression: (expr_basis, spec.expr),
     };
-    rig.skinning.inverse_bind_pose = rig.rest_states().iter().map(|s| s.inverse().packed().map(|x| x as f32)).collect();
-    rig
+    let skeleton = Skeleton { pmi_levels: fk_levels(&parents), parents, offsets, prerotations };
+    // An empty inverse bind pose makes assemble derive it from the rest pose.
+    let skinning = Skinning { influences, vertex_start, inverse_bind_pose: Vec::new() };
+    let correctives = PoseCorrectives { hidden, features, sparse, dense };
+    MhrRig::assemble(skeleton, shapes, n, param_transform, skinning, correctives, keypoints)
 }
 
 #[cfg(test)]
@@ -295,7 +271,7 @@ mod tests {
     fn levels_compose_every_chain_and_inverse_bind_pose_inverts_rest() {
         for (spec, seed) in [(SynthSpec::TINY, 1), (SynthSpec { joints: 40, parent_span: 1, ..SynthSpec::TINY }, 2)] {
             let rig = random_rig(&spec, seed);
-            super::super::rig::check_pmi(&rig.skeleton.parents, &rig.skeleton.pmi_levels).unwrap();
+            super::super::rig::load::check_pmi(&rig.skeleton.parents, &rig.skeleton.pmi_levels).unwrap();
             let levels = rig.global_states_levels(&rig.rest_states()).unwrap();
             let _ = levels;
             let rest = rig.rest_states();

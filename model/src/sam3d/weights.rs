@@ -2,7 +2,7 @@
 //! encoder, token embeddings, keypoint-update MLPs, pose/camera heads and the MHR-head buffers.
 //!
 //! Reads safetensors (f32, f64, f16 or bf16 tensors, all converted to f32) through the crate's
-//! shared reader (the one the MHR loader uses), infers the architecture from tensor shapes into
+//! weights reader ([`crate::weights`], the one every loader uses), infers the architecture from tensor shapes into
 //! a [`Sam3dConfig`] and refuses anything this port does not implement, saying what differs.
 //!
 //! # Tensor names in the two checkpoint layouts
@@ -27,13 +27,9 @@
 //! wrapper's `model.`); it is found from `init_pose.weight` and reported in [`Sam3dWeights::prefix`].
 //! The decoder-only test fixture (`decoder_small.weights.safetensors`) has no backbone at all.
 
-use std::path::Path;
-
-use safetensors::SafeTensors;
-
 use super::error::Sam3dError;
-use crate::mhr::rig::{Dim, Reader};
 use crate::mhr::{LoadOptions as RigLoadOptions, MhrRig};
+use crate::weights::{Shape, WeightsError, WeightsFile};
 
 /// Pose-head output width the MHR conversion code is written for (6D + 260 + 45 + 28 + 108 + 72).
 pub const POSE_DIM: usize = 519;
@@ -132,11 +128,9 @@ impl Sam3dConfig {
     }
 }
 
-/// An opened checkpoint: its bytes, naming and inferred configuration.
+/// An opened checkpoint: its tensors (under the common prefix), naming and inferred configuration.
 pub struct Sam3dWeights {
-    file: String,
-    bytes: Vec<u8>,
-    prefix: String,
+    weights: WeightsFile<'static>,
     layout: Layout,
     config: Sam3dConfig,
 }
@@ -144,106 +138,77 @@ pub struct Sam3dWeights {
 impl std::fmt::Debug for Sam3dWeights {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Sam3dWeights")
-            .field("file", &self.file)
-            .field("prefix", &self.prefix)
+            .field("file", &self.file())
+            .field("prefix", &self.prefix())
             .field("layout", &self.layout)
             .field("config", &self.config)
             .finish()
     }
 }
 
-fn dims(expected: &[usize]) -> Vec<Dim> {
-    expected.iter().map(|&n| Dim::Is("", n)).collect()
-}
-
 impl Sam3dWeights {
-    /// Reads and checks a checkpoint file (not available on wasm32; use [`Self::from_bytes`]).
+    /// Opens (memory-mapped) and checks a checkpoint file (not available on wasm32; use
+    /// [`Self::from_bytes`]).
     #[cfg(not(target_arch = "wasm32"))]
-    pub fn open(path: impl AsRef<Path>, options: &LoadOptions) -> Result<Self, Sam3dError> {
-        let path = path.as_ref();
-        let file = path.display().to_string();
-        let bytes = std::fs::read(path).map_err(|err| Sam3dError::Io { file: file.clone(), err })?;
-        Self::from_bytes(bytes, &file, options)
+    pub fn open(path: impl AsRef<std::path::Path>, options: &LoadOptions) -> Result<Self, Sam3dError> {
+        Self::from_weights(WeightsFile::open(path)?, options)
     }
 
     /// Parses checkpoint bytes; `file` names the source in errors.
     pub fn from_bytes(bytes: Vec<u8>, file: &str, options: &LoadOptions) -> Result<Self, Sam3dError> {
-        let (prefix, layout) = {
-            let st = SafeTensors::deserialize(&bytes).map_err(|err| Sam3dError::Format { file: file.into(), err })?;
-            let names = st.names();
-            let mut prefixes: Vec<String> = names
-                .iter()
-                .filter_map(|n| n.strip_suffix("init_pose.weight"))
-                .filter(|p| p.is_empty() || p.ends_with('.'))
-                .map(str::to_string)
-                .collect();
-            prefixes.sort();
-            let prefix = match prefixes.len() {
-                1 => prefixes.remove(0),
-                0 => {
-                    return Err(Sam3dError::Architecture {
-                        file: file.into(),
-                        detail: "no SAM-3D-Body decoder found: expected a tensor named `[prefix]init_pose.weight`"
-                            .into(),
-                    })
-                }
-                _ => {
-                    return Err(Sam3dError::Architecture {
-                        file: file.into(),
-                        detail: format!(
-                            "more than one SAM-3D-Body model in the file (prefixes {})",
-                            prefixes.iter().map(|p| format!("`{p}`")).collect::<Vec<_>>().join(", ")
-                        ),
-                    })
-                }
-            };
-            let has = |n: &str| names.iter().any(|m| *m == format!("{prefix}{n}"));
-            let layout = if has("backbone.encoder.storage_tokens") {
-                Layout::Meta
-            } else if has("backbone.embeddings.cls_token") {
-                Layout::Comfy
-            } else {
-                Layout::DecoderOnly
-            };
-            (prefix, layout)
+        Self::from_weights(WeightsFile::from_vec(bytes, file)?, options)
+    }
+
+    /// Checks an opened checkpoint: finds the common prefix from `init_pose.weight`, the backbone
+    /// naming and the configuration.
+    pub fn from_weights(weights: WeightsFile<'static>, options: &LoadOptions) -> Result<Self, Sam3dError> {
+        let file = weights.file().to_string();
+        let names = weights.names();
+        let mut prefixes: Vec<String> = names
+            .iter()
+            .filter_map(|n| n.strip_suffix("init_pose.weight"))
+            .filter(|p| p.is_empty() || p.ends_with('.'))
+            .map(str::to_string)
+            .collect();
+        prefixes.sort();
+        let prefix = match prefixes.len() {
+            1 => prefixes.remove(0),
+            0 => {
+                return Err(Sam3dError::Architecture {
+                    file,
+                    detail: "no SAM-3D-Body decoder found: expected a tensor named `[prefix]init_pose.weight`".into(),
+                })
+            }
+            _ => {
+                return Err(Sam3dError::Architecture {
+                    file,
+                    detail: format!(
+                        "more than one SAM-3D-Body model in the file (prefixes {})",
+                        prefixes.iter().map(|p| format!("`{p}`")).collect::<Vec<_>>().join(", ")
+                    ),
+                })
+            }
         };
-        let mut w = Self {
-            file: file.into(),
-            bytes,
-            prefix,
-            layout,
-            config: Sam3dConfig {
-                dim: 0,
-                context_dim: 0,
-                layers: 0,
-                heads: 0,
-                head_dim: 0,
-                mlp_dim: 0,
-                keypoints: 0,
-                hand_tokens: 0,
-                point_labels: 0,
-                pose_hidden: 0,
-                cam_hidden: 0,
-                kp_hidden: 0,
-                joints: 0,
-                scales: 0,
-                scale_comps: 0,
-                keypoint_rows: 0,
-                mapping_vertices: 0,
-            },
+        let weights = weights.with_prefix(prefix);
+        let layout = if weights.contains("backbone.encoder.storage_tokens") {
+            Layout::Meta
+        } else if weights.contains("backbone.embeddings.cls_token") {
+            Layout::Comfy
+        } else {
+            Layout::DecoderOnly
         };
-        w.config = w.infer(options)?;
-        Ok(w)
+        let config = infer(&weights, options)?;
+        Ok(Self { weights, layout, config })
     }
 
     /// File name used in errors.
     pub fn file(&self) -> &str {
-        &self.file
+        self.weights.file()
     }
 
     /// The common prefix before every non-backbone tensor name (`""` for both known layouts).
     pub fn prefix(&self) -> &str {
-        &self.prefix
+        self.weights.prefix()
     }
 
     /// The backbone naming found.
@@ -258,201 +223,46 @@ impl Sam3dWeights {
 
     /// The raw file bytes (e.g. for [`crate::dinov3::Dinov3::from_bytes`] on the same file).
     pub fn bytes(&self) -> &[u8] {
-        &self.bytes
+        self.weights.bytes()
     }
 
-    fn reader(&self) -> Result<Reader<'_>, Sam3dError> {
-        let st =
-            SafeTensors::deserialize(&self.bytes).map_err(|err| Sam3dError::Format { file: self.file.clone(), err })?;
-        Ok(Reader { file: &self.file, st })
-    }
-
-    fn full(&self, name: &str) -> String {
-        format!("{}{name}", self.prefix)
+    /// The opened file, names relative to [`Self::prefix`] (e.g. for
+    /// [`crate::dinov3::Dinov3::from_weights`] after [`WeightsFile::reprefixed`]).
+    pub fn weights(&self) -> &WeightsFile<'static> {
+        &self.weights
     }
 
     /// Shape of tensor `name` (relative to the prefix), `None` if absent.
     pub fn shape(&self, name: &str) -> Result<Option<Vec<usize>>, Sam3dError> {
-        let r = self.reader()?;
-        match r.st.tensor(&self.full(name)) {
-            Ok(v) => Ok(Some(v.shape().to_vec())),
-            Err(safetensors::SafeTensorError::TensorNotFound(_)) => Ok(None),
-            Err(err) => Err(Sam3dError::Format { file: self.file.clone(), err }),
-        }
+        Ok(self.weights.shape(name).map(<[usize]>::to_vec))
     }
 
     /// Whether tensor `name` exists.
     pub fn contains(&self, name: &str) -> Result<bool, Sam3dError> {
-        Ok(self.shape(name)?.is_some())
+        Ok(self.weights.contains(name))
     }
 
     /// Tensor `name` (relative to the prefix) as f32, which must have exactly `expected` shape;
     /// the error names the tensor and the expected shape.
     pub fn tensor(&self, name: &str, expected: &[usize]) -> Result<Vec<f32>, Sam3dError> {
-        let r = self.reader()?;
-        r.floats(&self.full(name), &dims(expected)).map(|(_, v)| v).map_err(Sam3dError::from_reader)
+        Ok(self.weights.values::<f32>(name, expected)?)
     }
 
     /// Integer tensor `name` of shape `expected`, each entry checked to lie in `0..bound`.
     pub fn indices(&self, name: &str, expected: &[usize], bound: usize) -> Result<Vec<usize>, Sam3dError> {
-        let r = self.reader()?;
-        let full = self.full(name);
-        let (_, v) = r.ints(&full, &dims(expected)).map_err(Sam3dError::from_reader)?;
-        r.indices(&full, &v, bound, "valid").map_err(Sam3dError::from_reader)
+        let v = self.weights.values::<i64>(name, expected)?;
+        Ok(self.weights.indices(name, &v, bound, "valid")?)
     }
 
     /// The MHR rig stored in the same file (`mhr.*`, Comfy-Org layout), `None` if it has none.
     pub fn rig(&self) -> Result<Option<MhrRig>, Sam3dError> {
         // The rig loader reads un-prefixed `mhr.*` names, as Comfy-Org stores them.
-        if self.reader()?.st.tensor("mhr.base_shape").is_err() {
+        let bare = self.weights.reprefixed("");
+        if !bare.contains("mhr.base_shape") {
             return Ok(None);
         }
         let opts = RigLoadOptions { model_params: Some(self.config.model_params()) };
-        Ok(Some(MhrRig::from_bytes(&self.bytes, &self.file, &opts)?))
-    }
-
-    fn probe(&self, name: &str, rank: usize) -> Result<Vec<usize>, Sam3dError> {
-        let r = self.reader()?;
-        let full = self.full(name);
-        let any: Vec<Dim> = (0..rank).map(|_| Dim::Any("?")).collect();
-        r.required(&full, &any, crate::mhr::rig::FLOAT).map(|v| v.shape().to_vec()).map_err(Sam3dError::from_reader)
-    }
-
-    fn arch(&self, detail: String) -> Sam3dError {
-        Sam3dError::Architecture { file: self.file.clone(), detail }
-    }
-
-    fn count(&self, head: &str, tail: &str) -> Result<usize, Sam3dError> {
-        let r = self.reader()?;
-        let mut n = 0;
-        while r.st.tensor(&format!("{}{head}{n}{tail}", self.prefix)).is_ok() {
-            n += 1;
-        }
-        Ok(n)
-    }
-
-    /// Infers the sizes from the shapes, checks the fixed MHR sizes and every tensor the body path
-    /// reads, so a later load cannot fail on a shape.
-    fn infer(&self, options: &LoadOptions) -> Result<Sam3dConfig, Sam3dError> {
-        let pose = self.probe("init_pose.weight", 2)?;
-        if pose != [1, POSE_DIM] {
-            return Err(self.arch(format!(
-                "`{}init_pose.weight` is {pose:?}: the pose head must predict {POSE_DIM} numbers \
-                 (6 rot6d + {BODY_CONT} body + {SHAPE_DIM} shape + 28 scale + 108 hand + {FACE_DIM} face)",
-                self.prefix
-            )));
-        }
-        let cam = self.probe("init_camera.weight", 2)?;
-        if cam != [1, CAM_DIM] {
-            return Err(self.arch(format!(
-                "`{}init_camera.weight` is {cam:?}, expected [1, {CAM_DIM}] (weak-perspective s, tx, ty)",
-                self.prefix
-            )));
-        }
-        let itt = self.probe("init_to_token_mhr.weight", 2)?;
-        let dim = itt[0];
-        if itt[1] != COND_DIM + POSE_DIM + CAM_DIM {
-            return Err(self.arch(format!(
-                "`{}init_to_token_mhr.weight` takes {} inputs, expected {} = CLIFF condition {COND_DIM} + pose {POSE_DIM} + camera {CAM_DIM}",
-                self.prefix, itt[1], COND_DIM + POSE_DIM + CAM_DIM
-            )));
-        }
-        let ray = self.probe("ray_cond_emb.conv.weight", 4)?;
-        let context_dim = ray[0];
-        if ray[1] != context_dim + RAY_FOURIER || ray[2] != 1 || ray[3] != 1 {
-            return Err(self.arch(format!(
-                "`{}ray_cond_emb.conv.weight` is {ray:?}, expected [Dc, Dc + {RAY_FOURIER}, 1, 1] (a 1×1 conv over features and ray Fourier channels)",
-                self.prefix
-            )));
-        }
-        let layers = self.count("decoder.layers.", ".ln1.weight")?;
-        if layers == 0 {
-            return Err(Sam3dError::MissingTensor {
-                file: self.file.clone(),
-                tensor: self.full("decoder.layers.0.ln1.weight"),
-                expected: format!("[{dim}]"),
-            });
-        }
-        let q = self.probe("decoder.layers.0.self_attn.q_proj.weight", 2)?;
-        let attn = q[0];
-        let heads = match options.heads {
-            Some(0) => return Err(self.arch("LoadOptions::heads is 0".into())),
-            Some(h) => h,
-            None => attn / 64,
-        };
-        if heads == 0 || attn % heads != 0 {
-            return Err(self.arch(format!(
-                "decoder attention width {attn} (`decoder.layers.0.self_attn.q_proj.weight`) does not split into {} heads; pass LoadOptions::heads",
-                if options.heads.is_some() { heads.to_string() } else { "64-wide".into() }
-            )));
-        }
-        let mlp = self.probe("decoder.layers.0.ffn.layers.0.0.weight", 2)?;
-        let kp = self.probe("keypoint_embedding.weight", 2)?;
-        if kp[0] != KEYPOINTS {
-            return Err(self.arch(format!(
-                "`keypoint_embedding.weight` has {} keypoint tokens, expected {KEYPOINTS} (MHR70)",
-                kp[0]
-            )));
-        }
-        let hand = self.probe("hand_box_embedding.weight", 2)?;
-        let labels = self.count("prompt_encoder.point_embeddings.", ".weight")?;
-        let ph = self.probe("head_pose.proj.layers.0.0.weight", 2)?;
-        let ch = self.probe("head_camera.proj.layers.0.0.weight", 2)?;
-        let kh = self.probe("keypoint_posemb_linear.layers.0.0.weight", 2)?;
-        let jr = self.probe("head_pose.joint_rotation", 3)?;
-        let sm = self.probe("head_pose.scale_mean", 1)?;
-        let sc = self.probe("head_pose.scale_comps", 2)?;
-        let km = self.probe("head_pose.keypoint_mapping", 2)?;
-        let joints = jr[0];
-        if jr[1..] != [3, 3] {
-            return Err(self.arch(format!("`head_pose.joint_rotation` is {jr:?}, expected [J, 3, 3]")));
-        }
-        let cfg = Sam3dConfig {
-            dim,
-            context_dim,
-            layers,
-            heads,
-            head_dim: attn / heads,
-            mlp_dim: mlp[0],
-            keypoints: kp[0],
-            hand_tokens: hand[0],
-            point_labels: labels,
-            pose_hidden: ph[0],
-            cam_hidden: ch[0],
-            kp_hidden: kh[0],
-            joints,
-            scales: sm[0],
-            scale_comps: sc[0],
-            keypoint_rows: km[0],
-            mapping_vertices: km[1].saturating_sub(joints),
-        };
-        if cfg.hand_tokens != 2 {
-            return Err(self.arch(format!(
-                "`hand_box_embedding.weight` has {} tokens, expected 2 (left, right hand boxes)",
-                cfg.hand_tokens
-            )));
-        }
-        // 45 shape + scale comps + 108 hand + 72 face fill the rest of the 519 vector.
-        if 6 + BODY_CONT + SHAPE_DIM + cfg.scale_comps + 2 * HAND_CONT + FACE_DIM != POSE_DIM {
-            return Err(self.arch(format!(
-                "`head_pose.scale_comps` has {} components; the {POSE_DIM}-number pose vector leaves room for exactly 28",
-                cfg.scale_comps
-            )));
-        }
-        if cfg.scales + 136 != crate::mhr::MHR_MODEL_PARAMS {
-            return Err(self.arch(format!(
-                "`head_pose.scale_mean` has {} scales, expected 68 (136 pose + 68 scale = {} MHR model parameters)",
-                cfg.scales,
-                crate::mhr::MHR_MODEL_PARAMS
-            )));
-        }
-        if cfg.keypoint_rows < KEYPOINTS || km[1] <= joints {
-            return Err(self.arch(format!(
-                "`head_pose.keypoint_mapping` is {km:?}, expected [R >= {KEYPOINTS}, V + J] with J = {joints} joints"
-            )));
-        }
-        self.check_all(&cfg)?;
-        Ok(cfg)
+        Ok(Some(MhrRig::from_weights(&bare, &opts)?))
     }
 
     /// Every tensor the body path reads, with its full expected shape.
@@ -524,33 +334,185 @@ impl Sam3dWeights {
         e.push(("head_pose.keypoint_mapping".into(), vec![cfg.keypoint_rows, cfg.mapping_vertices + cfg.joints]));
         e
     }
+}
 
-    fn check_all(&self, cfg: &Sam3dConfig) -> Result<(), Sam3dError> {
-        let r = self.reader()?;
-        for (name, shape) in Self::expected(cfg) {
-            r.required(&self.full(&name), &dims(&shape), crate::mhr::rig::FLOAT).map_err(Sam3dError::from_reader)?;
-        }
-        for side in ["left", "right"] {
-            let n = self.full(&format!("head_pose.hand_joint_idxs_{side}"));
-            r.required(&n, &dims(&[HAND_ANGLES]), crate::mhr::rig::INT).map_err(Sam3dError::from_reader)?;
-        }
-        // Extra decoder layers beyond the counted ones would mean a gap in the numbering.
-        let next = self.full(&format!("decoder.layers.{}.ln1.weight", cfg.layers + 1));
-        if r.st.tensor(&next).is_ok() {
-            return Err(self.arch(format!("decoder layer {} is missing but `{next}` exists", cfg.layers)));
-        }
-        for (n, what) in [
-            ("head_pose.proj.layers.2.weight", "pose head"),
-            ("head_camera.proj.layers.2.weight", "camera head"),
-            ("keypoint_posemb_linear.layers.2.weight", "2D keypoint PE MLP"),
-        ] {
-            if r.st.tensor(&self.full(n)).is_ok() {
-                return Err(self.arch(format!(
-                    "`{}` exists: the {what} has more than 2 layers, this port implements 2",
-                    self.full(n)
-                )));
-            }
-        }
-        Ok(())
+fn arch(w: &WeightsFile<'_>, detail: String) -> Sam3dError {
+    Sam3dError::Architecture { file: w.file().into(), detail }
+}
+
+fn count(w: &WeightsFile<'_>, head: &str, tail: &str) -> usize {
+    (0..).take_while(|n| w.contains(&format!("{head}{n}{tail}"))).count()
+}
+
+/// Shape of a float tensor of rank `rank` needed to infer the configuration.
+fn probe(w: &WeightsFile<'_>, name: &str, rank: usize) -> Result<Vec<usize>, WeightsError> {
+    Ok(w.require::<f32>(name, Shape::rank(rank))?.shape().to_vec())
+}
+
+/// Infers the sizes from the shapes, checks the fixed MHR sizes and every tensor the body path
+/// reads, so a later load cannot fail on a shape.
+fn infer(w: &WeightsFile<'_>, options: &LoadOptions) -> Result<Sam3dConfig, Sam3dError> {
+    let pose = probe(w, "init_pose.weight", 2)?;
+    if pose != [1, POSE_DIM] {
+        return Err(arch(
+            w,
+            format!(
+                "`{}init_pose.weight` is {pose:?}: the pose head must predict {POSE_DIM} numbers \
+             (6 rot6d + {BODY_CONT} body + {SHAPE_DIM} shape + 28 scale + 108 hand + {FACE_DIM} face)",
+                w.prefix()
+            ),
+        ));
     }
+    let cam = probe(w, "init_camera.weight", 2)?;
+    if cam != [1, CAM_DIM] {
+        return Err(arch(
+            w,
+            format!(
+                "`{}init_camera.weight` is {cam:?}, expected [1, {CAM_DIM}] (weak-perspective s, tx, ty)",
+                w.prefix()
+            ),
+        ));
+    }
+    let itt = probe(w, "init_to_token_mhr.weight", 2)?;
+    let dim = itt[0];
+    if itt[1] != COND_DIM + POSE_DIM + CAM_DIM {
+        return Err(arch(w, format!(
+            "`{}init_to_token_mhr.weight` takes {} inputs, expected {} = CLIFF condition {COND_DIM} + pose {POSE_DIM} + camera {CAM_DIM}",
+            w.prefix(), itt[1], COND_DIM + POSE_DIM + CAM_DIM
+        )));
+    }
+    let ray = probe(w, "ray_cond_emb.conv.weight", 4)?;
+    let context_dim = ray[0];
+    if ray[1] != context_dim + RAY_FOURIER || ray[2] != 1 || ray[3] != 1 {
+        return Err(arch(w, format!(
+            "`{}ray_cond_emb.conv.weight` is {ray:?}, expected [Dc, Dc + {RAY_FOURIER}, 1, 1] (a 1×1 conv over features and ray Fourier channels)",
+            w.prefix()
+        )));
+    }
+    let layers = count(w, "decoder.layers.", ".ln1.weight");
+    if layers == 0 {
+        return Err(WeightsError::MissingTensor {
+            file: w.file().into(),
+            tensor: w.full_name("decoder.layers.0.ln1.weight"),
+            expected: format!("[{dim}]"),
+            dtype: <f32 as crate::weights::Element>::ACCEPTS,
+        }
+        .into());
+    }
+    let q = probe(w, "decoder.layers.0.self_attn.q_proj.weight", 2)?;
+    let attn = q[0];
+    let heads = match options.heads {
+        Some(0) => return Err(arch(w, "LoadOptions::heads is 0".into())),
+        Some(h) => h,
+        None => attn / 64,
+    };
+    if heads == 0 || attn % heads != 0 {
+        return Err(arch(w, format!(
+            "decoder attention width {attn} (`decoder.layers.0.self_attn.q_proj.weight`) does not split into {} heads; pass LoadOptions::heads",
+            if options.heads.is_some() { heads.to_string() } else { "64-wide".into() }
+        )));
+    }
+    let mlp = probe(w, "decoder.layers.0.ffn.layers.0.0.weight", 2)?;
+    let kp = probe(w, "keypoint_embedding.weight", 2)?;
+    if kp[0] != KEYPOINTS {
+        return Err(arch(
+            w,
+            format!("`keypoint_embedding.weight` has {} keypoint tokens, expected {KEYPOINTS} (MHR70)", kp[0]),
+        ));
+    }
+    let hand = probe(w, "hand_box_embedding.weight", 2)?;
+    let labels = count(w, "prompt_encoder.point_embeddings.", ".weight");
+    let ph = probe(w, "head_pose.proj.layers.0.0.weight", 2)?;
+    let ch = probe(w, "head_camera.proj.layers.0.0.weight", 2)?;
+    let kh = probe(w, "keypoint_posemb_linear.layers.0.0.weight", 2)?;
+    let jr = probe(w, "head_pose.joint_rotation", 3)?;
+    let sm = probe(w, "head_pose.scale_mean", 1)?;
+    let sc = probe(w, "head_pose.scale_comps", 2)?;
+    let km = probe(w, "head_pose.keypoint_mapping", 2)?;
+    let joints = jr[0];
+    if jr[1..] != [3, 3] {
+        return Err(arch(w, format!("`head_pose.joint_rotation` is {jr:?}, expected [J, 3, 3]")));
+    }
+    let cfg = Sam3dConfig {
+        dim,
+        context_dim,
+        layers,
+        heads,
+        head_dim: attn / heads,
+        mlp_dim: mlp[0],
+        keypoints: kp[0],
+        hand_tokens: hand[0],
+        point_labels: labels,
+        pose_hidden: ph[0],
+        cam_hidden: ch[0],
+        kp_hidden: kh[0],
+        joints,
+        scales: sm[0],
+        scale_comps: sc[0],
+        keypoint_rows: km[0],
+        mapping_vertices: km[1].saturating_sub(joints),
+    };
+    if cfg.hand_tokens != 2 {
+        return Err(arch(
+            w,
+            format!("`hand_box_embedding.weight` has {} tokens, expected 2 (left, right hand boxes)", cfg.hand_tokens),
+        ));
+    }
+    // 45 shape + scale comps + 108 hand + 72 face fill the rest of the 519 vector.
+    if 6 + BODY_CONT + SHAPE_DIM + cfg.scale_comps + 2 * HAND_CONT + FACE_DIM != POSE_DIM {
+        return Err(arch(
+            w,
+            format!(
+            "`head_pose.scale_comps` has {} components; the {POSE_DIM}-number pose vector leaves room for exactly 28",
+            cfg.scale_comps
+        ),
+        ));
+    }
+    if cfg.scales + 136 != crate::mhr::MHR_MODEL_PARAMS {
+        return Err(arch(
+            w,
+            format!(
+                "`head_pose.scale_mean` has {} scales, expected 68 (136 pose + 68 scale = {} MHR model parameters)",
+                cfg.scales,
+                crate::mhr::MHR_MODEL_PARAMS
+            ),
+        ));
+    }
+    if cfg.keypoint_rows < KEYPOINTS || km[1] <= joints {
+        return Err(arch(
+            w,
+            format!(
+                "`head_pose.keypoint_mapping` is {km:?}, expected [R >= {KEYPOINTS}, V + J] with J = {joints} joints"
+            ),
+        ));
+    }
+    check_all(w, &cfg)?;
+    Ok(cfg)
+}
+
+fn check_all(w: &WeightsFile<'_>, cfg: &Sam3dConfig) -> Result<(), Sam3dError> {
+    for (name, shape) in Sam3dWeights::expected(cfg) {
+        w.require::<f32>(&name, &shape)?;
+    }
+    for side in ["left", "right"] {
+        w.require::<i64>(&format!("head_pose.hand_joint_idxs_{side}"), [HAND_ANGLES])?;
+    }
+    // Extra decoder layers beyond the counted ones would mean a gap in the numbering.
+    let next = w.full_name(&format!("decoder.layers.{}.ln1.weight", cfg.layers + 1));
+    if w.contains(&format!("decoder.layers.{}.ln1.weight", cfg.layers + 1)) {
+        return Err(arch(w, format!("decoder layer {} is missing but `{next}` exists", cfg.layers)));
+    }
+    for (n, what) in [
+        ("head_pose.proj.layers.2.weight", "pose head"),
+        ("head_camera.proj.layers.2.weight", "camera head"),
+        ("keypoint_posemb_linear.layers.2.weight", "2D keypoint PE MLP"),
+    ] {
+        if w.contains(n) {
+            return Err(arch(
+                w,
+                format!("`{}` exists: the {what} has more than 2 layers, this port implements 2", w.full_name(n)),
+            ));
+        }
+    }
+    Ok(())
 }

@@ -1,7 +1,9 @@
 //! Each kernel against its reference at awkward sizes, and the packing options.
 
 use super::*;
-use crate::mhr::synth::{random_rig, SynthRng, SynthSpec};
+use b3d_engine::rng::Rng;
+
+use crate::mhr::synth::{random_rig, uniform_vec, SynthSpec};
 use b3d_engine::testing::{assert_close, gpu};
 
 fn up_f32(gpu: &Gpu, shape: &[usize], d: &[f32]) -> Tensor {
@@ -11,14 +13,16 @@ fn up_f32(gpu: &Gpu, shape: &[usize], d: &[f32]) -> Tensor {
 #[test]
 fn sparse_rows_match_reference_at_awkward_sizes() {
     let (_g, gpu) = gpu();
-    let mut rng = SynthRng::new(5);
+    let mut rng = Rng::new(5);
     for &(rows, cols, batch) in &[(1usize, 1usize, 1usize), (7, 3, 7), (29, 13, 2), (140, 40, 5)] {
         let csr = Csr::from_rows(
             "t",
-            (0..rows).map(|r| (0..(r % 4)).map(|_| (rng.below(cols), rng.f32(-1.0, 1.0))).collect::<Vec<_>>()),
+            (0..rows).map(|r| {
+                (0..(r % 4)).map(|_| (rng.below(cols), rng.uniform_f64_as_f32(-1.0, 1.0))).collect::<Vec<_>>()
+            }),
         )
         .unwrap();
-        let x = rng.vec(batch * cols, -2.0, 2.0);
+        let x = uniform_vec(&mut rng, batch * cols, -2.0, 2.0);
         for relu in [false, true] {
             let mut bt = Batch::new(&gpu);
             let tx = up_f32(&gpu, &[batch, cols], &x);
@@ -46,12 +50,12 @@ fn kernels_on(spec: SynthSpec, seed: u64, batch: usize, ablation: Ablation) {
     let rig = random_rig(&spec, seed);
     let p = PackedRig::new(&rig, &UploadOptions::default()).unwrap();
     let grig = GpuRig::upload_packed(&gpu, &p).unwrap();
-    let mut rng = SynthRng::new(seed + 100);
+    let mut rng = Rng::new(seed + 100);
     let j = rig.joints();
-    let jp = rng.vec(batch * 7 * j, -0.8, 0.8);
+    let jp = uniform_vec(&mut rng, batch * 7 * j, -0.8, 0.8);
     let nv = p.vertices();
-    let rest = rng.vec(batch * 3 * nv, -50.0, 50.0);
-    let corr = rng.vec(3 * nv * batch, -1.0, 1.0);
+    let rest = uniform_vec(&mut rng, batch * 3 * nv, -50.0, 50.0);
+    let corr = uniform_vec(&mut rng, 3 * nv * batch, -1.0, 1.0);
 
     let mut bt = Batch::new(&gpu);
     let tjp = up_f32(&gpu, &[batch, 7 * j], &jp);
@@ -122,24 +126,29 @@ fn skin_shares_one_rest_row_and_skips_correctives() {
     let p = PackedRig::new(&rig, &UploadOptions::default()).unwrap();
     let grig = GpuRig::upload_packed(&gpu, &p).unwrap();
     let (j, nv, batch) = (rig.joints(), p.vertices(), 3);
-    let mut rng = SynthRng::new(9);
+    let mut rng = Rng::new(9);
     let xf: Vec<f32> = (0..batch * j)
         .flat_map(|_| {
-            let q = [rng.f32(-1.0, 1.0), rng.f32(-1.0, 1.0), rng.f32(-1.0, 1.0), 1.0f32];
+            let q = [
+                rng.uniform_f64_as_f32(-1.0, 1.0),
+                rng.uniform_f64_as_f32(-1.0, 1.0),
+                rng.uniform_f64_as_f32(-1.0, 1.0),
+                1.0f32,
+            ];
             let n = q.iter().map(|x| x * x).sum::<f32>().sqrt();
             [
-                rng.f32(-5.0, 5.0),
-                rng.f32(-5.0, 5.0),
-                rng.f32(-5.0, 5.0),
+                rng.uniform_f64_as_f32(-5.0, 5.0),
+                rng.uniform_f64_as_f32(-5.0, 5.0),
+                rng.uniform_f64_as_f32(-5.0, 5.0),
                 q[0] / n,
                 q[1] / n,
                 q[2] / n,
                 q[3] / n,
-                rng.f32(0.5, 2.0),
+                rng.uniform_f64_as_f32(0.5, 2.0),
             ]
         })
         .collect();
-    let rest = rng.vec(3 * nv, -30.0, 30.0);
+    let rest = uniform_vec(&mut rng, 3 * nv, -30.0, 30.0);
     let mut bt = Batch::new(&gpu);
     let txf = up_f32(&gpu, &[batch, j, 8], &xf);
     let trest = up_f32(&gpu, &[1, 3 * nv], &rest);
@@ -208,10 +217,10 @@ fn dense_correctives_split_into_binding_sized_chunks() {
     let rig = random_rig(&SynthSpec { vertices: 200, hidden: 40, ..SynthSpec::TINY }, 12);
     let grig = GpuRig::upload(&small, &rig, &UploadOptions::default()).unwrap();
     assert!(grig.corrective_chunks() > 1, "{} chunks", grig.corrective_chunks());
-    let mut rng = SynthRng::new(13);
+    let mut rng = Rng::new(13);
     let b = 3;
-    let mp = rng.vec(b * rig.model_params, -0.5, 0.5);
-    let id = rng.vec(rig.identity_count, -1.0, 1.0);
+    let mp = uniform_vec(&mut rng, b * rig.model_params, -0.5, 0.5);
+    let id = uniform_vec(&mut rng, rig.identity_count, -1.0, 1.0);
     let tmp = up_f32(&small, &[b, rig.model_params], &mp);
     let tid = up_f32(&small, &[1, rig.identity_count], &id);
     let mut bt = Batch::new(&small);
