@@ -12,6 +12,8 @@ pub use b3d_model as model;
 pub mod fit;
 pub mod markers;
 pub mod metrics;
+// Tensor files go through the model crate's weights reader, so they come with `model`.
+#[cfg(feature = "model")]
 pub mod tensorio;
 // The image pipeline needs the networks; the browser build (web/, fits only) has no `model`.
 #[cfg(feature = "model")]
