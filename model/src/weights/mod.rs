@@ -15,7 +15,7 @@
 //! use b3d_model::weights::{WeightsFile, WeightsWriter};
 //! let mut w = WeightsWriter::new();
 //! w.f32("points", &[2, 3], &[0.0, 1.0, 2.0, 3.0, 4.0, 5.0])?.metadata("step", "7");
-//! let file = WeightsFile::from_vec(w.to_bytes()?, "in-memory");
+//! let file = WeightsFile::from_vec(w.to_bytes()?, "in-memory")?;
 //! let (shape, values) = file.read::<f64>("points", "[N, 3]")?;
 //! assert_eq!((shape, values[5]), (vec![2, 3], 5.0));
 //! # Ok(()) }
