@@ -72,10 +72,10 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
         println!("config: {c}");
     }
     for a in &info.assumed {
-        println!("warning: {a}");
+        eprintln!("warning: {a}");
     }
     if info.assumed.iter().any(|a| a.starts_with("num_attention_heads")) {
-        println!(
+        eprintln!(
             "warning: pass --heads N or put the checkpoint's config.json beside the weights if the guess is wrong"
         );
     }
