@@ -12,7 +12,7 @@ pub struct SkelState {
     /// Translation, cm.
     pub t: [f64; 3],
     /// Rotation, quaternion xyzw.
-    pub q: [f64; 4],
+    pub q: QuatXyzw,
     /// Uniform scale.
     pub s: f64,
 }
@@ -33,25 +33,30 @@ impl SkelState {
 
     /// `self ∘ child`, renormalising both quaternions first as upstream does.
     pub fn compose(&self, child: &Self) -> Self {
-        let q1 = quat_normalize(self.q);
-        let q2 = quat_normalize(child.q);
-        let r = quat_rotate(q1, child.t);
+        let q1 = quat_normalize_xyzw(self.q);
+        let q2 = quat_normalize_xyzw(child.q);
+        let r = quat_rotate_xyzw(q1, child.t);
         Self {
             t: [self.t[0] + self.s * r[0], self.t[1] + self.s * r[1], self.t[2] + self.s * r[2]],
-            q: quat_mul(q1, q2),
+            q: quat_mul_xyzw(q1, q2),
             s: self.s * child.s,
         }
     }
 
     /// Applies the transform to a point (quaternion assumed unit).
     pub fn apply(&self, p: [f64; 3]) -> [f64; 3] {
-        let r = quat_rotate(self.q, [self.s * p[0], self.s * p[1], self.s * p[2]]);
+        let r = quat_rotate_xyzw(self.q, [self.s * p[0], self.s * p[1], self.s * p[2]]);
         [self.t[0] + r[0], self.t[1] + r[1], self.t[2] + r[2]]
     }
 }
 
+/// A quaternion in MHR's (and pymomentum's, roma's) order: (x, y, z, w). B3D-99 and MuJoCo use
+/// (w, x, y, z) (`b3d_ik::mjcf::orient::QuatWxyz`); the two meet only through
+/// `b3d_ik::mjcf::orient::{wxyz_from_xyzw, xyzw_from_wxyz}` (docs/conventions.md).
+pub type QuatXyzw = [f64; 4];
+
 /// Hamilton product `a·b` of xyzw quaternions.
-pub fn quat_mul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
+pub fn quat_mul_xyzw(a: QuatXyzw, b: QuatXyzw) -> QuatXyzw {
     let [x1, y1, z1, w1] = a;
     let [x2, y2, z2, w2] = b;
     [
@@ -63,13 +68,13 @@ pub fn quat_mul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
 }
 
 /// Unit quaternion (torch's `F.normalize` with eps 1e-12).
-pub fn quat_normalize(q: [f64; 4]) -> [f64; 4] {
+pub fn quat_normalize_xyzw(q: QuatXyzw) -> QuatXyzw {
     let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt().max(1e-12);
     [q[0] / n, q[1] / n, q[2] / n, q[3] / n]
 }
 
 /// Rotates `v` by unit quaternion `q`: `v + 2·(w·(a×v) + a×(a×v))`.
-pub fn quat_rotate(q: [f64; 4], v: [f64; 3]) -> [f64; 3] {
+pub fn quat_rotate_xyzw(q: QuatXyzw, v: [f64; 3]) -> [f64; 3] {
     let a = [q[0], q[1], q[2]];
     let av = cross(a, v);
     let aav = cross(a, av);
@@ -81,7 +86,7 @@ fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
 }
 
 /// Quaternion of `Rz(rz)·Ry(ry)·Rx(rx)` (x applied first).
-pub fn euler_xyz_to_quat(r: [f64; 3]) -> [f64; 4] {
+pub fn euler_xyz_to_quat_xyzw(r: [f64; 3]) -> QuatXyzw {
     let (sr, cr) = (0.5 * r[0]).sin_cos();
     let (sp, cp) = (0.5 * r[1]).sin_cos();
     let (sy, cy) = (0.5 * r[2]).sin_cos();
@@ -216,8 +221,9 @@ impl MhrRig {
             .map(|j| {
                 let p = &joint_params[j * PARAMS_PER_JOINT..(j + 1) * PARAMS_PER_JOINT];
                 let o = sk.offsets[j];
-                let qe = euler_xyz_to_quat([p[3], p[4], p[5]]);
-                let q = if ablation.no_prerotations { qe } else { quat_mul(sk.prerotations[j].map(|x| x as f64), qe) };
+                let qe = euler_xyz_to_quat_xyzw([p[3], p[4], p[5]]);
+                let q =
+                    if ablation.no_prerotations { qe } else { quat_mul_xyzw(sk.prerotations[j].map(|x| x as f64), qe) };
                 SkelState {
                     t: [o[0] as f64 + p[0], o[1] as f64 + p[1], o[2] as f64 + p[2]],
                     q,
@@ -233,7 +239,7 @@ impl MhrRig {
         let mut global: Vec<SkelState> = Vec::with_capacity(local.len());
         for (j, l) in local.iter().enumerate() {
             let g = match self.skeleton.parents[j] {
-                None => SkelState { q: quat_normalize(l.q), ..*l },
+                None => SkelState { q: quat_normalize_xyzw(l.q), ..*l },
                 Some(p) if ablation.no_scale_propagation => {
                     let parent = SkelState { s: 1.0, ..global[p] };
                     parent.compose(l)
@@ -300,7 +306,7 @@ impl MhrRig {
             .zip(&self.skinning.inverse_bind_pose)
             .map(|(g, ibp)| {
                 let m = g.compose(&SkelState::from_packed(&ibp.map(|x| x as f64)));
-                SkelState { q: quat_normalize(m.q), ..m }
+                SkelState { q: quat_normalize_xyzw(m.q), ..m }
             })
             .collect())
     }

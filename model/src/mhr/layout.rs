@@ -137,10 +137,10 @@ impl MhrRig {
 impl SkelState {
     /// The inverse similarity: `y ↦ R⁻¹(y − t) / s`.
     pub fn inverse(&self) -> Self {
-        let q = super::cpu::quat_normalize(self.q);
+        let q = super::cpu::quat_normalize_xyzw(self.q);
         let qi = [-q[0], -q[1], -q[2], q[3]];
         let s = 1.0 / self.s;
-        let r = super::cpu::quat_rotate(qi, self.t);
+        let r = super::cpu::quat_rotate_xyzw(qi, self.t);
         Self { t: [-s * r[0], -s * r[1], -s * r[2]], q: qi, s }
     }
 }

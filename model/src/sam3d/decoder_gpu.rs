@@ -19,7 +19,7 @@ use crate::mhr::{ForwardOptions, GpuRig, MhrInputs, UploadOptions, VertexSet};
 
 use super::decoder::{BodyOutput, Decoder, DecoderTrace, LayerTrace, PersonInputs, UpdateTrace};
 use super::error::Sam3dError;
-use super::heads::{quat_to_rotmat, HeadOutput};
+use super::heads::{quat_xyzw_to_rotmat, HeadOutput};
 use super::nn::{Linear, Mlp, Norm, LN_EPS};
 
 struct GLinear {
@@ -409,7 +409,7 @@ impl GpuDecoder {
                         s: p[7] as f64,
                     })
                     .collect();
-                h.joint_global_rots = h.skel_state.iter().map(|s| quat_to_rotmat(s.q)).collect();
+                h.joint_global_rots = h.skel_state.iter().map(|s| quat_xyzw_to_rotmat(s.q)).collect();
             }
         }
         Ok(())

@@ -179,7 +179,7 @@ pub fn hand_cont_to_angles(h: &[f64]) -> Vec<f64> {
 }
 
 /// Quaternion xyzw → rotation matrix (normalised first).
-pub fn quat_to_rotmat(q: [f64; 4]) -> Mat3 {
+pub fn quat_xyzw_to_rotmat(q: [f64; 4]) -> Mat3 {
     let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt().max(1e-12);
     let (x, y, z, w) = (q[0] / n, q[1] / n, q[2] / n, q[3] / n);
     [
@@ -388,7 +388,7 @@ impl MhrHead {
         out.vertices = crate::mhr::to_camera_metres(&t.vertices);
         out.joint_coords = crate::mhr::to_camera_metres(&joints_cm);
         out.keypoints_3d = crate::mhr::to_camera_metres(&kp_cm);
-        out.joint_global_rots = t.global_state.iter().map(|s| quat_to_rotmat(s.q)).collect();
+        out.joint_global_rots = t.global_state.iter().map(|s| quat_xyzw_to_rotmat(s.q)).collect();
         out.verts_cm = t.vertices;
         out.skel_state = t.global_state;
         Ok(())
@@ -558,7 +558,7 @@ mod tests {
                 assert!((a - b).abs() < 1e-12, "xyz {xyz:?} vs {:?}", [x, y, z]);
             }
             // The rig's Euler quaternion builds the same matrix.
-            let q = quat_to_rotmat(crate::mhr::cpu::euler_xyz_to_quat([x, y, z]));
+            let q = quat_xyzw_to_rotmat(crate::mhr::cpu::euler_xyz_to_quat_xyzw([x, y, z]));
             for i in 0..3 {
                 for j in 0..3 {
                     assert!((q[i][j] - r[i][j]).abs() < 1e-12);

@@ -2,7 +2,9 @@
 //! in f64 (the whole forward's reference is [`crate::mhr::MhrRig::forward_cpu`]).
 
 use super::{Csr, NO_PARENT, SKEL_STRIDE};
-use crate::mhr::cpu::{corrective_feature, euler_xyz_to_quat, quat_mul, quat_normalize, Ablation, SkelState};
+use crate::mhr::cpu::{
+    corrective_feature, euler_xyz_to_quat_xyzw, quat_mul_xyzw, quat_normalize_xyzw, Ablation, SkelState,
+};
 use crate::mhr::rig::CORRECTIVE_SKIPPED_JOINTS;
 
 /// `y[b, r] = Σ w · x[b, col]` (`x: [B, cols]`), optional ReLU.
@@ -36,15 +38,15 @@ pub fn skeleton(skel: &[f32], parents: &[u32], jp: &[f32], batch: usize, ablatio
             let p = &jp[(b * j + i) * 7..(b * j + i + 1) * 7];
             let k = &skel[i * SKEL_STRIDE..(i + 1) * SKEL_STRIDE];
             let r = [p[3] as f64, p[4] as f64, p[5] as f64];
-            let qe = euler_xyz_to_quat(r);
+            let qe = euler_xyz_to_quat_xyzw(r);
             let pre = [k[4] as f64, k[5] as f64, k[6] as f64, k[7] as f64];
             let l = SkelState {
                 t: [k[0] as f64 + p[0] as f64, k[1] as f64 + p[1] as f64, k[2] as f64 + p[2] as f64],
-                q: if ablation.no_prerotations { qe } else { quat_mul(pre, qe) },
+                q: if ablation.no_prerotations { qe } else { quat_mul_xyzw(pre, qe) },
                 s: (p[6] as f64).exp2(),
             };
             let gi = if parents[i] == NO_PARENT {
-                SkelState { q: quat_normalize(l.q), ..l }
+                SkelState { q: quat_normalize_xyzw(l.q), ..l }
             } else {
                 let mut par = g[parents[i] as usize];
                 if ablation.no_scale_propagation {
@@ -55,7 +57,7 @@ pub fn skeleton(skel: &[f32], parents: &[u32], jp: &[f32], batch: usize, ablatio
             let m = gi.compose(&state(&k[8..16]));
             local.extend(l.packed().map(|x| x as f32));
             global.extend(gi.packed().map(|x| x as f32));
-            skin.extend(SkelState { q: quat_normalize(m.q), ..m }.packed().map(|x| x as f32));
+            skin.extend(SkelState { q: quat_normalize_xyzw(m.q), ..m }.packed().map(|x| x as f32));
             if i >= CORRECTIVE_SKIPPED_JOINTS {
                 feats.extend(corrective_feature(r).map(|x| x as f32));
             }
