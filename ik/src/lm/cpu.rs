@@ -18,6 +18,12 @@ pub enum LmError {
         /// Given count.
         got: usize,
     },
+    /// A solve behind an async API suspended where it was expected to run straight through
+    /// ([`super::run_ready`]); it needs an async executor.
+    #[error(
+        "the solve suspended on an await point; drive it with an async executor (e.g. the GPU solver's async API)"
+    )]
+    Suspended,
     /// The start state is not finite.
     #[error("start state: {what}[{index}] is not finite")]
     NotFinite {

@@ -21,15 +21,18 @@ pub mod shared;
 
 pub use cpu::{solve, IkModel, LmError};
 
-/// Drives to completion a future whose work never suspends (CPU solves behind an async API,
-/// such as [`shared::fit_subject_batched`] with the CPU solver): its first poll is ready.
-pub fn run_ready<T>(fut: impl std::future::Future<Output = T>) -> T {
+/// Runs a future whose work never suspends (CPU solves behind an async API, such as
+/// [`shared::fit_subject_batched`] with the CPU solver) by polling it once.
+///
+/// Such a future is ready on its first poll. One that is not (a GPU solver's read-back slipped
+/// in, say) needs a real executor: it answers [`LmError::Suspended`] instead of spinning on
+/// `Pending` forever, since nothing would ever wake it here.
+pub fn run_ready<T, E: From<LmError>>(fut: impl std::future::Future<Output = Result<T, E>>) -> Result<T, E> {
     let mut fut = std::pin::pin!(fut);
     let mut cx = std::task::Context::from_waker(std::task::Waker::noop());
-    loop {
-        if let std::task::Poll::Ready(r) = fut.as_mut().poll(&mut cx) {
-            return r;
-        }
+    match fut.as_mut().poll(&mut cx) {
+        std::task::Poll::Ready(r) => r,
+        std::task::Poll::Pending => Err(LmError::Suspended.into()),
     }
 }
 
@@ -141,4 +144,17 @@ pub struct Solution {
     pub used_markers: usize,
     /// Why the result should not be trusted, if so (e.g. no usable markers).
     pub flag: Option<String>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn run_ready_returns_a_ready_future_and_refuses_a_suspending_one() {
+        assert_eq!(run_ready(async { Ok::<_, LmError>(7) }).unwrap(), 7);
+        // A future that never completes: before, this polled forever.
+        let r: Result<(), LmError> = run_ready(std::future::pending());
+        assert!(matches!(r, Err(LmError::Suspended)), "{r:?}");
+    }
 }
