@@ -10,7 +10,7 @@ use b3d_engine::{Batch, Gpu, GpuOptions};
 use b3d_wgpu::ik::b3d99::B3d99;
 use b3d_wgpu::ik::fk::{self, Params};
 use b3d_wgpu::ik::lm::{IkModel, State, Targets};
-use b3d_wgpu::ik::mjcf::orient::{axis_angle, quat_mul};
+use b3d_wgpu::ik::mjcf::orient::{axis_angle, quat_mul_wxyz};
 use b3d_wgpu::ik::mjcf::{JointType, Model};
 
 /// The default adapter (honouring `B3D_ADAPTER`, `B3D_LIMITS`, `WGPU_BACKEND`), named on stderr.
@@ -89,7 +89,7 @@ pub fn lm_problem(ik: &IkModel, rng: &mut Rng) -> (Targets, State, State) {
         let a = j.qpos_adr;
         match j.kind {
             JointType::Free => {
-                let r = quat_mul(
+                let r = quat_mul_wxyz(
                     &axis_angle(&[0.0, 0.0, 1.0], rng.uniform(-3.0, 3.0) as f64),
                     &[q[a + 3], q[a + 4], q[a + 5], q[a + 6]],
                 );
@@ -131,7 +131,7 @@ pub fn lm_problem(ik: &IkModel, rng: &mut Rng) -> (Targets, State, State) {
             }
             JointType::Ball | JointType::Free => {
                 let o = if j.kind == JointType::Free { a + 3 } else { a };
-                let r = quat_mul(
+                let r = quat_mul_wxyz(
                     &[warm.qpos[o], warm.qpos[o + 1], warm.qpos[o + 2], warm.qpos[o + 3]],
                     &random_rotation(rng, ten),
                 );

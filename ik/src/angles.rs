@@ -24,10 +24,10 @@
 
 use crate::b3d99::B3d99;
 use crate::fk::FkError;
-use crate::mjcf::orient::Quat;
+use crate::mjcf::orient::QuatWxyz;
 
 /// Cardan angles (a, b, c) of R = Rz(a)·Rx(b)·Ry(c), with b in [−π/2, π/2].
-pub fn cardan_zxy(q: &Quat) -> [f64; 3] {
+pub fn cardan_zxy(q: &QuatWxyz) -> [f64; 3] {
     let r = crate::fk::cpu::mat_of(q);
     let b = r[7].clamp(-1.0, 1.0).asin();
     if b.cos() < 1e-9 {
@@ -39,7 +39,7 @@ pub fn cardan_zxy(q: &Quat) -> [f64; 3] {
 
 /// ISB-style angles (plane, elevation, axial) of R = Ry(plane)·Rx(−elevation)·Ry(axial), with
 /// elevation in [0, π] (the branch on which a raised arm has positive elevation).
-pub fn isb_yxy(q: &Quat) -> [f64; 3] {
+pub fn isb_yxy(q: &QuatWxyz) -> [f64; 3] {
     let r = crate::fk::cpu::mat_of(q);
     let elevation = r[4].clamp(-1.0, 1.0).acos();
     if elevation.sin() < 1e-9 {
@@ -50,7 +50,7 @@ pub fn isb_yxy(q: &Quat) -> [f64; 3] {
 }
 
 /// Mirror a left-side joint rotation into the right side's convention.
-pub fn mirror(q: &Quat) -> Quat {
+pub fn mirror(q: &QuatWxyz) -> QuatWxyz {
     [q[0], -q[1], -q[2], q[3]]
 }
 
@@ -95,7 +95,7 @@ pub fn names() -> Vec<String> {
     v
 }
 
-fn quat_at(qpos: &[f64], a: usize) -> Quat {
+fn quat_at(qpos: &[f64], a: usize) -> QuatWxyz {
     let q = [qpos[a], qpos[a + 1], qpos[a + 2], qpos[a + 3]];
     let n = q.iter().map(|x| x * x).sum::<f64>().sqrt();
     if n < 1e-14 {
@@ -120,7 +120,7 @@ pub fn clinical_angles(b: &B3d99, qpos: &[f64]) -> Result<Vec<f64>, FkError> {
     };
     let mut out = Vec::with_capacity(names().len());
     for (side, right) in [("r", true), ("l", false)] {
-        let ball = |name: &str| -> Result<Quat, FkError> {
+        let ball = |name: &str| -> Result<QuatWxyz, FkError> {
             let q = quat_at(qpos, adr(&format!("{name}_{side}"))?);
             Ok(if right { q } else { mirror(&q) })
         };
@@ -140,7 +140,7 @@ pub fn clinical_angles(b: &B3d99, qpos: &[f64]) -> Result<Vec<f64>, FkError> {
     // Pelvis relative to the Y-up lab frame the model's neutral pose is built in.
     let root = quat_at(qpos, adr("root")? + 3);
     let neutral = quat_at(&m.qpos0, adr("root")? + 3);
-    let lab = crate::mjcf::orient::quat_mul(&[neutral[0], -neutral[1], -neutral[2], -neutral[3]], &root);
+    let lab = crate::mjcf::orient::quat_mul_wxyz(&[neutral[0], -neutral[1], -neutral[2], -neutral[3]], &root);
     out.extend(cardan_zxy(&lab));
     for dof in ["extension", "bending", "rotation"] {
         let mut sum = 0.0;
@@ -158,11 +158,11 @@ pub fn clinical_angles(b: &B3d99, qpos: &[f64]) -> Result<Vec<f64>, FkError> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::mjcf::orient::{axis_angle, quat_mul};
+    use crate::mjcf::orient::{axis_angle, quat_mul_wxyz};
 
-    fn zxy(a: f64, b: f64, c: f64) -> Quat {
-        quat_mul(
-            &quat_mul(&axis_angle(&[0.0, 0.0, 1.0], a), &axis_angle(&[1.0, 0.0, 0.0], b)),
+    fn zxy(a: f64, b: f64, c: f64) -> QuatWxyz {
+        quat_mul_wxyz(
+            &quat_mul_wxyz(&axis_angle(&[0.0, 0.0, 1.0], a), &axis_angle(&[1.0, 0.0, 0.0], b)),
             &axis_angle(&[0.0, 1.0, 0.0], c),
         )
     }
@@ -182,7 +182,7 @@ mod tests {
         let y = [0.0, 1.0, 0.0];
         let x = [1.0, 0.0, 0.0];
         for (p, e, r) in [(0.4, 1.0, -0.3), (std::f64::consts::FRAC_PI_2, 0.5, 0.2), (-0.7, 2.5, 1.0)] {
-            let q = quat_mul(&quat_mul(&axis_angle(&y, p), &axis_angle(&x, -e)), &axis_angle(&y, r));
+            let q = quat_mul_wxyz(&quat_mul_wxyz(&axis_angle(&y, p), &axis_angle(&x, -e)), &axis_angle(&y, r));
             let got = isb_yxy(&q);
             for (g, w) in got.iter().zip([p, e, r]) {
                 assert!((g - w).abs() < 1e-12, "{got:?} vs {:?}", (p, e, r));

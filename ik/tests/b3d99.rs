@@ -147,12 +147,12 @@ fn set_quat(q: &mut [f64], at: usize, v: [f64; 4]) {
 
 #[test]
 fn clinical_angles_read_as_clinicians_expect_on_both_sides() {
-    use b3d_ik::mjcf::orient::{axis_angle, quat_mul};
+    use b3d_ik::mjcf::orient::{axis_angle, quat_mul_wxyz};
     let b = B3d99::get();
     let m = &b.model;
     let zxy = |a: f64, x: f64, c: f64| {
-        quat_mul(
-            &quat_mul(&axis_angle(&[0.0, 0.0, 1.0], a), &axis_angle(&[1.0, 0.0, 0.0], x)),
+        quat_mul_wxyz(
+            &quat_mul_wxyz(&axis_angle(&[0.0, 0.0, 1.0], a), &axis_angle(&[1.0, 0.0, 0.0], x)),
             &axis_angle(&[0.0, 1.0, 0.0], c),
         )
     };

@@ -5,7 +5,7 @@ use b3d_ik::angles;
 use b3d_ik::b3d99::B3d99;
 use b3d_ik::fk::{self, Params};
 use b3d_ik::lm::{self, Config, IkModel, State, Targets};
-use b3d_ik::mjcf::orient::{axis_angle, quat_mul};
+use b3d_ik::mjcf::orient::{axis_angle, quat_mul_wxyz};
 
 fn truth() -> State {
     let b = B3d99::get();
@@ -13,13 +13,13 @@ fn truth() -> State {
     let set = |q: &mut Vec<f64>, j: &str, v: f64| q[b.qpos_of(j).unwrap()] = v;
     // Root: 40° yaw about world Z, moved 0.3 m, on top of the model's own +90° about X.
     let yaw = axis_angle(&[0.0, 0.0, 1.0], 0.7);
-    let r = quat_mul(&yaw, &[q[3], q[4], q[5], q[6]]);
+    let r = quat_mul_wxyz(&yaw, &[q[3], q[4], q[5], q[6]]);
     q[0] = 0.3;
     q[1] = -0.2;
     q[3..7].copy_from_slice(&r);
     let hip = |a: f64, b_: f64, c: f64| {
-        quat_mul(
-            &quat_mul(&axis_angle(&[0.0, 0.0, 1.0], a), &axis_angle(&[1.0, 0.0, 0.0], b_)),
+        quat_mul_wxyz(
+            &quat_mul_wxyz(&axis_angle(&[0.0, 0.0, 1.0], a), &axis_angle(&[1.0, 0.0, 0.0], b_)),
             &axis_angle(&[0.0, 1.0, 0.0], c),
         )
     };
@@ -28,7 +28,8 @@ fn truth() -> State {
     let h = b.qpos_of("hip_l").unwrap();
     q[h..h + 4].copy_from_slice(&angles::mirror(&hip(-0.2, 0.05, -0.1)));
     let s = b.qpos_of("shoulder_r").unwrap();
-    q[s..s + 4].copy_from_slice(&quat_mul(&axis_angle(&[0.0, 0.0, 1.0], 0.6), &axis_angle(&[1.0, 0.0, 0.0], -0.3)));
+    q[s..s + 4]
+        .copy_from_slice(&quat_mul_wxyz(&axis_angle(&[0.0, 0.0, 1.0], 0.6), &axis_angle(&[1.0, 0.0, 0.0], -0.3)));
     set(&mut q, "knee_angle_r", 0.8);
     set(&mut q, "knee_angle_l", 0.3);
     set(&mut q, "ankle_angle_r", 0.2);
@@ -121,7 +122,7 @@ fn warm_start_from_a_perturbed_pose_converges_in_the_warm_budget() {
                 let n = rng.normal(3);
                 let l = (n.iter().map(|x| (x * x) as f64).sum::<f64>()).sqrt();
                 let axis = [n[0] as f64 / l, n[1] as f64 / l, n[2] as f64 / l];
-                let q = quat_mul(
+                let q = quat_mul_wxyz(
                     &[start.qpos[a], start.qpos[a + 1], start.qpos[a + 2], start.qpos[a + 3]],
                     &axis_angle(&axis, 0.1745),
                 );

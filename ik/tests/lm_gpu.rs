@@ -5,13 +5,13 @@ use b3d_ik::angles;
 use b3d_ik::b3d99::B3d99;
 use b3d_ik::fk::{self, Params};
 use b3d_ik::lm::{self, gpu::GpuSolver, Config, IkModel, State, Targets};
-use b3d_ik::mjcf::orient::{axis_angle, quat_mul};
+use b3d_ik::mjcf::orient::{axis_angle, quat_mul_wxyz};
 
 fn problem(seed: u64, missing: bool) -> (State, Targets) {
     let b = B3d99::get();
     let mut rng = Rng::new(seed);
     let mut q = b.neutral();
-    let r = quat_mul(&axis_angle(&[0.0, 0.0, 1.0], rng.uniform(-3.0, 3.0) as f64), &[q[3], q[4], q[5], q[6]]);
+    let r = quat_mul_wxyz(&axis_angle(&[0.0, 0.0, 1.0], rng.uniform(-3.0, 3.0) as f64), &[q[3], q[4], q[5], q[6]]);
     q[3..7].copy_from_slice(&r);
     q[0] = rng.uniform(-1.0, 1.0) as f64;
     for (j, lo, hi) in [
@@ -189,7 +189,7 @@ fn warm_start_converges_within_the_warm_budget() {
                     let l = n.iter().map(|x| (x * x) as f64).sum::<f64>().sqrt();
                     let r = axis_angle(&[n[0] as f64 / l, n[1] as f64 / l, n[2] as f64 / l], ten);
                     let cur = [q[a + o], q[a + o + 1], q[a + o + 2], q[a + o + 3]];
-                    q[a + o..a + o + 4].copy_from_slice(&quat_mul(&cur, &r));
+                    q[a + o..a + o + 4].copy_from_slice(&quat_mul_wxyz(&cur, &r));
                 }
                 _ => {}
             }

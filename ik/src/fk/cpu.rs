@@ -2,7 +2,7 @@
 //! Jacobian of sites with respect to body scales and offsets, and the reverse-mode VJP.
 
 use super::{joint_label, FkError};
-use crate::mjcf::orient::{axis_angle, quat_mul, Quat, Vec3};
+use crate::mjcf::orient::{axis_angle, quat_mul_wxyz, QuatWxyz, Vec3};
 use crate::mjcf::{JointType, Model};
 
 /// Optional per-pose model parameters.
@@ -20,7 +20,7 @@ pub struct Fk {
     /// Body origins (world), `xpos`.
     pub xpos: Vec<Vec3>,
     /// Body orientations (w, x, y, z), `xquat`.
-    pub xquat: Vec<Quat>,
+    pub xquat: Vec<QuatWxyz>,
     /// Body rotation matrices, row-major, `xmat`.
     pub xmat: Vec<[f64; 9]>,
     /// Site positions (world), `site_xpos`.
@@ -47,7 +47,7 @@ pub struct FkGrad {
 }
 
 /// Row-major rotation matrix of a unit quaternion (w, x, y, z).
-pub fn mat_of(q: &Quat) -> [f64; 9] {
+pub fn mat_of(q: &QuatWxyz) -> [f64; 9] {
     let [w, x, y, z] = *q;
     [
         1.0 - 2.0 * (y * y + z * z),
@@ -98,7 +98,7 @@ fn mul(a: &Vec3, s: f64) -> Vec3 {
     [a[0] * s, a[1] * s, a[2] * s]
 }
 
-fn unit_quat(q: &[f64], index: usize, m: &Model, j: usize) -> Result<Quat, FkError> {
+fn unit_quat(q: &[f64], index: usize, m: &Model, j: usize) -> Result<QuatWxyz, FkError> {
     let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
     if n < 1e-14 {
         return Err(FkError::ZeroQuat { index, joint: joint_label(m, j) });
@@ -166,7 +166,7 @@ pub fn forward(m: &Model, qpos: &[f64], p: &Params) -> Result<Fk, FkError> {
             let par = body.parent;
             let rel = mul(&body.pos, scale(par));
             pos = add(&fk.xpos[par], &mat_vec(&fk.xmat[par], &rel));
-            quat = quat_mul(&fk.xquat[par], &body.quat);
+            quat = quat_mul_wxyz(&fk.xquat[par], &body.quat);
             for (k, j) in joints.iter().enumerate() {
                 let r = mat_of(&quat);
                 let anchor = add(&pos, &mat_vec(&r, &j.pos));
@@ -180,7 +180,7 @@ pub fn forward(m: &Model, qpos: &[f64], p: &Params) -> Result<Fk, FkError> {
                         fk.dof_body[d] = b;
                     }
                     JointType::Hinge => {
-                        quat = quat_mul(&quat, &axis_angle(&j.axis, qpos[a] - j.ref_));
+                        quat = quat_mul_wxyz(&quat, &axis_angle(&j.axis, qpos[a] - j.ref_));
                         pos = sub(&anchor, &mat_vec(&mat_of(&quat), &j.pos));
                         fk.dof_axis[d] = axis;
                         fk.dof_anchor[d] = anchor;
@@ -188,7 +188,7 @@ pub fn forward(m: &Model, qpos: &[f64], p: &Params) -> Result<Fk, FkError> {
                         fk.dof_body[d] = b;
                     }
                     JointType::Ball => {
-                        quat = quat_mul(&quat, &unit_quat(&qpos[a..a + 4], a, m, first + k)?);
+                        quat = quat_mul_wxyz(&quat, &unit_quat(&qpos[a..a + 4], a, m, first + k)?);
                         pos = sub(&anchor, &mat_vec(&mat_of(&quat), &j.pos));
                         ball_dofs.push((d, anchor));
                     }
@@ -345,7 +345,7 @@ pub fn integrate(m: &Model, qpos: &mut [f64], v: &[f64], h: f64) {
             let angle = (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]).sqrt();
             if angle > 0.0 {
                 let axis = [w[0] / angle, w[1] / angle, w[2] / angle];
-                let r = quat_mul(&[q[0], q[1], q[2], q[3]], &axis_angle(&axis, angle));
+                let r = quat_mul_wxyz(&[q[0], q[1], q[2], q[3]], &axis_angle(&axis, angle));
                 let n = r.iter().map(|x| x * x).sum::<f64>().sqrt();
                 q.copy_from_slice(&[r[0] / n, r[1] / n, r[2] / n, r[3] / n]);
             }

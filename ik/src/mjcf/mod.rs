@@ -12,7 +12,7 @@ pub mod orient;
 mod parse;
 mod tree;
 
-pub use orient::{Quat, Vec3};
+pub use orient::{QuatWxyz, Vec3};
 pub use parse::Resolver;
 
 use std::sync::Arc;
@@ -96,7 +96,7 @@ pub struct Body {
     /// Position in the parent frame (enclosing `frame`s folded in).
     pub pos: Vec3,
     /// Unit orientation quaternion (w, x, y, z) relative to the parent.
-    pub quat: Quat,
+    pub quat: QuatWxyz,
     /// First joint index of this body in [`Model::joints`].
     pub jnt_adr: usize,
     /// Number of joints of this body.
@@ -152,7 +152,7 @@ pub struct Site {
     /// Position in the body frame.
     pub pos: Vec3,
     /// Unit orientation (w, x, y, z) in the body frame.
-    pub quat: Quat,
+    pub quat: QuatWxyz,
 }
 
 /// A compiled MJCF model: the flat kinematic tree in MuJoCo's order.

@@ -2,7 +2,7 @@
 //! orientation and angle-unit conversion, and MuJoCo's numbering of bodies, joints, sites
 //! and qpos/dof addresses.
 
-use super::orient::{self, OrientError, Quat, Vec3, IDENTITY};
+use super::orient::{self, OrientError, QuatWxyz, Vec3, IDENTITY};
 use super::parse::Elem;
 use super::{join_path, Body, Joint, JointType, MjcfError, Model, Site};
 use std::collections::{HashMap, HashSet};
@@ -65,18 +65,18 @@ struct Builder {
 #[derive(Clone, Copy)]
 struct Frame {
     pos: Vec3,
-    quat: Quat,
+    quat: QuatWxyz,
     inside: bool,
 }
 
 impl Frame {
-    fn apply(&self, pos: &Vec3, quat: &Quat) -> (Vec3, Quat) {
+    fn apply(&self, pos: &Vec3, quat: &QuatWxyz) -> (Vec3, QuatWxyz) {
         if !self.inside {
             return (*pos, *quat);
         }
-        let r = orient::quat_rotate(&self.quat, pos);
-        let q = orient::quat_mul(&self.quat, quat);
-        let q = orient::normalize_quat(&q).unwrap_or(IDENTITY);
+        let r = orient::quat_rotate_wxyz(&self.quat, pos);
+        let q = orient::quat_mul_wxyz(&self.quat, quat);
+        let q = orient::normalize_quat_wxyz(&q).unwrap_or(IDENTITY);
         ([self.pos[0] + r[0], self.pos[1] + r[1], self.pos[2] + r[2]], q)
     }
 }
@@ -147,7 +147,7 @@ impl Builder {
     }
 
     /// Reads `pos` and the orientation attributes of a body, site or frame.
-    fn pose(&self, e: &Elem, path: &str, attrs: &[(&str, &str)]) -> Result<(Vec3, Quat), MjcfError> {
+    fn pose(&self, e: &Elem, path: &str, attrs: &[(&str, &str)]) -> Result<(Vec3, QuatWxyz), MjcfError> {
         let pos = match get(attrs, "pos") {
             Some(v) => numbers::<3>(e, path, "pos", v)?,
             None => [0.0; 3],
@@ -164,7 +164,8 @@ impl Builder {
                 match k {
                     "quat" => {
                         let q = numbers::<4>(e, path, k, v)?;
-                        orient::normalize_quat(&q).ok_or_else(|| bad("quat", OrientError::ZeroLength("quaternion")))?
+                        orient::normalize_quat_wxyz(&q)
+                            .ok_or_else(|| bad("quat", OrientError::ZeroLength("quaternion")))?
                     }
                     "axisangle" => {
                         let a = numbers::<4>(e, path, k, v)?;
@@ -255,7 +256,7 @@ impl Builder {
                         let (pos, _) = frame.apply(&j.joint.pos, &IDENTITY);
                         j.joint.pos = pos;
                         if matches!(j.joint.kind, JointType::Hinge | JointType::Slide) {
-                            j.joint.axis = orient::quat_rotate(&frame.quat, &j.joint.axis);
+                            j.joint.axis = orient::quat_rotate_wxyz(&frame.quat, &j.joint.axis);
                         }
                     }
                     self.check_joint_sequence(e, &p, body, j.joint.kind)?;
