@@ -15,7 +15,7 @@ use b3d_wgpu::ik::b3d99::B3d99;
 use b3d_wgpu::ik::engine::testing::Rng;
 use b3d_wgpu::ik::fk::{self, Params};
 use b3d_wgpu::ik::markerset::opensim::{self, ImportOptions};
-use b3d_wgpu::ik::mjcf::orient::{axis_angle, quat_mul};
+use b3d_wgpu::ik::mjcf::orient::{axis_angle, quat_mul_wxyz};
 use b3d_wgpu::markers::{self, MarkerTrajectory, Units};
 use pig::Form;
 
@@ -40,7 +40,7 @@ fn truth_lab() -> (Vec<Vec<f64>>, Vec<f64>, Vec<f64>) {
             let mut q = states[f].qpos.clone();
             let (p, r) = ([q[0], q[1], q[2]], [q[3], q[4], q[5], q[6]]);
             q[..3].copy_from_slice(&[p[0], p[2], -p[1]]);
-            q[3..7].copy_from_slice(&quat_mul(&to_lab, &r));
+            q[3..7].copy_from_slice(&quat_mul_wxyz(&to_lab, &r));
             q
         })
         .collect();
@@ -196,8 +196,8 @@ fn opensim_columns_follow_opensims_axes_and_signs() {
     assert!(zero.iter().all(|v| v.abs() < 1e-12), "{zero:?}");
     // ground_pelvis: tilt about Z, list about X, rotation about Y, in that order.
     let mut q = lab_neutral();
-    let r = quat_mul(
-        &quat_mul(&axis_angle(&[0.0, 0.0, 1.0], 0.2), &axis_angle(&[1.0, 0.0, 0.0], -0.1)),
+    let r = quat_mul_wxyz(
+        &quat_mul_wxyz(&axis_angle(&[0.0, 0.0, 1.0], 0.2), &axis_angle(&[1.0, 0.0, 0.0], -0.1)),
         &axis_angle(&[0.0, 1.0, 0.0], 0.3),
     );
     q[3..7].copy_from_slice(&r);

@@ -7,7 +7,7 @@ use b3d_ik::angles::mirror;
 use b3d_ik::b3d99::B3d99;
 use b3d_ik::fk::{self, Params};
 use b3d_ik::lm::State;
-use b3d_ik::mjcf::orient::{axis_angle, quat_mul};
+use b3d_ik::mjcf::orient::{axis_angle, quat_mul_wxyz};
 
 use crate::markers::MarkerTrajectory;
 
@@ -17,8 +17,8 @@ pub const RATE: f64 = 20.0;
 pub const FRAMES: usize = 40;
 
 fn zxy(a: f64, b: f64, c: f64) -> [f64; 4] {
-    quat_mul(
-        &quat_mul(&axis_angle(&[0.0, 0.0, 1.0], a), &axis_angle(&[1.0, 0.0, 0.0], b)),
+    quat_mul_wxyz(
+        &quat_mul_wxyz(&axis_angle(&[0.0, 0.0, 1.0], a), &axis_angle(&[1.0, 0.0, 0.0], b)),
         &axis_angle(&[0.0, 1.0, 0.0], c),
     )
 }
@@ -40,7 +40,7 @@ pub fn truth() -> Vec<State> {
             // Walk along world +X at 1.1 m/s with a little vertical bounce and pelvis rotation.
             q[0] = 1.1 * t;
             q[2] += 0.02 * (2.0 * ph).cos();
-            let rot = quat_mul(&axis_angle(&[0.0, 0.0, 1.0], 0.08 * ph.sin()), &[q[3], q[4], q[5], q[6]]);
+            let rot = quat_mul_wxyz(&axis_angle(&[0.0, 0.0, 1.0], 0.08 * ph.sin()), &[q[3], q[4], q[5], q[6]]);
             q[3..7].copy_from_slice(&rot);
             let (r, l) = (ph, ph + std::f64::consts::PI);
             let hip = |p: f64| {
@@ -56,7 +56,7 @@ pub fn truth() -> Vec<State> {
             q[at("ankle_angle_l")] = ankle(l);
             // Arms swing opposite to the legs.
             let arm = |p: f64| {
-                quat_mul(
+                quat_mul_wxyz(
                     &axis_angle(&[0.0, 0.0, 1.0], -(15f64.to_radians()) * p.sin()),
                     &axis_angle(&[1.0, 0.0, 0.0], -0.12),
                 )

@@ -25,7 +25,7 @@ use std::path::{Path, PathBuf};
 use b3d_ik::angles;
 use b3d_ik::b3d99::B3d99;
 use b3d_ik::fk;
-use b3d_ik::mjcf::orient::quat_mul;
+use b3d_ik::mjcf::orient::quat_mul_wxyz;
 use b3d_ik::mjcf::JointType;
 
 use super::{FitError, FitResult};
@@ -80,7 +80,7 @@ pub fn opensim_angles(qpos: &[f64], style: MotStyle) -> Result<Vec<f64>, fk::FkE
     let body = |n: &str| b.model.body_id(n).map_or([1.0, 0.0, 0.0, 0.0], |i| out_fk.xquat[i]);
     let root = b.qpos_of("root").unwrap_or(0) + 3;
     let pelvis = angles::cardan_zxy(&[qpos[root], qpos[root + 1], qpos[root + 2], qpos[root + 3]]);
-    let lumbar = angles::cardan_zxy(&quat_mul(&conj(&body("pelvis")), &body("thorax")));
+    let lumbar = angles::cardan_zxy(&quat_mul_wxyz(&conj(&body("pelvis")), &body("thorax")));
     let hinge = |n: &str| b.qpos_of(n).map_or(f64::NAN, |a| qpos[a]);
     let clin = |n: &str| cnames.iter().position(|c| c == n).map_or(f64::NAN, |i| clinical[i]);
     let knee_sign = if style.knee_flexion_negative { -1.0 } else { 1.0 };

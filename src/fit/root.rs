@@ -4,7 +4,7 @@
 
 use b3d_ik::fk;
 use b3d_ik::lm::{IkModel, State, Targets};
-use b3d_ik::mjcf::orient::quat_mul;
+use b3d_ik::mjcf::orient::quat_mul_wxyz;
 
 use crate::metrics::procrustes::fit_rigid;
 
@@ -56,7 +56,7 @@ pub fn initialise(ik: &IkModel, t: &Targets) -> State {
     let moved = tf.apply(&p);
     st.qpos[..3].copy_from_slice(&moved);
     let q0 = [st.qpos[3], st.qpos[4], st.qpos[5], st.qpos[6]];
-    st.qpos[3..7].copy_from_slice(&quat_mul(&quat_of(&r), &q0));
+    st.qpos[3..7].copy_from_slice(&quat_mul_wxyz(&quat_of(&r), &q0));
     st
 }
 
