@@ -2,13 +2,15 @@
 //! cohort median with nIQR, pooled per-(method, joint) bias correction, PA-MPJPE and rigid MPJPE,
 //! all scored only at instants present in both the prediction and the reference.
 //!
-//! Everything is f64 and dependency-free apart from I/O (serde_json) and PNG encoding (image).
+//! Everything is f64 and dependency-free apart from I/O (serde_json) and PNG encoding (image); the
+//! point-set alignment and the atomic file writer are `b3d-ik`'s ([`procrustes`], [`write_atomic`]).
 
 pub mod angles;
+// The alignment lives in b3d-ik (the marker fit's root start uses it too).
+pub use b3d_ik::procrustes;
 pub mod eval;
 pub mod io;
 pub mod plot;
-pub mod procrustes;
 pub mod report;
 pub mod series;
 
@@ -98,26 +100,22 @@ pub enum MetricsError {
     },
 }
 
+impl From<procrustes::ProcrustesError> for MetricsError {
+    fn from(e: procrustes::ProcrustesError) -> Self {
+        // Same categories, same messages: eval adds the trial to Shape and NonFinite errors.
+        match e {
+            procrustes::ProcrustesError::Shape(m) => MetricsError::Shape(m),
+            procrustes::ProcrustesError::Empty(m) => MetricsError::Empty(m),
+            procrustes::ProcrustesError::NonFinite(m) => MetricsError::NonFinite(m),
+        }
+    }
+}
+
 /// Result type of the metrics library.
 pub type Result<T> = std::result::Result<T, MetricsError>;
 
-/// Write `bytes` to `path` atomically: a temporary file in the same directory, then a rename,
-/// so a reader never sees a half-written table or plot.
+/// Write `bytes` to `path` atomically (temporary file, then rename): [`b3d_ik::io::write_atomic`]
+/// with the metrics' error type.
 pub fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> Result<()> {
-    use std::io::Write;
-    let io_err = |source| MetricsError::Io { file: path.to_path_buf(), source };
-    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(std::path::Path::new("."));
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "out".into());
-    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
-    let result = (|| {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    if result.is_err() {
-        // Best effort: a stale temp file is harmless but untidy.
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result.map_err(io_err)
+    b3d_ik::io::write_atomic(path, bytes).map_err(|e| MetricsError::Io { file: e.file, source: e.source })
 }

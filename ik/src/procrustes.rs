@@ -1,11 +1,27 @@
-//! Per-frame point-set alignment: Umeyama similarity (PA-MPJPE) and rigid (MPJPE) fits.
+//! Point-set alignment: Umeyama similarity (PA-MPJPE) and rigid (MPJPE) fits, also the root
+//! start of a marker fit.
 //!
 //! The optimal rotation comes from Horn's quaternion method: the eigenvector of the largest
 //! eigenvalue of a symmetric 4×4 matrix built from the cross-covariance. A unit quaternion is
 //! always a proper rotation, which is exactly Umeyama's reflection guard (det R = +1), and the
 //! 4×4 symmetric eigenproblem is solved robustly by cyclic Jacobi rotations in f64.
 
-use super::{MetricsError, Result};
+/// Why two point sets cannot be aligned (the categories of the root crate's metrics errors).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ProcrustesError {
+    /// The two sets differ in length, or the source points all coincide.
+    #[error("shape mismatch: {0}")]
+    Shape(String),
+    /// Fewer than three points.
+    #[error("empty input: {0}")]
+    Empty(String),
+    /// A NaN or infinite coordinate.
+    #[error("non-finite value: {0}")]
+    NonFinite(String),
+}
+
+/// Result type of the alignment.
+pub type Result<T> = std::result::Result<T, ProcrustesError>;
 
 /// A point in 3-D.
 pub type Point = [f64; 3];
@@ -98,17 +114,17 @@ fn jacobi4(mut a: [[f64; 4]; 4]) -> ([f64; 4], [[f64; 4]; 4]) {
 
 fn fit(src: &[Point], dst: &[Point], with_scale: bool) -> Result<Transform> {
     if src.len() != dst.len() {
-        return Err(MetricsError::Shape(format!(
+        return Err(ProcrustesError::Shape(format!(
             "alignment: {} predicted points vs {} reference points",
             src.len(),
             dst.len()
         )));
     }
     if src.len() < 3 {
-        return Err(MetricsError::Empty(format!("alignment needs at least 3 points, got {}", src.len())));
+        return Err(ProcrustesError::Empty(format!("alignment needs at least 3 points, got {}", src.len())));
     }
     if let Some(p) = src.iter().chain(dst).find(|p| p.iter().any(|v| !v.is_finite())) {
-        return Err(MetricsError::NonFinite(format!("alignment point {p:?}")));
+        return Err(ProcrustesError::NonFinite(format!("alignment point {p:?}")));
     }
     let (ca, cb) = (centroid(src), centroid(dst));
     let mut s = [[0.0; 3]; 3];
@@ -124,7 +140,7 @@ fn fit(src: &[Point], dst: &[Point], with_scale: bool) -> Result<Transform> {
         }
     }
     if var_a <= f64::MIN_POSITIVE {
-        return Err(MetricsError::Shape("alignment: predicted points all coincide".into()));
+        return Err(ProcrustesError::Shape("alignment: predicted points all coincide".into()));
     }
     let [[sxx, sxy, sxz], [syx, syy, syz], [szx, szy, szz]] = s;
     let n = [
@@ -181,17 +197,17 @@ fn aligned_error(
     with_scale: bool,
 ) -> Result<f64> {
     if pred.len() != reference.len() {
-        return Err(MetricsError::Shape(format!(
+        return Err(ProcrustesError::Shape(format!(
             "{} predicted joints vs {} reference joints",
             pred.len(),
             reference.len()
         )));
     }
     if eval_set.is_empty() {
-        return Err(MetricsError::Empty("evaluation joint set".into()));
+        return Err(ProcrustesError::Empty("evaluation joint set".into()));
     }
     if let Some(&i) = fit_set.iter().chain(eval_set).find(|&&i| i >= pred.len()) {
-        return Err(MetricsError::Shape(format!("joint index {i} out of range for {} joints", pred.len())));
+        return Err(ProcrustesError::Shape(format!("joint index {i} out of range for {} joints", pred.len())));
     }
     let a: Vec<Point> = fit_set.iter().map(|&i| pred[i]).collect();
     let b: Vec<Point> = fit_set.iter().map(|&i| reference[i]).collect();
