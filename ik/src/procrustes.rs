@@ -1,5 +1,5 @@
-//! Point-set alignment: Umeyama similarity (PA-MPJPE) and rigid (MPJPE) fits, also the root
-//! start of a marker fit.
+//! Point-set alignment: Umeyama similarity and rigid fits (the root start of a marker fit, and
+//! the PA-MPJPE / rigid MPJPE of the root crate's metrics).
 //!
 //! The optimal rotation comes from Horn's quaternion method: the eigenvector of the largest
 //! eigenvalue of a symmetric 4×4 matrix built from the cross-covariance. A unit quaternion is
@@ -47,10 +47,6 @@ impl Transform {
         }
         out
     }
-}
-
-fn dist(a: &Point, b: &Point) -> f64 {
-    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
 }
 
 fn centroid(p: &[Point]) -> Point {
@@ -189,42 +185,6 @@ pub fn fit_rigid(pred: &[Point], reference: &[Point]) -> Result<Transform> {
     fit(pred, reference, false)
 }
 
-fn aligned_error(
-    pred: &[Point],
-    reference: &[Point],
-    fit_set: &[usize],
-    eval_set: &[usize],
-    with_scale: bool,
-) -> Result<f64> {
-    if pred.len() != reference.len() {
-        return Err(ProcrustesError::Shape(format!(
-            "{} predicted joints vs {} reference joints",
-            pred.len(),
-            reference.len()
-        )));
-    }
-    if eval_set.is_empty() {
-        return Err(ProcrustesError::Empty("evaluation joint set".into()));
-    }
-    if let Some(&i) = fit_set.iter().chain(eval_set).find(|&&i| i >= pred.len()) {
-        return Err(ProcrustesError::Shape(format!("joint index {i} out of range for {} joints", pred.len())));
-    }
-    let a: Vec<Point> = fit_set.iter().map(|&i| pred[i]).collect();
-    let b: Vec<Point> = fit_set.iter().map(|&i| reference[i]).collect();
-    let t = fit(&a, &b, with_scale)?;
-    Ok(eval_set.iter().map(|&i| dist(&t.apply(&pred[i]), &reference[i])).sum::<f64>() / eval_set.len() as f64)
-}
-
-/// One frame's PA-MPJPE: similarity fitted on `fit_set`, mean residual over `eval_set` (input units).
-pub fn pa_mpjpe_frame(pred: &[Point], reference: &[Point], fit_set: &[usize], eval_set: &[usize]) -> Result<f64> {
-    aligned_error(pred, reference, fit_set, eval_set, true)
-}
-
-/// One frame's rigid MPJPE: rotation + translation fitted on `fit_set`, mean residual over `eval_set`.
-pub fn rigid_mpjpe_frame(pred: &[Point], reference: &[Point], fit_set: &[usize], eval_set: &[usize]) -> Result<f64> {
-    aligned_error(pred, reference, fit_set, eval_set, false)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -244,10 +204,14 @@ mod tests {
                 assert!((t.rotation[i][j] - r[i][j]).abs() < 1e-12);
             }
         }
-        let all: Vec<usize> = (0..5).collect();
-        assert!(pa_mpjpe_frame(&src, &dst, &all, &all).unwrap() < 1e-12);
-        // A rigid fit cannot absorb the scale, so it leaves a residual.
-        assert!(rigid_mpjpe_frame(&src, &dst, &all, &all).unwrap() > 0.1);
+        // A rigid fit cannot absorb the scale: same rotation, unit scale.
+        let rigid = fit_rigid(&src, &dst).unwrap();
+        assert_eq!(rigid.scale, 1.0);
+        for i in 0..3 {
+            for j in 0..3 {
+                assert!((rigid.rotation[i][j] - r[i][j]).abs() < 1e-9);
+            }
+        }
     }
 
     #[test]

@@ -6,11 +6,10 @@
 //! point-set alignment and the atomic file writer are `b3d-ik`'s ([`procrustes`], [`write_atomic`]).
 
 pub mod angles;
-// The alignment lives in b3d-ik (the marker fit's root start uses it too).
-pub use b3d_ik::procrustes;
 pub mod eval;
 pub mod io;
 pub mod plot;
+pub mod procrustes;
 pub mod report;
 pub mod series;
 
@@ -98,17 +97,6 @@ pub enum MetricsError {
         /// Encoder message.
         msg: String,
     },
-}
-
-impl From<procrustes::ProcrustesError> for MetricsError {
-    fn from(e: procrustes::ProcrustesError) -> Self {
-        // Same categories, same messages: eval adds the trial to Shape and NonFinite errors.
-        match e {
-            procrustes::ProcrustesError::Shape(m) => MetricsError::Shape(m),
-            procrustes::ProcrustesError::Empty(m) => MetricsError::Empty(m),
-            procrustes::ProcrustesError::NonFinite(m) => MetricsError::NonFinite(m),
-        }
-    }
 }
 
 /// Result type of the metrics library.
