@@ -2,15 +2,21 @@
 //!
 //! The pipeline (image → DINOv3 → SAM-3D-Body decoder → MHR rig → biomechanical head → FK/IK)
 //! is assembled from three crates: [`engine`] (GPU context, tensors, WGSL kernels), [`model`]
-//! (networks and body rig) and [`ik`] (body model, kinematics, Levenberg–Marquardt).
+//! (networks and body rig) and [`ik`] (body model, kinematics, Levenberg–Marquardt, marker
+//! files and the trajectory fit). This crate is the façade over them: the pipeline API, the
+//! validation [`metrics`], the fit's waveform plot ([`fit_plot`]) and the `b3d-wgpu` CLI.
 
 pub use b3d_engine as engine;
 pub use b3d_ik as ik;
 #[cfg(feature = "model")]
 pub use b3d_model as model;
 
-pub mod fit;
-pub mod markers;
+/// Marker files (`.trc`/`.csv`/`.json`) and the trajectory fit live in `b3d-ik`, the
+/// marker-fitting library the browser build shares; re-exported here under their former paths
+/// (`b3d_wgpu::markers`, `b3d_wgpu::fit`) for existing users.
+pub use b3d_ik::{fit, markers};
+
+pub mod fit_plot;
 pub mod metrics;
 pub mod tensorio;
 // The image pipeline needs the networks; the browser build (web/, fits only) has no `model`.

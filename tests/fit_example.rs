@@ -1,5 +1,6 @@
-//! `b3d-wgpu fit` on the shipped synthetic example: the file is what the generator writes, the
-//! fit recovers the generating angles, and malformed input is reported by line.
+//! `b3d-wgpu fit` on the shipped synthetic example: the fit recovers the generating angles, and
+//! malformed input is reported by line (that the file is what the generator writes is checked
+//! in `ik/tests/fit_example.rs`).
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -7,7 +8,6 @@ use std::process::Command;
 use b3d_wgpu::fit::example;
 use b3d_wgpu::ik::angles;
 use b3d_wgpu::ik::b3d99::B3d99;
-use b3d_wgpu::markers::{self, Units};
 
 fn root() -> &'static Path {
     Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -17,28 +17,6 @@ fn tmp(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("b3d-fit-{}-{name}", std::process::id()));
     std::fs::create_dir_all(&d).unwrap();
     d
-}
-
-#[test]
-fn shipped_example_is_what_the_generator_writes() {
-    let path = root().join("data/walk.trc");
-    let traj = example::trajectory();
-    if std::env::var_os("B3D_BLESS").is_some() {
-        markers::write_trc(&path, &traj, Units::Millimetres).unwrap();
-    }
-    let back = markers::read(&path, None).unwrap();
-    assert_eq!(back.names, traj.names);
-    assert_eq!(back.len(), example::FRAMES);
-    for (a, b) in back.frames.iter().zip(&traj.frames) {
-        for (p, q) in a.iter().zip(b) {
-            for k in 0..3 {
-                assert!(
-                    (p[k].is_nan() && q[k].is_nan()) || (p[k] - q[k]).abs() < 1e-6,
-                    "data/walk.trc is stale: rerun with B3D_BLESS=1"
-                );
-            }
-        }
-    }
 }
 
 #[test]

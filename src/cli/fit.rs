@@ -159,7 +159,10 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
     .with_context(|| format!("fitting {}", args.markers.display()))?;
     bar.finish_and_clear();
     let stem = args.markers.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "fit".into());
-    let files = fit::write_outputs(&result, &args.out, &stem, !args.no_plot)?;
+    let mut files = fit::write_outputs(&result, &args.out, &stem)?;
+    if !args.no_plot {
+        files.push(b3d_wgpu::fit_plot::write_png(&result, &args.out, &stem)?);
+    }
     let mut rms: Vec<f64> = result.frames.iter().map(|s| s.rms).filter(|v| v.is_finite()).collect();
     rms.sort_by(f64::total_cmp);
     let flagged: Vec<String> = result

@@ -1,14 +1,12 @@
 //! Marker-based IK for whole trajectories (`b3d-wgpu fit`): a marker set (the built-in MoVi
 //! set or a lab's, e.g. imported from OpenSim), name matching of the file's columns against it,
 //! a robust root start, shared subject scale (default) or per-frame scale, warm-started frame
-//! to frame, and the outputs (OpenSim `.mot`, JSON, waveform PNG).
+//! to frame, and the outputs (OpenSim `.mot`, JSON; the root crate draws the waveform PNG).
 //!
-//! The solver is the staged Levenberg–Marquardt of `b3d_ik::lm`: its f64 CPU reference
+//! The solver is the staged Levenberg–Marquardt of [`crate::lm`]: its f64 CPU reference
 //! ([`fit_trajectory`]), or any [`FrameSolver`] through [`fit_trajectory_async`] (the browser
 //! build awaits the batched GPU solver's read-back there, which cannot block).
 
-// The example generator's noise comes from the engine's test RNG, which is native-only.
-#[cfg(not(target_arch = "wasm32"))]
 pub mod example;
 mod output;
 mod root;
@@ -20,10 +18,10 @@ use std::future::Future;
 use std::rc::Rc;
 
 use b3d_engine::Gpu;
-use b3d_ik::lm::gpu::GpuSolver;
 
-use b3d_ik::lm::{self, shared, Config, IkModel, Solution, State, Targets};
-use b3d_ik::markerset::{MarkerSet, MarkerSetError};
+use crate::lm::gpu::GpuSolver;
+use crate::lm::{self, shared, Config, IkModel, Solution, State, Targets};
+use crate::markerset::{MarkerSet, MarkerSetError};
 
 use crate::markers::{names::NameMap, MarkerTrajectory};
 
@@ -121,15 +119,13 @@ fn targets(map: &NameMap, traj: &MarkerTrajectory, f: usize, set_weights: &[f64]
     Targets { positions, weights }
 }
 
+/// One per-frame problem: the frame's targets and the state the solver starts from.
+pub type Problem = (Targets, State);
+
 /// Solves the per-frame problems of a fit (async so a GPU read-back can be awaited in the browser).
 pub trait FrameSolver {
     /// Solve every `(targets, start)` problem with the schedule `cfg`.
-    fn solve(
-        &self,
-        ik: &IkModel,
-        cfg: &Config,
-        problems: &[(Targets, State)],
-    ) -> impl Future<Output = Result<Vec<Solution>, FitError>>;
+    fn solve(&self, ik: &IkModel, cfg: &Config, problems: &[Problem]) -> impl Future<Output = Solved>;
 
     /// Whether the solver wants all frames as one batch (each from its own cold start) rather
     /// than one at a time, each warm from the one before.
@@ -138,17 +134,15 @@ pub trait FrameSolver {
     }
 }
 
-/// The f64 CPU reference (`b3d_ik::lm::solve`), one problem after the other.
+/// What a [`FrameSolver`] returns: one solution per problem, in order.
+pub type Solved = Result<Vec<Solution>, FitError>;
+
+/// The f64 CPU reference ([`crate::lm::solve`]), one problem after the other.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct CpuSolver;
 
 impl FrameSolver for CpuSolver {
-    async fn solve(
-        &self,
-        ik: &IkModel,
-        cfg: &Config,
-        problems: &[(Targets, State)],
-    ) -> Result<Vec<Solution>, FitError> {
+    async fn solve(&self, ik: &IkModel, cfg: &Config, problems: &[Problem]) -> Solved {
         problems.iter().map(|(t, s)| lm::solve(ik, cfg, t, s).map_err(FitError::from)).collect()
     }
 }
@@ -185,12 +179,7 @@ impl FrameSolver for GpuFrameSolver {
         true
     }
 
-    async fn solve(
-        &self,
-        ik: &IkModel,
-        cfg: &Config,
-        problems: &[(Targets, State)],
-    ) -> Result<Vec<Solution>, FitError> {
+    async fn solve(&self, ik: &IkModel, cfg: &Config, problems: &[Problem]) -> Solved {
         let s = self.for_config(ik, cfg)?;
         let sols = s.solve_async(&self.gpu, problems).await?;
         // f32 leaves the end point to the device's rounding (lavapipe and SwiftShader ended
@@ -258,14 +247,11 @@ pub async fn fit_trajectory_async(
         let k = opts.scale_frames.clamp(1, n);
         let picks: Vec<usize> = (0..k).map(|i| i * n / k).collect();
         let frames: Vec<(State, &Targets)> = picks.iter().map(|&f| (start_of(&all[f]), &all[f])).collect();
-        let (s, _) = shared::fit_subject_batched(
-            &ik,
-            &opts.cold,
-            &frames,
-            opts.rounds,
-            async |c: &Config, p: &[(Targets, State)]| solver.solve(&ik, c, p).await,
-        )
-        .await?;
+        let (s, _) =
+            shared::fit_subject_batched(&ik, &opts.cold, &frames, opts.rounds, async |c: &Config, p: &[Problem]| {
+                solver.solve(&ik, c, p).await
+            })
+            .await?;
         done += k;
         progress(done, total);
         Some(s)
@@ -283,7 +269,7 @@ pub async fn fit_trajectory_async(
     };
     let mut frames: Vec<Solution> = Vec::with_capacity(n);
     if solver.batched() {
-        let batch: Vec<(Targets, State)> = all.iter().map(|t| (t.clone(), with_shared(start_of(t)))).collect();
+        let batch: Vec<Problem> = all.iter().map(|t| (t.clone(), with_shared(start_of(t)))).collect();
         frames = solver.solve(&ik, &cold, &batch).await?;
         if frames.len() != n {
             return Err(FitError::NoSolution(frames.len()));

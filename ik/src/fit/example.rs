@@ -2,12 +2,12 @@
 //! motion of a scaled B3D-99, its markers from FK with 2 mm noise and a marker gap, in an
 //! OpenSim lab frame (Y up) — so `fit` can be tried, and tested, on a fresh checkout.
 
-use b3d_engine::testing::Rng;
-use b3d_ik::angles::mirror;
-use b3d_ik::b3d99::B3d99;
-use b3d_ik::fk::{self, Params};
-use b3d_ik::lm::State;
-use b3d_ik::mjcf::orient::{axis_angle, quat_mul};
+use crate::angles::mirror;
+use crate::b3d99::B3d99;
+use crate::fk::{self, Params};
+use crate::lm::State;
+use crate::mjcf::orient::{axis_angle, quat_mul};
+use b3d_engine::rng::Rng;
 
 use crate::markers::MarkerTrajectory;
 

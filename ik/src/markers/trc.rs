@@ -305,8 +305,5 @@ pub fn format_trc(traj: &MarkerTrajectory, units: Units, file_name: &str) -> std
 pub fn write_trc(path: &Path, traj: &MarkerTrajectory, units: Units) -> Result<()> {
     let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
     let text = format_trc(traj, units, &name).map_err(|msg| MarkerError::Content { file: path.to_path_buf(), msg })?;
-    crate::metrics::write_atomic(path, text.as_bytes()).map_err(|e| match e {
-        crate::metrics::MetricsError::Io { file, source } => MarkerError::Io { file, source },
-        other => MarkerError::Io { file: path.to_path_buf(), source: std::io::Error::other(other.to_string()) },
-    })
+    crate::io::write_atomic(path, text.as_bytes()).map_err(|e| MarkerError::Io { file: e.file, source: e.source })
 }

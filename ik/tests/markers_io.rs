@@ -2,7 +2,7 @@
 
 use std::path::{Path, PathBuf};
 
-use b3d_wgpu::markers::{
+use b3d_ik::markers::{
     self, map_b3d99, map_names, parse_csv, parse_json, parse_trc, read, write_trc, MarkerError, MarkerTrajectory,
     MatchKind, Units,
 };
@@ -289,7 +289,7 @@ fn names_map_onto_b3d99() {
     let t = read(&fixture("walk_mm.trc"), None).unwrap();
     let map = map_b3d99(&t.names);
     assert_eq!(map.n_targets, 102);
-    let b3d = &b3d_wgpu::ik::b3d99::B3d99::get().marker_names;
+    let b3d = &b3d_ik::b3d99::B3d99::get().marker_names;
     let at = |n: &str| b3d.iter().position(|m| m == n).unwrap();
     assert_eq!(map.index, [Some(at("lasis")), Some(at("rasis")), Some(at("LHeel")), None]);
     assert_eq!(map.kind[2], Some(MatchKind::Alias));
@@ -330,7 +330,7 @@ fn exact_names_win_over_aliases_and_duplicates_are_reported() {
 
 #[test]
 fn b3d99_marker_list_has_the_spec_extras() {
-    let b3d = &b3d_wgpu::ik::b3d99::B3d99::get().marker_names;
+    let b3d = &b3d_ik::b3d99::B3d99::get().marker_names;
     assert_eq!(b3d.len(), 102);
     let extras: Vec<&str> = b3d[87..].iter().map(String::as_str).collect();
     let want: Vec<String> = (1..=5)

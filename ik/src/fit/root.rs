@@ -2,11 +2,11 @@
 //! subject recorded in any lab orientation (OpenSim's Y-up, a treadmill's X-forward, …) starts
 //! near the right root pose before LM refines it.
 
-use b3d_ik::fk;
-use b3d_ik::lm::{IkModel, State, Targets};
-use b3d_ik::mjcf::orient::quat_mul;
+use crate::fk;
+use crate::lm::{IkModel, State, Targets};
+use crate::mjcf::orient::quat_mul;
 
-use crate::metrics::procrustes::fit_rigid;
+use crate::procrustes::fit_rigid;
 
 /// Bodies whose markers move rigidly enough with the pelvis for the root fit.
 const TRUNK: [&str; 7] = ["pelvis", "lumbar5", "lumbar4", "lumbar3", "lumbar2", "lumbar1", "thorax"];
@@ -69,7 +69,7 @@ mod tests {
         for q in [[0.9f64, 0.1, -0.3, 0.2], [0.1, 0.9, 0.3, -0.2], [0.05, -0.2, 0.95, 0.1], [0.0, 0.1, 0.2, 0.97]] {
             let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
             let q = q.map(|v| v / n);
-            let m = b3d_ik::fk::cpu::mat_of(&q);
+            let m = crate::fk::cpu::mat_of(&q);
             let r = [[m[0], m[1], m[2]], [m[3], m[4], m[5]], [m[6], m[7], m[8]]];
             let back = quat_of(&r);
             let s = if back[0] * q[0] + back[1] * q[1] + back[2] * q[2] + back[3] * q[3] < 0.0 { -1.0 } else { 1.0 };

@@ -1,5 +1,5 @@
-//! Writing a fitted trajectory: OpenSim `.mot` (degrees), a JSON with everything the fit
-//! produced, and a PNG of the main angle waveforms. Every file is written atomically.
+//! Writing a fitted trajectory: OpenSim `.mot` (degrees) and a JSON with everything the fit
+//! produced, each written atomically (the root crate draws the waveform PNG).
 //!
 //! OpenSim gait-model coordinates. The `.mot` carries every coordinate of OpenSim's gait
 //! models (gait2392/2354, Hamner 2010, Rajagopal 2015) that B3D-99 has, under its OpenSim name
@@ -22,14 +22,14 @@
 
 use std::path::{Path, PathBuf};
 
-use b3d_ik::angles;
-use b3d_ik::b3d99::B3d99;
-use b3d_ik::fk;
-use b3d_ik::mjcf::orient::quat_mul;
-use b3d_ik::mjcf::JointType;
+use crate::angles;
+use crate::b3d99::B3d99;
+use crate::fk;
+use crate::mjcf::orient::quat_mul;
+use crate::mjcf::JointType;
 
 use super::{FitError, FitResult};
-use crate::metrics::{plot, write_atomic};
+use crate::io::write_atomic;
 
 /// Sign conventions of the OpenSim-named `.mot` columns (see the module docs).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -220,8 +220,9 @@ fn json_text(fit: &FitResult) -> Result<String, serde_json::Error> {
     serde_json::to_string_pretty(&v)
 }
 
-/// Write `<stem>.mot`, `<stem>.json` and (unless `plot` is false) `<stem>.png` into `dir`.
-pub fn write_outputs(fit: &FitResult, dir: &Path, stem: &str, plot: bool) -> Result<Vec<PathBuf>, FitError> {
+/// Write `<stem>.mot` and `<stem>.json` into `dir` (created if absent), each atomically; the
+/// root crate's `fit_plot` adds the waveform PNG.
+pub fn write_outputs(fit: &FitResult, dir: &Path, stem: &str) -> Result<Vec<PathBuf>, FitError> {
     let err = |file: &Path, msg: String| FitError::Write { file: file.to_path_buf(), msg };
     std::fs::create_dir_all(dir).map_err(|e| err(dir, e.to_string()))?;
     let mot = dir.join(format!("{stem}.mot"));
@@ -229,33 +230,5 @@ pub fn write_outputs(fit: &FitResult, dir: &Path, stem: &str, plot: bool) -> Res
     let json = dir.join(format!("{stem}.json"));
     let text = json_text(fit).map_err(|e| err(&json, e.to_string()))?;
     write_atomic(&json, text.as_bytes()).map_err(|e| err(&json, e.to_string()))?;
-    let mut out = vec![mot, json];
-    if plot {
-        let png = dir.join(format!("{stem}.png"));
-        let (names, rows) = mot_columns(fit);
-        let col = |n: &str| -> Vec<f64> {
-            let i = names.iter().position(|x| x == n);
-            rows.iter().map(|r| i.map_or(f64::NAN, |i| r[i])).collect()
-        };
-        let series: Vec<(String, Vec<f64>, Vec<f64>)> = [
-            "hip_flexion",
-            "hip_adduction",
-            "knee_flexion",
-            "ankle_dorsiflexion",
-            "shoulder_elevation",
-            "elbow_flexion",
-        ]
-        .iter()
-        .map(|n| (n.replace('_', " "), col(&format!("{n}_r")), col(&format!("{n}_l"))))
-        .collect();
-        let panels: Vec<(&str, &[f64], &[f64])> =
-            series.iter().map(|(n, r, l)| (n.as_str(), r.as_slice(), l.as_slice())).collect();
-        let img = plot::series_panels(&format!("{stem}: B3D-99 FIT, {} FRAMES", fit.frames.len()), &fit.times, &panels);
-        let mut bytes = Vec::new();
-        img.write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png)
-            .map_err(|e| err(&png, e.to_string()))?;
-        write_atomic(&png, &bytes).map_err(|e| err(&png, e.to_string()))?;
-        out.push(png);
-    }
-    Ok(out)
+    Ok(vec![mot, json])
 }

@@ -163,5 +163,5 @@ pub fn map_names(file_names: &[String], targets: &[String]) -> NameMap {
 
 /// Match file marker names onto the 102 B3D-99 markers, in `B3d99::get().marker_names` order.
 pub fn map_b3d99(file_names: &[String]) -> NameMap {
-    map_names(file_names, &crate::ik::b3d99::B3d99::get().marker_names)
+    map_names(file_names, &crate::b3d99::B3d99::get().marker_names)
 }

@@ -1,0 +1,32 @@
+//! The waveform PNG of `b3d-wgpu fit`: right and left curves of the main clinical angles of a
+//! [`FitResult`], drawn with the metrics' plotter (the `.mot` and JSON are `b3d-ik`'s).
+
+use std::path::{Path, PathBuf};
+
+use crate::fit::{mot_columns, FitError, FitResult};
+use crate::metrics::{plot, write_atomic};
+
+/// The angles drawn, one panel each (the `_r` and `_l` columns of the `.mot`).
+const PANELS: [&str; 6] =
+    ["hip_flexion", "hip_adduction", "knee_flexion", "ankle_dorsiflexion", "shoulder_elevation", "elbow_flexion"];
+
+/// Write `<stem>.png` into `dir` (which must exist, as after [`crate::fit::write_outputs`]),
+/// atomically; returns its path.
+pub fn write_png(fit: &FitResult, dir: &Path, stem: &str) -> Result<PathBuf, FitError> {
+    let png = dir.join(format!("{stem}.png"));
+    let err = |msg: String| FitError::Write { file: png.clone(), msg };
+    let (names, rows) = mot_columns(fit);
+    let col = |n: &str| -> Vec<f64> {
+        let i = names.iter().position(|x| x == n);
+        rows.iter().map(|r| i.map_or(f64::NAN, |i| r[i])).collect()
+    };
+    let series: Vec<(String, Vec<f64>, Vec<f64>)> =
+        PANELS.iter().map(|n| (n.replace('_', " "), col(&format!("{n}_r")), col(&format!("{n}_l")))).collect();
+    let panels: Vec<(&str, &[f64], &[f64])> =
+        series.iter().map(|(n, r, l)| (n.as_str(), r.as_slice(), l.as_slice())).collect();
+    let img = plot::series_panels(&format!("{stem}: B3D-99 FIT, {} FRAMES", fit.frames.len()), &fit.times, &panels);
+    let mut bytes = Vec::new();
+    img.write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png).map_err(|e| err(e.to_string()))?;
+    write_atomic(&png, &bytes).map_err(|e| err(e.to_string()))?;
+    Ok(png)
+}
