@@ -1,6 +1,6 @@
 //! b3d-web: b3d-wgpu in a browser tab. The wasm build exposes to JavaScript (see `wasm`) the
 //! WebGPU device, the embedded B3D-99 model, batched GPU FK and the trajectory fit of
-//! `b3d-wgpu fit` (the same [`b3d_wgpu::fit::fit_trajectory_async`], so a page fit and a native
+//! `b3d-wgpu fit` (the same [`b3d_ik::fit::fit_trajectory_async`], so a page fit and a native
 //! fit of one file give the same angles). This module is the target-independent core under
 //! those bindings: marker text in, flat arrays out, testable natively.
 
@@ -11,10 +11,10 @@ use std::path::Path;
 
 use b3d_engine::{Batch, Gpu, Tensor};
 use b3d_ik::b3d99::B3d99;
+pub use b3d_ik::fit::GpuFrameSolver;
+use b3d_ik::fit::{self, FitError, FitOptions, FitResult};
 use b3d_ik::fk::{self, gpu::GpuModel, Params};
-pub use b3d_wgpu::fit::GpuFrameSolver;
-use b3d_wgpu::fit::{self, FitError, FitOptions, FitResult};
-use b3d_wgpu::markers::{self, MarkerTrajectory};
+use b3d_ik::markers::{self, MarkerTrajectory};
 
 /// The shipped example trajectory (`data/walk.trc`), so the page works without a file.
 pub const EXAMPLE_TRC: &str = include_str!("../../data/walk.trc");

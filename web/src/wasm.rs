@@ -14,9 +14,8 @@ use std::rc::Rc;
 
 use b3d_engine::{Batch, Gpu, GpuOptions, Tensor};
 use b3d_ik::b3d99::B3d99;
+use b3d_ik::fit::{fit_trajectory_async, CpuSolver, Yielding};
 use b3d_ik::fk::gpu::GpuModel;
-use b3d_ik::lm::{Config, IkModel, Solution, State, Targets};
-use b3d_wgpu::fit::{fit_trajectory_async, CpuSolver, FitError, FrameSolver};
 use js_sys::{Function, Promise};
 use wasm_bindgen::prelude::*;
 use wasm_bindgen_futures::{future_to_promise, JsFuture};
@@ -38,23 +37,9 @@ fn js_err(e: impl std::fmt::Display) -> JsValue {
 
 /// Hands the event loop back to the page between frames, so progress is drawn and the tab
 /// stays responsive through a fit of many seconds.
-struct Yielding<'a, S>(&'a S);
-
-impl<S: FrameSolver> FrameSolver for Yielding<'_, S> {
-    fn batched(&self) -> bool {
-        self.0.batched()
-    }
-
-    async fn solve(
-        &self,
-        ik: &IkModel,
-        cfg: &Config,
-        problems: &[(Targets, State)],
-    ) -> Result<Vec<Solution>, FitError> {
-        // A rejected timer promise only means the yield did not happen; the solve goes on.
-        let _ = JsFuture::from(b3d_yield()).await;
-        self.0.solve(ik, cfg, problems).await
-    }
+async fn yield_to_page() {
+    // A rejected timer promise only means the yield did not happen; the solve goes on.
+    let _ = JsFuture::from(b3d_yield()).await;
 }
 
 struct Inner {
@@ -208,10 +193,12 @@ impl B3d {
             let (fit, solver) = match (&inner.gpu, gpu_lm) {
                 (Some((gpu, _)), true) => {
                     let s = GpuFrameSolver::new(gpu);
-                    (fit_trajectory_async(&traj, &opts, &Yielding(&s), report).await, "gpu")
+                    (fit_trajectory_async(&traj, &opts, &Yielding::new(&s, yield_to_page), report).await, "gpu")
                 }
                 (None, true) => return Err(js_err("the GPU LM was asked for, but there is no WebGPU device")),
-                _ => (fit_trajectory_async(&traj, &opts, &Yielding(&CpuSolver), report).await, "cpu"),
+                _ => {
+                    (fit_trajectory_async(&traj, &opts, &Yielding::new(&CpuSolver, yield_to_page), report).await, "cpu")
+                }
             };
             let fit = fit.map_err(|e| js_err(WebError::from(e)))?;
             let t1 = js_sys::Date::now();

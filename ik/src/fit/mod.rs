@@ -137,6 +137,31 @@ pub trait FrameSolver {
 /// What a [`FrameSolver`] returns: one solution per problem, in order.
 pub type Solved = Result<Vec<Solution>, FitError>;
 
+/// Any [`FrameSolver`] that awaits `pause()` before each of its solves: the browser build hands
+/// the event loop back to the page there, so progress is drawn and the tab stays responsive.
+pub struct Yielding<'a, S, P> {
+    inner: &'a S,
+    pause: P,
+}
+
+impl<'a, S, P> Yielding<'a, S, P> {
+    /// `inner`, pausing with `pause` before each solve.
+    pub fn new(inner: &'a S, pause: P) -> Self {
+        Yielding { inner, pause }
+    }
+}
+
+impl<S: FrameSolver, P: Fn() -> F, F: Future<Output = ()>> FrameSolver for Yielding<'_, S, P> {
+    fn batched(&self) -> bool {
+        self.inner.batched()
+    }
+
+    async fn solve(&self, ik: &IkModel, cfg: &Config, problems: &[Problem]) -> Solved {
+        (self.pause)().await;
+        self.inner.solve(ik, cfg, problems).await
+    }
+}
+
 /// The f64 CPU reference ([`crate::lm::solve`]), one problem after the other.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct CpuSolver;
