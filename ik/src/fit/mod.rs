@@ -334,3 +334,46 @@ pub async fn fit_trajectory_async(
         mot: opts.mot,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use std::cell::Cell;
+
+    use super::*;
+
+    /// The CPU solver asking for batches, as the GPU one does (no GPU needed).
+    struct BatchedCpu;
+
+    impl FrameSolver for BatchedCpu {
+        fn batched(&self) -> bool {
+            true
+        }
+
+        async fn solve(&self, ik: &IkModel, cfg: &Config, problems: &[Problem]) -> Solved {
+            CpuSolver.solve(ik, cfg, problems).await
+        }
+    }
+
+    #[test]
+    fn yielding_pauses_before_each_solve_and_keeps_the_inner_solver_s_mode() {
+        let ik = MarkerSet::movi().ik_model().unwrap();
+        let pauses = Cell::new(0);
+        let pause = || {
+            pauses.set(pauses.get() + 1);
+            std::future::ready(())
+        };
+        let cpu = Yielding::new(&CpuSolver, pause);
+        assert!(!cpu.batched());
+        assert!(Yielding::new(&BatchedCpu, pause).batched());
+        // The neutral model's own markers: a solved problem, so the solves are quick.
+        let start = ik.neutral();
+        let out = crate::fk::forward(&ik.model, &start.qpos, &Default::default()).unwrap();
+        let positions = ik.marker_sites.iter().map(|&s| out.site_xpos[s]).collect();
+        let t = Targets { positions, weights: vec![1.0; ik.nmarkers()] };
+        let problems = vec![(t.clone(), start.clone()), (t, start)];
+        for k in 1..=2 {
+            let sols = lm::run_ready(cpu.solve(&ik, &Config::warm(), &problems)).unwrap();
+            assert_eq!((sols.len(), pauses.get()), (2, k));
+        }
+    }
+}
