@@ -2,7 +2,9 @@
 //!
 //! The pipeline (image → DINOv3 → SAM-3D-Body decoder → MHR rig → biomechanical head → FK/IK)
 //! is assembled from three crates: [`engine`] (GPU context, tensors, WGSL kernels), [`model`]
-//! (networks and body rig) and [`ik`] (body model, kinematics, Levenberg–Marquardt).
+//! (networks and body rig) and [`ik`] (body model, kinematics, Levenberg–Marquardt, marker
+//! files and the trajectory fit). This crate is the façade over them: the pipeline API, the
+//! validation [`metrics`], the fit's waveform plot ([`fit_plot`]) and the `b3d-wgpu` CLI.
 
 #![cfg_attr(not(test), warn(clippy::unwrap_used))]
 
@@ -11,8 +13,12 @@ pub use b3d_ik as ik;
 #[cfg(feature = "model")]
 pub use b3d_model as model;
 
-pub mod fit;
-pub mod markers;
+/// Marker files (`.trc`/`.csv`/`.json`) and the trajectory fit live in `b3d-ik`, the
+/// marker-fitting library the browser build shares; re-exported here under their former paths
+/// (`b3d_wgpu::markers`, `b3d_wgpu::fit`) for existing users.
+pub use b3d_ik::{fit, markers};
+
+pub mod fit_plot;
 pub mod metrics;
 // Tensor files go through the model crate's weights reader, so they come with `model`.
 #[cfg(feature = "model")]

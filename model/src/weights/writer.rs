@@ -113,31 +113,8 @@ impl WeightsWriter {
         let path = path.as_ref();
         let file = path.display().to_string();
         let bytes = self.serialize(&file)?;
-        write_atomic(path, &bytes).map_err(|err| WeightsError::WriteIo { file, err })
+        b3d_ik::io::write_atomic(path, &bytes).map_err(|e| WeightsError::WriteIo { file, err: e.source })
     }
-}
-
-/// `bytes` to `path` through a temporary file beside it, so the rename is atomic (same file system).
-#[cfg(not(target_arch = "wasm32"))]
-fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> std::io::Result<()> {
-    use std::io::Write;
-    use std::sync::atomic::{AtomicU64, Ordering};
-    // Two writers in one process (e.g. parallel tests) must not share a temporary name.
-    static NEXT: AtomicU64 = AtomicU64::new(0);
-    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(std::path::Path::new("."));
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "weights".into());
-    let tmp = dir.join(format!(".{name}.tmp-{}-{}", std::process::id(), NEXT.fetch_add(1, Ordering::Relaxed)));
-    let result = (|| {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    if result.is_err() {
-        // Best effort: a stale temporary file is harmless but untidy.
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result
 }
 
 #[cfg(test)]
