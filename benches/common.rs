@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 use b3d_engine::testing::Rng;
 use b3d_engine::{Batch, Gpu, GpuOptions};
 use b3d_wgpu::ik::b3d99::B3d99;
-use b3d_wgpu::ik::fk::{self, Params};
+
 use b3d_wgpu::ik::lm::{IkModel, State, Targets};
 use b3d_wgpu::ik::mjcf::orient::{axis_angle, quat_mul_wxyz};
 use b3d_wgpu::ik::mjcf::{JointType, Model};
@@ -106,18 +106,8 @@ pub fn lm_problem(ik: &IkModel, rng: &mut Rng) -> (Targets, State, State) {
         }
     }
     let delta: Vec<f64> = rng.vec(b.scale.ngroups(), -0.05, 0.05).into_iter().map(f64::from).collect();
-    let scales = b.scale.body_scales(&delta).expect("small deltas");
-    let out = fk::forward(m, &q, &Params { scales: Some(&scales), offsets: None }).expect("finite pose");
-    let positions = b
-        .marker_sites
-        .iter()
-        .map(|&s| {
-            let n = rng.normal(3);
-            let x = out.site_xpos[s];
-            [x[0] + 0.005 * n[0] as f64, x[1] + 0.005 * n[1] as f64, x[2] + 0.005 * n[2] as f64]
-        })
-        .collect();
-    let targets = Targets { positions, weights: vec![1.0; b.marker_sites.len()] };
+    let truth = State { qpos: q.clone(), delta, offsets: Vec::new() };
+    let targets = Targets::synthetic(ik, &truth, 0.005, rng).expect("a finite in-range pose");
     let mut cold = ik.neutral();
     cold.qpos[..7].copy_from_slice(&q[..7]);
     let mut warm = ik.neutral();

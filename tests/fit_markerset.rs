@@ -11,9 +11,9 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use b3d_wgpu::fit::{example, opensim_angles, opensim_names, MotStyle};
-use b3d_wgpu::ik::b3d99::B3d99;
+
 use b3d_wgpu::ik::engine::testing::Rng;
-use b3d_wgpu::ik::fk::{self, Params};
+use b3d_wgpu::ik::lm::{State, Targets};
 use b3d_wgpu::ik::markerset::opensim::{self, ImportOptions};
 use b3d_wgpu::ik::mjcf::orient::{axis_angle, quat_mul_wxyz};
 use b3d_wgpu::markers::{self, MarkerTrajectory, Units};
@@ -55,23 +55,13 @@ fn write_inputs(dir: &Path) -> (PathBuf, PathBuf, PathBuf) {
     std::fs::write(&tasks, pig::ik_tasks_xml()).unwrap();
     let set = opensim::read_markerset(&osim, ImportOptions::default()).unwrap().set;
     let ik = set.ik_model().unwrap();
-    let b = B3d99::get();
     let (qs, times, delta) = truth_lab();
-    let scales = b.scale.body_scales(&delta).unwrap();
     let mut rng = Rng::new(7);
     let frames = qs
         .iter()
         .map(|q| {
-            let out = fk::forward(&ik.model, q, &Params { scales: Some(&scales), offsets: None }).unwrap();
-            let mut f: Vec<[f64; 3]> = ik
-                .marker_sites
-                .iter()
-                .map(|&s| {
-                    let n = rng.normal(3);
-                    let x = out.site_xpos[s];
-                    [x[0] + NOISE * n[0] as f64, x[1] + NOISE * n[1] as f64, x[2] + NOISE * n[2] as f64]
-                })
-                .collect();
+            let truth = State { qpos: q.clone(), delta: delta.clone(), offsets: Vec::new() };
+            let mut f = Targets::synthetic(&ik, &truth, NOISE, &mut rng).unwrap().positions;
             // An extra column no marker of the set names: reported, not fatal.
             f.push([0.0, 0.0, 0.0]);
             f

@@ -3,7 +3,7 @@
 use b3d_engine::testing::Rng;
 use b3d_ik::angles;
 use b3d_ik::b3d99::B3d99;
-use b3d_ik::fk::{self, Params};
+
 use b3d_ik::lm::{self, Config, IkModel, State, Targets};
 use b3d_ik::mjcf::orient::{axis_angle, quat_mul_wxyz};
 
@@ -44,20 +44,7 @@ fn truth() -> State {
 }
 
 fn markers(st: &State, noise: f64, seed: u64) -> Targets {
-    let b = B3d99::get();
-    let scales = b.scale.body_scales(&st.delta).unwrap();
-    let out = fk::forward(&b.model, &st.qpos, &Params { scales: Some(&scales), offsets: Some(&st.offsets) }).unwrap();
-    let mut rng = Rng::new(seed);
-    let positions = b
-        .marker_sites
-        .iter()
-        .map(|&s| {
-            let n = rng.normal(3);
-            let x = out.site_xpos[s];
-            [x[0] + noise * n[0] as f64, x[1] + noise * n[1] as f64, x[2] + noise * n[2] as f64]
-        })
-        .collect();
-    Targets { positions, weights: vec![1.0; 102] }
+    Targets::synthetic(&IkModel::b3d99(), st, noise, &mut Rng::new(seed)).unwrap()
 }
 
 fn deg(v: f64) -> f64 {

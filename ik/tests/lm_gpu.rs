@@ -3,7 +3,7 @@
 use b3d_engine::testing::{gpu, Rng};
 use b3d_ik::angles;
 use b3d_ik::b3d99::B3d99;
-use b3d_ik::fk::{self, Params};
+
 use b3d_ik::lm::{self, gpu::GpuSolver, Config, IkModel, State, Targets};
 use b3d_ik::mjcf::orient::{axis_angle, quat_mul_wxyz};
 
@@ -35,17 +35,7 @@ fn problem(seed: u64, missing: bool) -> (State, Targets) {
     }
     let delta: Vec<f64> = rng.vec(14, -0.05, 0.05).into_iter().map(f64::from).collect();
     let truth = State { qpos: q, delta, offsets: vec![0.0; 306] };
-    let scales = b.scale.body_scales(&truth.delta).unwrap();
-    let out = fk::forward(&b.model, &truth.qpos, &Params { scales: Some(&scales), offsets: None }).unwrap();
-    let mut positions: Vec<[f64; 3]> = b
-        .marker_sites
-        .iter()
-        .map(|&s| {
-            let n = rng.normal(3);
-            let x = out.site_xpos[s];
-            [x[0] + 0.005 * n[0] as f64, x[1] + 0.005 * n[1] as f64, x[2] + 0.005 * n[2] as f64]
-        })
-        .collect();
+    let mut positions = Targets::synthetic(&IkModel::b3d99(), &truth, 0.005, &mut rng).unwrap().positions;
     if missing {
         for k in (0..102).step_by(5) {
             positions[k] = [f64::NAN; 3];

@@ -54,6 +54,9 @@ pub enum FkError {
         /// The value.
         value: f64,
     },
+    /// Scale-group deltas that cannot be turned into body scales.
+    #[error(transparent)]
+    Scale(#[from] crate::scale::ScaleError),
     /// A GPU failure.
     #[error(transparent)]
     Engine(#[from] b3d_engine::EngineError),

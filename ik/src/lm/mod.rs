@@ -114,6 +114,34 @@ pub struct Targets {
     pub weights: Vec<f64>,
 }
 
+impl Targets {
+    /// The markers `state` puts on the model, each axis moved by `noise` metres times a roughly
+    /// standard-normal draw ([`Rng::normal`], one triple per marker in marker order), all
+    /// weighted 1: problems with a known answer for tests, benches and examples.
+    ///
+    /// [`Rng::normal`]: b3d_engine::rng::Rng::normal
+    pub fn synthetic(
+        ik: &IkModel,
+        state: &State,
+        noise: f64,
+        rng: &mut b3d_engine::rng::Rng,
+    ) -> Result<Targets, crate::fk::FkError> {
+        let scales = ik.scale.body_scales(&state.delta)?;
+        let offsets = (!state.offsets.is_empty()).then_some(state.offsets.as_slice());
+        let out = crate::fk::forward(&ik.model, &state.qpos, &crate::fk::Params { scales: Some(&scales), offsets })?;
+        let positions = ik
+            .marker_sites
+            .iter()
+            .map(|&s| {
+                let n = rng.normal(3);
+                let x = out.site_xpos[s];
+                [0, 1, 2].map(|k| x[k] + noise * n[k] as f64)
+            })
+            .collect();
+        Ok(Targets { positions, weights: vec![1.0; ik.marker_sites.len()] })
+    }
+}
+
 /// Model parameters of one problem.
 #[derive(Debug, Clone, PartialEq)]
 pub struct State {
