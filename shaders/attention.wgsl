@@ -11,29 +11,6 @@
 enable subgroups;
 #endif
 
-struct Params {
-    nq: u32,
-    nk: u32,
-    heads: u32,
-    _p0: u32,
-    off_q: u32,
-    q_bs: u32,
-    q_ts: u32,
-    q_hs: u32,
-    off_k: u32,
-    k_bs: u32,
-    k_ts: u32,
-    k_hs: u32,
-    off_v: u32,
-    v_bs: u32,
-    v_ts: u32,
-    v_hs: u32,
-    off_o: u32,
-    scale: f32,
-    _p1: u32,
-    _p2: u32,
-}
-
 @group(0) @binding(0) var<uniform> p: Params;
 #if VEC4
 @group(0) @binding(1) var<storage, read> qs: array<vec4<f32>>;

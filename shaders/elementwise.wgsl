@@ -1,17 +1,6 @@
 // Element-wise kernels: o = EXPR(x[, y]) with y broadcast by repetition (y index = i mod nb).
 // Specialised by {{EXPR}} (an expression of x, y, p.alpha, p.beta) and BINARY.
 
-struct Params {
-    n: u32,
-    nb: u32,
-    off_x: u32,
-    off_y: u32,
-    off_o: u32,
-    alpha: f32,
-    beta: f32,
-    _pad: u32,
-}
-
 @group(0) @binding(0) var<uniform> p: Params;
 @group(0) @binding(1) var<storage, read> xs: array<f32>;
 #if BINARY

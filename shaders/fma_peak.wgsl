@@ -2,13 +2,6 @@
 // acc = fma(acc, x, y). It measures the adapter's practical arithmetic peak, the yardstick the
 // matmul and attention benches are quoted against.
 
-struct Params {
-    iters: u32,
-    n: u32,
-    _p0: u32,
-    _p1: u32,
-}
-
 @group(0) @binding(0) var<uniform> p: Params;
 @group(0) @binding(1) var<storage, read> xs: array<f32>;
 @group(0) @binding(2) var<storage, read_write> out: array<f32>;

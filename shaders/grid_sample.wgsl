@@ -3,17 +3,6 @@
 // [B, C, Ho, Wo]; one invocation per output element. The arithmetic follows ATen's order
 // (unnormalise, floor, corner weights) so results agree to rounding.
 
-struct Params {
-    n: u32,
-    off_x: u32,
-    off_g: u32,
-    off_o: u32,
-    c: u32,
-    h: u32,
-    w: u32,
-    hw_out: u32,
-}
-
 @group(0) @binding(0) var<uniform> p: Params;
 @group(0) @binding(1) var<storage, read> xs: array<f32>;
 @group(0) @binding(2) var<storage, read> gs: array<f32>;

@@ -4,16 +4,6 @@
 // Permute, slice and concat differ only in the strides and offsets the host passes.
 // GATHER: out[r, :] = table[idx[r], :], zeros for an index ≥ rows (dims[0].x = cols, .y = rows).
 
-struct Params {
-    n: u32,
-    off_x: u32,
-    off_o: u32,
-    off_i: u32,
-    dims: array<vec4<u32>, 2>,
-    xstride: array<vec4<u32>, 2>,
-    ostride: array<vec4<u32>, 2>,
-}
-
 @group(0) @binding(0) var<uniform> p: Params;
 @group(0) @binding(1) var<storage, read> xs: array<u32>;
 #if GATHER

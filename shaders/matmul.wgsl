@@ -9,25 +9,6 @@
 enable subgroups;
 #endif
 
-struct Params {
-    m: u32,
-    n: u32,
-    k: u32,
-    k4: u32,
-    off_a: u32,
-    off_b: u32,
-    off_c: u32,
-    off_bias: u32,
-    off_scale: u32,
-    off_res: u32,
-    stride_a: u32,
-    stride_b: u32,
-    stride_c: u32,
-    _p0: u32,
-    _p1: u32,
-    _p2: u32,
-}
-
 @group(0) @binding(0) var<uniform> p: Params;
 // VEC4 (K and both offsets multiples of 4): A and B are read as vec4 words, one load per
 // four values; elsewhere as scalars.

@@ -4,17 +4,6 @@
 // VEC4 (columns and all offsets multiples of 4) moves vec4 words: on llvmpipe every load is a
 // per-lane loop, so four values per load is most of the speed.
 
-struct Params {
-    rows: u32,
-    cols: u32,
-    off_x: u32,
-    off_y: u32,
-    off_g: u32,
-    off_b: u32,
-    eps: f32,
-    _pad: u32,
-}
-
 #if VEC4
 alias V = vec4<f32>;
 fn hsum(v: V) -> f32 {

@@ -3,21 +3,6 @@
 // (py, px) flattened as c·P·P + ky·P + kx, the order of a [D, C, P, P] weight's rows, so the
 // convolution becomes one matmul with the weight viewed as [D, C·P·P].
 
-struct Params {
-    n: u32,
-    off_x: u32,
-    off_o: u32,
-    c: u32,
-    h: u32,
-    w: u32,
-    p: u32,
-    hp: u32,
-    wp: u32,
-    k: u32,
-    _p0: u32,
-    _p1: u32,
-}
-
 @group(0) @binding(0) var<uniform> p: Params;
 @group(0) @binding(1) var<storage, read> xs: array<f32>;
 @group(0) @binding(2) var<storage, read_write> os: array<f32>;

@@ -3,21 +3,6 @@
 // with cos/sin the table row of the token (tokens prefix.. of each batch; the prefix is untouched).
 // One invocation owns one (i, j) pair, so the in-place update has no read/write race.
 
-struct Params {
-    n: u32,
-    hw: u32,
-    heads: u32,
-    half: u32,
-    dh: u32,
-    prefix: u32,
-    off_x: u32,
-    batch_stride: u32,
-    token_stride: u32,
-    head_stride: u32,
-    off_cos: u32,
-    off_sin: u32,
-}
-
 @group(0) @binding(0) var<uniform> p: Params;
 @group(0) @binding(1) var<storage, read_write> x: array<f32>;
 @group(0) @binding(2) var<storage, read> cs: array<f32>;

@@ -6,6 +6,7 @@
 //! has a plain-Rust reference next to its dispatch code.
 
 pub mod batch;
+pub mod contract;
 pub mod error;
 pub mod gpu;
 pub mod ops;

@@ -106,6 +106,15 @@ fn hoist_directives(text: &str, web: bool) -> String {
     out
 }
 
+/// The WGSL text the device compiles for `kernel` under `defines` (generated values included):
+/// the includes, then the source, preprocessed, with `enable` directives first. `web` keeps
+/// `enable subgroups;` for browsers (see [`hoist_directives`]).
+pub fn kernel_text(kernel: &Kernel, defines: &[(&'static str, String)], web: bool) -> Result<String> {
+    let mut full = kernel.includes.concat();
+    full.push_str(kernel.source);
+    Ok(hoist_directives(&preprocess(kernel.name, &full, defines)?, web))
+}
+
 impl Gpu {
     /// The pipeline for `kernel`'s `entry` under `defines`, built on first use.
     pub fn pipeline(
@@ -133,10 +142,8 @@ impl Gpu {
         }
         let mut defines = key.defines.clone();
         defines.extend(generate());
-        let mut full = kernel.includes.concat();
-        full.push_str(kernel.source);
         let web = self.info().backend == wgpu::Backend::BrowserWebGpu;
-        let text = hoist_directives(&preprocess(kernel.name, &full, &defines)?, web);
+        let text = kernel_text(kernel, &defines, web)?;
         let label = format!("{}::{entry}", kernel.name);
         let device = self.device();
         #[cfg(not(target_arch = "wasm32"))]

@@ -8,6 +8,7 @@
 //! `shaders/attention.wgsl`). On adapters with fixed-size subgroups a variant loads each key and
 //! value row once per subgroup and shares it by broadcast.
 
+use crate::contract::{Contract, WgslStruct};
 use std::fmt::Write as _;
 
 use crate::batch::Batch;
@@ -22,7 +23,7 @@ use super::{bytes_of, index_u32};
 const KERNEL: Kernel = Kernel {
     name: "attention",
     source: include_str!("../../../shaders/attention.wgsl"),
-    includes: &[],
+    includes: &[<Params as WgslStruct>::WGSL],
     unchecked: false,
 };
 
@@ -108,6 +109,28 @@ impl Plan {
     }
 }
 
+/// Every build the host compiles: the portable plan and the CPU and GPU subgroup plans, for
+/// head sizes at the ends and middle of the supported range, aligned and not.
+pub(crate) fn contract() -> Contract {
+    let plans = [
+        (Plan::PORTABLE, None),
+        (Plan { rows: 4, wg: 16, kb: 2, subgroup: false }, None),
+        (Plan { rows: 4, wg: 16, kb: 2, subgroup: true }, Some(8)),
+        (Plan { rows: 1, wg: 64, kb: 4, subgroup: true }, Some(32)),
+    ];
+    let mut builds = Vec::new();
+    for (plan, sg) in plans {
+        for dh in [4, 64, MAX_HEAD_DIM] {
+            for vec4 in [false, true] {
+                let mut d = defines(&plan, dh, sg, vec4);
+                d.extend(generated(&plan, dh, sg));
+                builds.push(d);
+            }
+        }
+    }
+    Contract { kernel: KERNEL, entries: vec!["main"], builds, structs: vec![Params::layout()] }
+}
+
 /// The subgroup size when subgroups are on and it cannot vary.
 fn subgroup_size(gpu: &Gpu) -> Option<u32> {
     let f = gpu.features();
@@ -115,29 +138,29 @@ fn subgroup_size(gpu: &Gpu) -> Option<u32> {
         .then_some(f.subgroup_min_size)
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
-    nq: u32,
-    nk: u32,
-    heads: u32,
-    _p0: u32,
-    off_q: u32,
-    q_bs: u32,
-    q_ts: u32,
-    q_hs: u32,
-    off_k: u32,
-    k_bs: u32,
-    k_ts: u32,
-    k_hs: u32,
-    off_v: u32,
-    v_bs: u32,
-    v_ts: u32,
-    v_hs: u32,
-    off_o: u32,
-    scale: f32,
-    _p1: u32,
-    _p2: u32,
+crate::gpu_struct! {
+    struct Params {
+        nq: u32,
+        nk: u32,
+        heads: u32,
+        _p0: u32,
+        off_q: u32,
+        q_bs: u32,
+        q_ts: u32,
+        q_hs: u32,
+        off_k: u32,
+        k_bs: u32,
+        k_ts: u32,
+        k_hs: u32,
+        off_v: u32,
+        v_bs: u32,
+        v_ts: u32,
+        v_hs: u32,
+        off_o: u32,
+        scale: f32,
+        _p1: u32,
+        _p2: u32,
+    }
 }
 
 /// The unrolled code: declarations, one block of `kb` keys, the stores.

@@ -3,6 +3,7 @@
 //! as `[D, C·P·P]`, so it reuses the tuned matmul and its bias epilogue.
 
 use crate::batch::{grid, Batch};
+use crate::contract::{Contract, WgslStruct};
 use crate::error::{EngineError, Result};
 use crate::ops::matmul::{linear, Epilogue};
 use crate::registry::Kernel;
@@ -13,24 +14,30 @@ use super::{bytes_of, index_u32};
 const KERNEL: Kernel = Kernel {
     name: "patch_embed",
     source: include_str!("../../../shaders/patch_embed.wgsl"),
-    includes: &[],
+    includes: &[<Params as WgslStruct>::WGSL],
     unchecked: false,
 };
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
-    n: u32,
-    off_x: u32,
-    off_o: u32,
-    c: u32,
-    h: u32,
-    w: u32,
-    p: u32,
-    hp: u32,
-    wp: u32,
-    k: u32,
-    _p: [u32; 2],
+crate::gpu_struct! {
+    struct Params {
+        n: u32,
+        off_x: u32,
+        off_o: u32,
+        c: u32,
+        h: u32,
+        w: u32,
+        p: u32,
+        hp: u32,
+        wp: u32,
+        k: u32,
+        _p0: u32,
+        _p1: u32,
+    }
+}
+
+/// The kernel has one build.
+pub(crate) fn contract() -> Contract {
+    Contract { kernel: KERNEL, entries: vec!["main"], builds: vec![vec![]], structs: vec![Params::layout()] }
 }
 
 fn bad_shape(detail: String) -> EngineError {
@@ -90,7 +97,8 @@ pub fn patch_embed(
         hp: index_u32("patch_embed", "H/P", hp)?,
         wp: index_u32("patch_embed", "W/P", wp)?,
         k: index_u32("patch_embed", "C·P·P", k)?,
-        _p: [0; 2],
+        _p0: 0,
+        _p1: 0,
     };
     index_u32("patch_embed", "image size", image.numel())?;
     let pipe = gpu.pipeline(&KERNEL, "main", &[])?;

@@ -1,6 +1,7 @@
 //! Element-wise add/mul (with broadcast), scale, GELU (exact erf), SiLU, ReLU and the SwiGLU gate.
 
 use crate::batch::{grid, Batch};
+use crate::contract::{Contract, WgslStruct};
 use crate::error::{EngineError, Result};
 use crate::registry::Kernel;
 use crate::tensor::{DType, Tensor};
@@ -10,21 +11,21 @@ use super::{bytes_of, index_u32, ACTIVATIONS};
 const KERNEL: Kernel = Kernel {
     name: "elementwise",
     source: include_str!("../../../shaders/elementwise.wgsl"),
-    includes: &[ACTIVATIONS],
+    includes: &[<Params as WgslStruct>::WGSL, ACTIVATIONS],
     unchecked: false,
 };
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
-    n: u32,
-    nb: u32,
-    off_x: u32,
-    off_y: u32,
-    off_o: u32,
-    alpha: f32,
-    beta: f32,
-    _pad: u32,
+crate::gpu_struct! {
+    struct Params {
+        n: u32,
+        nb: u32,
+        off_x: u32,
+        off_y: u32,
+        off_o: u32,
+        alpha: f32,
+        beta: f32,
+        _pad: u32,
+    }
 }
 
 /// One-input element-wise operations.
@@ -75,6 +76,16 @@ impl Binary {
             Binary::SwiGlu => "silu(x) * y",
         }
     }
+}
+
+/// Every unary and binary expression the host builds.
+pub(crate) fn contract() -> Contract {
+    let unary = [Unary::Gelu, Unary::Silu, Unary::Relu, Unary::Scale { alpha: 1.0, beta: 0.0 }];
+    let mut builds: Vec<crate::registry::Defines> = unary.iter().map(|op| vec![("EXPR", op.expr().into())]).collect();
+    for op in [Binary::Add, Binary::Mul, Binary::SwiGlu] {
+        builds.push(vec![("BINARY", "1".into()), ("EXPR", op.expr().into())]);
+    }
+    Contract { kernel: KERNEL, entries: vec!["main"], builds, structs: vec![Params::layout()] }
 }
 
 /// Record `op(x)`.

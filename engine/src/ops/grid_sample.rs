@@ -2,6 +2,7 @@
 //! align_corners=False)` semantics (`shaders/grid_sample.wgsl`).
 
 use crate::batch::{grid, Batch};
+use crate::contract::{Contract, WgslStruct};
 use crate::error::{EngineError, Result};
 use crate::registry::Kernel;
 use crate::tensor::{DType, Tensor};
@@ -11,21 +12,26 @@ use super::{bytes_of, index_u32};
 const KERNEL: Kernel = Kernel {
     name: "grid_sample",
     source: include_str!("../../../shaders/grid_sample.wgsl"),
-    includes: &[],
+    includes: &[<Params as WgslStruct>::WGSL],
     unchecked: false,
 };
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
-    n: u32,
-    off_x: u32,
-    off_g: u32,
-    off_o: u32,
-    c: u32,
-    h: u32,
-    w: u32,
-    hw_out: u32,
+crate::gpu_struct! {
+    struct Params {
+        n: u32,
+        off_x: u32,
+        off_g: u32,
+        off_o: u32,
+        c: u32,
+        h: u32,
+        w: u32,
+        hw_out: u32,
+    }
+}
+
+/// The kernel has one build.
+pub(crate) fn contract() -> Contract {
+    Contract { kernel: KERNEL, entries: vec!["main"], builds: vec![vec![]], structs: vec![Params::layout()] }
 }
 
 /// Record `F.grid_sample(input, grid, mode='bilinear', padding_mode='zeros', align_corners=False)`

@@ -7,14 +7,19 @@
 //! are refused.
 
 use crate::batch::{grid, Batch};
+use crate::contract::{Contract, WgslStruct};
 use crate::error::{EngineError, Result};
 use crate::registry::Kernel;
 use crate::tensor::{DType, Tensor};
 
 use super::{bytes_of, index_u32};
 
-const KERNEL: Kernel =
-    Kernel { name: "layout", source: include_str!("../../../shaders/layout.wgsl"), includes: &[], unchecked: false };
+const KERNEL: Kernel = Kernel {
+    name: "layout",
+    source: include_str!("../../../shaders/layout.wgsl"),
+    includes: &[<Params as WgslStruct>::WGSL],
+    unchecked: false,
+};
 
 /// Highest tensor rank the layout ops take.
 pub const MAX_RANK: usize = 6;
@@ -22,17 +27,17 @@ pub const MAX_RANK: usize = 6;
 /// Axis slots in the kernel parameters (two `vec4<u32>`).
 const SLOTS: usize = 8;
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
-    n: u32,
-    off_x: u32,
-    off_o: u32,
-    off_i: u32,
-    // Innermost axis first.
-    dims: [u32; SLOTS],
-    xstride: [u32; SLOTS],
-    ostride: [u32; SLOTS],
+crate::gpu_struct! {
+    struct Params {
+        n: u32,
+        off_x: u32,
+        off_o: u32,
+        off_i: u32,
+        // Innermost axis first.
+        dims: [[u32; 4]; 2],
+        xstride: [[u32; 4]; 2],
+        ostride: [[u32; 4]; 2],
+    }
 }
 
 /// Row-major strides of a contiguous tensor of `shape`, in elements.
@@ -63,6 +68,13 @@ fn check_input(op: &'static str, what: &'static str, t: &Tensor) -> Result<()> {
 }
 
 /// An index space (outermost axis first) with the source and destination stride of each axis.
+/// Every rank the strided copy is built for, and the gather.
+pub(crate) fn contract() -> Contract {
+    let mut builds: Vec<crate::registry::Defines> = (1..=SLOTS).map(|r| vec![("RANK", r.to_string())]).collect();
+    builds.push(vec![("GATHER", "1".into())]);
+    Contract { kernel: KERNEL, entries: vec!["main"], builds, structs: vec![Params::layout()] }
+}
+
 struct Plan {
     dims: Vec<usize>,
     xstride: Vec<usize>,
@@ -119,14 +131,16 @@ fn strided_copy(
         off_x: index_u32(op, "source offset", x.bind_range("x")?.word_offset as usize + x_start)?,
         off_o: index_u32(op, "destination offset", out.bind_range("out")?.word_offset as usize + o_start)?,
         off_i: 0,
-        dims: [1; SLOTS],
-        xstride: [0; SLOTS],
-        ostride: [0; SLOTS],
+        dims: [[1; 4]; 2],
+        xstride: [[0; 4]; 2],
+        ostride: [[0; 4]; 2],
     };
     for (slot, &(d, xs, os)) in axes.iter().rev().enumerate() {
-        p.dims[slot] = index_u32(op, "axis size", d)?;
-        p.xstride[slot] = index_u32(op, "source stride", xs)?;
-        p.ostride[slot] = index_u32(op, "destination stride", os)?;
+        // The kernel reads the slots as two vec4 words (uniform arrays need 16-byte strides).
+        let (w, c) = (slot / 4, slot % 4);
+        p.dims[w][c] = index_u32(op, "axis size", d)?;
+        p.xstride[w][c] = index_u32(op, "source stride", xs)?;
+        p.ostride[w][c] = index_u32(op, "destination stride", os)?;
     }
     let gpu = batch.gpu().clone();
     let pipe = gpu.pipeline(&KERNEL, "main", &[("RANK", axes.len().to_string())])?;
@@ -280,17 +294,17 @@ pub fn gather_rows(batch: &mut Batch, table: &Tensor, idx: &Tensor) -> Result<Te
         return Ok(out);
     }
     index_u32("gather_rows", "table size", rows * cols)?;
-    let mut dims = [0; SLOTS];
-    dims[0] = index_u32("gather_rows", "cols", cols)?;
-    dims[1] = index_u32("gather_rows", "rows", rows)?;
+    let mut dims = [[0; 4]; 2];
+    dims[0][0] = index_u32("gather_rows", "cols", cols)?;
+    dims[0][1] = index_u32("gather_rows", "rows", rows)?;
     let p = Params {
         n: index_u32("gather_rows", "output size", total)?,
         off_x: table.bind_range("table")?.word_offset,
         off_o: out.bind_range("out")?.word_offset,
         off_i: idx.bind_range("idx")?.word_offset,
         dims,
-        xstride: [0; SLOTS],
-        ostride: [0; SLOTS],
+        xstride: [[0; 4]; 2],
+        ostride: [[0; 4]; 2],
     };
     let gpu = batch.gpu().clone();
     let pipe = gpu.pipeline(&KERNEL, "main", &[("GATHER", "1".into())])?;

@@ -6,6 +6,7 @@
 //! wide as a workgroup row, a subgroup variant shares the A rows by broadcast instead of loading
 //! them in every lane.
 
+use crate::contract::{Contract, WgslStruct};
 use std::fmt::Write as _;
 
 use crate::batch::Batch;
@@ -19,7 +20,7 @@ use super::{bytes_of, index_u32, ACTIVATIONS};
 const KERNEL: Kernel = Kernel {
     name: "matmul",
     source: include_str!("../../../shaders/matmul.wgsl"),
-    includes: &[ACTIVATIONS],
+    includes: &[<Params as WgslStruct>::WGSL, ACTIVATIONS],
     unchecked: true,
 };
 
@@ -131,23 +132,25 @@ impl Tile {
     }
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
-    m: u32,
-    n: u32,
-    k: u32,
-    k4: u32,
-    off_a: u32,
-    off_b: u32,
-    off_c: u32,
-    off_bias: u32,
-    off_scale: u32,
-    off_res: u32,
-    stride_a: u32,
-    stride_b: u32,
-    stride_c: u32,
-    _p: [u32; 3],
+crate::gpu_struct! {
+    struct Params {
+        m: u32,
+        n: u32,
+        k: u32,
+        k4: u32,
+        off_a: u32,
+        off_b: u32,
+        off_c: u32,
+        off_bias: u32,
+        off_scale: u32,
+        off_res: u32,
+        stride_a: u32,
+        stride_b: u32,
+        stride_c: u32,
+        _p0: u32,
+        _p1: u32,
+        _p2: u32,
+    }
 }
 
 /// The unrolled inner product for one tile: declarations, a 4-wide k step, a 1-wide k step, stores.
@@ -239,25 +242,24 @@ fn generated(tile: &Tile, layout: Layout) -> Defines {
 }
 
 /// The values that identify one build (tile, layout and epilogue decide the generated code).
-fn defines(tile: &Tile, layout: Layout, b_f16: bool, vec4: bool, ep: &Epilogue) -> Defines {
+/// `present` says which of bias, scale and residual the epilogue reads.
+fn defines(tile: &Tile, layout: Layout, b_f16: bool, vec4: bool, act: Act, present: [bool; 3]) -> Defines {
     let mut d: Defines = vec![
         ("TM", tile.tm.to_string()),
         ("TN", tile.tn.to_string()),
         ("WGX", tile.wgx.to_string()),
         ("WGY", tile.wgy.to_string()),
         ("WG", (tile.wgx * tile.wgy).to_string()),
-        ("ACT", ep.act.expr().to_string()),
+        ("ACT", act.expr().to_string()),
         ("SUBGROUP", (tile.subgroup as u32).to_string()),
         ("B_F16", (b_f16 as u32).to_string()),
         ("VEC4", (vec4 as u32).to_string()),
         ("LAYOUT", format!("{layout:?}")),
     ];
     let mut next = 4;
-    for (name, bind, present) in [
-        ("HAS_BIAS", "BIND_BIAS", ep.bias.is_some()),
-        ("HAS_SCALE", "BIND_SCALE", ep.scale.is_some()),
-        ("HAS_RES", "BIND_RES", ep.residual.is_some()),
-    ] {
+    for ((name, bind), present) in
+        [("HAS_BIAS", "BIND_BIAS"), ("HAS_SCALE", "BIND_SCALE"), ("HAS_RES", "BIND_RES")].into_iter().zip(present)
+    {
         d.push((name, (present as u32).to_string()));
         if present {
             d.push((bind, next.to_string()));
@@ -265,6 +267,40 @@ fn defines(tile: &Tile, layout: Layout, b_f16: bool, vec4: bool, ep: &Epilogue) 
         }
     }
     d
+}
+
+/// The tiles the host picks (portable, the lavapipe subgroup tile, the MHR small-batch tile)
+/// with both layouts, f32 and f16 B, scalar and vec4 loads; every activation and epilogue
+/// combination on the portable tile.
+pub(crate) fn contract() -> Contract {
+    let tiles = [
+        Tile::PORTABLE,
+        Tile { tm: 16, tn: 8, wgx: 8, wgy: 8, subgroup: true },
+        Tile { tm: 3, tn: 4, wgx: 64, wgy: 1, subgroup: false },
+    ];
+    let acts = [Act::None, Act::Relu, Act::Gelu, Act::Silu];
+    let mut builds = Vec::new();
+    let mut add = |tile: &Tile, layout, b_f16, vec4, act, present| {
+        let mut d = defines(tile, layout, b_f16, vec4, act, present);
+        d.extend(generated(tile, layout));
+        builds.push(d);
+    };
+    for tile in &tiles {
+        for layout in [Layout::Bt, Layout::Nn] {
+            for b_f16 in [false, true] {
+                for vec4 in [false, true] {
+                    add(tile, layout, b_f16, vec4, Act::None, [false; 3]);
+                    add(tile, layout, b_f16, vec4, Act::Gelu, [true; 3]);
+                }
+            }
+        }
+    }
+    for act in acts {
+        for mask in 0..8 {
+            add(&Tile::PORTABLE, Layout::Bt, false, true, act, [mask & 1 != 0, mask & 2 != 0, mask & 4 != 0]);
+        }
+    }
+    Contract { kernel: KERNEL, entries: vec!["main"], builds, structs: vec![Params::layout()] }
 }
 
 fn bad_shape(detail: String) -> EngineError {
@@ -386,8 +422,11 @@ pub fn matmul_with(
     // a power-of-two alignment and row chunks start at multiples of 64 rows, so the element
     // offsets decide it.
     let vec4 = k.is_multiple_of(4) && a.offset().is_multiple_of(4) && b.offset().is_multiple_of(4);
-    let pipe = gpu
-        .pipeline_generated(&KERNEL, "main", &defines(&tile, layout, b_f16, vec4, &ep), || generated(&tile, layout))?;
+    let present = [ep.bias.is_some(), ep.scale.is_some(), ep.residual.is_some()];
+    let pipe =
+        gpu.pipeline_generated(&KERNEL, "main", &defines(&tile, layout, b_f16, vec4, ep.act, present), || {
+            generated(&tile, layout)
+        })?;
     let mut start = 0;
     while start < m {
         let rows = chunk.min(m - start);
@@ -434,7 +473,9 @@ pub fn matmul_with(
             stride_a: index_u32("matmul", "A batch stride", if ba > 1 { m * k } else { 0 })?,
             stride_b: index_u32("matmul", "B batch stride", if bb > 1 { n * k } else { 0 })?,
             stride_c: index_u32("matmul", "C batch stride", if ba > 1 { m * n } else { 0 })?,
-            _p: [0; 3],
+            _p0: 0,
+            _p1: 0,
+            _p2: 0,
         };
         let gx = n.div_ceil((tile.tn * tile.wgx) as usize);
         let gy = rows.div_ceil((tile.tm * tile.wgy) as usize);

@@ -19,6 +19,21 @@ pub use matmul::{linear, matmul, matmul_with, Act, Epilogue, Layout, Tile};
 pub use norm::{layer_norm, softmax};
 pub use rope::{rope, rope_tables, HeadView};
 
+/// The contracts of every engine kernel, for the contract test (`tests/contracts.rs`).
+pub fn contracts() -> Vec<crate::contract::Contract> {
+    vec![
+        attention::contract(),
+        conv::contract(),
+        elementwise::contract(),
+        grid_sample::contract(),
+        layout::contract(),
+        matmul::contract(),
+        norm::contract(),
+        peak::contract(),
+        rope::contract(),
+    ]
+}
+
 /// Shared WGSL activation functions (erf, GELU, SiLU, ReLU).
 pub(crate) const ACTIVATIONS: &str = include_str!("../../../shaders/activations.wgsl");
 

@@ -1,6 +1,7 @@
 //! Row-wise kernels over the last axis: LayerNorm (with eps) and softmax.
 
 use crate::batch::{grid, Batch};
+use crate::contract::{Contract, WgslStruct};
 use crate::error::{EngineError, Result};
 use crate::registry::Kernel;
 use crate::tensor::{DType, Tensor};
@@ -8,20 +9,34 @@ use crate::tensor::{DType, Tensor};
 use super::{bytes_of, index_u32};
 
 const REDUCE: &str = include_str!("../../../shaders/reduce.wgsl");
-const KERNEL: Kernel =
-    Kernel { name: "norm", source: include_str!("../../../shaders/norm.wgsl"), includes: &[REDUCE], unchecked: false };
+const KERNEL: Kernel = Kernel {
+    name: "norm",
+    source: include_str!("../../../shaders/norm.wgsl"),
+    includes: &[<Params as WgslStruct>::WGSL, REDUCE],
+    unchecked: false,
+};
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
-    rows: u32,
-    cols: u32,
-    off_x: u32,
-    off_y: u32,
-    off_g: u32,
-    off_b: u32,
-    eps: f32,
-    _pad: u32,
+crate::gpu_struct! {
+    struct Params {
+        rows: u32,
+        cols: u32,
+        off_x: u32,
+        off_y: u32,
+        off_g: u32,
+        off_b: u32,
+        eps: f32,
+        _pad: u32,
+    }
+}
+
+/// Layer norm and softmax, scalar and vec4.
+pub(crate) fn contract() -> Contract {
+    let mut builds = Vec::new();
+    for vec4 in ["0", "1"] {
+        builds.push(vec![("LAYERNORM", "1".into()), ("VEC4", vec4.into())]);
+        builds.push(vec![("VEC4", vec4.into())]);
+    }
+    Contract { kernel: KERNEL, entries: vec!["main"], builds, structs: vec![Params::layout()] }
 }
 
 fn rows_cols(op: &'static str, x: &Tensor) -> Result<(u32, u32)> {

@@ -1,5 +1,6 @@
 //! FMA-peak microkernel: the measured arithmetic peak of an adapter, the yardstick for benches.
 
+use crate::contract::{Contract, WgslStruct};
 use std::fmt::Write as _;
 
 use crate::batch::{grid, Batch};
@@ -12,16 +13,36 @@ use super::bytes_of;
 const KERNEL: Kernel = Kernel {
     name: "fma_peak",
     source: include_str!("../../../shaders/fma_peak.wgsl"),
-    includes: &[],
+    includes: &[<Params as WgslStruct>::WGSL],
     unchecked: false,
 };
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
-    iters: u32,
-    n: u32,
-    _p: [u32; 2],
+crate::gpu_struct! {
+    struct Params {
+        iters: u32,
+        n: u32,
+        _p0: u32,
+        _p1: u32,
+    }
+}
+
+/// The accumulator declarations, rounds and final sum for `nacc` accumulators.
+fn generated(nacc: u32) -> crate::registry::Defines {
+    let mut decl = String::new();
+    let mut body = String::new();
+    let mut sum = Vec::new();
+    for a in 0..nacc {
+        let _ = writeln!(decl, "    var acc{a} = vec4<f32>({}.0);", a + 1);
+        let _ = writeln!(body, "        acc{a} = fma(acc{a}, x, y);");
+        sum.push(format!("acc{a}.x + acc{a}.y + acc{a}.z + acc{a}.w"));
+    }
+    vec![("DECL", decl), ("BODY", body), ("SUM", sum.join(" + "))]
+}
+
+/// The accumulator counts the benches use.
+pub(crate) fn contract() -> Contract {
+    let builds = [1, 4, 8, 16].into_iter().map(generated).collect();
+    Contract { kernel: KERNEL, entries: vec!["main"], builds, structs: vec![Params::layout()] }
 }
 
 /// Record `iters` rounds of `acc = fma(acc, x, y)` on `nacc` vec4 accumulators per element of
@@ -31,17 +52,8 @@ pub fn fma_peak(batch: &mut Batch, x: &Tensor, nacc: u32, iters: u32) -> Result<
     let gpu = batch.gpu().clone();
     let n = x.numel() as u32;
     let out = Tensor::empty(&gpu, &[x.numel()], DType::F32)?;
-    let mut decl = String::new();
-    let mut body = String::new();
-    let mut sum = Vec::new();
-    for a in 0..nacc {
-        let _ = writeln!(decl, "    var acc{a} = vec4<f32>({}.0);", a + 1);
-        let _ = writeln!(body, "        acc{a} = fma(acc{a}, x, y);");
-        sum.push(format!("acc{a}.x + acc{a}.y + acc{a}.z + acc{a}.w"));
-    }
-    let defs = vec![("DECL", decl), ("BODY", body), ("SUM", sum.join(" + "))];
-    let pipe = gpu.pipeline(&KERNEL, "main", &defs)?;
-    let p = Params { iters, n, _p: [0; 2] };
+    let pipe = gpu.pipeline(&KERNEL, "main", &generated(nacc))?;
+    let p = Params { iters, n, _p0: 0, _p1: 0 };
     // x is bound whole: the bench tensor is fresh, so its offset is 0.
     batch.dispatch(&pipe, bytes_of(&p), &[("x", x), ("out", &out)], grid(&gpu, n.div_ceil(256)))?;
     Ok(out)

@@ -3,14 +3,19 @@
 //! attention kernel reads its operands through (so q, k and v never leave the fused qkv tensor).
 
 use crate::batch::{grid, Batch};
+use crate::contract::{Contract, WgslStruct};
 use crate::error::{EngineError, Result};
 use crate::registry::Kernel;
 use crate::tensor::{DType, Tensor};
 
 use super::{bytes_of, index_u32};
 
-const KERNEL: Kernel =
-    Kernel { name: "rope", source: include_str!("../../../shaders/rope.wgsl"), includes: &[], unchecked: false };
+const KERNEL: Kernel = Kernel {
+    name: "rope",
+    source: include_str!("../../../shaders/rope.wgsl"),
+    includes: &[<Params as WgslStruct>::WGSL],
+    unchecked: false,
+};
 
 /// A strided `[batch, tokens, heads, head_dim]` view: element `(b, t, h, d)` lives at element
 /// `offset + b·batch_stride + t·token_stride + h·head_stride + d` of the tensor.
@@ -136,21 +141,26 @@ pub fn rope_tables(h: usize, w: usize, head_dim: usize, base: f32) -> (Vec<f32>,
     (cos, sin)
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
-    n: u32,
-    hw: u32,
-    heads: u32,
-    half: u32,
-    dh: u32,
-    prefix: u32,
-    off_x: u32,
-    batch_stride: u32,
-    token_stride: u32,
-    head_stride: u32,
-    off_cos: u32,
-    off_sin: u32,
+crate::gpu_struct! {
+    struct Params {
+        n: u32,
+        hw: u32,
+        heads: u32,
+        half: u32,
+        dh: u32,
+        prefix: u32,
+        off_x: u32,
+        batch_stride: u32,
+        token_stride: u32,
+        head_stride: u32,
+        off_cos: u32,
+        off_sin: u32,
+    }
+}
+
+/// The kernel has one build.
+pub(crate) fn contract() -> Contract {
+    Contract { kernel: KERNEL, entries: vec!["main"], builds: vec![vec![]], structs: vec![Params::layout()] }
 }
 
 /// Rotate, in place, tokens `prefix..prefix + h·w` of every batch item and head of `view` with
