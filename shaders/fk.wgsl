@@ -12,21 +12,6 @@
 // offsets [B, nsite, 3] are added to the scaled site positions in their body frames.
 // Quaternions are (w, x, y, z) held in .xyzw.
 
-struct Params {
-    batch: u32,
-    has_delta: u32,
-    has_offsets: u32,
-    off_q: u32,
-    off_d: u32,
-    off_o: u32,
-    off_a: u32,
-    off_b: u32,
-    off_c: u32,
-    off_e: u32,
-    _pad0: u32,
-    _pad1: u32,
-}
-
 @group(0) @binding(0) var<uniform> p: Params;
 @group(0) @binding(1) var<storage, read> qpos: array<f32>;
 @group(0) @binding(2) var<storage, read> delta: array<f32>;
@@ -55,8 +40,6 @@ const NV: u32 = {{NV}}u;
 const NBODY: u32 = {{NBODY}}u;
 const NSITE: u32 = {{NSITE}}u;
 const NGROUPS: u32 = {{NGROUPS}}u;
-const MIN_SCALE: f32 = 0.05;
-const MAX_SCALE: f32 = 5.0;
 
 fn q_at(base: u32, i: u32) -> f32 {
     return qpos[base + i];
@@ -84,9 +67,9 @@ fn g3(buf_site: bool, base: u32, i: u32) -> vec3<f32> {
 }
 #endif
 
-@compute @workgroup_size(64)
+@compute @workgroup_size(WORKGROUP)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    let pose = gid.x + gid.y * nwg.x * 64u;
+    let pose = gid.x + gid.y * nwg.x * WORKGROUP;
     if (pose >= p.batch) {
         return;
     }

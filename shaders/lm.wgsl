@@ -1,15 +1,20 @@
 // Batched staged Levenberg–Marquardt IK, one invocation per problem (see ik/src/lm/mod.rs for
 // the objective and ik/src/lm/cpu.rs for the f64 reference this mirrors step for step).
-// One entry point, four modes, dispatched in turn in one command buffer for every
-// iteration, so no iteration waits on the host:
-//   mode 0 (build):    FK of the state → each marker's residual-Jacobian columns from the
-//                      stored DOF frames;
-//   mode 3 (assemble): JᵀJ, Jᵀr of a chunk of markers;
-//   mode 4 (priors):   limit and scale priors, Marquardt damping;
-//   mode 5 (Schur):    a chunk of markers' offset blocks eliminated;
-//   mode 2 (solve):    Cholesky of a chunk of rows; the last chunk → Δ → trial state;
-//   mode 1 (accept): FK of the trial → cost → keep it if lower (λ · 0.3) or reject (λ · 10).
-// The FK body is generated per model (ik/src/fk/codegen.rs, variant LmFrames).
+// One entry point, `main`, runs one of six steps chosen by `p.mode` (the MODE_* constants, from
+// ik/src/lm/gpu.rs like every other number both sides share). The host records, for every
+// iteration, in one command buffer so no iteration waits on it:
+//   MODE_BUILD    → build_jacobian_columns: FK of the state, its cost, each marker's
+//                   residual-Jacobian columns from the stored DOF frames;
+//   MODE_ASSEMBLE → assemble_normal_equations: JᵀJ, Jᵀr of a chunk of markers (one or more);
+//   MODE_PRIORS   → add_priors_and_damping: limit and scale priors, Marquardt damping;
+//   MODE_SCHUR    → eliminate_offsets: a chunk of markers' offset blocks eliminated (only
+//                   in stages that fit offsets);
+//   MODE_SOLVE    → factor_and_step: Cholesky of a chunk of rows; the last chunk → Δ → trial;
+//   MODE_ACCEPT   → accept_or_reject: FK of the trial → cost → keep it if lower (λ · 0.3) or
+//                   reject it (λ · 10).
+// The steps stay behind one entry point so the generated FK (ik/src/fk/codegen.rs, variant
+// LmFrames), the bulk of the kernel, has one call site in one pipeline: as separate entry
+// points BUILD and ACCEPT would each compile it.
 // Why the chunks: llvmpipe ends every loop of an invocation once the loops together have run
 // 65535 iterations (Mesa's LP_MAX_TGSI_LOOP_ITERATIONS, one budget per invocation), and one
 // problem's assembly or factorisation needs more; the host splits them into dispatches that
@@ -18,37 +23,14 @@
 // Per problem:
 //   states:  [state | trial], each qpos (NQ), δ (NG), offsets (3·NSITE);
 //   targets: NMARK × (x, y, z, w), w = 0 for a missing marker;
-//   control: λ, cost of the state, trial valid, stage done, accepted steps, trial cost, 2 × 0;
+//   control: CONTROL_WORDS floats at the CTL_* slots (λ, cost of the state, trial valid, stage
+//            done, accepted steps, trial cost), the rest 0;
 //   scratch: FK frames (LM layout), marker columns (NMARK × KMAX × 3), H (P × P), g, Δ (P),
-//            raw body scales (NBODY).
-// tables (u32): see ik/src/lm/gpu.rs `Tables`.
-
-struct Params {
-    batch: u32,
-    mode: u32,
-    first: u32,
-    np: u32,
-    ndof_cols: u32,
-    scale_on: u32,
-    offsets_on: u32,
-    // Offset of this stage's block in `tables`.
-    stage: u32,
-    damping: f32,
-    w_scale: f32,
-    w_offset: f32,
-    w_limit: f32,
-    tolerance: f32,
-    // Marker range [k0, k1) of an assembly or Schur chunk, row range [r0, r1) of a
-    // factorisation chunk.
-    k0: u32,
-    k1: u32,
-    r0: u32,
-    r1: u32,
-    // The last factorisation chunk also substitutes and forms the trial.
-    last: u32,
-    _pad0: u32,
-    _pad1: u32,
-}
+//            raw body scales (NBODY);
+//   tables (u32, built by `GpuSolver::new` in ik/src/lm/gpu.rs): laid out as the T_* constants
+//            below say.
+// The parameter struct `Params` and the constants come from ik/src/lm/gpu.rs (gpu_struct! and
+// wgsl_consts!), MIN_SCALE/MAX_SCALE from ik/src/fk/gpu.rs.
 
 @group(0) @binding(0) var<uniform> p: Params;
 @group(0) @binding(1) var<storage, read_write> states: array<f32>;
@@ -81,21 +63,19 @@ const L_DP: u32 = L_G + PMAX;
 const L_RAW: u32 = L_DP + PMAX;
 const SCRATCH: u32 = L_RAW + NBODY;
 // tables: marker site (NMARK), site body (NSITE), body parent (NBODY), body group mask
-// (NBODY), body flags (NBODY: 1 = free), joint kind/qpos/dof/limited (4 · NJNT), chain start
-// (NMARK + 1) + chain bodies, then per stage: column of each DOF (NV, 0xffffffff = fixed) and
-// whether each marker counts in the stage (NMARK), per-marker column lists (start per marker
-// (NMARK + 1), then entries: col | kind << 16 | id << 17).
+// (NBODY), body flags (NBODY: FLAG_FREE), joint kind (JOINT_*) / qpos / dof / limited
+// (JOINT_WORDS · NJNT), chain start (NMARK + 1) + chain bodies, then per stage (at p.stage):
+// column of each DOF (NV, NONE = fixed in the stage) and whether each marker counts in the
+// stage (NMARK), per-marker column lists (start per marker (NMARK + 1), then entries: column
+// (ENTRY_COL_MASK) | ENTRY_SCALE_BIT for a scale group | DOF or group id << ENTRY_ID_SHIFT).
 const T_MSITE: u32 = 0u;
 const T_SBODY: u32 = T_MSITE + NMARK;
 const T_PARENT: u32 = T_SBODY + NSITE;
 const T_MASK: u32 = T_PARENT + NBODY;
 const T_FLAGS: u32 = T_MASK + NBODY;
 const T_JOINT: u32 = T_FLAGS + NBODY;
-const T_CHAIN: u32 = T_JOINT + 4u * NJNT;
+const T_CHAIN: u32 = T_JOINT + JOINT_WORDS * NJNT;
 // consts: joint range lo/hi (2 · NJNT).
-const MIN_SCALE: f32 = 0.05;
-const MAX_SCALE: f32 = 5.0;
-const NONE: u32 = 0xffffffffu;
 
 var<private> sbase: u32;
 
@@ -193,16 +173,16 @@ fn objective(qb: u32, fb: u32, tb: u32, usek: u32) -> f32 {
     }
     c += p.w_offset * o2;
     for (var j = 0u; j < NJNT; j++) {
-        let kind = tables[T_JOINT + 4u * j];
-        let qa = tables[T_JOINT + 4u * j + 1u];
-        if (tables[T_JOINT + 4u * j + 3u] == 0u) {
+        let kind = tables[T_JOINT + JOINT_WORDS * j];
+        let qa = tables[T_JOINT + JOINT_WORDS * j + 1u];
+        if (tables[T_JOINT + JOINT_WORDS * j + 3u] == 0u) {
             continue;
         }
-        if (kind == 2u || kind == 3u) {
+        if (kind == JOINT_SLIDE || kind == JOINT_HINGE) {
             let q = states[qb + qa];
             let v = max(q - consts[2u * j + 1u], 0.0) + min(q - consts[2u * j], 0.0);
             c += p.w_limit * v * v;
-        } else if (kind == 1u) {
+        } else if (kind == JOINT_BALL) {
             let v = max(ball_angle(q4(qb, qa)).x - consts[2u * j + 1u], 0.0);
             c += p.w_limit * v * v;
         }
@@ -214,368 +194,441 @@ fn hidx(a: u32, b: u32) -> u32 {
     return L_H + a * PMAX + b;
 }
 
-// 16 problems a workgroup: small batches still spread over several workgroups (llvmpipe runs
-// one workgroup on one thread), at the price of half-filled 32-wide warps on discrete GPUs.
-@compute @workgroup_size(16)
-fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    let i = gid.x + gid.y * nwg.x * 16u;
-    if (i >= p.batch) {
-        return;
-    }
-    let cb = i * 8u;
-    let qs = i * 2u * SW;
-    let qt = qs + SW;
-    let tb = i * 4u * NMARK;
-    let fb = i * SCRATCH;
-    if (p.mode == 0u && p.first != 0u) {
-        control[cb] = p.damping;
-        control[cb + 3u] = 0.0;
-    }
-    // A finished stage (converged, or λ ran away) skips every mode.
-    if (control[cb + 3u] != 0.0) {
-        return;
-    }
-    if (p.mode == 1u && control[cb + 2u] == 0.0) {
-        // The damped system did not factorise: no trial, more damping.
-        control[cb] *= 10.0;
-        if (control[cb] > 1e12) {
-            control[cb + 3u] = 1.0;
+// Where one problem's blocks start: control, state, trial, targets, scratch.
+struct Problem {
+    cb: u32,
+    qs: u32,
+    qt: u32,
+    tb: u32,
+    fb: u32,
+}
+
+// MODE_BUILD (after the FK of the state): the state's cost, H and g cleared, each body's raw
+// scale, and every used marker's nonzero residual-Jacobian columns from the stored DOF frames.
+fn build_jacobian_columns(pr: Problem) {
+    let cb = pr.cb;
+    let qs = pr.qs;
+    let qt = pr.qt;
+    let tb = pr.tb;
+    let fb = pr.fb;
+    control[cb + CTL_COST] = objective(qs, fb, tb, p.stage + NV);
+    for (var a = 0u; a < p.np; a++) {
+        scratch[fb + L_G + a] = 0.0;
+        for (var b = 0u; b <= a; b++) {
+            scratch[fb + hidx(a, b)] = 0.0;
         }
-        return;
     }
-    // One call site for the state's and the trial's FK: the generated body is the bulk of the
-    // kernel, and inlined twice it doubled the compile time.
-    if (p.mode == 0u || p.mode == 1u) {
-        let qb = select(qs, qt, p.mode == 1u);
-        sbase = qb;
-        fk_frames(i, qb, fb);
+    // Stored once: per scale entry and chain link it would cost a loop over the groups,
+    // too many iterations for llvmpipe's budget (see the top).
+    for (var b = 0u; b < NBODY; b++) {
+        scratch[fb + L_RAW + b] = raw_scale(qs, b);
     }
-    if (p.mode == 0u) {
-        control[cb + 1u] = objective(qs, fb, tb, p.stage + NV);
-        for (var a = 0u; a < p.np; a++) {
-            scratch[fb + L_G + a] = 0.0;
-            for (var b = 0u; b <= a; b++) {
-                scratch[fb + hidx(a, b)] = 0.0;
-            }
+    let usek = p.stage + NV;
+    let mstart = usek + NMARK;
+    let ents = mstart + NMARK + 1u;
+    // Each used marker's nonzero residual-Jacobian columns, stored for the assembly.
+    for (var k = 0u; k < NMARK; k++) {
+        let w = targets[tb + 4u * k + 3u];
+        if (w <= 0.0 || tables[usek + k] == 0u) {
+            continue;
         }
-        // Stored once: per scale entry and chain link it would cost a loop over the groups,
-        // too many iterations for llvmpipe's budget (see the top).
-        for (var b = 0u; b < NBODY; b++) {
-            scratch[fb + L_RAW + b] = raw_scale(qs, b);
-        }
-        let usek = p.stage + NV;
-        let mstart = usek + NMARK;
-        let ents = mstart + NMARK + 1u;
-        // Each used marker's nonzero residual-Jacobian columns, stored for the assembly.
-        for (var k = 0u; k < NMARK; k++) {
-            let w = targets[tb + 4u * k + 3u];
-            if (w <= 0.0 || tables[usek + k] == 0u) {
-                continue;
-            }
-            let site = tables[T_MSITE + k];
-            let sbody = tables[T_SBODY + site];
-            let x = s3(fb + L_SITE + 3u * site);
-            let e0 = tables[mstart + k];
-            let e1 = tables[mstart + k + 1u];
-            let cbase = fb + L_COLS + k * KMAX * 3u;
-            for (var e = e0; e < e1; e++) {
-                let ent = tables[ents + e];
-                let id = ent >> 17u;
-                var c = vec3<f32>(0.0);
-                if ((ent & 0x10000u) == 0u) {
-                    let di = fb + L_DOF + 7u * id;
-                    let axis = s3(di);
-                    if (scratch[di + 6u] != 0.0) {
-                        c = cross(axis, x - s3(di + 3u));
-                    } else {
-                        c = axis;
-                    }
+        let site = tables[T_MSITE + k];
+        let sbody = tables[T_SBODY + site];
+        let x = s3(fb + L_SITE + 3u * site);
+        let e0 = tables[mstart + k];
+        let e1 = tables[mstart + k + 1u];
+        let cbase = fb + L_COLS + k * KMAX * 3u;
+        for (var e = e0; e < e1; e++) {
+            let ent = tables[ents + e];
+            let id = ent >> ENTRY_ID_SHIFT;
+            var c = vec3<f32>(0.0);
+            if ((ent & ENTRY_SCALE_BIT) == 0u) {
+                let di = fb + L_DOF + 7u * id;
+                let axis = s3(di);
+                if (scratch[di + 6u] != 0.0) {
+                    c = cross(axis, x - s3(di + 3u));
                 } else {
-                    // Scale group `id`: the site's own body and every link on its chain.
-                    let bit = 1u << id;
-                    let rs = scratch[fb + L_RAW + sbody];
-                    if ((tables[T_MASK + sbody] & bit) != 0u && rs > MIN_SCALE && rs < MAX_SCALE) {
-                        c += s3(fb + L_SLOC + 3u * site);
-                    }
-                    for (var h = tables[T_CHAIN + k]; h < tables[T_CHAIN + k + 1u]; h++) {
-                        let body = tables[T_CHAIN + NMARK + 1u + h];
-                        let par = tables[T_PARENT + body];
-                        let rp = scratch[fb + L_RAW + par];
-                        if (par != 0u && (tables[T_FLAGS + body] & 1u) == 0u && (tables[T_MASK + par] & bit) != 0u && rp > MIN_SCALE && rp < MAX_SCALE) {
-                            c += s3(fb + L_LINK + 3u * body);
-                        }
-                    }
+                    c = axis;
                 }
-                scratch[cbase + 3u * (e - e0)] = c.x;
-                scratch[cbase + 3u * (e - e0) + 1u] = c.y;
-                scratch[cbase + 3u * (e - e0) + 2u] = c.z;
-            }
-        }
-    } else if (p.mode == 3u) {
-        // JᵀJ and Jᵀr of the markers [k0, k1) from their stored columns (entries are sorted
-        // by column, so the lower triangle is f ≤ e).
-        let usek = p.stage + NV;
-        let mstart = usek + NMARK;
-        let ents = mstart + NMARK + 1u;
-        for (var k = p.k0; k < p.k1; k++) {
-            let w = targets[tb + 4u * k + 3u];
-            if (w <= 0.0 || tables[usek + k] == 0u) {
-                continue;
-            }
-            let site = tables[T_MSITE + k];
-            let x = s3(fb + L_SITE + 3u * site);
-            let r = x - target_of(tb, k);
-            let e0 = tables[mstart + k];
-            let e1 = tables[mstart + k + 1u];
-            let cbase = fb + L_COLS + k * KMAX * 3u;
-            for (var e = e0; e < e1; e++) {
-                let ca = tables[ents + e] & 0xffffu;
-                let va = s3(cbase + 3u * (e - e0));
-                scratch[fb + L_G + ca] += w * dot(va, r);
-                for (var f = e0; f <= e; f++) {
-                    let cf = tables[ents + f] & 0xffffu;
-                    scratch[fb + hidx(ca, cf)] += w * dot(va, s3(cbase + 3u * (f - e0)));
+            } else {
+                // Scale group `id`: the site's own body and every link on its chain.
+                let bit = 1u << id;
+                let rs = scratch[fb + L_RAW + sbody];
+                if ((tables[T_MASK + sbody] & bit) != 0u && rs > MIN_SCALE && rs < MAX_SCALE) {
+                    c += s3(fb + L_SLOC + 3u * site);
                 }
-            }
-        }
-    } else if (p.mode == 4u) {
-        // Priors on the active columns, Marquardt damping, right-hand side −g.
-        let lambda = control[cb];
-        let colmap = p.stage;
-        for (var j = 0u; j < NJNT; j++) {
-            let kind = tables[T_JOINT + 4u * j];
-            let qa = tables[T_JOINT + 4u * j + 1u];
-            let da = tables[T_JOINT + 4u * j + 2u];
-            if (tables[T_JOINT + 4u * j + 3u] == 0u) {
-                continue;
-            }
-            let col = tables[colmap + da];
-            if (col == NONE) {
-                continue;
-            }
-            if (kind == 2u || kind == 3u) {
-                let q = states[qs + qa];
-                let v = max(q - consts[2u * j + 1u], 0.0) + min(q - consts[2u * j], 0.0);
-                if (v != 0.0) {
-                    scratch[fb + hidx(col, col)] += p.w_limit;
-                    scratch[fb + L_G + col] += p.w_limit * v;
-                }
-            } else if (kind == 1u) {
-                let ba = ball_angle(q4(qs, qa));
-                let v = max(ba.x - consts[2u * j + 1u], 0.0);
-                if (v > 0.0) {
-                    let axis = ba.yzw;
-                    for (var a = 0u; a < 3u; a++) {
-                        scratch[fb + L_G + col + a] += p.w_limit * v * axis[a];
-                        for (var b = 0u; b <= a; b++) {
-                            scratch[fb + hidx(col + a, col + b)] += p.w_limit * axis[a] * axis[b];
-                        }
+                for (var h = tables[T_CHAIN + k]; h < tables[T_CHAIN + k + 1u]; h++) {
+                    let body = tables[T_CHAIN + NMARK + 1u + h];
+                    let par = tables[T_PARENT + body];
+                    let rp = scratch[fb + L_RAW + par];
+                    if (par != 0u && (tables[T_FLAGS + body] & FLAG_FREE) == 0u && (tables[T_MASK + par] & bit) != 0u && rp > MIN_SCALE && rp < MAX_SCALE) {
+                        c += s3(fb + L_LINK + 3u * body);
                     }
                 }
             }
+            scratch[cbase + 3u * (e - e0)] = c.x;
+            scratch[cbase + 3u * (e - e0) + 1u] = c.y;
+            scratch[cbase + 3u * (e - e0) + 2u] = c.z;
         }
-        if (p.scale_on != 0u) {
-            for (var g = 0u; g < NGROUPS; g++) {
-                let c = p.ndof_cols + g;
-                scratch[fb + hidx(c, c)] += p.w_scale;
-                scratch[fb + L_G + c] += p.w_scale * states[qs + NQ + g];
+    }
+}
+
+// MODE_ASSEMBLE: JᵀJ and Jᵀr of the marker chunk [k0, k1).
+fn assemble_normal_equations(pr: Problem) {
+    let cb = pr.cb;
+    let qs = pr.qs;
+    let qt = pr.qt;
+    let tb = pr.tb;
+    let fb = pr.fb;
+    // JᵀJ and Jᵀr of the markers [k0, k1) from their stored columns (entries are sorted
+    // by column, so the lower triangle is f ≤ e).
+    let usek = p.stage + NV;
+    let mstart = usek + NMARK;
+    let ents = mstart + NMARK + 1u;
+    for (var k = p.k0; k < p.k1; k++) {
+        let w = targets[tb + 4u * k + 3u];
+        if (w <= 0.0 || tables[usek + k] == 0u) {
+            continue;
+        }
+        let site = tables[T_MSITE + k];
+        let x = s3(fb + L_SITE + 3u * site);
+        let r = x - target_of(tb, k);
+        let e0 = tables[mstart + k];
+        let e1 = tables[mstart + k + 1u];
+        let cbase = fb + L_COLS + k * KMAX * 3u;
+        for (var e = e0; e < e1; e++) {
+            let ca = tables[ents + e] & ENTRY_COL_MASK;
+            let va = s3(cbase + 3u * (e - e0));
+            scratch[fb + L_G + ca] += w * dot(va, r);
+            for (var f = e0; f <= e; f++) {
+                let cf = tables[ents + f] & ENTRY_COL_MASK;
+                scratch[fb + hidx(ca, cf)] += w * dot(va, s3(cbase + 3u * (f - e0)));
             }
         }
-        for (var a = 0u; a < p.np; a++) {
-            let d = scratch[fb + hidx(a, a)];
-            scratch[fb + hidx(a, a)] = d + lambda * max(d, 1e-9);
-            scratch[fb + L_DP + a] = -scratch[fb + L_G + a];
+    }
+}
+
+// MODE_PRIORS: joint-limit and scale priors, Marquardt damping, right-hand side −g.
+fn add_priors_and_damping(pr: Problem) {
+    let cb = pr.cb;
+    let qs = pr.qs;
+    let qt = pr.qt;
+    let tb = pr.tb;
+    let fb = pr.fb;
+    // Priors on the active columns, Marquardt damping, right-hand side −g.
+    let lambda = control[cb + CTL_LAMBDA];
+    let colmap = p.stage;
+    for (var j = 0u; j < NJNT; j++) {
+        let kind = tables[T_JOINT + JOINT_WORDS * j];
+        let qa = tables[T_JOINT + JOINT_WORDS * j + 1u];
+        let da = tables[T_JOINT + JOINT_WORDS * j + 2u];
+        if (tables[T_JOINT + JOINT_WORDS * j + 3u] == 0u) {
+            continue;
         }
-    } else if (p.mode == 5u) {
-        // Offsets of the markers [k0, k1): each block is (w + w_offset)(1 + λ)·I; subtract
-        // its Schur term from the damped system.
-        let lambda = control[cb];
-        sbase = qs;
-        let usek = p.stage + NV;
-        let mstart = usek + NMARK;
-        let ents = mstart + NMARK + 1u;
-        for (var k = p.k0; k < p.k1; k++) {
+        let col = tables[colmap + da];
+        if (col == NONE) {
+            continue;
+        }
+        if (kind == JOINT_SLIDE || kind == JOINT_HINGE) {
+            let q = states[qs + qa];
+            let v = max(q - consts[2u * j + 1u], 0.0) + min(q - consts[2u * j], 0.0);
+            if (v != 0.0) {
+                scratch[fb + hidx(col, col)] += p.w_limit;
+                scratch[fb + L_G + col] += p.w_limit * v;
+            }
+        } else if (kind == JOINT_BALL) {
+            let ba = ball_angle(q4(qs, qa));
+            let v = max(ba.x - consts[2u * j + 1u], 0.0);
+            if (v > 0.0) {
+                let axis = ba.yzw;
+                for (var a = 0u; a < 3u; a++) {
+                    scratch[fb + L_G + col + a] += p.w_limit * v * axis[a];
+                    for (var b = 0u; b <= a; b++) {
+                        scratch[fb + hidx(col + a, col + b)] += p.w_limit * axis[a] * axis[b];
+                    }
+                }
+            }
+        }
+    }
+    if (p.scale_on != 0u) {
+        for (var g = 0u; g < NGROUPS; g++) {
+            let c = p.ndof_cols + g;
+            scratch[fb + hidx(c, c)] += p.w_scale;
+            scratch[fb + L_G + c] += p.w_scale * states[qs + NQ + g];
+        }
+    }
+    for (var a = 0u; a < p.np; a++) {
+        let d = scratch[fb + hidx(a, a)];
+        scratch[fb + hidx(a, a)] = d + lambda * max(d, 1e-9);
+        scratch[fb + L_DP + a] = -scratch[fb + L_G + a];
+    }
+}
+
+// MODE_SCHUR: the offset blocks of the marker chunk [k0, k1) eliminated (Schur complement).
+fn eliminate_offsets(pr: Problem) {
+    let cb = pr.cb;
+    let qs = pr.qs;
+    let qt = pr.qt;
+    let tb = pr.tb;
+    let fb = pr.fb;
+    // Offsets of the markers [k0, k1): each block is (w + w_offset)(1 + λ)·I; subtract
+    // its Schur term from the damped system.
+    let lambda = control[cb + CTL_LAMBDA];
+    sbase = qs;
+    let usek = p.stage + NV;
+    let mstart = usek + NMARK;
+    let ents = mstart + NMARK + 1u;
+    for (var k = p.k0; k < p.k1; k++) {
+        let w = targets[tb + 4u * k + 3u];
+        if (w <= 0.0 || tables[usek + k] == 0u) {
+            continue;
+        }
+        let ob = offset_block(fb, tb, k, w, lambda);
+        let rm = ob.rm;
+        let go = ob.g;
+        let dd = ob.dd;
+        let e0 = tables[mstart + k];
+        let e1 = tables[mstart + k + 1u];
+        let cbase = fb + L_COLS + k * KMAX * 3u;
+        for (var e = e0; e < e1; e++) {
+            let ca = tables[ents + e] & ENTRY_COL_MASK;
+            let aa = w * (s3(cbase + 3u * (e - e0)) * rm);
+            scratch[fb + L_DP + ca] += dot(aa, go) / dd;
+            for (var f = e0; f <= e; f++) {
+                let cf = tables[ents + f] & ENTRY_COL_MASK;
+                let af = w * (s3(cbase + 3u * (f - e0)) * rm);
+                scratch[fb + hidx(ca, cf)] -= dot(aa, af) / dd;
+            }
+        }
+    }
+}
+
+// MODE_SOLVE: Cholesky of the row chunk [r0, r1); the last chunk substitutes into Δ and writes
+// the trial state.
+fn factor_and_step(pr: Problem) {
+    let cb = pr.cb;
+    let qs = pr.qs;
+    let qt = pr.qt;
+    let tb = pr.tb;
+    let fb = pr.fb;
+    // Cholesky rows [r0, r1) (lower, in place, left-looking); the last chunk then
+    // substitutes into Δ and forms the trial state.
+    if (p.r0 == 0u) {
+        control[cb + CTL_TRIAL_OK] = 1.0;
+    }
+    if (control[cb + CTL_TRIAL_OK] == 0.0) {
+        return;
+    }
+    let lambda = control[cb + CTL_LAMBDA];
+    sbase = qs;
+    let np = p.np;
+    let colmap = p.stage;
+    let usek = p.stage + NV;
+    let mstart = usek + NMARK;
+    let ents = mstart + NMARK + 1u;
+    var ok = true;
+    for (var a = p.r0; a < p.r1; a++) {
+        for (var b = 0u; b <= a; b++) {
+            var s = scratch[fb + hidx(a, b)];
+            for (var k = 0u; k < b; k++) {
+                s -= scratch[fb + hidx(a, k)] * scratch[fb + hidx(b, k)];
+            }
+            if (a == b) {
+                if (!(s > 0.0)) {
+                    ok = false;
+                    s = 1.0;
+                }
+                scratch[fb + hidx(a, a)] = sqrt(s);
+            } else {
+                scratch[fb + hidx(a, b)] = s / scratch[fb + hidx(b, b)];
+            }
+        }
+    }
+    if (!ok) {
+        control[cb + CTL_TRIAL_OK] = 0.0;
+        return;
+    }
+    if (p.last == 0u) {
+        return;
+    }
+    let dpb = fb + L_DP;
+    for (var fr = 0u; fr < np; fr++) {
+        var acc = scratch[dpb + fr];
+        for (var fc = 0u; fc < fr; fc++) {
+            acc -= scratch[fb + hidx(fr, fc)] * scratch[dpb + fc];
+        }
+        scratch[dpb + fr] = acc / scratch[fb + hidx(fr, fr)];
+    }
+    var br = np;
+    loop {
+        if (br == 0u) {
+            break;
+        }
+        br -= 1u;
+        var acc = scratch[dpb + br];
+        for (var bc = br + 1u; bc < np; bc++) {
+            acc -= scratch[fb + hidx(bc, br)] * scratch[dpb + bc];
+        }
+        scratch[dpb + br] = acc / scratch[fb + hidx(br, br)];
+    }
+    // Trial = state moved by Δ (tangent-space pose, additive δ, offsets back-substituted).
+    for (var w = 0u; w < SW; w++) {
+        states[qt + w] = states[qs + w];
+    }
+    for (var j = 0u; j < NJNT; j++) {
+        let kind = tables[T_JOINT + JOINT_WORDS * j];
+        let qa = tables[T_JOINT + JOINT_WORDS * j + 1u];
+        let da = tables[T_JOINT + JOINT_WORDS * j + 2u];
+        var v = vec3<f32>(0.0);
+        var lin = vec3<f32>(0.0);
+        let nd = select(select(1u, 3u, kind == JOINT_BALL), 6u, kind == JOINT_FREE);
+        var any = false;
+        for (var c = 0u; c < nd; c++) {
+            let col = tables[colmap + da + c];
+            if (col != NONE) {
+                any = true;
+                let step = scratch[fb + L_DP + col];
+                if (kind == JOINT_FREE && c < 3u) {
+                    lin[c] = step;
+                } else if (kind == JOINT_FREE) {
+                    v[c - 3u] = step;
+                } else {
+                    v[c] = step;
+                }
+            }
+        }
+        if (!any) {
+            continue;
+        }
+        if (kind == JOINT_SLIDE || kind == JOINT_HINGE) {
+            states[qt + qa] += v.x;
+        } else {
+            var qo = qa;
+            if (kind == JOINT_FREE) {
+                states[qt + qa] += lin.x;
+                states[qt + qa + 1u] += lin.y;
+                states[qt + qa + 2u] += lin.z;
+                qo = qa + 3u;
+            }
+            let angle = length(v);
+            if (angle > 0.0) {
+                let q = unit_quat(qmul(q4(qt, qo), hinge(v / angle, angle)));
+                states[qt + qo] = q.x;
+                states[qt + qo + 1u] = q.y;
+                states[qt + qo + 2u] = q.z;
+                states[qt + qo + 3u] = q.w;
+            }
+        }
+    }
+    if (p.scale_on != 0u) {
+        for (var g = 0u; g < NGROUPS; g++) {
+            states[qt + NQ + g] += scratch[fb + L_DP + p.ndof_cols + g];
+        }
+    }
+    if (p.offsets_on != 0u) {
+        for (var k = 0u; k < NMARK; k++) {
             let w = targets[tb + 4u * k + 3u];
             if (w <= 0.0 || tables[usek + k] == 0u) {
                 continue;
             }
             let ob = offset_block(fb, tb, k, w, lambda);
             let rm = ob.rm;
-            let go = ob.g;
+            var acc = ob.g;
             let dd = ob.dd;
+            let site = tables[T_MSITE + k];
             let e0 = tables[mstart + k];
             let e1 = tables[mstart + k + 1u];
             let cbase = fb + L_COLS + k * KMAX * 3u;
             for (var e = e0; e < e1; e++) {
-                let ca = tables[ents + e] & 0xffffu;
-                let aa = w * (s3(cbase + 3u * (e - e0)) * rm);
-                scratch[fb + L_DP + ca] += dot(aa, go) / dd;
-                for (var f = e0; f <= e; f++) {
-                    let cf = tables[ents + f] & 0xffffu;
-                    let af = w * (s3(cbase + 3u * (f - e0)) * rm);
-                    scratch[fb + hidx(ca, cf)] -= dot(aa, af) / dd;
-                }
+                let ca = tables[ents + e] & ENTRY_COL_MASK;
+                acc += w * (s3(cbase + 3u * (e - e0)) * rm) * scratch[fb + L_DP + ca];
             }
+            let o = qt + NQ + NGROUPS + 3u * site;
+            states[o] -= acc.x / dd;
+            states[o + 1u] -= acc.y / dd;
+            states[o + 2u] -= acc.z / dd;
         }
-    } else if (p.mode == 2u) {
-        // Cholesky rows [r0, r1) (lower, in place, left-looking); the last chunk then
-        // substitutes into Δ and forms the trial state.
-        if (p.r0 == 0u) {
-            control[cb + 2u] = 1.0;
-        }
-        if (control[cb + 2u] == 0.0) {
-            return;
-        }
-        let lambda = control[cb];
-        sbase = qs;
-        let np = p.np;
-        let colmap = p.stage;
-        let usek = p.stage + NV;
-        let mstart = usek + NMARK;
-        let ents = mstart + NMARK + 1u;
-        var ok = true;
-        for (var a = p.r0; a < p.r1; a++) {
-            for (var b = 0u; b <= a; b++) {
-                var s = scratch[fb + hidx(a, b)];
-                for (var k = 0u; k < b; k++) {
-                    s -= scratch[fb + hidx(a, k)] * scratch[fb + hidx(b, k)];
-                }
-                if (a == b) {
-                    if (!(s > 0.0)) {
-                        ok = false;
-                        s = 1.0;
-                    }
-                    scratch[fb + hidx(a, a)] = sqrt(s);
-                } else {
-                    scratch[fb + hidx(a, b)] = s / scratch[fb + hidx(b, b)];
-                }
-            }
-        }
-        if (!ok) {
-            control[cb + 2u] = 0.0;
-            return;
-        }
-        if (p.last == 0u) {
-            return;
-        }
-        let dpb = fb + L_DP;
-        for (var fr = 0u; fr < np; fr++) {
-            var acc = scratch[dpb + fr];
-            for (var fc = 0u; fc < fr; fc++) {
-                acc -= scratch[fb + hidx(fr, fc)] * scratch[dpb + fc];
-            }
-            scratch[dpb + fr] = acc / scratch[fb + hidx(fr, fr)];
-        }
-        var br = np;
-        loop {
-            if (br == 0u) {
-                break;
-            }
-            br -= 1u;
-            var acc = scratch[dpb + br];
-            for (var bc = br + 1u; bc < np; bc++) {
-                acc -= scratch[fb + hidx(bc, br)] * scratch[dpb + bc];
-            }
-            scratch[dpb + br] = acc / scratch[fb + hidx(br, br)];
-        }
-        // Trial = state moved by Δ (tangent-space pose, additive δ, offsets back-substituted).
+    }
+}
+
+// MODE_ACCEPT (after the FK of the trial): the trial's cost; keep it if lower (λ · 0.3) or
+// reject it (λ · 10); flag the stage done on convergence or a runaway λ.
+fn accept_or_reject(pr: Problem) {
+    let cb = pr.cb;
+    let qs = pr.qs;
+    let qt = pr.qt;
+    let tb = pr.tb;
+    let fb = pr.fb;
+    let lambda = control[cb + CTL_LAMBDA];
+    let c = objective(qt, fb, tb, p.stage + NV);
+    control[cb + CTL_TRIAL_COST] = c;
+    let cur = control[cb + CTL_COST];
+    if (c < cur) {
         for (var w = 0u; w < SW; w++) {
-            states[qt + w] = states[qs + w];
+            states[qs + w] = states[qt + w];
         }
-        for (var j = 0u; j < NJNT; j++) {
-            let kind = tables[T_JOINT + 4u * j];
-            let qa = tables[T_JOINT + 4u * j + 1u];
-            let da = tables[T_JOINT + 4u * j + 2u];
-            var v = vec3<f32>(0.0);
-            var lin = vec3<f32>(0.0);
-            let nd = select(select(1u, 3u, kind == 1u), 6u, kind == 0u);
-            var any = false;
-            for (var c = 0u; c < nd; c++) {
-                let col = tables[colmap + da + c];
-                if (col != NONE) {
-                    any = true;
-                    let step = scratch[fb + L_DP + col];
-                    if (kind == 0u && c < 3u) {
-                        lin[c] = step;
-                    } else if (kind == 0u) {
-                        v[c - 3u] = step;
-                    } else {
-                        v[c] = step;
-                    }
-                }
-            }
-            if (!any) {
-                continue;
-            }
-            if (kind == 2u || kind == 3u) {
-                states[qt + qa] += v.x;
-            } else {
-                var qo = qa;
-                if (kind == 0u) {
-                    states[qt + qa] += lin.x;
-                    states[qt + qa + 1u] += lin.y;
-                    states[qt + qa + 2u] += lin.z;
-                    qo = qa + 3u;
-                }
-                let angle = length(v);
-                if (angle > 0.0) {
-                    let q = unit_quat(qmul(q4(qt, qo), hinge(v / angle, angle)));
-                    states[qt + qo] = q.x;
-                    states[qt + qo + 1u] = q.y;
-                    states[qt + qo + 2u] = q.z;
-                    states[qt + qo + 3u] = q.w;
-                }
-            }
-        }
-        if (p.scale_on != 0u) {
-            for (var g = 0u; g < NGROUPS; g++) {
-                states[qt + NQ + g] += scratch[fb + L_DP + p.ndof_cols + g];
-            }
-        }
-        if (p.offsets_on != 0u) {
-            for (var k = 0u; k < NMARK; k++) {
-                let w = targets[tb + 4u * k + 3u];
-                if (w <= 0.0 || tables[usek + k] == 0u) {
-                    continue;
-                }
-                let ob = offset_block(fb, tb, k, w, lambda);
-                let rm = ob.rm;
-                var acc = ob.g;
-                let dd = ob.dd;
-                let site = tables[T_MSITE + k];
-                let e0 = tables[mstart + k];
-                let e1 = tables[mstart + k + 1u];
-                let cbase = fb + L_COLS + k * KMAX * 3u;
-                for (var e = e0; e < e1; e++) {
-                    let ca = tables[ents + e] & 0xffffu;
-                    acc += w * (s3(cbase + 3u * (e - e0)) * rm) * scratch[fb + L_DP + ca];
-                }
-                let o = qt + NQ + NGROUPS + 3u * site;
-                states[o] -= acc.x / dd;
-                states[o + 1u] -= acc.y / dd;
-                states[o + 2u] -= acc.z / dd;
-            }
+        // f32 normal equations: a floor on λ keeps the damped system factorisable.
+        control[cb + CTL_LAMBDA] = max(lambda * 0.3, 1e-4);
+        control[cb + CTL_ACCEPTED] += 1.0;
+        if ((cur - c) / max(cur, 1e-30) < p.tolerance) {
+            control[cb + CTL_DONE] = 1.0;
         }
     } else {
-        let lambda = control[cb];
-        let c = objective(qt, fb, tb, p.stage + NV);
-        control[cb + 5u] = c;
-        let cur = control[cb + 1u];
-        if (c < cur) {
-            for (var w = 0u; w < SW; w++) {
-                states[qs + w] = states[qt + w];
-            }
-            // f32 normal equations: a floor on λ keeps the damped system factorisable.
-            control[cb] = max(lambda * 0.3, 1e-4);
-            control[cb + 4u] += 1.0;
-            if ((cur - c) / max(cur, 1e-30) < p.tolerance) {
-                control[cb + 3u] = 1.0;
-            }
-        } else {
-            control[cb] = lambda * 10.0;
-            if (lambda * 10.0 > 1e12) {
-                control[cb + 3u] = 1.0;
-            }
+        control[cb + CTL_LAMBDA] = lambda * 10.0;
+        if (lambda * 10.0 > 1e12) {
+            control[cb + CTL_DONE] = 1.0;
         }
+    }
+}
+
+// 16 problems a workgroup: small batches still spread over several workgroups (llvmpipe runs
+// one workgroup on one thread), at the price of half-filled 32-wide warps on discrete GPUs.
+@compute @workgroup_size(PROBLEMS_PER_WG)
+fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let i = gid.x + gid.y * nwg.x * PROBLEMS_PER_WG;
+    if (i >= p.batch) {
+        return;
+    }
+    let cb = i * CONTROL_WORDS;
+    let qs = i * 2u * SW;
+    let qt = qs + SW;
+    let tb = i * 4u * NMARK;
+    let fb = i * SCRATCH;
+    if (p.mode == MODE_BUILD && p.first != 0u) {
+        control[cb + CTL_LAMBDA] = p.damping;
+        control[cb + CTL_DONE] = 0.0;
+    }
+    // A finished stage (converged, or λ ran away) skips every mode.
+    if (control[cb + CTL_DONE] != 0.0) {
+        return;
+    }
+    if (p.mode == MODE_ACCEPT && control[cb + CTL_TRIAL_OK] == 0.0) {
+        // The damped system did not factorise: no trial, more damping.
+        control[cb + CTL_LAMBDA] *= 10.0;
+        if (control[cb + CTL_LAMBDA] > 1e12) {
+            control[cb + CTL_DONE] = 1.0;
+        }
+        return;
+    }
+    // One call site for the state's and the trial's FK: the generated body is the bulk of the
+    // kernel, and inlined twice it doubled the compile time.
+    if (p.mode == MODE_BUILD || p.mode == MODE_ACCEPT) {
+        let qb = select(qs, qt, p.mode == MODE_ACCEPT);
+        sbase = qb;
+        fk_frames(i, qb, fb);
+    }
+    let pr = Problem(cb, qs, qt, tb, fb);
+    if (p.mode == MODE_BUILD) {
+        build_jacobian_columns(pr);
+    } else if (p.mode == MODE_ASSEMBLE) {
+        assemble_normal_equations(pr);
+    } else if (p.mode == MODE_PRIORS) {
+        add_priors_and_damping(pr);
+    } else if (p.mode == MODE_SCHUR) {
+        eliminate_offsets(pr);
+    } else if (p.mode == MODE_SOLVE) {
+        factor_and_step(pr);
+    } else {
+        accept_or_reject(pr);
     }
 }

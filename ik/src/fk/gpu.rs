@@ -7,6 +7,7 @@ use std::hash::{Hash, Hasher};
 use std::sync::Arc;
 
 use b3d_engine::batch::{grid, Batch};
+use b3d_engine::contract::{Contract, WgslStruct};
 use b3d_engine::registry::Kernel;
 use b3d_engine::{wgpu, DType, EngineError, Gpu, Tensor};
 
@@ -21,24 +22,46 @@ use crate::scale::ScaleMatrix;
 // stores would otherwise dominate on llvmpipe.
 /// Quaternion helpers shared with the LM kernel.
 pub(crate) const QUAT: &str = include_str!("../../../shaders/quat.wgsl");
-const KERNEL: Kernel =
-    Kernel { name: "fk", source: include_str!("../../../shaders/fk.wgsl"), includes: &[QUAT], unchecked: true };
-const WORKGROUP: u32 = 64;
+const KERNEL: Kernel = Kernel {
+    name: "fk",
+    source: include_str!("../../../shaders/fk.wgsl"),
+    includes: &[<Params as WgslStruct>::WGSL, SCALE_WGSL, FK_WGSL, QUAT],
+    unchecked: true,
+};
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
-    batch: u32,
-    has_delta: u32,
-    has_offsets: u32,
-    off_q: u32,
-    off_d: u32,
-    off_o: u32,
-    off_a: u32,
-    off_b: u32,
-    off_c: u32,
-    off_e: u32,
-    _pad: [u32; 2],
+b3d_engine::wgsl_consts! {
+    /// The FK kernel's launch shape as WGSL constants.
+    FK_WGSL;
+    /// Poses per workgroup.
+    WORKGROUP: u32 = 64;
+}
+
+b3d_engine::wgsl_consts! {
+    /// The per-body scale clip as WGSL constants (FK and LM kernels).
+    pub(crate) SCALE_WGSL;
+    /// Smallest per-body scale (f32 copy of [`crate::scale::MIN_SCALE`]).
+    pub(crate) MIN_SCALE: f32 = 0.05;
+    /// Largest per-body scale (f32 copy of [`crate::scale::MAX_SCALE`]).
+    pub(crate) MAX_SCALE: f32 = 5.0;
+}
+// The kernels clip as the f64 reference does.
+const _: () = assert!(crate::scale::MIN_SCALE as f32 == MIN_SCALE && crate::scale::MAX_SCALE as f32 == MAX_SCALE);
+
+b3d_engine::gpu_struct! {
+    struct Params {
+        batch: u32,
+        has_delta: u32,
+        has_offsets: u32,
+        off_q: u32,
+        off_d: u32,
+        off_o: u32,
+        off_a: u32,
+        off_b: u32,
+        off_c: u32,
+        off_e: u32,
+        _pad0: u32,
+        _pad1: u32,
+    }
 }
 
 /// A model prepared for the GPU: its kinematic tree and scaling table, from which the kernels
@@ -94,15 +117,32 @@ impl GpuModel {
     }
 
     fn pipeline(&self, gpu: &Gpu, variant: Variant) -> Result<Arc<wgpu::ComputePipeline>, FkError> {
-        let flag = match variant {
-            Variant::Forward => "FORWARD",
-            Variant::Jacobian => "JAC",
-            Variant::Vjp => "VJP",
-            Variant::LmFrames => "LMFRAMES",
-        };
-        let key = [(flag, "1".to_string()), ("MODEL", self.key.clone())];
+        let key = [(flag(variant), "1".to_string()), ("MODEL", self.key.clone())];
         Ok(gpu.pipeline_generated(&KERNEL, "main", &key, || codegen::defines(&self.model, &self.scale, variant))?)
     }
+}
+
+/// The define that selects `variant`'s bindings and code in `shaders/fk.wgsl`.
+fn flag(variant: Variant) -> &'static str {
+    match variant {
+        Variant::Forward => "FORWARD",
+        Variant::Jacobian => "JAC",
+        Variant::Vjp => "VJP",
+        Variant::LmFrames => "LMFRAMES",
+    }
+}
+
+/// The FK kernel's builds for `m` (forward, Jacobian, VJP), for the contract test.
+pub fn contract(m: &Model, scale: &ScaleMatrix) -> Contract {
+    let builds = [Variant::Forward, Variant::Jacobian, Variant::Vjp]
+        .into_iter()
+        .map(|v| {
+            let mut d = vec![(flag(v), "1".to_string())];
+            d.extend(codegen::defines(m, scale, v));
+            d
+        })
+        .collect();
+    Contract { kernel: KERNEL, entries: vec!["main"], builds, structs: vec![Params::layout()] }
 }
 
 /// Per-pose inputs: qpos [B, nq], optional group deltas [B, ngroups] and offsets [B, nsite, 3].
@@ -211,7 +251,8 @@ impl Run<'_> {
             off_b: 0,
             off_c: 0,
             off_e: 0,
-            _pad: [0; 2],
+            _pad0: 0,
+            _pad1: 0,
         };
         Ok((p, q, d, o))
     }

@@ -5,7 +5,8 @@
 use std::hash::{Hash, Hasher};
 
 use b3d_engine::batch::{grid, Batch};
-use b3d_engine::registry::Kernel;
+use b3d_engine::contract::{Contract, WgslStruct};
+use b3d_engine::registry::{Defines, Kernel};
 use b3d_engine::{DType, EngineError, Gpu, Tensor};
 
 use super::cpu::{IkModel, LmError};
@@ -19,34 +20,97 @@ use crate::mjcf::JointType;
 const KERNEL: Kernel = Kernel {
     name: "lm",
     source: include_str!("../../../shaders/lm.wgsl"),
-    includes: &[crate::fk::gpu::QUAT],
+    includes: &[<Params as WgslStruct>::WGSL, LM_WGSL, crate::fk::gpu::SCALE_WGSL, crate::fk::gpu::QUAT],
     unchecked: false,
 };
-const NONE: u32 = u32::MAX;
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
-    batch: u32,
-    mode: u32,
-    first: u32,
-    np: u32,
-    ndof_cols: u32,
-    scale_on: u32,
-    offsets_on: u32,
-    stage: u32,
-    damping: f32,
-    w_scale: f32,
-    w_offset: f32,
-    w_limit: f32,
-    tolerance: f32,
-    k0: u32,
-    k1: u32,
-    r0: u32,
-    r1: u32,
-    /// Whether this factorisation chunk is the last (it then substitutes and steps).
-    last: u32,
-    _pad: [u32; 2],
+b3d_engine::wgsl_consts! {
+    /// Every number the LM host and `shaders/lm.wgsl` must agree on, as WGSL constants.
+    LM_WGSL;
+    /// Problems per workgroup.
+    PROBLEMS_PER_WG: u32 = 16;
+    /// Step: FK of the state, its cost, the markers' Jacobian columns.
+    MODE_BUILD: u32 = 0;
+    /// Step: FK of the trial, keep or reject it.
+    MODE_ACCEPT: u32 = 1;
+    /// Step: Cholesky of a row chunk; the last chunk forms the trial.
+    MODE_SOLVE: u32 = 2;
+    /// Step: JᵀJ, Jᵀr of a marker chunk.
+    MODE_ASSEMBLE: u32 = 3;
+    /// Step: priors and damping.
+    MODE_PRIORS: u32 = 4;
+    /// Step: offset blocks of a marker chunk eliminated.
+    MODE_SCHUR: u32 = 5;
+    /// Joint table kind of a free joint ([`JointType::Free`]).
+    JOINT_FREE: u32 = 0;
+    /// Joint table kind of a ball joint.
+    JOINT_BALL: u32 = 1;
+    /// Joint table kind of a slide joint.
+    JOINT_SLIDE: u32 = 2;
+    /// Joint table kind of a hinge joint.
+    JOINT_HINGE: u32 = 3;
+    /// Words per joint in the joint table: kind, qpos address, DOF address, limited.
+    JOINT_WORDS: u32 = 4;
+    /// Body flag: the body hangs on a free joint.
+    FLAG_FREE: u32 = 1;
+    /// Column entry bit of a scale-group column.
+    ENTRY_SCALE_BIT: u32 = 0x10000;
+    /// Column entry mask of the column index.
+    ENTRY_COL_MASK: u32 = 0xffff;
+    /// Column entry shift of the DOF or group id.
+    ENTRY_ID_SHIFT: u32 = 17;
+    /// Column map value of a DOF fixed in the stage.
+    NONE: u32 = 0xffffffff;
+    /// Control floats per problem.
+    CONTROL_WORDS: u32 = 8;
+    /// Control slot: the damping λ.
+    CTL_LAMBDA: u32 = 0;
+    /// Control slot: the state's cost.
+    CTL_COST: u32 = 1;
+    /// Control slot: the damped system factorised (the trial is valid).
+    CTL_TRIAL_OK: u32 = 2;
+    /// Control slot: the stage is done (converged or λ ran away).
+    CTL_DONE: u32 = 3;
+    /// Control slot: accepted steps.
+    CTL_ACCEPTED: u32 = 4;
+    /// Control slot: the trial's cost.
+    CTL_TRIAL_COST: u32 = 5;
+}
+
+// The joint table stores `JointType` discriminants.
+const _: () = assert!(
+    JointType::Free as u32 == JOINT_FREE
+        && JointType::Ball as u32 == JOINT_BALL
+        && JointType::Slide as u32 == JOINT_SLIDE
+        && JointType::Hinge as u32 == JOINT_HINGE
+);
+// Column and id fields of an entry must not overlap the scale bit.
+const _: () = assert!(ENTRY_COL_MASK < ENTRY_SCALE_BIT && ENTRY_SCALE_BIT < 1 << ENTRY_ID_SHIFT);
+
+b3d_engine::gpu_struct! {
+    struct Params {
+        batch: u32,
+        mode: u32,
+        first: u32,
+        np: u32,
+        ndof_cols: u32,
+        scale_on: u32,
+        offsets_on: u32,
+        stage: u32,
+        damping: f32,
+        w_scale: f32,
+        w_offset: f32,
+        w_limit: f32,
+        tolerance: f32,
+        k0: u32,
+        k1: u32,
+        r0: u32,
+        r1: u32,
+        /// Whether this factorisation chunk is the last (it then substitutes and steps).
+        last: u32,
+        _pad0: u32,
+        _pad1: u32,
+    }
 }
 
 /// Loop iterations one dispatch of a problem may run: llvmpipe stops every loop of an
@@ -126,141 +190,183 @@ fn stage_dofs(ik: &IkModel, s: &super::Stage) -> Vec<usize> {
     out
 }
 
+/// The host-side tables of a solver, before upload.
+struct Prepared {
+    tables: Vec<u32>,
+    consts: Vec<f32>,
+    stages: Vec<StageTable>,
+    kmax: usize,
+    key: String,
+}
+
+/// The LM kernel's build for `ik` under `cfg`'s stages, for the contract test.
+pub fn contract(ik: &IkModel, cfg: &Config) -> Result<Contract, GpuLmError> {
+    let prep = prepare(ik, cfg)?;
+    let mut build = vec![("MODEL", prep.key.clone())];
+    build.extend(generated(ik, prep.kmax));
+    Ok(Contract { kernel: KERNEL, entries: vec!["main"], builds: vec![build], structs: vec![Params::layout()] })
+}
+
+/// The model-specific WGSL values: the generated FK and the sizes and scratch layout.
+fn generated(ik: &IkModel, kmax: usize) -> Defines {
+    let m = &ik.model;
+    let l = LmLayout::of(m);
+    let mut d: Defines = codegen::defines(m, &ik.scale, Variant::LmFrames)
+        .into_iter()
+        .map(|(k, v)| (if k == "BODY" { "FK" } else { k }, v))
+        .collect();
+    d.extend([
+        ("NMARK", ik.nmarkers().to_string()),
+        ("NJNT", m.joints.len().to_string()),
+        ("KMAX", kmax.to_string()),
+        ("PMAX", (m.nv + ik.scale.ngroups()).to_string()),
+        ("L_DOF", l.dof.to_string()),
+        ("L_SITE", l.site.to_string()),
+        ("L_ROT", l.rot.to_string()),
+        ("L_LINK", l.link.to_string()),
+        ("L_SLOC", l.sloc.to_string()),
+        ("L_LEN", l.len.to_string()),
+    ]);
+    d
+}
+
+/// The tables of `ik` for the stages of `cfg` (see the layout comment in `shaders/lm.wgsl`).
+fn prepare(ik: &IkModel, cfg: &Config) -> Result<Prepared, GpuLmError> {
+    let m = &ik.model;
+    let (nm, nb, nv, ng) = (ik.nmarkers(), m.bodies.len(), m.nv, ik.scale.ngroups());
+    if ng > 16 || nv + ng > ENTRY_COL_MASK as usize {
+        return Err(EngineError::Invalid {
+            op: "lm",
+            detail: format!("{ng} groups / {nv} DOFs exceed the kernel's packing"),
+        }
+        .into());
+    }
+    let mut t: Vec<u32> = Vec::new();
+    t.extend(ik.marker_sites.iter().map(|&s| s as u32));
+    t.extend(m.sites.iter().map(|s| s.body as u32));
+    t.extend(m.bodies.iter().map(|b| b.parent as u32));
+    t.extend((0..nb).map(|b| ik.scale.groups_of(b).iter().fold(0u32, |a, &g| a | (1 << g))));
+    let free = |b: usize| m.bodies[b].jnt_num == 1 && m.joints[m.bodies[b].jnt_adr].kind == JointType::Free;
+    t.extend((0..nb).map(|b| if free(b) { FLAG_FREE } else { 0 }));
+    for j in &m.joints {
+        // JOINT_WORDS words.
+        t.extend([j.kind as u32, j.qpos_adr as u32, j.dof_adr as u32, (j.limited && j.kind != JointType::Free) as u32]);
+    }
+    // Chains: the site's body and its ancestors (world excluded).
+    let chain = |k: usize| {
+        let mut v = Vec::new();
+        let mut b = m.sites[ik.marker_sites[k]].body;
+        while b != 0 {
+            v.push(b);
+            b = m.bodies[b].parent;
+        }
+        v
+    };
+    let chains: Vec<Vec<usize>> = (0..nm).map(chain).collect();
+    let mut start = 0u32;
+    for c in &chains {
+        t.push(start);
+        start += c.len() as u32;
+    }
+    t.push(start);
+    for c in &chains {
+        t.extend(c.iter().map(|&b| b as u32));
+    }
+    let hand_bodies: Vec<usize> = ik
+        .hand_dofs
+        .iter()
+        .filter_map(|&d| m.joints.iter().find(|j| j.dof_adr <= d && d < j.dof_adr + j.nv()))
+        .map(|j| j.body)
+        .collect();
+    let on_hand = |k: usize| {
+        let b = m.sites[ik.marker_sites[k]].body;
+        hand_bodies.iter().any(|&h| crate::fk::cpu::is_ancestor(m, h, b))
+    };
+    let dof_body: Vec<usize> = (0..nv)
+        .map(|d| m.joints.iter().find(|j| j.dof_adr <= d && d < j.dof_adr + j.nv()).map_or(0, |j| j.body))
+        .collect();
+    // Per marker, its nonzero columns in a stage: the chain's DOFs, then the scale groups.
+    let entries_of = |s: &super::Stage, dofs: &[usize], colmap: &[u32]| -> Vec<Vec<u32>> {
+        chains
+            .iter()
+            .enumerate()
+            .map(|(k, ch)| {
+                let mut e = Vec::new();
+                for &d in dofs {
+                    if ch.contains(&dof_body[d]) {
+                        e.push(colmap[d] | ((d as u32) << ENTRY_ID_SHIFT));
+                    }
+                }
+                if s.scale {
+                    let sb = m.sites[ik.marker_sites[k]].body;
+                    let mut bodies = vec![sb];
+                    bodies.extend(
+                        ch.iter().filter(|&&c| !free(c) && m.bodies[c].parent != 0).map(|&c| m.bodies[c].parent),
+                    );
+                    for g in 0..ng {
+                        if bodies.iter().any(|&b| ik.scale.groups_of(b).contains(&g)) {
+                            e.push((dofs.len() + g) as u32 | ENTRY_SCALE_BIT | ((g as u32) << ENTRY_ID_SHIFT));
+                        }
+                    }
+                }
+                e
+            })
+            .collect()
+    };
+    let colmap_of = |dofs: &[usize]| {
+        let mut colmap = vec![NONE; nv];
+        for (c, &d) in dofs.iter().enumerate() {
+            colmap[d] = c as u32;
+        }
+        colmap
+    };
+    // The column bound is that of a stage freeing everything, so one compiled kernel
+    // serves every schedule on this model.
+    let all = super::Stage { iterations: 0, root: true, body: true, hands: true, scale: true, offsets: true };
+    let all_dofs = stage_dofs(ik, &all);
+    let kmax = entries_of(&all, &all_dofs, &colmap_of(&all_dofs)).iter().map(Vec::len).max().unwrap_or(0).max(1);
+    let mut stages = Vec::new();
+    for s in &cfg.stages {
+        let offset = t.len() as u32;
+        let dofs = stage_dofs(ik, s);
+        let colmap = colmap_of(&dofs);
+        t.extend(&colmap);
+        // As on the CPU: markers moved by frozen hand joints sit out the stage.
+        t.extend((0..nm).map(|k| (s.hands || !on_hand(k)) as u32));
+        let entries = entries_of(s, &dofs, &colmap);
+        let mut at = 0u32;
+        for e in &entries {
+            t.push(at);
+            at += e.len() as u32;
+        }
+        t.push(at);
+        for e in &entries {
+            t.extend(e);
+        }
+        let np = dofs.len() + if s.scale { ng } else { 0 };
+        // Loop iterations: a marker's lower-triangle pairs; a row's inner products.
+        let mcost: Vec<usize> = entries.iter().map(|e| e.len() * (e.len() + 3) / 2 + 1).collect();
+        let mut rcost: Vec<usize> = (0..np).map(|a| a * (a + 1) / 2 + a + 2).collect();
+        // The substitution and the trial state ride with the last rows.
+        rcost.push(np * np + 6 * m.joints.len() + nm * (kmax + 1) + 3 * m.sites.len());
+        stages.push(StageTable {
+            offset,
+            ndof_cols: dofs.len() as u32,
+            np: np as u32,
+            markers: chunks(&mcost, LOOP_BUDGET),
+            rows: chunks(&rcost, LOOP_BUDGET).into_iter().map(|(a, b)| (a, b.min(np as u32))).collect(),
+        });
+    }
+    let consts: Vec<f32> = m.joints.iter().flat_map(|j| [j.range[0] as f32, j.range[1] as f32]).collect();
+    let mut h = std::collections::hash_map::DefaultHasher::new();
+    format!("{:?}{:?}{:?}{kmax}", m, ik.scale, ik.marker_sites).hash(&mut h);
+    Ok(Prepared { tables: t, consts, stages, kmax, key: format!("{:016x}", h.finish()) })
+}
+
 impl GpuSolver {
     /// Prepares the tables of `ik` for the stages of `cfg`.
     pub fn new(gpu: &Gpu, ik: &IkModel, cfg: &Config) -> Result<Self, GpuLmError> {
-        let m = &ik.model;
-        let (nm, nb, nv, ng) = (ik.nmarkers(), m.bodies.len(), m.nv, ik.scale.ngroups());
-        if ng > 16 || nv + ng > 0xffff {
-            return Err(EngineError::Invalid {
-                op: "lm",
-                detail: format!("{ng} groups / {nv} DOFs exceed the kernel's packing"),
-            }
-            .into());
-        }
-        let mut t: Vec<u32> = Vec::new();
-        t.extend(ik.marker_sites.iter().map(|&s| s as u32));
-        t.extend(m.sites.iter().map(|s| s.body as u32));
-        t.extend(m.bodies.iter().map(|b| b.parent as u32));
-        t.extend((0..nb).map(|b| ik.scale.groups_of(b).iter().fold(0u32, |a, &g| a | (1 << g))));
-        let free = |b: usize| m.bodies[b].jnt_num == 1 && m.joints[m.bodies[b].jnt_adr].kind == JointType::Free;
-        t.extend((0..nb).map(|b| free(b) as u32));
-        for j in &m.joints {
-            t.extend([
-                j.kind as u32,
-                j.qpos_adr as u32,
-                j.dof_adr as u32,
-                (j.limited && j.kind != JointType::Free) as u32,
-            ]);
-        }
-        // Chains: the site's body and its ancestors (world excluded).
-        let chain = |k: usize| {
-            let mut v = Vec::new();
-            let mut b = m.sites[ik.marker_sites[k]].body;
-            while b != 0 {
-                v.push(b);
-                b = m.bodies[b].parent;
-            }
-            v
-        };
-        let chains: Vec<Vec<usize>> = (0..nm).map(chain).collect();
-        let mut start = 0u32;
-        for c in &chains {
-            t.push(start);
-            start += c.len() as u32;
-        }
-        t.push(start);
-        for c in &chains {
-            t.extend(c.iter().map(|&b| b as u32));
-        }
-        let hand_bodies: Vec<usize> = ik
-            .hand_dofs
-            .iter()
-            .filter_map(|&d| m.joints.iter().find(|j| j.dof_adr <= d && d < j.dof_adr + j.nv()))
-            .map(|j| j.body)
-            .collect();
-        let on_hand = |k: usize| {
-            let b = m.sites[ik.marker_sites[k]].body;
-            hand_bodies.iter().any(|&h| crate::fk::cpu::is_ancestor(m, h, b))
-        };
-        let dof_body: Vec<usize> = (0..nv)
-            .map(|d| m.joints.iter().find(|j| j.dof_adr <= d && d < j.dof_adr + j.nv()).map_or(0, |j| j.body))
-            .collect();
-        // Per marker, its nonzero columns in a stage: the chain's DOFs, then the scale groups.
-        let entries_of = |s: &super::Stage, dofs: &[usize], colmap: &[u32]| -> Vec<Vec<u32>> {
-            chains
-                .iter()
-                .enumerate()
-                .map(|(k, ch)| {
-                    let mut e = Vec::new();
-                    for &d in dofs {
-                        if ch.contains(&dof_body[d]) {
-                            e.push(colmap[d] | ((d as u32) << 17));
-                        }
-                    }
-                    if s.scale {
-                        let sb = m.sites[ik.marker_sites[k]].body;
-                        let mut bodies = vec![sb];
-                        bodies.extend(
-                            ch.iter().filter(|&&c| !free(c) && m.bodies[c].parent != 0).map(|&c| m.bodies[c].parent),
-                        );
-                        for g in 0..ng {
-                            if bodies.iter().any(|&b| ik.scale.groups_of(b).contains(&g)) {
-                                e.push((dofs.len() + g) as u32 | 0x10000 | ((g as u32) << 17));
-                            }
-                        }
-                    }
-                    e
-                })
-                .collect()
-        };
-        let colmap_of = |dofs: &[usize]| {
-            let mut colmap = vec![NONE; nv];
-            for (c, &d) in dofs.iter().enumerate() {
-                colmap[d] = c as u32;
-            }
-            colmap
-        };
-        // The column bound is that of a stage freeing everything, so one compiled kernel
-        // serves every schedule on this model.
-        let all = super::Stage { iterations: 0, root: true, body: true, hands: true, scale: true, offsets: true };
-        let all_dofs = stage_dofs(ik, &all);
-        let kmax = entries_of(&all, &all_dofs, &colmap_of(&all_dofs)).iter().map(Vec::len).max().unwrap_or(0).max(1);
-        let mut stages = Vec::new();
-        for s in &cfg.stages {
-            let offset = t.len() as u32;
-            let dofs = stage_dofs(ik, s);
-            let colmap = colmap_of(&dofs);
-            t.extend(&colmap);
-            // As on the CPU: markers moved by frozen hand joints sit out the stage.
-            t.extend((0..nm).map(|k| (s.hands || !on_hand(k)) as u32));
-            let entries = entries_of(s, &dofs, &colmap);
-            let mut at = 0u32;
-            for e in &entries {
-                t.push(at);
-                at += e.len() as u32;
-            }
-            t.push(at);
-            for e in &entries {
-                t.extend(e);
-            }
-            let np = dofs.len() + if s.scale { ng } else { 0 };
-            // Loop iterations: a marker's lower-triangle pairs; a row's inner products.
-            let mcost: Vec<usize> = entries.iter().map(|e| e.len() * (e.len() + 3) / 2 + 1).collect();
-            let mut rcost: Vec<usize> = (0..np).map(|a| a * (a + 1) / 2 + a + 2).collect();
-            // The substitution and the trial state ride with the last rows.
-            rcost.push(np * np + 6 * m.joints.len() + nm * (kmax + 1) + 3 * m.sites.len());
-            stages.push(StageTable {
-                offset,
-                ndof_cols: dofs.len() as u32,
-                np: np as u32,
-                markers: chunks(&mcost, LOOP_BUDGET),
-                rows: chunks(&rcost, LOOP_BUDGET).into_iter().map(|(a, b)| (a, b.min(np as u32))).collect(),
-            });
-        }
-        let consts: Vec<f32> = m.joints.iter().flat_map(|j| [j.range[0] as f32, j.range[1] as f32]).collect();
-        let mut h = std::collections::hash_map::DefaultHasher::new();
-        format!("{:?}{:?}{:?}{kmax}", m, ik.scale, ik.marker_sites).hash(&mut h);
+        let Prepared { tables: t, consts, stages, kmax, key } = prepare(ik, cfg)?;
         Ok(GpuSolver {
             ik: ik.clone(),
             cfg: cfg.clone(),
@@ -268,7 +374,7 @@ impl GpuSolver {
             consts: Tensor::from_f32(gpu, &[consts.len().max(1)], if consts.is_empty() { &[0.0] } else { &consts })?,
             stages,
             kmax,
-            key: format!("{:016x}", h.finish()),
+            key,
         })
     }
 
@@ -279,28 +385,8 @@ impl GpuSolver {
     }
 
     fn pipeline(&self, gpu: &Gpu) -> Result<std::sync::Arc<b3d_engine::wgpu::ComputePipeline>, EngineError> {
-        let m = &self.ik.model;
         let key = [("MODEL", self.key.clone())];
-        gpu.pipeline_generated(&KERNEL, "main", &key, || {
-            let l = LmLayout::of(m);
-            let mut d: Vec<(&'static str, String)> = codegen::defines(m, &self.ik.scale, Variant::LmFrames)
-                .into_iter()
-                .map(|(k, v)| (if k == "BODY" { "FK" } else { k }, v))
-                .collect();
-            d.extend([
-                ("NMARK", self.ik.nmarkers().to_string()),
-                ("NJNT", m.joints.len().to_string()),
-                ("KMAX", self.kmax.to_string()),
-                ("PMAX", (m.nv + self.ik.scale.ngroups()).to_string()),
-                ("L_DOF", l.dof.to_string()),
-                ("L_SITE", l.site.to_string()),
-                ("L_ROT", l.rot.to_string()),
-                ("L_LINK", l.link.to_string()),
-                ("L_SLOC", l.sloc.to_string()),
-                ("L_LEN", l.len.to_string()),
-            ]);
-            d
-        })
+        gpu.pipeline_generated(&KERNEL, "main", &key, || generated(&self.ik, self.kmax))
     }
 
     /// Solve every problem (targets and start state each) with the staged schedule, blocking.
@@ -341,15 +427,16 @@ impl GpuSolver {
             }
             let st = Tensor::from_f32(gpu, &[n, 2 * sw], &states)?;
             let tg = Tensor::from_f32(gpu, &[n, 4 * nm], &targets)?;
-            let ctl = Tensor::from_f32(gpu, &[n, 8], &vec![0.0; n * 8])?;
+            let cw = CONTROL_WORDS as usize;
+            let ctl = Tensor::from_f32(gpu, &[n, cw], &vec![0.0; n * cw])?;
             let scratch = Tensor::empty(gpu, &[n, self.scratch_words()], DType::F32)?;
             let mut batch = Batch::new(gpu);
-            let groups = grid(gpu, (n as u32).div_ceil(16));
+            let groups = grid(gpu, (n as u32).div_ceil(PROBLEMS_PER_WG));
             for (s, tab) in self.cfg.stages.iter().zip(&self.stages) {
                 for it in 0..s.iterations {
                     let base = Params {
                         batch: n as u32,
-                        mode: 0,
+                        mode: MODE_BUILD,
                         first: (it == 0) as u32,
                         np: tab.np,
                         ndof_cols: tab.ndof_cols,
@@ -366,23 +453,24 @@ impl GpuSolver {
                         r0: 0,
                         r1: 0,
                         last: 0,
-                        _pad: [0; 2],
+                        _pad0: 0,
+                        _pad1: 0,
                     };
                     let mut plan = vec![base];
-                    plan.extend(tab.markers.iter().map(|&(k0, k1)| Params { mode: 3, k0, k1, ..base }));
-                    plan.push(Params { mode: 4, ..base });
+                    plan.extend(tab.markers.iter().map(|&(k0, k1)| Params { mode: MODE_ASSEMBLE, k0, k1, ..base }));
+                    plan.push(Params { mode: MODE_PRIORS, ..base });
                     if s.offsets {
-                        plan.extend(tab.markers.iter().map(|&(k0, k1)| Params { mode: 5, k0, k1, ..base }));
+                        plan.extend(tab.markers.iter().map(|&(k0, k1)| Params { mode: MODE_SCHUR, k0, k1, ..base }));
                     }
                     let nr = tab.rows.len();
                     plan.extend(tab.rows.iter().enumerate().map(|(c, &(r0, r1))| Params {
-                        mode: 2,
+                        mode: MODE_SOLVE,
                         r0,
                         r1,
                         last: (c + 1 == nr) as u32,
                         ..base
                     }));
-                    plan.push(Params { mode: 1, ..base });
+                    plan.push(Params { mode: MODE_ACCEPT, ..base });
                     for p in &plan {
                         let t = [
                             ("states", &st),
@@ -406,7 +494,7 @@ impl GpuSolver {
                     delta: row[m.nq..m.nq + ng].iter().map(|&v| v as f64).collect(),
                     offsets: row[m.nq + ng..].iter().map(|&v| v as f64).collect(),
                 };
-                out.push(self.finish(t, state, control[i * 8 + 4] as usize)?);
+                out.push(self.finish(t, state, control[i * cw + CTL_ACCEPTED as usize] as usize)?);
             }
         }
         Ok(out)
