@@ -1,17 +1,21 @@
 // MHR (Momentum Human Rig) kernels; the dense products (blendshapes, the 3000→3V corrective
-// layer) use the engine's matmul, everything sparse or per joint lives here. One kernel family per
-// define:
-// SPARSE:   y[b, r] = Σ_k w_k · x[b, col_k] over CSR row r (parameter transform; corrective layer 0
-//           with RELU).
-// SKELETON: one invocation per batch item walks the joints in order (parents precede children):
-//           local state, global FK with scale propagation, skinning transforms, corrective features.
-// SKIN:     one invocation per (batch item, vertex): linear blend skinning of the corrected rest.
-// KEYPOINTS: one invocation per (batch item, keypoint row) over [vertices; joint translations].
-// CAMERA:   cm model axes → metres camera axes (y and z negated), from points with any stride.
+// layer) use the engine's matmul, everything sparse or per joint lives here. One entry point per
+// kernel (model/src/mhr/gpu/kernels.rs dispatches each by name):
+// sparse_rows:      y[b, r] = Σ_k w_k · x[b, col_k] over CSR row r (parameter transform;
+//                   corrective layer 0 with RELU).
+// skeleton:         one invocation per batch item walks the joints in order (parents precede
+//                   children): local state, global FK with scale propagation, skinning
+//                   transforms, corrective features (NO_PREROTATIONS, NO_SCALE_PROPAGATION:
+//                   the test-only ablations).
+// skin_vertices:    one invocation per (batch item, vertex): linear blend skinning of the
+//                   corrected rest (CORR adds the correctives, WRITE_REST stores the corrected rest).
+// keypoint_rows:    one invocation per (batch item, keypoint row) over [vertices; joint translations].
+// to_camera_metres: cm model axes → metres camera axes (y and z negated), from points with any stride.
+// Each entry point has its own parameter struct and bindings (naga checks bindings per entry
+// point, so their slots may coincide); the structs and WG, RIG_WORDS, STATE_WORDS, NO_PARENT come
+// from kernels.rs (gpu_struct!, wgsl_consts!).
 // Sparse entries are `(column, weight bits)` vec2<u32> words so one load fetches both.
 // Every storage index carries its tensor's word offset, so views work without copies.
-
-const WG: u32 = 64u;
 
 fn linear_id(wid: vec3<u32>, nwg: vec3<u32>, lid: u32) -> u32 {
     return (wid.x + wid.y * nwg.x) * WG + lid;
@@ -72,62 +76,39 @@ fn euler_xyz_quat(r: vec3<f32>) -> vec4<f32> {
     );
 }
 
-#if SPARSE
-struct Params {
-    rows: u32,
-    cols: u32,
-    batch: u32,
-    off_x: u32,
-    off_ptr: u32,
-    off_ent: u32,
-    off_y: u32,
-    _pad: u32,
-}
+// ---- sparse_rows (sparse) ----
+// y[b, r] = Σ_k w_k · x[b, col_k] over CSR row r; RELU clamps at 0.
 
-@group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> xs: array<f32>;
-@group(0) @binding(2) var<storage, read> rowptr: array<u32>;
-@group(0) @binding(3) var<storage, read> ent: array<vec2<u32>>;
-@group(0) @binding(4) var<storage, read_write> ys: array<f32>;
+@group(0) @binding(0) var<uniform> sp: SparseParams;
+@group(0) @binding(1) var<storage, read> sparse_x: array<f32>;
+@group(0) @binding(2) var<storage, read> sparse_ptr: array<u32>;
+@group(0) @binding(3) var<storage, read> sparse_ent: array<vec2<u32>>;
+@group(0) @binding(4) var<storage, read_write> sparse_y: array<f32>;
 
-@compute @workgroup_size(64)
-fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+@compute @workgroup_size(WG)
+fn sparse_rows(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
     let i = linear_id(wid, nwg, lid);
-    if (i >= p.rows * p.batch) {
+    if (i >= sp.rows * sp.batch) {
         return;
     }
-    let b = i / p.rows;
-    let r = i - b * p.rows;
-    let xb = p.off_x + b * p.cols;
+    let b = i / sp.rows;
+    let r = i - b * sp.rows;
+    let xb = sp.off_x + b * sp.cols;
     var acc = 0.0;
-    for (var k = rowptr[p.off_ptr + r]; k < rowptr[p.off_ptr + r + 1u]; k++) {
-        let e = ent[p.off_ent + k];
-        acc = fma(bitcast<f32>(e.y), xs[xb + e.x], acc);
+    for (var k = sparse_ptr[sp.off_ptr + r]; k < sparse_ptr[sp.off_ptr + r + 1u]; k++) {
+        let e = sparse_ent[sp.off_ent + k];
+        acc = fma(bitcast<f32>(e.y), sparse_x[xb + e.x], acc);
     }
 #if RELU
     acc = max(acc, 0.0);
 #endif
-    ys[p.off_y + i] = acc;
-}
-#endif
-
-#if SKELETON
-struct Params {
-    joints: u32,
-    batch: u32,
-    off_jp: u32,
-    off_rig: u32,
-    off_par: u32,
-    off_local: u32,
-    off_global: u32,
-    off_skin: u32,
-    off_feat: u32,
-    skipped: u32,
-    _p0: u32,
-    _p1: u32,
+    sparse_y[sp.off_y + i] = acc;
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
+// ---- skeleton (skeleton) ----
+// One invocation per batch item walks the joints in order (parents precede children).
+
+@group(0) @binding(0) var<uniform> sk: SkeletonParams;
 @group(0) @binding(1) var<storage, read> jp: array<f32>;
 // Per joint 16 floats: offset (3), unused, pre-rotation xyzw (4), inverse bind pose [t, q, s] (8).
 @group(0) @binding(2) var<storage, read> rig: array<f32>;
@@ -178,16 +159,16 @@ fn load_global(base: u32) -> State {
     );
 }
 
-@compute @workgroup_size(64)
-fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+@compute @workgroup_size(WG)
+fn skeleton(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
     let b = linear_id(wid, nwg, lid);
-    if (b >= p.batch) {
+    if (b >= sk.batch) {
         return;
     }
-    let nf = 6u * (p.joints - p.skipped);
-    for (var j = 0u; j < p.joints; j++) {
-        let jb = p.off_jp + (b * p.joints + j) * 7u;
-        let rb = p.off_rig + j * 16u;
+    let nf = 6u * (sk.joints - sk.skipped);
+    for (var j = 0u; j < sk.joints; j++) {
+        let jb = sk.off_jp + (b * sk.joints + j) * 7u;
+        let rb = sk.off_rig + j * RIG_WORDS;
         let r = vec3<f32>(jp[jb + 3u], jp[jb + 4u], jp[jb + 5u]);
         let qe = euler_xyz_quat(r);
 #if NO_PREROTATIONS
@@ -197,28 +178,28 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
 #endif
         let t = vec3<f32>(rig[rb], rig[rb + 1u], rig[rb + 2u]) + vec3<f32>(jp[jb], jp[jb + 1u], jp[jb + 2u]);
         let loc = State(t, q, exp2(jp[jb + 6u]));
-        let sb = (b * p.joints + j) * 8u;
-        store_local(p.off_local + sb, loc);
-        let par = parents[p.off_par + j];
+        let sb = (b * sk.joints + j) * STATE_WORDS;
+        store_local(sk.off_local + sb, loc);
+        let par = parents[sk.off_par + j];
         var g: State;
-        if (par == 0xffffffffu) {
+        if (par == NO_PARENT) {
             g = State(loc.t, qnormalize(loc.q), loc.s);
         } else {
 #if NO_SCALE_PROPAGATION
-            g = compose(load_global(p.off_global + (b * p.joints + par) * 8u), loc, false);
+            g = compose(load_global(sk.off_global + (b * sk.joints + par) * STATE_WORDS), loc, false);
 #else
-            g = compose(load_global(p.off_global + (b * p.joints + par) * 8u), loc, true);
+            g = compose(load_global(sk.off_global + (b * sk.joints + par) * STATE_WORDS), loc, true);
 #endif
         }
-        store_global(p.off_global + sb, g);
+        store_global(sk.off_global + sb, g);
         let ibp = State(
             vec3<f32>(rig[rb + 8u], rig[rb + 9u], rig[rb + 10u]),
             vec4<f32>(rig[rb + 11u], rig[rb + 12u], rig[rb + 13u], rig[rb + 14u]),
             rig[rb + 15u],
         );
         let m = compose(g, ibp, true);
-        store_skin(p.off_skin + sb, State(m.t, qnormalize(m.q), m.s));
-        if (j >= p.skipped) {
+        store_skin(sk.off_skin + sb, State(m.t, qnormalize(m.q), m.s));
+        if (j >= sk.skipped) {
             // First two columns of Rz·Ry·Rx minus the identity's, so the rest pose gives zeros.
             let sx = sin(r.x);
             let cx = cos(r.x);
@@ -226,7 +207,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
             let cy = cos(r.y);
             let sz = sin(r.z);
             let cz = cos(r.z);
-            let fb = p.off_feat + b * nf + (j - p.skipped) * 6u;
+            let fb = sk.off_feat + b * nf + (j - sk.skipped) * 6u;
             feat_out[fb] = cy * cz - 1.0;
             feat_out[fb + 1u] = cy * sz;
             feat_out[fb + 2u] = -sy;
@@ -236,32 +217,18 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
         }
     }
 }
-#endif
 
-#if SKIN
-struct Params {
-    verts: u32,
-    batch: u32,
-    joints: u32,
-    rest_stride: u32,
-    off_rest: u32,
-    off_corr: u32,
-    off_ptr: u32,
-    off_ent: u32,
-    off_xf: u32,
-    off_out: u32,
-    off_restc: u32,
-    _pad: u32,
-}
+// ---- skin_vertices (skin) ----
+// One invocation per (batch item, vertex).
 
-@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(0) var<uniform> sn: SkinParams;
 @group(0) @binding(1) var<storage, read> rest: array<f32>;
-@group(0) @binding(2) var<storage, read> rowptr: array<u32>;
-@group(0) @binding(3) var<storage, read> ent: array<vec2<u32>>;
+@group(0) @binding(2) var<storage, read> skin_ptr: array<u32>;
+@group(0) @binding(3) var<storage, read> skin_ent: array<vec2<u32>>;
 // Skinning transforms as two vec4 words per joint, (t, qx) and (qy, qz, qw, s): on llvmpipe each
 // load is a per-lane loop, so wide loads are most of this kernel's speed.
 @group(0) @binding(4) var<storage, read> xf: array<vec4<f32>>;
-@group(0) @binding(5) var<storage, read_write> outv: array<f32>;
+@group(0) @binding(5) var<storage, read_write> skinned: array<f32>;
 #if CORR
 // Corrective offsets as the transposed matmul leaves them: [3·V, B].
 @group(0) @binding(6) var<storage, read> corr: array<f32>;
@@ -270,116 +237,95 @@ struct Params {
 @group(0) @binding({{BIND_RESTC}}) var<storage, read_write> restc: array<f32>;
 #endif
 
-@compute @workgroup_size(64)
-fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+@compute @workgroup_size(WG)
+fn skin_vertices(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
     let i = linear_id(wid, nwg, lid);
-    if (i >= p.verts * p.batch) {
+    if (i >= sn.verts * sn.batch) {
         return;
     }
-    let b = i / p.verts;
-    let v = i - b * p.verts;
-    let rb = p.off_rest + b * p.rest_stride + 3u * v;
+    let b = i / sn.verts;
+    let v = i - b * sn.verts;
+    let rb = sn.off_rest + b * sn.rest_stride + 3u * v;
     var x = vec3<f32>(rest[rb], rest[rb + 1u], rest[rb + 2u]);
 #if CORR
-    let cb = p.off_corr + 3u * v * p.batch + b;
-    x += vec3<f32>(corr[cb], corr[cb + p.batch], corr[cb + 2u * p.batch]);
+    let cb = sn.off_corr + 3u * v * sn.batch + b;
+    x += vec3<f32>(corr[cb], corr[cb + sn.batch], corr[cb + 2u * sn.batch]);
 #endif
 #if WRITE_REST
-    let ob = p.off_restc + 3u * i;
+    let ob = sn.off_restc + 3u * i;
     restc[ob] = x.x;
     restc[ob + 1u] = x.y;
     restc[ob + 2u] = x.z;
 #endif
     var acc = vec3<f32>(0.0);
-    for (var k = rowptr[p.off_ptr + v]; k < rowptr[p.off_ptr + v + 1u]; k++) {
-        let e = ent[p.off_ent + k];
-        let xb = p.off_xf + (b * p.joints + e.x) * 2u;
+    for (var k = skin_ptr[sn.off_ptr + v]; k < skin_ptr[sn.off_ptr + v + 1u]; k++) {
+        let e = skin_ent[sn.off_ent + k];
+        let xb = sn.off_xf + (b * sn.joints + e.x) * 2u;
         let lo = xf[xb];
         let hi = xf[xb + 1u];
         acc += bitcast<f32>(e.y) * (lo.xyz + qrotate(vec4<f32>(lo.w, hi.xyz), hi.w * x));
     }
-    let o = p.off_out + 3u * i;
-    outv[o] = acc.x;
-    outv[o + 1u] = acc.y;
-    outv[o + 2u] = acc.z;
-}
-#endif
-
-#if KEYPOINTS
-struct Params {
-    rows: u32,
-    verts: u32,
-    joints: u32,
-    batch: u32,
-    off_v: u32,
-    off_g: u32,
-    off_ptr: u32,
-    off_ent: u32,
-    off_out: u32,
-    _p0: u32,
-    _p1: u32,
-    _p2: u32,
+    let o = sn.off_out + 3u * i;
+    skinned[o] = acc.x;
+    skinned[o + 1u] = acc.y;
+    skinned[o + 2u] = acc.z;
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> verts: array<f32>;
-@group(0) @binding(2) var<storage, read> glob: array<f32>;
-@group(0) @binding(3) var<storage, read> rowptr: array<u32>;
-@group(0) @binding(4) var<storage, read> ent: array<vec2<u32>>;
-@group(0) @binding(5) var<storage, read_write> outv: array<f32>;
+// ---- keypoint_rows (keypoints) ----
+// One invocation per (batch item, keypoint row) over [vertices; joint translations].
 
-@compute @workgroup_size(64)
-fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+@group(0) @binding(0) var<uniform> kp: KeypointParams;
+@group(0) @binding(1) var<storage, read> kp_verts: array<f32>;
+@group(0) @binding(2) var<storage, read> kp_global: array<f32>;
+@group(0) @binding(3) var<storage, read> kp_ptr: array<u32>;
+@group(0) @binding(4) var<storage, read> kp_ent: array<vec2<u32>>;
+@group(0) @binding(5) var<storage, read_write> kp_out: array<f32>;
+
+@compute @workgroup_size(WG)
+fn keypoint_rows(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
     let i = linear_id(wid, nwg, lid);
-    if (i >= p.rows * p.batch) {
+    if (i >= kp.rows * kp.batch) {
         return;
     }
-    let b = i / p.rows;
-    let r = i - b * p.rows;
+    let b = i / kp.rows;
+    let r = i - b * kp.rows;
     var acc = vec3<f32>(0.0);
-    for (var k = rowptr[p.off_ptr + r]; k < rowptr[p.off_ptr + r + 1u]; k++) {
-        let e = ent[p.off_ent + k];
+    for (var k = kp_ptr[kp.off_ptr + r]; k < kp_ptr[kp.off_ptr + r + 1u]; k++) {
+        let e = kp_ent[kp.off_ent + k];
         let c = e.x;
         let w = bitcast<f32>(e.y);
         var x: vec3<f32>;
-        if (c < p.verts) {
-            let vb = p.off_v + (b * p.verts + c) * 3u;
-            x = vec3<f32>(verts[vb], verts[vb + 1u], verts[vb + 2u]);
+        if (c < kp.verts) {
+            let vb = kp.off_v + (b * kp.verts + c) * 3u;
+            x = vec3<f32>(kp_verts[vb], kp_verts[vb + 1u], kp_verts[vb + 2u]);
         } else {
-            let gb = p.off_g + (b * p.joints + c - p.verts) * 8u;
-            x = vec3<f32>(glob[gb], glob[gb + 1u], glob[gb + 2u]);
+            let gb = kp.off_g + (b * kp.joints + c - kp.verts) * STATE_WORDS;
+            x = vec3<f32>(kp_global[gb], kp_global[gb + 1u], kp_global[gb + 2u]);
         }
         acc = fma(vec3<f32>(w), x, acc);
     }
-    let o = p.off_out + 3u * i;
-    outv[o] = acc.x;
-    outv[o + 1u] = acc.y;
-    outv[o + 2u] = acc.z;
-}
-#endif
-
-#if CAMERA
-struct Params {
-    points: u32,
-    stride: u32,
-    off_in: u32,
-    off_out: u32,
+    let o = kp.off_out + 3u * i;
+    kp_out[o] = acc.x;
+    kp_out[o + 1u] = acc.y;
+    kp_out[o + 2u] = acc.z;
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> src: array<f32>;
-@group(0) @binding(2) var<storage, read_write> dst: array<f32>;
+// ---- to_camera_metres (camera) ----
+// cm model axes → metres camera axes (y and z negated).
 
-@compute @workgroup_size(64)
-fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+@group(0) @binding(0) var<uniform> cam: CameraParams;
+@group(0) @binding(1) var<storage, read> cam_src: array<f32>;
+@group(0) @binding(2) var<storage, read_write> cam_dst: array<f32>;
+
+@compute @workgroup_size(WG)
+fn to_camera_metres(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
     let i = linear_id(wid, nwg, lid);
-    if (i >= p.points) {
+    if (i >= cam.points) {
         return;
     }
-    let s = p.off_in + i * p.stride;
-    let d = p.off_out + 3u * i;
-    dst[d] = src[s] / 100.0;
-    dst[d + 1u] = -src[s + 1u] / 100.0;
-    dst[d + 2u] = -src[s + 2u] / 100.0;
+    let s = cam.off_in + i * cam.stride;
+    let d = cam.off_out + 3u * i;
+    cam_dst[d] = cam_src[s] / 100.0;
+    cam_dst[d + 1u] = -cam_src[s + 1u] / 100.0;
+    cam_dst[d + 2u] = -cam_src[s + 2u] / 100.0;
 }
-#endif

@@ -269,7 +269,7 @@ fn defines(tile: &Tile, layout: Layout, b_f16: bool, vec4: bool, act: Act, prese
     d
 }
 
-/// The tiles the host picks (portable, the lavapipe subgroup tile, the MHR small-batch tile)
+/// The tiles the host picks (portable, the lavapipe subgroup tile, the MHR small-batch tiles)
 /// with both layouts, f32 and f16 B, scalar and vec4 loads; every activation and epilogue
 /// combination on the portable tile.
 pub(crate) fn contract() -> Contract {
@@ -277,6 +277,7 @@ pub(crate) fn contract() -> Contract {
         Tile::PORTABLE,
         Tile { tm: 16, tn: 8, wgx: 8, wgy: 8, subgroup: true },
         Tile { tm: 3, tn: 4, wgx: 64, wgy: 1, subgroup: false },
+        Tile { tm: 4, tn: 5, wgx: 1, wgy: 64, subgroup: false },
     ];
     let acts = [Act::None, Act::Relu, Act::Gelu, Act::Silu];
     let mut builds = Vec::new();

@@ -1,18 +1,94 @@
 //! Host side of the kernels in `shaders/mhr.wgsl`: parameters, bindings and dispatch.
 
 use b3d_engine::batch::grid;
-use b3d_engine::registry::Kernel;
+use b3d_engine::contract::{Contract, WgslStruct};
+use b3d_engine::registry::{Defines, Kernel};
 use b3d_engine::{Batch, DType, Gpu, Tensor};
 
 use super::u32_of;
 use crate::mhr::cpu::Ablation;
 use crate::mhr::rig::{MhrError, CORRECTIVE_SKIPPED_JOINTS};
 
-const KERNEL: Kernel =
-    Kernel { name: "mhr", source: include_str!("../../../../shaders/mhr.wgsl"), includes: &[], unchecked: false };
+const KERNEL: Kernel = Kernel {
+    name: "mhr",
+    source: include_str!("../../../../shaders/mhr.wgsl"),
+    includes: &[
+        MHR_WGSL,
+        <SparseParams as WgslStruct>::WGSL,
+        <SkeletonParams as WgslStruct>::WGSL,
+        <SkinParams as WgslStruct>::WGSL,
+        <KeypointParams as WgslStruct>::WGSL,
+        <CameraParams as WgslStruct>::WGSL,
+    ],
+    unchecked: false,
+};
 
-/// Invocations per workgroup of every MHR kernel (matches `WG` in `shaders/mhr.wgsl`).
-const WG: usize = 64;
+b3d_engine::wgsl_consts! {
+    /// The numbers the MHR host and `shaders/mhr.wgsl` share, as WGSL constants.
+    MHR_WGSL;
+    /// Invocations per workgroup of every MHR kernel.
+    WG: u32 = 64;
+    /// Floats per joint in the packed skeleton: offset (3), unused, pre-rotation (4), inverse
+    /// bind pose (8).
+    pub(crate) RIG_WORDS: u32 = 16;
+    /// Floats per joint state `[t, q xyzw, s]`.
+    pub(crate) STATE_WORDS: u32 = 8;
+    /// Parent index of a root joint.
+    pub(crate) NO_PARENT: u32 = 0xffffffff;
+}
+
+/// The entry points of `shaders/mhr.wgsl`, one per kernel.
+const SPARSE_ROWS: &str = "sparse_rows";
+const SKELETON: &str = "skeleton";
+const SKIN_VERTICES: &str = "skin_vertices";
+const KEYPOINT_ROWS: &str = "keypoint_rows";
+const TO_CAMERA_METRES: &str = "to_camera_metres";
+
+fn sparse_defines(relu: bool) -> Defines {
+    vec![("RELU", (relu as u32).to_string())]
+}
+
+fn skeleton_defines(ablation: Ablation) -> Defines {
+    vec![
+        ("NO_PREROTATIONS", (ablation.no_prerotations as u32).to_string()),
+        ("NO_SCALE_PROPAGATION", (ablation.no_scale_propagation as u32).to_string()),
+    ]
+}
+
+/// `restc_binding` is the corrected rest's binding slot: after the correctives when present.
+fn skin_defines(corr: bool, write_rest: bool, restc_binding: usize) -> Defines {
+    vec![
+        ("CORR", (corr as u32).to_string()),
+        ("WRITE_REST", (write_rest as u32).to_string()),
+        ("BIND_RESTC", restc_binding.to_string()),
+    ]
+}
+
+/// Every entry point in every build the host compiles, for the contract test.
+pub fn contract() -> Contract {
+    let mut builds = vec![sparse_defines(false), sparse_defines(true)];
+    for (no_prerotations, no_scale_propagation) in [(false, false), (true, false), (false, true), (true, true)] {
+        builds.push(skeleton_defines(Ablation { no_prerotations, no_scale_propagation }));
+    }
+    for corr in [false, true] {
+        for write_rest in [false, true] {
+            builds.push(skin_defines(corr, write_rest, 6 + corr as usize));
+        }
+    }
+    builds.push(vec![]);
+    Contract {
+        kernel: KERNEL,
+        entries: vec![SPARSE_ROWS, SKELETON, SKIN_VERTICES, KEYPOINT_ROWS, TO_CAMERA_METRES],
+        builds,
+        structs: vec![
+            SparseParams::layout(),
+            SkeletonParams::layout(),
+            SkinParams::layout(),
+            KeypointParams::layout(),
+            CameraParams::layout(),
+        ],
+    }
+}
 
 /// The binding offset of `t` in words of `width` floats; kernels that load wide words need views
 /// that start on one (every tensor the rig and the forward create does).
@@ -29,20 +105,20 @@ fn word(t: &Tensor, what: &str) -> Result<u32, MhrError> {
 }
 
 fn groups(gpu: &Gpu, threads: usize) -> Result<[u32; 3], MhrError> {
-    Ok(grid(gpu, u32_of("workgroups", threads.div_ceil(WG))?))
+    Ok(grid(gpu, u32_of("workgroups", threads.div_ceil(WG as usize))?))
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct SparseParams {
-    rows: u32,
-    cols: u32,
-    batch: u32,
-    off_x: u32,
-    off_ptr: u32,
-    off_ent: u32,
-    off_y: u32,
-    _pad: u32,
+b3d_engine::gpu_struct! {
+    struct SparseParams {
+        rows: u32,
+        cols: u32,
+        batch: u32,
+        off_x: u32,
+        off_ptr: u32,
+        off_ent: u32,
+        off_y: u32,
+        _pad: u32,
+    }
 }
 
 /// `y[b, r] = Σ w · x[b, col]` over the CSR rows (`x: [B, cols]` → `[B, rows]`), optional ReLU.
@@ -71,7 +147,7 @@ pub(crate) fn record_sparse(
         _pad: 0,
     };
     u32_of("sparse outputs", b * rows)?;
-    let pipe = gpu.pipeline(&KERNEL, "main", &[("SPARSE", "1".into()), ("RELU", (relu as u32).to_string())])?;
+    let pipe = gpu.pipeline(&KERNEL, SPARSE_ROWS, &sparse_defines(relu))?;
     batch.dispatch(
         &pipe,
         bytemuck::bytes_of(&p),
@@ -81,20 +157,21 @@ pub(crate) fn record_sparse(
     Ok(y)
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct SkeletonParams {
-    joints: u32,
-    batch: u32,
-    off_jp: u32,
-    off_rig: u32,
-    off_par: u32,
-    off_local: u32,
-    off_global: u32,
-    off_skin: u32,
-    off_feat: u32,
-    skipped: u32,
-    _p: [u32; 2],
+b3d_engine::gpu_struct! {
+    struct SkeletonParams {
+        joints: u32,
+        batch: u32,
+        off_jp: u32,
+        off_rig: u32,
+        off_par: u32,
+        off_local: u32,
+        off_global: u32,
+        off_skin: u32,
+        off_feat: u32,
+        skipped: u32,
+        _p0: u32,
+        _p1: u32,
+    }
 }
 
 /// What the skeleton kernel writes.
@@ -116,7 +193,7 @@ pub(crate) fn record_skeleton(
 ) -> Result<SkeletonOut, MhrError> {
     let gpu = batch.gpu().clone();
     let b = jp.shape()[0];
-    let st = |n: usize| Tensor::empty(&gpu, &[b, n, 8], DType::F32);
+    let st = |n: usize| Tensor::empty(&gpu, &[b, n, STATE_WORDS as usize], DType::F32);
     let (local, global, skin) = (st(joints)?, st(joints)?, st(joints)?);
     let nf = 6 * (joints - CORRECTIVE_SKIPPED_JOINTS);
     let features = Tensor::empty(&gpu, &[b, nf], DType::F32)?;
@@ -131,14 +208,10 @@ pub(crate) fn record_skeleton(
         off_skin: word(&skin, "skin transforms")?,
         off_feat: word(&features, "features")?,
         skipped: CORRECTIVE_SKIPPED_JOINTS as u32,
-        _p: [0; 2],
+        _p0: 0,
+        _p1: 0,
     };
-    let defines = [
-        ("SKELETON", "1".to_string()),
-        ("NO_PREROTATIONS", (ablation.no_prerotations as u32).to_string()),
-        ("NO_SCALE_PROPAGATION", (ablation.no_scale_propagation as u32).to_string()),
-    ];
-    let pipe = gpu.pipeline(&KERNEL, "main", &defines)?;
+    let pipe = gpu.pipeline(&KERNEL, SKELETON, &skeleton_defines(ablation))?;
     batch.dispatch(
         &pipe,
         bytemuck::bytes_of(&p),
@@ -156,21 +229,21 @@ pub(crate) fn record_skeleton(
     Ok(SkeletonOut { local, global, skin, features })
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct SkinParams {
-    verts: u32,
-    batch: u32,
-    joints: u32,
-    rest_stride: u32,
-    off_rest: u32,
-    off_corr: u32,
-    off_ptr: u32,
-    off_ent: u32,
-    off_xf: u32,
-    off_out: u32,
-    off_restc: u32,
-    _pad: u32,
+b3d_engine::gpu_struct! {
+    struct SkinParams {
+        verts: u32,
+        batch: u32,
+        joints: u32,
+        rest_stride: u32,
+        off_rest: u32,
+        off_corr: u32,
+        off_ptr: u32,
+        off_ent: u32,
+        off_xf: u32,
+        off_out: u32,
+        off_restc: u32,
+        _pad: u32,
+    }
 }
 
 /// Operands of the skinning kernel.
@@ -226,30 +299,26 @@ pub(crate) fn record_skin(batch: &mut Batch, a: &SkinArgs<'_>) -> Result<(Tensor
     if let Some(r) = &restc {
         tensors.push(("rest corrected", r));
     }
-    let defines = [
-        ("SKIN", "1".to_string()),
-        ("CORR", (a.corr.is_some() as u32).to_string()),
-        ("WRITE_REST", (a.write_rest as u32).to_string()),
-        ("BIND_RESTC", (tensors.len()).to_string()),
-    ];
-    let pipe = gpu.pipeline(&KERNEL, "main", &defines)?;
+    let pipe = gpu.pipeline(&KERNEL, SKIN_VERTICES, &skin_defines(a.corr.is_some(), a.write_rest, tensors.len()))?;
     batch.dispatch(&pipe, bytemuck::bytes_of(&p), &tensors, groups(&gpu, a.batch * a.verts)?)?;
     Ok((out, restc))
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct KeypointParams {
-    rows: u32,
-    verts: u32,
-    joints: u32,
-    batch: u32,
-    off_v: u32,
-    off_g: u32,
-    off_ptr: u32,
-    off_ent: u32,
-    off_out: u32,
-    _p: [u32; 3],
+b3d_engine::gpu_struct! {
+    struct KeypointParams {
+        rows: u32,
+        verts: u32,
+        joints: u32,
+        batch: u32,
+        off_v: u32,
+        off_g: u32,
+        off_ptr: u32,
+        off_ent: u32,
+        off_out: u32,
+        _p0: u32,
+        _p1: u32,
+        _p2: u32,
+    }
 }
 
 /// Keypoints `[B, R, 3]` from vertices `[B, Vs, 3]` and global states `[B, J, 8]`.
@@ -277,9 +346,11 @@ pub(crate) fn record_keypoints(
         off_ptr: word(ptr, "keypoint starts")?,
         off_ent: wide_word(ent, "keypoint entries", 2)?,
         off_out: word(&out, "keypoints")?,
-        _p: [0; 3],
+        _p0: 0,
+        _p1: 0,
+        _p2: 0,
     };
-    let pipe = gpu.pipeline(&KERNEL, "main", &[("KEYPOINTS", "1".into())])?;
+    let pipe = gpu.pipeline(&KERNEL, KEYPOINT_ROWS, &[])?;
     batch.dispatch(
         &pipe,
         bytemuck::bytes_of(&p),
@@ -295,13 +366,13 @@ pub(crate) fn record_keypoints(
     Ok(out)
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct CameraParams {
-    points: u32,
-    stride: u32,
-    off_in: u32,
-    off_out: u32,
+b3d_engine::gpu_struct! {
+    struct CameraParams {
+        points: u32,
+        stride: u32,
+        off_in: u32,
+        off_out: u32,
+    }
 }
 
 /// `[points, 3]` camera metres from the first three floats of every `stride` floats of `src`.
@@ -314,7 +385,7 @@ pub(crate) fn record_camera(batch: &mut Batch, src: &Tensor, stride: usize, poin
         off_in: word(src, "points")?,
         off_out: word(&out, "camera points")?,
     };
-    let pipe = gpu.pipeline(&KERNEL, "main", &[("CAMERA", "1".into())])?;
+    let pipe = gpu.pipeline(&KERNEL, TO_CAMERA_METRES, &[])?;
     batch.dispatch(
         &pipe,
         bytemuck::bytes_of(&p),

@@ -21,14 +21,13 @@ pub mod reference;
 #[cfg(test)]
 mod tests;
 
+pub use kernels::contract;
+pub(crate) use kernels::NO_PARENT;
 use kernels::{record_camera, record_keypoints, record_skeleton, record_skin, record_sparse, SkinArgs};
 pub use pack::{Csr, PackedRig, UploadOptions, VertexSet};
 
-/// Parent index of the root in the uploaded parent table.
-pub(crate) const NO_PARENT: u32 = u32::MAX;
-/// Floats per joint in the uploaded skeleton table: offset (3), unused, pre-rotation (4),
-/// inverse bind pose (8).
-pub(crate) const SKEL_STRIDE: usize = 16;
+/// Floats per joint in the uploaded skeleton table (the kernel's `RIG_WORDS`).
+pub(crate) const SKEL_STRIDE: usize = kernels::RIG_WORDS as usize;
 /// Keypoint rows SAM-3D-Body keeps (MHR70).
 pub const MHR_KEYPOINTS: usize = 70;
 
@@ -335,7 +334,7 @@ impl GpuRig {
             let nv = self.vertex_ids.len();
             Some(CameraOutputs {
                 vertices: record_camera(batch, &vertices, 3, b * nv)?.reshape(&[b, nv, 3])?,
-                joints: record_camera(batch, &sk.global, 8, b * j)?.reshape(&[b, j, 3])?,
+                joints: record_camera(batch, &sk.global, kernels::STATE_WORDS as usize, b * j)?.reshape(&[b, j, 3])?,
                 keypoints: match &keypoints {
                     Some(k) => Some(record_camera(batch, k, 3, b * self.keypoint_rows)?.reshape(&[
                         b,
