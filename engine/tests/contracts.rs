@@ -8,7 +8,9 @@ use b3d_engine::contract::{check, Contract, WgslStruct};
 fn every_engine_kernel_matches_its_rust_structs() {
     let contracts = b3d_engine::ops::contracts();
     let names: Vec<&str> = contracts.iter().map(|c| c.kernel.name).collect();
-    for expected in ["attention", "patch_embed", "elementwise", "grid_sample", "layout", "matmul", "norm", "rope"] {
+    for expected in
+        ["attention", "patch_embed", "elementwise", "fma_peak", "grid_sample", "layout", "matmul", "norm", "rope"]
+    {
         assert!(names.contains(&expected), "no contract for kernel {expected} (have {names:?})");
     }
     let mut builds = 0;
