@@ -3,7 +3,10 @@
 //! Sources live in `shaders/` and are pulled in with `include_str!`. A kernel is specialised by
 //! `(NAME, value)` pairs: `{{NAME}}` in the text is replaced by the value, and lines between
 //! `#if NAME` / `#else` / `#endif` are kept when `NAME` is defined and not `0` (`#if !NAME`
-//! negates). Pipelines are built on first use and cached by (kernel, entry point, values).
+//! negates). A kernel's includes (shared functions, and the parameter structs and constants
+//! generated from Rust by [`crate::contract`]) are placed before its source. Pipelines are built
+//! on first use and cached by (kernel, entry point, values); `B3D_DUMP_WGSL=DIR` writes the final
+//! text of every build to `DIR`.
 
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
@@ -115,6 +118,30 @@ pub fn kernel_text(kernel: &Kernel, defines: &[(&'static str, String)], web: boo
     Ok(hoist_directives(&preprocess(kernel.name, &full, defines)?, web))
 }
 
+/// With `B3D_DUMP_WGSL=DIR` set, writes each kernel build's final text to `DIR` (see
+/// [`write_dump`]); generated kernels are otherwise never on disk. A failed write is reported on
+/// stderr and does not stop the build.
+#[cfg(not(target_arch = "wasm32"))]
+fn dump(key: &Key, text: &str) {
+    if let Some(dir) = std::env::var_os("B3D_DUMP_WGSL") {
+        if let Err(e) = write_dump(std::path::Path::new(&dir), key, text) {
+            eprintln!("B3D_DUMP_WGSL: cannot write {}::{} into {}: {e}", key.kernel, key.entry, dir.to_string_lossy());
+        }
+    }
+}
+
+/// Writes `text` to `dir/<kernel>.<entry>.<hash of the defines>.wgsl` and returns the path.
+#[cfg(not(target_arch = "wasm32"))]
+fn write_dump(dir: &std::path::Path, key: &Key, text: &str) -> std::io::Result<std::path::PathBuf> {
+    use std::hash::{Hash, Hasher};
+    let mut h = std::collections::hash_map::DefaultHasher::new();
+    key.defines.hash(&mut h);
+    let path = dir.join(format!("{}.{}.{:016x}.wgsl", key.kernel, key.entry, h.finish()));
+    std::fs::create_dir_all(dir)?;
+    std::fs::write(&path, text)?;
+    Ok(path)
+}
+
 impl Gpu {
     /// The pipeline for `kernel`'s `entry` under `defines`, built on first use.
     pub fn pipeline(
@@ -144,6 +171,8 @@ impl Gpu {
         defines.extend(generate());
         let web = self.info().backend == wgpu::Backend::BrowserWebGpu;
         let text = kernel_text(kernel, &defines, web)?;
+        #[cfg(not(target_arch = "wasm32"))]
+        dump(&key, &text);
         let label = format!("{}::{entry}", kernel.name);
         let device = self.device();
         #[cfg(not(target_arch = "wasm32"))]
@@ -184,7 +213,19 @@ impl Gpu {
 
 #[cfg(test)]
 mod tests {
-    use super::preprocess;
+    use super::{preprocess, write_dump, Key};
+
+    #[test]
+    fn dumps_are_named_by_kernel_entry_and_defines() {
+        let dir = std::env::temp_dir().join(format!("b3d-dump-{}", std::process::id()));
+        let key = |v: &str| Key { kernel: "k", entry: "main", defines: vec![("N", v.to_string())] };
+        let a = write_dump(&dir, &key("1"), "a").unwrap();
+        let b = write_dump(&dir, &key("2"), "b").unwrap();
+        assert_ne!(a, b);
+        assert!(a.file_name().unwrap().to_string_lossy().starts_with("k.main."));
+        assert_eq!(std::fs::read_to_string(&b).unwrap(), "b");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     #[test]
     fn preprocess_branches_and_values() {
