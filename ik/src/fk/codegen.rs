@@ -127,8 +127,8 @@ fn body(m: &Model, scale: &ScaleMatrix, variant: Variant) -> String {
                     let _ = writeln!(w, "    let an{} = pos{b};", d + i);
                 }
                 let e = ["vec3<f32>(1.0, 0.0, 0.0)", "vec3<f32>(0.0, 1.0, 0.0)", "vec3<f32>(0.0, 0.0, 1.0)"];
-                for i in 0..3 {
-                    let _ = writeln!(w, "    let ax{} = {};", d + i, e[i]);
+                for (i, e) in e.iter().enumerate() {
+                    let _ = writeln!(w, "    let ax{} = {};", d + i, e);
                     let _ = writeln!(w, "    let ax{} = m{b}[{i}];", d + 3 + i);
                 }
             }
@@ -265,12 +265,12 @@ fn forward_stores(w: &mut String, m: &Model) {
 fn jacobian_frames(w: &mut String, m: &Model, dof_rot: &[bool]) {
     let (nv, ns) = (m.nv, m.sites.len());
     let _ = writeln!(w, "    let fb0 = p.off_b + pose * {}u;", 7 * nv + 3 * ns);
-    for d in 0..nv {
+    for (d, &rot) in dof_rot.iter().enumerate().take(nv) {
         for (i, c) in ["x", "y", "z"].iter().enumerate() {
             let _ = writeln!(w, "    scratch[fb0 + {}u] = ax{d}.{c};", 7 * d + i);
             let _ = writeln!(w, "    scratch[fb0 + {}u] = an{d}.{c};", 7 * d + 3 + i);
         }
-        let _ = writeln!(w, "    scratch[fb0 + {}u] = {};", 7 * d + 6, if dof_rot[d] { "1.0" } else { "0.0" });
+        let _ = writeln!(w, "    scratch[fb0 + {}u] = {};", 7 * d + 6, if rot { "1.0" } else { "0.0" });
     }
     for k in 0..ns {
         for (i, c) in ["x", "y", "z"].iter().enumerate() {
@@ -286,10 +286,10 @@ fn lm_frames(w: &mut String, m: &Model, dof_rot: &[bool]) {
             let _ = writeln!(w, "    scratch[fb + {}u] = {v}.{c};", at + i);
         }
     };
-    for d in 0..m.nv {
+    for (d, &rot) in dof_rot.iter().enumerate().take(m.nv) {
         put3(w, l.dof + 7 * d, &format!("ax{d}"));
         put3(w, l.dof + 7 * d + 3, &format!("an{d}"));
-        let _ = writeln!(w, "    scratch[fb + {}u] = {};", l.dof + 7 * d + 6, if dof_rot[d] { "1.0" } else { "0.0" });
+        let _ = writeln!(w, "    scratch[fb + {}u] = {};", l.dof + 7 * d + 6, if rot { "1.0" } else { "0.0" });
     }
     for (k, site) in m.sites.iter().enumerate() {
         put3(w, l.site + 3 * k, &format!("site{k}"));
@@ -319,9 +319,7 @@ pub fn jacobian_tables(m: &Model) -> Vec<u32> {
     let mut t: Vec<u32> = m.sites.iter().map(|s| s.body as u32).collect();
     let mut dof_body = vec![0u32; m.nv];
     for j in &m.joints {
-        for d in j.dof_adr..j.dof_adr + j.nv() {
-            dof_body[d] = j.body as u32;
-        }
+        dof_body[j.dof_adr..j.dof_adr + j.nv()].fill(j.body as u32);
     }
     t.extend(dof_body);
     t.extend(end.iter().map(|&e| e as u32));
@@ -369,12 +367,9 @@ fn vjp_sweep(w: &mut String, m: &Model, scale: &ScaleMatrix, dof_rot: &[bool]) {
     for b in (1..nb).rev() {
         let body = &m.bodies[b];
         for j in &m.joints[body.jnt_adr..body.jnt_adr + body.jnt_num] {
-            for d in j.dof_adr..j.dof_adr + j.nv() {
-                let g = if dof_rot[d] {
-                    format!("dot(ax{d}, T{b} - cross(an{d}, S{b}))")
-                } else {
-                    format!("dot(ax{d}, S{b})")
-                };
+            for (d, &rot) in dof_rot.iter().enumerate().skip(j.dof_adr).take(j.nv()) {
+                let g =
+                    if rot { format!("dot(ax{d}, T{b} - cross(an{d}, S{b}))") } else { format!("dot(ax{d}, S{b})") };
                 let _ = writeln!(w, "    grad[g0 + {d}u] = {g};");
             }
         }
