@@ -37,7 +37,7 @@ b3d_engine::wgsl_consts! {
     pub(crate) NO_PARENT: u32 = 0xffffffff;
 }
 
-/// The entry points of `shaders/mhr.wgsl`, one per kernel.
+// The entry points of `shaders/mhr.wgsl`, one per kernel.
 const SPARSE_ROWS: &str = "sparse_rows";
 const SKELETON: &str = "skeleton";
 const SKIN_VERTICES: &str = "skin_vertices";
