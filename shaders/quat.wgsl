@@ -1,7 +1,9 @@
 // Quaternion helpers shared by the FK and LM kernels (an include: ik/src/fk/gpu.rs `QUAT`).
-// Quaternions are (w, x, y, z) held in .xyzw.
+// Quaternions here are MuJoCo's (w, x, y, z), held in a vec4's .xyzw (so .x is w); every helper
+// says so in its name. The MHR kernels use (x, y, z, w) and `_xyzw` names (shaders/mhr.wgsl);
+// see docs/conventions.md.
 
-fn qmul(a: vec4<f32>, b: vec4<f32>) -> vec4<f32> {
+fn qmul_wxyz(a: vec4<f32>, b: vec4<f32>) -> vec4<f32> {
     return vec4<f32>(
         a.x * b.x - a.y * b.y - a.z * b.z - a.w * b.w,
         a.x * b.y + a.y * b.x + a.z * b.w - a.w * b.z,
@@ -10,17 +12,17 @@ fn qmul(a: vec4<f32>, b: vec4<f32>) -> vec4<f32> {
     );
 }
 
-fn qrot(q: vec4<f32>, v: vec3<f32>) -> vec3<f32> {
+fn qrot_wxyz(q: vec4<f32>, v: vec3<f32>) -> vec3<f32> {
     let t = 2.0 * cross(q.yzw, v);
     return v + q.x * t + cross(q.yzw, t);
 }
 
-fn qrot_t(q: vec4<f32>, v: vec3<f32>) -> vec3<f32> {
-    return qrot(vec4<f32>(q.x, -q.yzw), v);
+fn qrot_t_wxyz(q: vec4<f32>, v: vec3<f32>) -> vec3<f32> {
+    return qrot_wxyz(vec4<f32>(q.x, -q.yzw), v);
 }
 
 // Rotation matrix of a unit quaternion (columns are the rotated axes).
-fn qmat(q: vec4<f32>) -> mat3x3<f32> {
+fn qmat_wxyz(q: vec4<f32>) -> mat3x3<f32> {
     let w = q.x;
     let x = q.y;
     let y = q.z;
@@ -32,13 +34,13 @@ fn qmat(q: vec4<f32>) -> mat3x3<f32> {
     );
 }
 
-fn hinge(axis: vec3<f32>, angle: f32) -> vec4<f32> {
+fn hinge_wxyz(axis: vec3<f32>, angle: f32) -> vec4<f32> {
     let h = 0.5 * angle;
     return vec4<f32>(cos(h), sin(h) * axis);
 }
 
 // A zero quaternion (invalid input) reads as the identity instead of NaN.
-fn unit_quat(q: vec4<f32>) -> vec4<f32> {
+fn unit_quat_wxyz(q: vec4<f32>) -> vec4<f32> {
     let n2 = dot(q, q);
     if (n2 < 1e-30) {
         return vec4<f32>(1.0, 0.0, 0.0, 0.0);

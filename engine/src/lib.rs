@@ -8,6 +8,7 @@
 #![cfg_attr(not(test), warn(clippy::unwrap_used))]
 
 pub mod batch;
+pub mod contract;
 pub mod dump;
 pub mod error;
 pub mod gpu;

@@ -3,7 +3,10 @@
 //! Sources live in `shaders/` and are pulled in with `include_str!`. A kernel is specialised by
 //! `(NAME, value)` pairs: `{{NAME}}` in the text is replaced by the value, and lines between
 //! `#if NAME` / `#else` / `#endif` are kept when `NAME` is defined and not `0` (`#if !NAME`
-//! negates). Pipelines are built on first use and cached by (kernel, entry point, values).
+//! negates). A kernel's includes (shared functions, and the parameter structs and constants
+//! generated from Rust by [`crate::contract`]) are placed before its source. Pipelines are built
+//! on first use and cached by (kernel, entry point, values); `B3D_DUMP_WGSL=DIR` writes the final
+//! text of every build to `DIR`.
 
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
@@ -106,6 +109,15 @@ fn hoist_directives(text: &str, web: bool) -> String {
     out
 }
 
+/// The WGSL text the device compiles for `kernel` under `defines` (generated values included):
+/// the includes, then the source, preprocessed, with `enable` directives first. `web` keeps
+/// `enable subgroups;` for browsers (see [`hoist_directives`]).
+pub fn kernel_text(kernel: &Kernel, defines: &[(&'static str, String)], web: bool) -> Result<String> {
+    let mut full = kernel.includes.concat();
+    full.push_str(kernel.source);
+    Ok(hoist_directives(&preprocess(kernel.name, &full, defines)?, web))
+}
+
 impl Gpu {
     /// The pipeline for `kernel`'s `entry` under `defines`, built on first use.
     pub fn pipeline(
@@ -133,10 +145,8 @@ impl Gpu {
         }
         let mut defines = key.defines.clone();
         defines.extend(generate());
-        let mut full = kernel.includes.concat();
-        full.push_str(kernel.source);
         let web = self.info().backend == wgpu::Backend::BrowserWebGpu;
-        let text = hoist_directives(&preprocess(kernel.name, &full, &defines)?, web);
+        let text = kernel_text(kernel, &defines, web)?;
         crate::dump::dump_if_asked(kernel.name, entry, &text)?;
         let label = format!("{}::{entry}", kernel.name);
         let device = self.device();

@@ -120,15 +120,16 @@ fn body(m: &Model, scale: &ScaleMatrix, variant: Variant) -> String {
             let (a, d) = (j.qpos_adr, j.dof_adr);
             let _ =
                 writeln!(w, "    var pos{b} = vec3<f32>(q_at(qb, {a}u), q_at(qb, {}u), q_at(qb, {}u));", a + 1, a + 2);
-            let _ = writeln!(w, "    var rot{b} = unit_quat(q4(qb, {}u));\n    let m{b} = qmat(rot{b});", a + 3);
+            let _ =
+                writeln!(w, "    var rot{b} = unit_quat_wxyz(q4(qb, {}u));\n    let m{b} = qmat_wxyz(rot{b});", a + 3);
             if dofs {
                 for i in 0..6 {
                     dof_rot[d + i] = i >= 3;
                     let _ = writeln!(w, "    let an{} = pos{b};", d + i);
                 }
                 let e = ["vec3<f32>(1.0, 0.0, 0.0)", "vec3<f32>(0.0, 1.0, 0.0)", "vec3<f32>(0.0, 0.0, 1.0)"];
-                for i in 0..3 {
-                    let _ = writeln!(w, "    let ax{} = {};", d + i, e[i]);
+                for (i, e) in e.iter().enumerate() {
+                    let _ = writeln!(w, "    let ax{} = {};", d + i, e);
                     let _ = writeln!(w, "    let ax{} = m{b}[{i}];", d + 3 + i);
                 }
             }
@@ -151,7 +152,7 @@ fn body(m: &Model, scale: &ScaleMatrix, variant: Variant) -> String {
             let qc = format!("vec4<f32>({}, {}, {}, {})", lit(q[0]), lit(q[1]), lit(q[2]), lit(q[3]));
             let rot = match (&pr, identity) {
                 (Some(r), true) => r.clone(),
-                (Some(r), false) => format!("qmul({r}, {qc})"),
+                (Some(r), false) => format!("qmul_wxyz({r}, {qc})"),
                 (None, true) => "vec4<f32>(1.0, 0.0, 0.0, 0.0)".into(),
                 (None, false) => qc,
             };
@@ -161,7 +162,7 @@ fn body(m: &Model, scale: &ScaleMatrix, variant: Variant) -> String {
                 let (a, d) = (j.qpos_adr, j.dof_adr);
                 let jp = v3(&j.pos);
                 let off_centre = !is_zero(&j.pos);
-                let anchor = if off_centre { format!("pos{b} + qrot(rot{b}, {jp})") } else { format!("pos{b}") };
+                let anchor = if off_centre { format!("pos{b} + qrot_wxyz(rot{b}, {jp})") } else { format!("pos{b}") };
                 let angle = if j.ref_ == 0.0 {
                     format!("q_at(qb, {a}u)")
                 } else {
@@ -169,7 +170,7 @@ fn body(m: &Model, scale: &ScaleMatrix, variant: Variant) -> String {
                 };
                 match j.kind {
                     JointType::Slide => {
-                        let _ = writeln!(w, "    let sax{d} = qrot(rot{b}, {});", v3(&j.axis));
+                        let _ = writeln!(w, "    let sax{d} = qrot_wxyz(rot{b}, {});", v3(&j.axis));
                         if dofs {
                             let _ = writeln!(w, "    let ax{d} = sax{d};\n    let an{d} = {anchor};");
                         }
@@ -180,23 +181,23 @@ fn body(m: &Model, scale: &ScaleMatrix, variant: Variant) -> String {
                             dof_rot[d] = true;
                             let _ = writeln!(
                                 w,
-                                "    let ax{d} = qrot(rot{b}, {});\n    let an{d} = {anchor};",
+                                "    let ax{d} = qrot_wxyz(rot{b}, {});\n    let an{d} = {anchor};",
                                 v3(&j.axis)
                             );
                         }
                         if off_centre {
                             let _ = writeln!(w, "    let anc{d} = {anchor};");
                         }
-                        let _ = writeln!(w, "    rot{b} = qmul(rot{b}, hinge({}, {angle}));", v3(&j.axis));
+                        let _ = writeln!(w, "    rot{b} = qmul_wxyz(rot{b}, hinge_wxyz({}, {angle}));", v3(&j.axis));
                         if off_centre {
-                            let _ = writeln!(w, "    pos{b} = anc{d} - qrot(rot{b}, {jp});");
+                            let _ = writeln!(w, "    pos{b} = anc{d} - qrot_wxyz(rot{b}, {jp});");
                         }
                     }
                     JointType::Ball => {
                         let _ = writeln!(w, "    let anc{d} = {anchor};");
-                        let _ = writeln!(w, "    rot{b} = qmul(rot{b}, unit_quat(q4(qb, {a}u)));");
+                        let _ = writeln!(w, "    rot{b} = qmul_wxyz(rot{b}, unit_quat_wxyz(q4(qb, {a}u)));");
                         if off_centre {
-                            let _ = writeln!(w, "    pos{b} = anc{d} - qrot(rot{b}, {jp});");
+                            let _ = writeln!(w, "    pos{b} = anc{d} - qrot_wxyz(rot{b}, {jp});");
                         }
                         balls.push(d);
                     }
@@ -204,7 +205,7 @@ fn body(m: &Model, scale: &ScaleMatrix, variant: Variant) -> String {
                     JointType::Free => {}
                 }
             }
-            let _ = writeln!(w, "    rot{b} = unit_quat(rot{b});\n    let m{b} = qmat(rot{b});");
+            let _ = writeln!(w, "    rot{b} = unit_quat_wxyz(rot{b});\n    let m{b} = qmat_wxyz(rot{b});");
             if dofs {
                 for d in balls {
                     for i in 0..3 {
@@ -265,12 +266,12 @@ fn forward_stores(w: &mut String, m: &Model) {
 fn jacobian_frames(w: &mut String, m: &Model, dof_rot: &[bool]) {
     let (nv, ns) = (m.nv, m.sites.len());
     let _ = writeln!(w, "    let fb0 = p.off_b + pose * {}u;", 7 * nv + 3 * ns);
-    for d in 0..nv {
+    for (d, &rot) in dof_rot.iter().enumerate().take(nv) {
         for (i, c) in ["x", "y", "z"].iter().enumerate() {
             let _ = writeln!(w, "    scratch[fb0 + {}u] = ax{d}.{c};", 7 * d + i);
             let _ = writeln!(w, "    scratch[fb0 + {}u] = an{d}.{c};", 7 * d + 3 + i);
         }
-        let _ = writeln!(w, "    scratch[fb0 + {}u] = {};", 7 * d + 6, if dof_rot[d] { "1.0" } else { "0.0" });
+        let _ = writeln!(w, "    scratch[fb0 + {}u] = {};", 7 * d + 6, if rot { "1.0" } else { "0.0" });
     }
     for k in 0..ns {
         for (i, c) in ["x", "y", "z"].iter().enumerate() {
@@ -286,10 +287,10 @@ fn lm_frames(w: &mut String, m: &Model, dof_rot: &[bool]) {
             let _ = writeln!(w, "    scratch[fb + {}u] = {v}.{c};", at + i);
         }
     };
-    for d in 0..m.nv {
+    for (d, &rot) in dof_rot.iter().enumerate().take(m.nv) {
         put3(w, l.dof + 7 * d, &format!("ax{d}"));
         put3(w, l.dof + 7 * d + 3, &format!("an{d}"));
-        let _ = writeln!(w, "    scratch[fb + {}u] = {};", l.dof + 7 * d + 6, if dof_rot[d] { "1.0" } else { "0.0" });
+        let _ = writeln!(w, "    scratch[fb + {}u] = {};", l.dof + 7 * d + 6, if rot { "1.0" } else { "0.0" });
     }
     for (k, site) in m.sites.iter().enumerate() {
         put3(w, l.site + 3 * k, &format!("site{k}"));
@@ -319,9 +320,7 @@ pub fn jacobian_tables(m: &Model) -> Vec<u32> {
     let mut t: Vec<u32> = m.sites.iter().map(|s| s.body as u32).collect();
     let mut dof_body = vec![0u32; m.nv];
     for j in &m.joints {
-        for d in j.dof_adr..j.dof_adr + j.nv() {
-            dof_body[d] = j.body as u32;
-        }
+        dof_body[j.dof_adr..j.dof_adr + j.nv()].fill(j.body as u32);
     }
     t.extend(dof_body);
     t.extend(end.iter().map(|&e| e as u32));
@@ -369,12 +368,9 @@ fn vjp_sweep(w: &mut String, m: &Model, scale: &ScaleMatrix, dof_rot: &[bool]) {
     for b in (1..nb).rev() {
         let body = &m.bodies[b];
         for j in &m.joints[body.jnt_adr..body.jnt_adr + body.jnt_num] {
-            for d in j.dof_adr..j.dof_adr + j.nv() {
-                let g = if dof_rot[d] {
-                    format!("dot(ax{d}, T{b} - cross(an{d}, S{b}))")
-                } else {
-                    format!("dot(ax{d}, S{b})")
-                };
+            for (d, &rot) in dof_rot.iter().enumerate().skip(j.dof_adr).take(j.nv()) {
+                let g =
+                    if rot { format!("dot(ax{d}, T{b} - cross(an{d}, S{b}))") } else { format!("dot(ax{d}, S{b})") };
                 let _ = writeln!(w, "    grad[g0 + {d}u] = {g};");
             }
         }
