@@ -32,6 +32,11 @@ pub fn timed(gpu: &Gpu, iters: u64, mut f: impl FnMut(&mut Batch)) -> Duration {
     start.elapsed()
 }
 
+/// tools/bench_mujoco_fk.py draws angles up to 3.14, not π: the same bound keeps both sides on
+/// one distribution.
+#[allow(clippy::approx_constant)]
+const PEER_PI: f32 = 3.14;
+
 fn random_quat(rng: &mut Rng, p: &mut [f32], max: f32) {
     let axis = rng.normal(3);
     let len = axis.iter().map(|x| x * x).sum::<f32>().sqrt().max(1e-6);
@@ -55,14 +60,14 @@ pub fn poses(m: &Model, n: usize, rng: &mut Rng) -> Vec<f32> {
                     p[a] = rng.uniform(-0.5, 0.5);
                     p[a + 1] = rng.uniform(-0.5, 0.5);
                     p[a + 2] = rng.uniform(0.8, 1.2);
-                    random_quat(rng, &mut p[a + 3..a + 7], 3.14);
+                    random_quat(rng, &mut p[a + 3..a + 7], PEER_PI);
                 }
                 JointType::Ball => random_quat(rng, &mut p[a..a + 4], 1.05),
                 _ => {
                     p[a] = if j.limited {
                         rng.uniform(j.range[0] as f32, j.range[1] as f32)
                     } else {
-                        rng.uniform(-3.14, 3.14)
+                        rng.uniform(-PEER_PI, PEER_PI)
                     }
                 }
             }

@@ -131,11 +131,11 @@ impl ScaleMatrix {
     pub fn group_grad(&self, delta: &[f64], body_grad: &[f64]) -> Result<Vec<f64>, ScaleError> {
         self.check(delta)?;
         let mut g = vec![0.0; self.ngroups()];
-        for b in 0..self.nbody.min(body_grad.len()) {
+        for (b, &grad) in body_grad.iter().enumerate().take(self.nbody) {
             let raw = self.raw(b, delta);
             if raw > MIN_SCALE && raw < MAX_SCALE {
                 for &k in &self.member[b] {
-                    g[k] += body_grad[b];
+                    g[k] += grad;
                 }
             }
         }

@@ -57,22 +57,22 @@ fn gpu_fk_and_jacobians_match_mujoco_on_every_model() {
         let fx = Fixture::load(&name);
         let n = fx.poses();
         let gm = fkg::GpuModel::new(&g, &m, &ScaleMatrix::none(m.bodies.len())).unwrap();
-        let q = Tensor::from_f32(&g, &[n, m.nq], &f32s(&fx.get("qpos").1)).unwrap();
+        let q = Tensor::from_f32(&g, &[n, m.nq], &f32s(fx.f64("qpos"))).unwrap();
         let (xpos, xquat, sites) = run_fk(&g, &gm, &q, None, None);
         // 1e-5 m for bodies within 2 m of the origin (B3D-99, the hand-written models); the
         // seeded random trees reach 100 m, where one f32 ulp is already ~8e-6 m.
         let extent = fx.f64("xpos").iter().chain(fx.f64("site_xpos")).fold(0.0f64, |a, v| a.max(v.abs()));
         let tol = 1e-5 * (extent / 2.0).max(1.0);
-        let e = worst(&xpos, &fx.get("xpos").1);
+        let e = worst(&xpos, fx.f64("xpos"));
         assert!(e < tol, "{name}: xpos off by {e:e} (tolerance {tol:e})");
-        let e = worst(&sites, &fx.get("site_xpos").1);
+        let e = worst(&sites, fx.f64("site_xpos"));
         assert!(e < tol, "{name}: site_xpos off by {e:e} (tolerance {tol:e})");
-        let e = quat_worst(&xquat, &fx.get("xquat").1);
+        let e = quat_worst(&xquat, fx.f64("xquat"));
         assert!(e < 1e-5, "{name}: xquat off by {e:e}");
         let mut batch = Batch::new(&g);
         let jac = fkg::jacobian(&mut batch, &gm, &fkg::Inputs { qpos: &q, delta: None, offsets: None }).unwrap();
         batch.submit();
-        let e = worst(&jac.read_f32().unwrap(), &fx.get("site_jacp").1);
+        let e = worst(&jac.read_f32().unwrap(), fx.f64("site_jacp"));
         assert!(e < 1e-4 * (extent / 2.0).max(1.0), "{name}: jacobian off by {e:e}");
     }
 }
@@ -85,17 +85,17 @@ fn gpu_fk_of_scaled_b3d99_at_awkward_batch_sizes() {
     let fx = Fixture::load("b3d99");
     let gm = fkg::GpuModel::new(&g, m, &b.scale).unwrap();
     for n in [1usize, 7, 257] {
-        let q = tile(&fx.get("qpos").1, m.nq, n);
-        let d = tile(&fx.get("delta").1, 14, n);
-        let o = tile(&fx.get("offsets").1, 3 * m.sites.len(), n);
+        let q = tile(fx.f64("qpos"), m.nq, n);
+        let d = tile(fx.f64("delta"), 14, n);
+        let o = tile(fx.f64("offsets"), 3 * m.sites.len(), n);
         let (qt, dt, ot) = (
             Tensor::from_f32(&g, &[n, m.nq], &f32s(&q)).unwrap(),
             Tensor::from_f32(&g, &[n, 14], &f32s(&d)).unwrap(),
             Tensor::from_f32(&g, &[n, m.sites.len(), 3], &f32s(&o)).unwrap(),
         );
         let (xpos, _, sites) = run_fk(&g, &gm, &qt, Some(&dt), Some(&ot));
-        let want_x = tile(&fx.get("scaled_xpos").1, 3 * m.bodies.len(), n);
-        let want_s = tile(&fx.get("scaled_site_xpos").1, 3 * m.sites.len(), n);
+        let want_x = tile(fx.f64("scaled_xpos"), 3 * m.bodies.len(), n);
+        let want_s = tile(fx.f64("scaled_site_xpos"), 3 * m.sites.len(), n);
         let (ex, es) = (worst(&xpos, &want_x), worst(&sites, &want_s));
         assert!(ex < 1e-5 && es < 1e-5, "batch {n}: xpos {ex:e}, sites {es:e}");
     }
@@ -112,8 +112,8 @@ fn batches_larger_than_a_binding_are_split_over_dispatches() {
     let gm = fkg::GpuModel::new(&g, m, &b.scale).unwrap();
     // 102 sites × 3 × 4 B = 1224 B per pose: 256 KiB holds 214 poses, so 500 take 3 dispatches.
     let n = 500;
-    let q = tile(&fx.get("qpos").1, m.nq, n);
-    let d = tile(&fx.get("delta").1, 14, n);
+    let q = tile(fx.f64("qpos"), m.nq, n);
+    let d = tile(fx.f64("delta"), 14, n);
     let qt = Tensor::from_f32(&g, &[n, m.nq], &f32s(&q)).unwrap();
     let dt = Tensor::from_f32(&g, &[n, 14], &f32s(&d)).unwrap();
     let (_, _, sites) = run_fk(&g, &gm, &qt, Some(&dt), None);
@@ -207,8 +207,8 @@ fn bad_shapes_are_named() {
     let e =
         fkg::forward(&mut batch, &gm, &fkg::Inputs { qpos: &q, delta: None, offsets: None }).err().unwrap().to_string();
     assert!(e.contains("qpos") && e.contains("99"), "{e}");
-    let q = Tensor::from_f32(&g, &[2, 99], &vec![0.0; 198]).unwrap();
-    let d = Tensor::from_f32(&g, &[2, 13], &vec![0.0; 26]).unwrap();
+    let q = Tensor::from_f32(&g, &[2, 99], &[0.0; 198]).unwrap();
+    let d = Tensor::from_f32(&g, &[2, 13], &[0.0; 26]).unwrap();
     let e = fkg::forward(&mut batch, &gm, &fkg::Inputs { qpos: &q, delta: Some(&d), offsets: None })
         .err()
         .unwrap()

@@ -362,20 +362,6 @@ pub fn write_plots(report: &EvalReport, dir: &Path) -> Result<()> {
     Ok(())
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn every_glyph_is_three_by_five() {
-        for (c, g) in FONT {
-            assert_eq!(g.len(), 15, "glyph {c:?}");
-        }
-        assert_eq!(tick_step(10.0, 5.0), 2.0);
-        assert_eq!(fmt_tick(0.25, 0.05), "0.25");
-    }
-}
-
 /// Waveform panels for any named series over one time base: one panel per group, each group a
 /// pair of curves (right in red, left in blue, as gait reports draw them). NaN samples are holes.
 pub fn series_panels(title: &str, time: &[f64], panels: &[(&str, &[f64], &[f64])]) -> RgbImage {
@@ -429,4 +415,18 @@ pub fn series_panels(title: &str, time: &[f64], panels: &[(&str, &[f64], &[f64])
     }
     text(&mut img, w - right - text_width("TIME (S)"), y + 20, "TIME (S)", BLACK);
     img
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_glyph_is_three_by_five() {
+        for (c, g) in FONT {
+            assert_eq!(g.len(), 15, "glyph {c:?}");
+        }
+        assert_eq!(tick_step(10.0, 5.0), 2.0);
+        assert_eq!(fmt_tick(0.25, 0.05), "0.25");
+    }
 }
