@@ -1,7 +1,7 @@
 //! b3d-wgpu: one photo of a person to clinical biomechanics, on any GPU.
 //!
-//! The pipeline (image → DINOv3 → SAM-3D-Body decoder → MHR rig → biomechanical head → FK/IK)
-//! is assembled from three crates: [`engine`] (GPU context, tensors, WGSL kernels), [`model`]
+//! The pipeline (image → DINOv3 → SAM-3D-Body decoder → MHR rig → FK/IK; the biomechanical head
+//! between the rig and FK is not built yet) is assembled from three crates: [`engine`] (GPU context, tensors, WGSL kernels), [`model`]
 //! (networks and body rig) and [`ik`] (body model, kinematics, Levenberg–Marquardt, marker
 //! files and the trajectory fit). This crate is the façade over them: the pipeline API, the
 //! validation [`metrics`], the fit's waveform plot ([`fit_plot`]) and the `b3d-wgpu` CLI.
