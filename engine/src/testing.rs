@@ -203,6 +203,17 @@ impl Fixture {
         self.f64(name).iter().map(|&x| x as f32).collect()
     }
 
+    /// Values of `name` as bytes (images, masks); panics naming the first value that is not an
+    /// integer in 0..=255, so a float tensor is not silently truncated.
+    #[track_caller]
+    pub fn u8(&self, name: &str) -> Vec<u8> {
+        let data = self.f64(name);
+        if let Some(i) = data.iter().position(|&x| !(x.fract() == 0.0 && (0.0..=255.0).contains(&x))) {
+            panic!("fixture {}: {name} element {i} is {}, not a byte", self.path, data[i]);
+        }
+        data.iter().map(|&x| x as u8).collect()
+    }
+
     /// Row `i` of `name` along its first axis.
     #[track_caller]
     pub fn row(&self, name: &str, i: usize) -> &[f64] {
@@ -296,6 +307,27 @@ mod tests {
         let r = std::panic::catch_unwind(|| fx.get("missing").0.len());
         let msg = r.err().and_then(|e| e.downcast::<String>().ok()).map(|s| *s).unwrap_or_default();
         assert!(msg.contains("no tensor missing") && msg.contains("f.safetensors"), "{msg}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn bytes_survive_the_widening_and_a_non_byte_is_named() {
+        let dir = std::env::temp_dir().join(format!("b3d-fixture-u8-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("u8.safetensors");
+        let px: Vec<u8> = vec![0, 1, 127, 128, 254, 255];
+        let f: Vec<u8> = [3.0f32, 0.5].iter().flat_map(|v| v.to_le_bytes()).collect();
+        let views = vec![
+            ("px", safetensors::tensor::TensorView::new(safetensors::Dtype::U8, vec![2, 3], &px).unwrap()),
+            ("f", safetensors::tensor::TensorView::new(safetensors::Dtype::F32, vec![2], &f).unwrap()),
+        ];
+        safetensors::serialize_to_file(views, None, &path).unwrap();
+        let fx = Fixture::load(&path);
+        assert_eq!(fx.u8("px"), px);
+        assert_eq!(fx.shape("px"), &[2, 3]);
+        let r = std::panic::catch_unwind(|| fx.u8("f"));
+        let msg = r.err().and_then(|e| e.downcast::<String>().ok()).map(|s| *s).unwrap_or_default();
+        assert!(msg.contains("f element 1 is 0.5"), "{msg}");
         std::fs::remove_dir_all(&dir).ok();
     }
 

@@ -2,48 +2,16 @@
 //! (`tests/fixtures/sam3d/crop.safetensors`, recorded from facebookresearch/sam-3d-body): geometry, the
 //! `getAffineTransform` matrix and the fixed-point `warpAffine` pixels.
 
-use std::collections::HashMap;
-use std::path::PathBuf;
-
+use b3d_engine::testing::Fixture;
 use b3d_model::sam3d::crop::{self, CropGeometry, RgbImage, CROP_SIZE};
-use safetensors::{Dtype, SafeTensors};
 
-struct Fixture {
-    bytes: HashMap<String, (Dtype, Vec<usize>, Vec<u8>)>,
-}
-
-impl Fixture {
-    fn load() -> Fixture {
-        let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/sam3d/crop.safetensors");
-        let raw = std::fs::read(&path).unwrap();
-        let st = SafeTensors::deserialize(&raw).unwrap();
-        let bytes =
-            st.tensors().into_iter().map(|(n, v)| (n, (v.dtype(), v.shape().to_vec(), v.data().to_vec()))).collect();
-        Fixture { bytes }
-    }
-
-    fn raw(&self, name: &str, dtype: Dtype) -> (&[usize], &[u8]) {
-        let (d, s, b) = self.bytes.get(name).unwrap_or_else(|| panic!("fixture lacks {name}"));
-        assert_eq!(*d, dtype, "{name}");
-        (s, b)
-    }
-
-    fn f64s(&self, name: &str) -> Vec<f64> {
-        self.raw(name, Dtype::F64).1.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap())).collect()
-    }
-
-    fn f32s(&self, name: &str) -> Vec<f32> {
-        self.raw(name, Dtype::F32).1.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect()
-    }
-
-    fn u8s(&self, name: &str) -> &[u8] {
-        self.raw(name, Dtype::U8).1
-    }
+fn load() -> Fixture {
+    Fixture::load(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/sam3d/crop.safetensors"))
 }
 
 fn geometries(fx: &Fixture) -> Vec<CropGeometry> {
-    let boxes = fx.f32s("boxes_xyxy");
-    let pad = fx.f32s("padding");
+    let boxes = fx.f32("boxes_xyxy");
+    let pad = fx.f32("padding");
     (0..3)
         .map(|i| CropGeometry::new(i, boxes[i * 4..i * 4 + 4].try_into().unwrap(), pad[i], CROP_SIZE).unwrap())
         .collect()
@@ -51,12 +19,12 @@ fn geometries(fx: &Fixture) -> Vec<CropGeometry> {
 
 #[test]
 fn geometry_matches_the_upstream_transforms_bit_for_bit() {
-    let fx = Fixture::load();
-    let center = fx.f64s("bbox_center");
-    let padded = fx.f64s("bbox_scale_padded");
-    let scale = fx.f64s("bbox_scale");
-    let m64 = fx.f64s("affine_trans_f64");
-    let m32 = fx.f32s("affine_trans_f32");
+    let fx = load();
+    let center = fx.f64("bbox_center");
+    let padded = fx.f64("bbox_scale_padded");
+    let scale = fx.f64("bbox_scale");
+    let m64 = fx.f64("affine_trans_f64");
+    let m32 = fx.f32("affine_trans_f32");
     for (i, g) in geometries(&fx).iter().enumerate() {
         assert_eq!([g.center[0] as f64, g.center[1] as f64], [center[2 * i], center[2 * i + 1]], "centre {i}");
         assert_eq!(
@@ -86,13 +54,13 @@ fn compare(got: &[u8], want: &[u8]) -> (u8, usize) {
 
 #[test]
 fn warp_reproduces_opencv_4x_fixed_point_bilinear() {
-    let fx = Fixture::load();
-    let (shape, _) = fx.raw("image", Dtype::U8);
-    let (h, w) = (shape[0], shape[1]);
-    let img = RgbImage::new(w, h, fx.u8s("image")).unwrap();
-    let crops = fx.u8s("crops");
+    let fx = load();
+    let (h, w) = (fx.shape("image")[0], fx.shape("image")[1]);
+    let pixels = fx.u8("image");
+    let img = RgbImage::new(w, h, &pixels).unwrap();
+    let crops = fx.u8("crops");
     let n = CROP_SIZE * CROP_SIZE * 3;
-    let m64 = fx.f64s("affine_trans_f64");
+    let m64 = fx.f64("affine_trans_f64");
     for (i, g) in geometries(&fx).iter().enumerate() {
         let want = &crops[i * n..(i + 1) * n];
         // From the fixture's own matrix, then through the whole crop path from the box.
@@ -100,7 +68,7 @@ fn warp_reproduces_opencv_4x_fixed_point_bilinear() {
             [m64[i * 6..i * 6 + 3].try_into().unwrap(), m64[i * 6 + 3..i * 6 + 6].try_into().unwrap()];
         let (worst, count) = compare(&crop::warp_affine_bilinear(&img, &m, CROP_SIZE, CROP_SIZE), want);
         assert!(worst <= 1, "crop {i} from the fixture matrix: {count} values differ, worst by {worst} grey levels");
-        let pc = crop::crop_person(&img, i, g.bbox_xyxy, fx.f32s("padding")[i], CROP_SIZE).unwrap();
+        let pc = crop::crop_person(&img, i, g.bbox_xyxy, fx.f32("padding")[i], CROP_SIZE).unwrap();
         let (worst, count) = compare(&pc.pixels, want);
         eprintln!("crop {i}: S = {}, {count} of {n} channel values differ, worst {worst}", g.scale);
         assert!(worst <= 1, "crop {i}: {count} values differ, worst by {worst} grey levels");
@@ -118,10 +86,12 @@ fn warp_reproduces_opencv_4x_fixed_point_bilinear() {
 fn a_float_bilinear_would_not_pass_so_the_test_can_fail() {
     // Guard: plain float bilinear sampling (what OpenCV 5 does) must differ from the fixture,
     // otherwise the warp test would not be testing the fixed-point path at all.
-    let fx = Fixture::load();
-    let img = RgbImage::new(640, 480, fx.u8s("image")).unwrap();
+    let fx = load();
+    let pixels = fx.u8("image");
+    let img = RgbImage::new(640, 480, &pixels).unwrap();
     let g = &geometries(&fx)[1];
-    let want = &fx.u8s("crops")[CROP_SIZE * CROP_SIZE * 3..2 * CROP_SIZE * CROP_SIZE * 3];
+    let crops = fx.u8("crops");
+    let want = &crops[CROP_SIZE * CROP_SIZE * 3..2 * CROP_SIZE * CROP_SIZE * 3];
     let s = g.affine[0][0];
     let mut float = vec![0u8; want.len()];
     for y in 0..CROP_SIZE {
