@@ -5,30 +5,21 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use b3d_engine::rng::Rng;
-use b3d_engine::testing::gpu;
+use b3d_engine::testing::{gpu, Fixture};
 use b3d_model::dinov3::{Dinov3, Dinov3Error, Ffn, ForwardOptions, Layout, LoadOptions, Precision};
 use b3d_model::weights::{WeightsError, WeightsWriter};
 use safetensors::tensor::TensorView;
-use safetensors::{Dtype, SafeTensors};
+use safetensors::Dtype;
 
 const FIXTURES: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/dinov3");
 
-/// Name → (shape, values) of an f32/f16/bf16 safetensors file.
+/// Name → (shape, values) of a safetensors file, editable so that tests can write variants of it.
 type Map = BTreeMap<String, (Vec<usize>, Vec<f32>)>;
 
+/// `path` through the engine's fixture reader, narrowed to f32 (the fixtures are f32).
 fn read(path: &Path) -> Map {
-    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let st = SafeTensors::deserialize(&bytes).unwrap();
-    let mut m = Map::new();
-    for (name, v) in st.tensors() {
-        let d = v.data();
-        let vals: Vec<f32> = match v.dtype() {
-            Dtype::F32 => d.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect(),
-            other => panic!("fixture tensor {name} is {other:?}"),
-        };
-        m.insert(name, (v.shape().to_vec(), vals));
-    }
-    m
+    let fx = Fixture::load(path);
+    fx.names().into_iter().map(|n| (n.to_string(), (fx.shape(n).to_vec(), fx.f32(n)))).collect()
 }
 
 fn encode(vals: &[f32], dtype: Dtype) -> Vec<u8> {

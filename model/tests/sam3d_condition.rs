@@ -3,15 +3,13 @@
 //! facebookresearch/sam-3d-body): crop metadata and CLIFF condition, ray map, antialiased downsample,
 //! Fourier channels, features + `no_mask_embed`, context (CPU reference and device) and dense PE.
 
-use std::collections::HashMap;
 use std::path::PathBuf;
 
-use b3d_engine::testing::{assert_close, gpu, Rng};
+use b3d_engine::testing::{assert_close, gpu, Fixture, Rng};
 use b3d_engine::{Batch, Tensor};
 use b3d_model::sam3d::condition::{self, cpu, Branch, ConditionWeights, Conditioner, RayCamera};
 use b3d_model::sam3d::crop::{self, CropGeometry, Intrinsics, CROP_SIZE};
 use b3d_model::sam3d::{LoadOptions, Sam3dWeights};
-use safetensors::{Dtype, SafeTensors};
 
 /// Relative tolerance of the acceptance criterion.
 const REL: f32 = 1e-4;
@@ -20,37 +18,17 @@ fn fixture(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/sam3d").join(name)
 }
 
-struct Io(HashMap<String, (Vec<usize>, Vec<f32>)>);
+fn load_io() -> Fixture {
+    Fixture::load(fixture("decoder_small.io.safetensors"))
+}
 
-impl Io {
-    fn load() -> Io {
-        let raw = std::fs::read(fixture("decoder_small.io.safetensors")).unwrap();
-        let st = SafeTensors::deserialize(&raw).unwrap();
-        let mut m = HashMap::new();
-        for (name, v) in st.tensors() {
-            assert_eq!(v.dtype(), Dtype::F32, "{name}");
-            let data = v.data().chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect();
-            m.insert(name, (v.shape().to_vec(), data));
-        }
-        Io(m)
-    }
-
-    fn get(&self, name: &str) -> &[f32] {
-        &self.0.get(name).unwrap_or_else(|| panic!("io fixture lacks {name}")).1
-    }
-
-    fn shape(&self, name: &str) -> &[usize] {
-        &self.0[name].0
-    }
-
-    /// Crop `b`'s ray camera exactly as the network saw it.
-    fn camera(&self, b: usize) -> RayCamera {
-        let m = &self.get("affine_trans")[b * 6..b * 6 + 6];
-        let k = self.get("cam_int");
-        RayCamera {
-            affine: [[m[0], m[1], m[2]], [m[3], m[4], m[5]]],
-            k: [[k[0], k[1], k[2]], [k[3], k[4], k[5]], [k[6], k[7], k[8]]],
-        }
+/// Crop `b`'s ray camera exactly as the network saw it.
+fn camera(io: &Fixture, b: usize) -> RayCamera {
+    let m = &io.f32("affine_trans")[b * 6..b * 6 + 6];
+    let k = io.f32("cam_int");
+    RayCamera {
+        affine: [[m[0], m[1], m[2]], [m[3], m[4], m[5]]],
+        k: [[k[0], k[1], k[2]], [k[3], k[4], k[5]], [k[6], k[7], k[8]]],
     }
 }
 
@@ -84,33 +62,33 @@ fn to_tokens(x: &[f32], b: usize, c: usize, n: usize) -> Vec<f32> {
 
 #[test]
 fn crop_metadata_and_cliff_condition_match() {
-    let io = Io::load();
-    let boxes = io.get("bbox_xyxy");
-    let k = io.get("cam_int");
+    let io = load_io();
+    let boxes = io.f32("bbox_xyxy");
+    let k = io.f32("cam_int");
     let k = Intrinsics::from_matrix([[k[0], k[1], k[2]], [k[3], k[4], k[5]], [k[6], k[7], k[8]]]).unwrap();
     for b in 0..2 {
         let g =
             CropGeometry::new(b, boxes[b * 4..b * 4 + 4].try_into().unwrap(), crop::BODY_PADDING, CROP_SIZE).unwrap();
-        assert_eq!(g.center.to_vec(), io.get("bbox_center")[b * 2..b * 2 + 2], "centre {b}");
-        assert_eq!(vec![g.scale; 2], io.get("bbox_scale")[b * 2..b * 2 + 2], "scale {b}");
+        assert_eq!(g.center.to_vec(), io.f32("bbox_center")[b * 2..b * 2 + 2], "centre {b}");
+        assert_eq!(vec![g.scale; 2], io.f32("bbox_scale")[b * 2..b * 2 + 2], "scale {b}");
         let m: Vec<f32> = g.affine_f32().iter().flatten().copied().collect();
-        assert_eq!(m, io.get("affine_trans")[b * 6..b * 6 + 6], "affine {b}");
+        assert_eq!(m, io.f32("affine_trans")[b * 6..b * 6 + 6], "affine {b}");
         assert_rel(
             &format!("CLIFF condition {b}"),
             &crop::cliff_condition(&g, &k),
-            &io.get("condition_info")[b * 3..b * 3 + 3],
+            &io.f32("condition_info")[b * 3..b * 3 + 3],
         );
     }
 }
 
 #[test]
 fn ray_map_downsample_and_fourier_match() {
-    let io = Io::load();
-    let rows: Vec<usize> = io.get("ray_cond_full_row_index").iter().map(|&v| v as usize).collect();
-    let full = io.get("ray_cond_full_rows");
+    let io = load_io();
+    let rows: Vec<usize> = io.f32("ray_cond_full_row_index").iter().map(|&v| v as usize).collect();
+    let full = io.f32("ray_cond_full_rows");
     let n = 32 * 32;
     for b in 0..2 {
-        let cam = io.camera(b);
+        let cam = camera(&io, b);
         let map = condition::ray_map(&cam, CROP_SIZE, CROP_SIZE);
         let mut got = Vec::new();
         for ch in 0..2 {
@@ -124,9 +102,9 @@ fn ray_map_downsample_and_fourier_match() {
             &full[b * 2 * rows.len() * CROP_SIZE..][..2 * rows.len() * CROP_SIZE],
         );
         let ds = condition::downsample_aa(&map, 2, CROP_SIZE, CROP_SIZE, 32, 32);
-        let want_ds = &io.get("ray_cond_ds")[b * 2 * n..(b + 1) * 2 * n];
+        let want_ds = &io.f32("ray_cond_ds")[b * 2 * n..(b + 1) * 2 * n];
         assert_rel(&format!("antialiased 1/16 rays {b}"), &ds, want_ds);
-        let want_f = &io.get("ray_fourier")[b * 99 * n..(b + 1) * 99 * n];
+        let want_f = &io.f32("ray_fourier")[b * 99 * n..(b + 1) * 99 * n];
         // Fourier of the recorded downsample isolates the encoding; the full chain must hold too.
         assert_rel(&format!("Fourier of recorded rays {b}"), &condition::fourier_features(want_ds, n), want_f);
         assert_rel(&format!("Fourier chain {b}"), &condition::ray_fourier(&cam, 32, 32), want_f);
@@ -137,10 +115,10 @@ fn ray_map_downsample_and_fourier_match() {
 fn plain_bilinear_downsample_would_fail_at_the_border() {
     // Guard that the downsample test can fail: sampling r at 16i + 7.5 (no antialias border
     // bias) is off at the first and last rows/columns by more than the tolerance.
-    let io = Io::load();
-    let cam = io.camera(0);
+    let io = load_io();
+    let cam = camera(&io, 0);
     let (rx, _) = condition::ray_axes(&cam, CROP_SIZE, CROP_SIZE);
-    let want = &io.get("ray_cond_ds")[..32];
+    let want = &io.f32("ray_cond_ds")[..32];
     let naive: Vec<f32> = (0..32).map(|i| (rx[16 * i + 7] + rx[16 * i + 8]) / 2.0).collect();
     let scale = want.iter().fold(0.0f32, |a, v| a.max(v.abs()));
     let worst = naive.iter().zip(want).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
@@ -149,53 +127,53 @@ fn plain_bilinear_downsample_would_fail_at_the_border() {
 
 #[test]
 fn context_cpu_reference_and_dense_pe_match() {
-    let io = Io::load();
+    let io = load_io();
     let w = weights();
     let n = 32 * 32;
     let d = w.dim;
     assert_eq!(io.shape("context"), &[2, d, 32, 32]);
-    let feats = io.get("backbone_features");
+    let feats = io.f32("backbone_features");
     for b in 0..2 {
         let f = cpu::add_no_mask(&w, &feats[b * d * n..(b + 1) * d * n], n);
         assert_rel(
             &format!("features + no_mask_embed {b}"),
             &f,
-            &io.get("features_plus_mask_embed")[b * d * n..(b + 1) * d * n],
+            &io.f32("features_plus_mask_embed")[b * d * n..(b + 1) * d * n],
         );
-        let four = condition::ray_fourier(&io.camera(b), 32, 32);
+        let four = condition::ray_fourier(&camera(&io, b), 32, 32);
         let ctx = cpu::context(&w, &f, &four, n);
-        assert_rel(&format!("context (CPU) {b}"), &ctx, &io.get("context")[b * d * n..(b + 1) * d * n]);
+        assert_rel(&format!("context (CPU) {b}"), &ctx, &io.f32("context")[b * d * n..(b + 1) * d * n]);
     }
     let pe = w.dense_pe(32, 32);
-    assert_rel("dense PE", &pe, &to_tokens(io.get("dense_pe"), 1, d, n));
-    assert_rel("dense PE planes", &w.dense_pe_planes(32, 32), io.get("dense_pe"));
+    assert_rel("dense PE", &pe, &to_tokens(&io.f32("dense_pe"), 1, d, n));
+    assert_rel("dense PE planes", &w.dense_pe_planes(32, 32), &io.f32("dense_pe"));
 }
 
 #[test]
 fn context_on_the_device_matches_the_fixture() {
-    let io = Io::load();
+    let io = load_io();
     let w = weights();
     let d = w.dim;
     let n = 32 * 32;
     let (_g, gpu) = gpu();
     let cond = Conditioner::new(&gpu, w).unwrap();
-    let feats = Tensor::from_f32(&gpu, &[2, d, 32, 32], io.get("backbone_features")).unwrap();
+    let feats = Tensor::from_f32(&gpu, &[2, d, 32, 32], &io.f32("backbone_features")).unwrap();
     let mut batch = Batch::new(&gpu);
-    let out = cond.record(&mut batch, &feats, &[io.camera(0), io.camera(1)]).unwrap();
+    let out = cond.record(&mut batch, &feats, &[camera(&io, 0), camera(&io, 1)]).unwrap();
     batch.submit();
     assert_eq!(out.context.shape(), &[2, n, d]);
     assert_rel(
         "features + no_mask_embed (device)",
         &out.features.read_f32().unwrap(),
-        &to_tokens(io.get("features_plus_mask_embed"), 2, d, n),
+        &to_tokens(&io.f32("features_plus_mask_embed"), 2, d, n),
     );
-    assert_rel("Fourier (uploaded)", &out.fourier.read_f32().unwrap(), &to_tokens(io.get("ray_fourier"), 2, 99, n));
-    assert_rel("context tokens (device)", &out.context.read_f32().unwrap(), &to_tokens(io.get("context"), 2, d, n));
-    assert_rel("context map (device)", &out.context_map.read_f32().unwrap(), io.get("context"));
+    assert_rel("Fourier (uploaded)", &out.fourier.read_f32().unwrap(), &to_tokens(&io.f32("ray_fourier"), 2, 99, n));
+    assert_rel("context tokens (device)", &out.context.read_f32().unwrap(), &to_tokens(&io.f32("context"), 2, d, n));
+    assert_rel("context map (device)", &out.context_map.read_f32().unwrap(), &io.f32("context"));
     assert_rel(
         "dense PE (device)",
         &cond.dense_pe(32, 32).unwrap().read_f32().unwrap(),
-        &to_tokens(io.get("dense_pe"), 1, d, n),
+        &to_tokens(&io.f32("dense_pe"), 1, d, n),
     );
 }
 

@@ -4,11 +4,11 @@
 use std::collections::HashMap;
 use std::path::PathBuf;
 
+use b3d_engine::testing::{max_abs_diff, Fixture};
 use b3d_model::mhr::{LoadOptions as RigOptions, MhrRig};
 use b3d_model::sam3d::decoder::{Decoder, DecoderTrace, PersonInputs};
 use b3d_model::sam3d::heads::CropCamera;
 use b3d_model::sam3d::{LoadOptions, Sam3dWeights};
-use safetensors::{Dtype, SafeTensors};
 
 pub const REL: f64 = 1e-4;
 pub const PX: f64 = 1e-3;
@@ -17,31 +17,30 @@ fn path(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/sam3d").join(name)
 }
 
-/// The io fixture: name → (shape, data).
-pub struct Io(pub HashMap<String, (Vec<usize>, Vec<f32>)>);
+/// The io fixture (the engine's reader) with every tensor narrowed to f32 once, because the
+/// decoder's inputs borrow f32 slices from it.
+pub struct Io {
+    fx: Fixture,
+    f32: HashMap<String, Vec<f32>>,
+}
 
 impl Io {
     pub fn load() -> Self {
-        let bytes = std::fs::read(path("decoder_small.io.safetensors")).unwrap();
-        let st = SafeTensors::deserialize(&bytes).unwrap();
-        let mut m = HashMap::new();
-        for (n, v) in st.tensors() {
-            assert_eq!(v.dtype(), Dtype::F32, "{n}");
-            let d = v.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
-            m.insert(n, (v.shape().to_vec(), d));
-        }
-        Io(m)
+        let fx = Fixture::load(path("decoder_small.io.safetensors"));
+        let f32 = fx.names().into_iter().map(|n| (n.to_string(), fx.f32(n))).collect();
+        Io { fx, f32 }
     }
 
     pub fn all(&self, n: &str) -> &[f32] {
-        &self.0.get(n).unwrap_or_else(|| panic!("fixture has no `{n}`")).1
+        // The reader's lookup panics naming the file and the tensors it holds.
+        self.fx.shape(n);
+        &self.f32[n]
     }
 
     /// Item `b` of a tensor whose first axis is the person.
     pub fn row(&self, n: &str, b: usize) -> &[f32] {
-        let (s, d) = &self.0.get(n).unwrap_or_else(|| panic!("fixture has no `{n}`"));
-        let k = d.len() / s[0];
-        &d[b * k..(b + 1) * k]
+        let k = self.fx.row(n, b).len();
+        &self.all(n)[b * k..(b + 1) * k]
     }
 }
 
@@ -92,7 +91,7 @@ impl Report {
     pub fn rel(&mut self, name: &str, got: &[f64], want: &[f32], tol: f64) {
         assert_eq!(got.len(), want.len(), "{name}: length");
         let scale = want.iter().fold(0.0f64, |a, v| a.max(v.abs() as f64)).max(1e-30);
-        let err = got.iter().zip(want).fold(0.0f64, |a, (g, w)| a.max((g - *w as f64).abs()));
+        let err = max_abs_diff(got, &f(want));
         let r = err / scale;
         self.lines.push(format!("{name:40} rel {r:.2e} (max abs {err:.2e}, scale {scale:.2e})"));
         if !(r <= tol) {
@@ -103,7 +102,7 @@ impl Report {
     /// max |got − want| ≤ tol.
     pub fn abs(&mut self, name: &str, got: &[f64], want: &[f32], tol: f64) {
         assert_eq!(got.len(), want.len(), "{name}: length");
-        let err = got.iter().zip(want).fold(0.0f64, |a, (g, w)| a.max((g - *w as f64).abs()));
+        let err = max_abs_diff(got, &f(want));
         self.lines.push(format!("{name:40} abs {err:.2e}"));
         if !(err <= tol) {
             self.failed.push(format!("{name}: abs {err:.3e} > {tol:.0e}"));
