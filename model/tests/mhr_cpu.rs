@@ -1,9 +1,9 @@
 //! MHR rig loader and f64 CPU forward against the upstream float64 forward of the small rig
 //! (`tests/fixtures/mhr/rig_small*.safetensors`, recorded with the upstream MHR code).
 
-use std::collections::HashMap;
 use std::path::PathBuf;
 
+use b3d_engine::testing::{max_abs_diff, Fixture};
 use b3d_model::mhr::{Ablation, CpuOptions, LoadOptions, MhrError, MhrRig, MhrTrace, SkelState};
 use b3d_model::weights::WeightsError;
 use safetensors::tensor::TensorView;
@@ -24,32 +24,22 @@ fn rig() -> MhrRig {
     MhrRig::load(fixture_path("rig_small.safetensors"), &LoadOptions::default()).unwrap()
 }
 
-/// The io fixture as (shape, f64 data) per tensor.
-struct Io(HashMap<String, (Vec<usize>, Vec<f64>)>);
+/// The io fixture (the engine's reader); its rows are checked to be the batch.
+struct Io(Fixture);
 
 impl Io {
     fn load() -> Self {
-        let bytes = std::fs::read(fixture_path("rig_small.io.safetensors")).unwrap();
-        let st = SafeTensors::deserialize(&bytes).unwrap();
-        let mut map = HashMap::new();
-        for (name, view) in st.tensors() {
-            assert_eq!(view.dtype(), Dtype::F64, "{name}");
-            let data = view.data().chunks_exact(8).map(|b| f64::from_le_bytes(b.try_into().unwrap())).collect();
-            map.insert(name, (view.shape().to_vec(), data));
-        }
-        Io(map)
+        Io(Fixture::load(fixture_path("rig_small.io.safetensors")))
     }
 
     /// Row `b` of a tensor whose first axis is the batch.
     fn row(&self, name: &str, b: usize) -> &[f64] {
-        let (shape, data) = &self.0[name];
-        assert_eq!(shape[0], BATCH, "{name}");
-        let n = data.len() / BATCH;
-        &data[b * n..(b + 1) * n]
+        assert_eq!(self.0.shape(name)[0], BATCH, "{name}");
+        self.0.row(name, b)
     }
 
     fn all(&self, name: &str) -> &[f64] {
-        &self.0[name].1
+        self.0.f64(name)
     }
 }
 
@@ -67,18 +57,13 @@ fn traces(rig: &MhrRig, io: &Io, options: &CpuOptions) -> Vec<MhrTrace> {
         .collect()
 }
 
-fn max_abs(a: &[f64], b: &[f64]) -> f64 {
-    assert_eq!(a.len(), b.len());
-    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max)
-}
-
 /// Max deviation of states from packed `[t, q, s]` rows, as (translation/scale, quaternion up to sign).
 fn state_dev(states: &[SkelState], packed: &[f64]) -> (f64, f64) {
     assert_eq!(states.len() * 8, packed.len());
     let mut dt: f64 = 0.0;
     let mut dq: f64 = 0.0;
     for (s, p) in states.iter().zip(packed.chunks_exact(8)) {
-        dt = dt.max(max_abs(&s.t, &p[..3]));
+        dt = dt.max(max_abs_diff(&s.t, &p[..3]));
         dt = dt.max((s.s - p[7]).abs());
         let same = (0..4).map(|k| (s.q[k] - p[3 + k]).abs()).fold(0.0, f64::max);
         let flip = (0..4).map(|k| (s.q[k] + p[3 + k]).abs()).fold(0.0, f64::max);
@@ -93,7 +78,7 @@ fn check(stage: &str, dev: f64) {
 }
 
 fn check_per_batch(stage: &str, io: &Io, name: &str, got: impl Fn(usize) -> Vec<f64>) {
-    let dev = (0..BATCH).map(|b| max_abs(&got(b), io.row(name, b))).fold(0.0, f64::max);
+    let dev = (0..BATCH).map(|b| max_abs_diff(&got(b), io.row(name, b))).fold(0.0, f64::max);
     check(stage, dev);
 }
 
@@ -196,7 +181,7 @@ fn keypoint_rows_that_are_joints() {
         let kp = t.keypoints.as_ref().unwrap();
         for (row, joint) in [(0, 1), (1, 11), (2, 19)] {
             let t = t.global_state[joint].t;
-            assert!(max_abs(&kp[3 * row..3 * row + 3], &t) < 1e-9, "keypoint {row} is joint {joint}");
+            assert!(max_abs_diff(&kp[3 * row..3 * row + 3], &t) < 1e-9, "keypoint {row} is joint {joint}");
         }
     }
 }
@@ -206,7 +191,7 @@ fn ablated_dev(ablation: Ablation, correctives: bool) -> (f64, f64) {
     let rig = rig();
     let io = Io::load();
     let tr = traces(&rig, &io, &CpuOptions { correctives, ablation });
-    let v = (1..BATCH).map(|b| max_abs(&tr[b].vertices, io.row("vertices", b))).fold(0.0, f64::max);
+    let v = (1..BATCH).map(|b| max_abs_diff(&tr[b].vertices, io.row("vertices", b))).fold(0.0, f64::max);
     let j = (1..BATCH).map(|b| state_dev(&tr[b].global_state, io.row("skel_state", b)).0).fold(0.0, f64::max);
     (v, j)
 }

@@ -3,16 +3,14 @@
 //! matter (scale propagation, pre-rotations, correctives), the keypoint-only vertex subset, the
 //! camera-frame outputs and the WebGPU default limits.
 
-use std::collections::HashMap;
 use std::path::PathBuf;
 
-use b3d_engine::testing::gpu;
+use b3d_engine::testing::{gpu, max_abs_diff, Fixture};
 use b3d_engine::{Batch, Gpu, GpuOptions, LimitsRequest, Tensor};
 use b3d_model::mhr::{
     to_camera_metres, Ablation, ForwardOptions, GpuRig, LoadOptions, MhrError, MhrInputs, MhrOutputs, MhrRig,
     UploadOptions, VertexSet,
 };
-use safetensors::{Dtype, SafeTensors};
 
 /// Vertices and keypoints in cm (the acceptance bound; the fixture's own f32 run is ~5e-5 off).
 const TOL_CM: f64 = 2e-4;
@@ -26,7 +24,11 @@ fn rig() -> MhrRig {
     MhrRig::load(fixture_path("rig_small.safetensors"), &LoadOptions::default()).unwrap()
 }
 
-struct Io(HashMap<String, (Vec<usize>, Vec<f64>)>, usize);
+/// An io fixture (the engine's reader) and its batch, the rows of `model_parameters`.
+struct Io {
+    fx: Fixture,
+    batch: usize,
+}
 
 impl Io {
     fn load() -> Self {
@@ -34,23 +36,14 @@ impl Io {
     }
 
     fn load_file(name: &str) -> Self {
-        let bytes = std::fs::read(fixture_path(name)).unwrap();
-        let st = SafeTensors::deserialize(&bytes).unwrap();
-        let mut map = HashMap::new();
-        for (name, view) in st.tensors() {
-            assert_eq!(view.dtype(), Dtype::F64, "{name}");
-            let data = view.data().chunks_exact(8).map(|b| f64::from_le_bytes(b.try_into().unwrap())).collect();
-            map.insert(name, (view.shape().to_vec(), data));
-        }
-        let batch = map["model_parameters"].0[0];
-        Io(map, batch)
+        let fx = Fixture::load(fixture_path(name));
+        let batch = fx.shape("model_parameters")[0];
+        Io { fx, batch }
     }
 
     fn row(&self, name: &str, b: usize) -> &[f64] {
-        let (shape, data) = &self.0[name];
-        assert_eq!(shape[0], self.1, "{name}");
-        let n = data.len() / self.1;
-        &data[b * n..(b + 1) * n]
+        assert_eq!(self.fx.shape(name)[0], self.batch, "{name}");
+        self.fx.row(name, b)
     }
 
     /// Rows `rows` of a batch-first tensor, stacked.
@@ -67,17 +60,12 @@ fn read(t: &Tensor) -> Vec<f64> {
     t.read_f32().unwrap().into_iter().map(f64::from).collect()
 }
 
-fn max_abs(a: &[f64], b: &[f64]) -> f64 {
-    assert_eq!(a.len(), b.len());
-    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max)
-}
-
 /// (translation/scale, quaternion up to sign) deviation of packed `[t, q, s]` rows.
 fn state_dev(got: &[f64], want: &[f64]) -> (f64, f64) {
     assert_eq!(got.len(), want.len());
     let (mut dt, mut dq) = (0.0f64, 0.0f64);
     for (g, w) in got.chunks_exact(8).zip(want.chunks_exact(8)) {
-        dt = dt.max(max_abs(&g[..3], &w[..3])).max((g[7] - w[7]).abs());
+        dt = dt.max(max_abs_diff(&g[..3], &w[..3])).max((g[7] - w[7]).abs());
         let same = (3..7).map(|k| (g[k] - w[k]).abs()).fold(0.0, f64::max);
         let flip = (3..7).map(|k| (g[k] + w[k]).abs()).fold(0.0, f64::max);
         dq = dq.max(same.min(flip));
@@ -108,7 +96,7 @@ fn posed_dev(out: &MhrOutputs, io: &Io) -> (f64, f64) {
     let g = read(&out.skel_state);
     let posed = |name: &str, got: &[f64]| {
         let n = got.len() / BATCH;
-        max_abs(&got[n..], &io.rows(name, &[1, 2, 3]))
+        max_abs_diff(&got[n..], &io.rows(name, &[1, 2, 3]))
     };
     (posed("vertices", &v), state_dev(&g[g.len() / BATCH..], &io.rows("skel_state", &[1, 2, 3])).0)
 }
@@ -123,42 +111,46 @@ fn every_stage_matches_fixture_in_f32() {
     let all = [0, 1, 2, 3];
     let out = run(&gpu, &grig, &io, &all, &ForwardOptions { trace: true, camera: true, ..Default::default() });
     let want = |n: &str| io.rows(n, &all);
-    check("joint_params", max_abs(&read(&out.joint_params), &want("joint_params")), 1e-5);
+    check("joint_params", max_abs_diff(&read(&out.joint_params), &want("joint_params")), 1e-5);
     let (dt, dq) = state_dev(&read(&out.local_state), &want("local_skel_state"));
     check("local_skel_state (t, s)", dt, 1e-5);
     check("local_skel_state (q up to sign)", dq, 1e-6);
     let (dt, dq) = state_dev(&read(&out.skel_state), &want("skel_state"));
     check("skel_state (t, s)", dt, 1e-4);
     check("skel_state (q up to sign)", dq, 1e-6);
-    check("rest_identity", max_abs(&read(&out.rest_identity), &want("rest_identity")), 1e-4);
-    check("rest_blendshaped", max_abs(&read(&out.rest_blendshaped), &want("rest_blendshaped")), 1e-4);
-    check("pose_corr_features", max_abs(&read(&out.corr_features), &want("pose_corr_features")), 1e-6);
-    check("pose_corr_hidden", max_abs(&read(out.corr_hidden.as_ref().unwrap()), &want("pose_corr_hidden")), 1e-5);
+    check("rest_identity", max_abs_diff(&read(&out.rest_identity), &want("rest_identity")), 1e-4);
+    check("rest_blendshaped", max_abs_diff(&read(&out.rest_blendshaped), &want("rest_blendshaped")), 1e-4);
+    check("pose_corr_features", max_abs_diff(&read(&out.corr_features), &want("pose_corr_features")), 1e-6);
+    check("pose_corr_hidden", max_abs_diff(&read(out.corr_hidden.as_ref().unwrap()), &want("pose_corr_hidden")), 1e-5);
     // The GPU leaves the offsets transposed, [3V, B].
     let off_t = read(out.corr_offsets.as_ref().unwrap());
     let off: Vec<f64> =
         (0..BATCH).flat_map(|b| (0..900).map(move |r| (b, r))).map(|(b, r)| off_t[r * BATCH + b]).collect();
-    check("pose_corr_offsets", max_abs(&off, &want("pose_corr_offsets")), 1e-5);
-    check("rest_corrected", max_abs(&read(out.rest_corrected.as_ref().unwrap()), &want("rest_corrected")), 1e-4);
+    check("pose_corr_offsets", max_abs_diff(&off, &want("pose_corr_offsets")), 1e-5);
+    check("rest_corrected", max_abs_diff(&read(out.rest_corrected.as_ref().unwrap()), &want("rest_corrected")), 1e-4);
     let (dt, dq) = state_dev(&read(&out.skin_transforms), &want("skin_joint_transforms"));
     // `G.t + G.s·R·ibp.t` cancels two ~100 cm terms, so its f32 error is the vertices' scale.
     check("skin_joint_transforms (t, s)", dt, TOL_CM);
     check("skin_joint_transforms (q)", dq, 1e-6);
     let v = read(&out.vertices);
-    check("vertices (cm)", max_abs(&v, &want("vertices")), TOL_CM);
+    check("vertices (cm)", max_abs_diff(&v, &want("vertices")), TOL_CM);
     let kp = read(out.keypoints.as_ref().unwrap());
-    check("keypoints (cm)", max_abs(&kp, &want("keypoints")), TOL_CM);
+    check("keypoints (cm)", max_abs_diff(&kp, &want("keypoints")), TOL_CM);
 
     // Metres in SAM-3D-Body's camera axes.
     let cam = out.camera.as_ref().unwrap();
-    check("camera vertices (m)", max_abs(&read(&cam.vertices), &to_camera_metres(&want("vertices"))), TOL_CM / 100.0);
+    check(
+        "camera vertices (m)",
+        max_abs_diff(&read(&cam.vertices), &to_camera_metres(&want("vertices"))),
+        TOL_CM / 100.0,
+    );
     check(
         "camera keypoints (m)",
-        max_abs(&read(cam.keypoints.as_ref().unwrap()), &to_camera_metres(&want("keypoints"))),
+        max_abs_diff(&read(cam.keypoints.as_ref().unwrap()), &to_camera_metres(&want("keypoints"))),
         TOL_CM / 100.0,
     );
     let joints_cm: Vec<f64> = want("skel_state").chunks_exact(8).flat_map(|s| s[..3].to_vec()).collect();
-    check("camera joints (m)", max_abs(&read(&cam.joints), &to_camera_metres(&joints_cm)), TOL_CM / 100.0);
+    check("camera joints (m)", max_abs_diff(&read(&cam.joints), &to_camera_metres(&joints_cm)), TOL_CM / 100.0);
     let cv = read(&cam.vertices);
     assert!(
         (cv[1] + v[1] / 100.0).abs() < 2e-7 && (cv[0] - v[0] / 100.0).abs() < 2e-7 && v[1].abs() > 1e-3,
@@ -179,7 +171,11 @@ fn vertices_without_correctives_match_fixture() {
         read(&out.rest_blendshaped),
         "without correctives the skinning input is the blendshaped rest"
     );
-    check("vertices_no_correctives", max_abs(&read(&out.vertices), &io.rows("vertices_no_correctives", &all)), TOL_CM);
+    check(
+        "vertices_no_correctives",
+        max_abs_diff(&read(&out.vertices), &io.rows("vertices_no_correctives", &all)),
+        TOL_CM,
+    );
 }
 
 #[test]
@@ -193,12 +189,12 @@ fn batch_of_one_seven_and_sixty_five() {
         let out = run(&gpu, &grig, &io, rows, &ForwardOptions::default());
         check(
             &format!("vertices, batch {}", rows.len()),
-            max_abs(&read(&out.vertices), &io.rows("vertices", rows)),
+            max_abs_diff(&read(&out.vertices), &io.rows("vertices", rows)),
             TOL_CM,
         );
         check(
             &format!("keypoints, batch {}", rows.len()),
-            max_abs(&read(out.keypoints.as_ref().unwrap()), &io.rows("keypoints", rows)),
+            max_abs_diff(&read(out.keypoints.as_ref().unwrap()), &io.rows("keypoints", rows)),
             TOL_CM,
         );
         let (dt, dq) = state_dev(&read(&out.skel_state), &io.rows("skel_state", rows));
@@ -258,7 +254,7 @@ fn shared_identity_row_and_absent_expression() {
         grig.forward(&mut bt, &MhrInputs { identity: &tid3, model_params: &tmp, expr: Some(&zeros) }, &o).unwrap();
     bt.submit();
     assert_eq!(shared.rest_blendshaped.shape()[0], 1);
-    check("shared identity vs repeated", max_abs(&read(&shared.vertices), &read(&full.vertices)), 1e-5);
+    check("shared identity vs repeated", max_abs_diff(&read(&shared.vertices), &read(&full.vertices)), 1e-5);
     // And against the f64 CPU forward of the same inputs.
     let r = rig();
     let cpu: Vec<f64> = (0..3)
@@ -268,7 +264,7 @@ fn shared_identity_row_and_absent_expression() {
             r.forward_cpu(&idb, &mpb, &[0.0; 72], &Default::default()).unwrap().vertices
         })
         .collect();
-    check("shared identity vs CPU f64", max_abs(&read(&shared.vertices), &cpu), TOL_CM);
+    check("shared identity vs CPU f64", max_abs_diff(&read(&shared.vertices), &cpu), TOL_CM);
 }
 
 #[test]
@@ -285,7 +281,7 @@ fn keypoint_support_subset_gives_the_same_keypoints() {
     let out = run(&gpu, &sub, &io, &all, &ForwardOptions::default());
     let kp = read(out.keypoints.as_ref().unwrap());
     let want: Vec<f64> = all.iter().flat_map(|&b| io.row("keypoints", b)[..30].to_vec()).collect();
-    check("subset keypoints (10 rows)", max_abs(&kp, &want), TOL_CM);
+    check("subset keypoints (10 rows)", max_abs_diff(&kp, &want), TOL_CM);
     let v = read(&out.vertices);
     let mut want_v = Vec::new();
     for &b in &all {
@@ -293,7 +289,7 @@ fn keypoint_support_subset_gives_the_same_keypoints() {
             want_v.extend_from_slice(&io.row("vertices", b)[3 * i as usize..3 * i as usize + 3]);
         }
     }
-    check("subset vertices", max_abs(&v, &want_v), TOL_CM);
+    check("subset vertices", max_abs_diff(&v, &want_v), TOL_CM);
 }
 
 #[test]
@@ -307,7 +303,7 @@ fn runs_within_webgpu_default_limits() {
     let out = run(&web, &grig, &io, &[0, 1, 2, 3], &ForwardOptions { trace: true, camera: true, ..Default::default() });
     check(
         "vertices at WebGPU default limits",
-        max_abs(&read(&out.vertices), &io.rows("vertices", &[0, 1, 2, 3])),
+        max_abs_diff(&read(&out.vertices), &io.rows("vertices", &[0, 1, 2, 3])),
         TOL_CM,
     );
 }
@@ -341,7 +337,7 @@ fn own_fixtures_in_our_layout_cpu_and_gpu() {
     for case in ["synth_deep", "synth_star"] {
         let rig = MhrRig::load(fixture_path(&format!("{case}.safetensors")), &LoadOptions::default()).unwrap();
         let io = Io::load_file(&format!("{case}.io.safetensors"));
-        let (b, n, i, e) = (io.1, rig.model_params, rig.identity_count, rig.expr_count);
+        let (b, n, i, e) = (io.batch, rig.model_params, rig.identity_count, rig.expr_count);
         let rows: Vec<usize> = (0..b).collect();
         // CPU f64.
         let (mut dv, mut dk, mut ds) = (0.0f64, 0.0f64, 0.0f64);
@@ -355,9 +351,9 @@ fn own_fixtures_in_our_layout_cpu_and_gpu() {
                 )
                 .unwrap();
             dv = dv
-                .max(max_abs(&tr.vertices, io.row("vertices", r)))
-                .max(max_abs(&tr.corr_offsets, io.row("pose_corr_offsets", r)));
-            dk = dk.max(max_abs(tr.keypoints.as_ref().unwrap(), io.row("keypoints", r)));
+                .max(max_abs_diff(&tr.vertices, io.row("vertices", r)))
+                .max(max_abs_diff(&tr.corr_offsets, io.row("pose_corr_offsets", r)));
+            dk = dk.max(max_abs_diff(tr.keypoints.as_ref().unwrap(), io.row("keypoints", r)));
             let packed: Vec<f64> = tr.global_state.iter().flat_map(|s| s.packed()).collect();
             let (t, q) = state_dev(&packed, io.row("skel_state", r));
             ds = ds.max(t).max(q);
@@ -395,16 +391,20 @@ fn own_fixtures_in_our_layout_cpu_and_gpu() {
             )
             .unwrap();
         bt.submit();
-        check(&format!("{case} GPU vertices (cm)"), max_abs(&read(&out.vertices), &io.rows("vertices", &rows)), TOL_CM);
+        check(
+            &format!("{case} GPU vertices (cm)"),
+            max_abs_diff(&read(&out.vertices), &io.rows("vertices", &rows)),
+            TOL_CM,
+        );
         check(
             &format!("{case} GPU keypoints (cm)"),
-            max_abs(&read(out.keypoints.as_ref().unwrap()), &io.rows("keypoints", &rows)),
+            max_abs_diff(&read(out.keypoints.as_ref().unwrap()), &io.rows("keypoints", &rows)),
             TOL_CM,
         );
         let (t, q) = state_dev(&read(&out.skel_state), &io.rows("skel_state", &rows));
         check(&format!("{case} GPU skel_state (t, s)"), t, 1e-4);
         check(&format!("{case} GPU skel_state (q)"), q, 1e-6);
-        let dv = max_abs(&read(&nsp.vertices), &io.rows("vertices", &rows));
+        let dv = max_abs_diff(&read(&nsp.vertices), &io.rows("vertices", &rows));
         eprintln!("{case} GPU without scale propagation: vertices off by {dv:.3e} cm");
         assert!(dv > 1e-1, "{case}: removing scale propagation went unnoticed ({dv:e})");
     }
