@@ -2,44 +2,25 @@
 //! the committed problems of ik/tests/fixtures/lm_problems.safetensors: synthetic B3D-99 markers
 //! from known (q, δ) with 5 mm noise, some missing, from the same trunk-fitted starts.
 
-use std::collections::HashMap;
 use std::time::Instant;
 
+use b3d_engine::testing::Fixture;
 use b3d_ik::angles;
 use b3d_ik::b3d99::B3d99;
 use b3d_ik::lm::{self, Config, IkModel, State, Targets};
 
-struct Problems {
-    tensors: HashMap<String, (Vec<usize>, Vec<f64>)>,
+/// The committed problems, one row each (the engine's fixture reader).
+fn problems() -> Fixture {
+    Fixture::load(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/lm_problems.safetensors"))
 }
 
-impl Problems {
-    fn load() -> Problems {
-        let path = format!("{}/tests/fixtures/lm_problems.safetensors", env!("CARGO_MANIFEST_DIR"));
-        let bytes = std::fs::read(&path).unwrap_or_else(|e| panic!("{path}: {e}"));
-        let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
-        let mut tensors = HashMap::new();
-        for (n, v) in st.tensors() {
-            assert_eq!(v.dtype(), safetensors::Dtype::F64, "{n}");
-            let data = v.data().chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap())).collect();
-            tensors.insert(n.to_string(), (v.shape().to_vec(), data));
-        }
-        Problems { tensors }
-    }
-
-    fn len(&self) -> usize {
-        self.tensors["base_cost"].0[0]
-    }
-
-    fn row(&self, n: &str, i: usize) -> &[f64] {
-        let (shape, data) = &self.tensors[n];
-        let w: usize = shape[1..].iter().product();
-        &data[i * w..(i + 1) * w]
-    }
+/// How many problems the fixture holds.
+fn count(p: &Fixture) -> usize {
+    p.shape("base_cost")[0]
 }
 
 /// The fixture stores per-site arrays in MuJoCo site order; the solver takes marker order.
-fn targets(p: &Problems, i: usize) -> Targets {
+fn targets(p: &Fixture, i: usize) -> Targets {
     let b = B3d99::get();
     let (pos, w) = (p.row("targets", i), p.row("weights", i));
     Targets {
@@ -79,8 +60,8 @@ fn cold_staged_lm_matches_the_scipy_baseline() {
     let mut sites = b.marker_sites.clone();
     sites.sort();
     assert_eq!(sites, (0..b.model.sites.len()).collect::<Vec<_>>(), "markers are a permutation of the sites");
-    let p = Problems::load();
-    let n = p.len();
+    let p = problems();
+    let n = count(&p);
     assert!(n >= 8, "{n} problems");
     let cfg = Config::cold();
     let mut failures = Vec::new();
@@ -154,8 +135,8 @@ fn cold_staged_lm_matches_the_scipy_baseline() {
 fn batched_gpu_lm_matches_the_scipy_baseline() {
     let (_lock, g) = b3d_engine::testing::gpu();
     let ik = IkModel::b3d99();
-    let p = Problems::load();
-    let n = p.len();
+    let p = problems();
+    let n = count(&p);
     let cfg = Config::cold();
     let solver = lm::gpu::GpuSolver::new(&g, &ik, &cfg).unwrap();
     let batch: Vec<(Targets, State)> =
@@ -193,7 +174,7 @@ fn stages_of_one_problem() {
     let i: usize = std::env::var("P").map(|v| v.parse().unwrap()).unwrap_or(1);
     let ik = IkModel::b3d99();
     let b = B3d99::get();
-    let p = Problems::load();
+    let p = problems();
     let t = targets(&p, i);
     let start = State { qpos: p.row("start_qpos", i).to_vec(), ..ik.neutral() };
     let truth = p.row("true_qpos", i);
@@ -262,7 +243,7 @@ fn stages_of_one_problem() {
 fn staging_variants() {
     let ik = IkModel::b3d99();
     let b = B3d99::get();
-    let p = Problems::load();
+    let p = problems();
     let cold = Config::cold();
     let on_hand: Vec<bool> = b
         .marker_sites
@@ -270,7 +251,7 @@ fn staging_variants() {
         .map(|&s| b.scale.groups_of(ik.model.sites[s].body).iter().any(|g| *g == 11 || *g == 12))
         .collect();
     eprintln!("hand markers: {}", on_hand.iter().filter(|x| **x).count());
-    for i in 0..p.len() {
+    for i in 0..count(&p) {
         let t = targets(&p, i);
         let start = State { qpos: p.row("start_qpos", i).to_vec(), ..ik.neutral() };
         let base = p.row("base_cost", i)[0];
