@@ -260,10 +260,8 @@ fn staging_variants() {
         for stage in &cold.stages {
             let mut ts = t.clone();
             if !stage.hands {
-                for k in 0..ts.weights.len() {
-                    if on_hand[k] {
-                        ts.weights[k] = 0.0;
-                    }
+                for (w, _) in ts.weights.iter_mut().zip(&on_hand).filter(|(_, hand)| **hand) {
+                    *w = 0.0;
                 }
             }
             st = lm::solve(&ik, &Config { stages: vec![*stage], ..cold.clone() }, &ts, &st).unwrap().state;

@@ -94,7 +94,7 @@ impl Report {
         let err = max_abs_diff(got, &f(want));
         let r = err / scale;
         self.lines.push(format!("{name:40} rel {r:.2e} (max abs {err:.2e}, scale {scale:.2e})"));
-        if !(r <= tol) {
+        if r.is_nan() || r > tol {
             self.failed.push(format!("{name}: rel {r:.3e} > {tol:.0e}"));
         }
     }
@@ -104,7 +104,7 @@ impl Report {
         assert_eq!(got.len(), want.len(), "{name}: length");
         let err = max_abs_diff(got, &f(want));
         self.lines.push(format!("{name:40} abs {err:.2e}"));
-        if !(err <= tol) {
+        if err.is_nan() || err > tol {
             self.failed.push(format!("{name}: abs {err:.3e} > {tol:.0e}"));
         }
     }
@@ -184,7 +184,7 @@ pub fn compare(io: &Io, b: usize, t: &DecoderTrace, rep: &mut Report, mesh_every
             .map(|(s, w)| 1.0 - (0..4).map(|i| s.q[i] * w[3 + i] as f64).sum::<f64>().abs())
             .fold(0.0f64, f64::max);
         rep.lines.push(format!("{:40} 1-|q.q'| {qerr:.2e}", p(&n("mhr_skel_state q"))));
-        if !(qerr <= 1e-6) {
+        if qerr.is_nan() || qerr > 1e-6 {
             rep.failed.push(format!("{}: quaternion 1-|q.q'| {qerr:.3e}", p(&n("mhr_skel_state q"))));
         }
         rep.rel(&p(&n("pred_vertices")), &h.vertices, io.row(&n("pred_vertices"), b), REL);
