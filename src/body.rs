@@ -264,7 +264,7 @@ pub fn mesh_obj(persons: &[PersonEstimate], faces: &[[u32; 3]]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::engine::testing::{assert_close, gpu, Rng};
+    use crate::engine::testing::{assert_close, gpu, Fixture, Rng};
     use crate::model::sam3d::condition::{self, cpu};
     use safetensors::tensor::TensorView;
     use safetensors::{Dtype, SafeTensors};
@@ -320,9 +320,7 @@ mod tests {
     }
 
     fn fixture_f32(file: &str, name: &str) -> Vec<f32> {
-        let b = std::fs::read(format!("{FIX}{file}")).unwrap();
-        let st = SafeTensors::deserialize(&b).unwrap();
-        st.tensor(name).unwrap().data().chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect()
+        Fixture::load(format!("{FIX}{file}")).f32(name)
     }
 
     #[test]
@@ -335,10 +333,10 @@ mod tests {
             BodyEstimator::load(&gpu, &ckpt, &BodyOptions { decoder_heads: Some(2), ..Default::default() }).unwrap();
         assert_eq!(est.faces().len(), 1000);
 
-        let cb = std::fs::read(format!("{FIX}crop.safetensors")).unwrap();
-        let cst = SafeTensors::deserialize(&cb).unwrap();
-        let pixels = cst.tensor("image").unwrap().data().to_vec();
-        let img = RgbImage::new(640, 480, &pixels).unwrap();
+        let crops = Fixture::load(format!("{FIX}crop.safetensors"));
+        let (h, w) = (crops.shape("image")[0], crops.shape("image")[1]);
+        let pixels = crops.u8("image");
+        let img = RgbImage::new(w, h, &pixels).unwrap();
         // The decoder fixture's boxes and K: the crop metadata and CLIFF condition must be its own.
         let boxes = [[100.0, 60.0, 260.0, 460.0], [380.0, 150.0, 600.0, 430.0]];
         let k = Intrinsics::from_matrix([[700.0, 0.0, 330.0], [0.0, 700.0, 235.0], [0.0, 0.0, 1.0]]).unwrap();

@@ -56,18 +56,29 @@ pub fn assert_close(what: &str, got: &[f32], want: &[f32], atol: f32, rtol: f32)
     );
 }
 
-/// Largest |a − b| over two equally long slices (0 for empty ones).
+/// |a − b| for a checker: NaN against a number is infinitely far (so a NaN output never passes a
+/// bound), NaN against NaN (a gap in both) is no difference.
+fn gap(a: f64, b: f64) -> f64 {
+    match (a.is_nan(), b.is_nan()) {
+        (true, true) => 0.0,
+        (false, false) => (a - b).abs(),
+        _ => f64::INFINITY,
+    }
+}
+
+/// Largest |a − b| over two equally long slices (0 for empty ones; NaN on one side only is ∞).
 #[track_caller]
 pub fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
     assert_eq!(a.len(), b.len(), "max_abs_diff: length {} vs {}", a.len(), b.len());
-    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max)
+    a.iter().zip(b).map(|(&x, &y)| gap(x, y)).fold(0.0, f64::max)
 }
 
-/// Largest |got − want| / max(|want|, floor): a relative error that does not blow up at zero.
+/// Largest |got − want| / max(|want|, floor): a relative error that does not blow up at zero
+/// (NaN on one side only is ∞).
 #[track_caller]
 pub fn max_rel_err(got: &[f64], want: &[f64], floor: f64) -> f64 {
     assert_eq!(got.len(), want.len(), "max_rel_err: length {} vs {}", got.len(), want.len());
-    got.iter().zip(want).map(|(g, w)| (g - w).abs() / w.abs().max(floor)).fold(0.0, f64::max)
+    got.iter().zip(want).map(|(&g, &w)| gap(g, w) / w.abs().max(floor)).fold(0.0, f64::max)
 }
 
 /// Assert `got` matches `want` element-wise within `atol + rtol·|want|` (f64), naming the worst element.
@@ -339,5 +350,10 @@ mod tests {
         assert!(msg.contains("element 1"), "{msg}");
         assert_eq!(max_abs_diff(&[1.0, -2.0], &[1.5, -2.0]), 0.5);
         assert!((max_rel_err(&[0.0, 110.0], &[1e-12, 100.0], 1.0) - 0.1).abs() < 1e-12);
+        // A NaN output never passes; a gap recorded on both sides is no difference.
+        assert_eq!(max_abs_diff(&[f64::NAN, 1.0], &[1.0, 1.0]), f64::INFINITY);
+        assert_eq!(max_abs_diff(&[1.0], &[f64::NAN]), f64::INFINITY);
+        assert_eq!(max_abs_diff(&[f64::NAN, 2.0], &[f64::NAN, 2.5]), 0.5);
+        assert_eq!(max_rel_err(&[f64::NAN], &[3.0], 1.0), f64::INFINITY);
     }
 }
