@@ -77,6 +77,23 @@ impl IkModel {
         self.marker_sites.len()
     }
 
+    /// Per marker, whether it moves with a hand joint. While the hand joints are frozen (the
+    /// stages before the full pose) such markers could only be matched by twisting the whole
+    /// arm into a wrong basin, so both solvers leave them out of those stages.
+    pub fn hand_markers(&self) -> Vec<bool> {
+        let m = &self.model;
+        let hand_bodies: Vec<usize> = self
+            .hand_dofs
+            .iter()
+            .filter_map(|&d| m.joints.iter().find(|j| j.dof_adr <= d && d < j.dof_adr + j.nv()))
+            .map(|j| j.body)
+            .collect();
+        self.marker_sites
+            .iter()
+            .map(|&s| hand_bodies.iter().any(|&h| crate::fk::cpu::is_ancestor(m, h, m.sites[s].body)))
+            .collect()
+    }
+
     /// The neutral start state (qpos0, zero deltas and offsets).
     pub fn neutral(&self) -> State {
         State {
@@ -415,22 +432,11 @@ pub fn solve(ik: &IkModel, cfg: &Config, targets: &Targets, start: &State) -> Re
         None
     };
     if flag.is_none() {
-        // Markers that move with the hand joints: while those joints are frozen (the stages
-        // before the full pose), they could only be matched by twisting the whole arm, which
-        // leaves it in a wrong basin the later stages do not climb out of.
-        let hand_bodies: Vec<usize> = ik
-            .hand_dofs
-            .iter()
-            .filter_map(|&d| m.joints.iter().find(|j| j.dof_adr <= d && d < j.dof_adr + j.nv()))
-            .map(|j| j.body)
-            .collect();
-        let on_hand = |k: usize| {
-            let b = m.sites[ik.marker_sites[k]].body;
-            hand_bodies.iter().any(|&h| crate::fk::cpu::is_ancestor(m, h, b))
-        };
+        // Hand-moved markers sit out the stages that freeze the hands (IkModel::hand_markers).
+        let hand = ik.hand_markers();
         for stage in &cfg.stages {
             let dofs = stage_dofs(ik, stage);
-            let staged_used: Vec<usize> = solver.used.iter().copied().filter(|&k| stage.hands || !on_hand(k)).collect();
+            let staged_used: Vec<usize> = solver.used.iter().copied().filter(|&k| stage.hands || !hand[k]).collect();
             let staged = Solver {
                 used: if staged_used.is_empty() { solver.used.clone() } else { staged_used },
                 ..solver.clone()

@@ -272,16 +272,7 @@ fn prepare(ik: &IkModel, cfg: &Config) -> Result<Prepared, GpuLmError> {
     for c in &chains {
         t.extend(c.iter().map(|&b| b as u32));
     }
-    let hand_bodies: Vec<usize> = ik
-        .hand_dofs
-        .iter()
-        .filter_map(|&d| m.joints.iter().find(|j| j.dof_adr <= d && d < j.dof_adr + j.nv()))
-        .map(|j| j.body)
-        .collect();
-    let on_hand = |k: usize| {
-        let b = m.sites[ik.marker_sites[k]].body;
-        hand_bodies.iter().any(|&h| crate::fk::cpu::is_ancestor(m, h, b))
-    };
+    let hand = ik.hand_markers();
     let dof_body: Vec<usize> = (0..nv)
         .map(|d| m.joints.iter().find(|j| j.dof_adr <= d && d < j.dof_adr + j.nv()).map_or(0, |j| j.body))
         .collect();
@@ -332,7 +323,7 @@ fn prepare(ik: &IkModel, cfg: &Config) -> Result<Prepared, GpuLmError> {
         let colmap = colmap_of(&dofs);
         t.extend(&colmap);
         // As on the CPU: markers moved by frozen hand joints sit out the stage.
-        t.extend((0..nm).map(|k| (s.hands || !on_hand(k)) as u32));
+        t.extend((0..nm).map(|k| (s.hands || !hand[k]) as u32));
         let entries = entries_of(s, &dofs, &colmap);
         let mut at = 0u32;
         for e in &entries {
