@@ -1,5 +1,6 @@
 //! The f64 CPU reference of the staged LM solver (one problem at a time).
 
+use super::prior::{PosePrior, PriorError};
 use super::{Config, Solution, Stage, State, Targets};
 use crate::fk::{self, integrate, Params};
 use crate::mjcf::{JointType, Model};
@@ -48,6 +49,8 @@ pub struct IkModel {
     pub locked_dofs: Vec<usize>,
     /// DOFs of the hands and fingers (moved only in stages with `hands`).
     pub hand_dofs: Vec<usize>,
+    /// Quadratic prior on hinge/slide coordinates (coordinate tasks, held and coupled DOFs).
+    pub prior: PosePrior,
 }
 
 impl IkModel {
@@ -69,7 +72,27 @@ impl IkModel {
             marker_sites: b.marker_sites.clone(),
             locked_dofs: b.locked_dofs.clone(),
             hand_dofs,
+            prior: PosePrior::default(),
         }
+    }
+
+    /// Lock hinge/slide DOF `dof` at `value`: it leaves every stage's unknowns, and the neutral
+    /// start (the cold start of every frame) carries `value`.
+    pub fn lock(&mut self, dof: usize, value: f64) -> Result<(), PriorError> {
+        let m = &self.model;
+        let j = m.joints.iter().find(|j| j.dof_adr <= dof && dof < j.dof_adr + j.nv());
+        let Some(j) = j.filter(|j| matches!(j.kind, JointType::Hinge | JointType::Slide)) else {
+            return Err(PriorError::NotScalar { dof, what: "only hinge and slide DOFs can be locked".into() });
+        };
+        if !value.is_finite() {
+            return Err(PriorError::Bad { what: "locked value", value, nonnegative: false });
+        }
+        let adr = j.qpos_adr;
+        self.model.qpos0[adr] = value;
+        if !self.locked_dofs.contains(&dof) {
+            self.locked_dofs.push(dof);
+        }
+        Ok(())
     }
 
     /// Number of markers.
@@ -195,6 +218,7 @@ impl Solver<'_> {
         let mut cost = marker_cost;
         cost += self.cfg.w_scale * st.delta.iter().map(|d| d * d).sum::<f64>();
         cost += self.cfg.w_offset * st.offsets.iter().map(|o| o * o).sum::<f64>();
+        cost += self.ik.prior.cost(&st.qpos);
         for j in &m.joints {
             match j.kind {
                 JointType::Hinge | JointType::Slide if j.limited => {
@@ -312,6 +336,14 @@ impl Solver<'_> {
             let a = dofs.len() + gi;
             h[a * np + a] += self.cfg.w_scale;
             g[a] += self.cfg.w_scale * st.delta[gi];
+        }
+        if !self.ik.prior.is_empty() {
+            // Lower and upper entries both land; the copy below keeps the lower ones.
+            let mut col = vec![None; nv];
+            for (a, &d) in dofs.iter().enumerate() {
+                col[d] = Some(a);
+            }
+            self.ik.prior.add_to(&st.qpos, &col, &mut h, &mut g, np);
         }
         for a in 0..np {
             for b in 0..a {

@@ -7,6 +7,8 @@
 //! - scale prior `√w_scale · δ_g`, offset prior `√w_offset · o_k`;
 //! - joint limits: `√w_limit · violation` of each limited hinge/slide, and of each ball joint's
 //!   rotation angle beyond its cone;
+//! - the coordinate prior of the model ([`prior`]: coordinate tasks, coordinates held at a
+//!   value or coupled in a ratio);
 //! - locked DOFs (B3D-99's knee rotation and adduction) are held at their start value.
 //!
 //! Pose steps live in the tangent space (free and ball joints rotate by body-frame angular
@@ -17,9 +19,11 @@
 
 pub mod cpu;
 pub mod gpu;
+pub mod prior;
 pub mod shared;
 
 pub use cpu::{solve, IkModel, LmError};
+pub use prior::{PosePrior, PriorEntry, PriorError};
 
 /// Runs a future whose work never suspends (CPU solves behind an async API, such as
 /// [`shared::fit_subject_batched`] with the CPU solver) by polling it once.
