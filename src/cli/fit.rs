@@ -182,6 +182,9 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
             format!("; {} flagged:\n  {}", flagged.len(), flagged.join("\n  "))
         }
     );
+    for n in &result.notes {
+        eprintln!("note: {n}");
+    }
     for f in files {
         println!("wrote {}", f.display());
     }

@@ -106,6 +106,9 @@ pub struct FitResult {
     pub marker_sites: Vec<usize>,
     /// Sign conventions of the OpenSim-named `.mot` columns.
     pub mot: MotStyle,
+    /// What a lab should know about this fit (dropped markers, held coordinates, setup items
+    /// ignored, suspicious frames), one sentence each; the CLI prints them, the JSON keeps them.
+    pub notes: Vec<String>,
 }
 
 /// Targets of frame `f` in marker-set order (missing = NaN, weight 0; else the set's weight).
@@ -332,6 +335,7 @@ pub async fn fit_trajectory_async(
         marker_names: opts.markerset.names(),
         marker_sites: ik.marker_sites.clone(),
         mot: opts.mot,
+        notes: Vec::new(),
     })
 }
 

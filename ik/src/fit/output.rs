@@ -215,6 +215,7 @@ fn json_text(fit: &FitResult) -> Result<String, serde_json::Error> {
         "unknown_markers": fit.names.unknown,
         "absent_markers": fit.names.absent,
         "shared": shared,
+        "notes": fit.notes,
         "frames": frames,
     });
     serde_json::to_string_pretty(&v)
