@@ -51,6 +51,10 @@ pub struct Args {
     /// Frames used to fit the shared scale.
     #[arg(long, default_value_t = 8)]
     scale_frames: usize,
+    /// Fit every coordinate freely, also those the markers do not determine (by default they
+    /// are held at neutral, coupled or pulled toward neutral, and listed; docs/fit.md).
+    #[arg(long)]
+    fit_undetermined: bool,
     /// Skip the PNG plot.
     #[arg(long)]
     no_plot: bool,
@@ -137,6 +141,7 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
         cold: with_iterations(Config::cold(), &args.cold_iterations),
         warm: with_iterations(Config::warm(), &args.warm_iterations),
         scale_frames: args.scale_frames,
+        hold_undetermined: !args.fit_undetermined,
         ..FitOptions::default()
     };
     let bar = indicatif::ProgressBar::new(0);

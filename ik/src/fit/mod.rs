@@ -8,6 +8,7 @@
 //! build awaits the batched GPU solver's read-back there, which cannot block).
 
 pub mod example;
+pub mod observe;
 mod output;
 mod root;
 
@@ -40,6 +41,9 @@ pub enum FitError {
     /// The solver refused its input.
     #[error(transparent)]
     Solver(#[from] lm::LmError),
+    /// A coordinate prior could not be built.
+    #[error(transparent)]
+    Prior(#[from] lm::PriorError),
     /// A solver returned no solution for a frame.
     #[error("the solver returned no solution for frame {0}")]
     NoSolution(usize),
@@ -73,6 +77,10 @@ pub struct FitOptions {
     pub markerset: MarkerSet,
     /// Sign conventions of the OpenSim-named `.mot` columns.
     pub mot: MotStyle,
+    /// Hold coordinates the markers do not determine at neutral, couple indistinguishable
+    /// ones and pull weak ones toward neutral ([`observe`]); `false` fits every coordinate
+    /// freely, as if the markers determined them all.
+    pub hold_undetermined: bool,
 }
 
 impl Default for FitOptions {
@@ -85,6 +93,7 @@ impl Default for FitOptions {
             rounds: 2,
             markerset: MarkerSet::movi(),
             mot: MotStyle::default(),
+            hold_undetermined: true,
         }
     }
 }
@@ -106,6 +115,8 @@ pub struct FitResult {
     pub marker_sites: Vec<usize>,
     /// Sign conventions of the OpenSim-named `.mot` columns.
     pub mot: MotStyle,
+    /// What the markers determine of each coordinate and what the fit did with it.
+    pub observability: observe::Observability,
     /// What a lab should know about this fit (dropped markers, held coordinates, setup items
     /// ignored, suspicious frames), one sentence each; the CLI prints them, the JSON keeps them.
     pub notes: Vec<String>,
@@ -259,13 +270,23 @@ pub async fn fit_trajectory_async(
     if traj.is_empty() {
         return Err(FitError::Empty);
     }
-    let ik = opts.markerset.ik_model()?;
+    let mut ik = opts.markerset.ik_model()?;
     let map = crate::markers::names::map_names(&traj.names, &opts.markerset.names());
     if map.matched() == 0 {
         return Err(FitError::NoMarkers(traj.names.join(", ")));
     }
     let set_weights = opts.markerset.weights();
     let all: Vec<Targets> = (0..traj.len()).map(|f| targets(&map, traj, f, &set_weights)).collect();
+    let mut notes = Vec::new();
+    let observability = if opts.hold_undetermined {
+        let obs = observe::analyse(&ik, &observe::observed(&all));
+        observe::apply(&mut ik, &obs)?;
+        notes.extend(obs.notes());
+        obs
+    } else {
+        observe::Observability::default()
+    };
+    let ik = ik;
     let start_of = |t: &Targets| root::initialise(&ik, t);
     let n = all.len();
     let total = n + if opts.shared_scale { opts.scale_frames.min(n) } else { 0 };
@@ -335,7 +356,8 @@ pub async fn fit_trajectory_async(
         marker_names: opts.markerset.names(),
         marker_sites: ik.marker_sites.clone(),
         mot: opts.mot,
-        notes: Vec::new(),
+        observability,
+        notes,
     })
 }
 

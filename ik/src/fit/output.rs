@@ -216,6 +216,7 @@ fn json_text(fit: &FitResult) -> Result<String, serde_json::Error> {
         "absent_markers": fit.names.absent,
         "shared": shared,
         "notes": fit.notes,
+        "coordinates": fit.observability.coordinates,
         "frames": frames,
     });
     serde_json::to_string_pretty(&v)
