@@ -32,10 +32,24 @@ fn builtin_set_is_b3d99s_own_markers_and_reuses_its_sites() {
 fn add_and_replace_by_name() {
     let mut set = MarkerSet::movi();
     let n = set.len();
-    let extra = Marker { name: "RPAT".into(), body: "tibia_r".into(), location: [0.07, -0.02, 0.0], weight: Some(2.0) };
+    let extra = Marker {
+        name: "RPAT".into(),
+        body: "tibia_r".into(),
+        location: [0.07, -0.02, 0.0],
+        weight: Some(2.0),
+        fixed: false,
+        opensim_body: None,
+    };
     assert!(set.insert(extra.clone()).is_none());
     assert_eq!(set.len(), n + 1);
-    let moved = Marker { name: "lknem".into(), body: "tibia_l".into(), location: [0.0, 0.01, -0.06], weight: None };
+    let moved = Marker {
+        name: "lknem".into(),
+        body: "tibia_l".into(),
+        location: [0.0, 0.01, -0.06],
+        weight: None,
+        fixed: false,
+        opensim_body: None,
+    };
     let old = set.insert(moved.clone()).unwrap();
     assert_eq!(old.location, [0.0, 0.0, -0.05]);
     assert_eq!(set.len(), n + 1);
@@ -49,7 +63,14 @@ fn add_and_replace_by_name() {
     assert_eq!(ik.model.sites.len(), base + 2);
     assert_eq!(set.weights()[n], 2.0);
     let mut bad = set.clone();
-    bad.insert(Marker { name: "X".into(), body: "femur".into(), location: [0.0; 3], weight: None });
+    bad.insert(Marker {
+        name: "X".into(),
+        body: "femur".into(),
+        location: [0.0; 3],
+        weight: None,
+        fixed: false,
+        opensim_body: None,
+    });
     assert!(matches!(bad.ik_model(), Err(MarkerSetError::NotB3d99Body { marker, .. }) if marker == "X"));
     let mut other = MarkerSet::new();
     other.insert(extra);
@@ -61,8 +82,22 @@ const B3D99_LKNEM: usize = 19;
 #[test]
 fn appended_sites_move_with_their_body() {
     let mut set = MarkerSet::new();
-    set.insert(Marker { name: "A".into(), body: "tibia_r".into(), location: [0.05, -0.1, 0.02], weight: None });
-    set.insert(Marker { name: "B".into(), body: "pelvis".into(), location: [0.0, 0.0, 0.0], weight: None });
+    set.insert(Marker {
+        name: "A".into(),
+        body: "tibia_r".into(),
+        location: [0.05, -0.1, 0.02],
+        weight: None,
+        fixed: false,
+        opensim_body: None,
+    });
+    set.insert(Marker {
+        name: "B".into(),
+        body: "pelvis".into(),
+        location: [0.0, 0.0, 0.0],
+        weight: None,
+        fixed: false,
+        opensim_body: None,
+    });
     let ik = set.ik_model().unwrap();
     let b = B3d99::get();
     let mut q = b.neutral();

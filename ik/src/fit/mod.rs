@@ -9,7 +9,9 @@
 
 pub mod example;
 mod output;
+pub mod placement;
 mod root;
+pub mod setup;
 
 pub use output::{mot_columns, opensim_angles, opensim_names, write_outputs, MotStyle};
 
@@ -46,6 +48,12 @@ pub enum FitError {
     /// The GPU solver failed.
     #[error(transparent)]
     GpuSolver(#[from] lm::gpu::GpuLmError),
+    /// The static-trial placement cannot run.
+    #[error("static trial: {0}")]
+    Placement(String),
+    /// A coordinate task or lock of the OpenSim setup was refused.
+    #[error(transparent)]
+    Coordinates(#[from] setup::SetupError),
     /// Writing an output failed.
     #[error("{file}: {msg}")]
     Write {
@@ -73,6 +81,11 @@ pub struct FitOptions {
     pub markerset: MarkerSet,
     /// Sign conventions of the OpenSim-named `.mot` columns.
     pub mot: MotStyle,
+    /// Scales and marker offsets from a static trial, frozen for the trial (replaces the
+    /// shared-scale fit; [`placement`]).
+    pub placement: Option<placement::Placement>,
+    /// OpenSim coordinate tasks and locked coordinates ([`setup`]).
+    pub coordinates: setup::CoordinateSetup,
 }
 
 impl Default for FitOptions {
@@ -85,6 +98,8 @@ impl Default for FitOptions {
             rounds: 2,
             markerset: MarkerSet::movi(),
             mot: MotStyle::default(),
+            placement: None,
+            coordinates: setup::CoordinateSetup::default(),
         }
     }
 }
@@ -106,6 +121,8 @@ pub struct FitResult {
     pub marker_sites: Vec<usize>,
     /// Sign conventions of the OpenSim-named `.mot` columns.
     pub mot: MotStyle,
+    /// The static-trial placement, when the fit had one.
+    pub placement: Option<placement::PlacementFit>,
     /// What a lab should know about this fit (dropped markers, held coordinates, setup items
     /// ignored, suspicious frames), one sentence each; the CLI prints them, the JSON keeps them.
     pub notes: Vec<String>,
@@ -259,7 +276,8 @@ pub async fn fit_trajectory_async(
     if traj.is_empty() {
         return Err(FitError::Empty);
     }
-    let ik = opts.markerset.ik_model()?;
+    let mut ik = opts.markerset.ik_model()?;
+    let mut notes = opts.coordinates.apply(&mut ik)?;
     let map = crate::markers::names::map_names(&traj.names, &opts.markerset.names());
     if map.matched() == 0 {
         return Err(FitError::NoMarkers(traj.names.join(", ")));
@@ -268,9 +286,16 @@ pub async fn fit_trajectory_async(
     let all: Vec<Targets> = (0..traj.len()).map(|f| targets(&map, traj, f, &set_weights)).collect();
     let start_of = |t: &Targets| root::initialise(&ik, t);
     let n = all.len();
-    let total = n + if opts.shared_scale { opts.scale_frames.min(n) } else { 0 };
+    let total = n + if opts.shared_scale && opts.placement.is_none() { opts.scale_frames.min(n) } else { 0 };
     let mut done = 0;
-    let shared = if opts.shared_scale {
+    let placed = match &opts.placement {
+        Some(p) => Some(placement::fit_static(&ik, &opts.markerset, &opts.cold, p, &all)?),
+        None => None,
+    };
+    let shared = if let Some(p) = &placed {
+        notes.extend(p.notes.iter().cloned());
+        Some(p.shared.clone())
+    } else if opts.shared_scale {
         // Evenly spaced frames with the most markers carry the subject's proportions.
         let k = opts.scale_frames.clamp(1, n);
         let picks: Vec<usize> = (0..k).map(|i| i * n / k).collect();
@@ -335,7 +360,8 @@ pub async fn fit_trajectory_async(
         marker_names: opts.markerset.names(),
         marker_sites: ik.marker_sites.clone(),
         mot: opts.mot,
-        notes: Vec::new(),
+        placement: placed,
+        notes,
     })
 }
 

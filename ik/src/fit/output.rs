@@ -216,6 +216,7 @@ fn json_text(fit: &FitResult) -> Result<String, serde_json::Error> {
         "absent_markers": fit.names.absent,
         "shared": shared,
         "notes": fit.notes,
+        "placement": super::placement::json(fit),
         "frames": frames,
     });
     serde_json::to_string_pretty(&v)

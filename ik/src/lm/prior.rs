@@ -220,3 +220,73 @@ mod tests {
         assert!(matches!(p.couple(m, &[d], &[1.0], 1.0), Err(PriorError::Coupling { .. })));
     }
 }
+
+impl PosePrior {
+    /// Hold the sum of `dofs` near `value` with `weight` (cost `weight · (Σ q_i − value)²`, an
+    /// OpenSim coordinate task on a joint B3D-99 splits into levels, e.g. `lumbar_extension`
+    /// over the five lumbar levels). The targets of `dofs` are re-centred on `value` split in
+    /// `ratios` (any other entry on these DOFs then acts around the new targets); the split
+    /// itself is left free.
+    pub fn hold_sum(
+        &mut self,
+        m: &Model,
+        dofs: &[usize],
+        ratios: &[f64],
+        value: f64,
+        weight: f64,
+    ) -> Result<(), PriorError> {
+        let sum: f64 = ratios.iter().sum();
+        if dofs.is_empty() || ratios.len() != dofs.len() || sum == 0.0 || !sum.is_finite() {
+            return Err(PriorError::Coupling { dofs: dofs.len(), ratios: ratios.len(), sum });
+        }
+        for &d in dofs {
+            Self::scalar(m, d)?;
+        }
+        check("prior value", value, false)?;
+        check("prior weight", weight, true)?;
+        self.init(m);
+        for (&d, r) in dofs.iter().zip(ratios) {
+            self.target[d] = value * r / sum;
+        }
+        for &a in dofs {
+            for &b in dofs {
+                self.add(a, b, weight);
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod hold_sum_tests {
+    use super::*;
+
+    #[test]
+    fn hold_sum_costs_the_squared_sum_error_and_leaves_the_split_free() {
+        let b = crate::b3d99::B3d99::get();
+        let m = &b.model;
+        let dofs: Vec<usize> = crate::b3d99::table::LUMBAR_LEVELS
+            .iter()
+            .map(|l| m.joints[m.joint_id(&format!("{l}_extension")).unwrap()].dof_adr)
+            .collect();
+        let mut p = PosePrior::default();
+        p.hold_sum(m, &dofs, &[1.0; 5], 0.3, 2.0).unwrap();
+        let mut q = m.qpos0.clone();
+        // Any split of 0.3 costs nothing; 0.4 in all costs 2 · 0.1².
+        for (i, &d) in dofs.iter().enumerate() {
+            q[p.qpos_of[d]] = [0.3, 0.0, -0.1, 0.05, 0.05][i];
+        }
+        assert!(p.cost(&q).abs() < 1e-15, "{}", p.cost(&q));
+        q[p.qpos_of[dofs[2]]] += 0.1;
+        assert!((p.cost(&q) - 0.02).abs() < 1e-12, "{}", p.cost(&q));
+        let mut h = vec![0.0; m.nv * m.nv];
+        let mut g = vec![0.0; m.nv];
+        let col: Vec<Option<usize>> = (0..m.nv).map(Some).collect();
+        p.add_to(&q, &col, &mut h, &mut g, m.nv);
+        for &d in &dofs {
+            assert!((g[d] - 2.0 * 0.1).abs() < 1e-12, "{d}: {}", g[d]);
+        }
+        assert!(matches!(p.hold_sum(m, &dofs, &[1.0], 0.0, 1.0), Err(PriorError::Coupling { .. })));
+        assert!(matches!(p.hold_sum(m, &[0], &[1.0], 0.0, 1.0), Err(PriorError::NotScalar { .. })));
+    }
+}

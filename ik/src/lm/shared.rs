@@ -24,11 +24,18 @@ fn used(t: &Targets) -> Vec<usize> {
         .collect()
 }
 
-fn cost(ik: &IkModel, cfg: &Config, frames: &[(&[f64], &Targets)], delta: &[f64], offsets: &[f64]) -> f64 {
+fn cost(
+    ik: &IkModel,
+    cfg: &Config,
+    frames: &[(&[f64], &Targets)],
+    delta: &[f64],
+    offsets: &[f64],
+    w_site: &[f64],
+) -> f64 {
     let m = &ik.model;
     let Ok(scales) = ik.scale.body_scales(delta) else { return f64::INFINITY };
     let mut c = cfg.w_scale * delta.iter().map(|d| d * d).sum::<f64>()
-        + cfg.w_offset * offsets.iter().map(|o| o * o).sum::<f64>();
+        + offsets.chunks(3).zip(w_site).map(|(o, w)| w * o.iter().map(|v| v * v).sum::<f64>()).sum::<f64>();
     for (q, t) in frames {
         let Ok(out) = fk::forward(m, q, &Params { scales: Some(&scales), offsets: Some(offsets) }) else {
             return f64::INFINITY;
@@ -50,8 +57,34 @@ pub fn fit_shared(
     start: &Shared,
     iterations: usize,
 ) -> Result<Shared, LmError> {
+    fit_shared_weighted(ik, cfg, frames, start, iterations, None)
+}
+
+/// [`fit_shared`] with a per-marker offset prior: `offset_weights[k]` (on o², metres) for
+/// marker `k` instead of `cfg.w_offset` (a static-trial placement trusts markers on bony
+/// landmarks more, [`crate::fit::placement`]); `None` = `cfg.w_offset` for all.
+pub fn fit_shared_weighted(
+    ik: &IkModel,
+    cfg: &Config,
+    frames: &[(&[f64], &Targets)],
+    start: &Shared,
+    iterations: usize,
+    offset_weights: Option<&[f64]>,
+) -> Result<Shared, LmError> {
     let m = &ik.model;
     let (ng, ns, nb) = (ik.scale.ngroups(), m.sites.len(), m.bodies.len());
+    let mut w_site = vec![cfg.w_offset; ns];
+    if let Some(w) = offset_weights {
+        if w.len() != ik.nmarkers() {
+            return Err(LmError::Length { what: "offset weights", expected: ik.nmarkers(), got: w.len() });
+        }
+        for (k, &s) in ik.marker_sites.iter().enumerate() {
+            if !w[k].is_finite() || w[k] < 0.0 {
+                return Err(LmError::NotFinite { what: "offset weights", index: k });
+            }
+            w_site[s] = w[k];
+        }
+    }
     for (q, t) in frames {
         if q.len() != m.nq {
             return Err(LmError::Length { what: "qpos", expected: m.nq, got: q.len() });
@@ -66,7 +99,7 @@ pub fn fit_shared(
     }
     let mut delta = start.delta.clone();
     let mut offsets = start.offsets.clone();
-    let mut c = cost(ik, cfg, frames, &delta, &offsets);
+    let mut c = cost(ik, cfg, frames, &delta, &offsets, &w_site);
     let mut lambda = cfg.damping;
     for _ in 0..iterations {
         let scales = ik.scale.body_scales(&delta).map_err(|_| LmError::NotFinite { what: "delta", index: 0 })?;
@@ -129,9 +162,9 @@ pub fn fit_shared(
         let mut dd = vec![0.0; ns];
         for site in (0..ns).filter(|&i| touched[i]) {
             for j in 0..3 {
-                go[site][j] += cfg.w_offset * offsets[3 * site + j];
+                go[site][j] += w_site[site] * offsets[3 * site + j];
             }
-            dd[site] = (dsum[site] + cfg.w_offset) * (1.0 + lambda);
+            dd[site] = (dsum[site] + w_site[site]) * (1.0 + lambda);
             for a in 0..ng {
                 let ga = a_blk[site * ng + a];
                 rhs[a] += (ga[0] * go[site][0] + ga[1] * go[site][1] + ga[2] * go[site][2]) / dd[site];
@@ -156,7 +189,7 @@ pub fn fit_shared(
                 no[3 * site + j] -= (go[site][j] + atdp) / dd[site];
             }
         }
-        let nc = cost(ik, cfg, frames, &nd, &no);
+        let nc = cost(ik, cfg, frames, &nd, &no, &w_site);
         if nc < c {
             let rel = (c - nc) / c.max(1e-300);
             delta = nd;

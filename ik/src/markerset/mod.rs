@@ -101,6 +101,13 @@ pub struct Marker {
     pub location: [f64; 3],
     /// IK weight on the squared distance (`None` = 1).
     pub weight: Option<f64>,
+    /// On a bony landmark: a static-trial placement keeps its location (OpenSim's
+    /// `<fixed>true</fixed>`; see [`crate::fit::placement`]); other markers are placed.
+    pub fixed: bool,
+    /// The OpenSim body the marker was imported from when the import moved it onto another
+    /// B3D-99 body (`torso`, `patella_*`; [`opensim::map_body`]), so a written marker set
+    /// ([`opensim::markerset_xml`]) puts it back there; `None` = its B3D-99 body.
+    pub opensim_body: Option<String>,
 }
 
 impl Marker {
@@ -133,7 +140,7 @@ impl MarkerSet {
             .map(|(name, &s)| {
                 let site = &b.model.sites[s];
                 let body = b.model.bodies[site.body].name.clone().unwrap_or_default();
-                Marker { name: name.clone(), body, location: site.pos, weight: None }
+                Marker { name: name.clone(), body, location: site.pos, weight: None, fixed: false, opensim_body: None }
             })
             .collect();
         MarkerSet { markers }

@@ -203,6 +203,16 @@ fn body_of_frame(path: &str) -> String {
     p.strip_prefix("bodyset/").unwrap_or(p).to_string()
 }
 
+fn parse_bool(t: &str) -> Option<bool> {
+    if t.eq_ignore_ascii_case("true") {
+        Some(true)
+    } else if t.eq_ignore_ascii_case("false") {
+        Some(false)
+    } else {
+        None
+    }
+}
+
 fn parse_doc<'i>(text: &'i str, file: &str) -> Result<Document<'i>, MarkerSetError> {
     Document::parse(text).map_err(|e| MarkerSetError::Xml {
         file: file.into(),
@@ -288,8 +298,15 @@ pub fn parse_markerset(text: &str, file: &str, opts: ImportOptions) -> Result<Im
                 });
             }
         };
+        let fixed = match child_text(node, "fixed") {
+            None => false,
+            Some(t) => {
+                parse_bool(t).ok_or_else(|| xml(node, format!("{what}: <fixed> must be true or false, found `{t}`")))?
+            }
+        };
+        let moved = matches!(fate, Fate::ReExpressed { .. }).then(|| opensim_body.clone());
         report.entries.push(entry(Some(body.clone()), fate));
-        set.insert(Marker { name: name.into(), body, location: loc, weight: None });
+        set.insert(Marker { name: name.into(), body, location: loc, weight: None, fixed, opensim_body: moved });
     }
     if report.entries.is_empty() {
         return Err(xml(set_node, "<MarkerSet> has no <Marker> elements".into()));
@@ -342,9 +359,8 @@ pub fn parse_ik_tasks(text: &str, file: &str) -> Result<(Vec<IkMarkerTask>, usiz
                 let what = format!("<IKMarkerTask name=\"{name}\">");
                 let apply = match child_text(node, "apply") {
                     None => true,
-                    Some(t) if t.eq_ignore_ascii_case("true") => true,
-                    Some(t) if t.eq_ignore_ascii_case("false") => false,
-                    Some(t) => return Err(xml(node, format!("{what}: <apply> must be true or false, found `{t}`"))),
+                    Some(t) => parse_bool(t)
+                        .ok_or_else(|| xml(node, format!("{what}: <apply> must be true or false, found `{t}`")))?,
                 };
                 let weight = match child_text(node, "weight") {
                     None => 0.0,
@@ -411,4 +427,208 @@ pub fn apply_ik_tasks(set: &mut MarkerSet, tasks: &[IkMarkerTask]) -> Result<Vec
     notes.insert(0, format!("{applied} of {} markers weighted from {} IK marker tasks", set.len(), tasks.len()));
     set.validate()?;
     Ok(notes)
+}
+
+/// Where a marker of `set` goes in an OpenSim file: its OpenSim body and the location in that
+/// body's frame, inverting [`map_body`] for markers the import re-expressed (torso, patella).
+pub fn opensim_location(marker: &Marker) -> (String, [f64; 3]) {
+    let Some(body) = &marker.opensim_body else { return (marker.body.clone(), marker.location) };
+    let offset = match map_body(body, marker.location) {
+        // The torso mapping depends on the height: undo the one the marker's B3D-99 body says.
+        BodyMapping::Offset { .. } if body == "torso" && marker.body == "head" => HEAD_IN_TORSO,
+        BodyMapping::Offset { .. } if body == "torso" => THORAX_IN_TORSO,
+        BodyMapping::Offset { offset, .. } => offset,
+        _ => [0.0; 3],
+    };
+    let l = marker.location;
+    (body.clone(), [l[0] + offset[0], l[1] + offset[1], l[2] + offset[2]])
+}
+
+fn xml_escape(s: &str) -> String {
+    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
+}
+
+/// `set` as an OpenSim 4 MarkerSet file (`<socket_parent_frame>/bodyset/…`, `<location>`,
+/// `<fixed>`), each marker on its OpenSim body ([`opensim_location`]); [`parse_markerset`] reads
+/// it back to the same set. A thorax marker placed above the neck joint's height (y > 0.54146 in
+/// the torso frame) would read back onto the head: the import splits the torso there.
+pub fn markerset_xml(set: &MarkerSet, name: &str) -> String {
+    let mut s = format!(
+        "<?xml version=\"1.0\" encoding=\"UTF-8\" ?>\n<OpenSimDocument Version=\"40000\">\n\t<MarkerSet name=\"{}\">\n\t\t<objects>\n",
+        xml_escape(name)
+    );
+    for m in set.markers() {
+        let (body, p) = opensim_location(m);
+        s += &format!(
+            "\t\t\t<Marker name=\"{}\">\n\t\t\t\t<socket_parent_frame>/bodyset/{}</socket_parent_frame>\n\t\t\t\t<location>{:.9} {:.9} {:.9}</location>\n\t\t\t\t<fixed>{}</fixed>\n\t\t\t</Marker>\n",
+            xml_escape(&m.name),
+            xml_escape(&body),
+            p[0],
+            p[1],
+            p[2],
+            m.fixed
+        );
+    }
+    s += "\t\t</objects>\n\t\t<groups />\n\t</MarkerSet>\n</OpenSimDocument>\n";
+    s
+}
+
+/// What an `IKCoordinateTask` holds its coordinate to (`<value_type>`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum CoordinateValue {
+    /// `default_value` (OpenSim's default): the coordinate's `<default_value>` in the model.
+    Default,
+    /// `manual_value`: `<value>`, in the coordinate's internal units (radians or metres).
+    Manual(f64),
+    /// `from_file`: a coordinate trajectory from a motion file (not supported: ignored with a note).
+    FromFile,
+}
+
+/// One `<IKCoordinateTask>` of an IK setup.
+#[derive(Debug, Clone, PartialEq)]
+pub struct IkCoordinateTask {
+    /// Coordinate name.
+    pub name: String,
+    /// `<apply>` (OpenSim's default: true).
+    pub apply: bool,
+    /// `<weight>` (OpenSim's default: 0), on (q − value)².
+    pub weight: f64,
+    /// `<value_type>` with `<value>`.
+    pub value: CoordinateValue,
+    /// 1-based line of the element.
+    pub line: u32,
+}
+
+/// The tasks of an OpenSim IK setup or task-set file.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct IkSetup {
+    /// `<IKMarkerTask>`s.
+    pub marker_tasks: Vec<IkMarkerTask>,
+    /// `<IKCoordinateTask>`s.
+    pub coordinate_tasks: Vec<IkCoordinateTask>,
+}
+
+fn weight_of(node: Node, what: &str) -> Result<f64, String> {
+    match child_text(node, "weight") {
+        None => Ok(0.0),
+        Some(t) => t
+            .parse::<f64>()
+            .ok()
+            .filter(|w| w.is_finite() && *w >= 0.0)
+            .ok_or_else(|| format!("{what}: <weight> must be a finite number ≥ 0, found `{t}`")),
+    }
+}
+
+/// Marker and coordinate tasks of an OpenSim IK setup or `<IKTaskSet>` file (at least one task
+/// of either kind).
+pub fn parse_ik_setup(text: &str, file: &str) -> Result<IkSetup, MarkerSetError> {
+    let doc = parse_doc(text, file)?;
+    let xml =
+        |node: Node, message: String| MarkerSetError::Xml { file: file.into(), line: line_of(&doc, node), message };
+    let coordinate_tasks =
+        doc.descendants()
+            .filter(|n| n.is_element() && n.tag_name().name() == "IKCoordinateTask")
+            .map(|node| {
+                let name = node
+                    .attribute("name")
+                    .map(str::trim)
+                    .filter(|s| !s.is_empty())
+                    .ok_or_else(|| xml(node, "<IKCoordinateTask> without a name attribute".into()))?;
+                let what = format!("<IKCoordinateTask name=\"{name}\">");
+                let apply = match child_text(node, "apply") {
+                    None => true,
+                    Some(t) => parse_bool(t)
+                        .ok_or_else(|| xml(node, format!("{what}: <apply> must be true or false, found `{t}`")))?,
+                };
+                let weight = weight_of(node, &what).map_err(|m| xml(node, m))?;
+                let value = match child_text(node, "value_type").unwrap_or("default_value") {
+                    "default_value" => CoordinateValue::Default,
+                    "from_file" => CoordinateValue::FromFile,
+                    "manual_value" => {
+                        let t = child_text(node, "value").unwrap_or("0");
+                        let v = t.parse::<f64>().ok().filter(|v| v.is_finite()).ok_or_else(|| {
+                            xml(node, format!("{what}: <value> must be a finite number, found `{t}`"))
+                        })?;
+                        CoordinateValue::Manual(v)
+                    }
+                    other => {
+                        return Err(xml(
+                            node,
+                            format!(
+                            "{what}: <value_type> must be default_value, manual_value or from_file, found `{other}`"
+                        ),
+                        ))
+                    }
+                };
+                Ok(IkCoordinateTask { name: name.into(), apply, weight, value, line: line_of(&doc, node) })
+            })
+            .collect::<Result<Vec<_>, MarkerSetError>>()?;
+    let marker_tasks = match parse_ik_tasks(text, file) {
+        Ok((t, _)) => t,
+        Err(_) if !coordinate_tasks.is_empty() && !text.contains("<IKMarkerTask") => Vec::new(),
+        Err(e) => return Err(e),
+    };
+    Ok(IkSetup { marker_tasks, coordinate_tasks })
+}
+
+/// Read an OpenSim IK setup or task-set file with its coordinate tasks.
+pub fn read_ik_setup(path: &Path) -> Result<IkSetup, MarkerSetError> {
+    let file = path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|e| MarkerSetError::Xml {
+        file: file.clone(),
+        line: 0,
+        message: e.to_string(),
+    })?;
+    parse_ik_setup(&text, &file)
+}
+
+/// One `<Coordinate>` of an `.osim` model.
+#[derive(Debug, Clone, PartialEq)]
+pub struct OsimCoordinate {
+    /// Coordinate name.
+    pub name: String,
+    /// `<default_value>` (OpenSim's default: 0), internal units (radians or metres).
+    pub default_value: f64,
+    /// `<locked>` (OpenSim's default: false).
+    pub locked: bool,
+    /// 1-based line of the element.
+    pub line: u32,
+}
+
+/// The coordinates of an `.osim` model (3.x `<CoordinateSet>` or 4.x `<coordinates>`, found
+/// wherever a `<Coordinate name=…>` is); a file without any (a standalone marker set) gives none.
+pub fn parse_coordinates(text: &str, file: &str) -> Result<Vec<OsimCoordinate>, MarkerSetError> {
+    let doc = parse_doc(text, file)?;
+    let xml =
+        |node: Node, message: String| MarkerSetError::Xml { file: file.into(), line: line_of(&doc, node), message };
+    doc.descendants()
+        .filter(|n| n.is_element() && n.tag_name().name() == "Coordinate" && n.attribute("name").is_some())
+        .map(|node| {
+            let name = node.attribute("name").unwrap_or("").trim();
+            let what = format!("<Coordinate name=\"{name}\">");
+            let default_value = match child_text(node, "default_value") {
+                None => 0.0,
+                Some(t) => t.parse::<f64>().ok().filter(|v| v.is_finite()).ok_or_else(|| {
+                    xml(node, format!("{what}: <default_value> must be a finite number, found `{t}`"))
+                })?,
+            };
+            let locked = match child_text(node, "locked") {
+                None => false,
+                Some(t) => parse_bool(t)
+                    .ok_or_else(|| xml(node, format!("{what}: <locked> must be true or false, found `{t}`")))?,
+            };
+            Ok(OsimCoordinate { name: name.into(), default_value, locked, line: line_of(&doc, node) })
+        })
+        .collect()
+}
+
+/// Read the coordinates of an `.osim` model.
+pub fn read_coordinates(path: &Path) -> Result<Vec<OsimCoordinate>, MarkerSetError> {
+    let file = path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|e| MarkerSetError::Xml {
+        file: file.clone(),
+        line: 0,
+        message: e.to_string(),
+    })?;
+    parse_coordinates(&text, &file)
 }
