@@ -62,9 +62,9 @@ pub struct Placement {
 }
 
 impl Placement {
-    /// The defaults for `trial`: 10 frames, 6 rounds, fixed 10⁴, placed 10⁻³, neutral 10⁻².
+    /// The defaults for `trial`: 10 frames, 10 rounds, fixed 10⁴, placed 10⁻³, neutral 10⁻².
     pub fn new(trial: StaticTrial) -> Self {
-        Placement { trial, frames: 10, rounds: 6, w_fixed: 1e4, w_placed: 1e-3, w_neutral: 1e-2 }
+        Placement { trial, frames: 10, rounds: 10, w_fixed: 1e4, w_placed: 1e-3, w_neutral: 1e-2 }
     }
 }
 
