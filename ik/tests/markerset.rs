@@ -8,7 +8,7 @@ mod pig;
 use b3d_ik::b3d99::B3d99;
 use b3d_ik::fk::{self, Params};
 use b3d_ik::lm::IkModel;
-use b3d_ik::markerset::opensim::{self, Fate, ImportOptions, HEAD_IN_TORSO, THORAX_IN_TORSO};
+use b3d_ik::markerset::opensim::{self, CoordinateValue, Fate, ImportOptions, HEAD_IN_TORSO, THORAX_IN_TORSO};
 use b3d_ik::markerset::{Marker, MarkerSet, MarkerSetError};
 use pig::Form;
 
@@ -277,4 +277,219 @@ fn a_set_on_one_body_is_refused_with_the_reason() {
     }
     assert!(matches!(set.ik_model(), Err(MarkerSetError::OneBody { .. })));
     assert!(matches!(MarkerSet::new().ik_model(), Err(MarkerSetError::Empty)));
+}
+
+/// An IK setup in OpenSim 4's form with coordinate tasks of every value type (and one task
+/// on a ball-joint component, one on the welded toes).
+const SETUP_IK: &str = r#"<?xml version="1.0" encoding="UTF-8" ?>
+<OpenSimDocument Version="40000">
+	<InverseKinematicsTool name="subject01">
+		<model_file>subject01.osim</model_file>
+		<constraint_weight>Inf</constraint_weight>
+		<accuracy>1e-05</accuracy>
+		<IKTaskSet>
+			<objects>
+				<IKMarkerTask name="RASI">
+					<apply>true</apply>
+					<weight>10</weight>
+				</IKMarkerTask>
+				<IKCoordinateTask name="knee_angle_r">
+					<apply>true</apply>
+					<weight>1000</weight>
+					<value_type>manual_value</value_type>
+					<value>-0.5</value>
+				</IKCoordinateTask>
+				<IKCoordinateTask name="ankle_angle_l">
+					<apply>true</apply>
+					<weight>1000</weight>
+					<value_type>default_value</value_type>
+				</IKCoordinateTask>
+				<IKCoordinateTask name="lumbar_bending">
+					<apply>true</apply>
+					<weight>100</weight>
+					<value_type>manual_value</value_type>
+					<value>0.1</value>
+				</IKCoordinateTask>
+				<IKCoordinateTask name="elbow_flex_l">
+					<apply>true</apply>
+					<weight>1</weight>
+					<value_type>from_file</value_type>
+				</IKCoordinateTask>
+				<IKCoordinateTask name="hip_flexion_r">
+					<apply>true</apply>
+					<weight>1</weight>
+					<value_type>manual_value</value_type>
+					<value>0.2</value>
+				</IKCoordinateTask>
+				<IKCoordinateTask name="mtp_angle_r">
+					<apply>true</apply>
+					<weight>1</weight>
+				</IKCoordinateTask>
+				<IKCoordinateTask name="wrist_dev_r">
+					<apply>false</apply>
+					<weight>1</weight>
+				</IKCoordinateTask>
+			</objects>
+			<groups />
+		</IKTaskSet>
+		<marker_file>subject01_walk1.trc</marker_file>
+		<coordinate_file>Unassigned</coordinate_file>
+		<time_range> 0.4 1.6</time_range>
+	</InverseKinematicsTool>
+</OpenSimDocument>
+"#;
+
+/// Joints of a 4.x `.osim` (gait2392-style CustomJoint coordinates) to put before its MarkerSet.
+const JOINTS_V4: &str = r#"		<JointSet name="jointset">
+			<objects>
+				<CustomJoint name="subtalar_r">
+					<socket_parent_frame>talus_r_offset</socket_parent_frame>
+					<socket_child_frame>calcn_r_offset</socket_child_frame>
+					<coordinates>
+						<Coordinate name="subtalar_angle_r">
+							<default_value>0.1</default_value>
+							<default_speed_value>0</default_speed_value>
+							<range>-0.34906585 0.34906585</range>
+							<clamped>true</clamped>
+							<locked>true</locked>
+						</Coordinate>
+					</coordinates>
+				</CustomJoint>
+				<CustomJoint name="ankle_l">
+					<coordinates>
+						<Coordinate name="ankle_angle_l">
+							<default_value>0.2</default_value>
+							<locked>false</locked>
+						</Coordinate>
+					</coordinates>
+				</CustomJoint>
+				<PinJoint name="mtp_r">
+					<coordinates>
+						<Coordinate name="mtp_angle_r">
+							<default_value>0</default_value>
+							<locked>true</locked>
+						</Coordinate>
+					</coordinates>
+				</PinJoint>
+			</objects>
+		</JointSet>
+"#;
+
+fn osim_with_joints() -> String {
+    pig::osim_xml(Form::V4).replacen("\t\t<MarkerSet", &format!("{JOINTS_V4}\t\t<MarkerSet"), 1)
+}
+
+#[test]
+fn ik_setup_coordinate_tasks_of_every_value_type_and_osim_locks_are_read() {
+    let s = opensim::parse_ik_setup(SETUP_IK, "setup.xml").unwrap();
+    assert_eq!(s.marker_tasks.len(), 1);
+    let t = |n: &str| s.coordinate_tasks.iter().find(|t| t.name == n).unwrap();
+    assert_eq!((t("knee_angle_r").value, t("knee_angle_r").weight), (CoordinateValue::Manual(-0.5), 1000.0));
+    assert_eq!(t("ankle_angle_l").value, CoordinateValue::Default);
+    assert_eq!(t("elbow_flex_l").value, CoordinateValue::FromFile);
+    // No <value_type>: OpenSim's default, the model's default value.
+    assert_eq!(t("mtp_angle_r").value, CoordinateValue::Default);
+    assert!(!t("wrist_dev_r").apply);
+    assert_eq!(s.coordinate_tasks.len(), 7);
+    // The legacy reader still counts them.
+    assert_eq!(opensim::parse_ik_tasks(SETUP_IK, "setup.xml").unwrap().1, 7);
+    let bad = SETUP_IK.replacen("<value_type>from_file", "<value_type>from_motion", 1);
+    let e = opensim::parse_ik_setup(&bad, "setup.xml").unwrap_err().to_string();
+    assert!(e.contains("setup.xml:") && e.contains("elbow_flex_l") && e.contains("from_motion"), "{e}");
+
+    let c = opensim::parse_coordinates(&osim_with_joints(), "m.osim").unwrap();
+    let names: Vec<(&str, bool, f64)> = c.iter().map(|c| (c.name.as_str(), c.locked, c.default_value)).collect();
+    assert_eq!(names, [("subtalar_angle_r", true, 0.1), ("ankle_angle_l", false, 0.2), ("mtp_angle_r", true, 0.0)]);
+    // A 3.x CoordinateSet reads the same way; a standalone marker set has no coordinates.
+    let v3 = "<OpenSimDocument Version=\"30000\"><Model><BodySet><objects><Body name=\"calcn_r\"><Joint><CustomJoint>\
+        <CoordinateSet><objects><Coordinate name=\"subtalar_angle_r\"><default_value>-0.05</default_value>\
+        <locked>true</locked></Coordinate></objects></CoordinateSet></CustomJoint></Joint></Body></objects></BodySet>\
+        </Model></OpenSimDocument>";
+    let c3 = opensim::parse_coordinates(v3, "m3.osim").unwrap();
+    assert_eq!((c3[0].name.as_str(), c3[0].locked, c3[0].default_value), ("subtalar_angle_r", true, -0.05));
+    assert!(opensim::parse_coordinates(&pig::markerset_xml(Form::V4), "set.xml").unwrap().is_empty());
+}
+
+#[test]
+fn locked_coordinates_stay_and_coordinate_tasks_hold_in_a_fit() {
+    use b3d_ik::fit::{self, example, setup::CoordinateSetup, FitOptions};
+    use b3d_ik::lm::{Config, Stage, State, Targets};
+    use b3d_ik::markers::MarkerTrajectory;
+    let set = opensim::parse_markerset(&osim_with_joints(), "m.osim", ImportOptions::default()).unwrap().set;
+    let ik = set.ik_model().unwrap();
+    let mut rng = b3d_ik::engine::rng::Rng::new(3);
+    let truth: Vec<State> =
+        example::truth().into_iter().step_by(4).take(3).map(|s| State { offsets: Vec::new(), ..s }).collect();
+    let frames = truth.iter().map(|s| Targets::synthetic(&ik, s, 0.001, &mut rng).unwrap().positions).collect();
+    let traj = MarkerTrajectory { names: set.names(), times: vec![0.0, 0.2, 0.4], rate: Some(5.0), frames };
+    let setup = CoordinateSetup {
+        tasks: opensim::parse_ik_setup(SETUP_IK, "setup.xml").unwrap().coordinate_tasks,
+        coordinates: opensim::parse_coordinates(&osim_with_joints(), "m.osim").unwrap(),
+        knee_flexion_negative: true,
+    };
+    let short = |c: Config, n| Config { stages: c.stages.iter().map(|s| Stage { iterations: n, ..*s }).collect(), ..c };
+    let opts = FitOptions {
+        markerset: set,
+        coordinates: setup,
+        cold: short(Config::cold(), 60),
+        warm: short(Config::warm(), 40),
+        scale_frames: 2,
+        rounds: 1,
+        ..FitOptions::default()
+    };
+    let fit = fit::fit_trajectory(&traj, &opts, |_, _| {}).unwrap();
+    let b = B3d99::get();
+    let q = |s: &b3d_ik::lm::Solution, n: &str| s.state.qpos[b.qpos_of(n).unwrap()];
+    for s in &fit.frames {
+        assert_eq!(q(s, "subtalar_angle_r"), 0.1, "locked in the .osim");
+        // gait2392's knee_angle_r = −0.5 is 0.5 of flexion.
+        assert!((q(s, "knee_angle_r") - 0.5).abs() < 0.02, "knee {}", q(s, "knee_angle_r"));
+        assert!((q(s, "ankle_angle_l") - 0.2).abs() < 0.02, "ankle (default value) {}", q(s, "ankle_angle_l"));
+        let bending: f64 = b3d_ik::b3d99::table::LUMBAR_LEVELS.iter().map(|l| q(s, &format!("{l}_bending"))).sum();
+        assert!((bending - 0.1).abs() < 0.01, "lumbar bending {bending}");
+    }
+    let notes = fit.notes.join("\n");
+    eprintln!("{notes}");
+    for (n, why) in [
+        ("subtalar_angle_r", "locked"),
+        ("elbow_flex_l", "from_file"),
+        ("hip_flexion_r", "ball joint"),
+        ("wrist_dev_r", "apply false"),
+        ("lumbar_bending", "lumbar levels"),
+    ] {
+        assert!(notes.lines().any(|l| l.contains(n) && l.contains(why)), "no note on {n} ({why}):\n{notes}");
+    }
+    // mtp_angle_r: locked in the model and tasked, neither applicable to welded toes.
+    if b.qpos_of("mtp_angle_r").is_none() {
+        assert!(notes.lines().any(|l| l.contains("mtp_angle_r") && l.contains("welded")), "{notes}");
+    }
+}
+
+#[test]
+fn fixed_flags_are_read_and_a_written_set_reads_back_the_same() {
+    let text = pig::osim_xml(Form::V4).replacen(
+        "<location>-0.02 0 0.13</location>\n\t\t\t\t\t<fixed>false</fixed>",
+        "<location>-0.02 0 0.13</location>\n\t\t\t\t\t<fixed>true</fixed>",
+        1,
+    );
+    let set = import(&text).set;
+    assert!(set.get("RASI").unwrap().fixed, "RASI is <fixed>true</fixed>");
+    assert!(!set.get("LASI").unwrap().fixed);
+    assert_eq!(set.get("RPAT").unwrap().opensim_body.as_deref(), Some("patella_r"));
+    assert_eq!(set.get("C7").unwrap().opensim_body.as_deref(), Some("torso"));
+    assert_eq!(set.get("RHEE").unwrap().opensim_body, None);
+    let bad = text.replacen("<fixed>true</fixed>", "<fixed>yes</fixed>", 1);
+    let e = opensim::parse_markerset(&bad, "b.xml", ImportOptions::default()).unwrap_err().to_string();
+    assert!(e.contains("RASI") && e.contains("<fixed>"), "{e}");
+    let xml = opensim::markerset_xml(&set, "placed");
+    let back = import(&xml).set;
+    assert_eq!(back.names(), set.names());
+    for (a, b) in back.markers().iter().zip(set.markers()) {
+        assert_eq!((&a.body, a.fixed, &a.opensim_body), (&b.body, b.fixed, &b.opensim_body), "{}", a.name);
+        assert!((0..3).all(|k| (a.location[k] - b.location[k]).abs() < 1e-9), "{}", a.name);
+    }
+    // The written file names the OpenSim bodies, locations as the original file has them.
+    let (body, loc) = opensim::opensim_location(set.get("C7").unwrap());
+    assert_eq!(body, "torso");
+    assert!((0..3).all(|k| (loc[k] - [-0.07, 0.476, 0.0][k]).abs() < 1e-12), "{loc:?}");
 }

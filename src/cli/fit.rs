@@ -4,6 +4,8 @@
 use std::path::PathBuf;
 
 use anyhow::{bail, Context};
+use b3d_wgpu::fit::placement::{Placement, StaticTrial};
+use b3d_wgpu::fit::setup::CoordinateSetup;
 use b3d_wgpu::fit::{self, FitOptions, MotStyle};
 use b3d_wgpu::ik::lm::{Config, Stage};
 use b3d_wgpu::ik::markerset::{opensim, MarkerSet};
@@ -19,9 +21,19 @@ pub struct Args {
     /// built-in BML-MoVi / B3D-99 set.
     #[arg(long)]
     markerset: Option<PathBuf>,
-    /// OpenSim IK setup or IK task-set file: marker weights from its <IKMarkerTask>s.
+    /// OpenSim IK setup or IK task-set file: marker weights from its <IKMarkerTask>s, coordinate
+    /// holds from its <IKCoordinateTask>s (coordinates an .osim --markerset locks are locked).
     #[arg(long)]
     weights: Option<PathBuf>,
+    /// Static (standing) trial: fit the subject's scales and marker offsets on it first (markers
+    /// the set marks <fixed>true</fixed> keep their place, the others are placed), then fit the
+    /// trial with them frozen; writes <name>_markers.xml, the placed OpenSim marker set.
+    #[arg(long = "static", value_name = "FILE", conflicts_with_all = ["static_frames", "per_frame_scale"])]
+    static_trial: Option<PathBuf>,
+    /// Like --static, with frames of the trial itself: `A:B` (0-based frame numbers, both
+    /// included) or `1.0s:2.5s` (times in seconds, both included).
+    #[arg(long, value_name = "A:B", conflicts_with = "per_frame_scale")]
+    static_frames: Option<String>,
     /// Skip (and report) marker-set markers on bodies with no B3D-99 counterpart instead of
     /// failing.
     #[arg(long)]
@@ -74,8 +86,53 @@ fn with_iterations(cfg: Config, iters: &[usize]) -> Config {
     Config { stages, ..cfg }
 }
 
-/// The marker set the columns are matched against, with its import report on stderr.
-fn markerset(args: &Args) -> anyhow::Result<MarkerSet> {
+/// `--static-frames A:B` (frame numbers, or times with an `s`) as a frame range of `traj`.
+fn static_frames(spec: &str, traj: &markers::MarkerTrajectory) -> anyhow::Result<std::ops::Range<usize>> {
+    let usage = "--static-frames: expected `A:B` (frame numbers, e.g. 0:30) or `A s:B s` (times, e.g. 0.0s:1.5s)";
+    let Some((a, b)) = spec.split_once(':') else { bail!("{usage}, got `{spec}`") };
+    let (a, b) = (a.trim(), b.trim());
+    let n = traj.len();
+    let range = match (a.strip_suffix('s'), b.strip_suffix('s')) {
+        (Some(ta), Some(tb)) => {
+            let (ta, tb): (f64, f64) = match (ta.trim().parse(), tb.trim().parse()) {
+                (Ok(x), Ok(y)) => (x, y),
+                _ => bail!("{usage}, got `{spec}`"),
+            };
+            let inside: Vec<usize> = (0..n).filter(|&f| traj.times[f] >= ta && traj.times[f] <= tb).collect();
+            match (inside.first(), inside.last()) {
+                (Some(&f), Some(&l)) => f..l + 1,
+                _ => bail!(
+                    "--static-frames {spec}: no frame between {ta} s and {tb} s (the trial runs {:.3}–{:.3} s)",
+                    traj.times.first().copied().unwrap_or(0.0),
+                    traj.times.last().copied().unwrap_or(0.0)
+                ),
+            }
+        }
+        (None, None) => {
+            let (fa, fb): (usize, usize) = match (a.parse(), b.parse()) {
+                (Ok(x), Ok(y)) => (x, y),
+                _ => bail!("{usage}, got `{spec}`"),
+            };
+            if fa > fb || fb >= n {
+                bail!("--static-frames {spec}: frames must satisfy A ≤ B < {n} (the trial has {n} frames)");
+            }
+            fa..fb + 1
+        }
+        _ => bail!("{usage}: both ends frame numbers or both times, got `{spec}`"),
+    };
+    Ok(range)
+}
+
+/// The marker set the columns are matched against, with its import report on stderr, and the
+/// coordinate tasks and locks of the OpenSim setup.
+fn markerset(args: &Args) -> anyhow::Result<(MarkerSet, CoordinateSetup)> {
+    let mut setup = CoordinateSetup { knee_flexion_negative: args.knee_flexion_negative, ..CoordinateSetup::default() };
+    if let Some(path) =
+        args.markerset.as_ref().filter(|p| p.extension().is_some_and(|e| e.eq_ignore_ascii_case("osim")))
+    {
+        setup.coordinates = opensim::read_coordinates(path)
+            .with_context(|| format!("reading the coordinates of {}", path.display()))?;
+    }
     let mut set = match &args.markerset {
         None => MarkerSet::movi(),
         Some(path) => {
@@ -96,20 +153,25 @@ fn markerset(args: &Args) -> anyhow::Result<MarkerSet> {
         }
     };
     if let Some(path) = &args.weights {
-        let (tasks, coordinate_tasks) =
-            opensim::read_ik_tasks(path).with_context(|| format!("reading IK tasks {}", path.display()))?;
-        let notes = opensim::apply_ik_tasks(&mut set, &tasks)
-            .with_context(|| format!("applying IK tasks {}", path.display()))?;
+        let tasks = opensim::read_ik_setup(path).with_context(|| format!("reading IK tasks {}", path.display()))?;
         eprintln!("{}:", path.display());
-        for n in notes {
-            eprintln!("  {n}");
+        if !tasks.marker_tasks.is_empty() {
+            let notes = opensim::apply_ik_tasks(&mut set, &tasks.marker_tasks)
+                .with_context(|| format!("applying IK tasks {}", path.display()))?;
+            for n in notes {
+                eprintln!("  {n}");
+            }
         }
-        if coordinate_tasks > 0 {
-            eprintln!("  {coordinate_tasks} IKCoordinateTask(s) ignored: B3D-99 has no coordinate tracking");
+        if !tasks.coordinate_tasks.is_empty() {
+            eprintln!(
+                "  {} IKCoordinateTask(s): applied as coordinate holds (see the notes after the fit)",
+                tasks.coordinate_tasks.len()
+            );
         }
+        setup.tasks = tasks.coordinate_tasks;
     }
     set.ik_model().with_context(|| "the marker set cannot be fitted")?;
-    Ok(set)
+    Ok((set, setup))
 }
 
 /// Fit every frame and write the outputs.
@@ -127,7 +189,21 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
             );
         }
     }
-    let markerset = markerset(args)?;
+    let (markerset, coordinates) = markerset(args)?;
+    let placement = match (&args.static_trial, &args.static_frames) {
+        (Some(path), _) => {
+            let t = markers::read(path, args.units)
+                .with_context(|| format!("reading the static trial {}", path.display()))?;
+            if t.is_empty() {
+                bail!("{}: the static trial has no frames", path.display());
+            }
+            let m = markers::names::map_names(&t.names, &markerset.names());
+            eprintln!("static trial {}: {} frames; {}", path.display(), t.len(), m.summary());
+            Some(Placement::new(StaticTrial::Trajectory(t)))
+        }
+        (None, Some(spec)) => Some(Placement::new(StaticTrial::Frames(static_frames(spec, &traj)?))),
+        (None, None) => None,
+    };
     let map = markers::names::map_names(&traj.names, &markerset.names());
     eprintln!("{}: {} frames; {}", args.markers.display(), traj.len(), map.summary());
     let opts = FitOptions {
@@ -137,6 +213,8 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
         cold: with_iterations(Config::cold(), &args.cold_iterations),
         warm: with_iterations(Config::warm(), &args.warm_iterations),
         scale_frames: args.scale_frames,
+        placement,
+        coordinates,
         ..FitOptions::default()
     };
     let bar = indicatif::ProgressBar::new(0);
@@ -160,6 +238,7 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
     bar.finish_and_clear();
     let stem = args.markers.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "fit".into());
     let mut files = fit::write_outputs(&result, &args.out, &stem)?;
+    files.extend(fit::placement::write_markerset(&result, &args.out, &stem)?);
     if !args.no_plot {
         files.push(b3d_wgpu::fit_plot::write_png(&result, &args.out, &stem)?);
     }

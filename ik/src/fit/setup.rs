@@ -163,7 +163,12 @@ impl CoordinateSetup {
             match map_coordinate(ik, &t.name, self.knee_flexion_negative) {
                 Target::Dof { dof, sign } => {
                     ik.prior.hold(&ik.model, dof, sign * value, t.weight).map_err(err(&t.name))?;
-                    notes.push(format!("{what}: held at {value:.4} with weight {}", t.weight));
+                    let flip = if sign < 0.0 {
+                        format!(" (B3D-99 flexion {:.4}: negative in flexion)", -value)
+                    } else {
+                        String::new()
+                    };
+                    notes.push(format!("{what}: held at {value:.4}{flip} with weight {}", t.weight));
                 }
                 Target::Sum(dofs) => {
                     let ratios = vec![1.0; dofs.len()];
