@@ -197,3 +197,108 @@ fn unusable_marker_sets_fail_before_fitting_with_the_reason() {
     let err = run("<OpenSimDocument><MarkerSet><objects><Marker name=\"A\">", "cut.xml");
     assert!(err.contains("cut.xml:1") && err.contains("malformed"), "{err}");
 }
+
+/// The Plug-in-Gait-style `.osim` with its bony landmarks marked `<fixed>true</fixed>`.
+fn osim_with_fixed() -> String {
+    const FIXED: &[&str] = &["ASI", "PSI", "KNE", "ANK", "HEE", "MT5", "TOE", "SHO", "ELB", "WRA", "WRB", "C7", "CLAV"];
+    let text = pig::osim_xml(Form::V4);
+    let mut parts = text.split("<Marker name=\"");
+    let mut out = parts.next().unwrap().to_string();
+    for p in parts {
+        let name = &p[..p.find('"').unwrap()];
+        let fixed = FIXED.iter().any(|f| name.trim_start_matches(['R', 'L']) == *f || name == *f);
+        out += "<Marker name=\"";
+        out += &if fixed { p.replacen("<fixed>false</fixed>", "<fixed>true</fixed>", 1) } else { p.to_string() };
+    }
+    out
+}
+
+#[test]
+fn static_trial_through_the_command_line_writes_a_marker_set_that_reads_back() {
+    let dir = tmp("static");
+    let osim = dir.join("pig.osim");
+    std::fs::write(&osim, osim_with_fixed()).unwrap();
+    let set = opensim::read_markerset(&osim, ImportOptions::default()).unwrap().set;
+    let ik = set.ik_model().unwrap();
+    let (qs, times, delta) = truth_lab();
+    // Skin markers 25 mm off the set's locations, the same in both trials.
+    let mut offsets = vec![0.0; 3 * ik.model.sites.len()];
+    for (m, &s) in set.markers().iter().zip(&ik.marker_sites) {
+        if !m.fixed {
+            offsets[3 * s + 1] = 0.025;
+        }
+    }
+    let mut rng = Rng::new(11);
+    let mut frames = |qs: &[Vec<f64>]| -> Vec<Vec<[f64; 3]>> {
+        qs.iter()
+            .map(|q| {
+                let st = State { qpos: q.clone(), delta: delta.clone(), offsets: offsets.clone() };
+                Targets::synthetic(&ik, &st, NOISE, &mut rng).unwrap().positions
+            })
+            .collect()
+    };
+    let standing: Vec<Vec<f64>> = (0..4)
+        .map(|_| {
+            let mut q = qs[0].clone();
+            let b = b3d_wgpu::ik::b3d99::B3d99::get();
+            for j in &b.model.joints {
+                if j.kind == b3d_wgpu::ik::mjcf::JointType::Hinge {
+                    q[j.qpos_adr] = b.model.qpos0[j.qpos_adr];
+                }
+                if j.kind == b3d_wgpu::ik::mjcf::JointType::Ball {
+                    q[j.qpos_adr..j.qpos_adr + 4].copy_from_slice(&[1.0, 0.0, 0.0, 0.0]);
+                }
+            }
+            q
+        })
+        .collect();
+    let write = |name: &str, f: Vec<Vec<[f64; 3]>>, times: Vec<f64>| {
+        let traj = MarkerTrajectory { names: set.names(), times, rate: Some(example::RATE / 2.0), frames: f };
+        let p = dir.join(name);
+        markers::write_trc(&p, &traj, Units::Millimetres).unwrap();
+        p
+    };
+    let stat = write("static.trc", frames(&standing), vec![0.0, 0.1, 0.2, 0.3]);
+    let walk = write("walk.trc", frames(&qs), times);
+    let fit = |extra: &[&str], set: &Path, out: &Path| {
+        Command::new(env!("CARGO_BIN_EXE_b3d-wgpu"))
+            .args(["fit", walk.to_str().unwrap(), "--markerset", set.to_str().unwrap()])
+            .args(["--out", out.to_str().unwrap(), "--no-plot", "--scale-frames", "2"])
+            .args(["--cold-iterations", "40,40,40", "--warm-iterations", "30,30,30"])
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    // The two ways of giving a static trial exclude each other; a bad range says what it wants.
+    let o = fit(&["--static", stat.to_str().unwrap(), "--static-frames", "0:2"], &osim, &dir);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("--static") && err.contains("--static-frames"), "{err}");
+    for bad in ["3", "2:1", "0:99", "0:1.5s"] {
+        let o = fit(&["--static-frames", bad], &osim, &dir);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success() && err.contains("--static-frames"), "{bad}: {err}");
+    }
+    let out = dir.join("out");
+    let o = fit(&["--static", stat.to_str().unwrap()], &osim, &out);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(err.contains("static trial"), "{err}");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("walk.json")).unwrap()).unwrap();
+    let placed = json["placement"]["markers"].as_array().unwrap();
+    assert_eq!(placed.len(), set.len());
+    for m in placed {
+        let moved = m["moved_mm"].as_f64().unwrap();
+        let want = if m["fixed"].as_bool().unwrap() { 0.0 } else { 25.0 };
+        assert!((moved - want).abs() < 8.0, "{}: moved {moved:.1} mm, placed {want} mm off", m["name"]);
+    }
+    // The placed set goes back in through --markerset.
+    let xml = out.join("walk_markers.xml");
+    let back = opensim::read_markerset(&xml, ImportOptions::default()).unwrap().set;
+    assert_eq!(back.names(), set.names());
+    let o = fit(&[], &xml, &dir.join("again"));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // A frame range of the trial itself works too.
+    let o = fit(&["--static-frames", "0:1"], &osim, &dir.join("frames"));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
