@@ -217,6 +217,7 @@ fn json_text(fit: &FitResult) -> Result<String, serde_json::Error> {
         "shared": shared,
         "notes": fit.notes,
         "coordinates": fit.observability.coordinates,
+        "placement": super::placement::json(fit),
         "frames": frames,
     });
     serde_json::to_string_pretty(&v)
