@@ -3,10 +3,11 @@
 
 use std::path::{Path, PathBuf};
 
-use crate::fit::{mot_columns, FitError, FitResult};
+use crate::fit::{mot_columns_with, FitError, FitResult, MotStyle};
 use crate::metrics::{plot, write_atomic};
 
-/// The angles drawn, one panel each (the `_r` and `_l` columns of the `.mot`).
+/// The angles drawn, one panel each: clinical names with + flexion whatever the `.mot`'s
+/// layout and knee sign, read from the raw B3D-99 column set (`fit --all-coordinates`).
 const PANELS: [&str; 6] =
     ["hip_flexion", "hip_adduction", "knee_flexion", "ankle_dorsiflexion", "shoulder_elevation", "elbow_flexion"];
 
@@ -15,7 +16,7 @@ const PANELS: [&str; 6] =
 pub fn write_png(fit: &FitResult, dir: &Path, stem: &str) -> Result<PathBuf, FitError> {
     let png = dir.join(format!("{stem}.png"));
     let err = |msg: String| FitError::Write { file: png.clone(), msg };
-    let (names, rows) = mot_columns(fit);
+    let (names, rows) = mot_columns_with(fit, MotStyle { all_coordinates: true, ..fit.mot });
     let col = |n: &str| -> Vec<f64> {
         let i = names.iter().position(|x| x == n);
         rows.iter().map(|r| i.map_or(f64::NAN, |i| r[i])).collect()

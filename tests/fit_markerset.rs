@@ -80,7 +80,7 @@ fn write_inputs(dir: &Path) -> (PathBuf, PathBuf, PathBuf) {
 fn write_reference(path: &Path) {
     let (qs, times, _) = truth_lab();
     let names = opensim_names();
-    let style = MotStyle { knee_flexion_negative: true };
+    let style = MotStyle { knee_flexion_negative: true, ..MotStyle::default() };
     let mut s = format!(
         "Coordinates\nversion=1\nnRows={}\nnColumns={}\ninDegrees=yes\nendheader\ntime",
         qs.len(),

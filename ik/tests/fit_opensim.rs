@@ -46,7 +46,7 @@ fn opensim_columns_follow_opensims_axes_and_signs() {
     q[b.qpos_of("knee_angle_l").unwrap()] = 0.7;
     q[b.qpos_of("elbow_flex_r").unwrap()] = 0.4;
     let a = opensim_angles(&q, style).unwrap();
-    let g = opensim_angles(&q, MotStyle { knee_flexion_negative: true }).unwrap();
+    let g = opensim_angles(&q, MotStyle { knee_flexion_negative: true, ..MotStyle::default() }).unwrap();
     assert_eq!((a[at("knee_angle_l")], g[at("knee_angle_l")]), (0.7, -0.7));
     assert_eq!(a[at("elbow_flex_r")], 0.4);
     // Hip: flexion is about the pelvis's +Z on both sides; adduction moves the knee medially.

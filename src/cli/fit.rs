@@ -33,6 +33,10 @@ pub struct Args {
     /// as Rajagopal 2015).
     #[arg(long)]
     knee_flexion_negative: bool,
+    /// Write the raw B3D-99 coordinate set to the .mot (every hinge, clinical-angle aliases,
+    /// locked DOFs) instead of one column per coordinate under its OpenSim name.
+    #[arg(long)]
+    all_coordinates: bool,
     /// Output folder for <name>.mot, <name>.json and <name>.png.
     #[arg(long)]
     out: PathBuf,
@@ -114,10 +118,18 @@ fn markerset(args: &Args) -> anyhow::Result<MarkerSet> {
 
 /// Fit every frame and write the outputs.
 pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
-    let traj =
-        markers::read(&args.markers, args.units).with_context(|| format!("reading {}", args.markers.display()))?;
+    let (traj, gaps) = markers::read_with_gaps(&args.markers, args.units)
+        .with_context(|| format!("reading {}", args.markers.display()))?;
     if traj.is_empty() {
         bail!("{}: no frames", args.markers.display());
+    }
+    let gap_lines = gaps.lines();
+    if !gap_lines.is_empty() {
+        // Zero-filled (0,0,0) samples are read as missing, never as points at the lab origin.
+        eprintln!("{}: gaps in {} of {} markers:", args.markers.display(), gap_lines.len(), traj.n_markers());
+        for l in &gap_lines {
+            eprintln!("  {l}");
+        }
     }
     for (flag, v) in [("--cold-iterations", &args.cold_iterations), ("--warm-iterations", &args.warm_iterations)] {
         if v.len() != 3 {
@@ -132,7 +144,7 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
     eprintln!("{}: {} frames; {}", args.markers.display(), traj.len(), map.summary());
     let opts = FitOptions {
         markerset,
-        mot: MotStyle { knee_flexion_negative: args.knee_flexion_negative },
+        mot: MotStyle { knee_flexion_negative: args.knee_flexion_negative, all_coordinates: args.all_coordinates },
         shared_scale: !args.per_frame_scale,
         cold: with_iterations(Config::cold(), &args.cold_iterations),
         warm: with_iterations(Config::warm(), &args.warm_iterations),
@@ -182,6 +194,15 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
             format!("; {} flagged:\n  {}", flagged.len(), flagged.join("\n  "))
         }
     );
+    let outliers = fit::rms_outliers(&result.frames).iter().filter(|o| **o).count();
+    if outliers > 0 {
+        println!(
+            "warning: {outliers} frame(s) with a marker RMS far above the trial's median (more than {}× and {:.0} mm \
+             above it); they are listed in the notes and marked `rms_outlier` in the JSON",
+            fit::gaps::OUTLIER_RATIO,
+            1e3 * fit::gaps::OUTLIER_MARGIN_M
+        );
+    }
     for n in &result.notes {
         eprintln!("note: {n}");
     }

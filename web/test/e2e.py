@@ -57,9 +57,8 @@ GPU_COLUMNS = {
     "pelvis_tx", "pelvis_ty", "pelvis_tz", "pelvis_tilt", "pelvis_list", "pelvis_rotation",
     "lumbar_extension", "lumbar_bending", "lumbar_rotation",
 } | {f"{c}_{s}" for s in "rl" for c in (
-    "hip_flexion", "hip_adduction", "hip_rotation", "knee_angle", "knee_flexion", "ankle_angle",
-    "ankle_dorsiflexion", "subtalar_angle", "subtalar_inversion", "arm_flex", "arm_add", "arm_rot",
-    "elbow_flex", "elbow_flexion",
+    "hip_flexion", "hip_adduction", "hip_rotation", "knee_angle", "ankle_angle", "subtalar_angle",
+    "arm_flex", "arm_add", "arm_rot", "elbow_flex",
 )}
 
 # Headless Chromium with WebGPU on SwiftShader (no GPU, no display); nothing reaches the network.

@@ -204,8 +204,8 @@ function draw() {
 
 const PANELS = [
   ["hip_flexion", "hip flexion"],
-  ["knee_flexion", "knee flexion"],
-  ["ankle_dorsiflexion", "ankle dorsiflexion"],
+  ["knee_angle", "knee flexion"],
+  ["ankle_angle", "ankle dorsiflexion"],
 ];
 
 function plots(f) {

@@ -8,10 +8,12 @@
 //! build awaits the batched GPU solver's read-back there, which cannot block).
 
 pub mod example;
+pub mod gaps;
 mod output;
 mod root;
 
-pub use output::{mot_columns, opensim_angles, opensim_names, write_outputs, MotStyle};
+pub use gaps::{rms_outliers, used_markers};
+pub use output::{mot_columns, mot_columns_with, opensim_angles, opensim_names, write_outputs, MotStyle};
 
 use std::cell::RefCell;
 use std::future::Future;
@@ -37,6 +39,9 @@ pub enum FitError {
     /// The trajectory has no frames.
     #[error("the trajectory has no frames")]
     Empty,
+    /// Every marker matched to the set is missing (or zero-filled) in every frame.
+    #[error("every marker matched to the marker set is missing or (0,0,0) in every frame (file markers: {0})")]
+    NoData(String),
     /// The solver refused its input.
     #[error(transparent)]
     Solver(#[from] lm::LmError),
@@ -104,6 +109,8 @@ pub struct FitResult {
     pub marker_names: Vec<String>,
     /// Site index of each marker in the fitted model.
     pub marker_sites: Vec<usize>,
+    /// B3D-99 body each marker rides on (which coordinates the markers can move).
+    pub marker_bodies: Vec<usize>,
     /// Sign conventions of the OpenSim-named `.mot` columns.
     pub mot: MotStyle,
     /// What a lab should know about this fit (dropped markers, held coordinates, setup items
@@ -262,9 +269,16 @@ pub async fn fit_trajectory_async(
     let ik = opts.markerset.ik_model()?;
     let map = crate::markers::names::map_names(&traj.names, &opts.markerset.names());
     if map.matched() == 0 {
-        return Err(FitError::NoMarkers(traj.names.join(", ")));
+        let names: Vec<String> = traj.names.iter().map(|n| crate::markers::gaps::sanitize(n)).collect();
+        return Err(FitError::NoMarkers(names.join(", ")));
     }
-    let set_weights = opts.markerset.weights();
+    // Zero-filled samples are gaps; a marker missing throughout is dropped (gaps.rs).
+    let prepared = gaps::prepare(traj, &map, &opts.markerset.names())?;
+    let traj = &*prepared.traj;
+    let mut set_weights = opts.markerset.weights();
+    for &k in &prepared.dropped {
+        set_weights[k] = 0.0;
+    }
     let all: Vec<Targets> = (0..traj.len()).map(|f| targets(&map, traj, f, &set_weights)).collect();
     let start_of = |t: &Targets| root::initialise(&ik, t);
     let n = all.len();
@@ -327,6 +341,8 @@ pub async fn fit_trajectory_async(
             sol.flag = Some(format!("only {} markers: the pose is underdetermined", sol.used_markers));
         }
     }
+    let mut notes = prepared.notes;
+    notes.extend(gaps::outlier_note(&frames, &traj.times));
     Ok(FitResult {
         times: traj.times.clone(),
         frames,
@@ -334,8 +350,9 @@ pub async fn fit_trajectory_async(
         names: map,
         marker_names: opts.markerset.names(),
         marker_sites: ik.marker_sites.clone(),
+        marker_bodies: ik.marker_sites.iter().map(|&s| ik.model.sites[s].body).collect(),
         mot: opts.mot,
-        notes: Vec::new(),
+        notes,
     })
 }
 

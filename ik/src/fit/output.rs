@@ -18,7 +18,34 @@
 //! | `elbow_flex_{r,l}`, `pro_sup_{r,l}` | oblique axes, + flexion, + pronation from the supinated pose | the same hinges, same axes | none |
 //! | `wrist_flex/dev_{r,l}` | Z (+ palmar flexion), X (+ ulnar deviation) | the same hinges | none |
 //!
-//! `mtp_angle_*` has no B3D-99 DOF (the toes are welded) and is not written.
+//! `mtp_angle_{r,l}` (+ toe extension in OpenSim) has no B3D-99 DOF: the toes are welded to the
+//! foot. The `.mot` writes them as locked at 0, as an OpenSim model with the MTP joints locked
+//! does, says so in a header line (free text before `endheader`, as OpenSim's own IK output has
+//! its "Units are S.I. units" line; OpenSim's readers keep such lines as the description) and
+//! lists them under `locked_columns` in the JSON.
+//!
+//! ## Layout ([`mot_columns`])
+//!
+//! By default ([`MotStyle::all_coordinates`] off) one column per coordinate a lab expects, in
+//! the order of OpenSim's gait-model IK output:
+//!
+//! 1. `pelvis_tilt/list/rotation`, `pelvis_tx/ty/tz`;
+//! 2. per side (`_r`, then `_l`): `hip_flexion/adduction/rotation`, `knee_angle`, `ankle_angle`,
+//!    `subtalar_angle`, `mtp_angle` (locked 0);
+//! 3. `lumbar_extension/bending/rotation` (the five B3D-99 lumbar levels summed as OpenSim's one
+//!    lumbar joint);
+//! 4. per side: `arm_flex/add/rot`, `elbow_flex`, `pro_sup`, `wrist_flex/dev` (Rajagopal 2015);
+//! 5. B3D-99's own coordinates with no OpenSim gait-model name: `neck_extension/bending/rotation`,
+//!    and a hand's finger hinges (`thumb_cmc_flex_r`, `index_pip_flex_r`, …, in model order) only
+//!    when a marker the fit used sits on that finger: without one nothing moves them.
+//!
+//! Not written by default: the clinical-angle aliases (`knee_flexion_r` is `knee_angle_r`, or its
+//! negative in the gait2392 sign; `ankle_dorsiflexion_*`, `elbow_flexion_*`, …), the ISB shoulder
+//! angles (the same humerus pose as `arm_*`), the per-level lumbar hinges, and the locked DOFs
+//! `knee_rotation_*`/`knee_adduction_*` (always 0). [`MotStyle::all_coordinates`]
+//! (`fit --all-coordinates`) writes the raw B3D-99 set instead: the root translation, every hinge
+//! as the MJCF names it, every clinical angle that is not a hinge, then the OpenSim names above
+//! (no `mtp_angle_*`); the waveform plot reads that set.
 
 use std::path::{Path, PathBuf};
 
@@ -31,13 +58,26 @@ use crate::mjcf::JointType;
 use super::{FitError, FitResult};
 use crate::io::write_atomic;
 
-/// Sign conventions of the OpenSim-named `.mot` columns (see the module docs).
+/// Layout and sign conventions of the `.mot` columns (see the module docs).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct MotStyle {
     /// Write `knee_angle_*` negative in flexion, as gait2392/2354 and Hamner 2010 define it
     /// (default: positive, as Rajagopal 2015 and B3D-99).
     pub knee_flexion_negative: bool,
+    /// Write the raw B3D-99 set (every hinge, every clinical angle, then the OpenSim names)
+    /// instead of one column per coordinate (`fit --all-coordinates`).
+    pub all_coordinates: bool,
 }
+
+/// Coordinates written as locked at 0 in the default layout, with the reason.
+pub const LOCKED_COLUMNS: [(&str, &str); 2] = [
+    ("mtp_angle_r", "B3D-99's toes are welded to the foot (no toe coordinate)"),
+    ("mtp_angle_l", "B3D-99's toes are welded to the foot (no toe coordinate)"),
+];
+
+/// The `.mot` header line about [`LOCKED_COLUMNS`] (free text: no `=`, not starting with a digit).
+pub const LOCKED_NOTE: &str =
+    "mtp_angle_r and mtp_angle_l are locked at 0 (B3D-99's toes are welded to the foot: it has no toe coordinate)";
 
 /// The OpenSim gait-model coordinate names the `.mot` carries, in the order of
 /// [`opensim_angles`].
@@ -103,14 +143,109 @@ pub fn opensim_angles(qpos: &[f64], style: MotStyle) -> Result<Vec<f64>, fk::FkE
     Ok(v)
 }
 
-/// Column names and per-frame values of the `.mot`: the root translation (m), every B3D-99
-/// hinge coordinate as named in the MJCF (degrees), then the named clinical angles (degrees)
-/// that are not already a coordinate, then any OpenSim gait-model coordinate not yet present.
-/// Where an OpenSim coordinate shares a name with a hinge or clinical angle (`knee_angle_*`,
-/// `pelvis_*`, `lumbar_*`, …) the column holds the OpenSim definition ([`opensim_angles`]).
-/// Ball and free rotations appear through their decompositions; the JSON carries their
-/// quaternions.
+/// Column names and per-frame values of the `.mot` in the fit's layout ([`FitResult::mot`]):
+/// by default one column per coordinate under its OpenSim gait-model name and sign, then
+/// B3D-99's own (module docs, "Layout"); translations in metres, angles in degrees.
 pub fn mot_columns(fit: &FitResult) -> (Vec<String>, Vec<Vec<f64>>) {
+    mot_columns_with(fit, fit.mot)
+}
+
+/// [`mot_columns`] in the layout and signs of `style` rather than the fit's own.
+pub fn mot_columns_with(fit: &FitResult, style: MotStyle) -> (Vec<String>, Vec<Vec<f64>>) {
+    if style.all_coordinates {
+        all_columns(fit, style)
+    } else {
+        lab_columns(fit, style)
+    }
+}
+
+/// Where a default-layout column's value comes from.
+enum Source {
+    /// Root translation component (m).
+    Root(usize),
+    /// Index into [`opensim_angles`] (degrees).
+    OpenSim(usize),
+    /// A hinge's qpos address (degrees).
+    Hinge(usize),
+    /// Locked at 0.
+    Locked,
+}
+
+/// The default layout: one column per coordinate (module docs, "Layout").
+fn lab_columns(fit: &FitResult, style: MotStyle) -> (Vec<String>, Vec<Vec<f64>>) {
+    let b = B3d99::get();
+    let m = &b.model;
+    let os_names = opensim_names();
+    let mut cols: Vec<(String, Source)> = Vec::new();
+    let os = |cols: &mut Vec<(String, Source)>, n: &str| {
+        if let Some(i) = os_names.iter().position(|x| x == n) {
+            cols.push((n.to_string(), Source::OpenSim(i)));
+        }
+    };
+    for n in ["pelvis_tilt", "pelvis_list", "pelvis_rotation"] {
+        os(&mut cols, n);
+    }
+    for (i, n) in ["pelvis_tx", "pelvis_ty", "pelvis_tz"].iter().enumerate() {
+        cols.push((n.to_string(), Source::Root(i)));
+    }
+    for side in ["r", "l"] {
+        for n in ["hip_flexion", "hip_adduction", "hip_rotation", "knee_angle", "ankle_angle", "subtalar_angle"] {
+            os(&mut cols, &format!("{n}_{side}"));
+        }
+        cols.push((format!("mtp_angle_{side}"), Source::Locked));
+    }
+    for n in ["lumbar_extension", "lumbar_bending", "lumbar_rotation"] {
+        os(&mut cols, n);
+    }
+    for side in ["r", "l"] {
+        for n in ["arm_flex", "arm_add", "arm_rot", "elbow_flex", "pro_sup", "wrist_flex", "wrist_dev"] {
+            os(&mut cols, &format!("{n}_{side}"));
+        }
+    }
+    for n in ["neck_extension", "neck_bending", "neck_rotation"] {
+        if let Some(j) = m.joints.iter().find(|j| j.name.as_deref() == Some(n)) {
+            cols.push((n.to_string(), Source::Hinge(j.qpos_adr)));
+        }
+    }
+    // Finger hinges: those below a hand body that a marker the fit used rides on or beyond.
+    let used: Vec<usize> = (0..fit.marker_bodies.len())
+        .filter(|&k| fit.frames.iter().any(|s| s.residuals.get(k).is_some_and(|r| r.is_finite())))
+        .map(|k| fit.marker_bodies[k])
+        .collect();
+    let hands: Vec<usize> = ["hand_r", "hand_l"].iter().filter_map(|h| m.body_id(h)).collect();
+    for j in m.joints.iter().filter(|j| j.kind == JointType::Hinge) {
+        let finger = hands.iter().any(|&h| h != j.body && crate::fk::cpu::is_ancestor(m, h, j.body));
+        if finger && used.iter().any(|&body| crate::fk::cpu::is_ancestor(m, j.body, body)) {
+            cols.push((j.name.clone().unwrap_or_default(), Source::Hinge(j.qpos_adr)));
+        }
+    }
+    let rows = fit
+        .frames
+        .iter()
+        .map(|s| {
+            let q = &s.state.qpos;
+            let a = opensim_angles(q, style).unwrap_or_else(|_| vec![f64::NAN; os_names.len()]);
+            cols.iter()
+                .map(|(_, src)| match *src {
+                    Source::Root(i) => q[i],
+                    Source::OpenSim(i) => a[i].to_degrees(),
+                    Source::Hinge(adr) => q[adr].to_degrees(),
+                    Source::Locked => 0.0,
+                })
+                .collect()
+        })
+        .collect();
+    (cols.into_iter().map(|(n, _)| n).collect(), rows)
+}
+
+/// The raw B3D-99 layout ([`MotStyle::all_coordinates`]): the root translation (m), every
+/// B3D-99 hinge coordinate as named in the MJCF (degrees), then the named clinical angles
+/// (degrees) that are not already a coordinate, then any OpenSim gait-model coordinate not yet
+/// present. Where an OpenSim coordinate shares a name with a hinge or clinical angle
+/// (`knee_angle_*`, `pelvis_*`, `lumbar_*`, …) the column holds the OpenSim definition
+/// ([`opensim_angles`]). Ball and free rotations appear through their decompositions; the JSON
+/// carries their quaternions.
+fn all_columns(fit: &FitResult, style: MotStyle) -> (Vec<String>, Vec<Vec<f64>>) {
     let b = B3d99::get();
     let m = &b.model;
     let mut names: Vec<String> = vec!["pelvis_tx".into(), "pelvis_ty".into(), "pelvis_tz".into()];
@@ -141,7 +276,7 @@ pub fn mot_columns(fit: &FitResult) -> (Vec<String>, Vec<Vec<f64>>) {
             let a = angles::clinical_angles(b, q).unwrap_or_else(|_| vec![f64::NAN; clinical.len()]);
             row.extend(extra.iter().map(|&i| a[i].to_degrees()));
             row.resize(names.len(), f64::NAN);
-            let os = opensim_angles(q, fit.mot).unwrap_or_else(|_| vec![f64::NAN; os_names.len()]);
+            let os = opensim_angles(q, style).unwrap_or_else(|_| vec![f64::NAN; os_names.len()]);
             for (&c, v) in os_cols.iter().zip(os) {
                 row[c] = v.to_degrees();
             }
@@ -151,13 +286,19 @@ pub fn mot_columns(fit: &FitResult) -> (Vec<String>, Vec<Vec<f64>>) {
     (names, rows)
 }
 
+/// The default layout's columns written as locked, with the reason (none in the raw layout).
+fn locked_columns(names: &[String]) -> Vec<(&'static str, &'static str)> {
+    LOCKED_COLUMNS.iter().copied().filter(|(n, _)| names.iter().any(|x| x == n)).collect()
+}
+
 fn mot_text(stem: &str, fit: &FitResult) -> String {
     let (names, rows) = mot_columns(fit);
-    let mut s = format!(
-        "{stem}\nversion=1\nnRows={}\nnColumns={}\ninDegrees=yes\nendheader\ntime",
-        rows.len(),
-        names.len() + 1
-    );
+    let mut s = format!("{stem}\nversion=1\nnRows={}\nnColumns={}\ninDegrees=yes\n", rows.len(), names.len() + 1);
+    if !locked_columns(&names).is_empty() {
+        s.push_str(LOCKED_NOTE);
+        s.push('\n');
+    }
+    s.push_str("endheader\ntime");
     for n in &names {
         s.push('\t');
         s.push_str(n);
@@ -176,17 +317,21 @@ fn mot_text(stem: &str, fit: &FitResult) -> String {
 fn json_text(fit: &FitResult) -> Result<String, serde_json::Error> {
     let b = B3d99::get();
     let finite = |v: &[f64]| -> Vec<Option<f64>> { v.iter().map(|x| x.is_finite().then_some(*x)).collect() };
+    let outliers = super::gaps::rms_outliers(&fit.frames);
     let frames: Vec<serde_json::Value> = fit
         .frames
         .iter()
         .zip(&fit.times)
-        .map(|(s, t)| {
+        .zip(&outliers)
+        .map(|((s, t), outlier)| {
             let mut f = serde_json::json!({
                 "time": t,
                 "qpos": finite(&s.state.qpos),
                 "rms_m": s.rms.is_finite().then_some(s.rms),
                 "cost": s.cost.is_finite().then_some(s.cost),
                 "used_markers": s.used_markers,
+                "used_marker_indices": super::gaps::used_markers(s),
+                "rms_outlier": outlier,
                 "marker_residuals_m": finite(&s.residuals),
                 "flag": s.flag,
             });
@@ -206,6 +351,7 @@ fn json_text(fit: &FitResult) -> Result<String, serde_json::Error> {
             "offsets": s.offsets,
         })
     });
+    let (mot_names, _) = mot_columns(fit);
     let v = serde_json::json!({
         "model": "B3D-99",
         "qpos_names": b.model.joints.iter().map(|j| (j.name.clone(), j.qpos_adr, j.nq())).collect::<Vec<_>>(),
@@ -216,6 +362,8 @@ fn json_text(fit: &FitResult) -> Result<String, serde_json::Error> {
         "absent_markers": fit.names.absent,
         "shared": shared,
         "notes": fit.notes,
+        "mot_columns": mot_names,
+        "locked_columns": locked_columns(&mot_names).iter().map(|(n, why)| (n.to_string(), serde_json::json!({"value": 0.0, "reason": why}))).collect::<serde_json::Map<_, _>>(),
         "frames": frames,
     });
     serde_json::to_string_pretty(&v)

@@ -8,14 +8,19 @@
 //! guessed swap would be wrong for the many files that do not follow the convention.
 //!
 //! Missing samples are NaN in all three coordinates of the marker, never a partial point. Files
-//! are read with [`read`], which dispatches on the extension:
+//! are read with [`read`] (or [`read_with_gaps`], which also returns the [`GapReport`]), which
+//! dispatch on the extension:
 //!
-//! | extension | layout | units |
-//! |---|---|---|
-//! | `.trc` | OpenSim PathFileType 4 ([`trc`]) | the header's `Units` (`mm`, `cm`, `m`) |
-//! | `.csv` | `time` (or `frame,time`), then `<marker>_x,<marker>_y,<marker>_z` ([`table`]) | metres unless overridden |
-//! | `.json` | `{"units", "rate", "time", "markers": {name: [[x,y,z] or null, …]}}` ([`table`]) | its `units` (default metres) |
+//! | extension | layout | units | missing samples |
+//! |---|---|---|---|
+//! | `.trc` | OpenSim PathFileType 4 ([`trc`]) | the header's `Units` (`mm`, `cm`, `m`) | empty fields, a row that stops early, `NaN`, (0, 0, 0) |
+//! | `.csv` | `time` (or `frame,time`), then `<marker>_x,<marker>_y,<marker>_z` ([`table`]) | metres unless overridden | empty fields, `NaN`, (0, 0, 0) |
+//! | `.json` | `{"units", "rate", "time", "markers": {name: [[x,y,z] or null, …]}}` ([`table`]) | its `units` (default metres) | `null` (as a point or a coordinate), `NaN`, `[0, 0, 0]` |
+//!
+//! A sample of exactly (0, 0, 0) is how many exporters write "not seen"; it is read as missing,
+//! never as a point at the lab origin, and counted as zero-filled in the [`GapReport`] ([`gaps`]).
 
+pub mod gaps;
 pub mod names;
 pub mod table;
 pub mod trc;
@@ -23,6 +28,7 @@ pub mod trc;
 use std::fmt;
 use std::path::{Path, PathBuf};
 
+pub use gaps::{GapReport, MarkerGaps};
 pub use names::{map_b3d99, map_names, MatchKind, NameMap};
 pub use table::{parse_csv, parse_json, read_csv, read_json};
 pub use trc::{format_trc, parse_trc, read_trc, write_trc};
@@ -286,11 +292,47 @@ pub type Result<T> = std::result::Result<T, MarkerError>;
 /// `units_override` replaces the units the file declares (TRC header, JSON `units`) or, for CSV,
 /// which declares none, the default of metres.
 pub fn read(path: &Path, units_override: Option<Units>) -> Result<MarkerTrajectory> {
+    read_with_gaps(path, units_override).map(|(t, _)| t)
+}
+
+/// [`read`], with the file's [`GapReport`] (zero-filled samples counted before they were masked).
+pub fn read_with_gaps(path: &Path, units_override: Option<Units>) -> Result<(MarkerTrajectory, GapReport)> {
+    if extension(path).is_none() {
+        return Err(MarkerError::Extension { file: path.to_path_buf() });
+    }
+    let text = read_text(path)?;
+    parse_with_gaps(&text, path, units_override)
+}
+
+/// Parse marker text by the extension of `file` (`.trc`, `.csv`, `.json`; used in messages
+/// too), with its [`GapReport`]: what [`read_with_gaps`] does once the file is read.
+pub fn parse_with_gaps(
+    text: &str,
+    file: &Path,
+    units_override: Option<Units>,
+) -> Result<(MarkerTrajectory, GapReport)> {
+    let (traj, zeros) = match extension(file) {
+        Some(Ext::Trc) => trc::parse_counted(text, file, units_override)?,
+        Some(Ext::Csv) => table::parse_csv_counted(text, file, units_override)?,
+        Some(Ext::Json) => table::parse_json_counted(text, file, units_override)?,
+        None => return Err(MarkerError::Extension { file: file.to_path_buf() }),
+    };
+    let report = GapReport::with_zero_filled(&traj, &zeros);
+    Ok((traj, report))
+}
+
+enum Ext {
+    Trc,
+    Csv,
+    Json,
+}
+
+fn extension(path: &Path) -> Option<Ext> {
     match path.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase()).as_deref() {
-        Some("trc") => read_trc(path, units_override),
-        Some("csv") => read_csv(path, units_override),
-        Some("json") => read_json(path, units_override),
-        _ => Err(MarkerError::Extension { file: path.to_path_buf() }),
+        Some("trc") => Some(Ext::Trc),
+        Some("csv") => Some(Ext::Csv),
+        Some("json") => Some(Ext::Json),
+        _ => None,
     }
 }
 
@@ -365,8 +407,13 @@ pub(crate) fn parse_point(
     Ok(if given == 3 { p } else { [f64::NAN; 3] })
 }
 
-/// Check a freshly parsed trajectory, reporting a failure against `file`.
-pub(crate) fn checked(file: &Path, traj: MarkerTrajectory) -> Result<MarkerTrajectory> {
+/// A parsed trajectory and, per marker, how many zero-filled samples were masked in it.
+pub(crate) type Counted = (MarkerTrajectory, Vec<usize>);
+
+/// The readers' common last step: mask zero-filled samples ([`gaps::mask_zero_filled`]), then
+/// check the trajectory, reporting a failure against `file`.
+pub(crate) fn checked(file: &Path, mut traj: MarkerTrajectory) -> Result<Counted> {
+    let zeros = gaps::mask_zero_filled(&mut traj);
     traj.validate().map_err(|msg| MarkerError::Content { file: file.to_path_buf(), msg })?;
-    Ok(traj)
+    Ok((traj, zeros))
 }

@@ -85,18 +85,24 @@ impl NameMap {
         traj.frames.iter().map(|f| self.reorder(f)).collect()
     }
 
-    /// A short report for the command line: counts, then the unknown, duplicate and absent names.
+    /// A short report for the command line: counts, then the unknown, duplicate and absent names
+    /// (file names sanitised: no control characters reach the terminal).
     pub fn summary(&self) -> String {
+        let clean = |v: &[String]| v.iter().map(|n| super::gaps::sanitize(n)).collect::<Vec<_>>().join(", ");
         let mut s = format!("{} of {} markers matched", self.matched(), self.n_targets);
         if !self.unknown.is_empty() {
-            s += &format!("; {} unknown (ignored): {}", self.unknown.len(), self.unknown.join(", "));
+            s += &format!("; {} unknown (ignored): {}", self.unknown.len(), clean(&self.unknown));
         }
         if !self.duplicates.is_empty() {
-            let d: Vec<String> = self.duplicates.iter().map(|(f, t)| format!("{f} (→ {t})")).collect();
+            let d: Vec<String> = self
+                .duplicates
+                .iter()
+                .map(|(f, t)| format!("{} (→ {})", super::gaps::sanitize(f), super::gaps::sanitize(t)))
+                .collect();
             s += &format!("; {} duplicates (ignored): {}", d.len(), d.join(", "));
         }
         if !self.absent.is_empty() {
-            s += &format!("; {} absent: {}", self.absent.len(), self.absent.join(", "));
+            s += &format!("; {} absent: {}", self.absent.len(), clean(&self.absent));
         }
         s
     }

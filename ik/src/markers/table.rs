@@ -4,8 +4,9 @@
 //! then `time`; every marker has three columns named `<marker>_x`, `<marker>_y`, `<marker>_z`
 //! (`<marker>.x` and `<marker>:X` work too, in any case and any column order). Fields are
 //! separated by commas, or by tabs or semicolons when the header has no comma; surrounding
-//! double quotes are dropped (quoted fields may not contain the separator). An empty field or
-//! `NaN` is a missing sample; lines starting with `#` are comments.
+//! double quotes are dropped (quoted fields may not contain the separator). An empty field,
+//! `NaN`, or a point written as exactly (0, 0, 0) ([`super::gaps`]) is a missing sample; lines
+//! starting with `#` are comments.
 //!
 //! ```text
 //! time,LASI_x,LASI_y,LASI_z,RASI_x,RASI_y,RASI_z
@@ -14,7 +15,8 @@
 //! ```
 //!
 //! JSON (`units` defaults to metres; `time` may be left out when `rate` is given, and then
-//! starts at 0; `NaN` as written by Python's `json` module reads as `null`):
+//! starts at 0; `NaN` as written by Python's `json` module reads as `null`; `null` and
+//! `[0, 0, 0]` are missing samples):
 //!
 //! ```json
 //! { "units": "mm", "rate": 100,
@@ -28,7 +30,7 @@ use std::path::Path;
 use serde::de::{self, Deserializer, MapAccess, Visitor};
 use serde::Deserialize;
 
-use super::{checked, read_text, MarkerError, MarkerTrajectory, Result, Units};
+use super::{checked, read_text, Counted, MarkerError, MarkerTrajectory, Result, Units};
 
 /// Read a CSV marker file; its values are in `units` (default metres).
 pub fn read_csv(path: &Path, units: Option<Units>) -> Result<MarkerTrajectory> {
@@ -62,8 +64,14 @@ fn unquote(s: &str) -> &str {
     s.strip_prefix('"').and_then(|r| r.strip_suffix('"')).unwrap_or(s).trim()
 }
 
-/// Parse CSV text in `units` (default metres); `file` is used in messages only.
+/// Parse CSV text in `units` (default metres); `file` is used in messages only. Zero-filled
+/// samples read as missing ([`super::gaps`]).
 pub fn parse_csv(text: &str, file: &Path, units: Option<Units>) -> Result<MarkerTrajectory> {
+    parse_csv_counted(text, file, units).map(|(t, _)| t)
+}
+
+/// [`parse_csv`], with how many zero-filled samples each marker had.
+pub(crate) fn parse_csv_counted(text: &str, file: &Path, units: Option<Units>) -> Result<Counted> {
     let syntax = |line: usize, msg: String| MarkerError::Syntax { file: file.to_path_buf(), line, msg };
     let mut lines = text
         .lines()
@@ -305,8 +313,14 @@ fn locate(text: &str, needle: &str) -> (usize, usize) {
     }
 }
 
-/// Parse JSON marker text; `file` is used in messages only.
+/// Parse JSON marker text; `file` is used in messages only. Zero-filled samples read as
+/// missing ([`super::gaps`]).
 pub fn parse_json(text: &str, file: &Path, units_override: Option<Units>) -> Result<MarkerTrajectory> {
+    parse_json_counted(text, file, units_override).map(|(t, _)| t)
+}
+
+/// [`parse_json`], with how many zero-filled samples each marker had.
+pub(crate) fn parse_json_counted(text: &str, file: &Path, units_override: Option<Units>) -> Result<Counted> {
     let json_err =
         |(line, column): (usize, usize), msg: String| MarkerError::Json { file: file.to_path_buf(), line, column, msg };
     let doc: JsonDoc = serde_json::from_str(&nan_to_null(text)).map_err(|e| {

@@ -15,12 +15,13 @@
 //! field is a missing coordinate; with either, a row may stop early, and the markers it leaves
 //! out are missing. A marker is missing as a whole: a triplet with some coordinates given and
 //! others empty is an error, since no exporter writes that on purpose. `NaN` also reads as
-//! missing. Blank lines are skipped anywhere.
+//! missing, and so does a sample written as exactly (0, 0, 0), the exporters' "not seen"
+//! ([`super::gaps`]). Blank lines are skipped anywhere.
 
 use std::fmt::Write as _;
 use std::path::Path;
 
-use super::{checked, read_text, MarkerError, MarkerTrajectory, Result, Units};
+use super::{checked, read_text, Counted, MarkerError, MarkerTrajectory, Result, Units};
 
 /// Read a `.trc` file; `units_override` replaces the header's `Units`.
 pub fn read_trc(path: &Path, units_override: Option<Units>) -> Result<MarkerTrajectory> {
@@ -42,8 +43,14 @@ fn tokens(line: &str) -> Vec<&str> {
     fields(line).into_iter().filter(|f| !f.is_empty()).collect()
 }
 
-/// Parse `.trc` text; `file` is used in messages only.
+/// Parse `.trc` text; `file` is used in messages only. Zero-filled samples read as missing
+/// ([`super::gaps`]).
 pub fn parse_trc(text: &str, file: &Path, units_override: Option<Units>) -> Result<MarkerTrajectory> {
+    parse_counted(text, file, units_override).map(|(t, _)| t)
+}
+
+/// [`parse_trc`], with how many zero-filled samples each marker had.
+pub(crate) fn parse_counted(text: &str, file: &Path, units_override: Option<Units>) -> Result<Counted> {
     let syntax = |line: usize, msg: String| MarkerError::Syntax { file: file.to_path_buf(), line, msg };
     let mut lines =
         text.lines().enumerate().map(|(i, l)| (i + 1, l.trim_end_matches('\r'))).filter(|(_, l)| !l.trim().is_empty());
