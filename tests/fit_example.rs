@@ -55,11 +55,18 @@ fn fit_recovers_the_generating_angles(solver: &str) {
     let b = B3d99::get();
     let names = angles::names();
     let truth: Vec<Vec<f64>> = example::truth().iter().map(|s| angles::clinical_angles(b, &s.qpos).unwrap()).collect();
-    for joint in ["hip_flexion", "knee_flexion", "ankle_dorsiflexion", "elbow_flexion"] {
+    // Clinical angle and the `.mot` column (OpenSim name, + flexion by default) that holds it.
+    for (joint, column) in [
+        ("hip_flexion", "hip_flexion"),
+        ("knee_flexion", "knee_angle"),
+        ("ankle_dorsiflexion", "ankle_angle"),
+        ("elbow_flexion", "elbow_flex"),
+    ] {
         for side in ["r", "l"] {
             let n = format!("{joint}_{side}");
             let i = names.iter().position(|x| *x == n).unwrap();
-            let fit = rec.angle(&n).unwrap_or_else(|| panic!("{n} missing from the .mot"));
+            let c = format!("{column}_{side}");
+            let fit = rec.angle(&c).unwrap_or_else(|| panic!("{c} missing from the .mot"));
             let mut err: Vec<f64> = fit.iter().zip(&truth).map(|(f, t)| (f - t[i].to_degrees()).abs()).collect();
             err.sort_by(f64::total_cmp);
             let median = err[err.len() / 2];
@@ -86,4 +93,47 @@ fn malformed_trc_lines_are_reported_with_their_line_number() {
         .unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains("bad.trc:10"), "{err}");
+}
+
+/// A marker written as (0,0,0) throughout and a column with a terminal escape in its name: the
+/// gap report and the notes say so (names sanitised), the marker is dropped, the fit is normal;
+/// `--all-coordinates` writes the raw B3D-99 set.
+#[test]
+fn zero_filled_markers_are_reported_and_dropped_through_the_command_line() {
+    use b3d_wgpu::markers::{self, Units};
+    let dir = tmp("zeros");
+    let mut traj = example::trajectory();
+    traj.times.truncate(8);
+    traj.frames.truncate(8);
+    let m = traj.marker_index("rshin").unwrap();
+    traj.names.push("X\u{1b}[2J".into());
+    for f in &mut traj.frames {
+        f[m] = [0.0; 3];
+        f.push([0.0; 3]);
+    }
+    let trc = dir.join("zeros.trc");
+    markers::write_trc(&trc, &traj, Units::Millimetres).unwrap();
+    let out = dir.join("out");
+    let o = Command::new(env!("CARGO_BIN_EXE_b3d-wgpu"))
+        .args(["fit", trc.to_str().unwrap(), "--out", out.to_str().unwrap(), "--no-plot", "--all-coordinates"])
+        .args(["--scale-frames", "2", "--cold-iterations", "40,40,40", "--warm-iterations", "30,30,30"])
+        .output()
+        .unwrap();
+    let (stdout, stderr) = (String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    assert!(o.status.success(), "{stderr}");
+    assert!(stderr.contains("rshin: missing in 8 of 8 frames (100%), all written as (0,0,0)"), "{stderr}");
+    assert!(stderr.contains("X\\u{1b}[2J: missing in 8 of 8 frames") && !stderr.contains('\u{1b}'), "{stderr}");
+    assert!(
+        stderr.contains("note: marker `rshin` is missing in all 8 frames") && stderr.contains("dropped"),
+        "{stderr}"
+    );
+    assert!(!stdout.contains("warning:"), "{stdout}");
+    let rec = b3d_wgpu::metrics::io::read_recording(&out.join("zeros.mot")).unwrap();
+    assert!(rec.angle("knee_flexion_r").is_some() && rec.angle("knee_rotation_r").is_some());
+    assert!(rec.angle("mtp_angle_r").is_none());
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("zeros.json")).unwrap()).unwrap();
+    for f in json["frames"].as_array().unwrap() {
+        assert!(f["rms_m"].as_f64().unwrap() < 0.01, "{}", f["rms_m"]);
+    }
 }
