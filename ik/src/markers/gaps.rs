@@ -139,7 +139,7 @@ impl GapReport {
     /// One line per marker with gaps (names sanitised), most-missing first.
     pub fn lines(&self) -> Vec<String> {
         let mut g: Vec<&MarkerGaps> = self.with_gaps().collect();
-        g.sort_by(|a, b| b.missing.cmp(&a.missing));
+        g.sort_by_key(|m| std::cmp::Reverse(m.missing));
         g.into_iter().map(MarkerGaps::describe).collect()
     }
 }
