@@ -63,6 +63,8 @@ pub(crate) fn prepare<'a>(
         _ => f64::NAN,
     };
     let mut dropped = Vec::new();
+    // Dropped markers first: they change what the fit can see.
+    let mut partial = Vec::new();
     let mut short = Vec::new();
     for (k, src) in map.sources().iter().enumerate() {
         let Some(g) = src.and_then(|i| report.markers.get(i)) else { continue };
@@ -84,7 +86,7 @@ pub(crate) fn prepare<'a>(
             } else {
                 format!("longest gap {} frames", g.longest)
             };
-            notes.push(format!(
+            partial.push(format!(
                 "marker {name} is missing in {} of {n} frames ({:.0}%; {longest}{zeros}): those frames are fitted without it",
                 g.missing,
                 100.0 * g.fraction()
@@ -93,6 +95,7 @@ pub(crate) fn prepare<'a>(
             short.push(format!("{} {:.0}%", sanitize(&g.name), (100.0 * g.fraction()).max(1.0)));
         }
     }
+    notes.extend(partial);
     if !short.is_empty() {
         notes.push(format!(
             "{} marker(s) have short gaps (under {:.0}% of the frames each, fitted without them there): {}",

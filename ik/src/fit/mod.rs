@@ -76,7 +76,7 @@ pub struct FitOptions {
     pub rounds: usize,
     /// The markers the file's columns are matched against (default: the built-in MoVi set).
     pub markerset: MarkerSet,
-    /// Sign conventions of the OpenSim-named `.mot` columns.
+    /// Layout and sign conventions of the `.mot` columns.
     pub mot: MotStyle,
 }
 
@@ -111,7 +111,7 @@ pub struct FitResult {
     pub marker_sites: Vec<usize>,
     /// B3D-99 body each marker rides on (which coordinates the markers can move).
     pub marker_bodies: Vec<usize>,
-    /// Sign conventions of the OpenSim-named `.mot` columns.
+    /// Layout and sign conventions of the `.mot` columns.
     pub mot: MotStyle,
     /// What a lab should know about this fit (dropped markers, held coordinates, setup items
     /// ignored, suspicious frames), one sentence each; the CLI prints them, the JSON keeps them.
