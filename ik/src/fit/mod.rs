@@ -8,13 +8,15 @@
 //! build awaits the batched GPU solver's read-back there, which cannot block).
 
 pub mod example;
+pub mod gaps;
 pub mod observe;
 mod output;
 pub mod placement;
 mod root;
 pub mod setup;
 
-pub use output::{mot_columns, opensim_angles, opensim_names, write_outputs, MotStyle};
+pub use gaps::{rms_outliers, used_markers};
+pub use output::{mot_columns, mot_columns_with, opensim_angles, opensim_names, write_outputs, MotStyle};
 
 use std::cell::RefCell;
 use std::future::Future;
@@ -40,6 +42,9 @@ pub enum FitError {
     /// The trajectory has no frames.
     #[error("the trajectory has no frames")]
     Empty,
+    /// Every marker matched to the set is missing (or zero-filled) in every frame.
+    #[error("every marker matched to the marker set is missing or (0,0,0) in every frame (file markers: {0})")]
+    NoData(String),
     /// The solver refused its input.
     #[error(transparent)]
     Solver(#[from] lm::LmError),
@@ -83,7 +88,7 @@ pub struct FitOptions {
     pub rounds: usize,
     /// The markers the file's columns are matched against (default: the built-in MoVi set).
     pub markerset: MarkerSet,
-    /// Sign conventions of the OpenSim-named `.mot` columns.
+    /// Layout and sign conventions of the `.mot` columns.
     pub mot: MotStyle,
     /// Hold coordinates the markers do not determine at neutral, couple indistinguishable
     /// ones and pull weak ones toward neutral ([`observe`]); `false` fits every coordinate
@@ -128,7 +133,9 @@ pub struct FitResult {
     pub marker_names: Vec<String>,
     /// Site index of each marker in the fitted model.
     pub marker_sites: Vec<usize>,
-    /// Sign conventions of the OpenSim-named `.mot` columns.
+    /// B3D-99 body each marker rides on (which coordinates the markers can move).
+    pub marker_bodies: Vec<usize>,
+    /// Layout and sign conventions of the `.mot` columns.
     pub mot: MotStyle,
     /// What the markers determine of each coordinate and what the fit did with it.
     pub observability: observe::Observability,
@@ -291,9 +298,16 @@ pub async fn fit_trajectory_async(
     let mut notes = opts.coordinates.apply(&mut ik)?;
     let map = crate::markers::names::map_names(&traj.names, &opts.markerset.names());
     if map.matched() == 0 {
-        return Err(FitError::NoMarkers(traj.names.join(", ")));
+        let names: Vec<String> = traj.names.iter().map(|n| crate::markers::gaps::sanitize(n)).collect();
+        return Err(FitError::NoMarkers(names.join(", ")));
     }
-    let set_weights = opts.markerset.weights();
+    // Zero-filled samples are gaps; a marker missing throughout is dropped (gaps.rs).
+    let prepared = gaps::prepare(traj, &map, &opts.markerset.names())?;
+    let traj = &*prepared.traj;
+    let mut set_weights = opts.markerset.weights();
+    for &k in &prepared.dropped {
+        set_weights[k] = 0.0;
+    }
     let all: Vec<Targets> = (0..traj.len()).map(|f| targets(&map, traj, f, &set_weights)).collect();
     let observability = if opts.hold_undetermined {
         let obs = observe::analyse(&ik, &observe::observed(&all));
@@ -372,6 +386,9 @@ pub async fn fit_trajectory_async(
             sol.flag = Some(format!("only {} markers: the pose is underdetermined", sol.used_markers));
         }
     }
+    // Data first (gaps), then what the fit decided (setup, coordinates, placement), then frames.
+    let notes: Vec<String> =
+        prepared.notes.into_iter().chain(notes).chain(gaps::outlier_note(&frames, &traj.times)).collect();
     Ok(FitResult {
         times: traj.times.clone(),
         frames,
@@ -379,6 +396,7 @@ pub async fn fit_trajectory_async(
         names: map,
         marker_names: opts.markerset.names(),
         marker_sites: ik.marker_sites.clone(),
+        marker_bodies: ik.marker_sites.iter().map(|&s| ik.model.sites[s].body).collect(),
         mot: opts.mot,
         observability,
         placement: placed,
