@@ -21,8 +21,23 @@ pub fn write_png(fit: &FitResult, dir: &Path, stem: &str) -> Result<PathBuf, Fit
         let i = names.iter().position(|x| x == n);
         rows.iter().map(|r| i.map_or(f64::NAN, |i| r[i])).collect()
     };
-    let series: Vec<(String, Vec<f64>, Vec<f64>)> =
-        PANELS.iter().map(|n| (n.replace('_', " "), col(&format!("{n}_r")), col(&format!("{n}_l")))).collect();
+    // A side whose coordinates were held at neutral is not drawn: a flat 0° line would read as
+    // a measurement (docs/fit.md#undetermined-coordinates).
+    let nothing = vec![f64::NAN; rows.len()];
+    let series: Vec<(String, Vec<f64>, Vec<f64>)> = PANELS
+        .iter()
+        .map(|n| {
+            let held = |side: &str| fit.observability.column_held(&format!("{n}_{side}"));
+            let label = match (held("r"), held("l")) {
+                (true, true) => format!("{}: not fitted, held at neutral", n.replace('_', " ")),
+                (true, false) => format!("{}: right not fitted", n.replace('_', " ")),
+                (false, true) => format!("{}: left not fitted", n.replace('_', " ")),
+                (false, false) => n.replace('_', " "),
+            };
+            let side = |s: &str| if held(s) { nothing.clone() } else { col(&format!("{n}_{s}")) };
+            (label, side("r"), side("l"))
+        })
+        .collect();
     let panels: Vec<(&str, &[f64], &[f64])> =
         series.iter().map(|(n, r, l)| (n.as_str(), r.as_slice(), l.as_slice())).collect();
     let img = plot::series_panels(&format!("{stem}: B3D-99 FIT, {} FRAMES", fit.frames.len()), &fit.times, &panels);

@@ -121,3 +121,36 @@ fn unobserved_coordinates_are_held_listed_and_never_on_a_limit() {
     assert!(worst.0 < 3.0, "held fit: leg angles {:.2}° off the truth", worst.0);
     assert!(worst.0 < worst.1 + 0.5, "holding the unobserved coordinates cost accuracy: {worst:?}");
 }
+
+/// The acceptance trial of docs/fit.md: one head marker, no arm markers, and a marker that is
+/// (0, 0, 0) in every frame. It is dropped with a note, and the fit is the fit of the same
+/// trial without that column.
+#[test]
+fn a_zero_filled_marker_in_a_sparse_trial_is_dropped_and_changes_nothing() {
+    let sparse = sparse_trial();
+    let k = sparse.marker_index("rshin").unwrap();
+    let mut zeroed = sparse.clone();
+    for f in &mut zeroed.frames {
+        f[k] = [0.0; 3];
+    }
+    let mut without = sparse.clone();
+    without.names.remove(k);
+    for f in &mut without.frames {
+        f.remove(k);
+    }
+    let (a, b) = (fit(&zeroed, true), fit(&without, true));
+    assert!(a.notes.iter().any(|n| n.contains("rshin") && n.contains("dropped")), "{:?}", a.notes);
+    assert_eq!(a.observability, b.observability);
+    let style = MotStyle::default();
+    let mut worst = 0.0f64;
+    for ((x, y), t) in a.frames.iter().zip(&b.frames).zip(example::truth()) {
+        assert!(x.rms < 0.006, "rms {} m", x.rms);
+        let (p, q) = (opensim_angles(&x.state.qpos, style).unwrap(), opensim_angles(&y.state.qpos, style).unwrap());
+        worst = p.iter().zip(&q).map(|(u, v)| (u - v).abs().to_degrees()).fold(worst, f64::max);
+        let truth_on = on_limits(&t.qpos, 1f64.to_radians());
+        let on: Vec<String> =
+            on_limits(&x.state.qpos, 0.5f64.to_radians()).into_iter().filter(|n| !truth_on.contains(n)).collect();
+        assert!(on.is_empty(), "on a limit: {on:?}");
+    }
+    assert!(worst < 0.5, "a dropped zero marker moved the angles by {worst:.3}°");
+}

@@ -83,6 +83,73 @@ impl Observability {
         self.coordinates.iter().find(|c| c.name == name)
     }
 
+    /// Whether the output column `column` (an OpenSim gait-model name, a clinical angle name or
+    /// a B3D-99 coordinate, with its `_r`/`_l` suffix) shows only coordinates held at neutral:
+    /// nothing the markers saw.
+    pub fn column_held(&self, column: &str) -> bool {
+        let held = |n: &str| self.get(n).is_some_and(|c| c.treatment == Treatment::Held);
+        let (base, side) = match column.rsplit_once('_') {
+            Some((b, s)) if s == "r" || s == "l" => (b, Some(s)),
+            _ => (column, None),
+        };
+        let ball = |j: &str| side.is_some_and(|s| ["x", "y", "z"].iter().all(|a| held(&format!("{j}_{s}.{a}"))));
+        let alias = |b: &str| side.map(|s| format!("{b}_{s}")).unwrap_or_else(|| b.to_string());
+        match base {
+            "hip_flexion" | "hip_adduction" | "hip_rotation" => ball("hip"),
+            "arm_flex"
+            | "arm_add"
+            | "arm_rot"
+            | "shoulder_elevation"
+            | "shoulder_elevation_plane"
+            | "shoulder_rotation" => ball("shoulder"),
+            "knee_flexion" => held(&alias("knee_angle")),
+            "ankle_dorsiflexion" => held(&alias("ankle_angle")),
+            "subtalar_inversion" => held(&alias("subtalar_angle")),
+            "elbow_flexion" => held(&alias("elbow_flex")),
+            "wrist_flexion" => held(&alias("wrist_flex")),
+            "wrist_deviation" => held(&alias("wrist_dev")),
+            _ => match column.strip_prefix("lumbar_") {
+                Some(kind) => crate::b3d99::table::LUMBAR_LEVELS.iter().all(|l| held(&format!("{l}_{kind}"))),
+                None => held(column),
+            },
+        }
+    }
+
+    /// `names` shortened for a reader: a ball whose three axes are all listed by its joint
+    /// name, a hand whose finger hinges are all listed as that hand's fingers.
+    fn compact(&self, names: &[&str]) -> Vec<String> {
+        let finger = |n: &str| ["thumb_", "index_", "middle_", "ring_", "little_"].iter().any(|f| n.starts_with(f));
+        let side_of = |n: &str| if n.ends_with("_r") { "right" } else { "left" };
+        let all_fingers = |side: &str| {
+            let of_side: Vec<&Coordinate> =
+                self.coordinates.iter().filter(|c| finger(&c.name) && side_of(&c.name) == side).collect();
+            !of_side.is_empty() && of_side.iter().all(|c| names.contains(&c.name.as_str()))
+        };
+        let mut out: Vec<String> = Vec::new();
+        for n in names {
+            let label = if let Some((joint, _)) = n.rsplit_once('.') {
+                let axes = ["x", "y", "z"].iter().all(|a| names.contains(&format!("{joint}.{a}").as_str()));
+                if axes {
+                    joint.to_string()
+                } else {
+                    n.to_string()
+                }
+            } else if finger(n) && all_fingers(side_of(n)) {
+                format!(
+                    "the {} hand's {} finger hinges",
+                    side_of(n),
+                    self.coordinates.iter().filter(|c| finger(&c.name) && side_of(&c.name) == side_of(n)).count()
+                )
+            } else {
+                n.to_string()
+            };
+            if !out.contains(&label) {
+                out.push(label);
+            }
+        }
+        out
+    }
+
     /// One sentence per treatment other than fitted, for [`super::FitResult::notes`].
     pub fn notes(&self) -> Vec<String> {
         let list = |t: Treatment| {
@@ -90,10 +157,12 @@ impl Observability {
             (n.len(), n.join(", "))
         };
         let mut out = Vec::new();
-        let (n, l) = list(Treatment::Held);
-        if n > 0 {
+        let held = self.named(Treatment::Held);
+        if !held.is_empty() {
             out.push(format!(
-                "{n} coordinate(s) not determined by the markers (σ > {HELD_DEG}°), held at neutral and not fitted: {l}"
+                "{} coordinate(s) not determined by the markers (σ > {HELD_DEG}°), held at neutral and not fitted: {}",
+                held.len(),
+                self.compact(&held).join(", ")
             ));
         }
         let (n, l) = list(Treatment::Prior);

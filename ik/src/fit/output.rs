@@ -202,7 +202,10 @@ fn lab_columns(fit: &FitResult, style: MotStyle) -> (Vec<String>, Vec<Vec<f64>>)
             os(&mut cols, &format!("{n}_{side}"));
         }
     }
-    for n in ["neck_extension", "neck_bending", "neck_rotation"] {
+    // B3D-99's own coordinates only where the markers determined something.
+    for n in
+        ["neck_extension", "neck_bending", "neck_rotation"].into_iter().filter(|n| !fit.observability.column_held(n))
+    {
         if let Some(j) = m.joints.iter().find(|j| j.name.as_deref() == Some(n)) {
             cols.push((n.to_string(), Source::Hinge(j.qpos_adr)));
         }
@@ -291,12 +294,25 @@ fn locked_columns(names: &[String]) -> Vec<(&'static str, &'static str)> {
     LOCKED_COLUMNS.iter().copied().filter(|(n, _)| names.iter().any(|x| x == n)).collect()
 }
 
+/// The columns that show only coordinates held at neutral ([`super::observe`]).
+fn held_columns<'a>(fit: &FitResult, names: &'a [String]) -> Vec<&'a str> {
+    names.iter().map(String::as_str).filter(|n| fit.observability.column_held(n)).collect()
+}
+
 fn mot_text(stem: &str, fit: &FitResult) -> String {
     let (names, rows) = mot_columns(fit);
     let mut s = format!("{stem}\nversion=1\nnRows={}\nnColumns={}\ninDegrees=yes\n", rows.len(), names.len() + 1);
     if !locked_columns(&names).is_empty() {
         s.push_str(LOCKED_NOTE);
         s.push('\n');
+    }
+    let held = held_columns(fit, &names);
+    if !held.is_empty() {
+        // Free text without '=' (OpenSim keeps such header lines as the description).
+        s.push_str(&format!(
+            "not fitted, held at neutral because the markers do not determine them: {}\n",
+            held.join(" ")
+        ));
     }
     s.push_str("endheader\ntime");
     for n in &names {
@@ -364,6 +380,7 @@ fn json_text(fit: &FitResult) -> Result<String, serde_json::Error> {
         "notes": fit.notes,
         "coordinates": fit.observability.coordinates,
         "placement": super::placement::json(fit),
+        "held_columns": held_columns(fit, &mot_names),
         "mot_columns": mot_names,
         "locked_columns": locked_columns(&mot_names).iter().map(|(n, why)| (n.to_string(), serde_json::json!({"value": 0.0, "reason": why}))).collect::<serde_json::Map<_, _>>(),
         "frames": frames,
