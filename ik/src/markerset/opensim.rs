@@ -351,23 +351,7 @@ pub fn parse_ik_tasks(text: &str, file: &str) -> Result<(Vec<IkMarkerTask>, usiz
         match node.tag_name().name() {
             "IKCoordinateTask" => coordinate_tasks += 1,
             "IKMarkerTask" => {
-                let name = node
-                    .attribute("name")
-                    .map(str::trim)
-                    .filter(|s| !s.is_empty())
-                    .ok_or_else(|| xml(node, "<IKMarkerTask> without a name attribute".into()))?;
-                let what = format!("<IKMarkerTask name=\"{name}\">");
-                let apply = match child_text(node, "apply") {
-                    None => true,
-                    Some(t) => parse_bool(t)
-                        .ok_or_else(|| xml(node, format!("{what}: <apply> must be true or false, found `{t}`")))?,
-                };
-                let weight = match child_text(node, "weight") {
-                    None => 0.0,
-                    Some(t) => t.parse::<f64>().ok().filter(|w| w.is_finite() && *w >= 0.0).ok_or_else(|| {
-                        xml(node, format!("{what}: <weight> must be a finite number ≥ 0, found `{t}`"))
-                    })?,
-                };
+                let (name, apply, weight) = task_fields(node, "IKMarkerTask").map_err(|m| xml(node, m))?;
                 tasks.push(IkMarkerTask { name: name.into(), apply, weight, line: line_of(&doc, node) });
             }
             _ => {}
@@ -508,6 +492,21 @@ pub struct IkSetup {
     pub coordinate_tasks: Vec<IkCoordinateTask>,
 }
 
+/// The name, `<apply>` (default true) and `<weight>` (default 0) of an IK task element.
+fn task_fields<'a>(node: Node<'a, '_>, tag: &str) -> Result<(&'a str, bool, f64), String> {
+    let name = node
+        .attribute("name")
+        .map(str::trim)
+        .filter(|s| !s.is_empty())
+        .ok_or_else(|| format!("<{tag}> without a name attribute"))?;
+    let what = format!("<{tag} name=\"{name}\">");
+    let apply = match child_text(node, "apply") {
+        None => true,
+        Some(t) => parse_bool(t).ok_or_else(|| format!("{what}: <apply> must be true or false, found `{t}`"))?,
+    };
+    Ok((name, apply, weight_of(node, &what)?))
+}
+
 fn weight_of(node: Node, what: &str) -> Result<f64, String> {
     match child_text(node, "weight") {
         None => Ok(0.0),
@@ -529,18 +528,8 @@ pub fn parse_ik_setup(text: &str, file: &str) -> Result<IkSetup, MarkerSetError>
         doc.descendants()
             .filter(|n| n.is_element() && n.tag_name().name() == "IKCoordinateTask")
             .map(|node| {
-                let name = node
-                    .attribute("name")
-                    .map(str::trim)
-                    .filter(|s| !s.is_empty())
-                    .ok_or_else(|| xml(node, "<IKCoordinateTask> without a name attribute".into()))?;
+                let (name, apply, weight) = task_fields(node, "IKCoordinateTask").map_err(|m| xml(node, m))?;
                 let what = format!("<IKCoordinateTask name=\"{name}\">");
-                let apply = match child_text(node, "apply") {
-                    None => true,
-                    Some(t) => parse_bool(t)
-                        .ok_or_else(|| xml(node, format!("{what}: <apply> must be true or false, found `{t}`")))?,
-                };
-                let weight = weight_of(node, &what).map_err(|m| xml(node, m))?;
                 let value = match child_text(node, "value_type").unwrap_or("default_value") {
                     "default_value" => CoordinateValue::Default,
                     "from_file" => CoordinateValue::FromFile,
