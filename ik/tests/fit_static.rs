@@ -302,3 +302,56 @@ fn static_frames_of_the_trial_itself_and_their_errors() {
         assert!(e.contains("static") && e.contains(&format!("{}..{}", bad.start, bad.end)), "{e}");
     }
 }
+
+/// A set with no `<fixed>` marker (OpenSim's own generic sets) is placed as OpenSim's marker
+/// placer does it: pose and scales from the generic locations, then every marker moved to where
+/// the static trial saw it. The skin markers' offsets come back roughly (the pose they were
+/// solved in is pulled by their own misplacement) and the dynamic angles improve.
+#[test]
+fn a_set_without_fixed_markers_is_placed_as_opensim_does() {
+    let truth_set = marker_set();
+    let ik = truth_set.ik_model().unwrap();
+    let (delta, offsets) = subject(&ik, &truth_set);
+    let stat = trajectory(&ik, &truth_set, &static_states(&delta, &offsets), 5);
+    let truth = dynamic_states(&delta, &offsets);
+    let dynamic = trajectory(&ik, &truth_set, &truth, 6);
+    let mut set = truth_set.clone();
+    for n in set.names() {
+        set.get_mut(&n).unwrap().fixed = false;
+    }
+    let base = FitOptions {
+        markerset: set.clone(),
+        cold: short(Config::cold(), 80),
+        warm: short(Config::warm(), 50),
+        scale_frames: 6,
+        ..FitOptions::default()
+    };
+    let with = FitOptions { placement: Some(Placement::new(StaticTrial::Trajectory(stat))), ..base.clone() };
+    let placed = fit::fit_trajectory(&dynamic, &with, |_, _| {}).unwrap();
+    let without = fit::fit_trajectory(&dynamic, &base, |_, _| {}).unwrap();
+    assert!(placed.notes.iter().any(|n| n.contains("OpenSim's marker placer")), "{:?}", placed.notes);
+    let p = placed.placement.as_ref().unwrap();
+    let mut skin = Vec::new();
+    for ((m, t), &s) in p.markers.iter().zip(truth_set.markers()).zip(&ik.marker_sites) {
+        if !t.fixed {
+            let e: f64 = (0..3).map(|k| (m.offset[k] - offsets[3 * s + k]).powi(2)).sum::<f64>().sqrt();
+            skin.push((m.moved_mm, 1e3 * e));
+        }
+    }
+    skin.sort_by(|a, b| a.1.total_cmp(&b.1));
+    let median_err = skin[skin.len() / 2].1;
+    let median_moved = {
+        let mut v: Vec<f64> = skin.iter().map(|s| s.0).collect();
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    eprintln!(
+        "skin markers: moved median {median_moved:.1} mm (truth 20–40 mm), offset error median {median_err:.1} mm"
+    );
+    assert!(median_moved > 15.0, "the skin markers were hardly placed: median {median_moved:.1} mm");
+    assert!(median_err < 15.0, "skin offsets off by a median {median_err:.1} mm");
+    let (_, w, wm) = worst_checked(&angle_errors(&placed, &truth));
+    let (_, o, om) = worst_checked(&angle_errors(&without, &truth));
+    eprintln!("checked coordinates, worst/mean RMS: placed {w:.2}°/{wm:.2}°, without {o:.2}°/{om:.2}°");
+    assert!(wm < om, "placing every marker should help: {wm:.2}° vs {om:.2}° mean RMS");
+}

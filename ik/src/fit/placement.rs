@@ -18,9 +18,12 @@
 //!   they would pull the pose by their unknown offsets, so the pose comes from the landmarks,
 //!   then the offsets, then both alternate.
 //!
-//! A set with no fixed marker (the built-in MoVi set, or an OpenSim set without `<fixed>`)
-//! gives scales and offsets but no landmark to anchor them: every marker then gets the
-//! solver's usual offset prior (`Config::w_offset`) and a note says so.
+//! A set with no fixed marker (the built-in MoVi set, or OpenSim's own generic sets, which carry
+//! no `<fixed>`) is placed as OpenSim's marker placer does: the scales and the standing pose come
+//! from every marker at its generic location (the usual offset prior, `Config::w_offset`), then
+//! every marker moves to where the static frames saw it in its body frame, with the poses and
+//! scales frozen ([`place_all`], closed form under the weak [`Placement::w_placed`] prior). A
+//! note says which of the two was done.
 //!
 //! Outputs: [`PlacementFit`] on the [`FitResult`] (the JSON's `placement`, [`json`]) and an
 //! OpenSim 4 marker set with the placed locations ([`write_markerset`], `<stem>_markers.xml`)
@@ -174,11 +177,12 @@ pub fn fit_static(
         })
         .collect();
     if !any_fixed {
-        notes.push(format!(
-            "static trial: no marker of the set is fixed (OpenSim <fixed>true</fixed>), so nothing anchors the scales: \
-             every marker kept the usual offset prior ({})",
-            cold.w_offset
-        ));
+        notes.push(
+            "static trial: no marker of the set is fixed (OpenSim <fixed>true</fixed>): as OpenSim's marker placer \
+             does, the scales and the standing pose come from every marker at its generic location, then every marker \
+             is moved to where the static trial saw it"
+                .to_string(),
+        );
     }
     let cold_pose = shared::pose_only(cold);
     let warm_pose = shared::pose_only(&Config::warm());
@@ -217,6 +221,18 @@ pub fn fit_static(
         sh = shared::fit_shared_weighted(&ik_s, cold, &fixed, &sh, 50, Some(&w_off))?;
     }
 
+    if !any_fixed {
+        place_all(ik, &frames, &sols, &mut sh, p.w_placed)?;
+        // The standing poses once more with the markers where they now are (the report's RMS).
+        sols = frames
+            .iter()
+            .zip(&poses)
+            .map(|(t, st)| {
+                let start = State { delta: sh.delta.clone(), offsets: sh.offsets.clone(), ..st.clone() };
+                lm::solve(&ik_s, &warm_pose, t, &start)
+            })
+            .collect::<Result<_, _>>()?;
+    }
     let scales = ik.scale.body_scales(&sh.delta).map_err(|e| FitError::Placement(e.to_string()))?;
     let mut placed_set = set.clone();
     let mut markers = Vec::with_capacity(set.len());
@@ -260,6 +276,47 @@ pub fn fit_static(
         rms,
         notes,
     })
+}
+
+/// OpenSim's marker placement with the poses `sols` and the scales of `sh` frozen: each
+/// marker's body-frame offset minimises its squared distance to its targets over the static
+/// frames plus `w_placed`·|o|², in closed form (`∂x/∂o` is the body rotation R, so
+/// `o = Σ w (Rᵀ r + o_now) / (Σ w + w_placed)` with `r` the residual at the current offset).
+fn place_all(
+    ik: &IkModel,
+    frames: &[&Targets],
+    sols: &[Solution],
+    sh: &mut shared::Shared,
+    w_placed: f64,
+) -> Result<(), FitError> {
+    let m = &ik.model;
+    let scales = ik.scale.body_scales(&sh.delta).map_err(|e| FitError::Placement(e.to_string()))?;
+    let ns = m.sites.len();
+    let mut acc = vec![[0.0f64; 3]; ns];
+    let mut wsum = vec![0.0f64; ns];
+    for (t, sol) in frames.iter().zip(sols) {
+        let params = crate::fk::Params { scales: Some(&scales), offsets: Some(&sh.offsets) };
+        let out = crate::fk::forward(m, &sol.state.qpos, &params).map_err(|e| FitError::Placement(e.to_string()))?;
+        for (k, &site) in ik.marker_sites.iter().enumerate() {
+            let w = t.weights[k];
+            if !(w > 0.0 && t.positions[k].iter().all(|v| v.is_finite())) {
+                continue;
+            }
+            let (_, rot) = crate::fk::site_param_jacobian(m, &out, site);
+            let x = out.site_xpos[site];
+            let r = [t.positions[k][0] - x[0], t.positions[k][1] - x[1], t.positions[k][2] - x[2]];
+            for j in 0..3 {
+                acc[site][j] += w * (rot[j] * r[0] + rot[3 + j] * r[1] + rot[6 + j] * r[2] + sh.offsets[3 * site + j]);
+            }
+            wsum[site] += w;
+        }
+    }
+    for (site, (a, w)) in acc.iter().zip(&wsum).enumerate().filter(|(_, (_, w))| **w > 0.0) {
+        for (o, v) in sh.offsets[3 * site..3 * site + 3].iter_mut().zip(a) {
+            *o = v / (w + w_placed);
+        }
+    }
+    Ok(())
 }
 
 fn median(v: &[f64]) -> f64 {
