@@ -6,7 +6,7 @@
 //   MODE_BUILD    → build_jacobian_columns: FK of the state, its cost, each marker's
 //                   residual-Jacobian columns from the stored DOF frames;
 //   MODE_ASSEMBLE → assemble_normal_equations: JᵀJ, Jᵀr of a chunk of markers (one or more);
-//   MODE_PRIORS   → add_priors_and_damping: limit and scale priors, Marquardt damping;
+//   MODE_PRIORS   → add_priors_and_damping: limit, scale and coordinate priors, damping;
 //   MODE_SCHUR    → eliminate_offsets: a chunk of markers' offset blocks eliminated (only
 //                   in stages that fit offsets);
 //   MODE_SOLVE    → factor_and_step: Cholesky of a chunk of rows; the last chunk → Δ → trial;
@@ -75,7 +75,13 @@ const T_MASK: u32 = T_PARENT + NBODY;
 const T_FLAGS: u32 = T_MASK + NBODY;
 const T_JOINT: u32 = T_FLAGS + NBODY;
 const T_CHAIN: u32 = T_JOINT + JOINT_WORDS * NJNT;
-// consts: joint range lo/hi (2 · NJNT).
+// tables at p.prior_at: the coordinate prior's entries (ik/src/lm/prior.rs), p.prior_n of them,
+// each T_PRIOR_WORDS words: DOF a, DOF b, qpos of a, qpos of b.
+const T_PRIOR_WORDS: u32 = 4u;
+// consts: joint range lo/hi (2 · NJNT), then per prior entry its value and the targets of its
+// two DOFs (C_PRIOR_WORDS each, from C_PRIOR).
+const C_PRIOR: u32 = 2u * NJNT;
+const C_PRIOR_WORDS: u32 = 3u;
 
 var<private> sbase: u32;
 
@@ -172,6 +178,14 @@ fn objective(qb: u32, fb: u32, tb: u32, usek: u32) -> f32 {
         o2 += o * o;
     }
     c += p.w_offset * o2;
+    // The coordinate prior Σ v · e_a · e_b, e = q − target.
+    for (var i = 0u; i < p.prior_n; i++) {
+        let t = p.prior_at + T_PRIOR_WORDS * i;
+        let k = C_PRIOR + C_PRIOR_WORDS * i;
+        let ea = states[qb + tables[t + 2u]] - consts[k + 1u];
+        let eb = states[qb + tables[t + 3u]] - consts[k + 2u];
+        c += consts[k] * ea * eb;
+    }
     for (var j = 0u; j < NJNT; j++) {
         let kind = tables[T_JOINT + JOINT_WORDS * j];
         let qa = tables[T_JOINT + JOINT_WORDS * j + 1u];
@@ -308,7 +322,7 @@ fn assemble_normal_equations(pr: Problem) {
     }
 }
 
-// MODE_PRIORS: joint-limit and scale priors, Marquardt damping, right-hand side −g.
+// MODE_PRIORS: joint-limit, scale and coordinate priors, Marquardt damping, right-hand side −g.
 fn add_priors_and_damping(pr: Problem) {
     let cb = pr.cb;
     let qs = pr.qs;
@@ -348,6 +362,22 @@ fn add_priors_and_damping(pr: Problem) {
                     }
                 }
             }
+        }
+    }
+    // The coordinate prior: C into JᵀJ (its lower triangle, the one the factorisation reads),
+    // C·e into Jᵀr, over the DOFs free in the stage.
+    for (var i = 0u; i < p.prior_n; i++) {
+        let t = p.prior_at + T_PRIOR_WORDS * i;
+        let ca = tables[colmap + tables[t]];
+        if (ca == NONE) {
+            continue;
+        }
+        let k = C_PRIOR + C_PRIOR_WORDS * i;
+        let eb = states[qs + tables[t + 3u]] - consts[k + 2u];
+        scratch[fb + L_G + ca] += consts[k] * eb;
+        let cb2 = tables[colmap + tables[t + 1u]];
+        if (cb2 != NONE && cb2 <= ca) {
+            scratch[fb + hidx(ca, cb2)] += consts[k];
         }
     }
     if (p.scale_on != 0u) {

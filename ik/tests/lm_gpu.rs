@@ -246,3 +246,53 @@ fn awkward_batch_sizes_solve_each_problem_as_alone() {
         );
     }
 }
+
+/// The coordinate prior (a strong hold, a two-DOF coupling and the dense lumbar coupling) steps
+/// on the GPU as on the CPU, in batches of 1, 7 and 33 (across the 16-problem workgroups); and
+/// it matters: without it the CPU lands measurably elsewhere, so a prior missing on either side
+/// fails.
+#[test]
+fn coordinate_prior_matches_the_cpu_reference_at_awkward_batch_sizes() {
+    let (_lock, g) = gpu();
+    let b = B3d99::get();
+    let mut ik = IkModel::b3d99();
+    let dof = |n: &str| b.model.joints[b.model.joint_id(n).unwrap()].dof_adr;
+    let m = ik.model.clone();
+    ik.prior.hold(&m, dof("knee_angle_r"), 1.5, 0.5).unwrap();
+    ik.prior.couple(&m, &[dof("knee_angle_l"), dof("ankle_angle_l")], &[1.0, 1.0], 0.5).unwrap();
+    let lumbar: Vec<usize> =
+        b3d_ik::b3d99::table::LUMBAR_LEVELS.iter().map(|l| dof(&format!("{l}_extension"))).collect();
+    ik.prior.couple(&m, &lumbar, &[1.0, 2.0, 1.0, 1.0, 3.0], 10.0).unwrap();
+    let free = IkModel { prior: Default::default(), ..ik.clone() };
+    let stage =
+        |iterations, hands, offsets| lm::Stage { iterations, root: true, body: true, hands, scale: true, offsets };
+    let cfg = Config { stages: vec![stage(6, false, false), stage(2, true, true)], ..Config::cold() };
+    let solver = GpuSolver::new(&g, &ik, &cfg).unwrap();
+    let watched = [dof("knee_angle_r"), dof("knee_angle_l"), dof("ankle_angle_l")];
+    let qa = |d: usize| ik.prior.qpos_of[d];
+    let mut seed = 500;
+    for n in [1usize, 7, 33] {
+        let batch: Vec<(Targets, State)> = (0..n)
+            .map(|i| {
+                seed += 1;
+                let (t, tg) = problem(seed, i % 4 == 2);
+                (tg, State { qpos: t.qpos.clone(), ..start(&ik, &t) })
+            })
+            .collect();
+        let sols = solver.solve(&g, &batch).unwrap();
+        assert_eq!(sols.len(), n);
+        for (i, (gs, (tg, st))) in sols.iter().zip(&batch).enumerate() {
+            let cs = lm::solve(&ik, &cfg, tg, st).unwrap();
+            let without = lm::solve(&free, &cfg, tg, st).unwrap();
+            let what = format!("batch {n} problem {i}");
+            assert!((gs.cost - cs.cost).abs() <= 2e-3 * cs.cost, "{what}: GPU cost {} vs CPU {}", gs.cost, cs.cost);
+            let moved = watched.iter().map(|&d| (cs.state.qpos[qa(d)] - without.state.qpos[qa(d)]).abs());
+            let moved = moved.fold(0.0, f64::max);
+            assert!(moved > 0.05, "{what}: the prior moved the CPU answer by only {moved} rad");
+            for &d in watched.iter().chain(&lumbar) {
+                let (x, y) = (gs.state.qpos[qa(d)], cs.state.qpos[qa(d)]);
+                assert!((x - y).abs() < 0.01, "{what}: DOF {d} GPU {x} CPU {y}");
+            }
+        }
+    }
+}

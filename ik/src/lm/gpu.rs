@@ -108,8 +108,10 @@ b3d_engine::gpu_struct! {
         r1: u32,
         /// Whether this factorisation chunk is the last (it then substitutes and steps).
         last: u32,
-        _pad0: u32,
-        _pad1: u32,
+        /// Where the coordinate prior's entries start in `tables` (see `shaders/lm.wgsl`).
+        prior_at: u32,
+        /// Entries of the coordinate prior.
+        prior_n: u32,
     }
 }
 
@@ -118,6 +120,11 @@ b3d_engine::gpu_struct! {
 /// Schur elimination and the factorisation are cut into chunks below that, with a margin for
 /// the loops around them.
 const LOOP_BUDGET: usize = 40_000;
+
+/// Most entries of a coordinate prior: the objective and the prior step loop over them once per
+/// dispatch, inside the loops of the FK and the markers, so they must stay a small part of
+/// [`LOOP_BUDGET`] (a dense coupling of every B3D-99 hinge would be ~2500).
+const MAX_PRIOR_ENTRIES: usize = 4096;
 
 /// Consecutive ranges of `costs` whose sums stay within `budget` (one item may exceed it).
 fn chunks(costs: &[usize], budget: usize) -> Vec<(u32, u32)> {
@@ -167,6 +174,8 @@ pub struct GpuSolver {
     stages: Vec<StageTable>,
     kmax: usize,
     key: String,
+    prior_at: u32,
+    prior_n: u32,
 }
 
 fn stage_dofs(ik: &IkModel, s: &super::Stage) -> Vec<usize> {
@@ -197,6 +206,8 @@ struct Prepared {
     stages: Vec<StageTable>,
     kmax: usize,
     key: String,
+    prior_at: u32,
+    prior_n: u32,
 }
 
 /// The LM kernel's build for `ik` under `cfg`'s stages, for the contract test.
@@ -348,16 +359,35 @@ fn prepare(ik: &IkModel, cfg: &Config) -> Result<Prepared, GpuLmError> {
             rows: chunks(&rcost, LOOP_BUDGET).into_iter().map(|(a, b)| (a, b.min(np as u32))).collect(),
         });
     }
-    let consts: Vec<f32> = m.joints.iter().flat_map(|j| [j.range[0] as f32, j.range[1] as f32]).collect();
+    let mut consts: Vec<f32> = m.joints.iter().flat_map(|j| [j.range[0] as f32, j.range[1] as f32]).collect();
+    // The coordinate prior (ik/src/lm/prior.rs): per entry its two DOFs and their qpos
+    // addresses in `tables`, its value and the two targets in `consts`.
+    let pr = &ik.prior;
+    if pr.entries.len() > MAX_PRIOR_ENTRIES {
+        return Err(EngineError::Invalid {
+            op: "lm",
+            detail: format!(
+                "a coordinate prior of {} entries exceeds the kernel's {MAX_PRIOR_ENTRIES}",
+                pr.entries.len()
+            ),
+        }
+        .into());
+    }
+    let prior_at = t.len() as u32;
+    for e in &pr.entries {
+        t.extend([e.a, e.b, pr.qpos_of[e.a], pr.qpos_of[e.b]].map(|v| v as u32));
+        consts.extend([e.v as f32, pr.target[e.a] as f32, pr.target[e.b] as f32]);
+    }
     let mut h = std::collections::hash_map::DefaultHasher::new();
     format!("{:?}{:?}{:?}{kmax}", m, ik.scale, ik.marker_sites).hash(&mut h);
-    Ok(Prepared { tables: t, consts, stages, kmax, key: format!("{:016x}", h.finish()) })
+    let prior_n = pr.entries.len() as u32;
+    Ok(Prepared { tables: t, consts, stages, kmax, key: format!("{:016x}", h.finish()), prior_at, prior_n })
 }
 
 impl GpuSolver {
     /// Prepares the tables of `ik` for the stages of `cfg`.
     pub fn new(gpu: &Gpu, ik: &IkModel, cfg: &Config) -> Result<Self, GpuLmError> {
-        let Prepared { tables: t, consts, stages, kmax, key } = prepare(ik, cfg)?;
+        let Prepared { tables: t, consts, stages, kmax, key, prior_at, prior_n } = prepare(ik, cfg)?;
         Ok(GpuSolver {
             ik: ik.clone(),
             cfg: cfg.clone(),
@@ -366,6 +396,8 @@ impl GpuSolver {
             stages,
             kmax,
             key,
+            prior_at,
+            prior_n,
         })
     }
 
@@ -444,8 +476,8 @@ impl GpuSolver {
                         r0: 0,
                         r1: 0,
                         last: 0,
-                        _pad0: 0,
-                        _pad1: 0,
+                        prior_at: self.prior_at,
+                        prior_n: self.prior_n,
                     };
                     let mut plan = vec![base];
                     plan.extend(tab.markers.iter().map(|&(k0, k1)| Params { mode: MODE_ASSEMBLE, k0, k1, ..base }));
