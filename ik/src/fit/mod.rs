@@ -10,6 +10,7 @@
 pub mod example;
 mod output;
 mod root;
+pub mod waves;
 
 pub use output::{mot_columns, opensim_angles, opensim_names, write_outputs, MotStyle};
 
@@ -130,8 +131,8 @@ pub trait FrameSolver {
     /// Solve every `(targets, start)` problem with the schedule `cfg`.
     fn solve(&self, ik: &IkModel, cfg: &Config, problems: &[Problem]) -> impl Future<Output = Solved>;
 
-    /// Whether the solver wants all frames as one batch (each from its own cold start) rather
-    /// than one at a time, each warm from the one before.
+    /// Whether the solver wants many frames per batch (key frames cold, then their neighbours
+    /// warm in waves: [`waves`]) rather than one at a time, each warm from the one before.
     fn batched(&self) -> bool {
         false
     }
@@ -175,7 +176,15 @@ impl FrameSolver for CpuSolver {
     }
 }
 
-/// f64 LM iterations that refine each GPU solution (see [`GpuFrameSolver`]).
+/// f64 LM iterations that refine each GPU solution by default (see [`GpuFrameSolver`]).
+///
+/// Measured on `data/walk.trc` against the default CPU fit (tests/fit_gpu.rs, lavapipe): the
+/// f32 answers alone are within 0.34° on every OpenSim coordinate (forearm pronation the
+/// worst, elbows and wrists 0.08°, legs and pelvis 0.01°) but jitter more in the arms (median
+/// second difference of elbow flexion 0.069° vs the CPU's 0.024°); polished, 0.08° at worst
+/// and as smooth as the CPU. The polish is CPU time: about 60 % of a GPU fit on lavapipe's
+/// two cores (300 frames: 111 ms/frame unpolished, 284 polished), less where a real GPU
+/// leaves the CPU idle. [`GpuFrameSolver::with_polish`]`(0)` turns it off.
 pub const POLISH_ITERATIONS: usize = 100;
 
 /// The batched GPU solver behind [`FrameSolver`], each answer refined by
@@ -184,12 +193,19 @@ pub const POLISH_ITERATIONS: usize = 100;
 pub struct GpuFrameSolver {
     gpu: Gpu,
     solvers: RefCell<Vec<(Config, Rc<GpuSolver>)>>,
+    polish: usize,
 }
 
 impl GpuFrameSolver {
     /// A solver on `gpu` for the fits of one marker set.
     pub fn new(gpu: &Gpu) -> Self {
-        GpuFrameSolver { gpu: gpu.clone(), solvers: RefCell::new(Vec::new()) }
+        GpuFrameSolver { gpu: gpu.clone(), solvers: RefCell::new(Vec::new()), polish: POLISH_ITERATIONS }
+    }
+
+    /// The same with `iterations` f64 polish iterations per answer (0: the f32 answers as
+    /// they are).
+    pub fn with_polish(self, iterations: usize) -> Self {
+        GpuFrameSolver { polish: iterations, ..self }
     }
 
     fn for_config(&self, ik: &IkModel, cfg: &Config) -> Result<Rc<GpuSolver>, FitError> {
@@ -217,8 +233,11 @@ impl FrameSolver for GpuFrameSolver {
         let Some(last) = cfg.stages.last() else { return Ok(sols) };
         // Started near the minimum: light damping, and no early stop (the last, tiny steps are
         // the ones along the flat directions that f32 left where its rounding put them).
+        if self.polish == 0 {
+            return Ok(sols);
+        }
         let polish = Config {
-            stages: vec![lm::Stage { iterations: POLISH_ITERATIONS, ..*last }],
+            stages: vec![lm::Stage { iterations: self.polish, ..*last }],
             damping: 1e-3,
             tolerance: 0.0,
             ..cfg.clone()
@@ -249,7 +268,8 @@ pub fn fit_trajectory(
 
 /// [`fit_trajectory`] with the pose solves (those of the shared-subject E-step included; its
 /// M-step stays on the f64 CPU path) done by `solver`: frame after frame, warm from the previous
-/// one, or with a batched solver all frames at once, each cold from its rigid root fit.
+/// one, or with a batched solver in the waves of [`waves`] (key frames cold, every other frame
+/// warm from a solved neighbour).
 pub async fn fit_trajectory_async(
     traj: &MarkerTrajectory,
     opts: &FitOptions,
@@ -297,13 +317,13 @@ pub async fn fit_trajectory_async(
     };
     let mut frames: Vec<Solution> = Vec::with_capacity(n);
     if solver.batched() {
-        let batch: Vec<Problem> = all.iter().map(|t| (t.clone(), with_shared(start_of(t)))).collect();
-        frames = solver.solve(&ik, &cold, &batch).await?;
-        if frames.len() != n {
-            return Err(FitError::NoSolution(frames.len()));
-        }
-        done += n;
-        progress(done, total);
+        // Keys cold, the rest warm from a solved neighbour in waves (see waves.rs).
+        let start = |t: &Targets| with_shared(start_of(t));
+        frames = waves::solve(solver, &ik, &cold, &warm, &all, &start, |k| {
+            done += k;
+            progress(done, total);
+        })
+        .await?;
     } else {
         for t in &all {
             // Video mode: warm from the previous frame unless it failed; cold (rigid root fit) else.

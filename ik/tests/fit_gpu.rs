@@ -1,0 +1,266 @@
+//! `fit --solver gpu` against the CPU fit of the same trial: the batched schedule (key frames
+//! cold, waves warm from solved neighbours, ik/src/fit/waves.rs) reaches the sequential CPU
+//! fit's answer on every coordinate the markers determine, and is as smooth.
+//!
+//! On lavapipe the GPU fits run with lighter schedules than the defaults (CI time). On the
+//! walking example the CPU reference runs the defaults, so the light GPU fit has to reach the
+//! fully converged answer; on the 300-frame trial both run the light schedules.
+
+use std::path::Path;
+use std::time::Instant;
+
+use b3d_engine::testing::gpu;
+use b3d_ik::b3d99::B3d99;
+use b3d_ik::fit::{self, FitOptions, FitResult, GpuFrameSolver, MotStyle};
+use b3d_ik::fk::{self, Params};
+use b3d_ik::lm::{self, Config, IkModel};
+use b3d_ik::markers::{self, MarkerTrajectory};
+use b3d_ik::mjcf::JointType;
+
+/// One coordinate of frame `f` in degrees (metres for a slide): an OpenSim name from
+/// [`fit::opensim_angles`], else a B3D-99 hinge or slide joint.
+fn coordinate(r: &FitResult, f: usize, name: &str) -> f64 {
+    let q = &r.frames[f].state.qpos;
+    if let Some(i) = fit::opensim_names().iter().position(|n| n == name) {
+        return fit::opensim_angles(q, MotStyle::default()).unwrap()[i];
+    }
+    let b = B3d99::get();
+    let j = &b.model.joints[b.model.joint_id(name).unwrap_or_else(|| panic!("no coordinate {name}"))];
+    if j.kind == JointType::Slide {
+        q[j.qpos_adr]
+    } else {
+        q[j.qpos_adr].to_degrees()
+    }
+}
+
+/// Marker noise (m) the observability check assumes: the trials' own (2 mm).
+const NOISE: f64 = 0.002;
+
+/// A coordinate counts as determined where the markers pin it within this (°, marginal
+/// standard deviation under [`NOISE`], the other coordinates free), in the median frame.
+const OBSERVED_DEG: f64 = 0.5;
+
+/// Per DOF, its marginal standard deviation (°) at `qpos` under marker noise [`NOISE`]: the
+/// diagonal of (JᵀWJ)⁻¹ over the unlocked DOFs, J the markers' Jacobian (used markers only).
+fn marginal_sd(ik: &IkModel, sol: &b3d_ik::lm::Solution) -> Vec<f64> {
+    let m = &ik.model;
+    let nv = m.nv;
+    let scales = ik.scale.body_scales(&sol.state.delta).unwrap();
+    let p = Params { scales: Some(&scales), offsets: Some(&sol.state.offsets) };
+    let out = fk::forward(m, &sol.state.qpos, &p).unwrap();
+    let free: Vec<usize> = (0..nv).filter(|d| !ik.locked_dofs.contains(d)).collect();
+    let n = free.len();
+    let mut h = vec![0.0; n * n];
+    for (k, &site) in ik.marker_sites.iter().enumerate() {
+        if !sol.residuals[k].is_finite() {
+            continue;
+        }
+        let j = fk::jac_site(m, &out, site);
+        for (a, &da) in free.iter().enumerate() {
+            for (b, &db) in free.iter().enumerate() {
+                h[a * n + b] += (0..3).map(|r| j[r * nv + da] * j[r * nv + db]).sum::<f64>();
+            }
+        }
+    }
+    // A DOF no marker moves gets a tiny curvature, so it reads as undetermined, not singular.
+    for a in 0..n {
+        h[a * n + a] += 1e-9;
+    }
+    let inv = invert(h, n);
+    let mut sd = vec![f64::INFINITY; nv];
+    for (a, &d) in free.iter().enumerate() {
+        sd[d] = (inv[a * n + a].max(0.0)).sqrt() * NOISE;
+        sd[d] = sd[d].to_degrees();
+    }
+    sd
+}
+
+/// Gauss–Jordan inverse with partial pivoting of the n × n row-major `a`.
+fn invert(mut a: Vec<f64>, n: usize) -> Vec<f64> {
+    let mut inv = vec![0.0; n * n];
+    for i in 0..n {
+        inv[i * n + i] = 1.0;
+    }
+    for c in 0..n {
+        let p = (c..n).max_by(|&x, &y| a[x * n + c].abs().total_cmp(&a[y * n + c].abs())).unwrap();
+        for k in 0..n {
+            a.swap(c * n + k, p * n + k);
+            inv.swap(c * n + k, p * n + k);
+        }
+        let d = a[c * n + c];
+        for k in 0..n {
+            a[c * n + k] /= d;
+            inv[c * n + k] /= d;
+        }
+        for r in 0..n {
+            if r != c {
+                let f = a[r * n + c];
+                if f != 0.0 {
+                    for k in 0..n {
+                        a[r * n + k] -= f * a[c * n + k];
+                        inv[r * n + k] -= f * inv[c * n + k];
+                    }
+                }
+            }
+        }
+    }
+    inv
+}
+
+/// The coordinates compared: the OpenSim-named ones and every unlocked hinge that the CPU fit
+/// moves over the trial (a range above 2°) and that the markers determine ([`OBSERVED_DEG`] in
+/// the median of every tenth frame); to be replaced by the observability list of the fit.
+fn determined(cpu: &FitResult) -> Vec<String> {
+    let b = B3d99::get();
+    let ik = FitOptions::default().markerset.ik_model().unwrap();
+    let sds: Vec<Vec<f64>> = cpu.frames.iter().step_by(10).map(|s| marginal_sd(&ik, s)).collect();
+    let mut names = fit::opensim_names();
+    for j in &b.model.joints {
+        let Some(name) = j.name.clone().filter(|_| j.kind == JointType::Hinge && !ik.locked_dofs.contains(&j.dof_adr))
+        else {
+            continue;
+        };
+        let q: Vec<f64> = cpu.frames.iter().map(|s| s.state.qpos[j.qpos_adr].to_degrees()).collect();
+        let range =
+            q.iter().copied().fold(f64::NEG_INFINITY, f64::max) - q.iter().copied().fold(f64::INFINITY, f64::min);
+        let sd = median(sds.iter().map(|s| s[j.dof_adr]).collect());
+        if range > 2.0 && sd < OBSERVED_DEG && !names.contains(&name) {
+            names.push(name);
+        }
+    }
+    names
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    if v.is_empty() {
+        f64::NAN
+    } else {
+        v[v.len() / 2]
+    }
+}
+
+/// Per coordinate in `names`: (name, max |GPU − CPU|, median |GPU − CPU|, median |second
+/// difference| of the GPU fit, of the CPU fit), degrees; angle differences wrapped to ±180°.
+fn compare(cpu: &FitResult, gpu: &FitResult, names: &[String]) -> Vec<(String, f64, f64, f64, f64)> {
+    let n = cpu.frames.len();
+    let wrap = |d: f64| (d + 180.0).rem_euclid(360.0) - 180.0;
+    names
+        .iter()
+        .map(|name| {
+            let c: Vec<f64> = (0..n).map(|f| coordinate(cpu, f, name)).collect();
+            let g: Vec<f64> = (0..n).map(|f| coordinate(gpu, f, name)).collect();
+            let d: Vec<f64> = c.iter().zip(&g).map(|(a, b)| wrap(a - b).abs()).collect();
+            let dd = |x: &[f64]| median(x.windows(3).map(|w| wrap(w[2] - 2.0 * w[1] + w[0]).abs()).collect());
+            (name.clone(), d.iter().copied().fold(0.0, f64::max), median(d), dd(&g), dd(&c))
+        })
+        .collect()
+}
+
+/// Fits `traj` on the CPU (`cpu_opts`) and on the GPU (`light` schedules), prints the comparison
+/// and the time per frame, and asserts agreement within `tol_deg` on the determined coordinates
+/// and no frame flagged on the GPU that is not flagged on the CPU.
+fn check(what: &str, traj: &MarkerTrajectory, cpu_opts: &FitOptions, light: &FitOptions, polish: usize, tol_deg: f64) {
+    let (_lock, g) = gpu();
+    let t0 = Instant::now();
+    let cpu = fit::fit_trajectory(traj, cpu_opts, |_, _| {}).unwrap();
+    let tc = t0.elapsed().as_secs_f64();
+    let t0 = Instant::now();
+    let gpu = pollster::block_on(fit::fit_trajectory_async(
+        traj,
+        light,
+        &GpuFrameSolver::new(&g).with_polish(polish),
+        |_, _| {},
+    ))
+    .unwrap();
+    let tg = t0.elapsed().as_secs_f64();
+    let n = traj.len() as f64;
+    eprintln!(
+        "{what} on {}: CPU {:.1} ms/frame, GPU {:.1} ms/frame ({} frames)",
+        g.info(),
+        1e3 * tc / n,
+        1e3 * tg / n,
+        traj.len()
+    );
+    let names = determined(&cpu);
+    let rows = compare(&cpu, &gpu, &names);
+    eprintln!("{:<24} {:>8} {:>8} {:>9} {:>9}", "coordinate", "max °", "median °", "d² GPU", "d² CPU");
+    for (name, max, med, dg, dc) in &rows {
+        eprintln!("{name:<24} {max:>8.3} {med:>8.3} {dg:>9.3} {dc:>9.3}");
+    }
+    for (f, (c, gs)) in cpu.frames.iter().zip(&gpu.frames).enumerate() {
+        assert!(gs.flag.is_none() || c.flag.is_some(), "{what} frame {f}: GPU flagged ({:?}), CPU not", gs.flag);
+    }
+    let bad: Vec<String> =
+        rows.iter().filter(|r| !(r.1 <= tol_deg)).map(|(n, max, ..)| format!("{n} {max:.2}°")).collect();
+    assert!(bad.is_empty(), "{what}: GPU and CPU fits differ by more than {tol_deg}°: {}", bad.join(", "));
+}
+
+/// Schedules light enough for lavapipe in CI: fewer cold iterations (keys and the shared-scale
+/// E-step start near the answer after the rigid root fit) and warm ones (each frame starts
+/// from a solved neighbour); the f64 polish of [`fit::GpuFrameSolver`] finishes each frame.
+fn light() -> FitOptions {
+    let iters = |cfg: Config, n: [usize; 3]| Config {
+        stages: cfg.stages.iter().zip(n).map(|(s, iterations)| lm::Stage { iterations, ..*s }).collect(),
+        ..cfg
+    };
+    FitOptions {
+        cold: iters(Config::cold(), [40, 60, 60]),
+        warm: iters(Config::warm(), [10, 20, 20]),
+        ..FitOptions::default()
+    }
+}
+
+#[test]
+fn gpu_fit_of_the_walking_example_matches_the_cpu_fit() {
+    let path = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../data/walk.trc"));
+    let traj = markers::read(path, None).unwrap();
+    check("data/walk.trc", &traj, &FitOptions::default(), &light(), fit::POLISH_ITERATIONS, 0.5);
+}
+
+/// A 300-frame trial: the example's gait (`fit::example`) at 100 Hz, three cycles, its marker gap recurring every two seconds.
+fn long_trial() -> MarkerTrajectory {
+    let short = fit::example::trajectory();
+    let rate = 100.0;
+    let n = 300;
+    // The example's frames are two cycles at 20 Hz; the long one resamples them (linear in the
+    // markers between the example's frames, cycle-periodic).
+    let m = short.len();
+    let frames = (0..n)
+        .map(|f| {
+            let s = (f as f64 / rate * fit::example::RATE).rem_euclid(m as f64);
+            let (i, u) = (s.floor() as usize % m, s.fract());
+            let j = (i + 1) % m;
+            let lap = if j == 0 { 1.1 * m as f64 / fit::example::RATE } else { 0.0 };
+            let cycle = 1.1 * (f as f64 / rate - s / fit::example::RATE);
+            short.frames[i]
+                .iter()
+                .zip(&short.frames[j])
+                .map(|(a, b)| {
+                    let mut p = [0.0; 3];
+                    for k in 0..3 {
+                        let (a, b) = (a[k], b[k] + if k == 0 { lap } else { 0.0 });
+                        p[k] = if a.is_nan() || b.is_nan() { a.max(b) } else { a + u * (b - a) };
+                    }
+                    p[0] += cycle;
+                    p
+                })
+                .collect()
+        })
+        .collect();
+    MarkerTrajectory {
+        names: short.names.clone(),
+        times: (0..n).map(|f| f as f64 / rate).collect(),
+        rate: Some(rate),
+        frames,
+    }
+}
+
+#[test]
+fn gpu_fit_of_a_300_frame_trial_matches_the_cpu_fit() {
+    let traj = long_trial();
+    // The CPU fit with the light schedules too (with the defaults it alone would take
+    // minutes), so both solvers run the same iterations and the GPU's f32 answers are compared
+    // unpolished: the polish would take them past the light CPU fit's end point.
+    check("300-frame trial", &traj, &light(), &light(), 0, 0.5);
+}
