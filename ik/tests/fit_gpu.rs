@@ -158,8 +158,9 @@ fn compare(cpu: &FitResult, gpu: &FitResult, names: &[String]) -> Vec<(String, f
 }
 
 /// Fits `traj` on the CPU (`cpu_opts`) and on the GPU (`light` schedules), prints the comparison
-/// and the time per frame, and asserts agreement within `tol_deg` on the determined coordinates
-/// and no frame flagged on the GPU that is not flagged on the CPU.
+/// and the time per frame, and asserts agreement within `tol_deg` on the determined
+/// coordinates, smoothness like the CPU's, and no frame flagged on the GPU that is not flagged
+/// on the CPU.
 fn check(what: &str, traj: &MarkerTrajectory, cpu_opts: &FitOptions, light: &FitOptions, polish: usize, tol_deg: f64) {
     let (_lock, g) = gpu();
     let t0 = Instant::now();
@@ -190,6 +191,10 @@ fn check(what: &str, traj: &MarkerTrajectory, cpu_opts: &FitOptions, light: &Fit
     }
     for (f, (c, gs)) in cpu.frames.iter().zip(&gpu.frames).enumerate() {
         assert!(gs.flag.is_none() || c.flag.is_some(), "{what} frame {f}: GPU flagged ({:?}), CPU not", gs.flag);
+    }
+    // As smooth as the CPU fit (a cold solve per frame jittered by degrees).
+    for (name, _, _, dg, dc) in &rows {
+        assert!(*dg <= 1.5 * dc + 0.05, "{what} {name}: GPU median second difference {dg:.3}° vs CPU {dc:.3}°");
     }
     let bad: Vec<String> =
         rows.iter().filter(|r| !(r.1 <= tol_deg)).map(|(n, max, ..)| format!("{n} {max:.2}°")).collect();
