@@ -55,7 +55,10 @@ pub struct Args {
     #[arg(long)]
     no_plot: bool,
     /// Where the LM runs: `cpu` (f64, frame after frame, each warm from the one before) or
-    /// `gpu` (f32, all frames as one batch on the adapter, each cold from its root fit).
+    /// `gpu` (f32 batches on the adapter: key frames every 8 cold from their root fit, then
+    /// waves of their neighbours, each warm from a solved neighbour; frames far above their
+    /// neighbours' RMS re-solved from them, else flagged; each answer polished by 100 f64
+    /// iterations on the CPU). Both reach the same answers (within 0.1° on the example).
     #[arg(long, value_enum, default_value_t = Solver::Cpu)]
     solver: Solver,
 }
