@@ -195,6 +195,62 @@ async fn repair<S: FrameSolver>(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::fit::Solved;
+
+    /// A stand-in solver with two basins: an answer keeps its start's basin (`qpos[0]` > 0.5:
+    /// the wrong one, 40 mm; else 15 mm), and a frame whose first weight is 7 is 40 mm in any.
+    struct Basins;
+
+    impl FrameSolver for Basins {
+        fn batched(&self) -> bool {
+            true
+        }
+
+        async fn solve(&self, _: &IkModel, _: &Config, problems: &[Problem]) -> Solved {
+            Ok(problems
+                .iter()
+                .map(|(t, s)| {
+                    let rms = if s.qpos[0] > 0.5 || t.weights[0] == 7.0 { 0.040 } else { 0.015 };
+                    Solution {
+                        state: s.clone(),
+                        cost: rms * rms,
+                        marker_cost: rms * rms,
+                        rms,
+                        residuals: vec![rms],
+                        accepted: vec![1],
+                        used_markers: 10,
+                        flag: None,
+                    }
+                })
+                .collect())
+        }
+    }
+
+    #[test]
+    fn a_key_in_a_wrong_basin_is_repaired_from_its_neighbours_and_a_hopeless_frame_flagged() {
+        let ik = IkModel::b3d99();
+        let n = 40;
+        let mut all = vec![Targets { positions: vec![[0.0; 3]], weights: vec![1.0] }; n];
+        all[29].weights[0] = 7.0;
+        // The key at frame 16 starts in the wrong basin, and so do the waves it seeds.
+        let start = |t: &Targets| State {
+            qpos: vec![if t.weights[0] == 2.0 { 1.0 } else { 0.0 }],
+            delta: vec![],
+            offsets: vec![],
+        };
+        all[16].weights[0] = 2.0;
+        let mut done = 0;
+        let cfg = Config::warm();
+        let sols = crate::lm::run_ready(solve(&Basins, &ik, &cfg, &cfg, &all, &start, |k| done += k)).unwrap();
+        assert_eq!((sols.len(), done), (n, n));
+        for (f, s) in sols.iter().enumerate() {
+            if f == 29 {
+                assert!(s.flag.as_deref().is_some_and(|m| m.contains("far above")), "{:?}", s.flag);
+            } else {
+                assert!(s.flag.is_none() && s.rms < 0.02, "frame {f}: {} mm, {:?}", s.rms * 1e3, s.flag);
+            }
+        }
+    }
 
     #[test]
     fn every_frame_is_solved_once_from_a_frame_solved_before_it() {
