@@ -16,10 +16,13 @@
 use super::{FitError, FrameSolver, Problem};
 use crate::lm::{Config, IkModel, Solution, State, Targets};
 
-/// Frames between key frames. Measured on `data/walk.trc` and a 300-frame synthetic trial
-/// (benches/RESULTS.md): the number of waves is about half of it, each a full warm schedule in
-/// latency, while a smaller spacing means more cold solves (a cold schedule costs about 1.3 warm
-/// ones) and more chances that a key lands in a different basin than its neighbours.
+/// Frames between key frames. The answers do not depend on it: on `data/walk.trc` spacings of
+/// 4, 8, 16 and 40 all ended within 0.2° of the CPU fit on every OpenSim coordinate
+/// (tests/fit_gpu.rs, lavapipe). The cost does: a fit runs about `SPACING / 2` waves one after
+/// the other (latency on a real GPU), against `frames / SPACING` cold solves (work: a cold
+/// schedule is several warm ones, and a warm one stops early); and lavapipe needs batches of a
+/// few 16-problem workgroups to use its cores (spacing 40 on 40 frames, waves of two frames,
+/// took 2.6× the CPU fit's time against about 1× at 8 on the same machine).
 pub const SPACING: usize = 8;
 
 /// Repair passes at most (each moves a run of bad frames' edges in by one frame).
