@@ -17,7 +17,7 @@ use super::{FitError, FrameSolver, Problem};
 use crate::lm::{Config, IkModel, Solution, State, Targets};
 
 /// Frames between key frames. The answers do not depend on it: on `data/walk.trc` spacings of
-/// 4, 8, 16 and 40 all ended within 0.2° of the CPU fit on every OpenSim coordinate
+/// 4, 8, 16 and 40 all passed the 0.5° comparison with the CPU fit on every compared coordinate
 /// (tests/fit_gpu.rs, lavapipe). The cost does: a fit runs about `SPACING / 2` waves one after
 /// the other (latency on a real GPU), against `frames / SPACING` cold solves (work: a cold
 /// schedule is several warm ones, and a warm one stops early); and lavapipe needs batches of a
