@@ -197,7 +197,7 @@ fn check(what: &str, traj: &MarkerTrajectory, cpu_opts: &FitOptions, light: &Fit
         assert!(*dg <= 1.5 * dc + 0.05, "{what} {name}: GPU median second difference {dg:.3}° vs CPU {dc:.3}°");
     }
     let bad: Vec<String> =
-        rows.iter().filter(|r| !(r.1 <= tol_deg)).map(|(n, max, ..)| format!("{n} {max:.2}°")).collect();
+        rows.iter().filter(|r| r.1.is_nan() || r.1 > tol_deg).map(|(n, max, ..)| format!("{n} {max:.2}°")).collect();
     assert!(bad.is_empty(), "{what}: GPU and CPU fits differ by more than {tol_deg}°: {}", bad.join(", "));
 }
 
