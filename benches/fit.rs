@@ -55,18 +55,22 @@ fn bench_fit(c: &mut Criterion) {
             start.elapsed()
         })
     });
-    g.bench_function(format!("gpu_{n}_frames"), |b| {
-        b.iter_custom(|iters| {
-            let start = Instant::now();
-            for _ in 0..iters {
-                let r =
-                    pollster::block_on(fit::fit_trajectory_async(&traj, &opts, &solver, |_, _| {})).expect("GPU fit");
-                assert_eq!(r.frames.len(), n);
-            }
-            gpu.sync().expect("device sync");
-            start.elapsed()
-        })
-    });
+    // With the default f64 polish of each answer, and without (its CPU share).
+    let unpolished = GpuFrameSolver::new(&gpu).with_polish(0);
+    for (name, solver) in [("gpu", &solver), ("gpu_unpolished", &unpolished)] {
+        g.bench_function(format!("{name}_{n}_frames"), |b| {
+            b.iter_custom(|iters| {
+                let start = Instant::now();
+                for _ in 0..iters {
+                    let r = pollster::block_on(fit::fit_trajectory_async(&traj, &opts, solver, |_, _| {}))
+                        .expect("GPU fit");
+                    assert_eq!(r.frames.len(), n);
+                }
+                gpu.sync().expect("device sync");
+                start.elapsed()
+            })
+        });
+    }
     g.finish();
 }
 

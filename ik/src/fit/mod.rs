@@ -182,9 +182,9 @@ impl FrameSolver for CpuSolver {
 /// f32 answers alone are within 0.34° on every OpenSim coordinate (forearm pronation the
 /// worst, elbows and wrists 0.08°, legs and pelvis 0.01°) but jitter more in the arms (median
 /// second difference of elbow flexion 0.069° vs the CPU's 0.024°); polished, 0.08° at worst
-/// and as smooth as the CPU. The polish is CPU time: about 60 % of a GPU fit on lavapipe's
-/// two cores (300 frames: 111 ms/frame unpolished, 284 polished), less where a real GPU
-/// leaves the CPU idle. [`GpuFrameSolver::with_polish`]`(0)` turns it off.
+/// and as smooth as the CPU. The polish is CPU time: in a release build ≈ 70 ms/frame, 13 %
+/// of a GPU fit on lavapipe (benches/RESULTS.md; 60 % in the unoptimised test build).
+/// [`GpuFrameSolver::with_polish`]`(0)` turns it off.
 pub const POLISH_ITERATIONS: usize = 100;
 
 /// The batched GPU solver behind [`FrameSolver`], each answer refined by
