@@ -37,7 +37,7 @@ pub enum LmError {
 
 /// A body model prepared for IK: tree, scaling, which site each marker is, locked DOFs and the
 /// DOFs that belong to the hands.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct IkModel {
     /// The kinematic tree.
     pub model: Model,
