@@ -12,19 +12,15 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use b3d_wgpu::ik::fit::{self, FitOptions, GpuFrameSolver};
-use b3d_wgpu::ik::lm::{self, Config};
+use b3d_wgpu::ik::lm::Config;
 use b3d_wgpu::ik::markers;
 use common::open;
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 
 fn options() -> FitOptions {
-    let iters = |cfg: Config, n: [usize; 3]| Config {
-        stages: cfg.stages.iter().zip(n).map(|(s, iterations)| lm::Stage { iterations, ..*s }).collect(),
-        ..cfg
-    };
     FitOptions {
-        cold: iters(Config::cold(), [40, 60, 60]),
-        warm: iters(Config::warm(), [10, 20, 20]),
+        cold: Config::cold().with_iterations(&[40, 60, 60]),
+        warm: Config::warm().with_iterations(&[10, 20, 20]),
         scale_frames: 4,
         ..FitOptions::default()
     }

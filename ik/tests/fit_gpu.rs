@@ -12,7 +12,7 @@ use std::time::Instant;
 use b3d_engine::testing::gpu;
 use b3d_ik::b3d99::B3d99;
 use b3d_ik::fit::{self, FitOptions, FitResult, GpuFrameSolver, MotStyle};
-use b3d_ik::lm::{self, Config};
+use b3d_ik::lm::Config;
 use b3d_ik::markers::{self, MarkerTrajectory};
 use b3d_ik::mjcf::JointType;
 
@@ -122,13 +122,9 @@ fn check(what: &str, traj: &MarkerTrajectory, cpu_opts: &FitOptions, light: &Fit
 /// E-step start near the answer after the rigid root fit) and warm ones (each frame starts
 /// from a solved neighbour); the f64 polish of [`fit::GpuFrameSolver`] finishes each frame.
 fn light() -> FitOptions {
-    let iters = |cfg: Config, n: [usize; 3]| Config {
-        stages: cfg.stages.iter().zip(n).map(|(s, iterations)| lm::Stage { iterations, ..*s }).collect(),
-        ..cfg
-    };
     FitOptions {
-        cold: iters(Config::cold(), [40, 60, 60]),
-        warm: iters(Config::warm(), [10, 20, 20]),
+        cold: Config::cold().with_iterations(&[40, 60, 60]),
+        warm: Config::warm().with_iterations(&[10, 20, 20]),
         ..FitOptions::default()
     }
 }

@@ -10,7 +10,7 @@ mod pig;
 use b3d_ik::engine::rng::Rng;
 use b3d_ik::fit::placement::{self, Placement, StaticTrial};
 use b3d_ik::fit::{self, example, opensim_angles, opensim_names, FitOptions, MotStyle};
-use b3d_ik::lm::{Config, IkModel, Stage, State, Targets};
+use b3d_ik::lm::{Config, IkModel, State, Targets};
 use b3d_ik::markers::MarkerTrajectory;
 use b3d_ik::markerset::opensim::{self, ImportOptions};
 use b3d_ik::markerset::MarkerSet;
@@ -112,7 +112,7 @@ fn dynamic_states(delta: &[f64], offsets: &[f64]) -> Vec<State> {
 }
 
 fn short(cfg: Config, n: usize) -> Config {
-    Config { stages: cfg.stages.iter().map(|s| Stage { iterations: n, ..*s }).collect(), ..cfg }
+    cfg.with_iterations(&[n; 3])
 }
 
 /// A state moved into an OpenSim lab frame (X forward, Y up, Z right), where the pelvis

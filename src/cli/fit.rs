@@ -7,7 +7,7 @@ use anyhow::{bail, Context};
 use b3d_wgpu::fit::placement::{Placement, StaticTrial};
 use b3d_wgpu::fit::setup::CoordinateSetup;
 use b3d_wgpu::fit::{self, FitOptions, MotStyle};
-use b3d_wgpu::ik::lm::{Config, Stage};
+use b3d_wgpu::ik::lm::Config;
 use b3d_wgpu::ik::markerset::{opensim, MarkerSet};
 use b3d_wgpu::markers::{self, Units};
 
@@ -90,11 +90,6 @@ pub enum Solver {
     Cpu,
     /// The batched GPU solver.
     Gpu,
-}
-
-fn with_iterations(cfg: Config, iters: &[usize]) -> Config {
-    let stages = cfg.stages.iter().zip(iters).map(|(s, &n)| Stage { iterations: n, ..*s }).collect();
-    Config { stages, ..cfg }
 }
 
 /// `--static-frames A:B` (frame numbers, or times with an `s`) as a frame range of `traj`.
@@ -229,8 +224,8 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
         markerset,
         mot: MotStyle { knee_flexion_negative: args.knee_flexion_negative, all_coordinates: args.all_coordinates },
         shared_scale: !args.per_frame_scale,
-        cold: with_iterations(Config::cold(), &args.cold_iterations),
-        warm: with_iterations(Config::warm(), &args.warm_iterations),
+        cold: Config::cold().with_iterations(&args.cold_iterations),
+        warm: Config::warm().with_iterations(&args.warm_iterations),
         scale_frames: args.scale_frames,
         hold_undetermined: !args.fit_undetermined,
         placement,

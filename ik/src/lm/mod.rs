@@ -107,6 +107,16 @@ impl Config {
     pub fn warm() -> Self {
         Self::staged([100, 100, 100])
     }
+
+    /// The same schedule with `iterations[i]` iterations in stage `i` (stages beyond the list
+    /// keep theirs).
+    pub fn with_iterations(&self, iterations: &[usize]) -> Self {
+        let mut out = self.clone();
+        for (s, &n) in out.stages.iter_mut().zip(iterations) {
+            s.iterations = n;
+        }
+        out
+    }
 }
 
 /// Observed markers of one frame, in the model's marker order.

@@ -315,14 +315,18 @@ pub fn parse_markerset(text: &str, file: &str, opts: ImportOptions) -> Result<Im
     Ok(Import { set, report })
 }
 
+/// The text of an XML file and the label its errors name it by.
+fn read_text(path: &Path) -> Result<(String, String), MarkerSetError> {
+    let file = path.display().to_string();
+    match std::fs::read_to_string(path) {
+        Ok(text) => Ok((text, file)),
+        Err(e) => Err(MarkerSetError::Xml { file, line: 0, message: e.to_string() }),
+    }
+}
+
 /// Read and import an OpenSim MarkerSet file or `.osim` model.
 pub fn read_markerset(path: &Path, opts: ImportOptions) -> Result<Import, MarkerSetError> {
-    let file = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|e| MarkerSetError::Xml {
-        file: file.clone(),
-        line: 0,
-        message: e.to_string(),
-    })?;
+    let (text, file) = read_text(path)?;
     parse_markerset(&text, &file, opts)
 }
 
@@ -361,17 +365,6 @@ pub fn parse_ik_tasks(text: &str, file: &str) -> Result<(Vec<IkMarkerTask>, usiz
         return Err(xml(doc.root_element(), "no <IKMarkerTask> elements: not an OpenSim IK task file".into()));
     }
     Ok((tasks, coordinate_tasks))
-}
-
-/// Read an OpenSim IK setup or task-set file.
-pub fn read_ik_tasks(path: &Path) -> Result<(Vec<IkMarkerTask>, usize), MarkerSetError> {
-    let file = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|e| MarkerSetError::Xml {
-        file: file.clone(),
-        line: 0,
-        message: e.to_string(),
-    })?;
-    parse_ik_tasks(&text, &file)
 }
 
 /// Set the weights of `set` from IK marker tasks the way OpenSim's IK uses them: a task's
@@ -562,12 +555,7 @@ pub fn parse_ik_setup(text: &str, file: &str) -> Result<IkSetup, MarkerSetError>
 
 /// Read an OpenSim IK setup or task-set file with its coordinate tasks.
 pub fn read_ik_setup(path: &Path) -> Result<IkSetup, MarkerSetError> {
-    let file = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|e| MarkerSetError::Xml {
-        file: file.clone(),
-        line: 0,
-        message: e.to_string(),
-    })?;
+    let (text, file) = read_text(path)?;
     parse_ik_setup(&text, &file)
 }
 
@@ -613,11 +601,6 @@ pub fn parse_coordinates(text: &str, file: &str) -> Result<Vec<OsimCoordinate>, 
 
 /// Read the coordinates of an `.osim` model.
 pub fn read_coordinates(path: &Path) -> Result<Vec<OsimCoordinate>, MarkerSetError> {
-    let file = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|e| MarkerSetError::Xml {
-        file: file.clone(),
-        line: 0,
-        message: e.to_string(),
-    })?;
+    let (text, file) = read_text(path)?;
     parse_coordinates(&text, &file)
 }
