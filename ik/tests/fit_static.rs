@@ -186,6 +186,23 @@ fn show(errs: &[(String, f64, f64)]) -> String {
     errs.iter().map(|(n, r, m)| format!("{n} {r:.2}/{m:.2}°")).collect::<Vec<_>>().join(", ")
 }
 
+/// The dynamic trial fitted through `set` with the static trial `stat`, and without it.
+fn fit_with_and_without(
+    set: &MarkerSet,
+    stat: MarkerTrajectory,
+    dynamic: &MarkerTrajectory,
+) -> (fit::FitResult, fit::FitResult) {
+    let base = FitOptions {
+        markerset: set.clone(),
+        cold: short(Config::cold(), 80),
+        warm: short(Config::warm(), 50),
+        scale_frames: 6,
+        ..FitOptions::default()
+    };
+    let with = FitOptions { placement: Some(Placement::new(StaticTrial::Trajectory(stat))), ..base.clone() };
+    (fit::fit_trajectory(dynamic, &with, |_, _| {}).unwrap(), fit::fit_trajectory(dynamic, &base, |_, _| {}).unwrap())
+}
+
 #[test]
 fn a_static_trial_places_the_markers_and_the_dynamic_fit_recovers_the_angles() {
     let set = marker_set();
@@ -195,16 +212,7 @@ fn a_static_trial_places_the_markers_and_the_dynamic_fit_recovers_the_angles() {
     let truth = dynamic_states(&delta, &offsets);
     let dynamic = trajectory(&ik, &set, &truth, 6);
 
-    let base = FitOptions {
-        markerset: set.clone(),
-        cold: short(Config::cold(), 80),
-        warm: short(Config::warm(), 50),
-        scale_frames: 6,
-        ..FitOptions::default()
-    };
-    let with = FitOptions { placement: Some(Placement::new(StaticTrial::Trajectory(stat))), ..base.clone() };
-    let placed = fit::fit_trajectory(&dynamic, &with, |_, _| {}).unwrap();
-    let without = fit::fit_trajectory(&dynamic, &base, |_, _| {}).unwrap();
+    let (placed, without) = fit_with_and_without(&set, stat, &dynamic);
 
     // Offsets: every marker's fitted offset against the truth (fixed ones: 0).
     let p = placed.placement.as_ref().expect("placement");
@@ -319,16 +327,7 @@ fn a_set_without_fixed_markers_is_placed_as_opensim_does() {
     for n in set.names() {
         set.get_mut(&n).unwrap().fixed = false;
     }
-    let base = FitOptions {
-        markerset: set.clone(),
-        cold: short(Config::cold(), 80),
-        warm: short(Config::warm(), 50),
-        scale_frames: 6,
-        ..FitOptions::default()
-    };
-    let with = FitOptions { placement: Some(Placement::new(StaticTrial::Trajectory(stat))), ..base.clone() };
-    let placed = fit::fit_trajectory(&dynamic, &with, |_, _| {}).unwrap();
-    let without = fit::fit_trajectory(&dynamic, &base, |_, _| {}).unwrap();
+    let (placed, without) = fit_with_and_without(&set, stat, &dynamic);
     assert!(placed.notes.iter().any(|n| n.contains("OpenSim's marker placer")), "{:?}", placed.notes);
     let p = placed.placement.as_ref().unwrap();
     let mut skin = Vec::new();

@@ -172,14 +172,19 @@ impl PosePrior {
 mod tests {
     use super::*;
 
+    /// The DOFs of the five lumbar extension levels.
+    pub(super) fn lumbar_extension(m: &Model) -> Vec<usize> {
+        crate::b3d99::table::LUMBAR_LEVELS
+            .iter()
+            .map(|l| m.joints[m.joint_id(&format!("{l}_extension")).unwrap()].dof_adr)
+            .collect()
+    }
+
     #[test]
     fn a_coupling_leaves_the_ratio_direction_free_and_penalises_the_rest() {
         let b = crate::b3d99::B3d99::get();
         let m = &b.model;
-        let dofs: Vec<usize> = crate::b3d99::table::LUMBAR_LEVELS
-            .iter()
-            .map(|l| m.joints[m.joint_id(&format!("{l}_extension")).unwrap()].dof_adr)
-            .collect();
+        let dofs = lumbar_extension(m);
         let ratios = [1.0, 2.0, 1.0, 1.0, 3.0];
         let mut p = PosePrior::default();
         p.couple(m, &dofs, &ratios, 10.0).unwrap();
@@ -259,16 +264,14 @@ impl PosePrior {
 
 #[cfg(test)]
 mod hold_sum_tests {
+    use super::tests::lumbar_extension;
     use super::*;
 
     #[test]
     fn hold_sum_costs_the_squared_sum_error_and_leaves_the_split_free() {
         let b = crate::b3d99::B3d99::get();
         let m = &b.model;
-        let dofs: Vec<usize> = crate::b3d99::table::LUMBAR_LEVELS
-            .iter()
-            .map(|l| m.joints[m.joint_id(&format!("{l}_extension")).unwrap()].dof_adr)
-            .collect();
+        let dofs = lumbar_extension(m);
         let mut p = PosePrior::default();
         p.hold_sum(m, &dofs, &[1.0; 5], 0.3, 2.0).unwrap();
         let mut q = m.qpos0.clone();
