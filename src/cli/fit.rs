@@ -78,7 +78,8 @@ pub struct Args {
     /// `gpu` (f32 batches on the adapter: key frames every 8 cold from their root fit, then
     /// waves of their neighbours, each warm from a solved neighbour; frames far above their
     /// neighbours' RMS re-solved from them, else flagged; each answer polished by 100 f64
-    /// iterations on the CPU). Both reach the same answers (within 0.12° on every determined coordinate of the example).
+    /// iterations on the CPU). Both reach the same answers (within 0.12° on every determined
+    /// coordinate of the example).
     #[arg(long, value_enum, default_value_t = Solver::Cpu)]
     solver: Solver,
 }
