@@ -174,10 +174,53 @@ fn tick_step(span: f64, n: f64) -> f64 {
     }
 }
 
+/// Most ticks one axis draws: a bound on the work whatever the data (about `n` are asked for).
+const MAX_TICKS: usize = 64;
+
+/// Most panels (joints) one image draws: an image's memory stays bounded (tens of MB) however
+/// many columns the recordings hold; the title says when some are left out.
+const MAX_PANELS: usize = 48;
+
+/// The title's note when only the first `shown` of `total` panels are drawn.
+fn first_of(shown: usize, total: usize) -> String {
+    if shown < total {
+        format!(" (FIRST {shown} OF {total} JOINTS)")
+    } else {
+        String::new()
+    }
+}
+
+/// Tick values over `[lo, hi]` (about `n` of them) and their step. Ticks are counted by an
+/// integer index, never accumulated: an accumulated step below the float spacing of `lo` (times
+/// around 1e16 s with 2 s steps) never advances, and a loop over it never ends.
+fn ticks(lo: f64, hi: f64, n: f64) -> (Vec<f64>, f64) {
+    if !(lo.is_finite() && hi.is_finite()) || hi < lo {
+        return (Vec::new(), 1.0);
+    }
+    if hi == lo {
+        return (vec![lo], 1.0);
+    }
+    let step = tick_step(hi - lo, n);
+    let (k0, k1) = ((lo / step).ceil(), (hi / step + 1e-9).floor());
+    if !(step.is_finite() && step > 0.0 && k0.is_finite() && k1.is_finite()) || k1 < k0 {
+        return (Vec::new(), step);
+    }
+    let count = ((k1 - k0) as usize).saturating_add(1).min(MAX_TICKS);
+    let mut out: Vec<f64> = Vec::with_capacity(count);
+    for i in 0..count {
+        let v = (k0 + i as f64) * step;
+        // Where the step is below the spacing of the values, neighbours round to one value.
+        if out.last() != Some(&v) {
+            out.push(v);
+        }
+    }
+    (out, step)
+}
+
 fn fmt_tick(v: f64, step: f64) -> String {
-    // Accumulated ticks land a hair off zero; never print "-0".
+    // Ticks land a hair off zero; never print "-0".
     let v = if v.abs() < step * 1e-6 { 0.0 } else { v };
-    let decimals = if step >= 1.0 { 0 } else { (-step.log10().floor()) as usize };
+    let decimals = if step >= 1.0 { 0 } else { ((-step.log10().floor()) as usize).min(12) };
     format!("{v:.decimals$}")
 }
 
@@ -192,22 +235,35 @@ struct Axis {
 impl Axis {
     fn px(&self, v: f64) -> i64 {
         let t = if self.hi > self.lo { (v - self.lo) / (self.hi - self.lo) } else { 0.5 };
+        // Clamped a little beyond the axis: a value far outside it (or an axis whose span
+        // overflows) must not become a line of 2^63 pixels.
+        let t = if t.is_finite() { t.clamp(-1.0, 2.0) } else { 0.5 };
         (self.p0 as f64 + t * (self.p1 - self.p0) as f64).round() as i64
     }
 }
 
 fn y_axis(img: &mut RgbImage, ax: &Axis, x_left: i64, x_right: i64, label: &str) {
-    let step = tick_step(ax.hi - ax.lo, 5.0);
-    let mut v = (ax.lo / step).ceil() * step;
-    while v <= ax.hi + step * 1e-9 {
+    let (vals, step) = ticks(ax.lo, ax.hi, 5.0);
+    for v in vals {
         let y = ax.px(v);
         line(img, (x_left, y), (x_right, y), GRID);
         let s = fmt_tick(v, step);
         text(img, x_left - 6 - text_width(&s), y - 5, &s, BLACK);
-        v += step;
     }
     line(img, (x_left, ax.p0), (x_left, ax.p1), BLACK);
     text(img, 4, ax.p1.min(ax.p0) - 16, label, BLACK);
+}
+
+/// Time ticks along the bottom at row `y`, with the axis label ending at `x_right`.
+fn time_axis(img: &mut RgbImage, xa: &Axis, y: i64, x_right: i64) {
+    let (vals, step) = ticks(xa.lo, xa.hi, 8.0);
+    for t in vals {
+        let x = xa.px(t);
+        line(img, (x, y - 4), (x, y), BLACK);
+        let s = fmt_tick(t, step);
+        text(img, x - text_width(&s) / 2, y + 4, &s, BLACK);
+    }
+    text(img, x_right - text_width("TIME (S)"), y + 20, "TIME (S)", BLACK);
 }
 
 fn save(img: &RgbImage, path: &Path) -> Result<()> {
@@ -233,18 +289,19 @@ fn box_stats(v: &[f64]) -> Option<(f64, f64, f64, f64, f64, Vec<f64>)> {
 pub fn boxplot(report: &EvalReport) -> RgbImage {
     let slot = 150i64;
     let (left, right, top, bottom) = (70i64, 20i64, 50i64, 60i64);
-    let w = (left + right + slot * report.joints.len() as i64).max(420);
+    let shown = report.joints.len().min(MAX_PANELS);
+    let w = (left + right + slot * shown as i64).max(420);
     let h = 420i64;
     let mut img = RgbImage::from_pixel(w as u32, h as u32, WHITE);
     let all = report.trials.iter().flat_map(|t| t.mjae_raw.iter().chain(&t.mjae_corrected)).copied();
     let max = all.fold(0.0f64, f64::max);
     let ax = Axis { lo: 0.0, hi: if max > 0.0 { max * 1.08 } else { 1.0 }, p0: h - bottom, p1: top };
     y_axis(&mut img, &ax, left, w - right, "MJAE (DEG) PER TRIAL");
-    let title = format!("{}: {} TRIAL(S)", report.method, report.trials.len());
+    let title = format!("{}: {} TRIAL(S){}", report.method, report.trials.len(), first_of(shown, report.joints.len()));
     text(&mut img, left, 8, &title, BLACK);
     text(&mut img, w - right - 150, 8, "RAW", RAW);
     text(&mut img, w - right - 110, 8, "BIAS-CORR.", CORR);
-    for (k, j) in report.joints.iter().enumerate() {
+    for (k, j) in report.joints.iter().take(shown).enumerate() {
         let cx = left + slot * k as i64 + slot / 2;
         for (side, colour) in [(0usize, RAW), (1, CORR)] {
             let vals: Vec<f64> =
@@ -278,9 +335,16 @@ pub fn waveforms(report: &EvalReport, trial: usize) -> Option<RgbImage> {
     let wf = report.waveforms.get(trial)?;
     let (panel_h, left, right, top) = (170i64, 70i64, 20i64, 40i64);
     let w = 900i64;
-    let h = top + panel_h * report.joints.len() as i64 + 44;
+    let shown = report.joints.len().min(MAX_PANELS);
+    let h = top + panel_h * shown as i64 + 44;
     let mut img = RgbImage::from_pixel(w as u32, h as u32, WHITE);
-    let title = format!("{} ({}): {} INSTANTS SCORED", wf.trial, report.method, wf.time.len());
+    let title = format!(
+        "{} ({}): {} INSTANTS SCORED{}",
+        wf.trial,
+        report.method,
+        wf.time.len(),
+        first_of(shown, report.joints.len())
+    );
     text(&mut img, left, 8, &title, BLACK);
     text(&mut img, w - right - 330, 8, "REFERENCE", REF);
     text(&mut img, w - right - 240, 8, "PRED. RAW", RAW);
@@ -294,7 +358,7 @@ pub fn waveforms(report: &EvalReport, trial: usize) -> Option<RgbImage> {
     let mut dts: Vec<f64> = wf.ref_time.windows(2).map(|t| t[1] - t[0]).collect();
     dts.sort_by(f64::total_cmp);
     let max_gap = dts.get(dts.len() / 2).map_or(f64::INFINITY, |m| 3.0 * m);
-    for (k, j) in report.joints.iter().enumerate() {
+    for (k, j) in report.joints.iter().take(shown).enumerate() {
         let y_top = top + panel_h * k as i64 + 14;
         let y_bot = top + panel_h * (k as i64 + 1) - 18;
         let corr: Vec<f64> = wf.pred[k].iter().map(|v| v - wf.bias[k]).collect();
@@ -332,17 +396,7 @@ pub fn waveforms(report: &EvalReport, trial: usize) -> Option<RgbImage> {
         }
     }
     // Time ticks under the last panel.
-    let step = tick_step(t1 - t0, 8.0);
-    let mut t = (t0 / step).ceil() * step;
-    let y = h - 38;
-    while t <= t1 + step * 1e-9 {
-        let x = xa.px(t);
-        line(&mut img, (x, y - 4), (x, y), BLACK);
-        let s = fmt_tick(t, step);
-        text(&mut img, x - text_width(&s) / 2, y + 4, &s, BLACK);
-        t += step;
-    }
-    text(&mut img, w - right - text_width("TIME (S)"), y + 20, "TIME (S)", BLACK);
+    time_axis(&mut img, &xa, h - 38, w - right);
     Some(img)
 }
 
@@ -367,6 +421,7 @@ pub fn write_plots(report: &EvalReport, dir: &Path) -> Result<()> {
 pub fn series_panels(title: &str, time: &[f64], panels: &[(&str, &[f64], &[f64])]) -> RgbImage {
     let (panel_h, left, right, top) = (150i64, 70i64, 20i64, 40i64);
     let w = 900i64;
+    let panels = &panels[..panels.len().min(MAX_PANELS)];
     let h = top + panel_h * panels.len().max(1) as i64 + 44;
     let mut img = RgbImage::from_pixel(w as u32, h as u32, WHITE);
     text(&mut img, left, 8, title, BLACK);
@@ -403,17 +458,7 @@ pub fn series_panels(title: &str, time: &[f64], panels: &[(&str, &[f64], &[f64])
             }
         }
     }
-    let step = tick_step(t1 - t0, 8.0);
-    let mut t = (t0 / step).ceil() * step;
-    let y = h - 38;
-    while t <= t1 + step * 1e-9 {
-        let x = xa.px(t);
-        line(&mut img, (x, y - 4), (x, y), BLACK);
-        let s = fmt_tick(t, step);
-        text(&mut img, x - text_width(&s) / 2, y + 4, &s, BLACK);
-        t += step;
-    }
-    text(&mut img, w - right - text_width("TIME (S)"), y + 20, "TIME (S)", BLACK);
+    time_axis(&mut img, &xa, h - 38, w - right);
     img
 }
 
@@ -428,5 +473,38 @@ mod tests {
         }
         assert_eq!(tick_step(10.0, 5.0), 2.0);
         assert_eq!(fmt_tick(0.25, 0.05), "0.25");
+    }
+
+    #[test]
+    fn ticks_end_for_any_finite_range() {
+        // Times around 1e16 s with 2 s steps: the step is below half the float spacing, so an
+        // accumulating loop never advanced (issue 22).
+        let (t, _) = ticks(1e16, 1e16 + 2.0, 8.0);
+        assert!(!t.is_empty() && t.len() <= MAX_TICKS, "{t:?}");
+        assert!(t.windows(2).all(|w| w[1] > w[0]), "{t:?}");
+        let (t, _) = ticks(1e300, 1e300 + 1e285, 8.0);
+        assert!(t.len() <= MAX_TICKS);
+        for (lo, hi) in [(-f64::MAX, f64::MAX), (0.0, f64::MIN_POSITIVE), (5.0, 5.0), (f64::NAN, 1.0), (1.0, -1.0)] {
+            assert!(ticks(lo, hi, 5.0).0.len() <= MAX_TICKS, "{lo} {hi}");
+        }
+        assert_eq!(ticks(0.0, 10.0, 5.0).0, vec![0.0, 2.0, 4.0, 6.0, 8.0, 10.0]);
+    }
+
+    #[test]
+    fn series_panels_draw_huge_times_and_values() {
+        let time: Vec<f64> = (0..50).map(|i| 1e16 + 2.0 * (i / 25) as f64).collect();
+        let r: Vec<f64> = (0..50).map(|i| if i == 7 { 1e308 } else { i as f64 }).collect();
+        let l = vec![-1e308; 50];
+        let img = series_panels("huge", &time, &[("x", &r, &l)]);
+        assert_eq!(img.width(), 900);
+    }
+
+    #[test]
+    fn panels_are_bounded() {
+        let time = [0.0, 1.0];
+        let v = [0.0, 1.0];
+        let panels: Vec<(&str, &[f64], &[f64])> = (0..10_000).map(|_| ("j", &v[..], &v[..])).collect();
+        let img = series_panels("many", &time, &panels);
+        assert!(img.height() as usize <= 40 + 150 * MAX_PANELS + 44);
     }
 }
