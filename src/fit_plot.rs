@@ -1,20 +1,22 @@
 //! The waveform PNG of `b3d-wgpu fit`: right and left curves of the main clinical angles of a
 //! [`FitResult`], drawn with the metrics' plotter (the `.mot` and JSON are `b3d-ik`'s).
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use crate::fit::{mot_columns_with, FitError, FitResult, MotStyle};
-use crate::metrics::{plot, write_atomic};
+use crate::ik::io::OutputSet;
+use crate::metrics::plot;
 
 /// The angles drawn, one panel each: clinical names with + flexion whatever the `.mot`'s
 /// layout and knee sign, read from the raw B3D-99 column set (`fit --all-coordinates`).
 const PANELS: [&str; 6] =
     ["hip_flexion", "hip_adduction", "knee_flexion", "ankle_dorsiflexion", "shoulder_elevation", "elbow_flexion"];
 
-/// Write `<stem>.png` into `dir` (which must exist, as after [`crate::fit::write_outputs`]),
-/// atomically; returns its path.
-pub fn write_png(fit: &FitResult, dir: &Path, stem: &str) -> Result<PathBuf, FitError> {
-    let png = dir.join(format!("{stem}.png"));
+/// Stage `<stem>.png` in the run's output set (beside [`crate::fit::stage_outputs`]); returns
+/// its final path.
+pub fn stage_png(fit: &FitResult, set: &mut OutputSet, stem: &str) -> Result<PathBuf, FitError> {
+    let name = format!("{stem}.png");
+    let png = set.path(&name);
     let err = |msg: String| FitError::Write { file: png.clone(), msg };
     let (names, rows) = mot_columns_with(fit, MotStyle { all_coordinates: true, ..fit.mot });
     let col = |n: &str| -> Vec<f64> {
@@ -43,6 +45,5 @@ pub fn write_png(fit: &FitResult, dir: &Path, stem: &str) -> Result<PathBuf, Fit
     let img = plot::series_panels(&format!("{stem}: B3D-99 FIT, {} FRAMES", fit.frames.len()), &fit.times, &panels);
     let mut bytes = Vec::new();
     img.write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png).map_err(|e| err(e.to_string()))?;
-    write_atomic(&png, &bytes).map_err(|e| err(e.to_string()))?;
-    Ok(png)
+    Ok(set.add(&name, &bytes)?)
 }

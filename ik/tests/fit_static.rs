@@ -269,7 +269,9 @@ fn a_static_trial_places_the_markers_and_the_dynamic_fit_recovers_the_angles() {
 
     // The placed set, written as an OpenSim marker set, reads back as the same set.
     let dir = std::env::temp_dir().join(format!("b3d-fitstatic-{}", std::process::id()));
-    let path = placement::write_markerset(&placed, &dir, "static").unwrap().unwrap();
+    let mut set = b3d_ik::io::OutputSet::begin(&dir).unwrap();
+    let path = placement::stage_markerset(&placed, &mut set, "static").unwrap().unwrap();
+    set.publish().unwrap();
     let back = opensim::read_markerset(&path, ImportOptions::default()).unwrap().set;
     assert_eq!(back.names(), p.set.names());
     for (a, b) in back.markers().iter().zip(p.set.markers()) {

@@ -7,6 +7,7 @@ use anyhow::{bail, Context};
 use b3d_wgpu::fit::placement::{Placement, StaticTrial};
 use b3d_wgpu::fit::setup::CoordinateSetup;
 use b3d_wgpu::fit::{self, FitOptions, MotStyle};
+use b3d_wgpu::ik::io::OutputSet;
 use b3d_wgpu::ik::lm::Config;
 use b3d_wgpu::ik::markerset::{opensim, MarkerSet};
 use b3d_wgpu::markers::{self, Units};
@@ -183,6 +184,9 @@ fn markerset(args: &Args) -> anyhow::Result<(MarkerSet, CoordinateSetup)> {
 
 /// Fit every frame and write the outputs.
 pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
+    // The output folder is checked (and a staging folder made in it) before any work: a bad
+    // --out fails now, not after the fit; the files are published together at the end.
+    let mut out = OutputSet::begin(&args.out).with_context(|| format!("--out {}", args.out.display()))?;
     let (traj, gaps) = markers::read_with_gaps(&args.markers, args.units)
         .with_context(|| format!("reading {}", args.markers.display()))?;
     if traj.is_empty() {
@@ -253,11 +257,12 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
     .with_context(|| format!("fitting {}", args.markers.display()))?;
     bar.finish_and_clear();
     let stem = args.markers.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "fit".into());
-    let mut files = fit::write_outputs(&result, &args.out, &stem)?;
-    files.extend(fit::placement::write_markerset(&result, &args.out, &stem)?);
+    fit::stage_outputs(&result, &mut out, &stem)?;
+    fit::placement::stage_markerset(&result, &mut out, &stem)?;
     if !args.no_plot {
-        files.push(b3d_wgpu::fit_plot::write_png(&result, &args.out, &stem)?);
+        b3d_wgpu::fit_plot::stage_png(&result, &mut out, &stem)?;
     }
+    let files = out.publish().with_context(|| format!("publishing the outputs in {}", args.out.display()))?;
     let mut rms: Vec<f64> = result.frames.iter().map(|s| s.rms).filter(|v| v.is_finite()).collect();
     rms.sort_by(f64::total_cmp);
     let flagged: Vec<String> = result

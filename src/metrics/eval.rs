@@ -315,6 +315,8 @@ pub fn run_eval(pred: &[PathBuf], reference: &[PathBuf], out: &Path, opts: &Eval
             reference.len()
         )));
     }
+    // The report folder is checked before the recordings are read and scored.
+    let mut set = b3d_ik::io::OutputSet::begin(out)?;
     let mut used = BTreeSet::new();
     let trials = pred
         .iter()
@@ -324,6 +326,7 @@ pub fn run_eval(pred: &[PathBuf], reference: &[PathBuf], out: &Path, opts: &Eval
         })
         .collect::<Result<Vec<_>>>()?;
     let report = evaluate(&trials, opts)?;
-    report.write(out, opts.plots)?;
+    report.stage(&mut set, opts.plots)?;
+    set.publish()?;
     Ok(report)
 }

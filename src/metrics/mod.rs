@@ -102,8 +102,14 @@ pub enum MetricsError {
 /// Result type of the metrics library.
 pub type Result<T> = std::result::Result<T, MetricsError>;
 
+impl From<b3d_ik::io::WriteError> for MetricsError {
+    fn from(e: b3d_ik::io::WriteError) -> Self {
+        MetricsError::Io { file: e.file, source: e.source }
+    }
+}
+
 /// Write `bytes` to `path` atomically (temporary file, then rename): [`b3d_ik::io::write_atomic`]
 /// with the metrics' error type.
 pub fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> Result<()> {
-    b3d_ik::io::write_atomic(path, bytes).map_err(|e| MetricsError::Io { file: e.file, source: e.source })
+    Ok(b3d_ik::io::write_atomic(path, bytes)?)
 }

@@ -8,7 +8,9 @@ use std::path::Path;
 use image::{Rgb, RgbImage};
 
 use super::report::EvalReport;
-use super::{write_atomic, MetricsError, Result};
+use b3d_ik::io::OutputSet;
+
+use super::{MetricsError, Result};
 
 const WHITE: Rgb<u8> = Rgb([255, 255, 255]);
 const BLACK: Rgb<u8> = Rgb([20, 20, 20]);
@@ -266,11 +268,11 @@ fn time_axis(img: &mut RgbImage, xa: &Axis, y: i64, x_right: i64) {
     text(img, x_right - text_width("TIME (S)"), y + 20, "TIME (S)", BLACK);
 }
 
-fn save(img: &RgbImage, path: &Path) -> Result<()> {
+fn png(img: &RgbImage, file: &Path) -> Result<Vec<u8>> {
     let mut bytes = Vec::new();
     img.write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png)
-        .map_err(|e| MetricsError::Plot { file: path.to_path_buf(), msg: e.to_string() })?;
-    write_atomic(path, &bytes)
+        .map_err(|e| MetricsError::Plot { file: file.to_path_buf(), msg: e.to_string() })?;
+    Ok(bytes)
 }
 
 /// Tukey box statistics: quartiles (NumPy linear rule), whiskers at the extreme data within 1.5 IQR.
@@ -404,13 +406,26 @@ fn file_safe(name: &str) -> String {
     name.chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' { c } else { '_' }).collect()
 }
 
-/// Write `mjae_boxplot.png` and one `waveforms_<trial>.png` per trial into `dir`.
-pub fn write_plots(report: &EvalReport, dir: &Path) -> Result<()> {
-    std::fs::create_dir_all(dir).map_err(|source| MetricsError::Io { file: dir.to_path_buf(), source })?;
-    save(&boxplot(report), &dir.join("mjae_boxplot.png"))?;
+/// Stage `mjae_boxplot.png` and one `waveforms_<trial>.png` per trial under `sub` in `set`.
+pub fn stage_plots(report: &EvalReport, set: &mut OutputSet, sub: &str) -> Result<()> {
+    let mut add = |name: String, img: &RgbImage| -> Result<()> {
+        let bytes = png(img, &set.path(&name))?;
+        set.add(&name, &bytes)?;
+        Ok(())
+    };
+    add(format!("{sub}/mjae_boxplot.png"), &boxplot(report))?;
+    let mut used = std::collections::HashSet::new();
     for k in 0..report.trials.len() {
         if let Some(img) = waveforms(report, k) {
-            save(&img, &dir.join(format!("waveforms_{}.png", file_safe(&report.trials[k].trial))))?;
+            // Trial names that differ only in characters a file name cannot hold stay apart.
+            let base = file_safe(&report.trials[k].trial);
+            let mut name = base.clone();
+            let mut n = 2;
+            while !used.insert(name.clone()) {
+                name = format!("{base}_{n}");
+                n += 1;
+            }
+            add(format!("{sub}/waveforms_{name}.png"), &img)?;
         }
     }
     Ok(())

@@ -4,7 +4,9 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use super::angles::CohortStat;
-use super::{write_atomic, MetricsError, Result};
+use b3d_ik::io::OutputSet;
+
+use super::Result;
 
 /// One joint's cohort row.
 #[derive(Debug, Clone)]
@@ -271,14 +273,22 @@ impl EvalReport {
         s
     }
 
-    /// Write `joints.csv`, `trials.csv`, `report.md` (and PNGs under `plots/`) into `dir`, atomically.
+    /// Write `joints.csv`, `trials.csv`, `report.md` (and PNGs under `plots/`) into `dir` as one
+    /// output set: a failure leaves the previous report whole (docs/robustness.md#output-sets).
     pub fn write(&self, dir: &Path, plots: bool) -> Result<()> {
-        std::fs::create_dir_all(dir).map_err(|source| MetricsError::Io { file: dir.to_path_buf(), source })?;
-        write_atomic(&dir.join("joints.csv"), self.joints_csv().as_bytes())?;
-        write_atomic(&dir.join("trials.csv"), self.trials_csv().as_bytes())?;
-        write_atomic(&dir.join("report.md"), self.to_markdown().as_bytes())?;
+        let mut set = OutputSet::begin(dir)?;
+        self.stage(&mut set, plots)?;
+        set.publish()?;
+        Ok(())
+    }
+
+    /// Stage the report's files in `set` (see [`EvalReport::write`]).
+    pub fn stage(&self, set: &mut OutputSet, plots: bool) -> Result<()> {
+        set.add("joints.csv", self.joints_csv().as_bytes())?;
+        set.add("trials.csv", self.trials_csv().as_bytes())?;
+        set.add("report.md", self.to_markdown().as_bytes())?;
         if plots {
-            super::plot::write_plots(self, &dir.join("plots"))?;
+            super::plot::stage_plots(self, set, "plots")?;
         }
         Ok(())
     }

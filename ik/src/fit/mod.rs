@@ -17,7 +17,9 @@ pub mod setup;
 pub mod waves;
 
 pub use gaps::{rms_outliers, used_markers};
-pub use output::{mot_columns, mot_columns_with, opensim_angles, opensim_names, write_outputs, MotStyle};
+pub use output::{
+    mot_columns, mot_columns_with, opensim_angles, opensim_names, stage_outputs, write_outputs, MotStyle,
+};
 
 use std::cell::RefCell;
 use std::future::Future;
@@ -72,6 +74,12 @@ pub enum FitError {
         /// What went wrong.
         msg: String,
     },
+}
+
+impl From<crate::io::WriteError> for FitError {
+    fn from(e: crate::io::WriteError) -> Self {
+        FitError::Write { file: e.file, msg: e.source.to_string() }
+    }
 }
 
 /// How to fit.

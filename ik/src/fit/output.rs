@@ -56,7 +56,7 @@ use crate::mjcf::orient::quat_mul_wxyz;
 use crate::mjcf::JointType;
 
 use super::{FitError, FitResult};
-use crate::io::write_atomic;
+use crate::io::OutputSet;
 
 /// Layout and sign conventions of the `.mot` columns (see the module docs).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -388,15 +388,20 @@ fn json_text(fit: &FitResult) -> Result<String, serde_json::Error> {
     serde_json::to_string_pretty(&v)
 }
 
-/// Write `<stem>.mot` and `<stem>.json` into `dir` (created if absent), each atomically; the
-/// root crate's `fit_plot` adds the waveform PNG.
-pub fn write_outputs(fit: &FitResult, dir: &Path, stem: &str) -> Result<Vec<PathBuf>, FitError> {
-    let err = |file: &Path, msg: String| FitError::Write { file: file.to_path_buf(), msg };
-    std::fs::create_dir_all(dir).map_err(|e| err(dir, e.to_string()))?;
-    let mot = dir.join(format!("{stem}.mot"));
-    write_atomic(&mot, mot_text(stem, fit).as_bytes()).map_err(|e| err(&mot, e.to_string()))?;
-    let json = dir.join(format!("{stem}.json"));
-    let text = json_text(fit).map_err(|e| err(&json, e.to_string()))?;
-    write_atomic(&json, text.as_bytes()).map_err(|e| err(&json, e.to_string()))?;
+/// Stage `<stem>.mot` and `<stem>.json` in a run's output set (published with the run's other
+/// files, docs/robustness.md#output-sets); returns their final paths.
+pub fn stage_outputs(fit: &FitResult, set: &mut OutputSet, stem: &str) -> Result<Vec<PathBuf>, FitError> {
+    let mot = set.add(&format!("{stem}.mot"), mot_text(stem, fit).as_bytes())?;
+    let json_name = format!("{stem}.json");
+    let text = json_text(fit).map_err(|e| FitError::Write { file: set.path(&json_name), msg: e.to_string() })?;
+    let json = set.add(&json_name, text.as_bytes())?;
     Ok(vec![mot, json])
+}
+
+/// Write `<stem>.mot` and `<stem>.json` into `dir` (created if absent) as one output set; the
+/// CLI stages the placed marker set and the waveform PNG in the same set.
+pub fn write_outputs(fit: &FitResult, dir: &Path, stem: &str) -> Result<Vec<PathBuf>, FitError> {
+    let mut set = OutputSet::begin(dir)?;
+    stage_outputs(fit, &mut set, stem)?;
+    Ok(set.publish()?)
 }

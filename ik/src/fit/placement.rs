@@ -30,7 +30,7 @@
 //! that `--markerset` reads back. A placed location is in the B3D-99 body frame at unit scale
 //! (`location + offset / body scale`), so the same fit scales it back onto the subject.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use super::{root, FitError, FitResult};
 use crate::lm::{self, shared, Config, IkModel, Solution, State, Targets};
@@ -351,14 +351,14 @@ pub fn json(fit: &FitResult) -> serde_json::Value {
     })
 }
 
-/// Write the placed marker set as `<stem>_markers.xml` in `dir` (OpenSim 4 MarkerSet,
-/// atomically); `None` without a static trial.
-pub fn write_markerset(fit: &FitResult, dir: &Path, stem: &str) -> Result<Option<PathBuf>, FitError> {
+/// Stage the placed marker set as `<stem>_markers.xml` (OpenSim 4 MarkerSet) in a run's output
+/// set; `None` without a static trial.
+pub fn stage_markerset(
+    fit: &FitResult,
+    set: &mut crate::io::OutputSet,
+    stem: &str,
+) -> Result<Option<PathBuf>, FitError> {
     let Some(p) = &fit.placement else { return Ok(None) };
-    let path = dir.join(format!("{stem}_markers.xml"));
-    let err = |msg: String| FitError::Write { file: path.clone(), msg };
-    std::fs::create_dir_all(dir).map_err(|e| err(e.to_string()))?;
     let text = opensim::markerset_xml(&p.set, &format!("{stem}_placed"));
-    crate::io::write_atomic(&path, text.as_bytes()).map_err(|e| err(e.to_string()))?;
-    Ok(Some(path))
+    Ok(Some(set.add(&format!("{stem}_markers.xml"), text.as_bytes())?))
 }
