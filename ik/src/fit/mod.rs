@@ -411,6 +411,13 @@ pub async fn fit_trajectory_async(
         }
     }
     for sol in &mut frames {
+        // Non-finite numbers are never written as if they were a fit (issue 22: 1e308 mm
+        // coordinates gave NaN costs and 306-digit translations, unflagged).
+        let (st, head) = (&sol.state, [sol.cost, sol.rms]);
+        let mut values = head.iter().chain(&st.qpos).chain(&st.delta).chain(&st.offsets);
+        if let Some(bad) = values.find(|v| !v.is_finite()).filter(|_| sol.flag.is_none()) {
+            sol.flag = Some(format!("the solution is not finite ({bad}): the frame's values are not a fit"));
+        }
         if sol.flag.is_none() && sol.used_markers < 4 {
             sol.flag = Some(format!("only {} markers: the pose is underdetermined", sol.used_markers));
         }
