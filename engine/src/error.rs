@@ -93,6 +93,18 @@ pub enum EngineError {
         /// The compiler's or validator's message.
         message: String,
     },
+    /// A kernel declares more bindings of a kind than the device allows per shader stage.
+    #[error("kernel '{kernel}' needs {needs} bindings but the device allows {limit} ({what})")]
+    KernelLimit {
+        /// Kernel and entry point.
+        kernel: String,
+        /// Bindings the kernel declares.
+        needs: u32,
+        /// The device limit.
+        limit: u32,
+        /// Which limit (the `wgpu::Limits` field name).
+        what: &'static str,
+    },
     /// The preprocessor found an unbalanced `#if`/`#endif` or a missing `{{NAME}}` value.
     #[error("kernel '{kernel}': preprocessing failed: {message}")]
     Preprocess {

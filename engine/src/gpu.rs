@@ -36,6 +36,11 @@ pub struct GpuOptions {
     /// Ask for a smaller storage-binding limit than the adapter's (tests of the splitting and
     /// refusal paths, or emulating a small mobile GPU).
     pub max_binding: Option<u64>,
+    /// Ask for fewer storage buffers per shader stage than the adapter's (tests of the
+    /// refusal of kernels that declare more).
+    pub max_storage_buffers: Option<u32>,
+    /// Ask for a smaller largest buffer than the adapter's (tests of allocation refusals).
+    pub max_buffer_size: Option<u64>,
 }
 
 impl Default for GpuOptions {
@@ -47,6 +52,8 @@ impl Default for GpuOptions {
             allow_f16: true,
             allow_subgroups: true,
             max_binding: None,
+            max_storage_buffers: None,
+            max_buffer_size: None,
         }
     }
 }
@@ -237,6 +244,13 @@ impl Gpu {
         for (mut limits, is_default) in attempts {
             if let Some(mb) = opts.max_binding {
                 limits.max_storage_buffer_binding_size = limits.max_storage_buffer_binding_size.min(mb);
+            }
+            if let Some(n) = opts.max_storage_buffers {
+                limits.max_storage_buffers_per_shader_stage = limits.max_storage_buffers_per_shader_stage.min(n);
+            }
+            if let Some(n) = opts.max_buffer_size {
+                limits.max_buffer_size = limits.max_buffer_size.min(n);
+                limits.max_storage_buffer_binding_size = limits.max_storage_buffer_binding_size.min(n);
             }
             let desc = wgpu::DeviceDescriptor {
                 label: Some("b3d"),

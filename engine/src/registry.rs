@@ -149,6 +149,9 @@ impl Gpu {
         let text = kernel_text(kernel, &defines, web)?;
         crate::dump::dump_if_asked(kernel.name, entry, &text)?;
         let label = format!("{}::{entry}", kernel.name);
+        // Before the error scope opens, so an early return leaves none behind.
+        let decl = bindings(&label, &text)?;
+        self.check_binding_limits(&label, &decl)?;
         let device = self.device();
         #[cfg(not(target_arch = "wasm32"))]
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
@@ -160,9 +163,28 @@ impl Gpu {
         } else {
             device.create_shader_module(desc)
         };
+        // An explicit layout of every declared binding: a layout derived from the shader drops
+        // the bindings a specialisation never reads (a model without joints never reads qpos),
+        // and the dispatch's bind group would then no longer match it.
+        let entries: Vec<wgpu::BindGroupLayoutEntry> = decl
+            .iter()
+            .map(|b| wgpu::BindGroupLayoutEntry {
+                binding: b.index,
+                visibility: wgpu::ShaderStages::COMPUTE,
+                ty: wgpu::BindingType::Buffer { ty: b.ty, has_dynamic_offset: false, min_binding_size: None },
+                count: None,
+            })
+            .collect();
+        let bgl = device
+            .create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some(&label), entries: &entries });
+        let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some(&label),
+            bind_group_layouts: &[Some(&bgl)],
+            immediate_size: 0,
+        });
         let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
             label: Some(&label),
-            layout: None,
+            layout: Some(&layout),
             module: &module,
             entry_point: Some(entry),
             compilation_options: Default::default(),
@@ -180,15 +202,110 @@ impl Gpu {
         Ok(p)
     }
 
+    /// Refuses a kernel that declares more buffers per stage than the device allows, naming
+    /// the kernel, the count and the limit (wgpu would report it as a validation error).
+    fn check_binding_limits(&self, label: &str, decl: &[Binding]) -> Result<()> {
+        let l = self.limits();
+        let storage = decl.iter().filter(|b| b.is_storage()).count() as u32;
+        let uniform = decl.len() as u32 - storage;
+        for (needs, limit, what) in [
+            (storage, l.max_storage_buffers_per_shader_stage, "max_storage_buffers_per_shader_stage"),
+            (uniform, l.max_uniform_buffers_per_shader_stage, "max_uniform_buffers_per_shader_stage"),
+            (decl.len() as u32, l.max_bindings_per_bind_group, "max_bindings_per_bind_group"),
+        ] {
+            if needs > limit {
+                return Err(EngineError::KernelLimit { kernel: label.to_string(), needs, limit, what });
+            }
+        }
+        Ok(())
+    }
+
     /// Number of pipelines built so far.
     pub fn pipelines_built(&self) -> usize {
         self.inner.pipelines.map.lock().map(|m| m.len()).unwrap_or(0)
     }
 }
 
+/// One `@group(0) @binding(N) var<…>` buffer declaration of a kernel's final text.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Binding {
+    /// The binding number.
+    pub index: u32,
+    /// Uniform, read-only or read-write storage.
+    pub ty: wgpu::BufferBindingType,
+}
+
+impl Binding {
+    /// Whether this is a storage buffer (what `max_storage_buffers_per_shader_stage` counts).
+    pub fn is_storage(&self) -> bool {
+        matches!(self.ty, wgpu::BufferBindingType::Storage { .. })
+    }
+}
+
+/// The buffer bindings `text` declares, in binding order. Every kernel binds its parameters
+/// (uniform) and tensors (storage) in group 0; anything else is refused by name.
+pub fn bindings(kernel: &str, text: &str) -> Result<Vec<Binding>> {
+    let err = |line: usize, message: &str| EngineError::Kernel {
+        kernel: kernel.to_string(),
+        message: format!("line {}: {message}", line + 1),
+    };
+    let mut out: Vec<Binding> = Vec::new();
+    for (no, line) in text.lines().enumerate() {
+        let code = line.split("//").next().unwrap_or("");
+        let Some(at) = code.find("@binding(") else { continue };
+        if !code.contains("@group(0)") {
+            return Err(err(no, "only bind group 0 is supported"));
+        }
+        let rest = &code[at + "@binding(".len()..];
+        let index: u32 = rest
+            .split(')')
+            .next()
+            .and_then(|n| n.trim().parse().ok())
+            .ok_or_else(|| err(no, "unreadable binding number"))?;
+        let space = code
+            .split("var<")
+            .nth(1)
+            .and_then(|r| r.split('>').next())
+            .map(|s| s.split(',').map(str::trim).collect::<Vec<_>>())
+            .ok_or_else(|| err(no, "only buffer bindings (var<uniform> / var<storage, …>) are supported"))?;
+        let ty = match space.as_slice() {
+            ["uniform"] => wgpu::BufferBindingType::Uniform,
+            ["storage"] | ["storage", "read"] => wgpu::BufferBindingType::Storage { read_only: true },
+            ["storage", "read_write"] => wgpu::BufferBindingType::Storage { read_only: false },
+            _ => return Err(err(no, "unsupported address space")),
+        };
+        if out.iter().any(|b| b.index == index) {
+            return Err(err(no, &format!("binding {index} declared twice")));
+        }
+        out.push(Binding { index, ty });
+    }
+    out.sort_by_key(|b| b.index);
+    Ok(out)
+}
+
 #[cfg(test)]
 mod tests {
-    use super::preprocess;
+    use super::{bindings, preprocess, Binding};
+
+    #[test]
+    fn declared_bindings_are_read_from_the_text() {
+        let t = "@group(0) @binding(0) var<uniform> p: P;\n// @binding(9) in a comment\n\
+                 @group(0) @binding(2) var<storage, read_write> o: array<f32>;\n\
+                 @group(0) @binding(1) var<storage, read> a: array<f32>;";
+        let b = bindings("k", t).unwrap();
+        let ro = wgpu::BufferBindingType::Storage { read_only: true };
+        let rw = wgpu::BufferBindingType::Storage { read_only: false };
+        assert_eq!(
+            b,
+            vec![
+                Binding { index: 0, ty: wgpu::BufferBindingType::Uniform },
+                Binding { index: 1, ty: ro },
+                Binding { index: 2, ty: rw }
+            ]
+        );
+        assert!(bindings("k", "@group(1) @binding(0) var<uniform> p: P;").is_err());
+        assert!(bindings("k", "@group(0) @binding(0) var t: texture_2d<f32>;").is_err());
+    }
 
     #[test]
     fn preprocess_branches_and_values() {

@@ -140,7 +140,18 @@ impl Tensor {
 
     /// Upload f32 data rounded to IEEE half (packed).
     pub fn from_f32_as_f16(gpu: &Gpu, shape: &[usize], data: &[f32]) -> Result<Tensor> {
-        let h: Vec<half::f16> = data.iter().map(|&v| half::f16::from_f32(v)).collect();
+        let mut h = Vec::with_capacity(data.len());
+        for (i, &v) in data.iter().enumerate() {
+            let x = half::f16::from_f32(v);
+            // A finite f32 beyond ±65504 would silently become ±inf and poison every output.
+            if v.is_finite() && !x.is_finite() {
+                return Err(EngineError::Invalid {
+                    op: "f16 upload",
+                    detail: format!("element {i} = {v:e} of a {shape:?} tensor does not fit in f16 (largest 65504)"),
+                });
+            }
+            h.push(x);
+        }
         Self::from_f16(gpu, shape, &h)
     }
 
