@@ -73,21 +73,6 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     if (pose >= p.batch) {
         return;
     }
-    // Never true: keeps every binding statically used, as the bind group layout is derived
-    // from the shader and a model without sites would otherwise drop some.
-    if (p.batch == 0xffffffffu) {
-#if VJP
-        grad[0] = offsets[0] + g_site[0] + g_xpos[0];
-#else
-#if JAC
-        jac[0] = offsets[0] + scratch[0] + f32(tables[0]);
-#else
-        site_xpos[0] = offsets[0];
-        xpos[0] = 0.0;
-        xquat[0] = 0.0;
-#endif
-#endif
-    }
     let qb = p.off_q + pose * NQ;
     var dl: array<f32, {{NGROUPS_ARRAY}}>;
     if (p.has_delta != 0u) {

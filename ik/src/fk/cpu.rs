@@ -100,20 +100,14 @@ fn mul(a: &Vec3, s: f64) -> Vec3 {
 
 fn unit_quat(q: &[f64], index: usize, m: &Model, j: usize) -> Result<QuatWxyz, FkError> {
     let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
-    if n < 1e-14 {
+    if n < super::MIN_QUAT_NORM {
         return Err(FkError::ZeroQuat { index, joint: joint_label(m, j) });
     }
     Ok([q[0] / n, q[1] / n, q[2] / n, q[3] / n])
 }
 
 fn check_params(m: &Model, qpos: &[f64], p: &Params) -> Result<(), FkError> {
-    if qpos.len() != m.nq {
-        return Err(FkError::Length { what: "qpos", expected: m.nq, got: qpos.len() });
-    }
-    if let Some(index) = qpos.iter().position(|v| !v.is_finite()) {
-        let j = m.joints.iter().rposition(|j| j.qpos_adr <= index).unwrap_or(0);
-        return Err(FkError::NotFinite { index, joint: joint_label(m, j), value: qpos[index] });
-    }
+    super::check_qpos(m, qpos)?;
     let checks = [("scales", p.scales, m.bodies.len()), ("offsets", p.offsets, 3 * m.sites.len())];
     for (what, v, n) in checks {
         if let Some(v) = v {

@@ -156,6 +156,65 @@ pub struct Inputs<'a> {
     pub offsets: Option<&'a Tensor>,
 }
 
+/// Per-pose inputs uploaded from host data after [`super::check_batch`], the validation the
+/// CPU path runs too: the GPU takes exactly the inputs the CPU reference takes.
+pub struct HostInputs {
+    /// qpos [B, nq].
+    pub qpos: Tensor,
+    /// Scale-group deltas [B, ngroups].
+    pub delta: Option<Tensor>,
+    /// Marker offsets [B, nsite, 3].
+    pub offsets: Option<Tensor>,
+}
+
+impl HostInputs {
+    /// Validates `batch` poses of host data (f32 or f64, row by row) and uploads them as f32;
+    /// refuses, naming pose and element, what the CPU path refuses and any finite value that
+    /// f32 cannot hold.
+    pub fn upload<T: Copy + Into<f64>>(
+        gpu: &Gpu,
+        gm: &GpuModel,
+        batch: usize,
+        qpos: &[T],
+        delta: Option<&[T]>,
+        offsets: Option<&[T]>,
+    ) -> Result<Self, FkError> {
+        let m = &gm.model;
+        super::check_batch(m, &gm.scale, batch, qpos, delta, offsets)?;
+        let (ng, ns) = (gm.ngroups, gm.nsite);
+        let qpos = to_f32(qpos, gm.nq, |i| super::qpos_item(m, i))?;
+        let delta = delta.map(|d| to_f32(d, ng, |i| format!("delta[{i}]"))).transpose()?;
+        let offsets = offsets.map(|o| to_f32(o, 3 * ns, |i| format!("offsets[{i}]"))).transpose()?;
+        Ok(Self {
+            qpos: Tensor::from_f32(gpu, &[batch, gm.nq], &qpos)?,
+            delta: delta.map(|d| Tensor::from_f32(gpu, &[batch, ng], &d)).transpose()?,
+            offsets: offsets.map(|o| Tensor::from_f32(gpu, &[batch, ns, 3], &o)).transpose()?,
+        })
+    }
+
+    /// The tensors as kernel inputs.
+    pub fn inputs(&self) -> Inputs<'_> {
+        Inputs { qpos: &self.qpos, delta: self.delta.as_ref(), offsets: self.offsets.as_ref() }
+    }
+}
+
+/// Converts rows of `width` values to f32, refusing finite values that overflow it.
+fn to_f32<T: Copy + Into<f64>>(v: &[T], width: usize, item: impl Fn(usize) -> String) -> Result<Vec<f32>, FkError> {
+    v.iter()
+        .enumerate()
+        .map(|(i, &x)| {
+            let x: f64 = x.into();
+            let y = x as f32;
+            if y.is_finite() || !x.is_finite() {
+                Ok(y)
+            } else {
+                let w = width.max(1);
+                Err(FkError::Pose { pose: i / w, error: Box::new(FkError::NotF32 { item: item(i % w), value: x }) })
+            }
+        })
+        .collect()
+}
+
 /// Batched FK outputs in MuJoCo order.
 pub struct FkOut {
     /// Body origins [B, nbody, 3].

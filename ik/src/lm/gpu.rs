@@ -150,6 +150,24 @@ pub enum GpuLmError {
     /// Bad problem input.
     #[error(transparent)]
     Input(#[from] LmError),
+    /// Bad input of one problem of a batch (the CPU solver's checks, with the problem index).
+    #[error("problem {index}: {error}")]
+    Problem {
+        /// Problem index in the batch.
+        index: usize,
+        /// What the CPU solver's validation refused.
+        error: LmError,
+    },
+    /// A finite input that the f32 kernel cannot hold (it would become infinite).
+    #[error("problem {index}: {item} = {value:e} does not fit in f32")]
+    NotF32 {
+        /// Problem index in the batch.
+        index: usize,
+        /// The element, e.g. "qpos[3]" or "target 5 position".
+        item: String,
+        /// The value.
+        value: f64,
+    },
     /// A GPU failure.
     #[error(transparent)]
     Engine(#[from] EngineError),
@@ -427,11 +445,25 @@ impl GpuSolver {
         let m = &self.ik.model;
         let (nm, ns, ng) = (self.ik.nmarkers(), m.sites.len(), self.ik.scale.ngroups());
         let sw = m.nq + ng + 3 * ns;
-        for (t, s) in problems {
+        for (index, (t, s)) in problems.iter().enumerate() {
             // The CPU path validates identically; reuse its checks on an empty schedule.
-            super::solve(&self.ik, &Config { stages: vec![], ..self.cfg.clone() }, t, s)?;
+            super::solve(&self.ik, &Config { stages: vec![], ..self.cfg.clone() }, t, s)
+                .map_err(|error| GpuLmError::Problem { index, error })?;
+            check_f32(index, t, s)?;
         }
         let per = (self.scratch_words() + 2 * sw + 4 * nm + 8) * 4;
+        // One problem's scratch must fit a binding: refused here, by name and limit, before the
+        // kernel is compiled (a chunk of one would otherwise fail at bind time).
+        let scratch_bytes = self.scratch_words() as u64 * 4;
+        if !problems.is_empty() && scratch_bytes > gpu.max_binding() {
+            return Err(EngineError::TooLarge {
+                what: format!("LM scratch of one problem [{}]", self.scratch_words()),
+                bytes: scratch_bytes,
+                limit: gpu.max_binding(),
+                kind: "storage binding",
+            }
+            .into());
+        }
         let chunk = ((gpu.max_binding() as usize) / per.max(1)).max(1);
         let pipe = self.pipeline(gpu)?;
         let mut out = Vec::with_capacity(problems.len());
@@ -534,4 +566,27 @@ impl GpuSolver {
         let eval = super::solve(&self.ik, &Config { stages: vec![], ..self.cfg.clone() }, t, &state)?;
         Ok(Solution { accepted: vec![accepted], ..eval })
     }
+}
+
+/// Refuses finite inputs of problem `index` that overflow f32 (the CPU solver, in f64, takes
+/// them; the kernel would see infinities). Masked targets are never uploaded, so not checked.
+fn check_f32(index: usize, t: &Targets, s: &State) -> Result<(), GpuLmError> {
+    let over = |v: f64| v.is_finite() && !(v as f32).is_finite();
+    for (what, v) in [("qpos", &s.qpos), ("delta", &s.delta), ("offsets", &s.offsets)] {
+        if let Some(i) = v.iter().position(|&x| over(x)) {
+            return Err(GpuLmError::NotF32 { index, item: format!("{what}[{i}]"), value: v[i] });
+        }
+    }
+    for (k, (p, &w)) in t.positions.iter().zip(&t.weights).enumerate() {
+        let used = w > 0.0 && w.is_finite() && p.iter().all(|v| v.is_finite());
+        if used {
+            if over(w) {
+                return Err(GpuLmError::NotF32 { index, item: format!("target {k} weight"), value: w });
+            }
+            if let Some(c) = p.iter().position(|&x| over(x)) {
+                return Err(GpuLmError::NotF32 { index, item: format!("target {k} position[{c}]"), value: p[c] });
+            }
+        }
+    }
+    Ok(())
 }
