@@ -19,6 +19,7 @@ pub use b3d_model as model;
 pub use b3d_ik::{fit, markers};
 
 pub mod fit_plot;
+pub mod image_input;
 pub mod metrics;
 // Tensor files go through the model crate's weights reader, so they come with `model`.
 #[cfg(feature = "model")]

@@ -13,6 +13,16 @@ pub enum TensorIoError {
     /// The file could not be read or written, or a tensor has the wrong dtype or shape.
     #[error(transparent)]
     Weights(#[from] WeightsError),
+    /// An output tensor holds a NaN or infinite value.
+    #[error("output tensor `{name}`: element {index} is {value} (not finite)")]
+    NotFinite {
+        /// The output tensor.
+        name: String,
+        /// Flat index of its first bad element.
+        index: usize,
+        /// The value.
+        value: f32,
+    },
     /// A tensor the command needs is absent; lists what the file has.
     #[error("{file}: no tensor named `{name}` (found: {found})")]
     Missing {
@@ -101,6 +111,17 @@ impl OutTensor {
     }
 }
 
+/// Refuses outputs with a NaN or infinite value, naming the tensor and the first bad element:
+/// a forward pass that produced garbage must not be written with exit status 0.
+pub fn check_outputs_finite(tensors: &[OutTensor]) -> Result<(), TensorIoError> {
+    for t in tensors {
+        if let Some(index) = t.data.iter().position(|v| !v.is_finite()) {
+            return Err(TensorIoError::NotFinite { name: t.name.clone(), index, value: t.data[index] });
+        }
+    }
+    Ok(())
+}
+
 /// Write `tensors` as f32 safetensors to `path` atomically (temp file + rename).
 pub fn write_f32(path: &Path, tensors: &[OutTensor]) -> Result<(), TensorIoError> {
     write_f32_with_metadata(path, tensors, None)
@@ -150,5 +171,14 @@ mod tests {
         let e = TensorFile::open(&dir.join("cut.safetensors")).err().unwrap().to_string();
         assert!(e.contains("cut.safetensors") && e.contains("truncated"), "{e}");
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn non_finite_outputs_are_named() {
+        let ok = OutTensor { name: "a".into(), shape: vec![2], data: vec![1.0, 2.0] };
+        let bad = OutTensor { name: "tokens".into(), shape: vec![3], data: vec![1.0, 2.0, f32::NAN] };
+        assert!(check_outputs_finite(&[ok]).is_ok());
+        let e = check_outputs_finite(&[bad]).unwrap_err().to_string();
+        assert_eq!(e, "output tensor `tokens`: element 2 is NaN (not finite)");
     }
 }

@@ -10,10 +10,13 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{bail, Context};
-use b3d_wgpu::model::dinov3::{Dinov3, ForwardOptions, LoadOptions, Variant, IMAGENET_MEAN, IMAGENET_STD};
+use b3d_wgpu::image_input::{self, ImageLimits};
+use b3d_wgpu::model::dinov3::{
+    Dinov3, ForwardOptions, LoadOptions, Variant, IMAGENET_MEAN, IMAGENET_STD, MAX_INPUT_SIDE,
+};
 
 use super::PrecisionArg;
-use b3d_wgpu::tensorio::{write_f32, OutTensor, TensorFile};
+use b3d_wgpu::tensorio::{check_outputs_finite, write_f32, OutTensor, TensorFile};
 
 /// Arguments of `backbone`.
 #[derive(clap::Args)]
@@ -40,10 +43,16 @@ pub struct Args {
     /// Skip the per-layer hidden states (smaller output).
     #[arg(long)]
     no_hidden_states: bool,
+    /// Largest input image in pixels (width × height), checked from the header before decoding.
+    #[arg(long, default_value_t = image_input::DEFAULT_MAX_PIXELS)]
+    max_image_pixels: u64,
 }
 
 /// Load the backbone, run it once and write its outputs.
 pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
+    // The cheap checks first: a bad size or image is refused before the weights load.
+    let input = Input::open(&args.input, &args.size, &ImageLimits { max_pixels: args.max_image_pixels })
+        .with_context(|| format!("reading the input {}", args.input.display()))?;
     let gpu = b3d_wgpu::open_gpu(adapter).context("opening a GPU")?;
     let precision = args.precision.into();
     let t0 = Instant::now();
@@ -77,8 +86,9 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
             "warning: pass --heads N or put the checkpoint's config.json beside the weights if the guess is wrong"
         );
     }
-    let (shape, pixels) =
-        read_input(&args.input, &args.size).with_context(|| format!("reading the input {}", args.input.display()))?;
+    let [b, _, h, w] = input.shape();
+    model.check_run(b, h, w).with_context(|| format!("running the backbone on {}", args.input.display()))?;
+    let (shape, pixels) = input.pixels();
     let t1 = Instant::now();
     let out = model
         .forward_host(&pixels, shape, &ForwardOptions { hidden_states: !args.no_hidden_states })
@@ -110,6 +120,7 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
             data: h.read_f32().with_context(|| format!("reading hidden_state_{i} back"))?,
         });
     }
+    check_outputs_finite(&tensors).context("the backbone produced non-finite outputs; nothing written")?;
     write_f32(&args.out, &tensors).with_context(|| format!("writing {}", args.out.display()))?;
     println!("wrote {} tensors to {}", tensors.len(), args.out.display());
     Ok(())
@@ -128,27 +139,55 @@ fn parse_size(s: &str) -> anyhow::Result<(usize, usize)> {
     if h == 0 || w == 0 || h % 16 != 0 || w % 16 != 0 {
         bail!("--size {s}: height and width must be positive multiples of 16");
     }
+    if h > MAX_INPUT_SIDE || w > MAX_INPUT_SIDE {
+        bail!("--size {s}: height and width must be at most {MAX_INPUT_SIDE} pixels");
+    }
     Ok((h, w))
 }
 
-/// Pixels `[B, 3, H, W]` from a safetensors `pixel_values` or a PNG image.
-fn read_input(path: &Path, size: &str) -> anyhow::Result<([usize; 4], Vec<f32>)> {
-    if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("safetensors")) {
-        let f = TensorFile::open(path)?;
-        let t = f.get("pixel_values")?;
-        let &[b, c, h, w] = t.shape.as_slice() else {
-            bail!("pixel_values has shape {:?}, expected [B, 3, H, W]", t.shape);
-        };
-        return Ok(([b, c, h, w], t.data.iter().map(|&v| v as f32).collect()));
+/// The input, read but not yet resized: `pixel_values` or a decoded image and its target size.
+enum Input {
+    Pixels([usize; 4], Vec<f32>),
+    Image(image::RgbImage, (usize, usize)),
+}
+
+impl Input {
+    /// Reads a safetensors `pixel_values` (every value finite, checked by the reader) or a PNG
+    /// image within `limits`; the target size is checked against [`MAX_INPUT_SIDE`] before the
+    /// image is read, so an absurd `--size` allocates nothing.
+    fn open(path: &Path, size: &str, limits: &ImageLimits) -> anyhow::Result<Input> {
+        if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("safetensors")) {
+            let f = TensorFile::open(path)?;
+            let t = f.get("pixel_values")?;
+            let &[b, c, h, w] = t.shape.as_slice() else {
+                bail!("pixel_values has shape {:?}, expected [B, 3, H, W]", t.shape);
+            };
+            return Ok(Input::Pixels([b, c, h, w], t.data.iter().map(|&v| v as f32).collect()));
+        }
+        let hw = parse_size(size)?;
+        Ok(Input::Image(image_input::read_rgb8(path, limits)?, hw))
     }
-    let (h, w) = parse_size(size)?;
-    let img = image::open(path).context("decoding the image (PNG)")?.to_rgb8();
-    let img = image::imageops::resize(&img, w as u32, h as u32, image::imageops::FilterType::Triangle);
-    let mut px = vec![0.0f32; 3 * h * w];
-    for (x, y, p) in img.enumerate_pixels() {
-        for c in 0..3 {
-            px[(c * h + y as usize) * w + x as usize] = (p[c] as f32 / 255.0 - IMAGENET_MEAN[c]) / IMAGENET_STD[c];
+
+    fn shape(&self) -> [usize; 4] {
+        match self {
+            Input::Pixels(s, _) => *s,
+            Input::Image(_, (h, w)) => [1, 3, *h, *w],
         }
     }
-    Ok(([1, 3, h, w], px))
+
+    /// Pixels `[B, 3, H, W]`: as given, or the image resized and normalised.
+    fn pixels(self) -> ([usize; 4], Vec<f32>) {
+        let (img, (h, w)) = match self {
+            Input::Pixels(s, p) => return (s, p),
+            Input::Image(img, hw) => (img, hw),
+        };
+        let img = image::imageops::resize(&img, w as u32, h as u32, image::imageops::FilterType::Triangle);
+        let mut px = vec![0.0f32; 3 * h * w];
+        for (x, y, p) in img.enumerate_pixels() {
+            for c in 0..3 {
+                px[(c * h + y as usize) * w + x as usize] = (p[c] as f32 / 255.0 - IMAGENET_MEAN[c]) / IMAGENET_STD[c];
+            }
+        }
+        ([1, 3, h, w], px)
+    }
 }

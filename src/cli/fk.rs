@@ -88,6 +88,10 @@ fn load(args: &Args) -> anyhow::Result<Loaded> {
     } else {
         None
     };
+    // One validation for both paths (the GPU path used to take NaN deltas and offsets and
+    // zero quaternions that the CPU refused).
+    fk::check_batch(&model, &scale, n, &q.data, delta.as_deref(), offsets.as_deref())
+        .with_context(|| format!("{}: bad input", args.qpos.display()))?;
     Ok(Loaded { model, scale, n, qpos: q.data, delta, offsets })
 }
 
@@ -120,15 +124,9 @@ fn run_cpu(l: &Loaded, jac: bool) -> anyhow::Result<Vec<Vec<f64>>> {
 fn run_gpu(l: &Loaded, jac: bool, adapter: Option<String>) -> anyhow::Result<Vec<Vec<f64>>> {
     let m = &l.model;
     let gpu = b3d_wgpu::open_gpu(adapter).context("opening a GPU (use --cpu for the CPU reference)")?;
-    if let Some(i) = l.qpos.iter().position(|v| !v.is_finite()) {
-        bail!("qpos[{}, {}] is not finite", i / m.nq, i % m.nq);
-    }
-    let f = |v: &[f64]| v.iter().map(|&x| x as f32).collect::<Vec<f32>>();
     let gm = fkg::GpuModel::new(&gpu, m, &l.scale)?;
-    let q = Tensor::from_f32(&gpu, &[l.n, m.nq], &f(&l.qpos))?;
-    let d = l.delta.as_ref().map(|d| Tensor::from_f32(&gpu, &[l.n, l.scale.ngroups()], &f(d))).transpose()?;
-    let o = l.offsets.as_ref().map(|o| Tensor::from_f32(&gpu, &[l.n, m.sites.len(), 3], &f(o))).transpose()?;
-    let inp = fkg::Inputs { qpos: &q, delta: d.as_ref(), offsets: o.as_ref() };
+    let host = fkg::HostInputs::upload(&gpu, &gm, l.n, &l.qpos, l.delta.as_deref(), l.offsets.as_deref())?;
+    let inp = host.inputs();
     let mut batch = Batch::new(&gpu);
     let r = fkg::forward(&mut batch, &gm, &inp)?;
     let j = if jac { Some(fkg::jacobian(&mut batch, &gm, &inp)?) } else { None };
@@ -159,6 +157,7 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
     if args.jac {
         t.push(OutTensor::from_f64("site_jacp", vec![n, ns, 3, m.nv], &res[3]));
     }
+    b3d_wgpu::tensorio::check_outputs_finite(&t).context("FK produced non-finite output; nothing written")?;
     let names = |v: Vec<String>| serde_json::to_string(&v).unwrap_or_default();
     let mut meta = HashMap::new();
     meta.insert(

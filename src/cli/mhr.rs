@@ -39,6 +39,9 @@ pub struct Args {
     /// Backbone weight matrices on the device: auto (f16 for 16-bit files), f32 or f16.
     #[arg(long, value_enum, default_value_t = PrecisionArg::Auto)]
     precision: PrecisionArg,
+    /// Largest photo in pixels (width × height), checked from the header before decoding.
+    #[arg(long, default_value_t = b3d_wgpu::image_input::DEFAULT_MAX_PIXELS)]
+    max_image_pixels: u64,
 }
 
 /// `n` comma-separated finite numbers.
@@ -66,7 +69,8 @@ fn with_suffix(image: &Path, suffix: &str) -> PathBuf {
 /// Load, estimate, write JSON and OBJ.
 pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
     let boxes: Vec<[f32; 4]> = args.bbox.iter().map(|b| numbers::<4>("--bbox", b)).collect::<anyhow::Result<_>>()?;
-    let img = image::open(&args.image).with_context(|| format!("decoding {} (PNG)", args.image.display()))?.to_rgb8();
+    let limits = b3d_wgpu::image_input::ImageLimits { max_pixels: args.max_image_pixels };
+    let img = b3d_wgpu::image_input::read_rgb8(&args.image, &limits)?;
     let (w, h) = (img.width() as usize, img.height() as usize);
     let rgb = RgbImage::new(w, h, img.as_raw()).with_context(|| format!("reading {}", args.image.display()))?;
     let k = match &args.intrinsics {
@@ -97,6 +101,11 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
             p.bbox, p.crop.scale, t[0], t[1], t[2], p.body.focal_length
         );
     }
+    for (i, p) in persons.iter().enumerate() {
+        check_finite(&p.body).with_context(|| {
+            format!("person {i}: the estimate is not finite; nothing written for {}", args.image.display())
+        })?;
+    }
     let doc = serde_json::json!({
         "image": args.image.display().to_string(),
         "image_size": [w, h],
@@ -112,6 +121,32 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
     write_atomic(&obj_path, mesh_obj(&persons, est.faces()).as_bytes())
         .with_context(|| format!("writing {}", obj_path.display()))?;
     println!("wrote {} and {}", json_path.display(), obj_path.display());
+    Ok(())
+}
+
+/// Refuses an estimate with a NaN or infinite output, naming the output and the element: JSON
+/// would write them as `null` and the OBJ as `NaN`, both with exit status 0.
+fn check_finite(b: &b3d_wgpu::model::sam3d::decoder::BodyOutput) -> anyhow::Result<()> {
+    let f32s = |v: &[f32]| v.iter().map(|&x| x as f64).collect::<Vec<f64>>();
+    let outputs: [(&str, Vec<f64>); 12] = [
+        ("focal_length", vec![b.focal_length]),
+        ("pred_cam_t", b.cam_t.to_vec()),
+        ("pred_vertices", b.vertices.clone()),
+        ("pred_keypoints_3d", b.keypoints_3d.clone()),
+        ("pred_keypoints_2d", b.keypoints_2d.clone()),
+        ("pred_joint_coords", b.joint_coords.clone()),
+        ("global_rot", b.global_rot.to_vec()),
+        ("body_pose_params", b.body_pose_params.clone()),
+        ("hand_pose_params", f32s(&b.hand_pose_params)),
+        ("shape_params", f32s(&b.shape_params)),
+        ("scale_params", f32s(&b.scale_params)),
+        ("mhr_model_params", b.mhr_model_params.clone()),
+    ];
+    for (name, v) in outputs {
+        if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+            bail!("output `{name}`: element {i} is {} (not finite)", v[i]);
+        }
+    }
     Ok(())
 }
 

@@ -49,7 +49,19 @@ pub struct Output {
     pub grid: (usize, usize),
 }
 
+/// Largest input side (pixels) a forward pass takes: 8192 (a 512 × 512 patch grid). Larger
+/// requests are refused before anything is allocated; the device's buffer limit usually binds
+/// first (see [`Dinov3::check_run`]).
+pub const MAX_INPUT_SIDE: usize = 8192;
+
 impl Dinov3 {
+    /// Checks, before anything is allocated, that a forward pass over `[b, 3, h, w]` stays
+    /// within [`MAX_INPUT_SIDE`] and that every activation it allocates (pixels, tokens, fused
+    /// qkv, FFN hidden) fits one device buffer; the error names the tensor, its size and the limit.
+    pub fn check_run(&self, b: usize, h: usize, w: usize) -> Result<(), Dinov3Error> {
+        check_run(&self.gpu, &self.info.config, b, h, w)
+    }
+
     /// Load a checkpoint in any supported layout and dtype with default options.
     #[cfg(not(target_arch = "wasm32"))]
     pub fn load(gpu: &Gpu, path: impl AsRef<Path>) -> Result<Dinov3, Dinov3Error> {
@@ -130,6 +142,7 @@ impl Dinov3 {
         shape: [usize; 4],
         opts: &ForwardOptions,
     ) -> Result<Output, Dinov3Error> {
+        self.check_run(shape[0], shape[2], shape[3])?;
         let n: usize = shape.iter().product();
         if pixels.len() != n {
             return Err(Dinov3Error::Input(format!(
@@ -145,6 +158,7 @@ impl Dinov3 {
     pub fn forward_with(&self, images: &Tensor, opts: &ForwardOptions) -> Result<Output, Dinov3Error> {
         let cfg = &self.info.config;
         let (b, h, w) = self.check_input(images)?;
+        self.check_run(b, h, w)?;
         let (hp, wp) = (h / cfg.patch, w / cfg.patch);
         let (hw, prefix, d) = (hp * wp, cfg.prefix(), cfg.hidden);
         let n = prefix + hw;
@@ -306,4 +320,35 @@ pub fn rope_tables(h: usize, w: usize, head_dim: usize, periods: &[f32]) -> (Vec
         }
     }
     (cos, sin)
+}
+
+/// [`Dinov3::check_run`] for a configuration on a device.
+pub fn check_run(gpu: &Gpu, cfg: &Config, b: usize, h: usize, w: usize) -> Result<(), Dinov3Error> {
+    if h > MAX_INPUT_SIDE || w > MAX_INPUT_SIDE {
+        return Err(Dinov3Error::Input(format!(
+            "input of {h}×{w} pixels exceeds the largest side of {MAX_INPUT_SIDE} pixels"
+        )));
+    }
+    let patch = cfg.patch.max(1);
+    let n = cfg.prefix() + (h / patch) * (w / patch);
+    let limit = gpu.limits().max_buffer_size;
+    let tensors = [
+        ("pixel_values [B, 3, H, W]", [b, cfg.channels, h, w].iter().product::<usize>()),
+        ("tokens [B, N, D]", b * n * cfg.hidden),
+        ("qkv [B, N, 3D]", b * n * 3 * cfg.hidden),
+        ("FFN hidden [B, N, intermediate]", b * n * cfg.intermediate),
+    ];
+    for (what, numel) in tensors {
+        let bytes = (numel as u64).saturating_mul(4);
+        if bytes > limit {
+            return Err(b3d_engine::EngineError::TooLarge {
+                what: format!("{what} for a {b}×{h}×{w} input"),
+                bytes,
+                limit,
+                kind: "buffer",
+            }
+            .into());
+        }
+    }
+    Ok(())
 }

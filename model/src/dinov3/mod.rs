@@ -20,7 +20,7 @@ pub mod weights;
 
 pub use config::{Config, Ffn, Variant};
 pub use error::Dinov3Error;
-pub use forward::{rope_tables, Dinov3, ForwardOptions, Output};
+pub use forward::{check_run, rope_tables, Dinov3, ForwardOptions, Output, MAX_INPUT_SIDE};
 pub use hf_config::HfConfig;
 pub use layout::Layout;
 pub use weights::{LoadInfo, LoadOptions, Precision};

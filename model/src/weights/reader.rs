@@ -45,6 +45,23 @@ fn not_accepted(dtype: Dtype) -> String {
     format!("dtype {dtype:?} is not accepted")
 }
 
+/// Collects converted floats, refusing the first non-finite one by its flat index: a NaN or
+/// infinite weight (or input) would otherwise turn every output into NaN. One pass, no copy.
+fn finite<T: Copy + Into<f64>>(values: impl Iterator<Item = (f64, T)>) -> Result<Vec<T>, String> {
+    let mut out = Vec::with_capacity(values.size_hint().0);
+    for (i, (stored, v)) in values.enumerate() {
+        if !v.into().is_finite() {
+            return Err(if stored.is_finite() {
+                format!("element {i} = {stored:e} does not fit in f32")
+            } else {
+                format!("element {i} is {stored} (non-finite values are refused)")
+            });
+        }
+        out.push(v);
+    }
+    Ok(out)
+}
+
 impl Element for f32 {
     const ACCEPTS: &'static str = "F32, F64, F16 or BF16";
 
@@ -53,14 +70,18 @@ impl Element for f32 {
     }
 
     fn decode(dtype: Dtype, bytes: &[u8]) -> Result<Vec<f32>, String> {
-        Ok(match dtype {
-            Dtype::F32 => le::<4>(bytes).map(f32::from_le_bytes).collect(),
+        let f = |v: f32| (v as f64, v);
+        match dtype {
+            Dtype::F32 => finite(le::<4>(bytes).map(|b| f(f32::from_le_bytes(b)))),
             // Every model here computes in f32; an f64 file is rounded to it.
-            Dtype::F64 => le::<8>(bytes).map(|b| f64::from_le_bytes(b) as f32).collect(),
-            Dtype::F16 => le::<2>(bytes).map(|b| half::f16::from_le_bytes(b).to_f32()).collect(),
-            Dtype::BF16 => le::<2>(bytes).map(|b| half::bf16::from_le_bytes(b).to_f32()).collect(),
-            other => return Err(not_accepted(other)),
-        })
+            Dtype::F64 => finite(le::<8>(bytes).map(|b| {
+                let v = f64::from_le_bytes(b);
+                (v, v as f32)
+            })),
+            Dtype::F16 => finite(le::<2>(bytes).map(|b| f(half::f16::from_le_bytes(b).to_f32()))),
+            Dtype::BF16 => finite(le::<2>(bytes).map(|b| f(half::bf16::from_le_bytes(b).to_f32()))),
+            other => Err(not_accepted(other)),
+        }
     }
 }
 
@@ -72,13 +93,14 @@ impl Element for f64 {
     }
 
     fn decode(dtype: Dtype, bytes: &[u8]) -> Result<Vec<f64>, String> {
-        Ok(match dtype {
-            Dtype::F32 => le::<4>(bytes).map(|b| f32::from_le_bytes(b) as f64).collect(),
-            Dtype::F64 => le::<8>(bytes).map(f64::from_le_bytes).collect(),
-            Dtype::F16 => le::<2>(bytes).map(|b| half::f16::from_le_bytes(b).to_f64()).collect(),
-            Dtype::BF16 => le::<2>(bytes).map(|b| half::bf16::from_le_bytes(b).to_f64()).collect(),
-            other => return Err(not_accepted(other)),
-        })
+        let f = |v: f64| (v, v);
+        match dtype {
+            Dtype::F32 => finite(le::<4>(bytes).map(|b| f(f32::from_le_bytes(b) as f64))),
+            Dtype::F64 => finite(le::<8>(bytes).map(|b| f(f64::from_le_bytes(b)))),
+            Dtype::F16 => finite(le::<2>(bytes).map(|b| f(half::f16::from_le_bytes(b).to_f64()))),
+            Dtype::BF16 => finite(le::<2>(bytes).map(|b| f(half::bf16::from_le_bytes(b).to_f64()))),
+            other => Err(not_accepted(other)),
+        }
     }
 }
 
@@ -408,6 +430,24 @@ mod tests {
         w.i32("net.small", &[2], &[-1, 7]).unwrap();
         w.metadata("format", "test");
         w.to_bytes().unwrap()
+    }
+
+    #[test]
+    fn non_finite_values_are_refused_by_file_tensor_and_element() {
+        let mut w = WeightsWriter::new();
+        w.f32("blocks.0.w", &[2, 2], &[1.0, 2.0, 3.0, f32::NAN]).unwrap();
+        w.f16("h", &[3], &[0.5, f32::INFINITY, 1.0]).unwrap();
+        w.raw("big", Dtype::F64, &[2], [1.0f64, 1e300].iter().flat_map(|v| v.to_le_bytes()).collect()).unwrap();
+        let bytes = w.to_bytes().unwrap();
+        let f = WeightsFile::from_slice(&bytes, "bad.safetensors").unwrap();
+        let e = f.read::<f32>("blocks.0.w", Shape::any()).unwrap_err().to_string();
+        assert_eq!(e, "bad.safetensors: tensor `blocks.0.w`: element 3 is NaN (non-finite values are refused)");
+        let e = f.read::<f64>("h", Shape::any()).unwrap_err().to_string();
+        assert!(e.contains("`h`") && e.contains("element 1 is inf"), "{e}");
+        // Finite in f64 but infinite once rounded to f32.
+        let e = f.read::<f32>("big", Shape::any()).unwrap_err().to_string();
+        assert!(e.contains("`big`") && e.contains("element 1 = 1e300 does not fit in f32"), "{e}");
+        assert_eq!(f.values::<f64>("big", [2]).unwrap(), [1.0, 1e300]);
     }
 
     #[test]
