@@ -150,7 +150,7 @@ impl Gpu {
         crate::dump::dump_if_asked(kernel.name, entry, &text)?;
         let label = format!("{}::{entry}", kernel.name);
         // Before the error scope opens, so an early return leaves none behind.
-        let decl = bindings(&label, &text)?;
+        let decl = bindings(&label, &text, entry)?;
         self.check_binding_limits(&label, &decl)?;
         let device = self.device();
         #[cfg(not(target_arch = "wasm32"))]
@@ -242,16 +242,33 @@ impl Binding {
     }
 }
 
-/// The buffer bindings `text` declares, in binding order. Every kernel binds its parameters
-/// (uniform) and tensors (storage) in group 0; anything else is refused by name.
-pub fn bindings(kernel: &str, text: &str) -> Result<Vec<Binding>> {
+/// The buffer bindings `entry` of `text` binds, in binding order. Every kernel binds its
+/// parameters (uniform) and tensors (storage) in group 0; anything else is refused by name.
+/// A module whose binding numbers are all distinct binds all of them at every entry point; one
+/// that reuses numbers (several entry points, each with its own bindings: `shaders/mhr.wgsl`)
+/// gives each entry point the bindings declared between the previous entry point and itself.
+pub fn bindings(kernel: &str, text: &str, entry: &str) -> Result<Vec<Binding>> {
     let err = |line: usize, message: &str| EngineError::Kernel {
         kernel: kernel.to_string(),
         message: format!("line {}: {message}", line + 1),
     };
-    let mut out: Vec<Binding> = Vec::new();
+    // (entry point or None while still pending, binding).
+    let mut all: Vec<(Option<String>, Binding)> = Vec::new();
+    let mut compute_next = false;
     for (no, line) in text.lines().enumerate() {
         let code = line.split("//").next().unwrap_or("");
+        if code.contains("@compute") {
+            compute_next = true;
+        }
+        if compute_next {
+            if let Some(rest) = code.split("fn ").nth(1) {
+                let name = rest.split('(').next().unwrap_or("").trim().to_string();
+                for b in all.iter_mut().filter(|b| b.0.is_none()) {
+                    b.0 = Some(name.clone());
+                }
+                compute_next = false;
+            }
+        }
         let Some(at) = code.find("@binding(") else { continue };
         if !code.contains("@group(0)") {
             return Err(err(no, "only bind group 0 is supported"));
@@ -274,12 +291,20 @@ pub fn bindings(kernel: &str, text: &str) -> Result<Vec<Binding>> {
             ["storage", "read_write"] => wgpu::BufferBindingType::Storage { read_only: false },
             _ => return Err(err(no, "unsupported address space")),
         };
-        if out.iter().any(|b| b.index == index) {
-            return Err(err(no, &format!("binding {index} declared twice")));
-        }
-        out.push(Binding { index, ty });
+        all.push((None, Binding { index, ty }));
     }
+    let mut numbers: Vec<u32> = all.iter().map(|b| b.1.index).collect();
+    numbers.sort_unstable();
+    let shared = numbers.windows(2).all(|w| w[0] != w[1]);
+    let mut out: Vec<Binding> =
+        all.into_iter().filter(|(e, _)| shared || e.as_deref() == Some(entry)).map(|(_, b)| b).collect();
     out.sort_by_key(|b| b.index);
+    if let Some(w) = out.windows(2).find(|w| w[0].index == w[1].index) {
+        return Err(EngineError::Kernel {
+            kernel: kernel.to_string(),
+            message: format!("entry point `{entry}`: binding {} declared twice", w[0].index),
+        });
+    }
     Ok(out)
 }
 
@@ -291,20 +316,26 @@ mod tests {
     fn declared_bindings_are_read_from_the_text() {
         let t = "@group(0) @binding(0) var<uniform> p: P;\n// @binding(9) in a comment\n\
                  @group(0) @binding(2) var<storage, read_write> o: array<f32>;\n\
-                 @group(0) @binding(1) var<storage, read> a: array<f32>;";
-        let b = bindings("k", t).unwrap();
+                 @group(0) @binding(1) var<storage, read> a: array<f32>;\n\
+                 @compute @workgroup_size(1)\nfn main() {}\n@compute @workgroup_size(1)\nfn other() {}";
         let ro = wgpu::BufferBindingType::Storage { read_only: true };
         let rw = wgpu::BufferBindingType::Storage { read_only: false };
-        assert_eq!(
-            b,
-            vec![
-                Binding { index: 0, ty: wgpu::BufferBindingType::Uniform },
-                Binding { index: 1, ty: ro },
-                Binding { index: 2, ty: rw }
-            ]
-        );
-        assert!(bindings("k", "@group(1) @binding(0) var<uniform> p: P;").is_err());
-        assert!(bindings("k", "@group(0) @binding(0) var t: texture_2d<f32>;").is_err());
+        let want = vec![
+            Binding { index: 0, ty: wgpu::BufferBindingType::Uniform },
+            Binding { index: 1, ty: ro },
+            Binding { index: 2, ty: rw },
+        ];
+        // Distinct numbers: every entry point binds them all, used or not.
+        assert_eq!(bindings("k", t, "main").unwrap(), want);
+        assert_eq!(bindings("k", t, "other").unwrap(), want);
+        // Reused numbers: each entry point binds the ones declared just before it.
+        let t = "@group(0) @binding(0) var<uniform> p: P;\n@compute @workgroup_size(1)\nfn a() {}\n\
+                 @group(0) @binding(0) var<uniform> q: Q;\n@group(0) @binding(1) var<storage> x: array<f32>;\n\
+                 @compute @workgroup_size(1)\nfn b() {}";
+        assert_eq!(bindings("k", t, "a").unwrap(), want[..1]);
+        assert_eq!(bindings("k", t, "b").unwrap(), want[..2]);
+        assert!(bindings("k", "@group(1) @binding(0) var<uniform> p: P;", "main").is_err());
+        assert!(bindings("k", "@group(0) @binding(0) var t: texture_2d<f32>;", "main").is_err());
     }
 
     #[test]

@@ -24,7 +24,7 @@ fn every_kernel_declares_bindings_the_explicit_layout_reads_and_fits_webgpu_defa
     for c in b3d_engine::ops::contracts() {
         for d in &c.builds {
             let text = b3d_engine::registry::kernel_text(&c.kernel, d, false).unwrap();
-            let ours = bindings(c.kernel.name, &text).unwrap();
+            let ours = bindings(c.kernel.name, &text, c.entries[0]).unwrap();
             let module = naga::front::wgsl::parse_str(&text).unwrap();
             let mut theirs: Vec<(u32, bool)> = module
                 .global_variables
