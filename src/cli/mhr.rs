@@ -7,7 +7,7 @@ use std::time::Instant;
 use super::PrecisionArg;
 use anyhow::{bail, Context};
 use b3d_wgpu::body::{mesh_obj, BodyEstimator, BodyOptions};
-use b3d_wgpu::metrics::write_atomic;
+use b3d_wgpu::ik::io::OutputSet;
 use b3d_wgpu::model::sam3d::crop::{Intrinsics, RgbImage};
 
 /// Arguments of `mhr`.
@@ -82,6 +82,15 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
     };
     let json_path = args.json.clone().unwrap_or_else(|| with_suffix(&args.image, ".mhr.json"));
     let obj_path = args.obj.clone().unwrap_or_else(|| with_suffix(&args.image, ".mhr.obj"));
+    // Both files are one output set where they share a folder (published together, and the
+    // folder checked before the model loads); docs/robustness.md#output-sets.
+    let folder = |p: &Path| p.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new(".")).to_path_buf();
+    let file_name = |p: &Path| p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let (json_dir, obj_dir) = (folder(&json_path), folder(&obj_path));
+    let mut sets = vec![OutputSet::begin(&json_dir).with_context(|| format!("--json {}", json_path.display()))?];
+    if obj_dir != json_dir {
+        sets.push(OutputSet::begin(&obj_dir).with_context(|| format!("--obj {}", obj_path.display()))?);
+    }
 
     let gpu = b3d_wgpu::open_gpu(adapter).context("opening a GPU")?;
     let precision = args.precision.into();
@@ -114,12 +123,16 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
         "persons": persons.iter().map(|p| p.to_json()).collect::<Vec<_>>(),
     });
     let text = serde_json::to_vec_pretty(&doc).context("serialising the outputs")?;
-    write_atomic(&json_path, &text).with_context(|| format!("writing {}", json_path.display()))?;
+    sets[0].add(&file_name(&json_path), &text).with_context(|| format!("writing {}", json_path.display()))?;
     if est.faces().is_empty() {
         println!("the checkpoint has no `head_pose.faces`: the OBJ holds vertices only");
     }
-    write_atomic(&obj_path, mesh_obj(&persons, est.faces()).as_bytes())
-        .with_context(|| format!("writing {}", obj_path.display()))?;
+    let obj = mesh_obj(&persons, est.faces());
+    let last = sets.len() - 1;
+    sets[last].add(&file_name(&obj_path), obj.as_bytes()).with_context(|| format!("writing {}", obj_path.display()))?;
+    for set in sets {
+        set.publish().context("publishing the outputs")?;
+    }
     println!("wrote {} and {}", json_path.display(), obj_path.display());
     Ok(())
 }
