@@ -3,7 +3,7 @@
 //! all scored only at instants present in both the prediction and the reference.
 //!
 //! Everything is f64 and dependency-free apart from I/O (serde_json) and PNG encoding (image); the
-//! point-set alignment and the atomic file writer are `b3d-ik`'s ([`procrustes`], [`write_atomic`]).
+//! point-set alignment and the output sets are `b3d-ik`'s ([`procrustes`], [`b3d_ik::io::OutputSet`]).
 
 pub mod angles;
 pub mod eval;
@@ -106,10 +106,4 @@ impl From<b3d_ik::io::WriteError> for MetricsError {
     fn from(e: b3d_ik::io::WriteError) -> Self {
         MetricsError::Io { file: e.file, source: e.source }
     }
-}
-
-/// Write `bytes` to `path` atomically (temporary file, then rename): [`b3d_ik::io::write_atomic`]
-/// with the metrics' error type.
-pub fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> Result<()> {
-    Ok(b3d_ik::io::write_atomic(path, bytes)?)
 }
