@@ -7,6 +7,8 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+use b3d_wgpu::tensorio::{write_f32, OutTensor};
+
 fn scratch(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("b3d-errcat-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
@@ -84,4 +86,113 @@ fn output_folder_is_a_file() {
     let out = write(&d, "taken", "x");
     let trc = root().join("data/walk.trc");
     fails_naming(&["fit", trc.to_str().unwrap(), "--out", &out], &["taken", "is a file, expected a folder"]);
+}
+
+/// A safetensors file of f32 tensors.
+fn tensors(dir: &Path, name: &str, ts: Vec<(&str, Vec<usize>, Vec<f32>)>) -> String {
+    let p = dir.join(name);
+    let ts: Vec<OutTensor> = ts.into_iter().map(|(n, shape, data)| OutTensor { name: n.into(), shape, data }).collect();
+    write_f32(&p, &ts).unwrap();
+    p.to_str().unwrap().to_string()
+}
+
+/// A small PNG.
+fn png(dir: &Path, name: &str, w: u32, h: u32) -> String {
+    let p = dir.join(name);
+    image::RgbImage::from_pixel(w, h, image::Rgb([90, 120, 150])).save(&p).unwrap();
+    p.to_str().unwrap().to_string()
+}
+
+#[test]
+fn truncated_safetensors() {
+    let d = scratch("trunc");
+    let full = tensors(&d, "full.safetensors", vec![("pixel_values", vec![1, 3, 16, 16], vec![0.5; 768])]);
+    let bytes = std::fs::read(&full).unwrap();
+    let cut = write(&d, "cut.safetensors", &bytes[..bytes.len() - 100]);
+    let out = d.join("o.safetensors");
+    fails_naming(
+        &["backbone", "--weights", &cut, "--input", &full, "--out", out.to_str().unwrap()],
+        &["cut.safetensors"],
+    );
+    assert!(!out.exists());
+}
+
+#[test]
+fn missing_tensor() {
+    let d = scratch("missingtensor");
+    let w = tensors(&d, "w.safetensors", vec![("not_a_backbone", vec![2], vec![1.0, 2.0])]);
+    let px = tensors(&d, "px.safetensors", vec![("pixel_values", vec![1, 3, 16, 16], vec![0.5; 768])]);
+    let out = d.join("o.safetensors");
+    fails_naming(
+        &["backbone", "--weights", &w, "--input", &px, "--out", out.to_str().unwrap()],
+        &["w.safetensors", "embeddings"],
+    );
+}
+
+#[test]
+fn non_finite_tensor_values() {
+    let d = scratch("nantensor");
+    let mut q = vec![0.0f32; 99];
+    q[3] = 1.0;
+    q[17] = f32::NAN;
+    let qpos = tensors(&d, "q.safetensors", vec![("qpos", vec![1, 99], q)]);
+    let out = d.join("o.safetensors");
+    fails_naming(&["fk", "--cpu", "--qpos", &qpos, "--out", out.to_str().unwrap()], &["q.safetensors", "qpos", "17"]);
+}
+
+#[test]
+fn tensor_of_the_wrong_shape() {
+    let d = scratch("shape");
+    let qpos = tensors(&d, "q.safetensors", vec![("qpos", vec![1, 3], vec![0.0; 3])]);
+    let out = d.join("o.safetensors");
+    fails_naming(&["fk", "--cpu", "--qpos", &qpos, "--out", out.to_str().unwrap()], &["q.safetensors", "qpos", "99"]);
+}
+
+#[test]
+fn zero_quaternion_in_a_pose() {
+    let d = scratch("quat");
+    let qpos = tensors(&d, "q.safetensors", vec![("qpos", vec![2, 99], vec![0.0; 198])]);
+    let out = d.join("o.safetensors");
+    fails_naming(
+        &["fk", "--cpu", "--qpos", &qpos, "--out", out.to_str().unwrap()],
+        &["pose 0", "qpos[3..7]", "zero length"],
+    );
+}
+
+#[test]
+fn unreadable_image() {
+    let d = scratch("img");
+    let bad = write(&d, "photo.png", "these are not pixels");
+    fails_naming(&["mhr", &bad, "--weights", "absent.safetensors"], &["photo.png"]);
+}
+
+#[test]
+fn image_above_the_pixel_limit() {
+    let d = scratch("imglimit");
+    let p = png(&d, "wide.png", 40, 30);
+    fails_naming(
+        &["mhr", &p, "--weights", "absent.safetensors", "--max-image-pixels", "1000"],
+        &["wide.png", "40×30", "1000"],
+    );
+}
+
+#[test]
+fn tensor_too_large_for_the_run() {
+    let d = scratch("size");
+    let p = png(&d, "p.png", 32, 32);
+    let out = d.join("o.safetensors");
+    fails_naming(
+        &[
+            "backbone",
+            "--weights",
+            "absent.safetensors",
+            "--input",
+            &p,
+            "--size",
+            "65536",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        &["--size 65536", "8192"],
+    );
 }
