@@ -19,3 +19,5 @@ pub mod markerset;
 pub mod mjcf;
 pub mod procrustes;
 pub mod scale;
+pub mod text;
+pub mod xml_guard;

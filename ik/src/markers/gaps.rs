@@ -144,19 +144,8 @@ impl GapReport {
     }
 }
 
-/// A name from a file made safe to print: control characters (terminal escapes, line breaks)
-/// are written as `\u{…}` escapes, everything else is kept.
-pub fn sanitize(name: &str) -> String {
-    let mut s = String::with_capacity(name.len());
-    for c in name.chars() {
-        if c.is_control() {
-            s += &c.escape_unicode().to_string();
-        } else {
-            s.push(c);
-        }
-    }
-    s
-}
+/// Names from files made safe to print (one implementation for the whole crate).
+pub use crate::text::sanitize;
 
 #[cfg(test)]
 mod tests {

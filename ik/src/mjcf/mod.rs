@@ -233,6 +233,6 @@ pub fn from_file(path: impl AsRef<std::path::Path>) -> Result<Model, MjcfError> 
 fn load(xml: &str, file: Option<Arc<str>>, resolver: Option<&mut Resolver<'_>>) -> Result<Model, MjcfError> {
     let mut resolver = resolver;
     let main_dir = parse::dir_of(file.as_deref()).to_owned();
-    let root = parse::parse_document(xml, file, &main_dir, &mut resolver, 0)?;
+    let root = parse::parse_document(xml, file, &main_dir, &mut resolver, 0, 0)?;
     tree::compile(&root)
 }

@@ -43,8 +43,24 @@ pub fn norm(v: &[f64]) -> f64 {
     v.iter().map(|x| x * x).sum::<f64>().sqrt()
 }
 
-/// Normalises a quaternion; `None` when it is (numerically) zero.
+/// `v` divided by its largest magnitude when its norm overflows (components near 1e154 and
+/// up), so a huge but finite direction still normalises; `v` unchanged otherwise, keeping the
+/// results bit for bit what MuJoCo computes for ordinary input. `None` if a component is not
+/// finite.
+fn rescaled<const N: usize>(v: &[f64; N]) -> Option<[f64; N]> {
+    if !v.iter().all(|x| x.is_finite()) {
+        return None;
+    }
+    if norm(v).is_finite() {
+        return Some(*v);
+    }
+    let m = v.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+    Some(v.map(|x| x / m))
+}
+
+/// Normalises a quaternion; `None` when it is (numerically) zero or not finite.
 pub fn normalize_quat_wxyz(q: &QuatWxyz) -> Option<QuatWxyz> {
+    let q = &rescaled(q)?;
     let n = norm(q);
     // MuJoCo's mjEPS: anything smaller cannot be a rotation the author meant.
     if n < 1e-14 || !n.is_finite() {
@@ -53,8 +69,9 @@ pub fn normalize_quat_wxyz(q: &QuatWxyz) -> Option<QuatWxyz> {
     Some([q[0] / n, q[1] / n, q[2] / n, q[3] / n])
 }
 
-/// Normalises a 3-vector; `None` when it is (numerically) zero.
+/// Normalises a 3-vector; `None` when it is (numerically) zero or not finite.
 pub fn normalize_vec(v: &Vec3) -> Option<Vec3> {
+    let v = &rescaled(v)?;
     let n = norm(v);
     if n < 1e-14 || !n.is_finite() {
         return None;

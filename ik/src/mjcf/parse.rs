@@ -5,7 +5,9 @@ use super::MjcfError;
 use std::sync::Arc;
 
 /// One XML element, detached from the `roxmltree` document it was parsed from.
-#[derive(Debug, Clone)]
+///
+/// Dropping it is iterative (see the `Drop` impl), so even a tree deeper than the depth
+/// limit could not overflow the stack on the way out.
 pub struct Elem {
     /// Tag name.
     pub tag: String,
@@ -17,6 +19,26 @@ pub struct Elem {
     pub line: u32,
     /// The file it came from (`None` for the top-level string).
     pub file: Option<Arc<str>>,
+}
+
+impl std::fmt::Debug for Elem {
+    /// Shallow on purpose: a derived `Debug` would recurse through the whole subtree.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Elem")
+            .field("tag", &self.tag)
+            .field("line", &self.line)
+            .field("children", &self.children.len())
+            .finish()
+    }
+}
+
+impl Drop for Elem {
+    fn drop(&mut self) {
+        let mut pending = std::mem::take(&mut self.children);
+        while let Some(mut e) = pending.pop() {
+            pending.append(&mut e.children);
+        }
+    }
 }
 
 impl Elem {
@@ -34,13 +56,25 @@ pub type Resolver<'a> = dyn FnMut(&str) -> Result<String, String> + 'a;
 /// Includes nested deeper than this are taken to be a cycle.
 const MAX_INCLUDE_DEPTH: usize = 32;
 
+/// The deepest element nesting of a model, counted across included files (whose elements
+/// take the place of their `<include>`), as for a single file ([`crate::xml_guard::MAX_DEPTH`]).
+const MAX_DEPTH: usize = crate::xml_guard::MAX_DEPTH;
+
 pub(crate) fn parse_document(
     text: &str,
     file: Option<Arc<str>>,
     main_dir: &str,
     resolver: &mut Option<&mut Resolver<'_>>,
     depth: usize,
+    base_depth: usize,
 ) -> Result<Elem, MjcfError> {
+    // Before roxmltree sees it: a document nested thousands deep would overflow its stack.
+    crate::xml_guard::check_depth(text, MAX_DEPTH).map_err(|e| MjcfError {
+        path: String::new(),
+        line: e.line,
+        file: file.as_deref().map(str::to_owned),
+        message: e.to_string(),
+    })?;
     let doc = roxmltree::Document::parse(text).map_err(|e| MjcfError {
         path: String::new(),
         line: e.pos().row,
@@ -48,7 +82,7 @@ pub(crate) fn parse_document(
         message: format!("XML syntax error: {e}"),
     })?;
     let ctx = Ctx { doc: &doc, file: &file, main_dir };
-    convert(&ctx, doc.root_element(), resolver, depth, "")
+    convert(&ctx, doc.root_element(), resolver, depth, base_depth)
 }
 
 /// What every element of one document shares while it is converted.
@@ -65,22 +99,47 @@ pub(crate) fn dir_of(file: Option<&str>) -> &str {
     }
 }
 
-fn convert(
-    ctx: &Ctx<'_, '_>,
-    node: roxmltree::Node<'_, '_>,
-    resolver: &mut Option<&mut Resolver<'_>>,
-    depth: usize,
-    parent_path: &str,
-) -> Result<Elem, MjcfError> {
-    let (doc, file) = (ctx.doc, ctx.file);
+/// The element `node` alone (no children), at `parent_path`.
+fn shallow(ctx: &Ctx<'_, '_>, node: roxmltree::Node<'_, '_>) -> Elem {
     let tag = node.tag_name().name().to_owned();
     let attrs: Vec<(String, String)> = node.attributes().map(|a| (a.name().to_owned(), a.value().to_owned())).collect();
-    let line = doc.text_pos_at(node.range().start).row;
-    let mut elem = Elem { tag, attrs, children: Vec::new(), line, file: file.clone() };
-    let path = super::join_path(parent_path, &elem);
-    for child in node.children().filter(|n| n.is_element()) {
+    let line = ctx.doc.text_pos_at(node.range().start).row;
+    Elem { tag, attrs, children: Vec::new(), line, file: ctx.file.clone() }
+}
+
+/// One element being converted: its children are visited in order, then it joins its parent.
+struct Open<'a, 'i> {
+    elem: Elem,
+    path: String,
+    children: roxmltree::Children<'a, 'i>,
+}
+
+/// Converts the tree under `root` with an explicit stack (no recursion per level), splicing
+/// includes in; `base_depth` is how deep the including element sits.
+fn convert(
+    ctx: &Ctx<'_, '_>,
+    root: roxmltree::Node<'_, '_>,
+    resolver: &mut Option<&mut Resolver<'_>>,
+    depth: usize,
+    base_depth: usize,
+) -> Result<Elem, MjcfError> {
+    let file = ctx.file;
+    let elem = shallow(ctx, root);
+    let path = super::join_path("", &elem);
+    let mut stack = vec![Open { elem, path, children: root.children() }];
+    while let Some(top) = stack.last_mut() {
+        let Some(child) = top.children.by_ref().find(|n| n.is_element()) else {
+            if let Some(done) = stack.pop() {
+                match stack.last_mut() {
+                    Some(parent) => parent.elem.children.push(done.elem),
+                    None => return Ok(done.elem),
+                }
+            }
+            continue;
+        };
+        let path = top.path.clone();
         if child.tag_name().name() == "include" {
-            let inc = convert(ctx, child, &mut None, depth, &path)?;
+            let inc = shallow(ctx, child);
             let err = |msg: String| MjcfError::at(&inc, &super::join_path(&path, &inc), msg);
             let name = inc.attr("file").ok_or_else(|| err("missing attribute \"file\"".into()))?;
             let Some(res) = resolver.as_deref_mut() else {
@@ -115,7 +174,9 @@ fn convert(
             let Some((joined, text)) = found else {
                 return Err(err(format!("cannot read included file {}", reasons.join("; "))));
             };
-            let sub = parse_document(&text, Some(Arc::from(joined.as_str())), ctx.main_dir, resolver, depth + 1)?;
+            let here = base_depth + stack.len();
+            let mut sub =
+                parse_document(&text, Some(Arc::from(joined.as_str())), ctx.main_dir, resolver, depth + 1, here)?;
             if sub.tag != "mujoco" && sub.tag != "mujocoinclude" {
                 return Err(MjcfError::at(
                     &sub,
@@ -123,11 +184,31 @@ fn convert(
                     "the root element of an included file must be <mujoco> or <mujocoinclude>".into(),
                 ));
             }
-            elem.children.extend(sub.children);
+            let children = std::mem::take(&mut sub.children);
+            if let Some(top) = stack.last_mut() {
+                top.elem.children.extend(children);
+            }
         } else {
-            let c = convert(ctx, child, resolver, depth, &path)?;
-            elem.children.push(c);
+            let elem = shallow(ctx, child);
+            let child_path = super::join_path(&path, &elem);
+            if base_depth + stack.len() >= MAX_DEPTH {
+                return Err(MjcfError::at(
+                    &elem,
+                    &child_path,
+                    format!(
+                        "elements nested more than {MAX_DEPTH} levels deep (included files counted), the limit of this \
+                         loader (real models nest fewer than 50)"
+                    ),
+                ));
+            }
+            stack.push(Open { elem, path: child_path, children: child.children() });
         }
     }
-    Ok(elem)
+    // The loop returns when the root element closes; the stack is never empty before that.
+    Err(MjcfError {
+        path: String::new(),
+        line: 0,
+        file: file.as_deref().map(str::to_owned),
+        message: "empty document".into(),
+    })
 }

@@ -83,6 +83,29 @@ impl Frame {
 
 const NO_FRAME: Frame = Frame { pos: [0.0; 3], quat: IDENTITY, inside: false };
 
+/// One open element of [`Builder::walk`]'s explicit stack.
+struct Level<'e> {
+    children: std::slice::Iter<'e, Elem>,
+    path: String,
+    /// The body its children belong to.
+    body: usize,
+    /// The default class its children inherit.
+    class: String,
+    /// Enclosing `<frame>`s folded so far.
+    frame: Frame,
+    /// For a mocap body: the element and its parent body, checked once its children are read.
+    mocap_check: Option<(&'e Elem, usize)>,
+}
+
+/// A position folded through enclosing frames can overflow even when each number is finite.
+fn finite_pos(e: &Elem, path: &str, pos: &Vec3) -> Result<(), MjcfError> {
+    if pos.iter().all(|v| v.is_finite()) {
+        Ok(())
+    } else {
+        Err(err(e, path, format!("position {pos:?}, with the enclosing frames folded in, is not finite")))
+    }
+}
+
 fn err(e: &Elem, path: &str, msg: impl Into<String>) -> MjcfError {
     MjcfError::at(e, path, msg.into())
 }
@@ -211,49 +234,84 @@ impl Builder {
         Ok(())
     }
 
-    /// Walks the children of a body (or worldbody, or a frame inside a body).
-    fn walk(&mut self, parent: &Elem, path: &str, body: usize, class: &str, frame: Frame) -> Result<(), MjcfError> {
-        for e in &parent.children {
-            let p = join_path(path, e);
+    /// Walks the children of a body (or worldbody, or a frame inside a body), depth first in
+    /// document order, with an explicit stack: nesting depth costs heap, not stack.
+    fn walk(&mut self, root: &Elem, path: &str, body: usize, class: &str, frame: Frame) -> Result<(), MjcfError> {
+        let mut stack = vec![Level {
+            children: root.children.iter(),
+            path: path.to_owned(),
+            body,
+            class: class.to_owned(),
+            frame,
+            mocap_check: None,
+        }];
+        while let Some(level) = stack.last_mut() {
+            let Some(e) = level.children.next() else {
+                if let Some(done) = stack.pop() {
+                    if let Some((e, parent)) = done.mocap_check {
+                        if parent != 0 || !self.body_joints[done.body].is_empty() {
+                            return Err(err(e, &done.path, "a mocap body must be a joint-less child of worldbody"));
+                        }
+                    }
+                }
+                continue;
+            };
+            let (body, frame) = (level.body, level.frame);
+            let class = level.class.clone();
+            let p = join_path(&level.path, e);
             match e.tag.as_str() {
                 "body" => {
                     let attrs: Vec<(&str, &str)> = e.attrs.iter().map(|(k, v)| (k.as_str(), v.as_str())).collect();
                     let (pos, quat) = self.pose(e, &p, &attrs)?;
                     let (pos, quat) = frame.apply(&pos, &quat);
+                    finite_pos(e, &p, &pos)?;
                     let name = name_of(e);
                     Self::unique(&mut self.body_names, e, &p, "body", &name)?;
                     let mocap = match e.attr("mocap") {
                         Some(v) => boolean(e, &p, "mocap", v)?,
                         None => false,
                     };
-                    let cc = self.childclass(e, &p, class)?;
+                    let cc = self.childclass(e, &p, &class)?;
                     let id = self.bodies.len();
                     self.bodies.push(Body { name, parent: body, pos, quat, jnt_adr: 0, jnt_num: 0, mocap });
                     self.body_joints.push(Vec::new());
                     self.body_sites.push(Vec::new());
-                    self.walk(e, &p, id, &cc, NO_FRAME)?;
-                    if mocap && (body != 0 || !self.body_joints[id].is_empty()) {
-                        return Err(err(e, &p, "a mocap body must be a joint-less child of worldbody"));
-                    }
+                    stack.push(Level {
+                        children: e.children.iter(),
+                        path: p,
+                        body: id,
+                        class: cc,
+                        frame: NO_FRAME,
+                        mocap_check: mocap.then_some((e, body)),
+                    });
                 }
                 "frame" => {
                     let attrs: Vec<(&str, &str)> = e.attrs.iter().map(|(k, v)| (k.as_str(), v.as_str())).collect();
                     let (pos, quat) = self.pose(e, &p, &attrs)?;
                     let (pos, quat) = frame.apply(&pos, &quat);
-                    let cc = self.childclass(e, &p, class)?;
-                    self.walk(e, &p, body, &cc, Frame { pos, quat, inside: true })?;
+                    finite_pos(e, &p, &pos)?;
+                    let cc = self.childclass(e, &p, &class)?;
+                    stack.push(Level {
+                        children: e.children.iter(),
+                        path: p,
+                        body,
+                        class: cc,
+                        frame: Frame { pos, quat, inside: true },
+                        mocap_check: None,
+                    });
                 }
                 "joint" | "freejoint" => {
                     if body == 0 {
                         return Err(err(e, &p, "joints are not allowed in worldbody"));
                     }
-                    let mut j = self.joint(e, &p, body, class)?;
+                    let mut j = self.joint(e, &p, body, &class)?;
                     if j.joint.kind == JointType::Free && self.bodies[body].parent != 0 {
                         return Err(err(e, &p, "a free joint can only be used in a top-level body"));
                     }
                     if frame.inside {
                         // MuJoCo folds the frame into the joint's anchor and axis like any child.
                         let (pos, _) = frame.apply(&j.joint.pos, &IDENTITY);
+                        finite_pos(e, &p, &pos)?;
                         j.joint.pos = pos;
                         if matches!(j.joint.kind, JointType::Hinge | JointType::Slide) {
                             j.joint.axis = orient::quat_rotate_wxyz(&frame.quat, &j.joint.axis);
@@ -263,13 +321,14 @@ impl Builder {
                     self.body_joints[body].push(j);
                 }
                 "site" => {
-                    let defaults = self.class(e, &p, class)?;
+                    let defaults = self.class(e, &p, &class)?;
                     let attrs = effective(e, &defaults.site);
                     if get(&attrs, "fromto").is_some() {
                         return Err(err(e, &p, "site fromto is not supported (give pos and an orientation)"));
                     }
                     let (pos, quat) = self.pose(e, &p, &attrs)?;
                     let (pos, quat) = frame.apply(&pos, &quat);
+                    finite_pos(e, &p, &pos)?;
                     let name = name_of(e);
                     Self::unique(&mut self.site_names, e, &p, "site", &name)?;
                     self.body_sites[body].push(Site { name, body, pos, quat });
@@ -376,8 +435,27 @@ impl Builder {
         Ok(PendingJoint { joint: Joint { name, kind, body, pos, axis, ref_, range, limited, qpos_adr: 0, dof_adr: 0 } })
     }
 
-    /// Reads one `<default>` element (and its nested classes) on top of `parent`.
+    /// Reads one `<default>` element and its nested classes on top of `parent`, in document
+    /// order, with an explicit stack.
     fn default_class(&mut self, e: &Elem, path: &str, parent: &ClassDefaults, top: bool) -> Result<(), MjcfError> {
+        let mut pending = vec![(e, path.to_owned(), parent.clone(), top)];
+        while let Some((e, path, parent, top)) = pending.pop() {
+            let own = self.default_one(e, &path, &parent, top)?;
+            for c in e.children.iter().filter(|c| c.tag == "default").rev() {
+                pending.push((c, join_path(&path, c), own.clone(), false));
+            }
+        }
+        Ok(())
+    }
+
+    /// Reads one `<default>` element alone; returns its class for the nested ones.
+    fn default_one(
+        &mut self,
+        e: &Elem,
+        path: &str,
+        parent: &ClassDefaults,
+        top: bool,
+    ) -> Result<ClassDefaults, MjcfError> {
         let name = match (e.attr("class"), top) {
             (Some(c), true) if c != "main" => {
                 return Err(err(
@@ -410,10 +488,7 @@ impl Builder {
             }
         }
         self.classes.insert(name, own.clone());
-        for c in e.children.iter().filter(|c| c.tag == "default") {
-            self.default_class(c, &join_path(path, c), &own, false)?;
-        }
-        Ok(())
+        Ok(own)
     }
 }
 

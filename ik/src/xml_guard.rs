@@ -1,0 +1,134 @@
+//! A cheap pre-check of XML text before `roxmltree` parses it: the element nesting depth.
+//!
+//! `roxmltree` and the MJCF converter walk the element tree; a document nested thousands of
+//! levels deep (a crafted or corrupted file) would otherwise exhaust the stack. Real MJCF and
+//! OpenSim files nest fewer than 50 levels, so anything deeper than [`MAX_DEPTH`] is refused
+//! before parsing. The scan is one linear pass over the bytes, without recursion; it knows
+//! comments, CDATA sections, processing instructions, `<!DOCTYPE …>` (with an internal subset),
+//! self-closing tags and quoted attribute values (which may hold `>` or `/`). It checks nesting
+//! only: well-formedness is left to the parser.
+
+/// The deepest element nesting accepted in an XML model, marker set or IK setup file.
+pub const MAX_DEPTH: usize = 256;
+
+/// A document nests its elements deeper than the limit.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+/// Its message leaves the line out: the readers put it after the file name.
+#[error("elements nested more than {limit} levels deep, the limit of this reader (real MJCF and OpenSim files nest fewer than 50)")]
+pub struct TooDeep {
+    /// 1-based line of the start tag that went past the limit.
+    pub line: u32,
+    /// The limit.
+    pub limit: usize,
+}
+
+/// Check that no element of `text` is nested more than `limit` levels deep.
+pub fn check_depth(text: &str, limit: usize) -> Result<(), TooDeep> {
+    let b = text.as_bytes();
+    let mut line: u32 = 1;
+    let mut depth = 0usize;
+    let mut i = 0;
+    // Advance to just past `end`, counting lines; an unterminated construct ends the scan.
+    let skip_past = |i: &mut usize, line: &mut u32, end: &[u8]| {
+        while *i < b.len() {
+            if b[*i..].starts_with(end) {
+                *i += end.len();
+                return;
+            }
+            if b[*i] == b'\n' {
+                *line += 1;
+            }
+            *i += 1;
+        }
+    };
+    while i < b.len() {
+        match b[i] {
+            b'\n' => {
+                line += 1;
+                i += 1;
+            }
+            b'<' => {
+                let rest = &b[i..];
+                if rest.starts_with(b"<!--") {
+                    i += 4;
+                    skip_past(&mut i, &mut line, b"-->");
+                } else if rest.starts_with(b"<![CDATA[") {
+                    i += 9;
+                    skip_past(&mut i, &mut line, b"]]>");
+                } else if rest.starts_with(b"<?") {
+                    i += 2;
+                    skip_past(&mut i, &mut line, b"?>");
+                } else if rest.starts_with(b"<!") {
+                    // DOCTYPE and friends: up to the `>` outside brackets and quotes.
+                    i += 2;
+                    let (mut brackets, mut quote) = (0usize, None::<u8>);
+                    while i < b.len() {
+                        let c = b[i];
+                        i += 1;
+                        match (quote, c) {
+                            (_, b'\n') => line += 1,
+                            (Some(q), c) if c == q => quote = None,
+                            (Some(_), _) => {}
+                            (None, b'"' | b'\'') => quote = Some(c),
+                            (None, b'[') => brackets += 1,
+                            (None, b']') => brackets = brackets.saturating_sub(1),
+                            (None, b'>') if brackets == 0 => break,
+                            _ => {}
+                        }
+                    }
+                } else if rest.starts_with(b"</") {
+                    depth = depth.saturating_sub(1);
+                    i += 2;
+                    skip_past(&mut i, &mut line, b">");
+                } else {
+                    let start_line = line;
+                    i += 1;
+                    let mut quote = None::<u8>;
+                    let mut self_closing = false;
+                    while i < b.len() {
+                        let c = b[i];
+                        i += 1;
+                        match (quote, c) {
+                            (_, b'\n') => line += 1,
+                            (Some(q), c) if c == q => quote = None,
+                            (Some(_), _) => {}
+                            (None, b'"' | b'\'') => quote = Some(c),
+                            (None, b'>') => {
+                                self_closing = i >= 2 && b[i - 2] == b'/';
+                                break;
+                            }
+                            _ => {}
+                        }
+                    }
+                    if !self_closing {
+                        depth += 1;
+                        if depth > limit {
+                            return Err(TooDeep { line: start_line, limit });
+                        }
+                    }
+                }
+            }
+            _ => i += 1,
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn counts_elements_and_nothing_else() {
+        let ok = "<?xml version=\"1.0\"?>\n<!DOCTYPE a [<!ENTITY x \"<b><b>\">]>\n<a k=\"x>y/\" j='</a>'>\
+                  <!-- <b><b><b> --><![CDATA[<b><b><b>]]><?pi <b><b> ?><c/><c /><d></d></a>";
+        assert_eq!(check_depth(ok, 2), Ok(()));
+        assert_eq!(check_depth("<a><b><c></c></b></a>", 2), Err(TooDeep { line: 1, limit: 2 }));
+        assert_eq!(check_depth("<a>\n<b>\n<c/></b></a>", 2), Ok(()));
+        assert_eq!(check_depth("<a>\n<b\n x='1'>\n<c></c></b></a>", 2), Err(TooDeep { line: 4, limit: 2 }));
+        // Siblings do not add up.
+        assert_eq!(check_depth(&"<a></a>".repeat(10_000), 1), Ok(()));
+        let deep = "<a>".repeat(100_000);
+        assert_eq!(check_depth(&deep, MAX_DEPTH), Err(TooDeep { line: 1, limit: MAX_DEPTH }));
+    }
+}
