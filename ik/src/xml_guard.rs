@@ -114,6 +114,26 @@ pub fn check_depth(text: &str, limit: usize) -> Result<(), TooDeep> {
     Ok(())
 }
 
+/// 1-based line numbers of byte offsets by binary search over the line starts:
+/// `roxmltree::Document::text_pos_at` rescans the text from its start on every call, which
+/// made naming the line of each of n elements O(n²).
+#[derive(Debug, Clone)]
+pub struct LineIndex {
+    newlines: Vec<usize>,
+}
+
+impl LineIndex {
+    /// Index the line breaks of `text`.
+    pub fn new(text: &str) -> Self {
+        LineIndex { newlines: text.bytes().enumerate().filter(|(_, b)| *b == b'\n').map(|(i, _)| i).collect() }
+    }
+
+    /// The 1-based line holding byte offset `pos`.
+    pub fn line(&self, pos: usize) -> u32 {
+        u32::try_from(self.newlines.partition_point(|&n| n < pos) + 1).unwrap_or(u32::MAX)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -128,6 +148,8 @@ mod tests {
         assert_eq!(check_depth("<a>\n<b\n x='1'>\n<c></c></b></a>", 2), Err(TooDeep { line: 4, limit: 2 }));
         // Siblings do not add up.
         assert_eq!(check_depth(&"<a></a>".repeat(10_000), 1), Ok(()));
+        let lines = LineIndex::new("a\nbc\n\nd");
+        assert_eq!([0, 1, 2, 4, 5, 6, 7].map(|p| lines.line(p)), [1, 1, 2, 2, 3, 4, 4]);
         let deep = "<a>".repeat(100_000);
         assert_eq!(check_depth(&deep, MAX_DEPTH), Err(TooDeep { line: 1, limit: MAX_DEPTH }));
     }

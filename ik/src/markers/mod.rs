@@ -88,10 +88,10 @@ impl MarkerTrajectory {
                 return Err("a marker name is empty".into());
             }
             if n.chars().any(|c| c == '\t' || c == '\n' || c == '\r') {
-                return Err(format!("marker name {n:?} contains a tab or line break"));
+                return Err(format!("marker name `{}` contains a tab or line break", crate::text::sanitize(n)));
             }
             if !seen.insert(n.as_str()) {
-                return Err(format!("marker `{n}` appears twice"));
+                return Err(format!("marker `{}` appears twice", crate::text::sanitize(n)));
             }
         }
         if self.frames.len() != self.times.len() {
@@ -107,7 +107,7 @@ impl MarkerTrajectory {
                 if finite + nan != 3 || (finite != 3 && nan != 3) {
                     return Err(format!(
                         "frame {f}, marker `{}`: {p:?} is neither a finite point nor [NaN; 3]",
-                        self.names[m]
+                        crate::text::sanitize(&self.names[m])
                     ));
                 }
             }
@@ -222,6 +222,27 @@ pub enum MarkerError {
         /// 1-based column (field) number.
         column: usize,
         /// What the column holds, e.g. "Time" or "marker `LASI` Y".
+        what: String,
+        /// The offending text.
+        found: String,
+    },
+    /// A coordinate that is a finite number but farther than [`MAX_COORDINATE_M`] from the
+    /// lab origin once converted to metres.
+    #[error(
+        "{}:{line}: frame {frame}, column {column} ({what}): `{found}` is beyond the {MAX_COORDINATE_M} m a lab can span (after unit \
+         conversion); wrong units or a corrupt file?",
+        file.display()
+    )]
+    OutOfRange {
+        /// File path.
+        file: PathBuf,
+        /// 1-based line number.
+        line: usize,
+        /// 1-based frame (data row).
+        frame: usize,
+        /// 1-based column (field) number.
+        column: usize,
+        /// What the value is, e.g. "marker `LASI` Y" (the name sanitised).
         what: String,
         /// The offending text.
         found: String,
@@ -346,6 +367,24 @@ pub(crate) fn read_text(path: &Path) -> Result<String> {
     Ok(text.strip_prefix('\u{feff}').unwrap_or(&text).to_string())
 }
 
+/// The largest coordinate magnitude the readers accept, in metres after unit conversion: a
+/// gait lab spans tens of metres, so a value beyond 10 km is a corrupt or mis-scaled file
+/// (1e308 mm would otherwise reach the solver and turn every cost into NaN).
+pub const MAX_COORDINATE_M: f64 = 1e4;
+
+/// The first repeated name of `names`: `(name, first index, second index)`. Linear (a hash
+/// set), where comparing every pair made a header of 50 000 names take minutes.
+pub(crate) fn check_unique(names: &[String]) -> std::result::Result<(), (&str, usize, usize)> {
+    let mut seen = std::collections::HashMap::with_capacity(names.len());
+    for (i, n) in names.iter().enumerate() {
+        if let Some(&j) = seen.get(n.as_str()) {
+            return Err((n.as_str(), j, i));
+        }
+        seen.insert(n.as_str(), i);
+    }
+    Ok(())
+}
+
 /// Parse one coordinate field: `Ok(None)` for an empty or NaN field (a missing sample).
 pub(crate) fn parse_coord(s: &str) -> std::result::Result<Option<f64>, ()> {
     let s = s.trim();
@@ -359,7 +398,8 @@ pub(crate) fn parse_coord(s: &str) -> std::result::Result<Option<f64>, ()> {
     }
 }
 
-/// One marker's point from the three (column, axis name) fields `cols` of a data row, divided by `scale`: all
+/// One marker's point from the three (column, axis name) fields `cols` of data row `frame`
+/// (1-based), divided by `scale` and within [`MAX_COORDINATE_M`]: all
 /// three present, or none (empty, beyond the row's end, or NaN) for a missing marker, which
 /// reads as NaN. `what` names the marker in messages (e.g. "marker `lasis`"); `span` is added
 /// to the partial-point message (e.g. " (columns 3–5)").
@@ -368,7 +408,7 @@ pub(crate) fn parse_point(
     cols: [(usize, &str); 3],
     scale: f64,
     file: &Path,
-    line: usize,
+    (line, frame): (usize, usize),
     what: &str,
     span: &str,
 ) -> Result<[f64; 3]> {
@@ -378,6 +418,16 @@ pub(crate) fn parse_point(
     for (a, &(c, axis)) in cols.iter().enumerate() {
         let s = row.get(c).copied().unwrap_or("");
         match parse_coord(s) {
+            Ok(Some(v)) if (v / scale).abs() > MAX_COORDINATE_M => {
+                return Err(MarkerError::OutOfRange {
+                    file: file.to_path_buf(),
+                    line,
+                    frame,
+                    column: c + 1,
+                    what: format!("{what} {axis}"),
+                    found: s.to_string(),
+                })
+            }
             Ok(Some(v)) => {
                 p[a] = v / scale;
                 given += 1;

@@ -8,7 +8,23 @@
 //! target is already taken is reported as a duplicate and ignored. Names that match nothing are
 //! reported, never fatal: a lab marker set rarely covers all 102 sites, and rarely only those.
 
+use std::collections::HashMap;
+
 use super::MarkerTrajectory;
+
+/// At most this many names of each kind are listed in [`NameMap::summary`]: a file with tens
+/// of thousands of unknown names gets one readable line, not megabytes (every target of
+/// B3D-99's 102 still fits).
+pub const SHOWN_NAMES: usize = 120;
+
+/// The first [`SHOWN_NAMES`] of `total` names, then how many more there are.
+fn list(names: impl Iterator<Item = String>, total: usize) -> String {
+    let mut s: Vec<String> = names.take(SHOWN_NAMES).collect();
+    if total > SHOWN_NAMES {
+        s.push(format!("… and {} more", total - SHOWN_NAMES));
+    }
+    s.join(", ")
+}
 
 /// Aliases of B3D-99 marker names seen in other tools, compared ignoring case.
 const ALIASES: [(&str, &str); 8] = [
@@ -88,7 +104,7 @@ impl NameMap {
     /// A short report for the command line: counts, then the unknown, duplicate and absent names
     /// (file names sanitised: no control characters reach the terminal).
     pub fn summary(&self) -> String {
-        let clean = |v: &[String]| v.iter().map(|n| super::gaps::sanitize(n)).collect::<Vec<_>>().join(", ");
+        let clean = |v: &[String]| list(v.iter().map(|n| super::gaps::sanitize(n)), v.len());
         let mut s = format!("{} of {} markers matched", self.matched(), self.n_targets);
         if !self.unknown.is_empty() {
             s += &format!("; {} unknown (ignored): {}", self.unknown.len(), clean(&self.unknown));
@@ -97,9 +113,14 @@ impl NameMap {
             let d: Vec<String> = self
                 .duplicates
                 .iter()
+                .take(SHOWN_NAMES)
                 .map(|(f, t)| format!("{} (→ {})", super::gaps::sanitize(f), super::gaps::sanitize(t)))
                 .collect();
-            s += &format!("; {} duplicates (ignored): {}", d.len(), d.join(", "));
+            s += &format!(
+                "; {} duplicates (ignored): {}",
+                self.duplicates.len(),
+                list(d.into_iter(), self.duplicates.len())
+            );
         }
         if !self.absent.is_empty() {
             s += &format!("; {} absent: {}", self.absent.len(), clean(&self.absent));
@@ -108,32 +129,49 @@ impl NameMap {
     }
 }
 
-/// Target index of `name` by one rule, or `None`; a case-insensitive match must be unique.
-fn lookup(name: &str, targets: &[String], kind: MatchKind) -> Option<usize> {
-    match kind {
-        MatchKind::Exact => targets.iter().position(|t| t == name),
-        MatchKind::CaseInsensitive => {
-            let mut hits = targets.iter().enumerate().filter(|(_, t)| t.eq_ignore_ascii_case(name));
-            match (hits.next(), hits.next()) {
-                (Some((i, _)), None) => Some(i),
-                _ => None,
-            }
+/// The target names indexed for each rule: building this is linear, and so every lookup is
+/// O(1) (a scan of the targets per file name made large files quadratic).
+struct Targets<'a> {
+    /// Exact name → first target of that name.
+    exact: HashMap<&'a str, usize>,
+    /// ASCII-lowercased name → the target of that spelling, `None` when two targets share it.
+    folded: HashMap<String, Option<usize>>,
+}
+
+impl<'a> Targets<'a> {
+    fn new(targets: &'a [String]) -> Self {
+        let mut exact = HashMap::with_capacity(targets.len());
+        let mut folded: HashMap<String, Option<usize>> = HashMap::with_capacity(targets.len());
+        for (i, t) in targets.iter().enumerate() {
+            exact.entry(t.as_str()).or_insert(i);
+            folded.entry(t.to_ascii_lowercase()).and_modify(|v| *v = None).or_insert(Some(i));
         }
-        MatchKind::Alias => ALIASES
-            .iter()
-            .find(|(alias, _)| alias.eq_ignore_ascii_case(name))
-            .and_then(|(_, canonical)| targets.iter().position(|t| t == canonical)),
-        MatchKind::Prefixed => {
-            let (_, bare) = name.rsplit_once(':')?;
-            [MatchKind::Exact, MatchKind::CaseInsensitive, MatchKind::Alias]
-                .into_iter()
-                .find_map(|k| lookup(bare, targets, k))
+        Targets { exact, folded }
+    }
+
+    /// Target index of `name` by one rule, or `None`; a case-insensitive match must be unique.
+    fn lookup(&self, name: &str, kind: MatchKind) -> Option<usize> {
+        match kind {
+            MatchKind::Exact => self.exact.get(name).copied(),
+            MatchKind::CaseInsensitive => self.folded.get(&name.to_ascii_lowercase()).copied().flatten(),
+            MatchKind::Alias => ALIASES
+                .iter()
+                .find(|(alias, _)| alias.eq_ignore_ascii_case(name))
+                .and_then(|(_, canonical)| self.exact.get(canonical).copied()),
+            MatchKind::Prefixed => {
+                let (_, bare) = name.rsplit_once(':')?;
+                [MatchKind::Exact, MatchKind::CaseInsensitive, MatchKind::Alias]
+                    .into_iter()
+                    .find_map(|k| self.lookup(bare, k))
+            }
         }
     }
 }
 
-/// Match file marker names onto `targets` (see the module docs for the rules).
+/// Match file marker names onto `targets` (see the module docs for the rules). Linear in the
+/// number of names.
 pub fn map_names(file_names: &[String], targets: &[String]) -> NameMap {
+    let table = Targets::new(targets);
     let mut index = vec![None; file_names.len()];
     let mut kind = vec![None; file_names.len()];
     let mut claimed = vec![false; targets.len()];
@@ -143,7 +181,7 @@ pub fn map_names(file_names: &[String], targets: &[String]) -> NameMap {
             if index[f].is_some() {
                 continue;
             }
-            let Some(t) = lookup(name, targets, rule) else {
+            let Some(t) = table.lookup(name, rule) else {
                 continue;
             };
             wanted[f].get_or_insert(t);

@@ -30,7 +30,9 @@ use std::path::Path;
 use serde::de::{self, Deserializer, MapAccess, Visitor};
 use serde::Deserialize;
 
-use super::{checked, read_text, Counted, MarkerError, MarkerTrajectory, Result, Units};
+use super::{checked, read_text, Counted, MarkerError, MarkerTrajectory, Result, Units, MAX_COORDINATE_M};
+use crate::text::sanitize;
+use std::collections::{HashMap, HashSet};
 
 /// Read a CSV marker file; its values are in `units` (default metres).
 pub fn read_csv(path: &Path, units: Option<Units>) -> Result<MarkerTrajectory> {
@@ -101,13 +103,15 @@ pub(crate) fn parse_csv_counted(text: &str, file: &Path, units: Option<Units>) -
             hn,
             format!(
                 "column 1: expected the first column to be `time` (or `frame` then `time`), found `{}`",
-                header.first().copied().unwrap_or("")
+                sanitize(header.first().copied().unwrap_or(""))
             ),
         ));
     };
 
     let mut names: Vec<String> = Vec::new();
     let mut cols: Vec<[Option<usize>; 3]> = Vec::new();
+    // Marker name → its index in `names` (a linear search per column was quadratic).
+    let mut marker_of: HashMap<&str, usize> = HashMap::new();
     // Trailing empty header fields come from a trailing separator, not from columns.
     let last = header.iter().rposition(|h| !h.is_empty()).map_or(0, |i| i + 1);
     for (c, h) in header.iter().enumerate().take(last).skip(time_col + 1) {
@@ -115,23 +119,27 @@ pub(crate) fn parse_csv_counted(text: &str, file: &Path, units: Option<Units>) -
             return Err(syntax(
                 hn,
                 format!(
-                    "column {}: expected a marker coordinate `<marker>_x`, `<marker>.y` or `<marker>:Z`, found `{h}`",
-                    c + 1
+                    "column {}: expected a marker coordinate `<marker>_x`, `<marker>.y` or `<marker>:Z`, found `{}`",
+                    c + 1,
+                    sanitize(h)
                 ),
             ));
         };
-        let m = match names.iter().position(|n| n == name) {
-            Some(m) => m,
-            None => {
-                names.push(name.to_string());
-                cols.push([None; 3]);
-                names.len() - 1
-            }
-        };
+        let m = *marker_of.entry(name).or_insert_with(|| {
+            names.push(name.to_string());
+            cols.push([None; 3]);
+            names.len() - 1
+        });
         if let Some(prev) = cols[m][axis] {
             return Err(syntax(
                 hn,
-                format!("column {}: `{h}` repeats column {} (`{}`)", c + 1, prev + 1, header[prev]),
+                format!(
+                    "column {}: `{}` repeats column {} (`{}`)",
+                    c + 1,
+                    sanitize(h),
+                    prev + 1,
+                    sanitize(header[prev])
+                ),
             ));
         }
         cols[m][axis] = Some(c);
@@ -147,7 +155,8 @@ pub(crate) fn parse_csv_counted(text: &str, file: &Path, units: Option<Units>) -
                     hn,
                     format!(
                         "marker `{name}` has no {} column; expected `{name}_x`, `{name}_y` and `{name}_z`",
-                        lacking.join(", ")
+                        lacking.join(", "),
+                        name = sanitize(name)
                     ),
                 ));
             }
@@ -201,8 +210,8 @@ pub(crate) fn parse_csv_counted(text: &str, file: &Path, units: Option<Units>) -
                 [(tri[0], "x"), (tri[1], "y"), (tri[2], "z")],
                 scale,
                 file,
-                n,
-                &format!("marker `{name}`"),
+                (n, frames.len() + 1),
+                &format!("marker `{}`", sanitize(name)),
                 "",
             )?;
             frame.push(p);
@@ -230,12 +239,17 @@ impl<'de> Deserialize<'de> for OrderedMarkers {
             }
             fn visit_map<A: MapAccess<'de>>(self, mut map: A) -> std::result::Result<Self::Value, A::Error> {
                 let mut out: Vec<(String, Samples)> = Vec::new();
+                let mut seen: HashSet<String> = HashSet::new();
                 while let Some(name) = map.next_key::<String>()? {
-                    if out.iter().any(|(n, _)| *n == name) {
-                        return Err(de::Error::custom(format!("marker `{name}` appears twice in `markers`")));
+                    if !seen.insert(name.clone()) {
+                        return Err(de::Error::custom(format!(
+                            "marker `{}` appears twice in `markers`",
+                            sanitize(&name)
+                        )));
                     }
-                    let samples: Samples =
-                        map.next_value().map_err(|e| de::Error::custom(format!("marker `{name}`: {e}")))?;
+                    let samples: Samples = map
+                        .next_value()
+                        .map_err(|e| de::Error::custom(format!("marker `{}`: {e}", sanitize(&name))))?;
                     out.push((name, samples));
                 }
                 Ok(OrderedMarkers(out))
@@ -364,19 +378,41 @@ pub(crate) fn parse_json_counted(text: &str, file: &Path, units_override: Option
     };
     let scale = units.per_metre();
     let names: Vec<String> = doc.markers.0.iter().map(|(name, _)| name.clone()).collect();
-    let mut frames = vec![Vec::with_capacity(names.len()); n];
+    // Every length is checked before `frames` is sized: a long `time` array with short
+    // markers must not reserve time × markers points first.
     for (name, samples) in &doc.markers.0 {
         if samples.len() != n {
             return Err(json_err(
                 locate(text, &format!("\"{name}\"")),
-                format!("marker `{name}` has {} samples but there are {n} time stamps; expected one [x, y, z] or null per time stamp", samples.len()),
+                format!(
+                    "marker `{}` has {} samples but there are {n} time stamps; expected one [x, y, z] or null per time stamp",
+                    sanitize(name),
+                    samples.len()
+                ),
             ));
         }
-        for (frame, s) in frames.iter_mut().zip(samples) {
-            frame.push(match s {
+    }
+    let mut frames = vec![Vec::with_capacity(names.len()); n];
+    for (name, samples) in &doc.markers.0 {
+        for (f, (frame, s)) in frames.iter_mut().zip(samples).enumerate() {
+            let p = match s {
                 Some([Some(x), Some(y), Some(z)]) => [x / scale, y / scale, z / scale],
                 _ => [f64::NAN; 3],
-            });
+            };
+            if let Some(a) = p.iter().position(|c| c.abs() > MAX_COORDINATE_M) {
+                return Err(json_err(
+                    locate(text, &format!("\"{name}\"")),
+                    format!(
+                        "marker `{}`, frame {} ({}): {} {units} is beyond the {MAX_COORDINATE_M} m a lab can span; \
+                         wrong units or a corrupt file?",
+                        sanitize(name),
+                        f + 1,
+                        ["x", "y", "z"][a],
+                        p[a] * scale
+                    ),
+                ));
+            }
+            frame.push(p);
         }
     }
     checked(file, MarkerTrajectory { names, times, rate: doc.rate, frames })

@@ -22,6 +22,7 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use super::{checked, read_text, Counted, MarkerError, MarkerTrajectory, Result, Units};
+use crate::text::sanitize;
 
 /// Read a `.trc` file; `units_override` replaces the header's `Units`.
 pub fn read_trc(path: &Path, units_override: Option<Units>) -> Result<MarkerTrajectory> {
@@ -131,14 +132,12 @@ pub(crate) fn parse_counted(text: &str, file: &Path, units_override: Option<Unit
         return Err(syntax(n4, format!("expected the marker-name row `Frame# Time <marker> …`, found `{}`", clip(l4))));
     }
     let names: Vec<String> = head[2..].iter().filter(|h| !h.is_empty()).map(|h| h.to_string()).collect();
-    for (i, n) in names.iter().enumerate() {
-        if let Some(j) = names[..i].iter().position(|m| m == n) {
-            return Err(syntax(
-                n4,
-                format!("marker `{n}` is named twice (markers {} and {}); names must be unique", j + 1, i + 1),
-            ));
-        }
-    }
+    super::check_unique(&names).map_err(|(n, j, i)| {
+        syntax(
+            n4,
+            format!("marker `{}` is named twice (markers {} and {}); names must be unique", sanitize(n), j + 1, i + 1),
+        )
+    })?;
     if names.len() != num_markers {
         return Err(MarkerError::CountMismatch {
             file: file.to_path_buf(),
@@ -168,8 +167,11 @@ pub(crate) fn parse_counted(text: &str, file: &Path, units_override: Option<Unit
     }
 
     let scale = units.per_metre();
-    let mut times: Vec<f64> = Vec::with_capacity(num_frames);
-    let mut frames = Vec::with_capacity(num_frames);
+    // The header's count is unchecked until the rows are read: reserve no more than the lines
+    // left could hold, so `NumFrames = 10^12` cannot ask for terabytes.
+    let room = num_frames.min(text.bytes().filter(|&b| b == b'\n').count() + 1);
+    let mut times: Vec<f64> = Vec::with_capacity(room);
+    let mut frames = Vec::with_capacity(room);
     let mut first_data = None;
     let mut prev_line = 0;
     for (n, line) in lines {
@@ -233,7 +235,15 @@ pub(crate) fn parse_counted(text: &str, file: &Path, units_override: Option<Unit
         for (m, name) in names.iter().enumerate() {
             let cols = [(2 + 3 * m, "X"), (3 + 3 * m, "Y"), (4 + 3 * m, "Z")];
             let span = format!(" (columns {}–{})", 3 + 3 * m, 5 + 3 * m);
-            let p = super::parse_point(&row, cols, scale, file, n, &format!("marker `{name}`"), &span)?;
+            let p = super::parse_point(
+                &row,
+                cols,
+                scale,
+                file,
+                (n, frames.len() + 1),
+                &format!("marker `{}`", sanitize(name)),
+                &span,
+            )?;
             frame.push(p);
         }
         times.push(t);
@@ -259,10 +269,11 @@ pub(crate) fn parse_counted(text: &str, file: &Path, units_override: Option<Unit
 /// The start of a line, for messages about lines that may be long.
 fn clip(line: &str) -> String {
     let t = line.trim().replace('\t', " ");
-    match t.char_indices().nth(60) {
+    let t = match t.char_indices().nth(60) {
         Some((i, _)) => format!("{}…", &t[..i]),
         None => t,
-    }
+    };
+    sanitize(&t)
 }
 
 /// Render a trajectory as `.trc` text in `units`; `file_name` goes on the first line.

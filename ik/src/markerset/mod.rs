@@ -15,9 +15,12 @@
 
 pub mod opensim;
 
+use std::collections::{HashMap, HashSet};
+
 use crate::b3d99::B3d99;
 use crate::lm::IkModel;
 use crate::mjcf::Site;
+use crate::text::sanitize;
 
 /// Locations closer than this (m) to a B3D-99 site of the same name and body reuse the site.
 const SAME_SITE: f64 = 1e-9;
@@ -37,8 +40,10 @@ pub enum MarkerSetError {
     },
     /// A marker is attached to a body that is neither a B3D-99 body nor a mapped OpenSim body.
     #[error(
-        "{file}:{line}: <Marker name=\"{marker}\">: body `{body}` is neither a B3D-99 body nor an OpenSim gait-model body \
-         (known: pelvis, femur_*, patella_*, tibia_*, talus_*, calcn_*, toes_*, torso, humerus_*, ulna_*, radius_*, hand_*, ground)"
+        "{file}:{line}: <Marker name=\"{}\">: body `{}` is neither a B3D-99 body nor an OpenSim gait-model body \
+         (known: pelvis, femur_*, patella_*, tibia_*, talus_*, calcn_*, toes_*, torso, humerus_*, ulna_*, radius_*, hand_*, ground)",
+        sanitize(marker),
+        sanitize(body)
     )]
     UnknownBody {
         /// File (or label) the marker came from.
@@ -51,7 +56,7 @@ pub enum MarkerSetError {
         body: String,
     },
     /// A marker of a set is attached to a body B3D-99 does not have.
-    #[error("marker `{marker}`: `{body}` is not a B3D-99 body")]
+    #[error("marker `{}`: `{}` is not a B3D-99 body", sanitize(marker), sanitize(body))]
     NotB3d99Body {
         /// Marker name.
         marker: String,
@@ -59,7 +64,7 @@ pub enum MarkerSetError {
         body: String,
     },
     /// A marker's location has a non-finite coordinate.
-    #[error("marker `{marker}`: location {location:?} is not finite")]
+    #[error("marker `{}`: location {location:?} is not finite", sanitize(marker))]
     BadLocation {
         /// Marker name.
         marker: String,
@@ -67,7 +72,7 @@ pub enum MarkerSetError {
         location: [f64; 3],
     },
     /// A marker's weight is negative or not finite.
-    #[error("marker `{marker}`: weight {weight} must be finite and ≥ 0")]
+    #[error("marker `{}`: weight {weight} must be finite and ≥ 0", sanitize(marker))]
     BadWeight {
         /// Marker name.
         marker: String,
@@ -79,8 +84,9 @@ pub enum MarkerSetError {
     Empty,
     /// Every weighted marker lies on one body, so the joints are unobservable.
     #[error(
-        "all {count} weighted markers lie on `{body}`: markers on one rigid body fix only that body's pose, so every joint \
-         angle would be unobservable; add markers on at least one other segment"
+        "all {count} weighted markers lie on `{}`: markers on one rigid body fix only that body's pose, so every joint \
+         angle would be unobservable; add markers on at least one other segment",
+        sanitize(body)
     )]
     OneBody {
         /// The one body.
@@ -118,9 +124,21 @@ impl Marker {
 }
 
 /// A named, ordered set of markers on B3D-99 bodies; names are unique.
-#[derive(Debug, Clone, PartialEq, Default)]
+///
+/// Lookups by name go through a hash index, so building, merging and querying a set of n
+/// markers costs O(n), not O(n²) (a lab file with tens of thousands of names stays instant).
+#[derive(Debug, Clone, Default)]
 pub struct MarkerSet {
     markers: Vec<Marker>,
+    /// Position of each name in `markers`.
+    index: HashMap<String, usize>,
+}
+
+/// Two sets are equal when their markers are, in order (the index follows from them).
+impl PartialEq for MarkerSet {
+    fn eq(&self, other: &Self) -> bool {
+        self.markers == other.markers
+    }
 }
 
 impl MarkerSet {
@@ -143,7 +161,23 @@ impl MarkerSet {
                 Marker { name: name.clone(), body, location: site.pos, weight: None, fixed: false, opensim_body: None }
             })
             .collect();
-        MarkerSet { markers }
+        MarkerSet::from_markers(markers)
+    }
+
+    /// A set of `markers` in this order; of two markers with the same name the later one
+    /// wins, in the place of the first (as [`MarkerSet::insert`] does).
+    pub fn from_markers(markers: Vec<Marker>) -> Self {
+        let mut set = MarkerSet::new();
+        for m in markers {
+            set.insert(m);
+        }
+        set
+    }
+
+    /// Where the marker named `name` is; a hit is checked against the marker itself, in case
+    /// a caller renamed one through [`MarkerSet::get_mut`].
+    fn position(&self, name: &str) -> Option<usize> {
+        self.index.get(name).copied().filter(|&i| self.markers.get(i).is_some_and(|m| m.name == name))
     }
 
     /// The markers in set order.
@@ -173,20 +207,23 @@ impl MarkerSet {
 
     /// The marker named `name`.
     pub fn get(&self, name: &str) -> Option<&Marker> {
-        self.markers.iter().find(|m| m.name == name)
+        self.position(name).map(|i| &self.markers[i])
     }
 
-    /// Mutable access to the marker named `name`.
+    /// Mutable access to the marker named `name` (its name is the set's key: change the
+    /// location, body or weight through it, and rename by [`MarkerSet::remove`] and
+    /// [`MarkerSet::insert`]).
     pub fn get_mut(&mut self, name: &str) -> Option<&mut Marker> {
-        self.markers.iter_mut().find(|m| m.name == name)
+        self.position(name).map(|i| &mut self.markers[i])
     }
 
     /// Add `marker`, or replace the marker of the same name in place (keeping its position in
     /// the order); returns the replaced marker.
     pub fn insert(&mut self, marker: Marker) -> Option<Marker> {
-        match self.markers.iter_mut().find(|m| m.name == marker.name) {
-            Some(slot) => Some(std::mem::replace(slot, marker)),
+        match self.position(&marker.name) {
+            Some(i) => Some(std::mem::replace(&mut self.markers[i], marker)),
             None => {
+                self.index.insert(marker.name.clone(), self.markers.len());
                 self.markers.push(marker);
                 None
             }
@@ -200,8 +237,10 @@ impl MarkerSet {
 
     /// Remove the marker named `name`.
     pub fn remove(&mut self, name: &str) -> Option<Marker> {
-        let i = self.markers.iter().position(|m| m.name == name)?;
-        Some(self.markers.remove(i))
+        let i = self.position(name)?;
+        let m = self.markers.remove(i);
+        self.index = self.markers.iter().enumerate().map(|(k, m)| (m.name.clone(), k)).collect();
+        Some(m)
     }
 
     /// Check bodies, locations and weights, and refuse a set the pose cannot be recovered from
@@ -236,6 +275,9 @@ impl MarkerSet {
         let b = B3d99::get();
         let mut ik = IkModel::b3d99();
         let mut sites = Vec::with_capacity(self.markers.len());
+        // Every site name so far, kept up to date as markers add sites (a linear lookup per
+        // marker made large sets quadratic).
+        let mut site_names: HashSet<String> = ik.model.sites.iter().filter_map(|s| s.name.clone()).collect();
         for m in &self.markers {
             let body = b
                 .model
@@ -249,8 +291,9 @@ impl MarkerSet {
                 Some(s) => s,
                 None => {
                     // A name already used by a site would make `site_id` lookups ambiguous.
-                    let taken = ik.model.site_id(&m.name).is_some();
+                    let taken = site_names.contains(&m.name);
                     let name = if taken { format!("markerset:{}", m.name) } else { m.name.clone() };
+                    site_names.insert(name.clone());
                     ik.model.sites.push(Site { name: Some(name), body, pos: m.location, quat: [1.0, 0.0, 0.0, 0.0] });
                     ik.model.sites.len() - 1
                 }

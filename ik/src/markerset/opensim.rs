@@ -22,6 +22,7 @@
 //! the OpenSim model and B3D-99 differ; the shared scale and the per-marker offsets of the fit
 //! absorb that, as they do for a lab's marker placement.
 
+use std::collections::HashMap;
 use std::fmt;
 use std::path::Path;
 
@@ -30,6 +31,8 @@ use roxmltree::{Document, Node};
 use super::{Marker, MarkerSet, MarkerSetError};
 use crate::b3d99::table::{LUMBAR_HEIGHT, LUMBAR_X, NECK_FROM_L5S1};
 use crate::b3d99::B3d99;
+use crate::text::sanitize;
+use crate::xml_guard::LineIndex;
 
 /// B3D-99's thorax origin in OpenSim's torso frame (origin at the lumbar joint = L5/S1).
 pub const THORAX_IN_TORSO: [f64; 3] = [
@@ -100,13 +103,21 @@ impl fmt::Display for ImportReport {
         for e in &self.entries {
             let to = e.body.as_deref().unwrap_or("-");
             match &e.fate {
-                Fate::Mapped => writeln!(f, "  {:<16} {} -> {to}: mapped", e.marker, e.opensim_body)?,
+                Fate::Mapped => {
+                    writeln!(f, "  {:<16} {} -> {to}: mapped", sanitize(&e.marker), sanitize(&e.opensim_body))?
+                }
                 Fate::ReExpressed { offset: o } => writeln!(
                     f,
                     "  {:<16} {} -> {to}: re-expressed (location - [{:.5}, {:.5}, {:.5}] m)",
-                    e.marker, e.opensim_body, o[0], o[1], o[2]
+                    sanitize(&e.marker),
+                    sanitize(&e.opensim_body),
+                    o[0],
+                    o[1],
+                    o[2]
                 )?,
-                Fate::Skipped { reason } => writeln!(f, "  {:<16} {}: skipped ({reason})", e.marker, e.opensim_body)?,
+                Fate::Skipped { reason } => {
+                    writeln!(f, "  {:<16} {}: skipped ({reason})", sanitize(&e.marker), sanitize(&e.opensim_body))?
+                }
             }
         }
         for n in &self.notes {
@@ -176,8 +187,8 @@ pub fn map_body(body: &str, location: [f64; 3]) -> BodyMapping {
     BodyMapping::Unknown
 }
 
-fn line_of(doc: &Document, node: Node) -> u32 {
-    doc.text_pos_at(node.range().start).row
+fn line_of(lines: &LineIndex, node: Node) -> u32 {
+    lines.line(node.range().start)
 }
 
 fn child<'a, 'i>(node: Node<'a, 'i>, tag: &str) -> Option<Node<'a, 'i>> {
@@ -213,39 +224,42 @@ fn parse_bool(t: &str) -> Option<bool> {
     }
 }
 
-fn parse_doc<'i>(text: &'i str, file: &str) -> Result<Document<'i>, MarkerSetError> {
+fn parse_doc<'i>(text: &'i str, file: &str) -> Result<(Document<'i>, LineIndex), MarkerSetError> {
     // Before roxmltree sees it: a document nested thousands deep would overflow its stack.
     crate::xml_guard::check_depth(text, crate::xml_guard::MAX_DEPTH).map_err(|e| MarkerSetError::Xml {
         file: file.into(),
         line: e.line,
         message: e.to_string(),
     })?;
-    Document::parse(text).map_err(|e| MarkerSetError::Xml {
+    let doc = Document::parse(text).map_err(|e| MarkerSetError::Xml {
         file: file.into(),
         line: e.pos().row,
         message: format!("malformed XML: {e}"),
-    })
+    })?;
+    Ok((doc, LineIndex::new(text)))
 }
 
 /// Import the marker set of an OpenSim MarkerSet file or `.osim` model (`file` labels messages).
 pub fn parse_markerset(text: &str, file: &str, opts: ImportOptions) -> Result<Import, MarkerSetError> {
-    let doc = parse_doc(text, file)?;
+    let (doc, lines) = parse_doc(text, file)?;
     let xml =
-        |node: Node, message: String| MarkerSetError::Xml { file: file.into(), line: line_of(&doc, node), message };
+        |node: Node, message: String| MarkerSetError::Xml { file: file.into(), line: line_of(&lines, node), message };
     let set_node = doc
         .descendants()
         .find(|n| n.is_element() && n.tag_name().name() == "MarkerSet")
         .ok_or_else(|| xml(doc.root_element(), "no <MarkerSet> element: not an OpenSim marker set or model".into()))?;
     let mut set = MarkerSet::new();
     let mut report = ImportReport { file: file.into(), ..Default::default() };
+    // Name → line of its first <Marker>, skipped ones included.
+    let mut seen: HashMap<&str, u32> = HashMap::new();
     for node in set_node.descendants().filter(|n| n.is_element() && n.tag_name().name() == "Marker") {
-        let line = line_of(&doc, node);
+        let line = line_of(&lines, node);
         let name = node
             .attribute("name")
             .map(str::trim)
             .filter(|s| !s.is_empty())
             .ok_or_else(|| xml(node, "<Marker> without a name attribute".into()))?;
-        let what = format!("<Marker name=\"{name}\">");
+        let what = format!("<Marker name=\"{}\">", sanitize(name));
         let opensim_body = match (child_text(node, "socket_parent_frame"), child_text(node, "body")) {
             (Some(frame), _) => body_of_frame(frame),
             (None, Some(body)) => body.to_string(),
@@ -262,13 +276,17 @@ pub fn parse_markerset(text: &str, file: &str, opts: ImportOptions) -> Result<Im
             .split_whitespace()
             .map(str::parse)
             .collect::<Result<_, _>>()
-            .map_err(|e| xml(loc_node, format!("{what}: <location> `{loc_text}`: {e}")))?;
-        let location: [f64; 3] =
-            values.as_slice().try_into().ok().filter(|v: &[f64; 3]| v.iter().all(|x| x.is_finite())).ok_or_else(
-                || xml(loc_node, format!("{what}: <location> needs three finite numbers, found {values:?}")),
-            )?;
-        if set.get(name).is_some() || report.entries.iter().any(|e| e.marker == name) {
-            return Err(xml(node, format!("{what}: duplicate marker name")));
+            .map_err(|e| xml(loc_node, format!("{what}: <location> `{}`: {e}", sanitize(loc_text))))?;
+        let location: [f64; 3] = values
+            .as_slice()
+            .try_into()
+            .ok()
+            .filter(|v: &[f64; 3]| v.iter().all(|x| x.is_finite()))
+            .ok_or_else(|| {
+                xml(loc_node, format!("{what}: <location> needs three finite numbers, found `{}`", sanitize(loc_text)))
+            })?;
+        if let Some(first) = seen.insert(name, line) {
+            return Err(xml(node, format!("{what}: duplicate marker name (first on line {first})")));
         }
         let entry = |body: Option<String>, fate: Fate| ReportEntry {
             marker: name.into(),
@@ -291,7 +309,7 @@ pub fn parse_markerset(text: &str, file: &str, opts: ImportOptions) -> Result<Im
             BodyMapping::Unknown if opts.skip_unknown_bodies => {
                 report.entries.push(entry(
                     None,
-                    Fate::Skipped { reason: format!("body `{opensim_body}` has no B3D-99 counterpart") },
+                    Fate::Skipped { reason: format!("body `{}` has no B3D-99 counterpart", sanitize(&opensim_body)) },
                 ));
                 continue;
             }
@@ -306,9 +324,8 @@ pub fn parse_markerset(text: &str, file: &str, opts: ImportOptions) -> Result<Im
         };
         let fixed = match child_text(node, "fixed") {
             None => false,
-            Some(t) => {
-                parse_bool(t).ok_or_else(|| xml(node, format!("{what}: <fixed> must be true or false, found `{t}`")))?
-            }
+            Some(t) => parse_bool(t)
+                .ok_or_else(|| xml(node, format!("{what}: <fixed> must be true or false, found `{}`", sanitize(t))))?,
         };
         let moved = matches!(fate, Fate::ReExpressed { .. }).then(|| opensim_body.clone());
         report.entries.push(entry(Some(body.clone()), fate));
@@ -352,9 +369,9 @@ pub struct IkMarkerTask {
 /// The marker tasks of an OpenSim IK setup (`<InverseKinematicsTool>…<IKTaskSet>`) or a
 /// standalone `<IKTaskSet>` file; coordinate tasks are counted, not used.
 pub fn parse_ik_tasks(text: &str, file: &str) -> Result<(Vec<IkMarkerTask>, usize), MarkerSetError> {
-    let doc = parse_doc(text, file)?;
+    let (doc, lines) = parse_doc(text, file)?;
     let xml =
-        |node: Node, message: String| MarkerSetError::Xml { file: file.into(), line: line_of(&doc, node), message };
+        |node: Node, message: String| MarkerSetError::Xml { file: file.into(), line: line_of(&lines, node), message };
     let mut tasks = Vec::new();
     let mut coordinate_tasks = 0;
     for node in doc.descendants().filter(|n| n.is_element()) {
@@ -362,7 +379,7 @@ pub fn parse_ik_tasks(text: &str, file: &str) -> Result<(Vec<IkMarkerTask>, usiz
             "IKCoordinateTask" => coordinate_tasks += 1,
             "IKMarkerTask" => {
                 let (name, apply, weight) = task_fields(node, "IKMarkerTask").map_err(|m| xml(node, m))?;
-                tasks.push(IkMarkerTask { name: name.into(), apply, weight, line: line_of(&doc, node) });
+                tasks.push(IkMarkerTask { name: name.into(), apply, weight, line: line_of(&lines, node) });
             }
             _ => {}
         }
@@ -379,30 +396,32 @@ pub fn parse_ik_tasks(text: &str, file: &str) -> Result<(Vec<IkMarkerTask>, usiz
 /// naming no marker of the set; the set is validated afterwards.
 pub fn apply_ik_tasks(set: &mut MarkerSet, tasks: &[IkMarkerTask]) -> Result<Vec<String>, MarkerSetError> {
     let mut notes = Vec::new();
+    // Of two tasks for one marker the later wins.
+    let by_name: HashMap<&str, &IkMarkerTask> = tasks.iter().map(|t| (t.name.as_str(), t)).collect();
     for t in tasks {
         if set.get(&t.name).is_none() {
-            notes.push(format!("task `{}` (line {}): no such marker in the set, ignored", t.name, t.line));
+            notes.push(format!("task `{}` (line {}): no such marker in the set, ignored", sanitize(&t.name), t.line));
         }
     }
     let mut applied = 0;
     for m in set.markers.iter_mut() {
-        match tasks.iter().rev().find(|t| t.name == m.name) {
+        match by_name.get(m.name.as_str()).copied() {
             Some(t) if !t.apply => {
                 m.weight = Some(0.0);
-                notes.push(format!("{}: <apply>false</apply>, not used", m.name));
+                notes.push(format!("{}: <apply>false</apply>, not used", sanitize(&m.name)));
             }
             Some(t) => {
                 m.weight = Some(t.weight);
                 applied += 1;
                 if t.weight == 0.0 {
-                    notes.push(format!("{}: weight 0, not used", m.name));
+                    notes.push(format!("{}: weight 0, not used", sanitize(&m.name)));
                 }
             }
             None => {
                 m.weight = Some(0.0);
                 notes.push(format!(
                     "{}: no IKMarkerTask, not used (OpenSim IK tracks only markers with a task)",
-                    m.name
+                    sanitize(&m.name)
                 ));
             }
         }
@@ -498,10 +517,12 @@ fn task_fields<'a>(node: Node<'a, '_>, tag: &str) -> Result<(&'a str, bool, f64)
         .map(str::trim)
         .filter(|s| !s.is_empty())
         .ok_or_else(|| format!("<{tag}> without a name attribute"))?;
-    let what = format!("<{tag} name=\"{name}\">");
+    let what = format!("<{tag} name=\"{}\">", sanitize(name));
     let apply = match child_text(node, "apply") {
         None => true,
-        Some(t) => parse_bool(t).ok_or_else(|| format!("{what}: <apply> must be true or false, found `{t}`"))?,
+        Some(t) => {
+            parse_bool(t).ok_or_else(|| format!("{what}: <apply> must be true or false, found `{}`", sanitize(t)))?
+        }
     };
     Ok((name, apply, weight_of(node, &what)?))
 }
@@ -513,44 +534,45 @@ fn weight_of(node: Node, what: &str) -> Result<f64, String> {
             .parse::<f64>()
             .ok()
             .filter(|w| w.is_finite() && *w >= 0.0)
-            .ok_or_else(|| format!("{what}: <weight> must be a finite number ≥ 0, found `{t}`")),
+            .ok_or_else(|| format!("{what}: <weight> must be a finite number ≥ 0, found `{}`", sanitize(t))),
     }
 }
 
 /// Marker and coordinate tasks of an OpenSim IK setup or `<IKTaskSet>` file (at least one task
 /// of either kind).
 pub fn parse_ik_setup(text: &str, file: &str) -> Result<IkSetup, MarkerSetError> {
-    let doc = parse_doc(text, file)?;
+    let (doc, lines) = parse_doc(text, file)?;
     let xml =
-        |node: Node, message: String| MarkerSetError::Xml { file: file.into(), line: line_of(&doc, node), message };
-    let coordinate_tasks =
-        doc.descendants()
-            .filter(|n| n.is_element() && n.tag_name().name() == "IKCoordinateTask")
-            .map(|node| {
-                let (name, apply, weight) = task_fields(node, "IKCoordinateTask").map_err(|m| xml(node, m))?;
-                let what = format!("<IKCoordinateTask name=\"{name}\">");
-                let value = match child_text(node, "value_type").unwrap_or("default_value") {
-                    "default_value" => CoordinateValue::Default,
-                    "from_file" => CoordinateValue::FromFile,
-                    "manual_value" => {
-                        let t = child_text(node, "value").unwrap_or("0");
-                        let v = t.parse::<f64>().ok().filter(|v| v.is_finite()).ok_or_else(|| {
-                            xml(node, format!("{what}: <value> must be a finite number, found `{t}`"))
-                        })?;
-                        CoordinateValue::Manual(v)
-                    }
-                    other => {
-                        return Err(xml(
-                            node,
-                            format!(
-                            "{what}: <value_type> must be default_value, manual_value or from_file, found `{other}`"
+        |node: Node, message: String| MarkerSetError::Xml { file: file.into(), line: line_of(&lines, node), message };
+    let coordinate_tasks = doc
+        .descendants()
+        .filter(|n| n.is_element() && n.tag_name().name() == "IKCoordinateTask")
+        .map(|node| {
+            let (name, apply, weight) = task_fields(node, "IKCoordinateTask").map_err(|m| xml(node, m))?;
+            let what = format!("<IKCoordinateTask name=\"{}\">", sanitize(name));
+            let value = match child_text(node, "value_type").unwrap_or("default_value") {
+                "default_value" => CoordinateValue::Default,
+                "from_file" => CoordinateValue::FromFile,
+                "manual_value" => {
+                    let t = child_text(node, "value").unwrap_or("0");
+                    let v = t.parse::<f64>().ok().filter(|v| v.is_finite()).ok_or_else(|| {
+                        xml(node, format!("{what}: <value> must be a finite number, found `{}`", sanitize(t)))
+                    })?;
+                    CoordinateValue::Manual(v)
+                }
+                other => {
+                    return Err(xml(
+                        node,
+                        format!(
+                            "{what}: <value_type> must be default_value, manual_value or from_file, found `{}`",
+                            sanitize(other)
                         ),
-                        ))
-                    }
-                };
-                Ok(IkCoordinateTask { name: name.into(), apply, weight, value, line: line_of(&doc, node) })
-            })
-            .collect::<Result<Vec<_>, MarkerSetError>>()?;
+                    ))
+                }
+            };
+            Ok(IkCoordinateTask { name: name.into(), apply, weight, value, line: line_of(&lines, node) })
+        })
+        .collect::<Result<Vec<_>, MarkerSetError>>()?;
     let marker_tasks = match parse_ik_tasks(text, file) {
         Ok((t, _)) => t,
         Err(_) if !coordinate_tasks.is_empty() && !text.contains("<IKMarkerTask") => Vec::new(),
@@ -581,26 +603,27 @@ pub struct OsimCoordinate {
 /// The coordinates of an `.osim` model (3.x `<CoordinateSet>` or 4.x `<coordinates>`, found
 /// wherever a `<Coordinate name=…>` is); a file without any (a standalone marker set) gives none.
 pub fn parse_coordinates(text: &str, file: &str) -> Result<Vec<OsimCoordinate>, MarkerSetError> {
-    let doc = parse_doc(text, file)?;
+    let (doc, lines) = parse_doc(text, file)?;
     let xml =
-        |node: Node, message: String| MarkerSetError::Xml { file: file.into(), line: line_of(&doc, node), message };
+        |node: Node, message: String| MarkerSetError::Xml { file: file.into(), line: line_of(&lines, node), message };
     doc.descendants()
         .filter(|n| n.is_element() && n.tag_name().name() == "Coordinate" && n.attribute("name").is_some())
         .map(|node| {
             let name = node.attribute("name").unwrap_or("").trim();
-            let what = format!("<Coordinate name=\"{name}\">");
+            let what = format!("<Coordinate name=\"{}\">", sanitize(name));
             let default_value = match child_text(node, "default_value") {
                 None => 0.0,
                 Some(t) => t.parse::<f64>().ok().filter(|v| v.is_finite()).ok_or_else(|| {
-                    xml(node, format!("{what}: <default_value> must be a finite number, found `{t}`"))
+                    xml(node, format!("{what}: <default_value> must be a finite number, found `{}`", sanitize(t)))
                 })?,
             };
             let locked = match child_text(node, "locked") {
                 None => false,
-                Some(t) => parse_bool(t)
-                    .ok_or_else(|| xml(node, format!("{what}: <locked> must be true or false, found `{t}`")))?,
+                Some(t) => parse_bool(t).ok_or_else(|| {
+                    xml(node, format!("{what}: <locked> must be true or false, found `{}`", sanitize(t)))
+                })?,
             };
-            Ok(OsimCoordinate { name: name.into(), default_value, locked, line: line_of(&doc, node) })
+            Ok(OsimCoordinate { name: name.into(), default_value, locked, line: line_of(&lines, node) })
         })
         .collect()
 }

@@ -81,13 +81,14 @@ pub(crate) fn parse_document(
         file: file.as_deref().map(str::to_owned),
         message: format!("XML syntax error: {e}"),
     })?;
-    let ctx = Ctx { doc: &doc, file: &file, main_dir };
+    let lines = crate::xml_guard::LineIndex::new(text);
+    let ctx = Ctx { lines: &lines, file: &file, main_dir };
     convert(&ctx, doc.root_element(), resolver, depth, base_depth)
 }
 
 /// What every element of one document shares while it is converted.
-struct Ctx<'a, 'i> {
-    doc: &'a roxmltree::Document<'i>,
+struct Ctx<'a> {
+    lines: &'a crate::xml_guard::LineIndex,
     file: &'a Option<Arc<str>>,
     main_dir: &'a str,
 }
@@ -100,10 +101,10 @@ pub(crate) fn dir_of(file: Option<&str>) -> &str {
 }
 
 /// The element `node` alone (no children), at `parent_path`.
-fn shallow(ctx: &Ctx<'_, '_>, node: roxmltree::Node<'_, '_>) -> Elem {
+fn shallow(ctx: &Ctx<'_>, node: roxmltree::Node<'_, '_>) -> Elem {
     let tag = node.tag_name().name().to_owned();
     let attrs: Vec<(String, String)> = node.attributes().map(|a| (a.name().to_owned(), a.value().to_owned())).collect();
-    let line = ctx.doc.text_pos_at(node.range().start).row;
+    let line = ctx.lines.line(node.range().start);
     Elem { tag, attrs, children: Vec::new(), line, file: ctx.file.clone() }
 }
 
@@ -117,7 +118,7 @@ struct Open<'a, 'i> {
 /// Converts the tree under `root` with an explicit stack (no recursion per level), splicing
 /// includes in; `base_depth` is how deep the including element sits.
 fn convert(
-    ctx: &Ctx<'_, '_>,
+    ctx: &Ctx<'_>,
     root: roxmltree::Node<'_, '_>,
     resolver: &mut Option<&mut Resolver<'_>>,
     depth: usize,
