@@ -8,7 +8,9 @@
 //!   "joint_centres": { "femur_r": [[0.1, 0.9, 0.0], [0.1, 0.91, 0.0]] } }
 //! ```
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
+
+use b3d_ik::text::sanitize;
 use std::path::{Path, PathBuf};
 
 use super::procrustes::Point;
@@ -64,7 +66,10 @@ pub fn parse_mot(text: &str, path: &Path) -> Result<Recording> {
     let mut lines = text.lines().enumerate().map(|(i, l)| (i + 1, l));
     let mut in_degrees = true;
     let mut saw_end = false;
-    for (_, l) in lines.by_ref() {
+    // Declared counts: (value, line), checked against the table once it is read; never used
+    // to size anything, so a huge or garbled count cannot ask for memory.
+    let (mut n_rows, mut n_columns) = (None, None);
+    for (n, l) in lines.by_ref() {
         let t = l.trim();
         if t.eq_ignore_ascii_case("endheader") {
             saw_end = true;
@@ -72,6 +77,14 @@ pub fn parse_mot(text: &str, path: &Path) -> Result<Recording> {
         }
         if let Some(v) = t.strip_prefix("inDegrees=") {
             in_degrees = !v.trim().eq_ignore_ascii_case("no");
+        }
+        for (key, slot) in [("nRows=", &mut n_rows), ("nColumns=", &mut n_columns)] {
+            if let Some(v) = t.strip_prefix(key) {
+                let count = v.trim().parse::<usize>().map_err(|_| {
+                    err(n, format!("`{key}{}`: expected a whole number", b3d_ik::text::sanitize(v.trim())))
+                })?;
+                *slot = Some((count, n));
+            }
         }
     }
     if !saw_end {
@@ -89,10 +102,37 @@ pub fn parse_mot(text: &str, path: &Path) -> Result<Recording> {
     if !labels.first().is_some_and(|l| l.eq_ignore_ascii_case("time")) {
         return Err(err(
             label_line,
-            format!("first column must be `time`, found `{}`", labels.first().map_or("", |s| s)),
+            format!("first column must be `time`, found `{}`", sanitize(labels.first().map_or("", |s| s))),
+        ));
+    }
+    // A repeated label would hide one of its columns behind the other (lookups take the
+    // first), so it is refused rather than silently dropped.
+    let mut first_of: HashMap<&str, usize> = HashMap::with_capacity(labels.len());
+    for (k, l) in labels.iter().enumerate() {
+        if let Some(&j) = first_of.get(l.as_str()) {
+            return Err(err(
+                label_line,
+                format!(
+                    "column label `{}` appears twice (columns {} and {}); labels must be unique",
+                    sanitize(l),
+                    j + 1,
+                    k + 1
+                ),
+            ));
+        }
+        first_of.insert(l, k);
+    }
+    if let Some((declared, line)) = n_columns.filter(|&(c, _)| c != labels.len()) {
+        return Err(err(
+            line,
+            format!(
+                "header says nColumns={declared} but the label row (line {label_line}) has {} columns",
+                labels.len()
+            ),
         ));
     }
     let mut cols: Vec<Vec<f64>> = vec![Vec::new(); labels.len()];
+    let mut last_row = label_line;
     for (n, l) in lines {
         if l.trim().is_empty() {
             continue;
@@ -102,12 +142,31 @@ pub fn parse_mot(text: &str, path: &Path) -> Result<Recording> {
             return Err(err(n, format!("{} values but {} column labels", fields.len(), labels.len())));
         }
         for (k, f) in fields.iter().enumerate() {
-            let v: f64 = f.parse().map_err(|_| err(n, format!("column `{}`: `{f}` is not a number", labels[k])))?;
-            if !v.is_finite() {
-                return Err(err(n, format!("column `{}`: non-finite value `{f}`", labels[k])));
+            let v: f64 = f
+                .parse()
+                .map_err(|_| err(n, format!("column `{}`: `{}` is not a number", sanitize(&labels[k]), sanitize(f))))?;
+            // Radians beyond ~1e306 would overflow to ±inf in the conversion to degrees.
+            let converted = if !in_degrees && k > 0 && !is_translation(&labels[k]) { v.to_degrees() } else { v };
+            if !converted.is_finite() {
+                return Err(err(n, format!("column `{}`: non-finite value `{}`", sanitize(&labels[k]), sanitize(f))));
             }
             cols[k].push(v);
         }
+        last_row = n;
+    }
+    let rows = cols.first().map_or(0, Vec::len);
+    if let Some((declared, line)) = n_rows.filter(|&(r, _)| r != rows) {
+        return Err(err(
+            line,
+            if rows == 0 {
+                format!("header says nRows={declared} but the file has no data rows")
+            } else {
+                format!(
+                    "header says nRows={declared} but the file has {rows} data rows (lines {}–{last_row})",
+                    label_line + 1
+                )
+            },
+        ));
     }
     let mut cols = cols.into_iter();
     let time = cols.next().unwrap_or_default();
@@ -129,11 +188,11 @@ pub fn parse_mot(text: &str, path: &Path) -> Result<Recording> {
 #[serde(deny_unknown_fields)]
 struct JsonRecording {
     time: Vec<Option<f64>>,
-    #[serde(default)]
+    #[serde(default, deserialize_with = "unique_keys")]
     angles: BTreeMap<String, Vec<Option<f64>>>,
     #[serde(default = "yes")]
     in_degrees: bool,
-    #[serde(default)]
+    #[serde(default, deserialize_with = "unique_keys")]
     joint_centres: BTreeMap<String, Vec<[Option<f64>; 3]>>,
     #[serde(default)]
     centre_unit: Option<String>,
@@ -141,6 +200,37 @@ struct JsonRecording {
 
 fn yes() -> bool {
     true
+}
+
+/// A JSON object as a map, refusing a repeated key: serde's own map keeps the last value
+/// and silently drops the other column.
+fn unique_keys<'de, D, V>(d: D) -> std::result::Result<BTreeMap<String, V>, D::Error>
+where
+    D: serde::Deserializer<'de>,
+    V: serde::Deserialize<'de>,
+{
+    struct Keys<V>(std::marker::PhantomData<V>);
+    impl<'de, V: serde::Deserialize<'de>> serde::de::Visitor<'de> for Keys<V> {
+        type Value = BTreeMap<String, V>;
+        fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+            f.write_str("an object of named series")
+        }
+        fn visit_map<A: serde::de::MapAccess<'de>>(self, mut map: A) -> std::result::Result<Self::Value, A::Error> {
+            let mut out = BTreeMap::new();
+            while let Some(key) = map.next_key::<String>()? {
+                if out.contains_key(&key) {
+                    return Err(serde::de::Error::custom(format!(
+                        "`{}` appears twice; names must be unique",
+                        sanitize(&key)
+                    )));
+                }
+                let v = map.next_value()?;
+                out.insert(key, v);
+            }
+            Ok(out)
+        }
+    }
+    d.deserialize_map(Keys(std::marker::PhantomData))
 }
 
 /// Parse the b3d JSON recording format (see the module docs).
@@ -155,15 +245,22 @@ pub fn parse_json(text: &str, path: &Path) -> Result<Recording> {
     let mut angles = Vec::new();
     for (name, vals) in r.angles {
         if vals.len() != time.len() {
-            return Err(err(0, format!("angle `{name}` has {} samples but `time` has {}", vals.len(), time.len())));
+            return Err(err(
+                0,
+                format!("angle `{}` has {} samples but `time` has {}", sanitize(&name), vals.len(), time.len()),
+            ));
         }
         let mut v = vals
             .iter()
             .enumerate()
-            .map(|(i, &x)| finite(x, &format!("angle `{name}`"), i))
+            .map(|(i, &x)| finite(x, &format!("angle `{}`", sanitize(&name)), i))
             .collect::<Result<Vec<_>>>()?;
         if !r.in_degrees && !is_translation(&name) {
             v.iter_mut().for_each(|x| *x = x.to_degrees());
+            // Radians beyond ~1e306 overflow in the conversion.
+            if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+                return Err(err(0, format!("angle `{}`: sample {i} overflows in degrees", sanitize(&name))));
+            }
         }
         angles.push((name, v));
     }
@@ -177,16 +274,16 @@ pub fn parse_json(text: &str, path: &Path) -> Result<Recording> {
         if pts.len() != time.len() {
             return Err(err(
                 0,
-                format!("joint centre `{name}` has {} samples but `time` has {}", pts.len(), time.len()),
+                format!("joint centre `{}` has {} samples but `time` has {}", sanitize(&name), pts.len(), time.len()),
             ));
         }
-        let what = format!("joint centre `{name}`");
+        let what = format!("joint centre `{}`", sanitize(&name));
+        // Checked after the conversion to mm, which can overflow.
+        let mm = |v: Option<f64>, i: usize| finite(v.map(|x| x * to_mm), &what, i);
         let p = pts
             .iter()
             .enumerate()
-            .map(|(i, q)| {
-                Ok([finite(q[0], &what, i)? * to_mm, finite(q[1], &what, i)? * to_mm, finite(q[2], &what, i)? * to_mm])
-            })
+            .map(|(i, q)| Ok([mm(q[0], i)?, mm(q[1], i)?, mm(q[2], i)?]))
             .collect::<Result<Vec<Point>>>()?;
         centres.push((name, p));
     }

@@ -25,6 +25,11 @@ use crate::text::sanitize;
 /// Locations closer than this (m) to a B3D-99 site of the same name and body reuse the site.
 const SAME_SITE: f64 = 1e-9;
 
+/// The farthest a marker may sit from its body's origin (m): a skin marker is centimetres
+/// from its segment, so anything beyond this is a unit mistake or a corrupt file, and a
+/// finite 1e300 would overflow the solver's squared distances.
+pub const MAX_LOCATION_M: f64 = 10.0;
+
 /// Errors of marker sets and their import.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum MarkerSetError {
@@ -63,8 +68,11 @@ pub enum MarkerSetError {
         /// The body as given.
         body: String,
     },
-    /// A marker's location has a non-finite coordinate.
-    #[error("marker `{}`: location {location:?} is not finite", sanitize(marker))]
+    /// A marker's location has a non-finite coordinate, or one beyond [`MAX_LOCATION_M`].
+    #[error(
+        "marker `{}`: location {location:?} is not finite or lies beyond {MAX_LOCATION_M} m from its body's origin",
+        sanitize(marker)
+    )]
     BadLocation {
         /// Marker name.
         marker: String,
@@ -251,7 +259,7 @@ impl MarkerSet {
             if b.model.body_id(&m.body).is_none() {
                 return Err(MarkerSetError::NotB3d99Body { marker: m.name.clone(), body: m.body.clone() });
             }
-            if m.location.iter().any(|v| !v.is_finite()) {
+            if m.location.iter().any(|v| !v.is_finite() || v.abs() > MAX_LOCATION_M) {
                 return Err(MarkerSetError::BadLocation { marker: m.name.clone(), location: m.location });
             }
             if let Some(w) = m.weight {

@@ -285,6 +285,16 @@ pub fn parse_markerset(text: &str, file: &str, opts: ImportOptions) -> Result<Im
             .ok_or_else(|| {
                 xml(loc_node, format!("{what}: <location> needs three finite numbers, found `{}`", sanitize(loc_text)))
             })?;
+        if location.iter().any(|v| v.abs() > super::MAX_LOCATION_M) {
+            return Err(xml(
+                loc_node,
+                format!(
+                    "{what}: <location> `{}` lies beyond {} m from the body's origin; expected metres",
+                    sanitize(loc_text),
+                    super::MAX_LOCATION_M
+                ),
+            ));
+        }
         if let Some(first) = seen.insert(name, line) {
             return Err(xml(node, format!("{what}: duplicate marker name (first on line {first})")));
         }
