@@ -12,8 +12,7 @@ pub const MAX_SHOWN_CHARS: usize = 80;
 /// keeps its first [`MAX_SHOWN_CHARS`] followed by `…(N chars)`; everything else is kept.
 pub fn sanitize(name: &str) -> String {
     let mut s = String::with_capacity(name.len().min(4 * MAX_SHOWN_CHARS));
-    let mut shown = 0;
-    for c in name.chars() {
+    for (shown, c) in name.chars().enumerate() {
         if shown == MAX_SHOWN_CHARS {
             s += &format!("…({} chars)", name.chars().count());
             return s;
@@ -23,7 +22,6 @@ pub fn sanitize(name: &str) -> String {
         } else {
             s.push(c);
         }
-        shown += 1;
     }
     s
 }
