@@ -26,6 +26,15 @@ pub fn sanitize(name: &str) -> String {
     s
 }
 
+/// `text` with its control characters written as `\u{…}` escapes and nothing clipped: for
+/// whole messages (a parser's error text, say) that may quote the file.
+pub fn escape_controls(text: &str) -> String {
+    if !text.chars().any(char::is_control) {
+        return text.to_owned();
+    }
+    text.chars().map(|c| if c.is_control() { c.escape_unicode().to_string() } else { c.to_string() }).collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -39,5 +48,6 @@ mod tests {
         assert!(s.starts_with(&"x".repeat(MAX_SHOWN_CHARS)) && s.ends_with("…(10000 chars)"), "{s}");
         assert!(s.chars().count() < MAX_SHOWN_CHARS + 20);
         assert_eq!(sanitize(&"é".repeat(MAX_SHOWN_CHARS)), "é".repeat(MAX_SHOWN_CHARS));
+        assert_eq!(escape_controls(&format!("{long}\u{1b}")), format!("{long}\\u{{1b}}"));
     }
 }

@@ -8,8 +8,12 @@ use std::path::Path;
 use std::sync::mpsc;
 use std::time::Duration;
 
+use b3d_ik::fit::setup::CoordinateSetup;
+use b3d_ik::lm::IkModel;
 use b3d_ik::markers::{self, map_names, MarkerError, MAX_COORDINATE_M};
-use b3d_ik::markerset::opensim::{self, IkMarkerTask, ImportOptions};
+use b3d_ik::markerset::opensim::{
+    self, CoordinateValue, IkCoordinateTask, IkMarkerTask, ImportOptions, OsimCoordinate,
+};
 use b3d_ik::markerset::{MarkerSet, MarkerSetError};
 use b3d_ik::mjcf;
 use b3d_ik::text::sanitize;
@@ -53,6 +57,11 @@ fn trc(names: &[String], num_frames: &str, num_markers: &str, units: &str, rows:
     }
     s
 }
+
+/// Names per header in the linear-time tests. The report's 50 000 took the old pairwise TRC
+/// duplicate check about 12 s in a debug build (5 000: 0.12 s); 200 000 take it over three
+/// minutes, so the 60 s watchdog tells linear from quadratic.
+const MANY: usize = 200_000;
 
 fn names(n: usize) -> Vec<String> {
     (0..n).map(|i| format!("M{i}")).collect()
@@ -148,22 +157,22 @@ fn deeply_nested_opensim_xml_is_an_error_naming_file_and_line() {
 // 3. Many names.
 
 #[test]
-fn a_trc_header_of_50_000_names_reads_in_linear_time() {
-    let t = within_a_minute("50 000 TRC names", || {
-        let n = names(50_000);
-        let text = trc(&n, "0", "50000", "mm", &[]);
+fn a_trc_header_of_200_000_names_reads_in_linear_time() {
+    let t = within_a_minute("200 000 TRC names", || {
+        let n = names(MANY);
+        let text = trc(&n, "0", &MANY.to_string(), "mm", &[]);
         let t = markers::trc::parse_trc(&text, Path::new("wide.trc"), None).unwrap();
         let map = map_names(&t.names, &t.names);
         (t.n_markers(), t.len(), map.matched(), map.summary().len())
     });
-    assert_eq!((t.0, t.1, t.2), (50_000, 0, 50_000));
+    assert_eq!((t.0, t.1, t.2), (MANY, 0, MANY));
     assert!(t.3 < 10_000, "summary of {} bytes", t.3);
 }
 
 #[test]
-fn csv_and_json_headers_of_50_000_names_read_in_linear_time() {
-    let (csv, json) = within_a_minute("50 000 CSV/JSON names", || {
-        let n = names(50_000);
+fn csv_and_json_headers_of_200_000_names_read_in_linear_time() {
+    let (csv, json) = within_a_minute("200 000 CSV/JSON names", || {
+        let n = names(MANY);
         let mut csv = String::from("time");
         for m in &n {
             csv += &format!(",{m}_x,{m}_y,{m}_z");
@@ -174,19 +183,22 @@ fn csv_and_json_headers_of_50_000_names_read_in_linear_time() {
         let j = markers::parse_json(&json, Path::new("wide.json"), None).unwrap();
         (c.n_markers(), j.n_markers())
     });
-    assert_eq!((csv, json), (50_000, 50_000));
+    assert_eq!((csv, json), (MANY, MANY));
 }
 
 fn markerset_xml(n: usize, dup: bool) -> String {
     let mut s = String::from("<OpenSimDocument><MarkerSet><objects>\n");
     for i in 0..n {
         let name = if dup && i == n - 1 { "K0".to_string() } else { format!("K{i}") };
-        let body = if i % 2 == 0 { "pelvis" } else { "femur_r" };
+        let body = if i.is_multiple_of(2) { "pelvis" } else { "femur_r" };
         s += &format!("<Marker name=\"{name}\"><body>{body}</body><location>0.01 0.02 0.03</location></Marker>\n");
     }
     s + "</objects></MarkerSet></OpenSimDocument>\n"
 }
 
+/// 50 000 markers: the old import alone (a linear duplicate search and roxmltree's
+/// `text_pos_at`, which rescans the text, per marker) took 0.63 s for 5 000 in a debug build,
+/// so over a minute here before the merge, the tasks and the IK model, each quadratic too.
 #[test]
 fn an_opensim_marker_set_of_50_000_markers_imports_merges_and_weights_in_linear_time() {
     let (len, merged, notes, sites) = within_a_minute("50 000 OpenSim markers", || {
@@ -354,4 +366,40 @@ fn names_in_messages_and_reports_are_sanitised() {
     m.weight = Some(f64::NAN);
     set.insert(m);
     no_control(&set.validate().unwrap_err().to_string());
+}
+
+#[test]
+fn a_setup_of_200_000_coordinate_tasks_applies_in_linear_time_with_sanitised_notes() {
+    let notes = within_a_minute("200 000 coordinate tasks", || {
+        let task = |i: usize| IkCoordinateTask {
+            name: format!("q{i}\u{1b}"),
+            apply: true,
+            weight: 1.0,
+            value: CoordinateValue::Default,
+            line: 1,
+        };
+        let coord = |i: usize| OsimCoordinate {
+            name: format!("q{i}\u{1b}"),
+            default_value: 0.0,
+            locked: i.is_multiple_of(2),
+            line: 1,
+        };
+        let setup = CoordinateSetup {
+            tasks: (0..MANY).map(task).collect(),
+            coordinates: (0..MANY).map(coord).collect(),
+            knee_flexion_negative: false,
+        };
+        setup.apply(&mut IkModel::b3d99()).unwrap()
+    });
+    // One note per locked coordinate and one per task on an unlocked one.
+    assert_eq!(notes.len(), MANY + MANY / 2);
+    notes.iter().for_each(|n| no_control(n));
+}
+
+#[test]
+fn mjcf_messages_escape_names_and_values() {
+    let xml = "<mujoco><worldbody><body name=\"a&#133;&#10;\"/><body name=\"a&#133;&#10;\" pos=\"1 2 x&#10;\"/></worldbody></mujoco>";
+    let e = mjcf::from_str(xml).unwrap_err();
+    no_control(&e.to_string());
+    assert!(e.to_string().contains("a\\u{85}\\u{a}"), "{e}");
 }

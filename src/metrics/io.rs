@@ -236,7 +236,9 @@ where
 /// Parse the b3d JSON recording format (see the module docs).
 pub fn parse_json(text: &str, path: &Path) -> Result<Recording> {
     let err = |line: usize, msg: String| MetricsError::Parse { file: path.to_path_buf(), line, msg };
-    let r: JsonRecording = serde_json::from_str(text).map_err(|e| err(e.line(), e.to_string()))?;
+    // serde's messages may quote the file's strings.
+    let r: JsonRecording =
+        serde_json::from_str(text).map_err(|e| err(e.line(), b3d_ik::text::escape_controls(&e.to_string())))?;
     // null is how JSON writers spell NaN, so it is reported as a missing value, not skipped.
     let finite = |v: Option<f64>, what: &str, i: usize| -> Result<f64> {
         v.filter(|x| x.is_finite()).ok_or_else(|| err(0, format!("{what}: sample {i} is null or non-finite")))

@@ -23,6 +23,8 @@ use crate::b3d99::table::LUMBAR_LEVELS;
 use crate::lm::{IkModel, PriorError};
 use crate::markerset::opensim::{CoordinateValue, IkCoordinateTask, OsimCoordinate};
 use crate::mjcf::JointType;
+use crate::text::sanitize;
+use std::collections::{HashMap, HashSet};
 
 /// Coordinate tasks and locks to apply to the IK model of a fit.
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -39,7 +41,7 @@ pub struct CoordinateSetup {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SetupError {
     /// A hold or lock was refused.
-    #[error("coordinate `{coordinate}`: {source}")]
+    #[error("coordinate `{}`: {source}", sanitize(coordinate))]
     Prior {
         /// The OpenSim coordinate.
         coordinate: String,
@@ -88,7 +90,7 @@ pub fn map_coordinate(ik: &IkModel, name: &str, knee_flexion_negative: bool) -> 
     let ball = |joint: &str| {
         format!("a component of B3D-99's ball joint `{joint}` (one rotation, no separate coordinate): not applied")
     };
-    let side = name.rsplit('_').next().unwrap_or("");
+    let side = sanitize(name.rsplit('_').next().unwrap_or(""));
     Target::None(if name.starts_with("hip_") {
         ball(&format!("hip_{side}"))
     } else if name.starts_with("arm_") {
@@ -112,7 +114,16 @@ impl CoordinateSetup {
     /// coordinate applied or not applied, naming it.
     pub fn apply(&self, ik: &mut IkModel) -> Result<Vec<String>, SetupError> {
         let mut notes = Vec::new();
-        let mut locked: Vec<&str> = Vec::new();
+        // Hash lookups: a scan per task made n tasks over n coordinates quadratic.
+        let mut locked: HashSet<&str> = HashSet::new();
+        let defaults: HashMap<&str, f64> = {
+            let mut d = HashMap::with_capacity(self.coordinates.len());
+            for c in &self.coordinates {
+                // The first coordinate of a name, as the linear search found it.
+                d.entry(c.name.as_str()).or_insert(c.default_value);
+            }
+            d
+        };
         fn err(c: &str) -> impl Fn(PriorError) -> SetupError + '_ {
             move |source| SetupError::Prior { coordinate: c.to_string(), source }
         }
@@ -120,7 +131,12 @@ impl CoordinateSetup {
             match map_coordinate(ik, &c.name, self.knee_flexion_negative) {
                 Target::Dof { dof, sign } => {
                     ik.lock(dof, sign * c.default_value).map_err(err(&c.name))?;
-                    notes.push(format!("{}: locked in the model at {:.4} (line {})", c.name, c.default_value, c.line));
+                    notes.push(format!(
+                        "{}: locked in the model at {:.4} (line {})",
+                        sanitize(&c.name),
+                        c.default_value,
+                        c.line
+                    ));
                 }
                 Target::Sum(dofs) => {
                     for &d in &dofs {
@@ -128,31 +144,29 @@ impl CoordinateSetup {
                     }
                     notes.push(format!(
                         "{}: locked in the model at {:.4}, each of the {} lumbar levels at a fifth (line {})",
-                        c.name,
+                        sanitize(&c.name),
                         c.default_value,
                         dofs.len(),
                         c.line
                     ));
                 }
-                Target::None(why) => notes.push(format!("{}: locked in the model, but {why}", c.name)),
+                Target::None(why) => notes.push(format!("{}: locked in the model, but {why}", sanitize(&c.name))),
             }
-            locked.push(&c.name);
+            locked.insert(&c.name);
         }
         for t in &self.tasks {
-            let what = format!("IKCoordinateTask {} (line {})", t.name, t.line);
+            let what = format!("IKCoordinateTask {} (line {})", sanitize(&t.name), t.line);
             if !t.apply || t.weight == 0.0 {
                 notes.push(format!("{what}: {}, not applied", if t.apply { "weight 0" } else { "apply false" }));
                 continue;
             }
-            if locked.contains(&t.name.as_str()) {
+            if locked.contains(t.name.as_str()) {
                 notes.push(format!("{what}: the coordinate is locked, the task is moot"));
                 continue;
             }
             let value = match t.value {
                 CoordinateValue::Manual(v) => v,
-                CoordinateValue::Default => {
-                    self.coordinates.iter().find(|c| c.name == t.name).map_or(0.0, |c| c.default_value)
-                }
+                CoordinateValue::Default => defaults.get(t.name.as_str()).copied().unwrap_or(0.0),
                 CoordinateValue::FromFile => {
                     notes.push(format!(
                         "{what}: value_type from_file (a coordinate trajectory) is not supported: ignored"

@@ -203,7 +203,7 @@ pub enum MarkerError {
         file: PathBuf,
     },
     /// A line does not have the layout expected at that point of the file.
-    #[error("{}:{line}: {msg}", file.display())]
+    #[error("{}:{line}: {}", file.display(), crate::text::escape_controls(msg))]
     Syntax {
         /// File path.
         file: PathBuf,
@@ -213,7 +213,12 @@ pub enum MarkerError {
         msg: String,
     },
     /// A field that must be a finite number is not.
-    #[error("{}:{line}: column {column} ({what}): expected a finite number, found `{found}`", file.display())]
+    #[error(
+        "{}:{line}: column {column} ({}): expected a finite number, found `{}`",
+        file.display(),
+        crate::text::escape_controls(what),
+        crate::text::sanitize(found)
+    )]
     NotANumber {
         /// File path.
         file: PathBuf,
@@ -248,7 +253,7 @@ pub enum MarkerError {
         found: String,
     },
     /// A data row has a number of fields no missing marker can explain.
-    #[error("{}:{line}: {found} fields, expected {expected}", file.display())]
+    #[error("{}:{line}: {found} fields, expected {}", file.display(), crate::text::escape_controls(expected))]
     FieldCount {
         /// File path.
         file: PathBuf,
@@ -260,7 +265,7 @@ pub enum MarkerError {
         expected: String,
     },
     /// A units label that is not m, cm or mm.
-    #[error("{}:{line}: unknown units `{found}`: expected mm, cm or m", file.display())]
+    #[error("{}:{line}: unknown units `{}`: expected mm, cm or m", file.display(), crate::text::sanitize(found))]
     UnknownUnits {
         /// File path.
         file: PathBuf,
@@ -284,7 +289,7 @@ pub enum MarkerError {
         actual: String,
     },
     /// A JSON file is malformed or does not have the expected layout.
-    #[error("{}:{line}:{column}: {msg}", file.display())]
+    #[error("{}:{line}:{column}: {}", file.display(), crate::text::escape_controls(msg))]
     Json {
         /// File path.
         file: PathBuf,
@@ -296,7 +301,7 @@ pub enum MarkerError {
         msg: String,
     },
     /// The contents are well-formed but inconsistent (lengths, duplicate names, time order).
-    #[error("{}: {msg}", file.display())]
+    #[error("{}: {}", file.display(), crate::text::escape_controls(msg))]
     Content {
         /// File path.
         file: PathBuf,

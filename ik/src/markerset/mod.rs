@@ -34,7 +34,7 @@ pub const MAX_LOCATION_M: f64 = 10.0;
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum MarkerSetError {
     /// The XML is malformed or lacks a required element.
-    #[error("{file}:{line}: {message}")]
+    #[error("{file}:{line}: {}", crate::text::escape_controls(message))]
     Xml {
         /// File (or label) the text came from.
         file: String,

@@ -20,7 +20,12 @@ use std::sync::Arc;
 /// A loading error: which element (path like `worldbody/body[pelvis]/joint[hip_r]`), where
 /// (line, and file for included files), and what is wrong.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("{}{path} (line {line}): {message}", file.as_deref().map(|f| format!("{f}: ")).unwrap_or_default())]
+#[error(
+    "{}{} (line {line}): {}",
+    file.as_deref().map(|f| format!("{f}: ")).unwrap_or_default(),
+    crate::text::escape_controls(path),
+    crate::text::escape_controls(message)
+)]
 pub struct MjcfError {
     /// Element path from the root, each step `tag` or `tag[name]`.
     pub path: String,
@@ -44,7 +49,7 @@ pub(crate) fn join_path(parent: &str, e: &parse::Elem) -> String {
         return String::new();
     }
     let step = match e.attr("name").filter(|n| !n.is_empty()) {
-        Some(n) => format!("{}[{n}]", e.tag),
+        Some(n) => format!("{}[{}]", e.tag, crate::text::sanitize(n)),
         None => e.tag.clone(),
     };
     if parent.is_empty() {

@@ -5,6 +5,7 @@
 use super::orient::{self, OrientError, QuatWxyz, Vec3, IDENTITY};
 use super::parse::Elem;
 use super::{join_path, Body, Joint, JointType, MjcfError, Model, Site};
+use crate::text::sanitize;
 use std::collections::{HashMap, HashSet};
 
 /// Attribute sets a default class gives each element kind this loader reads.
@@ -115,17 +116,24 @@ fn numbers<const N: usize>(e: &Elem, path: &str, key: &str, value: &str) -> Resu
     let mut out = [0.0; N];
     let mut count = 0;
     for tok in value.split_whitespace() {
-        let v: f64 =
-            tok.parse().ok().filter(|v: &f64| v.is_finite()).ok_or_else(|| {
-                err(e, path, format!("attribute {key}=\"{value}\": \"{tok}\" is not a finite number"))
-            })?;
+        let v: f64 = tok.parse().ok().filter(|v: &f64| v.is_finite()).ok_or_else(|| {
+            err(
+                e,
+                path,
+                format!("attribute {key}=\"{}\": \"{}\" is not a finite number", sanitize(value), sanitize(tok)),
+            )
+        })?;
         if count < N {
             out[count] = v;
         }
         count += 1;
     }
     if count != N {
-        return Err(err(e, path, format!("attribute {key}=\"{value}\": expected {N} numbers, found {count}")));
+        return Err(err(
+            e,
+            path,
+            format!("attribute {key}=\"{}\": expected {N} numbers, found {count}", sanitize(value)),
+        ));
     }
     Ok(out)
 }
