@@ -1,9 +1,12 @@
-//! A cheap pre-check of XML text before `roxmltree` parses it: the element nesting depth.
+//! A cheap pre-check of XML text before `roxmltree` parses it: the element nesting depth and
+//! the number of attributes per element.
 //!
 //! `roxmltree` and the MJCF converter walk the element tree; a document nested thousands of
 //! levels deep (a crafted or corrupted file) would otherwise exhaust the stack. Real MJCF and
 //! OpenSim files nest fewer than 50 levels, so anything deeper than [`MAX_DEPTH`] is refused
-//! before parsing. The scan is one linear pass over the bytes, without recursion; it knows
+//! before parsing. `roxmltree` also compares each attribute with the element's earlier ones
+//! (quadratic: 100 000 attributes on one tag take minutes), so a start tag with more than
+//! [`MAX_ATTRIBUTES`] is refused too; real elements carry fewer than 30. The scan is one linear pass over the bytes, without recursion; it knows
 //! comments, CDATA sections, processing instructions, `<!DOCTYPE …>` (with an internal subset),
 //! self-closing tags and quoted attribute values (which may hold `>` or `/`). It checks nesting
 //! only: well-formedness is left to the parser.
@@ -11,19 +14,48 @@
 /// The deepest element nesting accepted in an XML model, marker set or IK setup file.
 pub const MAX_DEPTH: usize = 256;
 
-/// A document nests its elements deeper than the limit.
+/// The most attributes accepted on one element.
+pub const MAX_ATTRIBUTES: usize = 1024;
+
+/// A document goes past one of the limits. Its message leaves the line out: the readers put
+/// it after the file name.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-/// Its message leaves the line out: the readers put it after the file name.
-#[error("elements nested more than {limit} levels deep, the limit of this reader (real MJCF and OpenSim files nest fewer than 50)")]
-pub struct TooDeep {
-    /// 1-based line of the start tag that went past the limit.
-    pub line: u32,
-    /// The limit.
-    pub limit: usize,
+pub enum TooBig {
+    /// Elements nested deeper than the limit.
+    #[error(
+        "elements nested more than {limit} levels deep, the limit of this reader (real MJCF and OpenSim files nest \
+         fewer than 50)"
+    )]
+    Depth {
+        /// 1-based line of the start tag that went past the limit.
+        line: u32,
+        /// The limit.
+        limit: usize,
+    },
+    /// A start tag with more attributes than the limit.
+    #[error(
+        "an element with more than {limit} attributes, the limit of this reader (real elements carry fewer than 30)"
+    )]
+    Attributes {
+        /// 1-based line of the start tag.
+        line: u32,
+        /// The limit.
+        limit: usize,
+    },
 }
 
-/// Check that no element of `text` is nested more than `limit` levels deep.
-pub fn check_depth(text: &str, limit: usize) -> Result<(), TooDeep> {
+impl TooBig {
+    /// 1-based line of the offending start tag.
+    pub fn line(&self) -> u32 {
+        match self {
+            TooBig::Depth { line, .. } | TooBig::Attributes { line, .. } => *line,
+        }
+    }
+}
+
+/// Check that no element of `text` is nested more than `limit` levels deep or carries more
+/// than [`MAX_ATTRIBUTES`] attributes.
+pub fn check_depth(text: &str, limit: usize) -> Result<(), TooBig> {
     let b = text.as_bytes();
     let mut line: u32 = 1;
     let mut depth = 0usize;
@@ -85,6 +117,7 @@ pub fn check_depth(text: &str, limit: usize) -> Result<(), TooDeep> {
                     i += 1;
                     let mut quote = None::<u8>;
                     let mut self_closing = false;
+                    let mut attributes = 0usize;
                     while i < b.len() {
                         let c = b[i];
                         i += 1;
@@ -93,6 +126,12 @@ pub fn check_depth(text: &str, limit: usize) -> Result<(), TooDeep> {
                             (Some(q), c) if c == q => quote = None,
                             (Some(_), _) => {}
                             (None, b'"' | b'\'') => quote = Some(c),
+                            (None, b'=') => {
+                                attributes += 1;
+                                if attributes > MAX_ATTRIBUTES {
+                                    return Err(TooBig::Attributes { line: start_line, limit: MAX_ATTRIBUTES });
+                                }
+                            }
                             (None, b'>') => {
                                 self_closing = i >= 2 && b[i - 2] == b'/';
                                 break;
@@ -103,7 +142,7 @@ pub fn check_depth(text: &str, limit: usize) -> Result<(), TooDeep> {
                     if !self_closing {
                         depth += 1;
                         if depth > limit {
-                            return Err(TooDeep { line: start_line, limit });
+                            return Err(TooBig::Depth { line: start_line, limit });
                         }
                     }
                 }
@@ -143,14 +182,20 @@ mod tests {
         let ok = "<?xml version=\"1.0\"?>\n<!DOCTYPE a [<!ENTITY x \"<b><b>\">]>\n<a k=\"x>y/\" j='</a>'>\
                   <!-- <b><b><b> --><![CDATA[<b><b><b>]]><?pi <b><b> ?><c/><c /><d></d></a>";
         assert_eq!(check_depth(ok, 2), Ok(()));
-        assert_eq!(check_depth("<a><b><c></c></b></a>", 2), Err(TooDeep { line: 1, limit: 2 }));
+        assert_eq!(check_depth("<a><b><c></c></b></a>", 2), Err(TooBig::Depth { line: 1, limit: 2 }));
         assert_eq!(check_depth("<a>\n<b>\n<c/></b></a>", 2), Ok(()));
-        assert_eq!(check_depth("<a>\n<b\n x='1'>\n<c></c></b></a>", 2), Err(TooDeep { line: 4, limit: 2 }));
+        assert_eq!(check_depth("<a>\n<b\n x='1'>\n<c></c></b></a>", 2), Err(TooBig::Depth { line: 4, limit: 2 }));
         // Siblings do not add up.
         assert_eq!(check_depth(&"<a></a>".repeat(10_000), 1), Ok(()));
+        let wide = |n: usize| format!("<a{}/>", (0..n).map(|i| format!(" k{i}='=='")).collect::<String>());
+        assert_eq!(check_depth(&wide(MAX_ATTRIBUTES), 1), Ok(()));
+        assert_eq!(
+            check_depth(&wide(MAX_ATTRIBUTES + 1), 1),
+            Err(TooBig::Attributes { line: 1, limit: MAX_ATTRIBUTES })
+        );
         let lines = LineIndex::new("a\nbc\n\nd");
         assert_eq!([0, 1, 2, 4, 5, 6, 7].map(|p| lines.line(p)), [1, 1, 2, 2, 3, 4, 4]);
         let deep = "<a>".repeat(100_000);
-        assert_eq!(check_depth(&deep, MAX_DEPTH), Err(TooDeep { line: 1, limit: MAX_DEPTH }));
+        assert_eq!(check_depth(&deep, MAX_DEPTH), Err(TooBig::Depth { line: 1, limit: MAX_DEPTH }));
     }
 }

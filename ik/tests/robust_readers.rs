@@ -403,3 +403,30 @@ fn mjcf_messages_escape_names_and_values() {
     no_control(&e.to_string());
     assert!(e.to_string().contains("a\\u{85}\\u{a}"), "{e}");
 }
+
+/// roxmltree compares each attribute with the element's earlier ones, so 100 000 attributes
+/// on one tag took minutes before the pre-scan refused them; below the limit the loader's own
+/// merging of class and element attributes is linear.
+#[test]
+fn elements_with_100_000_attributes_are_refused_quickly() {
+    let many = |p: &str, n: usize| (0..n).map(|i| format!(" {p}{i}=\"1\"")).collect::<String>();
+    let model = move |n: usize| {
+        format!(
+            "<mujoco><default><joint{}/><site{}/></default><worldbody>\n<body name=\"b\"><joint name=\"j\"{}/>\
+             <site name=\"s\"{}/></body></worldbody></mujoco>",
+            many("a", n),
+            many("a", n),
+            many("a", n),
+            many("b", n)
+        )
+    };
+    let (e, osim) = within_a_minute("100 000 attributes", move || {
+        let e = mjcf::from_str(&model(100_000)).unwrap_err();
+        let osim = format!("<MarkerSet>\n<Marker name=\"A\"{}/></MarkerSet>", many("a", 100_000));
+        (e, opensim::parse_markerset(&osim, "wide.xml", ImportOptions::default()).unwrap_err())
+    });
+    assert!(e.line == 1 && e.message.contains("more than 1024 attributes"), "{e}");
+    assert!(osim.to_string().starts_with("wide.xml:2:") && osim.to_string().contains("1024 attributes"), "{osim}");
+    let m = within_a_minute("1000 attributes", move || mjcf::from_str(&model(1000)).unwrap());
+    assert_eq!((m.joints.len(), m.sites.len()), (1, 1));
+}

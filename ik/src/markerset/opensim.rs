@@ -228,7 +228,7 @@ fn parse_doc<'i>(text: &'i str, file: &str) -> Result<(Document<'i>, LineIndex),
     // Before roxmltree sees it: a document nested thousands deep would overflow its stack.
     crate::xml_guard::check_depth(text, crate::xml_guard::MAX_DEPTH).map_err(|e| MarkerSetError::Xml {
         file: file.into(),
-        line: e.line,
+        line: e.line(),
         message: e.to_string(),
     })?;
     let doc = Document::parse(text).map_err(|e| MarkerSetError::Xml {

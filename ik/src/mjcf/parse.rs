@@ -71,7 +71,7 @@ pub(crate) fn parse_document(
     // Before roxmltree sees it: a document nested thousands deep would overflow its stack.
     crate::xml_guard::check_depth(text, MAX_DEPTH).map_err(|e| MjcfError {
         path: String::new(),
-        line: e.line,
+        line: e.line(),
         file: file.as_deref().map(str::to_owned),
         message: e.to_string(),
     })?;

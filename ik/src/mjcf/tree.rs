@@ -150,10 +150,13 @@ fn boolean(e: &Elem, path: &str, key: &str, value: &str) -> Result<bool, MjcfErr
 /// gives any orientation attribute ignores every orientation attribute of its defaults.
 fn effective<'a>(e: &'a Elem, defaults: &'a [(String, String)]) -> Vec<(&'a str, &'a str)> {
     let own_orient = e.attrs.iter().any(|(k, _)| ORIENT_KEYS.contains(&k.as_str()));
+    // A set, not a scan per default: an element and a class with thousands of attributes
+    // each would otherwise be quadratic.
+    let own: HashSet<&str> = e.attrs.iter().map(|(k, _)| k.as_str()).collect();
     let mut out: Vec<(&str, &str)> = defaults
         .iter()
         .filter(|(k, _)| !(own_orient && ORIENT_KEYS.contains(&k.as_str())))
-        .filter(|(k, _)| !e.attrs.iter().any(|(ek, _)| ek == k))
+        .filter(|(k, _)| !own.contains(k.as_str()))
         .map(|(k, v)| (k.as_str(), v.as_str()))
         .collect();
     out.extend(e.attrs.iter().map(|(k, v)| (k.as_str(), v.as_str())));
@@ -487,11 +490,22 @@ impl Builder {
                 "site" => &mut own.site,
                 _ => continue,
             };
-            for (k, v) in &c.attrs {
-                if c.tag == "site" && ORIENT_KEYS.contains(&k.as_str()) {
-                    slot.retain(|(sk, _)| !ORIENT_KEYS.contains(&sk.as_str()));
+            // Each attribute replaces the class's value; for a site, an orientation replaces
+            // every inherited orientation and only its last one counts. One pass with a key
+            // set, where a removal per attribute was quadratic in the attribute count.
+            let site = c.tag == "site";
+            let last_orient =
+                if site { c.attrs.iter().rposition(|(k, _)| ORIENT_KEYS.contains(&k.as_str())) } else { None };
+            let keys: HashSet<&str> = c.attrs.iter().map(|(k, _)| k.as_str()).collect();
+            slot.retain(|(sk, _)| {
+                let replaced = keys.contains(sk.as_str());
+                let reoriented = last_orient.is_some() && ORIENT_KEYS.contains(&sk.as_str());
+                !(replaced || reoriented)
+            });
+            for (i, (k, v)) in c.attrs.iter().enumerate() {
+                if site && ORIENT_KEYS.contains(&k.as_str()) && Some(i) != last_orient {
+                    continue;
                 }
-                slot.retain(|(sk, _)| sk != k);
                 slot.push((k.clone(), v.clone()));
             }
         }
