@@ -32,6 +32,12 @@ pub enum TooBig {
         /// The limit.
         limit: usize,
     },
+    /// A `<!ENTITY …>` declaration in the document type.
+    #[error("an <!ENTITY> declaration: entities are not supported by this reader (MJCF and OpenSim files use none)")]
+    Entity {
+        /// 1-based line of the declaration.
+        line: u32,
+    },
     /// A start tag with more attributes than the limit.
     #[error(
         "an element with more than {limit} attributes, the limit of this reader (real elements carry fewer than 30)"
@@ -48,7 +54,7 @@ impl TooBig {
     /// 1-based line of the offending start tag.
     pub fn line(&self) -> u32 {
         match self {
-            TooBig::Depth { line, .. } | TooBig::Attributes { line, .. } => *line,
+            TooBig::Depth { line, .. } | TooBig::Attributes { line, .. } | TooBig::Entity { line } => *line,
         }
     }
 }
@@ -91,10 +97,29 @@ pub fn check_depth(text: &str, limit: usize) -> Result<(), TooBig> {
                     i += 2;
                     skip_past(&mut i, &mut line, b"?>");
                 } else if rest.starts_with(b"<!") {
-                    // DOCTYPE and friends: up to the `>` outside brackets and quotes.
+                    // DOCTYPE and friends: up to the `>` outside brackets, quotes, comments and
+                    // processing instructions. An entity declaration is refused: its value is
+                    // markup the parser expands where it is referenced, out of this scan's
+                    // sight (an entity of 10 000 nested tags), and MJCF and OpenSim files
+                    // declare none.
                     i += 2;
                     let (mut brackets, mut quote) = (0usize, None::<u8>);
                     while i < b.len() {
+                        if quote.is_none() {
+                            if b[i..].starts_with(b"<!--") {
+                                i += 4;
+                                skip_past(&mut i, &mut line, b"-->");
+                                continue;
+                            }
+                            if b[i..].starts_with(b"<?") {
+                                i += 2;
+                                skip_past(&mut i, &mut line, b"?>");
+                                continue;
+                            }
+                            if b[i..].starts_with(b"<!ENTITY") {
+                                return Err(TooBig::Entity { line });
+                            }
+                        }
                         let c = b[i];
                         i += 1;
                         match (quote, c) {
@@ -179,9 +204,13 @@ mod tests {
 
     #[test]
     fn counts_elements_and_nothing_else() {
-        let ok = "<?xml version=\"1.0\"?>\n<!DOCTYPE a [<!ENTITY x \"<b><b>\">]>\n<a k=\"x>y/\" j='</a>'>\
+        let ok = "<?xml version=\"1.0\"?>\n<!DOCTYPE a [<!-- ' --><?pi ' ?><!ELEMENT a ANY>]>\n<a k=\"x>y/\" j='</a>'>\
                   <!-- <b><b><b> --><![CDATA[<b><b><b>]]><?pi <b><b> ?><c/><c /><d></d></a>";
         assert_eq!(check_depth(ok, 2), Ok(()));
+        // A quote in a DTD comment does not hide the elements after it; entities are refused.
+        assert!(check_depth("<!DOCTYPE a [<!-- ' -->]><a><a><a></a></a></a>", 2).is_err());
+        let entity = "<!DOCTYPE a [\n<!ENTITY e \"<a><a><a>\">]><a>&e;</a>";
+        assert_eq!(check_depth(entity, 2), Err(TooBig::Entity { line: 2 }));
         assert_eq!(check_depth("<a><b><c></c></b></a>", 2), Err(TooBig::Depth { line: 1, limit: 2 }));
         assert_eq!(check_depth("<a>\n<b>\n<c/></b></a>", 2), Ok(()));
         assert_eq!(check_depth("<a>\n<b\n x='1'>\n<c></c></b></a>", 2), Err(TooBig::Depth { line: 4, limit: 2 }));

@@ -154,6 +154,19 @@ fn deeply_nested_opensim_xml_is_an_error_naming_file_and_line() {
     }
 }
 
+#[test]
+fn entity_declarations_and_quotes_in_dtd_comments_do_not_hide_deep_nesting() {
+    let deep = "<a>".repeat(10_000) + &"</a>".repeat(10_000);
+    let entity = format!("<!DOCTYPE m [\n<!ENTITY e \"{deep}\">]><MarkerSet>&e;</MarkerSet>");
+    let e = within_a_minute("entity", move || opensim::parse_markerset(&entity, "ent.xml", ImportOptions::default()))
+        .unwrap_err();
+    assert!(e.to_string().starts_with("ent.xml:2:") && e.to_string().contains("ENTITY"), "{e}");
+    let hidden =
+        format!("<!DOCTYPE mujoco [<!-- ' -->]><mujoco><worldbody>{}</worldbody></mujoco>", deep.replace('a', "body"));
+    let e = within_a_minute("quote in a DTD comment", move || mjcf::from_str(&hidden).unwrap_err());
+    assert!(e.message.contains(&format!("more than {MAX_DEPTH} levels")), "{e}");
+}
+
 // 3. Many names.
 
 #[test]
