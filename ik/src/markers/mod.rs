@@ -19,6 +19,11 @@
 //!
 //! A sample of exactly (0, 0, 0) is how many exporters write "not seen"; it is read as missing,
 //! never as a point at the lab origin, and counted as zero-filled in the [`GapReport`] ([`gaps`]).
+//!
+//! Untrusted input is bounded: a coordinate beyond [`MAX_COORDINATE_M`] (after unit conversion)
+//! or written as `inf` is an error, header counts are checked against the rows and never size
+//! an allocation, repeated marker names are errors, and every name in a message goes through
+//! [`crate::text::sanitize`].
 
 pub mod gaps;
 pub mod names;
