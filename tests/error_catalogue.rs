@@ -196,3 +196,131 @@ fn tensor_too_large_for_the_run() {
         &["--size 65536", "8192"],
     );
 }
+
+#[test]
+fn trc_header_count_that_the_file_cannot_hold() {
+    let d = scratch("numframes");
+    let text = walk().replacen("20\t20\t40\t102", "20\t20\t18446744073709551615\t102", 1);
+    let f = write(&d, "count.trc", text);
+    fit_fails(&d, &f, &[], &["count.trc:3", "NumFrames", "18446744073709551615"]);
+}
+
+#[test]
+fn marker_coordinate_beyond_the_lab() {
+    let d = scratch("far");
+    let text = walk().replacen("-159.86993467979428", "1e308", 1);
+    let f = write(&d, "far.trc", text);
+    fit_fails(&d, &f, &[], &["far.trc:7", "backneck", "frame"]);
+}
+
+#[test]
+fn marker_named_twice() {
+    let d = scratch("twice");
+    let text = walk().replacen("upperback", "backneck", 1);
+    let f = write(&d, "twice.trc", text);
+    fit_fails(&d, &f, &[], &["twice.trc", "`backneck`", "twice"]);
+}
+
+#[test]
+fn malformed_json_markers() {
+    let d = scratch("json");
+    let f = write(&d, "m.json", "{\"units\": \"mm\",\n \"markers\": {\"A\": [[1, 2, 3]],\n}");
+    fit_fails(&d, &f, &[], &["m.json:3"]);
+}
+
+/// An OpenSim marker set around `markers`.
+fn markerset(dir: &Path, name: &str, markers: &str) -> String {
+    write(dir, name, format!("<?xml version=\"1.0\"?>\n<OpenSimDocument Version=\"40000\">\n<MarkerSet name=\"s\">\n<objects>\n{markers}</objects>\n</MarkerSet>\n</OpenSimDocument>\n"))
+}
+
+#[test]
+fn malformed_opensim_xml() {
+    let d = scratch("xml");
+    let set = markerset(&d, "bad.xml", "<Marker name=\"A\">\n<location>0 0 0</location>\n</Mraker>\n");
+    let trc = root().join("data/walk.trc");
+    fit_fails(&d, trc.to_str().unwrap(), &["--markerset", &set], &["bad.xml:", "Mraker"]);
+}
+
+#[test]
+fn xml_nested_too_deep() {
+    let d = scratch("deep");
+    let set = markerset(&d, "deep.xml", &format!("{}{}", "<a>".repeat(7000), "</a>".repeat(7000)));
+    let trc = root().join("data/walk.trc");
+    fit_fails(&d, trc.to_str().unwrap(), &["--markerset", &set], &["deep.xml", "256"]);
+}
+
+#[test]
+fn marker_on_an_unknown_body() {
+    let d = scratch("body");
+    let set = markerset(
+        &d,
+        "set.xml",
+        "<Marker name=\"RASI\">\n<socket_parent_frame>/bodyset/wing_r</socket_parent_frame>\n<location>0 0 0</location>\n</Marker>\n",
+    );
+    let trc = root().join("data/walk.trc");
+    fit_fails(&d, trc.to_str().unwrap(), &["--markerset", &set], &["set.xml", "RASI", "wing_r"]);
+}
+
+#[test]
+fn ik_task_weight_that_is_not_a_number() {
+    let d = scratch("weight");
+    let setup = write(
+        &d,
+        "setup.xml",
+        "<OpenSimDocument><IKTool><IKTaskSet><objects>\n<IKMarkerTask name=\"backneck\">\n<apply>true</apply>\n<weight>heavy</weight>\n</IKMarkerTask>\n</objects></IKTaskSet></IKTool></OpenSimDocument>\n",
+    );
+    let trc = root().join("data/walk.trc");
+    fit_fails(&d, trc.to_str().unwrap(), &["--weights", &setup], &["setup.xml", "backneck", "<weight>", "heavy"]);
+}
+
+/// `fk MODEL` on a one-pose batch, failing with `needles`.
+fn fk_model_fails(d: &Path, model: &str, needles: &[&str]) {
+    let qpos = tensors(d, "q.safetensors", vec![("qpos", vec![1, 1], vec![0.0])]);
+    let out = d.join("o.safetensors");
+    fails_naming(&["fk", "--cpu", model, "--qpos", &qpos, "--out", out.to_str().unwrap()], needles);
+    assert!(!out.exists());
+}
+
+#[test]
+fn mjcf_value_that_overflows() {
+    let d = scratch("mjcfinf");
+    let model = write(
+        &d,
+        "inf.xml",
+        "<mujoco>\n<worldbody>\n<body name=\"b\" pos=\"1e400 0 0\">\n<joint name=\"j\" type=\"hinge\"/>\n</body>\n</worldbody>\n</mujoco>\n",
+    );
+    fk_model_fails(&d, &model, &["inf.xml", "line 3", "body[b]", "pos", "1e400"]);
+}
+
+#[test]
+fn mjcf_nested_too_deep() {
+    let d = scratch("mjcfdeep");
+    let bodies = format!("{}{}", "<body>".repeat(7000), "</body>".repeat(7000));
+    let model = write(&d, "deep.xml", format!("<mujoco><worldbody>{bodies}</worldbody></mujoco>"));
+    fk_model_fails(&d, &model, &["deep.xml", "256"]);
+}
+
+/// `eval --pred PRED --ref REF` failing with `needles`.
+fn eval_fails(d: &Path, pred: &str, needles: &[&str]) {
+    let reference = root().join("tests/fixtures/metrics/trial0_ref.mot");
+    let out = d.join("report");
+    fails_naming(
+        &["eval", "--pred", pred, "--ref", reference.to_str().unwrap(), "--out", out.to_str().unwrap()],
+        needles,
+    );
+    assert_eq!(std::fs::read_dir(&out).map(|r| r.count()).unwrap_or(0), 0, "the failed run left files");
+}
+
+#[test]
+fn mot_column_label_repeated() {
+    let d = scratch("motdup");
+    let mot = write(&d, "dup.mot", "name\nendheader\ntime\tknee_angle_r\tknee_angle_r\n0\t1\t2\n");
+    eval_fails(&d, &mot, &["dup.mot:3", "`knee_angle_r`", "columns 2 and 3"]);
+}
+
+#[test]
+fn mot_malformed_number() {
+    let d = scratch("motnum");
+    let mot = write(&d, "num.mot", "name\nendheader\ntime\tknee_angle_r\n0\t1\n0.01\tone\n");
+    eval_fails(&d, &mot, &["num.mot:5", "knee_angle_r", "one"]);
+}

@@ -10,6 +10,7 @@ use b3d_wgpu::fit::{self, FitOptions, MotStyle};
 use b3d_wgpu::ik::io::OutputSet;
 use b3d_wgpu::ik::lm::Config;
 use b3d_wgpu::ik::markerset::{opensim, MarkerSet};
+use b3d_wgpu::ik::text::{escape_controls, sanitize};
 use b3d_wgpu::markers::{self, Units};
 
 /// Arguments of `fit`.
@@ -152,7 +153,8 @@ fn markerset(args: &Args) -> anyhow::Result<(MarkerSet, CoordinateSetup)> {
                 let mut set = MarkerSet::movi();
                 let replaced = set.merge(&import.set);
                 if !replaced.is_empty() {
-                    eprintln!("  replaced built-in markers: {}", replaced.join(", "));
+                    let names: Vec<String> = replaced.iter().map(|n| sanitize(n)).collect();
+                    eprintln!("  replaced built-in markers: {}", names.join(", "));
                 }
                 set
             } else {
@@ -269,7 +271,7 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
         .frames
         .iter()
         .zip(&result.times)
-        .filter_map(|(s, t)| s.flag.as_ref().map(|f| format!("t={t:.3}s: {f}")))
+        .filter_map(|(s, t)| s.flag.as_ref().map(|f| format!("t={t:.3}s: {}", escape_controls(f))))
         .collect();
     println!(
         "{} frames fitted; marker RMS median {:.1} mm (max {:.1} mm){}",
@@ -292,7 +294,8 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
         );
     }
     for n in &result.notes {
-        eprintln!("note: {n}");
+        // Notes quote names from the input files: control characters are shown escaped.
+        eprintln!("note: {}", escape_controls(n));
     }
     for f in files {
         println!("wrote {}", f.display());
