@@ -324,3 +324,13 @@ fn mot_malformed_number() {
     let mot = write(&d, "num.mot", "name\nendheader\ntime\tknee_angle_r\n0\t1\n0.01\tone\n");
     eval_fails(&d, &mot, &["num.mot:5", "knee_angle_r", "one"]);
 }
+
+#[test]
+fn output_file_is_a_folder() {
+    let d = scratch("outdir");
+    let qpos = tensors(&d, "q.safetensors", vec![("qpos", vec![1, 99], vec![0.0; 99])]);
+    fails_naming(
+        &["fk", "--cpu", "--qpos", &qpos, "--out", d.to_str().unwrap()],
+        &["--out", "is a folder, expected a file name"],
+    );
+}

@@ -38,6 +38,19 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), WriteError> {
     result.map_err(|source| WriteError { file: path.to_path_buf(), source })
 }
 
+/// Check, before a run's work, that a single output file can be written at `path`: its folder
+/// exists and `path` is not a folder (else the error would come after the work).
+pub fn check_output_file(path: &Path) -> Result<(), WriteError> {
+    if path.is_dir() {
+        return Err(err(path, invalid("the output path is a folder, expected a file name".into())));
+    }
+    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    if !dir.is_dir() {
+        return Err(err(path, invalid(format!("its folder {} does not exist", dir.display()))));
+    }
+    Ok(())
+}
+
 /// A process-wide counter that keeps temporary names of one process apart.
 static NEXT: AtomicU64 = AtomicU64::new(0);
 
@@ -371,6 +384,16 @@ mod tests {
         assert!(set.add("a", b"2").unwrap_err().to_string().contains("written twice"));
         drop(set);
         assert!(listing(&dir.join("deep/er")).is_empty(), "an unpublished set leaves nothing");
+    }
+
+    #[test]
+    fn a_single_output_file_is_checked_before_the_work() {
+        let dir = scratch("single");
+        let e = check_output_file(&dir).unwrap_err();
+        assert!(e.to_string().contains("is a folder, expected a file name"), "{e}");
+        let e = check_output_file(&dir.join("absent/o.safetensors")).unwrap_err();
+        assert!(e.to_string().contains("does not exist"), "{e}");
+        check_output_file(&dir.join("o.safetensors")).unwrap();
     }
 
     #[test]

@@ -50,7 +50,8 @@ pub struct Args {
 
 /// Load the backbone, run it once and write its outputs.
 pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
-    // The cheap checks first: a bad size or image is refused before the weights load.
+    // The cheap checks first: a bad --out, size or image is refused before the weights load.
+    b3d_wgpu::ik::io::check_output_file(&args.out).context("--out")?;
     let input = Input::open(&args.input, &args.size, &ImageLimits { max_pixels: args.max_image_pixels })
         .with_context(|| format!("reading the input {}", args.input.display()))?;
     let gpu = b3d_wgpu::open_gpu(adapter).context("opening a GPU")?;

@@ -145,6 +145,7 @@ fn run_gpu(l: &Loaded, jac: bool, adapter: Option<String>) -> anyhow::Result<Vec
 
 /// Run FK for every pose and write the output file.
 pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
+    b3d_wgpu::ik::io::check_output_file(&args.out).context("--out")?;
     let l = load(args)?;
     let m = &l.model;
     let res = if args.cpu { run_cpu(&l, args.jac)? } else { run_gpu(&l, args.jac, adapter)? };
