@@ -59,3 +59,21 @@ fn labels_in_messages_are_sanitised() {
     let msg = parse_mot(&text, Path::new("e.mot")).unwrap_err().to_string();
     assert!(!msg.chars().any(char::is_control) && msg.contains("k\\u{1b}[2J"), "{msg:?}");
 }
+
+#[test]
+fn scoring_recordings_of_100_000_columns_is_linear() {
+    use b3d_wgpu::metrics::{evaluate, EvalOptions, Recording, Trial};
+    // Before, each joint was looked up by scanning every column: 100 000 columns took minutes.
+    let n = 100_000;
+    let rec = |name: &str, shift: f64| Recording {
+        source: name.into(),
+        time: vec![0.0, 0.01, 0.02],
+        angles: (0..n).map(|i| (format!("c{i}"), vec![i as f64, shift, 1.0])).collect(),
+        centres: Vec::new(),
+    };
+    let trial = Trial { name: "wide".into(), pred: rec("p.mot", 2.0), reference: rec("r.mot", 0.0) };
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || tx.send(evaluate(&[trial], &EvalOptions::default()).map(|r| r.joints.len())));
+    let joints = rx.recv_timeout(std::time::Duration::from_secs(60)).expect("scoring did not finish in 60 s");
+    assert_eq!(joints.unwrap(), n);
+}

@@ -1,6 +1,6 @@
 //! The evaluation driver: match instants, pool bias offsets, score every trial and joint.
 
-use std::collections::BTreeSet;
+use std::collections::{BTreeSet, HashMap, HashSet};
 use std::path::{Path, PathBuf};
 
 use super::angles::{bias_offset, cohort, mjae};
@@ -78,14 +78,36 @@ fn file(r: &Recording) -> String {
     r.source.display().to_string()
 }
 
-fn default_joints(trials: &[Trial]) -> Vec<String> {
+/// A recording's columns by name, built once: a recording may hold tens of thousands of columns,
+/// and a lookup per joint by scanning them was quadratic (issue 22). The first of two equal
+/// names wins, as a scan would find it.
+struct Columns<'a> {
+    angles: HashMap<&'a str, &'a [f64]>,
+    centres: HashMap<&'a str, &'a [Point]>,
+}
+
+impl<'a> Columns<'a> {
+    fn of(r: &'a Recording) -> Self {
+        let mut angles = HashMap::with_capacity(r.angles.len());
+        for (n, v) in &r.angles {
+            angles.entry(n.as_str()).or_insert(v.as_slice());
+        }
+        let mut centres = HashMap::with_capacity(r.centres.len());
+        for (n, v) in &r.centres {
+            centres.entry(n.as_str()).or_insert(v.as_slice());
+        }
+        Self { angles, centres }
+    }
+}
+
+fn default_joints(trials: &[Trial], pred: &[Columns]) -> Vec<String> {
     // Union of what each trial has on both sides, in first-seen order, so a joint missing from
     // one trial is reported instead of silently dropped everywhere.
     let mut seen = BTreeSet::new();
     let mut out = Vec::new();
-    for t in trials {
+    for (t, p) in trials.iter().zip(pred) {
         for (name, _) in &t.reference.angles {
-            if !is_translation(name) && t.pred.angle(name).is_some() && seen.insert(name.clone()) {
+            if !is_translation(name) && p.angles.contains_key(name.as_str()) && seen.insert(name.clone()) {
                 out.push(name.clone());
             }
         }
@@ -93,8 +115,8 @@ fn default_joints(trials: &[Trial]) -> Vec<String> {
     out
 }
 
-fn angle_of<'a>(t: &Trial, r: &'a Recording, joint: &str, side: &'static str) -> Result<&'a [f64]> {
-    r.angle(joint).ok_or_else(|| MetricsError::MissingJoint {
+fn angle_of<'a>(t: &Trial, r: &Recording, c: &Columns<'a>, joint: &str, side: &'static str) -> Result<&'a [f64]> {
+    c.angles.get(joint).copied().ok_or_else(|| MetricsError::MissingJoint {
         trial: t.name.clone(),
         joint: joint.into(),
         side,
@@ -102,8 +124,8 @@ fn angle_of<'a>(t: &Trial, r: &'a Recording, joint: &str, side: &'static str) ->
     })
 }
 
-fn centre_of<'a>(t: &Trial, r: &'a Recording, joint: &str, side: &'static str) -> Result<&'a [Point]> {
-    r.centre(joint).ok_or_else(|| MetricsError::MissingJoint {
+fn centre_of<'a>(t: &Trial, r: &Recording, c: &Columns<'a>, joint: &str, side: &'static str) -> Result<&'a [Point]> {
+    c.centres.get(joint).copied().ok_or_else(|| MetricsError::MissingJoint {
         trial: t.name.clone(),
         joint: joint.into(),
         side,
@@ -111,8 +133,8 @@ fn centre_of<'a>(t: &Trial, r: &'a Recording, joint: &str, side: &'static str) -
     })
 }
 
-fn names_in_both(t: &Trial) -> Vec<String> {
-    t.reference.centres.iter().map(|(n, _)| n.clone()).filter(|n| t.pred.centre(n).is_some()).collect()
+fn names_in_both(t: &Trial, pred: &Columns) -> Vec<String> {
+    t.reference.centres.iter().map(|(n, _)| n.clone()).filter(|n| pred.centres.contains_key(n.as_str())).collect()
 }
 
 /// Score `trials`: per-trial MJAE (raw and bias-corrected), cohort median/nIQR, PA- and rigid MPJPE.
@@ -153,7 +175,9 @@ pub fn evaluate(trials: &[Trial], opts: &EvalOptions) -> Result<EvalReport> {
         }
         matches.push(m);
     }
-    let joints = opts.joints.clone().unwrap_or_else(|| default_joints(trials));
+    let pred_cols: Vec<Columns> = trials.iter().map(|t| Columns::of(&t.pred)).collect();
+    let ref_cols: Vec<Columns> = trials.iter().map(|t| Columns::of(&t.reference)).collect();
+    let joints = opts.joints.clone().unwrap_or_else(|| default_joints(trials, &pred_cols));
     if joints.is_empty() {
         return Err(MetricsError::Empty(format!(
             "no joint angle is named the same in prediction `{}` and reference `{}`",
@@ -163,10 +187,11 @@ pub fn evaluate(trials: &[Trial], opts: &EvalOptions) -> Result<EvalReport> {
     }
     // matched[trial][joint] = (pred at matched instants, ref at matched instants)
     let mut matched: Vec<Vec<(Vec<f64>, Vec<f64>)>> = Vec::with_capacity(trials.len());
-    for (t, m) in trials.iter().zip(&matches) {
+    for (ti, (t, m)) in trials.iter().zip(&matches).enumerate() {
         let mut per_joint = Vec::with_capacity(joints.len());
         for j in &joints {
-            let (p, r) = (angle_of(t, &t.pred, j, "prediction")?, angle_of(t, &t.reference, j, "reference")?);
+            let p = angle_of(t, &t.pred, &pred_cols[ti], j, "prediction")?;
+            let r = angle_of(t, &t.reference, &ref_cols[ti], j, "reference")?;
             if p.len() != t.pred.time.len() || r.len() != t.reference.time.len() {
                 return Err(MetricsError::Shape(format!(
                     "trial `{}`: joint `{j}` and the time base differ in length",
@@ -228,11 +253,12 @@ pub fn evaluate(trials: &[Trial], opts: &EvalOptions) -> Result<EvalReport> {
             rigid_mpjpe: None,
             centre_frames: 0,
         };
-        let both = names_in_both(t);
+        let both = names_in_both(t, &pred_cols[ti]);
         if !both.is_empty() {
             let fit = opts.centre_fit.clone().unwrap_or_else(|| both.clone());
             let eval = opts.centre_eval.clone().unwrap_or_else(|| {
-                let c: Vec<String> = COMMON_19.iter().map(|s| s.to_string()).filter(|n| both.contains(n)).collect();
+                let in_both: HashSet<&str> = both.iter().map(String::as_str).collect();
+                let c: Vec<String> = COMMON_19.iter().filter(|n| in_both.contains(*n)).map(|s| s.to_string()).collect();
                 if c.is_empty() {
                     both.clone()
                 } else {
@@ -241,15 +267,17 @@ pub fn evaluate(trials: &[Trial], opts: &EvalOptions) -> Result<EvalReport> {
             });
             // Index the union of the two sets once, so each frame is a single point list.
             let mut names: Vec<String> = fit.clone();
-            names.extend(eval.iter().filter(|n| !fit.contains(n)).cloned());
+            let in_fit: HashSet<&str> = fit.iter().map(String::as_str).collect();
+            names.extend(eval.iter().filter(|n| !in_fit.contains(n.as_str())).cloned());
             let mut pred_tracks = Vec::with_capacity(names.len());
             let mut ref_tracks = Vec::with_capacity(names.len());
             for n in &names {
-                pred_tracks.push(centre_of(t, &t.pred, n, "prediction")?);
-                ref_tracks.push(centre_of(t, &t.reference, n, "reference")?);
+                pred_tracks.push(centre_of(t, &t.pred, &pred_cols[ti], n, "prediction")?);
+                ref_tracks.push(centre_of(t, &t.reference, &ref_cols[ti], n, "reference")?);
             }
             let fit_idx: Vec<usize> = (0..fit.len()).collect();
-            let eval_idx: Vec<usize> = eval.iter().filter_map(|e| names.iter().position(|n| n == e)).collect();
+            let at: HashMap<&str, usize> = names.iter().enumerate().rev().map(|(i, n)| (n.as_str(), i)).collect();
+            let eval_idx: Vec<usize> = eval.iter().filter_map(|e| at.get(e.as_str()).copied()).collect();
             let all_idx: Vec<usize> = (0..names.len()).collect();
             let (mut pa, mut rigid) = (0.0, 0.0);
             for &(i, k) in m {
@@ -270,7 +298,10 @@ pub fn evaluate(trials: &[Trial], opts: &EvalOptions) -> Result<EvalReport> {
             pred: matched[ti].iter().map(|(p, _)| p.clone()).collect(),
             reference: matched[ti].iter().map(|(_, r)| r.clone()).collect(),
             ref_time: t.reference.time.clone(),
-            ref_full: joints.iter().map(|j| t.reference.angle(j).map(<[f64]>::to_vec).unwrap_or_default()).collect(),
+            ref_full: joints
+                .iter()
+                .map(|j| ref_cols[ti].angles.get(j.as_str()).map(|v| v.to_vec()).unwrap_or_default())
+                .collect(),
             bias: biases.clone(),
         });
         trial_rows.push(row);
