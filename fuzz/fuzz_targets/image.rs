@@ -1,0 +1,4 @@
+//! Fuzz target `image`: see `b3d_fuzz::root::image` and docs/fuzzing.md.
+#![no_main]
+
+libfuzzer_sys::fuzz_target!(|data: &[u8]| b3d_fuzz::root::image(data));
