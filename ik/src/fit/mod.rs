@@ -17,7 +17,9 @@ pub mod setup;
 pub mod waves;
 
 pub use gaps::{rms_outliers, used_markers};
-pub use output::{mot_columns, mot_columns_with, opensim_angles, opensim_names, write_outputs, MotStyle};
+pub use output::{
+    mot_columns, mot_columns_with, opensim_angles, opensim_names, stage_outputs, write_outputs, MotStyle,
+};
 
 use std::cell::RefCell;
 use std::future::Future;
@@ -72,6 +74,12 @@ pub enum FitError {
         /// What went wrong.
         msg: String,
     },
+}
+
+impl From<crate::io::WriteError> for FitError {
+    fn from(e: crate::io::WriteError) -> Self {
+        FitError::Write { file: e.file, msg: e.source.to_string() }
+    }
 }
 
 /// How to fit.
@@ -403,6 +411,13 @@ pub async fn fit_trajectory_async(
         }
     }
     for sol in &mut frames {
+        // Non-finite numbers are never written as if they were a fit (issue 22: 1e308 mm
+        // coordinates gave NaN costs and 306-digit translations, unflagged).
+        let (st, head) = (&sol.state, [sol.cost, sol.rms]);
+        let mut values = head.iter().chain(&st.qpos).chain(&st.delta).chain(&st.offsets);
+        if let Some(bad) = values.find(|v| !v.is_finite()).filter(|_| sol.flag.is_none()) {
+            sol.flag = Some(format!("the solution is not finite ({bad}): the frame's values are not a fit"));
+        }
         if sol.flag.is_none() && sol.used_markers < 4 {
             sol.flag = Some(format!("only {} markers: the pose is underdetermined", sol.used_markers));
         }

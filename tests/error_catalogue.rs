@@ -1,0 +1,198 @@
+//! The error catalogue (docs/robustness.md#error-catalogue): one test per user-facing error
+//! class, each running the command a user would run on a bad input and asserting that the
+//! message names the file and the item (line, element, attribute, marker, column, tensor,
+//! element index) and what was expected, that the exit status is 1 (not a panic's 101 or a
+//! signal), and that nothing is written.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use b3d_wgpu::tensorio::{write_f32, OutTensor};
+
+fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("b3d-errcat-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn root() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// Run `b3d-wgpu args…`; assert a clean failure whose stderr holds every one of `needles`
+/// (case-insensitive); returns stderr.
+fn fails_naming(args: &[&str], needles: &[&str]) -> String {
+    let o = Command::new(env!("CARGO_BIN_EXE_b3d-wgpu")).args(args).env("RUST_BACKTRACE", "0").output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert_eq!(o.status.code(), Some(1), "{args:?}: expected a clean error (exit 1), got {:?}:\n{err}", o.status);
+    assert!(!err.contains("panicked"), "{args:?}: a panic:\n{err}");
+    let lower = err.to_lowercase();
+    for n in needles {
+        assert!(lower.contains(&n.to_lowercase()), "{args:?}: the message does not name `{n}`:\n{err}");
+    }
+    err
+}
+
+fn write(dir: &Path, name: &str, bytes: impl AsRef<[u8]>) -> String {
+    let p = dir.join(name);
+    std::fs::write(&p, bytes).unwrap();
+    p.to_str().unwrap().to_string()
+}
+
+/// The example trial's text.
+fn walk() -> String {
+    std::fs::read_to_string(root().join("data/walk.trc")).unwrap()
+}
+
+/// `fit FILE --out DIR` failing with `needles`; the output folder stays empty.
+fn fit_fails(dir: &Path, file: &str, extra: &[&str], needles: &[&str]) -> String {
+    let out = dir.join("out");
+    let mut args = vec!["fit", file, "--out", out.to_str().unwrap(), "--no-plot"];
+    args.extend_from_slice(extra);
+    let err = fails_naming(&args, needles);
+    if out.exists() {
+        assert_eq!(std::fs::read_dir(&out).unwrap().count(), 0, "{args:?}: the failed run left files");
+    }
+    err
+}
+
+#[test]
+fn missing_marker_file() {
+    let d = scratch("missing");
+    let f = d.join("nowhere.trc");
+    fit_fails(&d, f.to_str().unwrap(), &[], &["nowhere.trc"]);
+}
+
+#[test]
+fn unknown_marker_file_extension() {
+    let d = scratch("ext");
+    let f = write(&d, "walk.c3x", walk());
+    fit_fails(&d, &f, &[], &["walk.c3x", ".trc"]);
+}
+
+#[test]
+fn trc_malformed_number() {
+    let d = scratch("trcnum");
+    // Frame 1's first coordinate.
+    let text = walk().replacen("-159.86993467979428", "-159.8x", 1);
+    let f = write(&d, "bad.trc", text);
+    fit_fails(&d, &f, &[], &["bad.trc:7", "backneck", "-159.8x"]);
+}
+
+#[test]
+fn output_folder_is_a_file() {
+    let d = scratch("outfile");
+    let out = write(&d, "taken", "x");
+    let trc = root().join("data/walk.trc");
+    fails_naming(&["fit", trc.to_str().unwrap(), "--out", &out], &["taken", "is a file, expected a folder"]);
+}
+
+/// A safetensors file of f32 tensors.
+fn tensors(dir: &Path, name: &str, ts: Vec<(&str, Vec<usize>, Vec<f32>)>) -> String {
+    let p = dir.join(name);
+    let ts: Vec<OutTensor> = ts.into_iter().map(|(n, shape, data)| OutTensor { name: n.into(), shape, data }).collect();
+    write_f32(&p, &ts).unwrap();
+    p.to_str().unwrap().to_string()
+}
+
+/// A small PNG.
+fn png(dir: &Path, name: &str, w: u32, h: u32) -> String {
+    let p = dir.join(name);
+    image::RgbImage::from_pixel(w, h, image::Rgb([90, 120, 150])).save(&p).unwrap();
+    p.to_str().unwrap().to_string()
+}
+
+#[test]
+fn truncated_safetensors() {
+    let d = scratch("trunc");
+    let full = tensors(&d, "full.safetensors", vec![("pixel_values", vec![1, 3, 16, 16], vec![0.5; 768])]);
+    let bytes = std::fs::read(&full).unwrap();
+    let cut = write(&d, "cut.safetensors", &bytes[..bytes.len() - 100]);
+    let out = d.join("o.safetensors");
+    fails_naming(
+        &["backbone", "--weights", &cut, "--input", &full, "--out", out.to_str().unwrap()],
+        &["cut.safetensors"],
+    );
+    assert!(!out.exists());
+}
+
+#[test]
+fn missing_tensor() {
+    let d = scratch("missingtensor");
+    let w = tensors(&d, "w.safetensors", vec![("not_a_backbone", vec![2], vec![1.0, 2.0])]);
+    let px = tensors(&d, "px.safetensors", vec![("pixel_values", vec![1, 3, 16, 16], vec![0.5; 768])]);
+    let out = d.join("o.safetensors");
+    fails_naming(
+        &["backbone", "--weights", &w, "--input", &px, "--out", out.to_str().unwrap()],
+        &["w.safetensors", "embeddings"],
+    );
+}
+
+#[test]
+fn non_finite_tensor_values() {
+    let d = scratch("nantensor");
+    let mut q = vec![0.0f32; 99];
+    q[3] = 1.0;
+    q[17] = f32::NAN;
+    let qpos = tensors(&d, "q.safetensors", vec![("qpos", vec![1, 99], q)]);
+    let out = d.join("o.safetensors");
+    fails_naming(&["fk", "--cpu", "--qpos", &qpos, "--out", out.to_str().unwrap()], &["q.safetensors", "qpos", "17"]);
+}
+
+#[test]
+fn tensor_of_the_wrong_shape() {
+    let d = scratch("shape");
+    let qpos = tensors(&d, "q.safetensors", vec![("qpos", vec![1, 3], vec![0.0; 3])]);
+    let out = d.join("o.safetensors");
+    fails_naming(&["fk", "--cpu", "--qpos", &qpos, "--out", out.to_str().unwrap()], &["q.safetensors", "qpos", "99"]);
+}
+
+#[test]
+fn zero_quaternion_in_a_pose() {
+    let d = scratch("quat");
+    let qpos = tensors(&d, "q.safetensors", vec![("qpos", vec![2, 99], vec![0.0; 198])]);
+    let out = d.join("o.safetensors");
+    fails_naming(
+        &["fk", "--cpu", "--qpos", &qpos, "--out", out.to_str().unwrap()],
+        &["pose 0", "qpos[3..7]", "zero length"],
+    );
+}
+
+#[test]
+fn unreadable_image() {
+    let d = scratch("img");
+    let bad = write(&d, "photo.png", "these are not pixels");
+    fails_naming(&["mhr", &bad, "--weights", "absent.safetensors"], &["photo.png"]);
+}
+
+#[test]
+fn image_above_the_pixel_limit() {
+    let d = scratch("imglimit");
+    let p = png(&d, "wide.png", 40, 30);
+    fails_naming(
+        &["mhr", &p, "--weights", "absent.safetensors", "--max-image-pixels", "1000"],
+        &["wide.png", "40×30", "1000"],
+    );
+}
+
+#[test]
+fn tensor_too_large_for_the_run() {
+    let d = scratch("size");
+    let p = png(&d, "p.png", 32, 32);
+    let out = d.join("o.safetensors");
+    fails_naming(
+        &[
+            "backbone",
+            "--weights",
+            "absent.safetensors",
+            "--input",
+            &p,
+            "--size",
+            "65536",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        &["--size 65536", "8192"],
+    );
+}
