@@ -104,7 +104,14 @@ pub fn decode_rgb8(bytes: &[u8], file: &str, limits: &ImageLimits) -> Result<ima
     // 16-bit RGBA at most, and the RGB8 copy: what a well-formed image of this size needs.
     l.max_alloc = Some(pixels.saturating_mul(8 + 3).max(1 << 20));
     reader.limits(l);
-    let img = reader.decode().map_err(|e| ImageInputError::Decode { file: file.into(), message: e.to_string() })?;
+    // The decoders are third-party code that panics on some malformed files (png 0.18.1 indexes
+    // past a PLTE chunk whose length is not a multiple of 3); that is the file's fault, so it is
+    // reported as this file's decode error instead of taking the program down.
+    let decode = |message: String| ImageInputError::Decode { file: file.into(), message };
+    let img = match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| reader.decode())) {
+        Ok(decoded) => decoded.map_err(|e| decode(e.to_string()))?,
+        Err(_) => return Err(decode("the decoder failed on malformed data".into())),
+    };
     Ok(img.into_rgb8())
 }
 

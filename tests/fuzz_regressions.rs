@@ -68,3 +68,17 @@ fn fuzz_entry_points_take_every_seed() {
     }
     assert!(n > 0);
 }
+
+#[test]
+fn png_whose_palette_is_not_whole_entries_is_a_decode_error_naming_the_file() {
+    // Found by the `image` target: a 1×1 indexed PNG with a 4-byte PLTE chunk (valid CRCs)
+    // made png 0.18.1 index past the palette and panic inside the decoder.
+    let bytes = std::fs::read(fuzz_dir().join("regressions/image/png_plte_length_4")).unwrap();
+    let limits = b3d_wgpu::image_input::ImageLimits::default();
+    match b3d_wgpu::image_input::decode_rgb8(&bytes, "photo.png", &limits) {
+        Err(e @ b3d_wgpu::image_input::ImageInputError::Decode { .. }) => {
+            assert!(e.to_string().starts_with("photo.png: cannot decode"), "{e}")
+        }
+        other => panic!("expected a decode error, got {other:?}"),
+    }
+}

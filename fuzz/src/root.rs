@@ -1,12 +1,12 @@
 //! Fuzz entry points for the readers of the root crate and of the files it opens: `.mot`/`.sto`
 //! and JSON recordings (`b3d_wgpu::metrics::io`), safetensors weights (`b3d_model::weights`)
-//! and images. Shared by `fuzz/fuzz_targets/` and `tests/fuzz_regressions.rs` (compiled into
-//! both with `#[path]`): keep it free of anything but `b3d_wgpu`, `b3d_model`, `image` and `std`.
+//! and images (`b3d_wgpu::image_input`). Shared by `fuzz/fuzz_targets/` and
+//! `tests/fuzz_regressions.rs` (compiled into both with `#[path]`): keep it free of anything
+//! but `b3d_wgpu`, `b3d_model` and `std`.
 //!
 //! Every function takes the raw input and must return without panicking, whatever it is; an
 //! `Err` from the reader is a success.
 
-use std::io::Cursor;
 use std::path::Path;
 
 use b3d_model::weights::WeightsFile;
@@ -59,22 +59,10 @@ pub fn safetensors(data: &[u8]) {
     }
 }
 
-/// The most pixels a fuzzed image may decode to (16 Mpx, 48 MiB as RGB8).
-const MAX_PIXELS: u64 = 1 << 24;
-
-/// An image file, decoded with size limits the way the image pipeline should, then converted
-/// to the 8-bit RGB the networks take.
+/// An image file through the image commands' reader (`b3d_wgpu::image_input::decode_rgb8`),
+/// with a 16-Mpx limit instead of the default 50 so that decoding stays fast (the checks are the
+/// same at any limit).
 pub fn image(data: &[u8]) {
-    let Ok(reader) = image::ImageReader::new(Cursor::new(data)).with_guessed_format() else { return };
-    let mut limits = image::Limits::default();
-    limits.max_alloc = Some(3 * MAX_PIXELS);
-    limits.max_image_width = Some(1 << 14);
-    limits.max_image_height = Some(1 << 14);
-    let mut reader = reader;
-    reader.limits(limits);
-    if let Ok(img) = reader.decode() {
-        if u64::from(img.width()) * u64::from(img.height()) <= MAX_PIXELS {
-            let _ = img.to_rgb8();
-        }
-    }
+    let limits = b3d_wgpu::image_input::ImageLimits { max_pixels: 1 << 24 };
+    let _ = b3d_wgpu::image_input::decode_rgb8(data, "fuzz.png", &limits);
 }
