@@ -18,6 +18,7 @@ static ALLOC: alloc_cap::Capped = alloc_cap::Capped;
 #[path = "../fuzz/src/ik.rs"]
 mod ik_entries;
 
+use std::io::Write;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::{Path, PathBuf};
 
@@ -34,6 +35,9 @@ fn fuzz_regressions_of_the_root_readers_do_not_panic() {
         files.sort();
         for p in files {
             let data = std::fs::read(&p).unwrap();
+            // Straight to stderr, past the test harness's capture: an input that aborts the
+            // process (stack overflow, refused allocation) is then still named.
+            let _ = writeln!(std::io::stderr(), "replaying {t}: {}", p.display());
             if catch_unwind(AssertUnwindSafe(|| assert!(entries::run(t, &data)))).is_err() {
                 failed.push(format!("{t}: {}", p.display()));
             }

@@ -12,6 +12,7 @@ mod alloc_cap;
 #[global_allocator]
 static ALLOC: alloc_cap::Capped = alloc_cap::Capped;
 
+use std::io::Write;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::{Path, PathBuf};
 
@@ -38,6 +39,9 @@ fn replay(targets: &[&str]) -> usize {
         .iter()
         .filter_map(|(t, p)| {
             let data = std::fs::read(p).unwrap();
+            // Straight to stderr, past the test harness's capture: an input that aborts the
+            // process (stack overflow, refused allocation) is then still named.
+            let _ = writeln!(std::io::stderr(), "replaying {t}: {}", p.display());
             let ran = catch_unwind(AssertUnwindSafe(|| assert!(entries::run(t, &data), "unknown target {t}")));
             ran.is_err().then(|| format!("{t}: {}", p.display()))
         })
