@@ -1,0 +1,68 @@
+//! Fuzz entry points for the readers of the root crate and of the files it opens: `.mot`/`.sto`
+//! and JSON recordings (`b3d_wgpu::metrics::io`), safetensors weights (`b3d_model::weights`)
+//! and images (`b3d_wgpu::image_input`). Shared by `fuzz/fuzz_targets/` and
+//! `tests/fuzz_regressions.rs` (compiled into both with `#[path]`): keep it free of anything
+//! but `b3d_wgpu`, `b3d_model` and `std`.
+//!
+//! Every function takes the raw input and must return without panicking, whatever it is; an
+//! `Err` from the reader is a success.
+
+use std::path::Path;
+
+use b3d_model::weights::WeightsFile;
+use b3d_wgpu::metrics::io as recording;
+
+/// The target names this module serves, as the folders under `fuzz/regressions/` spell them.
+pub const TARGETS: &[&str] = &["mot", "safetensors", "image"];
+
+/// Runs the entry point of `target` (one of [`TARGETS`]) on `data`; `false` for an unknown name.
+pub fn run(target: &str, data: &[u8]) -> bool {
+    match target {
+        "mot" => mot(data),
+        "safetensors" => safetensors(data),
+        "image" => image(data),
+        _ => return false,
+    }
+    true
+}
+
+/// A `.mot`/`.sto` or JSON recording: the same text through both readers `read_recording`
+/// chooses between, then the lookups `eval` makes.
+pub fn mot(data: &[u8]) {
+    let Ok(text) = std::str::from_utf8(data) else { return };
+    for (file, parse) in
+        [("fuzz.mot", recording::parse_mot as fn(&str, &Path) -> _), ("fuzz.json", recording::parse_json)]
+    {
+        if let Ok(rec) = parse(text, Path::new(file)) {
+            for (name, _) in &rec.angles {
+                let _ = rec.angle(name);
+            }
+            for (name, _) in &rec.centres {
+                let _ = rec.centre(name);
+            }
+        }
+    }
+}
+
+/// A safetensors file: the header, then every tensor's name, shape and values as the loaders
+/// read them (`to::<f32>()`, `to::<i64>()`; the one that does not fit the dtype is an `Err`).
+pub fn safetensors(data: &[u8]) {
+    let Ok(file) = WeightsFile::from_slice(data, "fuzz.safetensors") else { return };
+    let _ = file.metadata();
+    for name in file.names() {
+        let _ = file.shape(name);
+        if let Some(t) = file.get(name) {
+            let _ = (t.name(), t.dtype(), t.shape(), t.data().len());
+            let _ = t.to::<f32>();
+            let _ = t.to::<i64>();
+        }
+    }
+}
+
+/// An image file through the image commands' reader (`b3d_wgpu::image_input::decode_rgb8`),
+/// with a 16-Mpx limit instead of the default 50 so that decoding stays fast (the checks are the
+/// same at any limit).
+pub fn image(data: &[u8]) {
+    let limits = b3d_wgpu::image_input::ImageLimits { max_pixels: 1 << 24 };
+    let _ = b3d_wgpu::image_input::decode_rgb8(data, "fuzz.png", &limits);
+}
