@@ -108,11 +108,36 @@ pub fn decode_rgb8(bytes: &[u8], file: &str, limits: &ImageLimits) -> Result<ima
     // past a PLTE chunk whose length is not a multiple of 3); that is the file's fault, so it is
     // reported as this file's decode error instead of taking the program down.
     let decode = |message: String| ImageInputError::Decode { file: file.into(), message };
-    let img = match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| reader.decode())) {
+    let img = match quiet_catch(|| reader.decode()) {
         Ok(decoded) => decoded.map_err(|e| decode(e.to_string()))?,
         Err(_) => return Err(decode("the decoder failed on malformed data".into())),
     };
     Ok(img.into_rgb8())
+}
+
+thread_local! {
+    /// Set while this thread runs a decoder under [`quiet_catch`].
+    static IN_DECODER: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// `catch_unwind` that also keeps the panic hook quiet for a panic it catches: the user gets the
+/// file's decode error, not a "thread 'main' panicked at png-…" line that reads as a crash.
+/// The hook is wrapped once, process-wide, and stays silent only on the thread inside a decoder,
+/// so every other panic is reported as before.
+fn quiet_catch<T>(f: impl FnOnce() -> T) -> std::thread::Result<T> {
+    static WRAP: std::sync::Once = std::sync::Once::new();
+    WRAP.call_once(|| {
+        let previous = std::panic::take_hook();
+        std::panic::set_hook(Box::new(move |info| {
+            if !IN_DECODER.with(|d| d.get()) {
+                previous(info);
+            }
+        }));
+    });
+    IN_DECODER.with(|d| d.set(true));
+    let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(f));
+    IN_DECODER.with(|d| d.set(false));
+    result
 }
 
 fn guessed<'a>(bytes: &'a [u8], file: &str) -> Result<image::ImageReader<Cursor<&'a [u8]>>, ImageInputError> {

@@ -334,3 +334,13 @@ fn output_file_is_a_folder() {
         &["--out", "is a folder, expected a file name"],
     );
 }
+
+#[test]
+fn image_that_breaks_the_decoder() {
+    // The fuzzer's PNG whose palette is not whole entries: png 0.18.1 panics inside its decoder.
+    // The user sees this file's decode error, and no panic message.
+    let d = scratch("decoder");
+    let bytes = std::fs::read(root().join("fuzz/regressions/image/png_plte_length_4")).unwrap();
+    let p = write(&d, "palette.png", bytes);
+    fails_naming(&["mhr", &p, "--weights", "absent.safetensors"], &["palette.png", "cannot decode"]);
+}
