@@ -137,10 +137,11 @@ pub fn recover(dir: &Path) -> Result<Vec<String>, WriteError> {
     for name in names.iter().filter(|n| n.starts_with(JOURNAL_PREFIX) && !owner_alive(n, JOURNAL_PREFIX)) {
         let journal = dir.join(name);
         let text = std::fs::read_to_string(&journal).map_err(|e| err(&journal, e))?;
-        let mut lines = text.lines();
-        let staging = dir.join(lines.next().unwrap_or_default());
+        // The staging folder follows from the journal's own name, and only plain names inside
+        // the folder are moved: a planted or damaged journal cannot reach outside it.
+        let staging = dir.join(format!("{STAGING_PREFIX}{}", &name[JOURNAL_PREFIX.len()..]));
         let mut done = 0;
-        for rel in lines.filter(|l| !l.is_empty()) {
+        for rel in text.lines().filter(|l| plain_name(l)) {
             let from = staging.join(rel);
             if from.exists() {
                 std::fs::rename(&from, dir.join(rel)).map_err(|e| err(&dir.join(rel), e))?;
@@ -159,6 +160,11 @@ pub fn recover(dir: &Path) -> Result<Vec<String>, WriteError> {
         }
     }
     Ok(notes)
+}
+
+/// Whether `name` is a relative path that stays inside the output folder (`a.mot`, `plots/a.png`).
+fn plain_name(name: &str) -> bool {
+    !name.is_empty() && !name.contains('\n') && Path::new(name).components().all(|c| matches!(c, Component::Normal(_)))
 }
 
 impl OutputSet {
@@ -214,7 +220,7 @@ impl OutputSet {
     pub fn add(&mut self, name: &str, bytes: &[u8]) -> Result<PathBuf, WriteError> {
         let target = self.dir.join(name);
         let rel = Path::new(name);
-        if name.is_empty() || name.contains('\n') || !rel.components().all(|c| matches!(c, Component::Normal(_))) {
+        if !plain_name(name) {
             return Err(err(&target, invalid(format!("`{name}` is not a file name inside the output folder"))));
         }
         if self.names.iter().any(|n| n == name) {
@@ -244,7 +250,7 @@ impl OutputSet {
         }
         let journal = self.dir.join(format!("{JOURNAL_PREFIX}{}", self.key));
         self.tick(&journal)?;
-        let mut text = format!("{STAGING_PREFIX}{}\n", self.key);
+        let mut text = String::new();
         for n in &self.names {
             text.push_str(n);
             text.push('\n');
@@ -404,12 +410,17 @@ mod tests {
         std::fs::write(dir.join(format!("{STAGING_PREFIX}4194305-0/a.mot")), "half").unwrap();
         std::fs::create_dir_all(dir.join(format!("{STAGING_PREFIX}4194306-0"))).unwrap();
         std::fs::write(dir.join(format!("{STAGING_PREFIX}4194306-0/b.mot")), "done").unwrap();
-        std::fs::write(dir.join(format!("{JOURNAL_PREFIX}4194306-0")), format!("{STAGING_PREFIX}4194306-0\nb.mot\n"))
-            .unwrap();
+        // A damaged journal: a name that leaves the folder is not moved (the file next to the
+        // staging folder stays where it is, nothing lands in the folder's parent).
+        let outside = format!("escaped-{}.mot", std::process::id());
+        std::fs::write(dir.join(format!("{JOURNAL_PREFIX}4194306-0")), format!("b.mot\n../{outside}\n\n")).unwrap();
+        std::fs::write(dir.join(&outside), "x").unwrap();
         let set = OutputSet::begin(&dir).unwrap();
         drop(set);
         if cfg!(target_os = "linux") {
-            assert_eq!(listing(&dir), vec![("b.mot".to_string(), "done".to_string())]);
+            let want = vec![("b.mot".to_string(), "done".to_string()), (outside.clone(), "x".to_string())];
+            assert_eq!(listing(&dir), want);
+            assert!(!dir.parent().unwrap().join(&outside).exists());
         }
     }
 }

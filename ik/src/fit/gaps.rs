@@ -14,9 +14,10 @@
 use std::borrow::Cow;
 
 use crate::lm::Solution;
-use crate::markers::gaps::{mask_zero_filled, sanitize, GapReport};
+use crate::markers::gaps::{mask_zero_filled, GapReport};
 use crate::markers::names::NameMap;
 use crate::markers::MarkerTrajectory;
+use crate::text::sanitize;
 
 use super::FitError;
 

@@ -327,7 +327,7 @@ pub async fn fit_trajectory_async(
     let mut notes = opts.coordinates.apply(&mut ik)?;
     let map = crate::markers::names::map_names(&traj.names, &opts.markerset.names());
     if map.matched() == 0 {
-        let names: Vec<String> = traj.names.iter().map(|n| crate::markers::gaps::sanitize(n)).collect();
+        let names: Vec<String> = traj.names.iter().map(|n| crate::text::sanitize(n)).collect();
         return Err(FitError::NoMarkers(names.join(", ")));
     }
     // Zero-filled samples are gaps; a marker missing throughout is dropped (gaps.rs).

@@ -29,7 +29,7 @@ pub fn mask_zero_filled(traj: &mut MarkerTrajectory) -> Vec<usize> {
 /// The gaps of one marker.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct MarkerGaps {
-    /// The marker's name as the file spells it (print it through [`sanitize`]).
+    /// The marker's name as the file spells it (print it through [`crate::text::sanitize`]).
     pub name: String,
     /// Frames in which it is missing (not in the file, NaN, or zero-filled).
     pub missing: usize,
@@ -60,7 +60,7 @@ impl MarkerGaps {
     pub fn describe(&self) -> String {
         let mut s = format!(
             "{}: missing in {} of {} frames ({:.0}%)",
-            sanitize(&self.name),
+            crate::text::sanitize(&self.name),
             self.missing,
             self.frames,
             100.0 * self.fraction()
@@ -143,9 +143,6 @@ impl GapReport {
         g.into_iter().map(MarkerGaps::describe).collect()
     }
 }
-
-/// Names from files made safe to print (one implementation for the whole crate).
-pub use crate::text::sanitize;
 
 #[cfg(test)]
 mod tests {

@@ -104,7 +104,7 @@ impl NameMap {
     /// A short report for the command line: counts, then the unknown, duplicate and absent names
     /// (file names sanitised: no control characters reach the terminal).
     pub fn summary(&self) -> String {
-        let clean = |v: &[String]| list(v.iter().map(|n| super::gaps::sanitize(n)), v.len());
+        let clean = |v: &[String]| list(v.iter().map(|n| crate::text::sanitize(n)), v.len());
         let mut s = format!("{} of {} markers matched", self.matched(), self.n_targets);
         if !self.unknown.is_empty() {
             s += &format!("; {} unknown (ignored): {}", self.unknown.len(), clean(&self.unknown));
@@ -114,7 +114,7 @@ impl NameMap {
                 .duplicates
                 .iter()
                 .take(SHOWN_NAMES)
-                .map(|(f, t)| format!("{} (→ {})", super::gaps::sanitize(f), super::gaps::sanitize(t)))
+                .map(|(f, t)| format!("{} (→ {})", crate::text::sanitize(f), crate::text::sanitize(t)))
                 .collect();
             s += &format!(
                 "; {} duplicates (ignored): {}",
