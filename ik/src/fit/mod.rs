@@ -12,13 +12,13 @@ pub mod gaps;
 pub mod observe;
 mod output;
 pub mod placement;
-mod root;
+pub mod root;
 pub mod setup;
 pub mod waves;
 
 pub use gaps::{rms_outliers, used_markers};
 pub use output::{
-    mot_columns, mot_columns_with, opensim_angles, opensim_names, stage_outputs, write_outputs, MotStyle,
+    mot_columns, mot_columns_with, opensim_angles, opensim_names, stage_mot, stage_outputs, write_outputs, MotStyle,
 };
 
 use std::cell::RefCell;

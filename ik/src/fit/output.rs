@@ -388,6 +388,12 @@ fn json_text(fit: &FitResult) -> Result<String, serde_json::Error> {
     serde_json::to_string_pretty(&v)
 }
 
+/// Stage only `<stem>.mot` in a run's output set (`infer` over frames writes its own JSON per
+/// image); returns its final path.
+pub fn stage_mot(fit: &FitResult, set: &mut OutputSet, stem: &str) -> Result<PathBuf, FitError> {
+    Ok(set.add(&format!("{stem}.mot"), mot_text(stem, fit).as_bytes())?)
+}
+
 /// Stage `<stem>.mot` and `<stem>.json` in a run's output set (published with the run's other
 /// files, docs/robustness.md#output-sets); returns their final paths.
 pub fn stage_outputs(fit: &FitResult, set: &mut OutputSet, stem: &str) -> Result<Vec<PathBuf>, FitError> {
