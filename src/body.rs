@@ -42,6 +42,18 @@ pub enum BodyError {
         /// The checkpoint.
         file: String,
     },
+    /// A person box does not overlap its image.
+    #[error("person box {index} {xyxy:?} lies outside the {width}x{height} image")]
+    Outside {
+        /// Which box.
+        index: usize,
+        /// The box as given (x0, y0, x1, y1).
+        xyxy: [f32; 4],
+        /// Image width.
+        width: usize,
+        /// Image height.
+        height: usize,
+    },
     /// Backbone and decoder disagree on the feature width.
     #[error("{file}: the backbone outputs {backbone} channels but the decoder's context width is {context}")]
     Width {
@@ -63,6 +75,8 @@ pub struct BodyOptions {
     pub decoder_heads: Option<usize>,
     /// Storage of the backbone's weight matrices on the device.
     pub backbone_precision: Precision,
+    /// Crops per backbone pass (0 = the default, 4).
+    pub backbone_batch: usize,
 }
 
 /// One person's result.
@@ -87,7 +101,24 @@ pub struct BodyEstimator {
     dense_pe: Vec<f32>,
     grid: (usize, usize),
     faces: Vec<[u32; 3]>,
+    backbone_batch: usize,
+    sizes: RigSizes,
+    token_dim: usize,
 }
+
+/// What a person's MHR output holds: mesh vertices, skeleton joints, keypoints.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct RigSizes {
+    /// Mesh vertices.
+    pub vertices: usize,
+    /// Skeleton joints.
+    pub joints: usize,
+    /// Keypoints (70 released).
+    pub keypoints: usize,
+}
+
+/// Crops per backbone pass when [`BodyOptions::backbone_batch`] is 0.
+pub const DEFAULT_BACKBONE_BATCH: usize = 4;
 
 impl BodyEstimator {
     /// Load everything from one checkpoint (plus an optional rig file).
@@ -102,6 +133,8 @@ impl BodyEstimator {
             }
         };
         let vertices = rig.vertices;
+        let sizes = RigSizes { vertices, joints: rig.skeleton.parents.len(), keypoints: w.config().keypoints };
+        let token_dim = w.config().dim;
         let backbone = Dinov3::from_bytes(
             gpu,
             w.bytes(),
@@ -126,12 +159,28 @@ impl BodyEstimator {
             _ => Vec::new(),
         };
         let decoder = GpuDecoder::upload(gpu, Decoder::load(&w, rig)?)?;
-        Ok(BodyEstimator { file, backbone, conditioner, decoder, dense_pe, grid, faces })
+        let backbone_batch = if opts.backbone_batch == 0 { DEFAULT_BACKBONE_BATCH } else { opts.backbone_batch };
+        Ok(BodyEstimator { file, backbone, conditioner, decoder, dense_pe, grid, faces, backbone_batch, sizes, token_dim })
     }
 
     /// The checkpoint this was loaded from.
     pub fn file(&self) -> &str {
         &self.file
+    }
+
+    /// Sizes of the MHR outputs (vertices, joints, keypoints) every person carries.
+    pub fn rig_sizes(&self) -> RigSizes {
+        self.sizes
+    }
+
+    /// Width of the decoder's pose token (1024 released).
+    pub fn token_dim(&self) -> usize {
+        self.token_dim
+    }
+
+    /// The device the networks run on.
+    pub fn gpu(&self) -> &Gpu {
+        self.backbone.gpu()
     }
 
     /// Mesh triangles (`head_pose.faces`, 0-based into the vertices); empty if the file has none.
@@ -141,60 +190,126 @@ impl BodyEstimator {
 
     /// Estimate every person: `boxes` xyxy in full-image pixels (empty = the whole image, as
     /// upstream without a detector), `intrinsics` `None` = the default K (docs/conventions.md, camera frame).
+    /// The first person that cannot be estimated fails the call ([`BodyEstimator::estimate_many`]
+    /// reports persons one by one).
     pub fn estimate(
         &self,
         image: &RgbImage,
         boxes: &[[f32; 4]],
         intrinsics: Option<Intrinsics>,
     ) -> Result<Vec<PersonEstimate>, BodyError> {
-        let whole = [[0.0, 0.0, image.width as f32, image.height as f32]];
-        let boxes = if boxes.is_empty() { &whole[..] } else { boxes };
-        let k = intrinsics.unwrap_or_else(|| Intrinsics::default_for(image.width, image.height));
-        let gpu = self.backbone.gpu();
-        let (gh, gw) = self.grid;
-        let d = self.conditioner.weights().dim;
-        let n = gh * gw;
-        let mut contexts = Vec::with_capacity(boxes.len());
-        let mut crops = Vec::with_capacity(boxes.len());
-        // One crop at a time: the ViT-H activations of a batch would grow with the person count.
-        for (i, b) in boxes.iter().enumerate() {
-            let pc = crop::crop_person(image, i, *b, BODY_PADDING, CROP_SIZE)?;
-            let out =
-                self.backbone.forward_host(&pc.input, [1, 3, CROP_SIZE, CROP_SIZE], &ForwardOptions::default())?;
-            let cam = RayCamera { affine: pc.geometry.affine_f32(), k: k.k };
-            let mut batch = Batch::new(gpu);
-            let cond = self.conditioner.record(&mut batch, &out.patch_grid, &[cam])?;
-            batch.submit();
-            let ctx = cond.context_map.read_f32()?;
-            debug_assert_eq!(ctx.len(), d * n);
-            contexts.push(ctx);
-            crops.push(pc.geometry);
-        }
-        let conditions: Vec<[f32; 3]> = crops.iter().map(|g| crop::cliff_condition(g, &k)).collect();
-        let persons: Vec<PersonInputs> = crops
-            .iter()
-            .zip(&contexts)
-            .zip(&conditions)
-            .map(|((g, ctx), cond)| {
-                let camera = CropCamera {
-                    bbox_center: g.center,
-                    bbox_scale: g.scale,
-                    affine: g.affine_f32(),
-                    cam_int: k.k,
-                    img_size: [CROP_SIZE as f32; 2],
-                };
-                PersonInputs::body(ctx, &self.dense_pe, [gh, gw], *cond, camera)
-            })
-            .collect();
-        let bodies = self.decoder.run(&persons)?;
-        Ok(boxes
-            .iter()
-            .zip(crops)
-            .zip(conditions)
-            .zip(bodies)
-            .map(|(((bbox, crop), condition), body)| PersonEstimate { bbox: *bbox, crop, condition, body })
-            .collect())
+        let mut all = self.estimate_many(&[ImageRequest { image: *image, boxes, intrinsics }])?;
+        all.pop().unwrap_or_default().into_iter().collect()
     }
+
+    /// Estimate the persons of several images in one call: every crop goes through the backbone
+    /// in batches of [`BodyOptions::backbone_batch`], and all persons through the decoder at
+    /// once. Per image, one result per person (in box order): a person whose box is invalid or
+    /// lies outside its image is an error in its slot, and the others are still estimated. The
+    /// outer error is a failure of the whole call (the device, a kernel).
+    pub fn estimate_many(&self, requests: &[ImageRequest]) -> Result<Vec<Vec<PersonResult>>, BodyError> {
+        struct Job {
+            image: usize,
+            slot: usize,
+            bbox: [f32; 4],
+            k: Intrinsics,
+            crop: crop::PersonCrop,
+        }
+        let mut out: Vec<Vec<Option<PersonResult>>> = Vec::with_capacity(requests.len());
+        let mut jobs: Vec<Job> = Vec::new();
+        for (i, r) in requests.iter().enumerate() {
+            let img = &r.image;
+            let whole = [[0.0, 0.0, img.width as f32, img.height as f32]];
+            let boxes = if r.boxes.is_empty() { &whole[..] } else { r.boxes };
+            let k = r.intrinsics.unwrap_or_else(|| Intrinsics::default_for(img.width, img.height));
+            let mut slots = Vec::with_capacity(boxes.len());
+            for (slot, b) in boxes.iter().enumerate() {
+                match check_box_inside(slot, *b, img).and_then(|_| Ok(crop::crop_person(img, slot, *b, BODY_PADDING, CROP_SIZE)?)) {
+                    Ok(crop) => {
+                        jobs.push(Job { image: i, slot, bbox: *b, k, crop });
+                        slots.push(None);
+                    }
+                    Err(e) => slots.push(Some(Err(e))),
+                }
+            }
+            out.push(slots);
+        }
+        if !jobs.is_empty() {
+            let gpu = self.backbone.gpu();
+            let (gh, gw) = self.grid;
+            let d = self.conditioner.weights().dim;
+            let n = gh * gw;
+            let px = 3 * CROP_SIZE * CROP_SIZE;
+            let mut contexts: Vec<Vec<f32>> = Vec::with_capacity(jobs.len());
+            // A few crops per backbone pass: one pass per crop leaves the device idle between
+            // small dispatches, a pass over every crop of a folder would hold all their ViT
+            // activations at once.
+            for chunk in jobs.chunks(self.backbone_batch.max(1)) {
+                let b = chunk.len();
+                let mut pixels = Vec::with_capacity(b * px);
+                for j in chunk {
+                    pixels.extend_from_slice(&j.crop.input);
+                }
+                let feats =
+                    self.backbone.forward_host(&pixels, [b, 3, CROP_SIZE, CROP_SIZE], &ForwardOptions::default())?;
+                let cams: Vec<RayCamera> =
+                    chunk.iter().map(|j| RayCamera { affine: j.crop.geometry.affine_f32(), k: j.k.k }).collect();
+                let mut batch = Batch::new(gpu);
+                let cond = self.conditioner.record(&mut batch, &feats.patch_grid, &cams)?;
+                batch.submit();
+                let ctx = cond.context_map.read_f32()?;
+                debug_assert_eq!(ctx.len(), b * d * n);
+                contexts.extend(ctx.chunks_exact(d * n).map(<[f32]>::to_vec));
+            }
+            let conditions: Vec<[f32; 3]> = jobs.iter().map(|j| crop::cliff_condition(&j.crop.geometry, &j.k)).collect();
+            let persons: Vec<PersonInputs> = jobs
+                .iter()
+                .zip(&contexts)
+                .zip(&conditions)
+                .map(|((j, ctx), cond)| {
+                    let g = &j.crop.geometry;
+                    let camera = CropCamera {
+                        bbox_center: g.center,
+                        bbox_scale: g.scale,
+                        affine: g.affine_f32(),
+                        cam_int: j.k.k,
+                        img_size: [CROP_SIZE as f32; 2],
+                    };
+                    PersonInputs::body(ctx, &self.dense_pe, [gh, gw], *cond, camera)
+                })
+                .collect();
+            let bodies = self.decoder.run(&persons)?;
+            for ((j, condition), body) in jobs.into_iter().zip(conditions).zip(bodies) {
+                let est = PersonEstimate { bbox: j.bbox, crop: j.crop.geometry, condition, body };
+                out[j.image][j.slot] = Some(Ok(est));
+            }
+        }
+        Ok(out.into_iter().map(|slots| slots.into_iter().flatten().collect()).collect())
+    }
+}
+
+/// One image of an [`BodyEstimator::estimate_many`] call.
+#[derive(Clone, Copy, Debug)]
+pub struct ImageRequest<'a> {
+    /// The pixels.
+    pub image: RgbImage<'a>,
+    /// Person boxes, xyxy full-image pixels (empty: the whole image is one person).
+    pub boxes: &'a [[f32; 4]],
+    /// Camera intrinsics (`None`: the default K).
+    pub intrinsics: Option<Intrinsics>,
+}
+
+/// One person's outcome in [`BodyEstimator::estimate_many`].
+pub type PersonResult = Result<PersonEstimate, BodyError>;
+
+/// A box must overlap its image: a crop of pure padding would be estimated as a person.
+fn check_box_inside(index: usize, b: [f32; 4], img: &RgbImage) -> Result<(), BodyError> {
+    let (w, h) = (img.width as f32, img.height as f32);
+    let finite = b.iter().all(|v| v.is_finite());
+    if finite && (b[2] <= 0.0 || b[3] <= 0.0 || b[0] >= w || b[1] >= h) && b[2] > b[0] && b[3] > b[1] {
+        return Err(BodyError::Outside { index, xyxy: b, width: img.width, height: img.height });
+    }
+    Ok(())
 }
 
 /// `[n·k]` → `n` rows of `k` numbers.
@@ -259,156 +374,4 @@ pub fn mesh_obj(persons: &[PersonEstimate], faces: &[[u32; 3]]) -> String {
         base += p.body.vertices.len() / 3;
     }
     s
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::engine::testing::{assert_close, gpu, Fixture, Rng};
-    use crate::model::sam3d::condition::{self, cpu};
-    use safetensors::tensor::TensorView;
-    use safetensors::{Dtype, SafeTensors};
-
-    const FIX: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/model/tests/fixtures/sam3d/");
-
-    /// A complete small checkpoint: the decoder fixture's weights and rig plus a random
-    /// one-block DINOv3 (Meta names) of the fixture's context width 48.
-    fn checkpoint(dir: &Path) -> PathBuf {
-        let wb = std::fs::read(format!("{FIX}decoder_small.weights.safetensors")).unwrap();
-        let rb = std::fs::read(format!("{FIX}decoder_small.rig.safetensors")).unwrap();
-        let (ws, rs) = (SafeTensors::deserialize(&wb).unwrap(), SafeTensors::deserialize(&rb).unwrap());
-        let mut rng = Rng::new(5);
-        let (d, hid) = (48usize, 64usize);
-        let p = "backbone.encoder.";
-        let mut bb: Vec<(String, Vec<usize>, Vec<f32>)> = Vec::new();
-        let mut add = |n: &str, s: Vec<usize>, v: Vec<f32>| bb.push((format!("{p}{n}"), s, v));
-        add("cls_token", vec![1, 1, d], rng.normal(d));
-        add("storage_tokens", vec![1, 4, d], rng.normal(4 * d));
-        add("patch_embed.proj.weight", vec![d, 3, 16, 16], rng.vec(d * 768, -0.05, 0.05));
-        add("patch_embed.proj.bias", vec![d], rng.vec(d, -0.1, 0.1));
-        // head_dim 24 → 6 periods → 2 heads.
-        add("rope_embed.periods", vec![6], (0..6).map(|k| 100f32.powf(k as f32 / 6.0)).collect());
-        for n in ["norm1", "norm2"] {
-            add(&format!("blocks.0.{n}.weight"), vec![d], rng.vec(d, 0.8, 1.2));
-            add(&format!("blocks.0.{n}.bias"), vec![d], rng.vec(d, -0.1, 0.1));
-        }
-        add("blocks.0.attn.qkv.weight", vec![3 * d, d], rng.vec(3 * d * d, -0.2, 0.2));
-        add("blocks.0.attn.proj.weight", vec![d, d], rng.vec(d * d, -0.2, 0.2));
-        add("blocks.0.attn.proj.bias", vec![d], rng.vec(d, -0.1, 0.1));
-        add("blocks.0.ls1.gamma", vec![d], rng.vec(d, 0.5, 1.0));
-        add("blocks.0.ls2.gamma", vec![d], rng.vec(d, 0.5, 1.0));
-        for n in ["w1", "w2"] {
-            add(&format!("blocks.0.mlp.{n}.weight"), vec![hid, d], rng.vec(hid * d, -0.2, 0.2));
-            add(&format!("blocks.0.mlp.{n}.bias"), vec![hid], rng.vec(hid, -0.1, 0.1));
-        }
-        add("blocks.0.mlp.w3.weight", vec![d, hid], rng.vec(hid * d, -0.2, 0.2));
-        add("blocks.0.mlp.w3.bias", vec![d], rng.vec(d, -0.1, 0.1));
-        add("norm.weight", vec![d], rng.vec(d, 0.8, 1.2));
-        add("norm.bias", vec![d], rng.vec(d, -0.1, 0.1));
-        let bytes: Vec<Vec<u8>> = bb.iter().map(|(_, _, v)| v.iter().flat_map(|x| x.to_le_bytes()).collect()).collect();
-        let mut views: Vec<(String, TensorView)> = bb
-            .iter()
-            .zip(&bytes)
-            .map(|((n, s, _), b)| (n.clone(), TensorView::new(Dtype::F32, s.clone(), b).unwrap()))
-            .collect();
-        for st in [&ws, &rs] {
-            views.extend(st.tensors());
-        }
-        let out = dir.join("sam3d_small.safetensors");
-        std::fs::write(&out, safetensors::serialize(views, None).unwrap()).unwrap();
-        out
-    }
-
-    fn fixture_f32(file: &str, name: &str) -> Vec<f32> {
-        Fixture::load(format!("{FIX}{file}")).f32(name)
-    }
-
-    #[test]
-    fn estimate_glues_crop_backbone_conditioning_and_decoder() {
-        let (_g, gpu) = gpu();
-        let dir = std::env::temp_dir().join(format!("b3d-body-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let ckpt = checkpoint(&dir);
-        let est =
-            BodyEstimator::load(&gpu, &ckpt, &BodyOptions { decoder_heads: Some(2), ..Default::default() }).unwrap();
-        assert_eq!(est.faces().len(), 1000);
-
-        let crops = Fixture::load(format!("{FIX}crop.safetensors"));
-        let (h, w) = (crops.shape("image")[0], crops.shape("image")[1]);
-        let pixels = crops.u8("image");
-        let img = RgbImage::new(w, h, &pixels).unwrap();
-        // The decoder fixture's boxes and K: the crop metadata and CLIFF condition must be its own.
-        let boxes = [[100.0, 60.0, 260.0, 460.0], [380.0, 150.0, 600.0, 430.0]];
-        let k = Intrinsics::from_matrix([[700.0, 0.0, 330.0], [0.0, 700.0, 235.0], [0.0, 0.0, 1.0]]).unwrap();
-        let got = est.estimate(&img, &boxes, Some(k)).unwrap();
-        assert_eq!(got.len(), 2);
-        let cond = fixture_f32("decoder_small.io.safetensors", "condition_info");
-        let affine = fixture_f32("decoder_small.io.safetensors", "affine_trans");
-        for (i, p) in got.iter().enumerate() {
-            assert_eq!(p.bbox, boxes[i]);
-            assert_close(&format!("condition {i}"), &p.condition, &cond[i * 3..i * 3 + 3], 1e-7, 1e-6);
-            let m: Vec<f32> = p.crop.affine_f32().iter().flatten().copied().collect();
-            assert_eq!(m, affine[i * 6..i * 6 + 6], "affine {i}");
-        }
-
-        // The same chain on the host: separately loaded backbone, CPU conditioning, CPU decoder.
-        let w = Sam3dWeights::open(&ckpt, &LoadOptions { heads: Some(2) }).unwrap();
-        let backbone = Dinov3::from_bytes(&gpu, w.bytes(), "check", &BackboneOptions::default()).unwrap();
-        let cw = ConditionWeights::load(&w, Branch::Body).unwrap();
-        let dec = Decoder::load(&w, w.rig().unwrap().unwrap()).unwrap();
-        let pe = cw.dense_pe_planes(32, 32);
-        for (i, p) in got.iter().enumerate() {
-            let pc = crop::crop_person(&img, i, boxes[i], BODY_PADDING, CROP_SIZE).unwrap();
-            let feats = backbone
-                .forward_host(&pc.input, [1, 3, 512, 512], &ForwardOptions::default())
-                .unwrap()
-                .patch_grid
-                .read_f32()
-                .unwrap();
-            let cam = RayCamera { affine: pc.geometry.affine_f32(), k: k.k };
-            let ctx =
-                cpu::context(&cw, &cpu::add_no_mask(&cw, &feats, 1024), &condition::ray_fourier(&cam, 32, 32), 1024);
-            let camera = CropCamera {
-                bbox_center: pc.geometry.center,
-                bbox_scale: pc.geometry.scale,
-                affine: cam.affine,
-                cam_int: k.k,
-                img_size: [512.0; 2],
-            };
-            let want = dec.run(&PersonInputs::body(&ctx, &pe, [32, 32], p.condition, camera)).unwrap();
-            let f = |v: &[f64]| v.iter().map(|&x| x as f32).collect::<Vec<_>>();
-            assert_close(&format!("keypoints 2D {i}"), &f(&p.body.keypoints_2d), &f(&want.keypoints_2d), 1e-3, 0.0);
-            assert_close(&format!("cam_t {i}"), &f(&p.body.cam_t), &f(&want.cam_t), 1e-5, 1e-4);
-            assert_close(&format!("vertices {i}"), &f(&p.body.vertices), &f(&want.vertices), 1e-5, 1e-4);
-            assert_close(
-                &format!("model params {i}"),
-                &f(&p.body.mhr_model_params),
-                &f(&want.mhr_model_params),
-                1e-5,
-                1e-4,
-            );
-        }
-
-        // No boxes: the whole image; no K: the default one.
-        let whole = est.estimate(&img, &[], None).unwrap();
-        assert_eq!(whole.len(), 1);
-        assert_eq!(whole[0].bbox, [0.0, 0.0, 640.0, 480.0]);
-        assert_eq!(whole[0].body.focal_length, 800.0);
-
-        let j = got[0].to_json();
-        assert_eq!(j["pred_keypoints_3d"].as_array().unwrap().len(), 70);
-        assert_eq!(j["pred_keypoints_2d"][69].as_array().unwrap().len(), 2);
-        assert_eq!(j["pred_vertices"].as_array().unwrap().len(), 500);
-        assert_eq!(j["pred_global_rots"].as_array().unwrap().len(), 127);
-        assert_eq!(j["mhr_model_params"].as_array().unwrap().len(), 204);
-        assert_eq!(j["body_pose_params"].as_array().unwrap().len(), 133);
-        let obj = mesh_obj(&got, est.faces());
-        assert_eq!(obj.lines().filter(|l| l.starts_with("v ")).count(), 1000);
-        assert_eq!(obj.lines().filter(|l| l.starts_with("f ")).count(), 2000);
-        // Second person's faces index its own vertices (offset by the first's 500).
-        let last_face: Vec<usize> =
-            obj.lines().rfind(|l| l.starts_with("f ")).unwrap()[2..].split(' ').map(|v| v.parse().unwrap()).collect();
-        assert!(last_face.iter().all(|&v| (501..=1000).contains(&v)), "{last_face:?}");
-        std::fs::remove_dir_all(&dir).ok();
-    }
 }

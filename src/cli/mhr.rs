@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use super::PrecisionArg;
+use super::{numbers, PrecisionArg};
 use anyhow::{bail, Context};
 use b3d_wgpu::body::{mesh_obj, BodyEstimator, BodyOptions};
 use b3d_wgpu::ik::io::OutputSet;
@@ -44,22 +44,6 @@ pub struct Args {
     max_image_pixels: u64,
 }
 
-/// `n` comma-separated finite numbers.
-fn numbers<const N: usize>(what: &str, s: &str) -> anyhow::Result<[f32; N]> {
-    let v: Vec<f32> = s
-        .split(',')
-        .map(|p| p.trim().parse::<f32>().with_context(|| format!("{what} `{s}`: `{p}` is not a number")))
-        .collect::<anyhow::Result<_>>()?;
-    let arr: [f32; N] = v
-        .as_slice()
-        .try_into()
-        .map_err(|_| anyhow::anyhow!("{what} `{s}`: expected {N} comma-separated numbers, got {}", v.len()))?;
-    if arr.iter().any(|x| !x.is_finite()) {
-        bail!("{what} `{s}`: every number must be finite");
-    }
-    Ok(arr)
-}
-
 fn with_suffix(image: &Path, suffix: &str) -> PathBuf {
     let mut s = image.as_os_str().to_owned();
     s.push(suffix);
@@ -95,7 +79,8 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
     let gpu = b3d_wgpu::open_gpu(adapter).context("opening a GPU")?;
     let precision = args.precision.into();
     let t0 = Instant::now();
-    let opts = BodyOptions { rig: args.rig.clone(), decoder_heads: args.heads, backbone_precision: precision };
+    let opts =
+        BodyOptions { rig: args.rig.clone(), decoder_heads: args.heads, backbone_precision: precision, ..Default::default() };
     let est = BodyEstimator::load(&gpu, &args.weights, &opts)
         .with_context(|| format!("loading SAM-3D-Body from {}", args.weights.display()))?;
     println!("loaded {} on {} ({:.1} s)", est.file(), gpu.info().name, t0.elapsed().as_secs_f64());

@@ -1,5 +1,7 @@
 //! One module per subcommand: its clap arguments and its `run`.
 
+use anyhow::{bail, Context};
+
 pub mod backbone;
 pub mod eval;
 pub mod fit;
@@ -26,4 +28,20 @@ impl From<PrecisionArg> for b3d_wgpu::model::dinov3::Precision {
             PrecisionArg::F16 => Self::F16,
         }
     }
+}
+
+/// `n` comma-separated finite numbers.
+pub fn numbers<const N: usize>(what: &str, s: &str) -> anyhow::Result<[f32; N]> {
+    let v: Vec<f32> = s
+        .split(',')
+        .map(|p| p.trim().parse::<f32>().with_context(|| format!("{what} `{s}`: `{p}` is not a number")))
+        .collect::<anyhow::Result<_>>()?;
+    let arr: [f32; N] = v
+        .as_slice()
+        .try_into()
+        .map_err(|_| anyhow::anyhow!("{what} `{s}`: expected {N} comma-separated numbers, got {}", v.len()))?;
+    if arr.iter().any(|x| !x.is_finite()) {
+        bail!("{what} `{s}`: every number must be finite");
+    }
+    Ok(arr)
 }
