@@ -8,6 +8,7 @@
 
 pub use b3d_engine as engine;
 pub mod dinov3;
+pub mod marker_map;
 pub mod mhr;
 pub mod sam3d;
 pub mod weights;
