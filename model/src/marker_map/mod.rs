@@ -343,12 +343,12 @@ impl MarkerMap {
                     };
                     return Err(MapError::Markers { reason });
                 }
-                None => return Err(MapError::Markers {
-                    reason: format!(
-                        "marker `{want}` (position {k} of the body model) is missing: the map ends after {} markers",
-                        self.entries.len()
-                    ),
-                }),
+                None => {
+                    let n = self.entries.len();
+                    let reason =
+                        format!("marker `{want}` (position {k} of the body model) is missing: the map ends after {n}");
+                    return Err(MapError::Markers { reason });
+                }
             }
         }
         if let Some(extra) = self.entries.get(names.len()) {
