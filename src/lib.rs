@@ -21,6 +21,7 @@ pub use b3d_ik::{fit, markers};
 pub mod fit_plot;
 pub mod image_input;
 pub mod metrics;
+pub mod overlay;
 // Tensor files go through the model crate's weights reader, so they come with `model`.
 #[cfg(feature = "model")]
 pub mod tensorio;
