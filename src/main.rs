@@ -28,6 +28,8 @@ enum Command {
     Backbone(cli::backbone::Args),
     /// SAM-3D-Body "body" estimate (MHR parameters, keypoints, mesh) of the persons in a photo.
     Mhr(cli::mhr::Args),
+    /// Biomechanical head: pose tokens + MHR pose -> B3D-99 qpos, scales, offsets (or `head init`).
+    Head(cli::head::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -39,5 +41,6 @@ fn main() -> anyhow::Result<()> {
         Command::Fk(a) => cli::fk::run(a, cli.adapter.clone()),
         Command::Backbone(a) => cli::backbone::run(a, cli.adapter.clone()),
         Command::Mhr(a) => cli::mhr::run(a, cli.adapter.clone()),
+        Command::Head(a) => cli::head::run(a, cli.adapter.clone()),
     }
 }

@@ -4,6 +4,7 @@ pub mod backbone;
 pub mod eval;
 pub mod fit;
 pub mod fk;
+pub mod head;
 pub mod info;
 pub mod mhr;
 
