@@ -28,6 +28,9 @@ pub mod tensorio;
 // The image pipeline needs the networks; the browser build (web/, fits only) has no `model`.
 #[cfg(feature = "model")]
 pub mod body;
+// Photo → B3D-99: SAM-3D-Body, the marker map, the biomechanical head and the IK.
+#[cfg(feature = "model")]
+pub mod pipeline;
 
 /// Open a GPU for the pipeline, honouring `B3D_ADAPTER`, `B3D_LIMITS` and `WGPU_BACKEND`.
 #[cfg(not(target_arch = "wasm32"))]

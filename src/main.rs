@@ -26,6 +26,8 @@ enum Command {
     Fk(cli::fk::Args),
     /// Run a DINOv3 ViT backbone on an image or pixel_values and write its tokens.
     Backbone(cli::backbone::Args),
+    /// Photos to B3D-99 joint angles, scales and markers per person (SAM-3D-Body, head, IK).
+    Infer(cli::infer::Args),
     /// SAM-3D-Body "body" estimate (MHR parameters, keypoints, mesh) of the persons in a photo.
     Mhr(cli::mhr::Args),
     /// Biomechanical head: pose tokens + MHR pose -> B3D-99 qpos, scales, offsets (or `head init`).
@@ -42,5 +44,6 @@ fn main() -> anyhow::Result<()> {
         Command::Backbone(a) => cli::backbone::run(a, cli.adapter.clone()),
         Command::Mhr(a) => cli::mhr::run(a, cli.adapter.clone()),
         Command::Head(a) => cli::head::run(a, cli.adapter.clone()),
+        Command::Infer(a) => cli::infer::run(a, cli.adapter.clone()),
     }
 }

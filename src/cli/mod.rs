@@ -7,6 +7,7 @@ pub mod eval;
 pub mod fit;
 pub mod fk;
 pub mod head;
+pub mod infer;
 pub mod info;
 pub mod mhr;
 

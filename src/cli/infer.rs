@@ -1,0 +1,460 @@
+//! `b3d-wgpu infer`: photos → B3D-99 joint angles, scales and markers per person
+//! (docs/infer.md): per image a JSON, the MHR mesh and an overlay; per folder or list of frames
+//! also a `.mot` and the waveform PNG of the first (or `--person`) person.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use super::{numbers, PrecisionArg};
+use anyhow::{bail, Context};
+use b3d_wgpu::body::{mesh_obj, BodyOptions, ImageRequest};
+use b3d_wgpu::fit::FitResult;
+use b3d_wgpu::ik::b3d99::B3d99;
+use b3d_wgpu::ik::io::OutputSet;
+use b3d_wgpu::ik::lm::Solution;
+use b3d_wgpu::markers::{MatchKind, NameMap};
+use b3d_wgpu::model::sam3d::crop::{Intrinsics, RgbImage};
+use b3d_wgpu::pipeline::{IkDevice, Mode, PersonOutcome, Pipeline, PipelineOptions};
+
+/// Arguments of `infer`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// Images (PNG, JPEG), folders of images (sorted by name: one sequence each) or `.txt`
+    /// lists of image paths (one per line, relative to the list; one sequence each).
+    #[arg(required = true)]
+    inputs: Vec<PathBuf>,
+    /// SAM-3D-Body checkpoint (.safetensors: tools/convert_sam3d.py output or Comfy-Org's file).
+    #[arg(long)]
+    weights: PathBuf,
+    /// MHR rig (.safetensors) when the checkpoint has no `mhr.*` tensors.
+    #[arg(long)]
+    rig: Option<PathBuf>,
+    /// Biomechanical head weights (.safetensors, `format = b3d-head`).
+    #[arg(long)]
+    head: Option<PathBuf>,
+    /// head (feed-forward), head+ik (warm IK from the head) or ik (cold IK on the MHR markers,
+    /// no head needed); default head+ik with --head, else ik.
+    #[arg(long)]
+    mode: Option<Mode>,
+    /// Person box `x0,y0,x1,y1` in image pixels, for every image without an entry in --boxes;
+    /// repeat for several persons (default: the whole image is one person).
+    #[arg(long, value_name = "X0,Y0,X1,Y1")]
+    bbox: Vec<String>,
+    /// JSON object: image file name (or path as given) → list of `[x0, y0, x1, y1]` boxes.
+    #[arg(long)]
+    boxes: Option<PathBuf>,
+    /// Intrinsics `fx,fy,cx,cy` in image pixels (default: focal = image diagonal, centred).
+    #[arg(long, value_name = "FX,FY,CX,CY")]
+    intrinsics: Option<String>,
+    /// MHR→B3D-99 marker map (default: the built-in one, docs/marker_map.md).
+    #[arg(long)]
+    mapping: Option<PathBuf>,
+    /// Output folder.
+    #[arg(long)]
+    out: PathBuf,
+    /// Person (box index) whose angles go into a sequence's `.mot` and plot.
+    #[arg(long, default_value_t = 0)]
+    person: usize,
+    /// Frame rate of a sequence (the `.mot` time column).
+    #[arg(long, default_value_t = 30.0)]
+    fps: f64,
+    /// Images per pipeline call (their crops share backbone passes, their persons one LM batch).
+    #[arg(long, default_value_t = 4)]
+    batch: usize,
+    /// LM iterations of the three IK stages `N1,N2,N3` (default: 100,100,100 warm for head+ik,
+    /// 133,133,134 cold for ik).
+    #[arg(long, value_name = "N1,N2,N3")]
+    iterations: Option<String>,
+    /// Run the IK on the CPU (f64 reference) instead of the GPU.
+    #[arg(long)]
+    cpu_ik: bool,
+    /// Decoder attention heads, for checkpoints whose head width is not 64.
+    #[arg(long)]
+    heads: Option<usize>,
+    /// Backbone weight matrices on the device: auto (f16 for 16-bit files), f32 or f16.
+    #[arg(long, value_enum, default_value_t = PrecisionArg::Auto)]
+    precision: PrecisionArg,
+    /// Largest photo in pixels (width × height), checked from the header before decoding.
+    #[arg(long, default_value_t = b3d_wgpu::image_input::DEFAULT_MAX_PIXELS)]
+    max_image_pixels: u64,
+}
+
+/// One image to process.
+struct Frame {
+    path: PathBuf,
+    /// Output stem, unique within the run.
+    stem: String,
+}
+
+/// A folder or list of frames.
+struct Sequence {
+    name: String,
+    frames: Vec<usize>,
+}
+
+fn is_image(p: &Path) -> bool {
+    p.extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| matches!(e.to_ascii_lowercase().as_str(), "png" | "jpg" | "jpeg"))
+}
+
+fn stem_of(p: &Path) -> String {
+    p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "image".into())
+}
+
+/// Expand folders and lists into frames, with unique output stems.
+fn expand(inputs: &[PathBuf]) -> anyhow::Result<(Vec<Frame>, Vec<Sequence>)> {
+    let mut paths: Vec<(PathBuf, Option<usize>)> = Vec::new();
+    let mut seqs: Vec<Sequence> = Vec::new();
+    for input in inputs {
+        let listed: Option<Vec<PathBuf>> = if input.is_dir() {
+            let mut v: Vec<PathBuf> = std::fs::read_dir(input)
+                .with_context(|| format!("reading the folder {}", input.display()))?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| p.is_file() && is_image(p))
+                .collect();
+            v.sort();
+            if v.is_empty() {
+                bail!("{}: the folder holds no .png, .jpg or .jpeg image", input.display());
+            }
+            Some(v)
+        } else if input.extension().is_some_and(|e| e.eq_ignore_ascii_case("txt")) {
+            let text =
+                std::fs::read_to_string(input).with_context(|| format!("reading the list {}", input.display()))?;
+            let base = input.parent().unwrap_or(Path::new(""));
+            let v: Vec<PathBuf> = text
+                .lines()
+                .map(str::trim)
+                .filter(|l| !l.is_empty() && !l.starts_with('#'))
+                .map(|l| if Path::new(l).is_absolute() { PathBuf::from(l) } else { base.join(l) })
+                .collect();
+            if v.is_empty() {
+                bail!("{}: the list names no image", input.display());
+            }
+            Some(v)
+        } else {
+            None
+        };
+        match listed {
+            Some(v) => {
+                let s = seqs.len();
+                seqs.push(Sequence { name: stem_of(input), frames: Vec::new() });
+                paths.extend(v.into_iter().map(|p| (p, Some(s))));
+            }
+            None => paths.push((input.clone(), None)),
+        }
+    }
+    let mut used: HashMap<String, usize> = HashMap::new();
+    let mut frames = Vec::with_capacity(paths.len());
+    for (path, sequence) in paths {
+        let base = stem_of(&path);
+        let n = used.entry(base.clone()).or_insert(0);
+        *n += 1;
+        // Two frames with one file name (from two folders) would overwrite each other's outputs.
+        let stem = if *n == 1 { base } else { format!("{base}-{n}") };
+        if let Some(s) = sequence {
+            seqs[s].frames.push(frames.len());
+        }
+        frames.push(Frame { path, stem });
+    }
+    for s in &mut seqs {
+        let n = used.entry(s.name.clone()).or_insert(0);
+        *n += 1;
+        if *n > 1 {
+            s.name = format!("{}-{n}", s.name);
+        }
+    }
+    Ok((frames, seqs))
+}
+
+/// The boxes file: image name (or path as given) → boxes.
+fn read_boxes(path: &Path) -> anyhow::Result<HashMap<String, Vec<[f32; 4]>>> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let v: BTreeMap<String, Vec<Vec<f64>>> = serde_json::from_str(&text).with_context(|| {
+        format!("{}: expected a JSON object of image name → list of [x0, y0, x1, y1] boxes", path.display())
+    })?;
+    let mut out = HashMap::new();
+    for (name, boxes) in v {
+        let mut bs = Vec::with_capacity(boxes.len());
+        for (i, b) in boxes.iter().enumerate() {
+            let arr: [f64; 4] = b.as_slice().try_into().map_err(|_| {
+                anyhow::anyhow!(
+                    "{}: `{name}` box {i} has {} numbers, expected 4 (x0, y0, x1, y1)",
+                    path.display(),
+                    b.len()
+                )
+            })?;
+            if arr.iter().any(|x| !x.is_finite()) {
+                bail!("{}: `{name}` box {i} has a non-finite coordinate", path.display());
+            }
+            bs.push(arr.map(|x| x as f32));
+        }
+        out.insert(name, bs);
+    }
+    Ok(out)
+}
+
+/// What happened to one person, for the summary.
+struct Failure {
+    what: String,
+    why: String,
+}
+
+/// Load, process every frame, write the outputs; non-zero exit if anything failed.
+pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
+    let cli_boxes: Vec<[f32; 4]> =
+        args.bbox.iter().map(|b| numbers::<4>("--bbox", b)).collect::<anyhow::Result<_>>()?;
+    let file_boxes = args.boxes.as_deref().map(read_boxes).transpose()?.unwrap_or_default();
+    let k_given = match &args.intrinsics {
+        Some(s) => {
+            let [fx, fy, cx, cy] = numbers::<4>("--intrinsics", s)?;
+            Some(Intrinsics::from_matrix([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])?)
+        }
+        None => None,
+    };
+    if !(args.fps.is_finite() && args.fps > 0.0) {
+        bail!("--fps {}: expected a positive frame rate", args.fps);
+    }
+    let iterations = match &args.iterations {
+        Some(s) => {
+            let v: Vec<usize> = s
+                .split(',')
+                .map(|p| p.trim().parse::<usize>().with_context(|| format!("--iterations `{s}`: `{p}` is not a count")))
+                .collect::<anyhow::Result<_>>()?;
+            if v.len() != 3 {
+                bail!("--iterations `{s}`: expected 3 comma-separated counts (one per stage), got {}", v.len());
+            }
+            Some(v)
+        }
+        None => None,
+    };
+    let (frames, seqs) = expand(&args.inputs)?;
+    // The folder is checked (and a dead run's leftovers recovered) before the model loads.
+    drop(OutputSet::begin(&args.out).with_context(|| format!("--out {}", args.out.display()))?);
+
+    let gpu = b3d_wgpu::open_gpu(adapter).context("opening a GPU")?;
+    let t0 = Instant::now();
+    let opts = PipelineOptions {
+        body: BodyOptions {
+            rig: args.rig.clone(),
+            decoder_heads: args.heads,
+            backbone_precision: args.precision.into(),
+            ..Default::default()
+        },
+        head: args.head.clone(),
+        mapping: args.mapping.clone(),
+        mode: args.mode,
+        ik_device: if args.cpu_ik { IkDevice::Cpu } else { IkDevice::Gpu },
+        ..Default::default()
+    };
+    let opts = match &iterations {
+        Some(n) => PipelineOptions { warm: opts.warm.with_iterations(n), cold: opts.cold.with_iterations(n), ..opts },
+        None => opts,
+    };
+    let pipe = Pipeline::load(&gpu, &args.weights, &opts).with_context(|| {
+        format!(
+            "loading SAM-3D-Body from {}{}",
+            args.weights.display(),
+            args.head.as_ref().map(|h| format!(" and the head from {}", h.display())).unwrap_or_default()
+        )
+    })?;
+    println!(
+        "loaded {} on {} ({:.1} s); mode {}{}",
+        pipe.body().file(),
+        gpu.info().name,
+        t0.elapsed().as_secs_f64(),
+        pipe.mode(),
+        if args.mode.is_none() && args.head.is_none() { " (no --head given)" } else { "" }
+    );
+
+    let bar = indicatif::ProgressBar::new(frames.len() as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} images ({eta})")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let mut failures: Vec<Failure> = Vec::new();
+    let mut persons_ok = 0usize;
+    // Per frame, the solution of the sequence person (for the .mot).
+    let mut seq_rows: Vec<Option<Solution>> = vec![None; frames.len()];
+    let limits = b3d_wgpu::image_input::ImageLimits { max_pixels: args.max_image_pixels };
+    let ids: Vec<usize> = (0..frames.len()).collect();
+    for chunk in ids.chunks(args.batch.max(1)) {
+        let mut loaded: Vec<(usize, image::RgbImage, Vec<[f32; 4]>)> = Vec::new();
+        for &i in chunk {
+            let f = &frames[i];
+            match b3d_wgpu::image_input::read_rgb8(&f.path, &limits) {
+                Ok(img) => {
+                    let name = f.path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+                    let given = f.path.display().to_string();
+                    let boxes = file_boxes
+                        .get(&name)
+                        .or_else(|| file_boxes.get(&given))
+                        .cloned()
+                        .unwrap_or_else(|| cli_boxes.clone());
+                    loaded.push((i, img, boxes));
+                }
+                Err(e) => {
+                    bar.println(format!("skipped {}: {e}", f.path.display()));
+                    failures.push(Failure { what: f.path.display().to_string(), why: e.to_string() });
+                    bar.inc(1);
+                }
+            }
+        }
+        if loaded.is_empty() {
+            continue;
+        }
+        let rgbs: Vec<RgbImage> = loaded
+            .iter()
+            .map(|(_, img, _)| RgbImage::new(img.width() as usize, img.height() as usize, img.as_raw()))
+            .collect::<Result<_, _>>()?;
+        let requests: Vec<ImageRequest> = loaded
+            .iter()
+            .zip(&rgbs)
+            .map(|((_, _, boxes), rgb)| ImageRequest { image: *rgb, boxes, intrinsics: k_given })
+            .collect();
+        let results = pipe.run(&requests).context("running the pipeline")?;
+        for ((i, img, boxes), persons) in loaded.iter().zip(results) {
+            let f = &frames[*i];
+            let k = k_given.unwrap_or_else(|| Intrinsics::default_for(img.width() as usize, img.height() as usize));
+            for (j, p) in persons.iter().enumerate() {
+                match p {
+                    Ok(r) => {
+                        persons_ok += 1;
+                        for n in &r.notes {
+                            bar.println(format!("{} person {j}: {n}", f.path.display()));
+                        }
+                    }
+                    Err(e) => {
+                        bar.println(format!("{} person {j}: failed: {e}", f.path.display()));
+                        failures.push(Failure { what: format!("{} person {j}", f.path.display()), why: e.to_string() });
+                    }
+                }
+            }
+            if let Some(Ok(r)) = persons.get(args.person) {
+                seq_rows[*i] = Some(r.fitted.solution.clone());
+            }
+            if let Err(e) = write_image(args, &pipe, f, img, boxes.is_empty(), &k, k_given.is_some(), &persons) {
+                bar.println(format!("{}: outputs not written: {e:#}", f.path.display()));
+                failures.push(Failure { what: f.path.display().to_string(), why: format!("{e:#}") });
+            }
+            bar.inc(1);
+        }
+    }
+    bar.finish_and_clear();
+
+    for s in &seqs {
+        if let Err(e) = write_sequence(args, s, &seq_rows) {
+            failures.push(Failure { what: format!("sequence {}", s.name), why: format!("{e:#}") });
+        }
+    }
+    println!(
+        "{} image(s), {} person(s) processed in {:.1} s; outputs in {}",
+        frames.len(),
+        persons_ok,
+        t0.elapsed().as_secs_f64(),
+        args.out.display()
+    );
+    if !failures.is_empty() {
+        let list: Vec<String> = failures.iter().map(|f| format!("  {}: {}", f.what, f.why)).collect();
+        bail!("{} failure(s):\n{}", failures.len(), list.join("\n"));
+    }
+    Ok(())
+}
+
+/// `<stem>.b3d.json`, `<stem>.obj`, `<stem>.overlay.png`, published together.
+#[allow(clippy::too_many_arguments)]
+fn write_image(
+    args: &Args,
+    pipe: &Pipeline,
+    f: &Frame,
+    img: &image::RgbImage,
+    whole_image: bool,
+    k: &Intrinsics,
+    k_given: bool,
+    persons: &[PersonOutcome],
+) -> anyhow::Result<()> {
+    let mut set = OutputSet::begin(&args.out)?;
+    let kk = [k.k[0][0] as f64, k.k[1][1] as f64, k.k[0][2] as f64, k.k[1][2] as f64];
+    let doc = serde_json::json!({
+        "image": f.path.display().to_string(),
+        "image_size": [img.width(), img.height()],
+        "weights": args.weights.display().to_string(),
+        "head": args.head.as_ref().map(|h| h.display().to_string()),
+        "mode": pipe.mode().name(),
+        "intrinsics": { "fx": kk[0], "fy": kk[1], "cx": kk[2], "cy": kk[3], "source": if k_given { "given" } else { "default: focal = image diagonal, principal point at the centre" } },
+        "frame": "positions in metres; origin at the camera centre, x right, y forward (away from the camera), z up (docs/infer.md#frame)",
+        "angle_units": "degrees",
+        "persons": persons.iter().enumerate().map(|(j, p)| match p {
+            Ok(r) => { let mut v = r.to_json(whole_image); v["index"] = j.into(); v }
+            Err(e) => serde_json::json!({ "index": j, "error": e.to_string() }),
+        }).collect::<Vec<_>>(),
+    });
+    set.add(&format!("{}.b3d.json", f.stem), &serde_json::to_vec_pretty(&doc)?)?;
+    let ok: Vec<_> = persons.iter().filter_map(|p| p.as_ref().ok()).collect();
+    let estimates: Vec<_> = ok.iter().map(|r| r.mhr.clone()).collect();
+    set.add(&format!("{}.obj", f.stem), mesh_obj(&estimates, pipe.body().faces()).as_bytes())?;
+    let mut canvas = img.clone();
+    for r in &ok {
+        canvas = b3d_wgpu::overlay::draw(&canvas, kk, &r.overlay_layers());
+    }
+    let mut png = Vec::new();
+    canvas.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)?;
+    set.add(&format!("{}.overlay.png", f.stem), &png)?;
+    set.publish()?;
+    Ok(())
+}
+
+/// `<sequence>.mot` and `<sequence>.png` over the frames where the sequence person was fitted.
+fn write_sequence(args: &Args, s: &Sequence, rows: &[Option<Solution>]) -> anyhow::Result<()> {
+    let b = B3d99::get();
+    let mut times = Vec::new();
+    let mut sols = Vec::new();
+    for (n, &i) in s.frames.iter().enumerate() {
+        if let Some(sol) = &rows[i] {
+            times.push(n as f64 / args.fps);
+            sols.push(sol.clone());
+        }
+    }
+    if sols.is_empty() {
+        bail!("no frame of {} has a result for person {}: no .mot written", s.name, args.person);
+    }
+    let skipped = s.frames.len() - sols.len();
+    let nm = b.marker_names.len();
+    let mut notes = Vec::new();
+    if skipped > 0 {
+        notes.push(format!(
+            "{skipped} of {} frames have no result for person {} and are left out",
+            s.frames.len(),
+            args.person
+        ));
+    }
+    let fit = FitResult {
+        times,
+        frames: sols,
+        shared: None,
+        names: NameMap {
+            index: (0..nm).map(Some).collect(),
+            kind: vec![Some(MatchKind::Exact); nm],
+            unknown: Vec::new(),
+            duplicates: Vec::new(),
+            absent: Vec::new(),
+            n_targets: nm,
+        },
+        marker_names: b.marker_names.clone(),
+        marker_sites: b.marker_sites.clone(),
+        marker_bodies: b.marker_sites.iter().map(|&st| b.model.sites[st].body).collect(),
+        mot: Default::default(),
+        observability: Default::default(),
+        placement: None,
+        notes,
+    };
+    let mut set = OutputSet::begin(&args.out)?;
+    b3d_wgpu::fit::stage_mot(&fit, &mut set, &s.name)?;
+    b3d_wgpu::fit_plot::stage_png(&fit, &mut set, &s.name)?;
+    set.publish()?;
+    for n in &fit.notes {
+        println!("{}: {n}", s.name);
+    }
+    Ok(())
+}

@@ -1,0 +1,264 @@
+//! Photo → B3D-99 end to end (docs/infer.md) with tiny random weights: a SAM-3D-Body checkpoint
+//! of small widths (every stage), its 500-vertex rig with a marker map for it, and a random
+//! biomechanical head, on the shipped image `tests/fixtures/infer/figure.png`.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use b3d_wgpu::body::{BodyError, BodyOptions, ImageRequest};
+use b3d_wgpu::engine::testing::gpu;
+use b3d_wgpu::ik::lm::Config;
+use b3d_wgpu::model::biomech_head::{HeadConfig, HeadWeights};
+use b3d_wgpu::model::marker_map::MarkerMap;
+use b3d_wgpu::model::sam3d::crop::RgbImage;
+use b3d_wgpu::pipeline::{IkDevice, Mode, PersonOutcome, Pipeline, PipelineError, PipelineOptions};
+use common::tiny_sam3d::{checkpoint, token_dim};
+
+const IMAGE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/infer/figure.png");
+/// Vertices of the decoder fixture's rig.
+const RIG_VERTICES: usize = 500;
+
+struct Files {
+    dir: PathBuf,
+    sam3d: PathBuf,
+    head: PathBuf,
+    map: PathBuf,
+}
+
+fn files(tag: &str) -> Files {
+    let dir = std::env::temp_dir().join(format!("b3d-infer-{tag}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let sam3d = checkpoint(&dir);
+    let head = dir.join("head.safetensors");
+    HeadWeights::random(HeadConfig { token: token_dim(), hidden: 48 }, 7).save(&head).unwrap();
+    let map = dir.join("map.json");
+    MarkerMap::b3d99_default().remap_vertices(RIG_VERTICES).save(&map).unwrap();
+    Files { dir, sam3d, head, map }
+}
+
+/// Short schedules: the tests check directions (lower residuals), not convergence.
+fn options(f: &Files, mode: Mode, device: IkDevice) -> PipelineOptions {
+    PipelineOptions {
+        body: BodyOptions { decoder_heads: Some(2), ..Default::default() },
+        head: Some(f.head.clone()),
+        mapping: Some(f.map.clone()),
+        mode: Some(mode),
+        warm: Config::warm().with_iterations(&[8, 8, 8]),
+        cold: Config::cold().with_iterations(&[15, 15, 15]),
+        ik_device: device,
+    }
+}
+
+fn image() -> image::RgbImage {
+    image::open(IMAGE).unwrap().to_rgb8()
+}
+
+fn run(p: &Pipeline, img: &image::RgbImage, boxes: &[[f32; 4]]) -> Vec<PersonOutcome> {
+    let rgb = RgbImage::new(img.width() as usize, img.height() as usize, img.as_raw()).unwrap();
+    let mut out = p.run(&[ImageRequest { image: rgb, boxes, intrinsics: None }]).unwrap();
+    assert_eq!(out.len(), 1);
+    out.pop().unwrap()
+}
+
+#[test]
+fn every_mode_runs_and_the_ik_lowers_the_head_residual() {
+    let (_g, gpu) = gpu();
+    let f = files("modes");
+    let img = image();
+    let boxes = [[90.0, 30.0, 250.0, 390.0], [60.0, 20.0, 280.0, 395.0]];
+    let mut head_rms = Vec::new();
+    for (mode, device) in [(Mode::Head, IkDevice::Gpu), (Mode::HeadIk, IkDevice::Gpu), (Mode::Ik, IkDevice::Gpu)] {
+        let p = Pipeline::load(&gpu, &f.sam3d, &options(&f, mode, device)).unwrap();
+        assert_eq!(p.mode(), mode);
+        let a = run(&p, &img, &boxes);
+        assert_eq!(a.len(), 2, "{mode}");
+        for (j, r) in a.iter().enumerate() {
+            let r = r.as_ref().unwrap_or_else(|e| panic!("{mode} person {j}: {e}"));
+            let s = &r.fitted.solution.state;
+            assert_eq!(s.qpos.len(), 99);
+            assert_eq!(s.delta.len(), 14);
+            assert_eq!(r.targets.len(), 102);
+            assert_eq!(r.fitted.sites.len(), 102);
+            assert_eq!(r.fitted.angles.len(), b3d_wgpu::ik::angles::names().len());
+            assert!(r.fitted.solution.rms.is_finite() && r.fitted.solution.rms > 0.0, "{mode}");
+            assert!(r.fitted.angles.iter().all(|a| a.is_finite()), "{mode}");
+            let json = r.to_json(false);
+            assert_eq!(json["b3d99"]["markers"].as_array().unwrap().len(), 102);
+            assert_eq!(json["b3d99"]["joint_centres"].as_object().unwrap().len(), 19);
+            assert_eq!(json["b3d99"]["scale_groups"].as_object().unwrap().len(), 14);
+            assert!(json["b3d99"]["angles_deg"]["knee_flexion_r"].is_number(), "{json}");
+            match mode {
+                Mode::Head => {
+                    assert!(r.head.is_some());
+                    head_rms.push(r.fitted.solution.rms);
+                }
+                Mode::HeadIk => {
+                    // The warm IK starts at the head's answer and never ends above it: checked
+                    // on the solver's own result (a kept head answer would leave a note).
+                    let h = r.head.as_ref().unwrap();
+                    assert_eq!(h.solution.rms, head_rms[j], "head evaluation differs between modes");
+                    assert!(r.notes.is_empty(), "{:?}", r.notes);
+                    assert!(
+                        r.fitted.solution.cost <= h.solution.cost,
+                        "{} > {}",
+                        r.fitted.solution.cost,
+                        h.solution.cost
+                    );
+                    assert!(
+                        r.fitted.solution.rms < h.solution.rms,
+                        "head+ik {} vs head {}",
+                        r.fitted.solution.rms,
+                        h.solution.rms
+                    );
+                }
+                Mode::Ik => {
+                    assert!(r.head.is_none());
+                    assert!(
+                        r.fitted.solution.rms < head_rms[j],
+                        "ik {} vs head {}",
+                        r.fitted.solution.rms,
+                        head_rms[j]
+                    );
+                }
+            }
+        }
+        // Bit-identical on a second run.
+        let b = run(&p, &img, &boxes);
+        for (x, y) in a.iter().zip(&b) {
+            let (x, y) = (x.as_ref().unwrap(), y.as_ref().unwrap());
+            assert_eq!(x.to_json(false).to_string(), y.to_json(false).to_string(), "{mode}: runs differ");
+        }
+    }
+    std::fs::remove_dir_all(&f.dir).ok();
+}
+
+#[test]
+fn the_cpu_and_gpu_ik_agree() {
+    let (_g, gpu) = gpu();
+    let f = files("devices");
+    let img = image();
+    let rms: Vec<f64> = [IkDevice::Gpu, IkDevice::Cpu]
+        .into_iter()
+        .map(|d| {
+            let p = Pipeline::load(&gpu, &f.sam3d, &options(&f, Mode::HeadIk, d)).unwrap();
+            run(&p, &img, &[]).remove(0).unwrap().fitted.solution.rms
+        })
+        .collect();
+    // f32 on the device, f64 on the host, the same schedule: the same basin to a millimetre.
+    assert!((rms[0] - rms[1]).abs() < 1e-3, "gpu {} vs cpu {}", rms[0], rms[1]);
+    std::fs::remove_dir_all(&f.dir).ok();
+}
+
+#[test]
+fn a_box_outside_the_image_fails_alone() {
+    let (_g, gpu) = gpu();
+    let f = files("outside");
+    let p = Pipeline::load(&gpu, &f.sam3d, &options(&f, Mode::Head, IkDevice::Gpu)).unwrap();
+    let img = image();
+    let out = run(&p, &img, &[[1000.0, 1000.0, 1200.0, 1300.0], [90.0, 30.0, 250.0, 390.0], [5.0, 5.0, 5.0, 9.0]]);
+    assert_eq!(out.len(), 3);
+    match &out[0] {
+        Err(PipelineError::Body(BodyError::Outside { index: 0, width: 320, height: 400, .. })) => {}
+        other => panic!("{:?}", other.as_ref().map(|_| ())),
+    }
+    assert!(out[0].as_ref().unwrap_err().to_string().contains("outside the 320x400 image"));
+    assert!(out[1].is_ok());
+    let e = out[2].as_ref().unwrap_err().to_string();
+    assert!(e.contains("person box 2"), "{e}");
+    std::fs::remove_dir_all(&f.dir).ok();
+}
+
+#[test]
+fn bad_combinations_are_refused_by_name() {
+    let (_g, gpu) = gpu();
+    let f = files("bad");
+    // A head mode without head weights.
+    let opts = PipelineOptions { head: None, ..options(&f, Mode::HeadIk, IkDevice::Gpu) };
+    let e = Pipeline::load(&gpu, &f.sam3d, &opts).err().unwrap();
+    assert!(matches!(e, PipelineError::NoHead { mode: Mode::HeadIk }), "{e}");
+    assert!(e.to_string().contains("use the `ik` mode"), "{e}");
+    // No head and no mode: ik.
+    let opts = PipelineOptions { head: None, mode: None, ..options(&f, Mode::Ik, IkDevice::Gpu) };
+    assert_eq!(Pipeline::load(&gpu, &f.sam3d, &opts).unwrap().mode(), Mode::Ik);
+    // A head for another token width.
+    let wide = f.dir.join("wide.safetensors");
+    HeadWeights::random(HeadConfig { token: token_dim() + 8, hidden: 16 }, 1).save(&wide).unwrap();
+    let opts = PipelineOptions { head: Some(wide.clone()), ..options(&f, Mode::Head, IkDevice::Gpu) };
+    let e = Pipeline::load(&gpu, &f.sam3d, &opts).err().unwrap().to_string();
+    assert!(e.contains(&wide.display().to_string()) && e.contains(&format!("{}", token_dim() + 8)), "{e}");
+    // The full-size marker map against the 500-vertex rig: the marker and index are named.
+    let opts = PipelineOptions { mapping: None, ..options(&f, Mode::Ik, IkDevice::Gpu) };
+    let e = Pipeline::load(&gpu, &f.sam3d, &opts).err().unwrap().to_string();
+    assert!(e.contains("500"), "{e}");
+    std::fs::remove_dir_all(&f.dir).ok();
+}
+
+fn bin(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_b3d-wgpu")).args(args).env("RUST_BACKTRACE", "0").output().unwrap()
+}
+
+fn s(p: &Path) -> String {
+    p.display().to_string()
+}
+
+#[test]
+fn infer_writes_every_output_and_skips_what_it_cannot_read() {
+    let f = files("cli");
+    let out = f.dir.join("out");
+    let common = ["--weights", &s(&f.sam3d), "--mapping", &s(&f.map), "--heads", "2", "--iterations", "5,5,5"];
+    let head = s(&f.head);
+    let o = bin(&[&["infer", IMAGE, "--head", &head, "--out", &s(&out)], &common[..]].concat());
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("mode head+ik"), "{stdout}");
+    for name in ["figure.b3d.json", "figure.obj", "figure.overlay.png"] {
+        assert!(out.join(name).is_file(), "{name} missing");
+    }
+    let doc: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("figure.b3d.json")).unwrap()).unwrap();
+    let p0 = &doc["persons"][0];
+    assert_eq!(p0["box_source"], "whole image (no box given)");
+    assert_eq!(p0["box"], serde_json::json!([0.0, 0.0, 320.0, 400.0]));
+    assert!(p0["b3d99"]["marker_rms_m"].as_f64().unwrap() < p0["head"]["marker_rms_m"].as_f64().unwrap());
+    let overlay = image::open(out.join("figure.overlay.png")).unwrap();
+    assert_eq!((overlay.width(), overlay.height()), (320, 400));
+    // The same command again: the same bytes.
+    let first = std::fs::read(out.join("figure.b3d.json")).unwrap();
+    let o = bin(&[&["infer", IMAGE, "--head", &head, "--out", &s(&out)], &common[..]].concat());
+    assert!(o.status.success());
+    assert_eq!(first, std::fs::read(out.join("figure.b3d.json")).unwrap(), "two runs differ");
+
+    // A folder of frames (PNG and JPEG) with an unreadable one, in ik mode without a head.
+    let frames = f.dir.join("walk");
+    std::fs::create_dir_all(&frames).unwrap();
+    std::fs::copy(IMAGE, frames.join("f000.png")).unwrap();
+    image::open(IMAGE).unwrap().to_rgb8().save(frames.join("f001.jpg")).unwrap();
+    std::fs::write(frames.join("f002.png"), b"not a png").unwrap();
+    let seq_out = f.dir.join("seq");
+    let o = bin(&[&["infer", &s(&frames), "--mode", "ik", "--out", &s(&seq_out)], &common[..]].concat());
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "an unreadable frame must fail the run");
+    assert!(stderr.contains("1 failure") && stderr.contains("f002.png"), "{stderr}");
+    for name in ["f000.b3d.json", "f000.obj", "f000.overlay.png", "f001.b3d.json", "walk.mot", "walk.png"] {
+        assert!(seq_out.join(name).is_file(), "{name} missing");
+    }
+    assert!(!seq_out.join("f002.b3d.json").exists());
+    let mot = std::fs::read_to_string(seq_out.join("walk.mot")).unwrap();
+    assert!(mot.contains("nRows=2"), "{mot}");
+    assert!(mot.contains("knee_angle_r"), "{mot}");
+    let doc: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(seq_out.join("f001.b3d.json")).unwrap()).unwrap();
+    assert_eq!(doc["mode"], "ik");
+    assert!(doc["persons"][0]["head"].is_null());
+
+    // Named errors: a head mode without a head, a bad box list.
+    let o = bin(&[&["infer", IMAGE, "--mode", "head", "--out", &s(&seq_out)], &common[..]].concat());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("needs biomechanical head weights"));
+    let boxes = f.dir.join("boxes.json");
+    std::fs::write(&boxes, r#"{"figure.png": [[1, 2, 3]]}"#).unwrap();
+    let o = bin(&[&["infer", IMAGE, "--boxes", &s(&boxes), "--out", &s(&seq_out)], &common[..]].concat());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("boxes.json") && e.contains("`figure.png` box 0 has 3 numbers"), "{e}");
+    std::fs::remove_dir_all(&f.dir).ok();
+}
