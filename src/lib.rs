@@ -1,10 +1,11 @@
 //! b3d-wgpu: one photo of a person to clinical biomechanics, on any GPU.
 //!
-//! The pipeline (image → DINOv3 → SAM-3D-Body decoder → MHR rig → FK/IK; the biomechanical head
-//! between the rig and FK is not built yet) is assembled from three crates: [`engine`] (GPU context, tensors, WGSL kernels), [`model`]
-//! (networks and body rig) and [`ik`] (body model, kinematics, Levenberg–Marquardt, marker
-//! files and the trajectory fit). This crate is the façade over them: the pipeline API, the
-//! validation [`metrics`], the fit's waveform plot ([`fit_plot`]) and the `b3d-wgpu` CLI.
+//! The pipeline (image → DINOv3 → SAM-3D-Body decoder → MHR rig → marker map → biomechanical
+//! head → FK/IK) is assembled from three crates: [`engine`] (GPU context, tensors, WGSL
+//! kernels), [`model`] (networks, body rig, head, marker map) and [`ik`] (body model,
+//! kinematics, Levenberg–Marquardt, marker files and the trajectory fit). This crate is the
+//! façade over them: the pipeline API (`pipeline`), the validation [`metrics`], the fit's
+//! waveform plot ([`fit_plot`]), the overlay ([`overlay`]) and the `b3d-wgpu` CLI.
 
 #![cfg_attr(not(test), warn(clippy::unwrap_used))]
 

@@ -9,6 +9,8 @@ use std::process::Command;
 
 use b3d_wgpu::tensorio::{write_f32, OutTensor};
 
+mod common;
+
 fn scratch(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("b3d-errcat-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
@@ -343,4 +345,63 @@ fn image_that_breaks_the_decoder() {
     let bytes = std::fs::read(root().join("fuzz/regressions/image/png_plte_length_4")).unwrap();
     let p = write(&d, "palette.png", bytes);
     fails_naming(&["mhr", &p, "--weights", "absent.safetensors"], &["palette.png", "cannot decode"]);
+}
+
+/// `infer IMAGE --out DIR` with `extra` arguments failing with `needles`; nothing written.
+fn infer_fails(d: &Path, extra: &[&str], needles: &[&str]) {
+    let out = d.join("out");
+    let image = root().join("tests/fixtures/infer/figure.png");
+    let mut args = vec!["infer", image.to_str().unwrap(), "--out", out.to_str().unwrap()];
+    args.extend_from_slice(extra);
+    fails_naming(&args, needles);
+    if out.exists() {
+        assert_eq!(std::fs::read_dir(&out).unwrap().count(), 0, "{args:?}: the failed run left files");
+    }
+}
+
+#[test]
+fn truncated_head_weights() {
+    let d = scratch("headtrunc");
+    let p = d.join("head.safetensors");
+    let cfg = b3d_wgpu::model::biomech_head::HeadConfig { token: 16, hidden: 8 };
+    b3d_wgpu::model::biomech_head::HeadWeights::random(cfg, 1).save(&p).unwrap();
+    let bytes = std::fs::read(&p).unwrap();
+    let f = write(&d, "cut.safetensors", &bytes[..bytes.len() / 2]);
+    infer_fails(&d, &["--weights", "unused.safetensors", "--head", &f], &["cut.safetensors"]);
+}
+
+#[test]
+fn head_for_another_body_model() {
+    let d = scratch("headbody");
+    let p = d.join("head.safetensors");
+    let cfg = b3d_wgpu::model::biomech_head::HeadConfig { token: 16, hidden: 8 };
+    b3d_wgpu::model::biomech_head::HeadWeights::random(cfg, 1).save(&p).unwrap();
+    // The same bytes with the metadata's body model renamed (same length, so offsets hold).
+    let text = std::fs::read(&p).unwrap();
+    let at = text.windows(6).position(|w| w == b"b3d-99").expect("the metadata names the body");
+    let mut other = text.clone();
+    other[at..at + 6].copy_from_slice(b"smpl-x");
+    let f = write(&d, "smplx_head.safetensors", other);
+    infer_fails(
+        &d,
+        &["--weights", "unused.safetensors", "--head", &f],
+        &["smplx_head.safetensors", "body", "smpl-x", "b3d-99"],
+    );
+}
+
+#[test]
+fn head_mode_without_head_weights() {
+    let d = scratch("nohead");
+    infer_fails(&d, &["--weights", "unused.safetensors", "--mode", "head+ik"], &["head+ik", "head weights", "ik"]);
+}
+
+#[test]
+fn marker_map_index_beyond_the_rig() {
+    let d = scratch("mapidx");
+    let ckpt = common::tiny_sam3d::checkpoint(&d);
+    // The full-size map against the 500-vertex test rig.
+    let map = d.join("map.json");
+    b3d_wgpu::model::marker_map::MarkerMap::b3d99_default().save(&map).unwrap();
+    let args = ["--weights", ckpt.to_str().unwrap(), "--heads", "2", "--mapping", map.to_str().unwrap()];
+    infer_fails(&d, &args, &["backneck", "5770", "500"]);
 }

@@ -135,6 +135,36 @@ fn every_mode_runs_and_the_ik_lowers_the_head_residual() {
 }
 
 #[test]
+fn the_warm_ik_never_increases_the_objective() {
+    let (_g, gpu) = gpu();
+    let f = files("warm");
+    let img = image();
+    let boxes = [[90.0, 30.0, 250.0, 390.0], [40.0, 10.0, 300.0, 395.0], [120.0, 200.0, 220.0, 380.0]];
+    for seed in [1u64, 2, 3] {
+        let head = f.dir.join(format!("head{seed}.safetensors"));
+        HeadWeights::random(HeadConfig { token: token_dim(), hidden: 32 }, seed).save(&head).unwrap();
+        // The paper's warm schedule [100, 100, 100].
+        let opts =
+            PipelineOptions { head: Some(head), warm: Config::warm(), ..options(&f, Mode::HeadIk, IkDevice::Gpu) };
+        let p = Pipeline::load(&gpu, &f.sam3d, &opts).unwrap();
+        for (j, r) in run(&p, &img, &boxes).into_iter().enumerate() {
+            let r = r.unwrap();
+            let h = r.head.as_ref().unwrap();
+            // A solve that ended above its start would have been replaced by the head's answer,
+            // with a note saying so.
+            assert!(r.notes.is_empty(), "seed {seed} person {j}: {:?}", r.notes);
+            assert!(
+                r.fitted.solution.cost <= h.solution.cost,
+                "seed {seed} person {j}: {} > {}",
+                r.fitted.solution.cost,
+                h.solution.cost
+            );
+        }
+    }
+    std::fs::remove_dir_all(&f.dir).ok();
+}
+
+#[test]
 fn the_cpu_and_gpu_ik_agree() {
     let (_g, gpu) = gpu();
     let f = files("devices");
