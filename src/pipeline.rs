@@ -260,7 +260,16 @@ impl Pipeline {
             }
             None => None,
         };
-        let ik = IkModel::b3d99();
+        let mut ik = IkModel::b3d99();
+        // The map's template shifts move B3D-99's sites (in their body frames, before scaling),
+        // so every solve and the readout see the same model (docs/marker_map.md).
+        for (k, off) in map.site_offsets.iter().enumerate() {
+            if let Some(&site) = ik.marker_sites.get(k) {
+                for (c, v) in off.iter().enumerate() {
+                    ik.model.sites[site].pos[c] += v;
+                }
+            }
+        }
         let schedule = match mode {
             Mode::Head => None,
             Mode::HeadIk => Some(&opts.warm),
@@ -296,7 +305,15 @@ impl Pipeline {
     /// Process the persons of several images: per image, one outcome per person (box order).
     /// The outer error is a failure of the whole call (the device, a kernel).
     pub fn run(&self, images: &[ImageRequest]) -> Result<Vec<Vec<PersonOutcome>>, PipelineError> {
-        let estimates = self.body.estimate_many(images)?;
+        self.fit_estimates(self.body.estimate_many(images)?)
+    }
+
+    /// The biomechanical part of [`Pipeline::run`] on SAM-3D-Body estimates already made (per
+    /// image, per person): marker targets, head, LM and readout, batched over every person.
+    pub fn fit_estimates(
+        &self,
+        estimates: Vec<Vec<crate::body::PersonResult>>,
+    ) -> Result<Vec<Vec<PersonOutcome>>, PipelineError> {
         // Persons that got this far, with their slot.
         let mut out: Vec<Vec<Option<PersonOutcome>>> = Vec::with_capacity(estimates.len());
         let mut live: Vec<((usize, usize), PersonEstimate, Vec<[f64; 3]>)> = Vec::new();

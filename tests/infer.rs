@@ -292,3 +292,104 @@ fn infer_writes_every_output_and_skips_what_it_cannot_read() {
     assert!(e.contains("boxes.json") && e.contains("`figure.png` box 0 has 3 numbers"), "{e}");
     std::fs::remove_dir_all(&f.dir).ok();
 }
+
+/// A SAM-3D-Body estimate whose "joints" are exactly B3D-99's markers on a known subject: the
+/// subject faces the camera 3 m away, knees, hips and elbows flexed, segments scaled. The cold
+/// IK of the `ik` mode must recover the pose and the joint centres through the target frame.
+#[test]
+fn the_ik_mode_recovers_a_known_subject_seen_by_the_camera() {
+    use b3d_wgpu::ik::b3d99::B3d99;
+    use b3d_wgpu::model::marker_map::{target_to_camera, Source};
+    use b3d_wgpu::model::sam3d::crop::CropGeometry;
+    use b3d_wgpu::model::sam3d::decoder::BodyOutput;
+
+    let (_g, gpu) = gpu();
+    let f = files("known");
+    let b = B3d99::get();
+    let m = &b.model;
+    let mut q = b.neutral();
+    let set = |q: &mut Vec<f64>, j: &str, v: f64| q[b.qpos_of(j).unwrap()] = v;
+    set(&mut q, "knee_angle_r", 0.6);
+    set(&mut q, "knee_angle_l", 0.25);
+    set(&mut q, "elbow_flex_r", 0.9);
+    set(&mut q, "elbow_flex_l", 0.4);
+    set(&mut q, "ankle_angle_r", 0.15);
+    // Hips flexed about the femur's z (ball joints: w, x, y, z).
+    for (hip, a) in [("hip_r", 0.35f64), ("hip_l", -0.1)] {
+        let i = b.qpos_of(hip).unwrap();
+        q[i..i + 4].copy_from_slice(&[(a / 2.0).cos(), 0.0, 0.0, (a / 2.0).sin()]);
+    }
+    // Facing the camera (the model's anterior +x turned to −y), 3 m in front of it, and turned
+    // a little further so the pose is not axis-aligned.
+    let yaw = -std::f64::consts::FRAC_PI_2 + 0.3;
+    q[0..3].copy_from_slice(&[0.2, 3.0, 0.1]);
+    q[3..7].copy_from_slice(&[(yaw / 2.0).cos(), 0.0, 0.0, (yaw / 2.0).sin()]);
+    let mut delta = vec![0.0; 14];
+    delta[13] = 0.06; // overall
+    delta[1] = 0.03; // thigh r
+    let scales = b.scale.body_scales(&delta).unwrap();
+    let truth =
+        b3d_wgpu::ik::fk::forward(m, &q, &b3d_wgpu::ik::fk::Params { scales: Some(&scales), offsets: None }).unwrap();
+
+    // The estimate: 127 joints, the first 102 at the markers (camera frame, minus cam_t).
+    let cam_t = [0.05, -0.1, 0.2];
+    let mut joints = vec![0.0; 127 * 3];
+    for (k, &s) in b.marker_sites.iter().enumerate() {
+        let c = target_to_camera(truth.site_xpos[s]);
+        for i in 0..3 {
+            joints[3 * k + i] = c[i] - cam_t[i];
+        }
+    }
+    let body = BodyOutput {
+        focal_length: 500.0,
+        keypoints_3d: vec![0.0; 70 * 3],
+        keypoints_2d: vec![0.0; 70 * 2],
+        vertices: vec![0.0; RIG_VERTICES * 3],
+        cam_t,
+        pred_pose_raw: vec![0.0; 266],
+        global_rot: [0.0; 3],
+        body_pose_params: vec![0.0; 133],
+        hand_pose_params: vec![0.0; 108],
+        scale_params: vec![0.0; 28],
+        shape_params: vec![0.0; 45],
+        expr_params: vec![0.0; 72],
+        joint_coords: joints,
+        joint_global_rots: vec![[[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]; 127],
+        mhr_model_params: vec![0.0; 204],
+        hand_boxes: [[0.0; 4]; 2],
+        pose_token: vec![0.0; token_dim()],
+    };
+    let mut map = MarkerMap::b3d99_default();
+    for (k, e) in map.entries.iter_mut().enumerate() {
+        e.source = Source::Joint(k);
+    }
+    let opts = PipelineOptions { cold: Config::cold(), ..options(&f, Mode::Ik, IkDevice::Gpu) };
+    let p = Pipeline::with_map(&gpu, &f.sam3d, &opts, Mode::Ik, map).unwrap();
+    let crop = CropGeometry::new(0, [0.0, 0.0, 100.0, 200.0], 1.25, 512).unwrap();
+    let est = b3d_wgpu::body::PersonEstimate { bbox: [0.0, 0.0, 100.0, 200.0], crop, condition: [0.0; 3], body };
+    let r = p.fit_estimates(vec![vec![Ok(est)]]).unwrap().remove(0).remove(0).unwrap();
+
+    assert!(r.fitted.solution.rms < 0.002, "marker RMS {} m", r.fitted.solution.rms);
+    let names = b3d_wgpu::ik::angles::names();
+    let want = b3d_wgpu::ik::angles::clinical_angles(b, &q).unwrap();
+    for n in [
+        "hip_flexion_r",
+        "hip_flexion_l",
+        "knee_flexion_r",
+        "knee_flexion_l",
+        "ankle_dorsiflexion_r",
+        "elbow_flexion_r",
+        "elbow_flexion_l",
+    ] {
+        let i = names.iter().position(|x| x == n).unwrap();
+        let (got, exp) = (r.fitted.angles[i].to_degrees(), want[i].to_degrees());
+        assert!((got - exp).abs() < 1.0, "{n}: {got:.2}° vs {exp:.2}°");
+    }
+    for n in b3d_wgpu::metrics::eval::COMMON_19 {
+        let i = m.body_id(n).unwrap();
+        let (g, w) = (r.fitted.bodies[i], truth.xpos[i]);
+        let d = ((g[0] - w[0]).powi(2) + (g[1] - w[1]).powi(2) + (g[2] - w[2]).powi(2)).sqrt();
+        assert!(d < 0.005, "{n}: {d} m off");
+    }
+    std::fs::remove_dir_all(&f.dir).ok();
+}
