@@ -5,8 +5,9 @@
 
 use std::time::{Duration, Instant};
 
+use b3d_engine::ops::peak::fma_peak;
 use b3d_engine::testing::Rng;
-use b3d_engine::{Batch, Gpu, GpuOptions};
+use b3d_engine::{Batch, Gpu, GpuOptions, Tensor};
 use b3d_wgpu::ik::b3d99::B3d99;
 
 use b3d_wgpu::ik::lm::{IkModel, State, Targets};
@@ -30,6 +31,56 @@ pub fn timed(gpu: &Gpu, iters: u64, mut f: impl FnMut(&mut Batch)) -> Duration {
     }
     gpu.sync().expect("device sync");
     start.elapsed()
+}
+
+/// The FMA-peak microkernel (16 vec4 accumulators, as in benches/kernels.rs), best of three, in
+/// GFLOP/s: the machine's speed drifts, so achieved rates are quoted against a peak from the
+/// same run.
+pub fn peak(gpu: &Gpu) -> f64 {
+    let n = 16 * 1024;
+    let x = Tensor::from_f32(gpu, &[n], &vec![0.25; n]).expect("upload");
+    let (nacc, iters) = (16u32, 2048u32);
+    let flops = 8.0 * nacc as f64 * iters as f64 * n as f64;
+    let mut best = 0.0f64;
+    for _ in 0..3 {
+        let t = Instant::now();
+        let mut b = Batch::new(gpu);
+        let y = fma_peak(&mut b, &x, nacc, iters).expect("fma_peak");
+        b.submit();
+        gpu.sync().expect("device sync");
+        drop(y);
+        best = best.max(flops / t.elapsed().as_secs_f64() / 1e9);
+    }
+    best
+}
+
+/// A count from environment variable `name`, `default` when unset or unparsable.
+pub fn env_count(name: &str, default: usize) -> usize {
+    std::env::var(name).ok().and_then(|v| v.trim().parse().ok()).unwrap_or(default)
+}
+
+/// Wall-clock seconds of each of `runs` calls of `f` (each must end with its own device sync or
+/// read-back), after one untimed call that builds the pipelines.
+pub fn hand_timed(runs: usize, mut f: impl FnMut()) -> Vec<f64> {
+    f();
+    (0..runs)
+        .map(|_| {
+            let t = Instant::now();
+            f();
+            t.elapsed().as_secs_f64()
+        })
+        .collect()
+}
+
+/// The median of `v` (NaN when empty).
+pub fn median(v: &[f64]) -> f64 {
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    match s.len() {
+        0 => f64::NAN,
+        k if k % 2 == 1 => s[k / 2],
+        k => (s[k / 2 - 1] + s[k / 2]) / 2.0,
+    }
 }
 
 /// tools/bench_mujoco_fk.py draws angles up to 3.14, not π: the same bound keeps both sides on

@@ -10,37 +10,15 @@ mod common;
 
 use std::time::{Duration, Instant};
 
-use b3d_engine::ops::peak::fma_peak;
-use b3d_engine::{Batch, Gpu, Tensor};
+use b3d_engine::{Gpu, Tensor};
 use b3d_model::dinov3::{Dinov3, Variant};
-use common::open;
+use common::{open, peak};
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 
 fn images(gpu: &Gpu, h: usize, w: usize) -> Tensor {
     let n = 3 * h * w;
     let px: Vec<f32> = (0..n).map(|i| ((i * 7919) % 1000) as f32 / 500.0 - 1.0).collect();
     Tensor::from_f32(gpu, &[1, 3, h, w], &px).expect("upload")
-}
-
-/// The FMA-peak microkernel (16 vec4 accumulators, as in benches/kernels.rs), best of three, in
-/// GFLOP/s: the machine's speed drifts, so achieved rates are quoted against a peak from the
-/// same run.
-fn peak(gpu: &Gpu) -> f64 {
-    let n = 16 * 1024;
-    let x = Tensor::from_f32(gpu, &[n], &vec![0.25; n]).expect("upload");
-    let (nacc, iters) = (16u32, 2048u32);
-    let flops = 8.0 * nacc as f64 * iters as f64 * n as f64;
-    let mut best = 0.0f64;
-    for _ in 0..3 {
-        let t = Instant::now();
-        let mut b = Batch::new(gpu);
-        let y = fma_peak(&mut b, &x, nacc, iters).expect("fma_peak");
-        b.submit();
-        gpu.sync().expect("device sync");
-        drop(y);
-        best = best.max(flops / t.elapsed().as_secs_f64() / 1e9);
-    }
-    best
 }
 
 fn forward(gpu: &Gpu, model: &Dinov3, x: &Tensor) {

@@ -6,6 +6,7 @@ pub mod crop;
 pub mod decoder;
 pub mod error;
 pub mod heads;
+pub mod random;
 pub mod weights;
 
 pub use error::Sam3dError;
