@@ -23,6 +23,7 @@ use std::time::{Duration, Instant};
 
 use b3d_engine::testing::Rng;
 use b3d_engine::{Gpu, Tensor};
+use b3d_model::biomech_head::{GpuHead, HeadConfig, HeadWeights, MHR_POSE, NET, NOFFSETS, NSCALE};
 use b3d_model::dinov3::{Dinov3, Variant};
 use b3d_model::mhr::synth::{random_rig, SynthSpec};
 use b3d_model::sam3d::crop::{self, Intrinsics, RgbImage, BODY_PADDING, CROP_SIZE};
@@ -213,6 +214,40 @@ fn bench_fk(c: &mut Criterion, gpu: &Gpu, sum: &mut Summary, pk: f64) {
     g.finish();
 }
 
+/// FLOPs of one person's head forward (2 × multiply-adds of `mhr_proj` and the three MLPs).
+fn head_flops(cfg: HeadConfig) -> f64 {
+    let (d, h) = (cfg.token as f64, cfg.hidden as f64);
+    let outs = (NET + NSCALE + NOFFSETS) as f64;
+    2.0 * (MHR_POSE as f64 * d + 3.0 * 2.0 * d * h + h * outs)
+}
+
+/// (d) The biomechanical head at the released widths (D 1024, H 2048), host rows in and out as
+/// the pipeline calls it: upload, one submission, read-back of the four outputs.
+fn bench_head(c: &mut Criterion, gpu: &Gpu, sum: &mut Summary, pk: f64) {
+    let cfg = HeadConfig::RELEASED;
+    let head = GpuHead::upload(gpu, &HeadWeights::random(cfg, 13)).expect("upload head");
+    let mut rng = Rng::new(17);
+    let mut g = group(c, "infer_head");
+    for n in BATCHES {
+        let tok = rng.vec(n * cfg.token, -1.0, 1.0);
+        let mp = rng.vec(n * MHR_POSE, -0.5, 0.5);
+        drop(head.forward(&tok, &mp, n).expect("head"));
+        let s = Samples::default();
+        g.throughput(Throughput::Elements(n as u64));
+        g.bench_function(format!("batch_{n}"), |b| {
+            b.iter_custom(|it| {
+                let t = Instant::now();
+                for _ in 0..it {
+                    std::hint::black_box(head.forward(&tok, &mp, n).expect("head"));
+                }
+                s.record(t.elapsed(), it)
+            })
+        });
+        sum.rows.push(criterion_row("head", n, &s, Some(head_flops(cfg) * n as f64), pk));
+    }
+    g.finish();
+}
+
 /// (f, g) The staged LM from the warm start (every joint 10° off the truth) and the cold one
 /// (neutral, root at the truth's as the trunk fit gives), on synthetic targets with 5 mm noise.
 fn bench_lm(gpu: &Gpu, sum: &mut Summary, pk: f64) {
@@ -344,6 +379,7 @@ fn benches(c: &mut Criterion) {
     let p0 = peak(&gpu);
     println!("FMA peak at the start: {p0:.1} GFLOP/s");
     bench_crop(c, &mut sum, p0);
+    bench_head(c, &gpu, &mut sum, p0);
     bench_fk(c, &gpu, &mut sum, p0);
     let p1 = peak(&gpu);
     println!("FMA peak after the fast stages: {p1:.1} GFLOP/s");

@@ -160,7 +160,18 @@ impl BodyEstimator {
         };
         let decoder = GpuDecoder::upload(gpu, Decoder::load(&w, rig)?)?;
         let backbone_batch = if opts.backbone_batch == 0 { DEFAULT_BACKBONE_BATCH } else { opts.backbone_batch };
-        Ok(BodyEstimator { file, backbone, conditioner, decoder, dense_pe, grid, faces, backbone_batch, sizes, token_dim })
+        Ok(BodyEstimator {
+            file,
+            backbone,
+            conditioner,
+            decoder,
+            dense_pe,
+            grid,
+            faces,
+            backbone_batch,
+            sizes,
+            token_dim,
+        })
     }
 
     /// The checkpoint this was loaded from.
@@ -224,7 +235,9 @@ impl BodyEstimator {
             let k = r.intrinsics.unwrap_or_else(|| Intrinsics::default_for(img.width, img.height));
             let mut slots = Vec::with_capacity(boxes.len());
             for (slot, b) in boxes.iter().enumerate() {
-                match check_box_inside(slot, *b, img).and_then(|_| Ok(crop::crop_person(img, slot, *b, BODY_PADDING, CROP_SIZE)?)) {
+                match check_box_inside(slot, *b, img)
+                    .and_then(|_| Ok(crop::crop_person(img, slot, *b, BODY_PADDING, CROP_SIZE)?))
+                {
                     Ok(crop) => {
                         jobs.push(Job { image: i, slot, bbox: *b, k, crop });
                         slots.push(None);
@@ -261,7 +274,8 @@ impl BodyEstimator {
                 debug_assert_eq!(ctx.len(), b * d * n);
                 contexts.extend(ctx.chunks_exact(d * n).map(<[f32]>::to_vec));
             }
-            let conditions: Vec<[f32; 3]> = jobs.iter().map(|j| crop::cliff_condition(&j.crop.geometry, &j.k)).collect();
+            let conditions: Vec<[f32; 3]> =
+                jobs.iter().map(|j| crop::cliff_condition(&j.crop.geometry, &j.k)).collect();
             let persons: Vec<PersonInputs> = jobs
                 .iter()
                 .zip(&contexts)

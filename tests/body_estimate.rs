@@ -3,7 +3,6 @@
 
 mod common;
 
-
 use b3d_wgpu::body::{mesh_obj, BodyEstimator, BodyOptions};
 use b3d_wgpu::engine::testing::{assert_close, gpu, Fixture};
 use b3d_wgpu::model::dinov3::{Dinov3, ForwardOptions, LoadOptions as BackboneOptions};
@@ -24,8 +23,7 @@ fn estimate_glues_crop_backbone_conditioning_and_decoder() {
     let dir = std::env::temp_dir().join(format!("b3d-body-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let ckpt = checkpoint(&dir);
-    let est =
-        BodyEstimator::load(&gpu, &ckpt, &BodyOptions { decoder_heads: Some(2), ..Default::default() }).unwrap();
+    let est = BodyEstimator::load(&gpu, &ckpt, &BodyOptions { decoder_heads: Some(2), ..Default::default() }).unwrap();
     assert_eq!(est.faces().len(), 1000);
 
     let crops = Fixture::load(format!("{FIX}crop.safetensors"));
@@ -61,8 +59,7 @@ fn estimate_glues_crop_backbone_conditioning_and_decoder() {
             .read_f32()
             .unwrap();
         let cam = RayCamera { affine: pc.geometry.affine_f32(), k: k.k };
-        let ctx =
-            cpu::context(&cw, &cpu::add_no_mask(&cw, &feats, 1024), &condition::ray_fourier(&cam, 32, 32), 1024);
+        let ctx = cpu::context(&cw, &cpu::add_no_mask(&cw, &feats, 1024), &condition::ray_fourier(&cam, 32, 32), 1024);
         let camera = CropCamera {
             bbox_center: pc.geometry.center,
             bbox_scale: pc.geometry.scale,

@@ -79,8 +79,12 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
     let gpu = b3d_wgpu::open_gpu(adapter).context("opening a GPU")?;
     let precision = args.precision.into();
     let t0 = Instant::now();
-    let opts =
-        BodyOptions { rig: args.rig.clone(), decoder_heads: args.heads, backbone_precision: precision, ..Default::default() };
+    let opts = BodyOptions {
+        rig: args.rig.clone(),
+        decoder_heads: args.heads,
+        backbone_precision: precision,
+        ..Default::default()
+    };
     let est = BodyEstimator::load(&gpu, &args.weights, &opts)
         .with_context(|| format!("loading SAM-3D-Body from {}", args.weights.display()))?;
     println!("loaded {} on {} ({:.1} s)", est.file(), gpu.info().name, t0.elapsed().as_secs_f64());

@@ -59,7 +59,6 @@ pub fn checkpoint(dir: &Path) -> PathBuf {
     out
 }
 
-
 /// Pose-token width of the decoder fixture (the head's `token`).
 pub fn token_dim() -> usize {
     let wb = std::fs::read(format!("{FIX}decoder_small.weights.safetensors")).unwrap();
