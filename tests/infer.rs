@@ -282,6 +282,32 @@ fn infer_writes_every_output_and_skips_what_it_cannot_read() {
     assert_eq!(doc["mode"], "ik");
     assert!(doc["persons"][0]["head"].is_null());
 
+    // A box outside the image fails that person only: the other is written, the run says so.
+    let boxed = f.dir.join("boxed");
+    let o = bin(&[
+        &[
+            "infer",
+            IMAGE,
+            "--mode",
+            "ik",
+            "--bbox",
+            "900,900,1000,1100",
+            "--bbox",
+            "90,30,250,390",
+            "--out",
+            &s(&boxed),
+        ],
+        &common[..],
+    ]
+    .concat());
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && stderr.contains("figure.png person 0") && stderr.contains("outside"), "{stderr}");
+    let doc: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(boxed.join("figure.b3d.json")).unwrap()).unwrap();
+    assert!(doc["persons"][0]["error"].as_str().unwrap().contains("outside the 320x400 image"), "{doc}");
+    assert_eq!(doc["persons"][1]["box_source"], "given");
+    assert!(doc["persons"][1]["b3d99"]["marker_rms_m"].is_number());
+
     // Named errors: a head mode without a head, a bad box list.
     let o = bin(&[&["infer", IMAGE, "--mode", "head", "--out", &s(&seq_out)], &common[..]].concat());
     assert!(String::from_utf8_lossy(&o.stderr).contains("needs biomechanical head weights"));

@@ -268,6 +268,12 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
         if args.mode.is_none() && args.head.is_none() { " (no --head given)" } else { "" }
     );
 
+    if cli_boxes.is_empty() {
+        println!(
+            "{}: the whole image is one person box (no detector; give --bbox or --boxes)",
+            if file_boxes.is_empty() { "every image" } else { "images without an entry in --boxes" }
+        );
+    }
     let bar = indicatif::ProgressBar::new(frames.len() as u64);
     bar.set_style(
         indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} images ({eta})")
