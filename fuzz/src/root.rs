@@ -1,6 +1,7 @@
 //! Fuzz entry points for the readers of the root crate and of the files it opens: `.mot`/`.sto`
-//! and JSON recordings (`b3d_wgpu::metrics::io`), safetensors weights (`b3d_model::weights`)
-//! and images (`b3d_wgpu::image_input`). Shared by `fuzz/fuzz_targets/` and
+//! and JSON recordings (`b3d_wgpu::metrics::io`), safetensors weights (`b3d_model::weights`),
+//! images (`b3d_wgpu::image_input`), marker maps (`b3d_model::marker_map`) and biomechanical
+//! head weights (`b3d_model::biomech_head`). Shared by `fuzz/fuzz_targets/` and
 //! `tests/fuzz_regressions.rs` (compiled into both with `#[path]`): keep it free of anything
 //! but `b3d_wgpu`, `b3d_model` and `std`.
 //!
@@ -13,7 +14,7 @@ use b3d_model::weights::WeightsFile;
 use b3d_wgpu::metrics::io as recording;
 
 /// The target names this module serves, as the folders under `fuzz/regressions/` spell them.
-pub const TARGETS: &[&str] = &["mot", "safetensors", "image"];
+pub const TARGETS: &[&str] = &["mot", "safetensors", "image", "marker_map", "head"];
 
 /// Runs the entry point of `target` (one of [`TARGETS`]) on `data`; `false` for an unknown name.
 pub fn run(target: &str, data: &[u8]) -> bool {
@@ -21,6 +22,8 @@ pub fn run(target: &str, data: &[u8]) -> bool {
         "mot" => mot(data),
         "safetensors" => safetensors(data),
         "image" => image(data),
+        "marker_map" => marker_map(data),
+        "head" => head(data),
         _ => return false,
     }
     true
@@ -65,4 +68,53 @@ pub fn safetensors(data: &[u8]) {
 pub fn image(data: &[u8]) {
     let limits = b3d_wgpu::image_input::ImageLimits { max_pixels: 1 << 24 };
     let _ = b3d_wgpu::image_input::decode_rgb8(data, "fuzz.png", &limits);
+}
+
+/// A marker map (`infer --mapping`): the reader, its checks against the released rig's sizes and
+/// B3D-99's markers, the writer (whose output must read back), and the gather from a small
+/// estimate (indices beyond it are an `Err`, never a panic).
+pub fn marker_map(data: &[u8]) {
+    use b3d_model::marker_map::MarkerMap;
+    let Ok(text) = std::str::from_utf8(data) else { return };
+    let Ok(map) = MarkerMap::from_json(text, "fuzz.json") else { return };
+    let _ = map.check_rig(18_439, 127, 70);
+    let _ = map.check_markers(&b3d_ik::b3d99::B3d99::get().marker_names);
+    let again = MarkerMap::from_json(&map.to_json(), "again.json");
+    assert!(again.as_ref().is_ok_and(|m| *m == map), "a map that read does not read back: {again:?}");
+    let _ = map.targets(&small_body());
+}
+
+/// A SAM-3D-Body estimate with 8 vertices, 8 joints and 8 keypoints.
+fn small_body() -> b3d_model::sam3d::decoder::BodyOutput {
+    let pts = |n: usize| (0..3 * n).map(|i| i as f64 * 0.01).collect::<Vec<f64>>();
+    b3d_model::sam3d::decoder::BodyOutput {
+        focal_length: 500.0,
+        keypoints_3d: pts(8),
+        keypoints_2d: vec![0.0; 16],
+        vertices: pts(8),
+        cam_t: [0.0, 0.0, 3.0],
+        pred_pose_raw: Vec::new(),
+        global_rot: [0.0; 3],
+        body_pose_params: Vec::new(),
+        hand_pose_params: Vec::new(),
+        scale_params: Vec::new(),
+        shape_params: Vec::new(),
+        expr_params: Vec::new(),
+        joint_coords: pts(8),
+        joint_global_rots: Vec::new(),
+        mhr_model_params: vec![0.0; 204],
+        hand_boxes: [[0.0; 4]; 2],
+        pose_token: Vec::new(),
+    }
+}
+
+/// Biomechanical head weights (`infer --head`, `head --weights`): the reader with its metadata
+/// and shape checks, then, for a head small enough to run quickly, one CPU forward.
+pub fn head(data: &[u8]) {
+    use b3d_model::biomech_head::{forward_cpu, HeadWeights, MHR_POSE};
+    let Ok(w) = HeadWeights::from_bytes(data, "fuzz.safetensors") else { return };
+    let c = w.config();
+    if c.token.saturating_mul(c.hidden) <= 1 << 16 {
+        let _ = forward_cpu(&w, &vec![0.5; c.token], &[0.1; MHR_POSE], 1);
+    }
 }

@@ -277,3 +277,16 @@ fn target_frame_is_a_proper_rotation_and_inverts() {
     assert_eq!(target_to_camera(camera_to_target(p)), p);
     assert_eq!(camera_to_target(target_to_camera(p)), p);
 }
+
+#[test]
+fn a_weight_written_with_many_digits_reads_back_as_the_same_number() {
+    // Found by the `marker_map` fuzz target: serde_json's default float parsing may be one ulp
+    // off for long decimals, so the map a file gave did not survive its own to_json/from_json.
+    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/data/mhr_b3d99_markers.json"))
+        .unwrap()
+        .replacen("\"weight\": 1.0", &format!("\"weight\": 1.{}0", "3".repeat(78)), 1);
+    let map = MarkerMap::from_json(&text, "long.json").unwrap();
+    assert_eq!(map.entries[0].weight, 4.0 / 3.0);
+    let again = MarkerMap::from_json(&map.to_json(), "again.json").unwrap();
+    assert_eq!(again, map);
+}
