@@ -193,6 +193,9 @@ pub struct PersonResult {
     pub notes: Vec<String>,
 }
 
+/// A person whose estimate produced targets: (image, box) slot, estimate, targets.
+type Live = ((usize, usize), PersonEstimate, Vec<[f64; 3]>);
+
 /// One person's outcome of a [`Pipeline::run`] call.
 pub type PersonOutcome = Result<PersonResult, PipelineError>;
 
@@ -316,7 +319,7 @@ impl Pipeline {
     ) -> Result<Vec<Vec<PersonOutcome>>, PipelineError> {
         // Persons that got this far, with their slot.
         let mut out: Vec<Vec<Option<PersonOutcome>>> = Vec::with_capacity(estimates.len());
-        let mut live: Vec<((usize, usize), PersonEstimate, Vec<[f64; 3]>)> = Vec::new();
+        let mut live: Vec<Live> = Vec::new();
         for (i, persons) in estimates.into_iter().enumerate() {
             let mut slots = Vec::with_capacity(persons.len());
             for (j, p) in persons.into_iter().enumerate() {
@@ -483,7 +486,10 @@ impl Pipeline {
                     // The warm solve refines the head's answer; its stages that leave the
                     // hands out can trade hand residuals for body ones, so on the rare problem
                     // where the full objective ends higher the head's answer is kept.
-                    Some(h) if self.mode == Mode::HeadIk && !(f.solution.cost <= h.solution.cost) => {
+                    Some(h)
+                        if self.mode == Mode::HeadIk
+                            && (f.solution.cost.is_nan() || f.solution.cost > h.solution.cost) =>
+                    {
                         notes.push(format!(
                             "the warm IK ended at objective {:.6e}, above the head's {:.6e}: the head's prediction is kept",
                             f.solution.cost, h.solution.cost
