@@ -18,6 +18,7 @@ fn contracts() -> Vec<Contract> {
         Err(e) => panic!("LM contract for B3D-99: {e}"),
     }
     all.push(b3d_model::mhr::gpu::contract());
+    all.push(b3d_model::biomech_head::gpu::contract());
     all
 }
 
