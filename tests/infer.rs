@@ -366,25 +366,7 @@ fn the_ik_mode_recovers_a_known_subject_seen_by_the_camera() {
             joints[3 * k + i] = c[i] - cam_t[i];
         }
     }
-    let body = BodyOutput {
-        focal_length: 500.0,
-        keypoints_3d: vec![0.0; 70 * 3],
-        keypoints_2d: vec![0.0; 70 * 2],
-        vertices: vec![0.0; RIG_VERTICES * 3],
-        cam_t,
-        pred_pose_raw: vec![0.0; 266],
-        global_rot: [0.0; 3],
-        body_pose_params: vec![0.0; 133],
-        hand_pose_params: vec![0.0; 108],
-        scale_params: vec![0.0; 28],
-        shape_params: vec![0.0; 45],
-        expr_params: vec![0.0; 72],
-        joint_coords: joints,
-        joint_global_rots: vec![[[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]; 127],
-        mhr_model_params: vec![0.0; 204],
-        hand_boxes: [[0.0; 4]; 2],
-        pose_token: vec![0.0; token_dim()],
-    };
+    let body = BodyOutput { joint_coords: joints, cam_t, ..BodyOutput::zeros(RIG_VERTICES, 127, 70, token_dim()) };
     let mut map = MarkerMap::b3d99_default();
     for (k, e) in map.entries.iter_mut().enumerate() {
         e.source = Source::Joint(k);

@@ -88,23 +88,11 @@ pub fn marker_map(data: &[u8]) {
 fn small_body() -> b3d_model::sam3d::decoder::BodyOutput {
     let pts = |n: usize| (0..3 * n).map(|i| i as f64 * 0.01).collect::<Vec<f64>>();
     b3d_model::sam3d::decoder::BodyOutput {
-        focal_length: 500.0,
         keypoints_3d: pts(8),
-        keypoints_2d: vec![0.0; 16],
         vertices: pts(8),
-        cam_t: [0.0, 0.0, 3.0],
-        pred_pose_raw: Vec::new(),
-        global_rot: [0.0; 3],
-        body_pose_params: Vec::new(),
-        hand_pose_params: Vec::new(),
-        scale_params: Vec::new(),
-        shape_params: Vec::new(),
-        expr_params: Vec::new(),
         joint_coords: pts(8),
-        joint_global_rots: Vec::new(),
-        mhr_model_params: vec![0.0; 204],
-        hand_boxes: [[0.0; 4]; 2],
-        pose_token: Vec::new(),
+        cam_t: [0.0, 0.0, 3.0],
+        ..b3d_model::sam3d::decoder::BodyOutput::zeros(8, 8, 8, 0)
     }
 }
 

@@ -14,23 +14,11 @@ fn body(nv: usize, nj: usize, nk: usize, cam_t: [f64; 3]) -> BodyOutput {
         (0..n).flat_map(|i| [base + i as f64, -(i as f64) * 0.5, 2.0 + i as f64 * 0.01]).collect()
     };
     BodyOutput {
-        focal_length: 1000.0,
         keypoints_3d: fill(nk, 3000.0),
-        keypoints_2d: vec![0.0; nk * 2],
         vertices: fill(nv, 1000.0),
-        cam_t,
-        pred_pose_raw: Vec::new(),
-        global_rot: [0.0; 3],
-        body_pose_params: Vec::new(),
-        hand_pose_params: Vec::new(),
-        scale_params: Vec::new(),
-        shape_params: Vec::new(),
-        expr_params: Vec::new(),
         joint_coords: fill(nj, 2000.0),
-        joint_global_rots: Vec::new(),
-        mhr_model_params: Vec::new(),
-        hand_boxes: [[0.0; 4]; 2],
-        pose_token: Vec::new(),
+        cam_t,
+        ..BodyOutput::zeros(nv, nj, nk, 0)
     }
 }
 

@@ -6,9 +6,8 @@ use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use super::{numbers, PrecisionArg};
 use anyhow::{bail, Context};
-use b3d_wgpu::body::{mesh_obj, BodyOptions, ImageRequest};
+use b3d_wgpu::body::{mesh_obj, ImageRequest};
 use b3d_wgpu::fit::FitResult;
 use b3d_wgpu::ik::b3d99::B3d99;
 use b3d_wgpu::ik::io::OutputSet;
@@ -24,12 +23,8 @@ pub struct Args {
     /// lists of image paths (one per line, relative to the list; one sequence each).
     #[arg(required = true)]
     inputs: Vec<PathBuf>,
-    /// SAM-3D-Body checkpoint (.safetensors: tools/convert_sam3d.py output or Comfy-Org's file).
-    #[arg(long)]
-    weights: PathBuf,
-    /// MHR rig (.safetensors) when the checkpoint has no `mhr.*` tensors.
-    #[arg(long)]
-    rig: Option<PathBuf>,
+    #[command(flatten)]
+    sam: super::SamArgs,
     /// Biomechanical head weights (.safetensors, `format = b3d-head`).
     #[arg(long)]
     head: Option<PathBuf>,
@@ -37,16 +32,9 @@ pub struct Args {
     /// no head needed); default head+ik with --head, else ik.
     #[arg(long)]
     mode: Option<Mode>,
-    /// Person box `x0,y0,x1,y1` in image pixels, for every image without an entry in --boxes;
-    /// repeat for several persons (default: the whole image is one person).
-    #[arg(long, value_name = "X0,Y0,X1,Y1")]
-    bbox: Vec<String>,
     /// JSON object: image file name (or path as given) → list of `[x0, y0, x1, y1]` boxes.
     #[arg(long)]
     boxes: Option<PathBuf>,
-    /// Intrinsics `fx,fy,cx,cy` in image pixels (default: focal = image diagonal, centred).
-    #[arg(long, value_name = "FX,FY,CX,CY")]
-    intrinsics: Option<String>,
     /// MHR→B3D-99 marker map (default: the built-in one, docs/marker_map.md).
     #[arg(long)]
     mapping: Option<PathBuf>,
@@ -69,15 +57,6 @@ pub struct Args {
     /// Run the IK on the CPU (f64 reference) instead of the GPU.
     #[arg(long)]
     cpu_ik: bool,
-    /// Decoder attention heads, for checkpoints whose head width is not 64.
-    #[arg(long)]
-    heads: Option<usize>,
-    /// Backbone weight matrices on the device: auto (f16 for 16-bit files), f32 or f16.
-    #[arg(long, value_enum, default_value_t = PrecisionArg::Auto)]
-    precision: PrecisionArg,
-    /// Largest photo in pixels (width × height), checked from the header before decoding.
-    #[arg(long, default_value_t = b3d_wgpu::image_input::DEFAULT_MAX_PIXELS)]
-    max_image_pixels: u64,
 }
 
 /// One image to process.
@@ -203,16 +182,9 @@ struct Failure {
 
 /// Load, process every frame, write the outputs; non-zero exit if anything failed.
 pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
-    let cli_boxes: Vec<[f32; 4]> =
-        args.bbox.iter().map(|b| numbers::<4>("--bbox", b)).collect::<anyhow::Result<_>>()?;
+    let cli_boxes = args.sam.boxes()?;
     let file_boxes = args.boxes.as_deref().map(read_boxes).transpose()?.unwrap_or_default();
-    let k_given = match &args.intrinsics {
-        Some(s) => {
-            let [fx, fy, cx, cy] = numbers::<4>("--intrinsics", s)?;
-            Some(Intrinsics::from_matrix([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])?)
-        }
-        None => None,
-    };
+    let k_given = args.sam.intrinsics()?;
     if !(args.fps.is_finite() && args.fps > 0.0) {
         bail!("--fps {}: expected a positive frame rate", args.fps);
     }
@@ -236,12 +208,7 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
     let gpu = b3d_wgpu::open_gpu(adapter).context("opening a GPU")?;
     let t0 = Instant::now();
     let opts = PipelineOptions {
-        body: BodyOptions {
-            rig: args.rig.clone(),
-            decoder_heads: args.heads,
-            backbone_precision: args.precision.into(),
-            ..Default::default()
-        },
+        body: args.sam.body_options(),
         head: args.head.clone(),
         mapping: args.mapping.clone(),
         mode: args.mode,
@@ -252,10 +219,10 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
         Some(n) => PipelineOptions { warm: opts.warm.with_iterations(n), cold: opts.cold.with_iterations(n), ..opts },
         None => opts,
     };
-    let pipe = Pipeline::load(&gpu, &args.weights, &opts).with_context(|| {
+    let pipe = Pipeline::load(&gpu, &args.sam.weights, &opts).with_context(|| {
         format!(
             "loading SAM-3D-Body from {}{}",
-            args.weights.display(),
+            args.sam.weights.display(),
             args.head.as_ref().map(|h| format!(" and the head from {}", h.display())).unwrap_or_default()
         )
     })?;
@@ -283,7 +250,7 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
     let mut persons_ok = 0usize;
     // Per frame, the solution of the sequence person (for the .mot).
     let mut seq_rows: Vec<Option<Solution>> = vec![None; frames.len()];
-    let limits = b3d_wgpu::image_input::ImageLimits { max_pixels: args.max_image_pixels };
+    let limits = args.sam.limits();
     let ids: Vec<usize> = (0..frames.len()).collect();
     for chunk in ids.chunks(args.batch.max(1)) {
         let mut loaded: Vec<(usize, image::RgbImage, Vec<[f32; 4]>)> = Vec::new();
@@ -385,7 +352,7 @@ fn write_image(
     let doc = serde_json::json!({
         "image": f.path.display().to_string(),
         "image_size": [img.width(), img.height()],
-        "weights": args.weights.display().to_string(),
+        "weights": args.sam.weights.display().to_string(),
         "head": args.head.as_ref().map(|h| h.display().to_string()),
         "mode": pipe.mode().name(),
         "intrinsics": { "fx": kk[0], "fy": kk[1], "cx": kk[2], "cy": kk[3], "source": if k_given { "given" } else { "default: focal = image diagonal, principal point at the centre" } },

@@ -4,44 +4,24 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use super::{numbers, PrecisionArg};
 use anyhow::{bail, Context};
-use b3d_wgpu::body::{mesh_obj, BodyEstimator, BodyOptions};
+use b3d_wgpu::body::{mesh_obj, BodyEstimator};
 use b3d_wgpu::ik::io::OutputSet;
-use b3d_wgpu::model::sam3d::crop::{Intrinsics, RgbImage};
+use b3d_wgpu::model::sam3d::crop::RgbImage;
 
 /// Arguments of `mhr`.
 #[derive(clap::Args)]
 pub struct Args {
     /// The photo (PNG; RGB, grey or with alpha, converted to RGB).
     image: PathBuf,
-    /// SAM-3D-Body checkpoint (.safetensors: tools/convert_sam3d.py output or Comfy-Org's file).
-    #[arg(long)]
-    weights: PathBuf,
-    /// Person box `x0,y0,x1,y1` in image pixels; repeat for several persons (default: the whole image).
-    #[arg(long, value_name = "X0,Y0,X1,Y1")]
-    bbox: Vec<String>,
-    /// MHR rig (.safetensors) when the checkpoint has no `mhr.*` tensors.
-    #[arg(long)]
-    rig: Option<PathBuf>,
-    /// Intrinsics `fx,fy,cx,cy` in image pixels (default: focal = image diagonal, centred).
-    #[arg(long, value_name = "FX,FY,CX,CY")]
-    intrinsics: Option<String>,
+    #[command(flatten)]
+    sam: super::SamArgs,
     /// Output JSON (default: the image path with `.mhr.json`).
     #[arg(long)]
     json: Option<PathBuf>,
     /// Output OBJ mesh (default: the image path with `.mhr.obj`).
     #[arg(long)]
     obj: Option<PathBuf>,
-    /// Decoder attention heads, for checkpoints whose head width is not 64.
-    #[arg(long)]
-    heads: Option<usize>,
-    /// Backbone weight matrices on the device: auto (f16 for 16-bit files), f32 or f16.
-    #[arg(long, value_enum, default_value_t = PrecisionArg::Auto)]
-    precision: PrecisionArg,
-    /// Largest photo in pixels (width × height), checked from the header before decoding.
-    #[arg(long, default_value_t = b3d_wgpu::image_input::DEFAULT_MAX_PIXELS)]
-    max_image_pixels: u64,
 }
 
 fn with_suffix(image: &Path, suffix: &str) -> PathBuf {
@@ -52,18 +32,11 @@ fn with_suffix(image: &Path, suffix: &str) -> PathBuf {
 
 /// Load, estimate, write JSON and OBJ.
 pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
-    let boxes: Vec<[f32; 4]> = args.bbox.iter().map(|b| numbers::<4>("--bbox", b)).collect::<anyhow::Result<_>>()?;
-    let limits = b3d_wgpu::image_input::ImageLimits { max_pixels: args.max_image_pixels };
-    let img = b3d_wgpu::image_input::read_rgb8(&args.image, &limits)?;
+    let boxes = args.sam.boxes()?;
+    let img = b3d_wgpu::image_input::read_rgb8(&args.image, &args.sam.limits())?;
     let (w, h) = (img.width() as usize, img.height() as usize);
     let rgb = RgbImage::new(w, h, img.as_raw()).with_context(|| format!("reading {}", args.image.display()))?;
-    let k = match &args.intrinsics {
-        Some(s) => {
-            let [fx, fy, cx, cy] = numbers::<4>("--intrinsics", s)?;
-            Some(Intrinsics::from_matrix([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])?)
-        }
-        None => None,
-    };
+    let k = args.sam.intrinsics()?;
     let json_path = args.json.clone().unwrap_or_else(|| with_suffix(&args.image, ".mhr.json"));
     let obj_path = args.obj.clone().unwrap_or_else(|| with_suffix(&args.image, ".mhr.obj"));
     // Both files are one output set where they share a folder (published together, and the
@@ -77,16 +50,9 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
     }
 
     let gpu = b3d_wgpu::open_gpu(adapter).context("opening a GPU")?;
-    let precision = args.precision.into();
     let t0 = Instant::now();
-    let opts = BodyOptions {
-        rig: args.rig.clone(),
-        decoder_heads: args.heads,
-        backbone_precision: precision,
-        ..Default::default()
-    };
-    let est = BodyEstimator::load(&gpu, &args.weights, &opts)
-        .with_context(|| format!("loading SAM-3D-Body from {}", args.weights.display()))?;
+    let est = BodyEstimator::load(&gpu, &args.sam.weights, &args.sam.body_options())
+        .with_context(|| format!("loading SAM-3D-Body from {}", args.sam.weights.display()))?;
     println!("loaded {} on {} ({:.1} s)", est.file(), gpu.info().name, t0.elapsed().as_secs_f64());
     let t1 = Instant::now();
     let persons =
@@ -107,7 +73,7 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
     let doc = serde_json::json!({
         "image": args.image.display().to_string(),
         "image_size": [w, h],
-        "weights": args.weights.display().to_string(),
+        "weights": args.sam.weights.display().to_string(),
         "inference_type": "body",
         "persons": persons.iter().map(|p| p.to_json()).collect::<Vec<_>>(),
     });
@@ -155,6 +121,7 @@ fn check_finite(b: &b3d_wgpu::model::sam3d::decoder::BodyOutput) -> anyhow::Resu
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::cli::numbers;
 
     #[test]
     fn boxes_and_intrinsics_parse_or_say_why_not() {

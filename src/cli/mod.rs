@@ -47,3 +47,63 @@ pub fn numbers<const N: usize>(what: &str, s: &str) -> anyhow::Result<[f32; N]> 
     }
     Ok(arr)
 }
+
+/// The options of the commands that run SAM-3D-Body on photos (`mhr`, `infer`).
+#[derive(clap::Args)]
+pub struct SamArgs {
+    /// SAM-3D-Body checkpoint (.safetensors: tools/convert_sam3d.py output or Comfy-Org's file).
+    #[arg(long)]
+    pub weights: std::path::PathBuf,
+    /// MHR rig (.safetensors) when the checkpoint has no `mhr.*` tensors.
+    #[arg(long)]
+    pub rig: Option<std::path::PathBuf>,
+    /// Person box `x0,y0,x1,y1` in image pixels; repeat for several persons (default: the whole
+    /// image is one person; `infer`: for the images without an entry in --boxes).
+    #[arg(long, value_name = "X0,Y0,X1,Y1")]
+    pub bbox: Vec<String>,
+    /// Intrinsics `fx,fy,cx,cy` in image pixels (default: focal = image diagonal, centred).
+    #[arg(long, value_name = "FX,FY,CX,CY")]
+    pub intrinsics: Option<String>,
+    /// Decoder attention heads, for checkpoints whose head width is not 64.
+    #[arg(long)]
+    pub heads: Option<usize>,
+    /// Backbone weight matrices on the device: auto (f16 for 16-bit files), f32 or f16.
+    #[arg(long, value_enum, default_value_t = PrecisionArg::Auto)]
+    pub precision: PrecisionArg,
+    /// Largest photo in pixels (width × height), checked from the header before decoding.
+    #[arg(long, default_value_t = b3d_wgpu::image_input::DEFAULT_MAX_PIXELS)]
+    pub max_image_pixels: u64,
+}
+
+impl SamArgs {
+    /// The `--bbox` boxes, parsed.
+    pub fn boxes(&self) -> anyhow::Result<Vec<[f32; 4]>> {
+        self.bbox.iter().map(|b| numbers::<4>("--bbox", b)).collect()
+    }
+
+    /// `--intrinsics` as K, checked (`None` without the option).
+    pub fn intrinsics(&self) -> anyhow::Result<Option<b3d_wgpu::model::sam3d::crop::Intrinsics>> {
+        let Some(s) = &self.intrinsics else { return Ok(None) };
+        let [fx, fy, cx, cy] = numbers::<4>("--intrinsics", s)?;
+        Ok(Some(b3d_wgpu::model::sam3d::crop::Intrinsics::from_matrix([
+            [fx, 0.0, cx],
+            [0.0, fy, cy],
+            [0.0, 0.0, 1.0],
+        ])?))
+    }
+
+    /// The image reader's limits.
+    pub fn limits(&self) -> b3d_wgpu::image_input::ImageLimits {
+        b3d_wgpu::image_input::ImageLimits { max_pixels: self.max_image_pixels }
+    }
+
+    /// Rig, decoder heads and backbone precision for [`b3d_wgpu::body::BodyEstimator::load`].
+    pub fn body_options(&self) -> b3d_wgpu::body::BodyOptions {
+        b3d_wgpu::body::BodyOptions {
+            rig: self.rig.clone(),
+            decoder_heads: self.heads,
+            backbone_precision: self.precision.into(),
+            ..Default::default()
+        }
+    }
+}

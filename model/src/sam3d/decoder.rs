@@ -202,6 +202,31 @@ pub struct BodyOutput {
 }
 
 impl BodyOutput {
+    /// An estimate with every output zero (identity joint rotations): `vertices`, `joints` and
+    /// `keypoints` points, a `token`-wide pose token, 204 model parameters. For MHR outputs made
+    /// elsewhere (fill the fields that matter) and for tests.
+    pub fn zeros(vertices: usize, joints: usize, keypoints: usize, token: usize) -> Self {
+        Self {
+            focal_length: 0.0,
+            keypoints_3d: vec![0.0; 3 * keypoints],
+            keypoints_2d: vec![0.0; 2 * keypoints],
+            vertices: vec![0.0; 3 * vertices],
+            cam_t: [0.0; 3],
+            pred_pose_raw: vec![0.0; 266],
+            global_rot: [0.0; 3],
+            body_pose_params: vec![0.0; 133],
+            hand_pose_params: vec![0.0; 108],
+            scale_params: vec![0.0; 28],
+            shape_params: vec![0.0; 45],
+            expr_params: vec![0.0; 72],
+            joint_coords: vec![0.0; 3 * joints],
+            joint_global_rots: vec![[[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]; joints],
+            mhr_model_params: vec![0.0; 204],
+            hand_boxes: [[0.0; 4]; 2],
+            pose_token: vec![0.0; token],
+        }
+    }
+
     /// Collects the outputs from a finished trace.
     pub fn from_trace(t: &DecoderTrace, dim: usize) -> Result<Self, Sam3dError> {
         let last = t.layers.last().ok_or_else(|| Sam3dError::input("decoder", "the decoder has no layers"))?;
