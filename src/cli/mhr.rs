@@ -12,7 +12,7 @@ use b3d_wgpu::model::sam3d::crop::RgbImage;
 /// Arguments of `mhr`.
 #[derive(clap::Args)]
 pub struct Args {
-    /// The photo (PNG; RGB, grey or with alpha, converted to RGB).
+    /// The photo (PNG or JPEG; RGB, grey or with alpha, converted to RGB).
     image: PathBuf,
     #[command(flatten)]
     sam: super::SamArgs,
