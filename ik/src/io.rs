@@ -109,9 +109,20 @@ fn live() -> std::sync::MutexGuard<'static, Vec<String>> {
 
 /// Whether the run that made a staging folder or journal named `<prefix><pid>-<n>` may still be
 /// going (true when that cannot be told: such files are left alone).
+///
+/// Keys are `<pid>-<n>@<host>`: a process id says nothing about a run on another host sharing
+/// the folder (a cluster's filesystem), so another host's items are always left alone. Keys
+/// without a host (written before hosts were recorded) count as this host's.
 fn owner_alive(name: &str, prefix: &str) -> bool {
     let Some(key) = name.strip_prefix(prefix) else { return true };
-    let Some(pid) = key.split('-').next().and_then(|p| p.parse::<u32>().ok()) else { return true };
+    let (local, host) = match key.split_once('@') {
+        Some((l, h)) => (l, Some(h)),
+        None => (key, None),
+    };
+    if host.is_some_and(|h| h != host_name()) {
+        return true;
+    }
+    let Some(pid) = local.split('-').next().and_then(|p| p.parse::<u32>().ok()) else { return true };
     if pid == std::process::id() {
         return live().iter().any(|k| k == key);
     }
@@ -120,6 +131,25 @@ fn owner_alive(name: &str, prefix: &str) -> bool {
     } else {
         true
     }
+}
+
+/// This host's name as it goes into staging keys: `/proc/sys/kernel/hostname` (or `HOSTNAME`),
+/// reduced to letters, digits, `.` and `_` (at most 64), so a key stays one plain file name.
+pub fn host_name() -> &'static str {
+    static HOST: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+    HOST.get_or_init(|| {
+        let raw = std::fs::read_to_string("/proc/sys/kernel/hostname")
+            .ok()
+            .or_else(|| std::env::var("HOSTNAME").ok())
+            .unwrap_or_default();
+        let clean: String =
+            raw.trim().chars().map(|c| if c.is_ascii_alphanumeric() || c == '.' { c } else { '_' }).take(64).collect();
+        if clean.is_empty() {
+            "localhost".into()
+        } else {
+            clean
+        }
+    })
 }
 
 /// Finish or clear what killed runs left in `dir`: journals are rolled forward (their staged
@@ -176,7 +206,7 @@ impl OutputSet {
         }
         std::fs::create_dir_all(dir).map_err(|e| err(dir, e))?;
         recover(dir)?;
-        let key = format!("{}-{}", std::process::id(), NEXT.fetch_add(1, Ordering::Relaxed));
+        let key = format!("{}-{}@{}", std::process::id(), NEXT.fetch_add(1, Ordering::Relaxed), host_name());
         let staging = dir.join(format!("{STAGING_PREFIX}{key}"));
         std::fs::create_dir(&staging).map_err(|e| err(dir, e))?;
         live().push(key.clone());
@@ -422,5 +452,25 @@ mod tests {
             assert_eq!(listing(&dir), want);
             assert!(!dir.parent().unwrap().join(&outside).exists());
         }
+    }
+
+    #[test]
+    fn another_hosts_staging_is_left_alone_and_this_hosts_dead_one_is_cleared() {
+        let dir = scratch("hosts");
+        // The same dead pid: on this host it is gone, on another host nothing can be told.
+        let here = format!("{STAGING_PREFIX}4194305-0@{}", host_name());
+        let there = format!("{STAGING_PREFIX}4194305-0@not-{}", host_name());
+        for d in [&here, &there] {
+            std::fs::create_dir_all(dir.join(d)).unwrap();
+            std::fs::write(dir.join(d).join("a.mot"), "half").unwrap();
+        }
+        let set = OutputSet::begin(&dir).unwrap();
+        // The set's own staging folder carries this host's name.
+        assert!(set.staging.file_name().unwrap().to_string_lossy().ends_with(&format!("@{}", host_name())));
+        drop(set);
+        if cfg!(target_os = "linux") {
+            assert!(!dir.join(&here).exists(), "this host's dead staging folder stays");
+        }
+        assert!(dir.join(&there).join("a.mot").exists(), "another host's staging folder was touched");
     }
 }
