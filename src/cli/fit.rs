@@ -14,11 +14,17 @@ use b3d_wgpu::ik::text::{escape_controls, sanitize};
 use b3d_wgpu::markers::{self, Units};
 
 /// Arguments of `fit`.
-#[derive(clap::Args)]
+#[derive(clap::Args, Clone)]
 pub struct Args {
     /// Marker file: OpenSim .trc (mm/cm/m, any lab orientation), .csv (time, <marker>_x/_y/_z)
     /// or .json; columns are matched by name against the marker set.
-    markers: PathBuf,
+    #[arg(required_unless_present = "manifest", conflicts_with = "manifest")]
+    markers: Option<PathBuf>,
+    #[command(flatten)]
+    cohort: super::cohort::CohortArgs,
+    /// Output stem (a manifest row's name; default the marker file's stem).
+    #[arg(skip)]
+    name: Option<String>,
     /// OpenSim marker set (.xml, 3.x or 4.x) or model (.osim) whose <MarkerSet> replaces the
     /// built-in BML-MoVi / B3D-99 set.
     #[arg(long)]
@@ -184,20 +190,41 @@ fn markerset(args: &Args) -> anyhow::Result<(MarkerSet, CoordinateSetup)> {
     Ok((set, setup))
 }
 
-/// Fit every frame and write the outputs.
+/// Fit one marker file, or every input of a manifest's shard (docs/cohorts.md).
 pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
+    let Some(manifest) = args.cohort.manifest.clone() else {
+        args.cohort.check_single()?;
+        return fit_one(args, adapter).map(|_| ());
+    };
+    super::cohort::run(&args.cohort, &manifest, &args.out, |row| {
+        let mut a = args.clone();
+        a.markers = Some(row.input.clone());
+        a.name = Some(row.name.clone());
+        if let Some(m) = &row.markerset {
+            a.markerset = Some(m.clone());
+        }
+        if let Some(t) = &row.static_trial {
+            a.static_trial = Some(t.clone());
+        }
+        fit_one(&a, adapter.clone())
+    })
+}
+
+/// Fit every frame of one marker file and write the outputs; returns the published files.
+fn fit_one(args: &Args, adapter: Option<String>) -> anyhow::Result<Vec<PathBuf>> {
+    let Some(markers_path) = args.markers.as_ref() else { bail!("no marker file given") };
     // The output folder is checked (and a staging folder made in it) before any work: a bad
     // --out fails now, not after the fit; the files are published together at the end.
     let mut out = OutputSet::begin(&args.out).with_context(|| format!("--out {}", args.out.display()))?;
-    let (traj, gaps) = markers::read_with_gaps(&args.markers, args.units)
-        .with_context(|| format!("reading {}", args.markers.display()))?;
+    let (traj, gaps) = markers::read_with_gaps(markers_path, args.units)
+        .with_context(|| format!("reading {}", markers_path.display()))?;
     if traj.is_empty() {
-        bail!("{}: no frames", args.markers.display());
+        bail!("{}: no frames", markers_path.display());
     }
     let gap_lines = gaps.lines();
     if !gap_lines.is_empty() {
         // Zero-filled (0,0,0) samples are read as missing, never as points at the lab origin.
-        eprintln!("{}: gaps in {} of {} markers:", args.markers.display(), gap_lines.len(), traj.n_markers());
+        eprintln!("{}: gaps in {} of {} markers:", markers_path.display(), gap_lines.len(), traj.n_markers());
         for l in &gap_lines {
             eprintln!("  {l}");
         }
@@ -226,7 +253,7 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
         (None, None) => None,
     };
     let map = markers::names::map_names(&traj.names, &markerset.names());
-    eprintln!("{}: {} frames; {}", args.markers.display(), traj.len(), map.summary());
+    eprintln!("{}: {} frames; {}", markers_path.display(), traj.len(), map.summary());
     let opts = FitOptions {
         markerset,
         mot: MotStyle { knee_flexion_negative: args.knee_flexion_negative, all_coordinates: args.all_coordinates },
@@ -256,9 +283,12 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
             pollster::block_on(fit::fit_trajectory_async(&traj, &opts, &fit::GpuFrameSolver::new(&gpu), progress))
         }
     }
-    .with_context(|| format!("fitting {}", args.markers.display()))?;
+    .with_context(|| format!("fitting {}", markers_path.display()))?;
     bar.finish_and_clear();
-    let stem = args.markers.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "fit".into());
+    let stem = match &args.name {
+        Some(n) => n.clone(),
+        None => markers_path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "fit".into()),
+    };
     fit::stage_outputs(&result, &mut out, &stem)?;
     fit::placement::stage_markerset(&result, &mut out, &stem)?;
     if !args.no_plot {
@@ -297,8 +327,8 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
         // Notes quote names from the input files: control characters are shown escaped.
         eprintln!("note: {}", escape_controls(n));
     }
-    for f in files {
+    for f in &files {
         println!("wrote {}", f.display());
     }
-    Ok(())
+    Ok(files)
 }

@@ -3,6 +3,7 @@
 use anyhow::{bail, Context};
 
 pub mod backbone;
+pub mod cohort;
 pub mod eval;
 pub mod fit;
 pub mod fk;
