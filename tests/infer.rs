@@ -401,3 +401,60 @@ fn the_ik_mode_recovers_a_known_subject_seen_by_the_camera() {
     }
     std::fs::remove_dir_all(&f.dir).ok();
 }
+
+#[test]
+fn infer_runs_a_manifest_and_skips_what_is_done() {
+    let f = files("manifest");
+    let frames = f.dir.join("clip");
+    std::fs::create_dir_all(&frames).unwrap();
+    std::fs::copy(IMAGE, frames.join("f000.png")).unwrap();
+    std::fs::copy(IMAGE, frames.join("f001.png")).unwrap();
+    std::fs::copy(IMAGE, f.dir.join("photo.png")).unwrap();
+    let manifest = f.dir.join("m.csv");
+    std::fs::write(&manifest, "input,name,fps\nphoto.png,subject1_photo,\nclip,subject1_clip,50\n").unwrap();
+    let out = f.dir.join("out");
+    let args = [
+        "infer",
+        "--manifest",
+        &s(&manifest),
+        "--mode",
+        "ik",
+        "--out",
+        &s(&out),
+        "--weights",
+        &s(&f.sam3d),
+        "--mapping",
+        &s(&f.map),
+        "--heads",
+        "2",
+        "--iterations",
+        "5,5,5",
+    ];
+    let o = bin(&args);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}\n{stdout}", String::from_utf8_lossy(&o.stderr));
+    for name in [
+        "subject1_photo.b3d.json",
+        "subject1_photo.overlay.png",
+        "subject1_clip/f000.b3d.json",
+        "subject1_clip/f001.obj",
+        "subject1_clip.mot",
+        "subject1_clip.png",
+        ".b3d-status/subject1_clip.json",
+    ] {
+        assert!(out.join(name).is_file(), "{name} missing:\n{stdout}");
+    }
+    // The row's fps sets the sequence's time column (1 / 50 s).
+    let mot = std::fs::read_to_string(out.join("subject1_clip.mot")).unwrap();
+    assert!(mot.lines().any(|l| l.starts_with("0.020000\t")), "{mot}");
+    let status: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join(".b3d-status/subject1_clip.json")).unwrap()).unwrap();
+    assert_eq!(status["state"], "done");
+    assert_eq!(status["outputs"].as_array().unwrap().len(), 2 * 3 + 2, "{status}");
+    // Again: nothing is processed, both rows are skipped.
+    let o = bin(&args);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success());
+    assert!(stdout.contains("0 to process, 2 done before") && stdout.matches("skipped").count() == 2, "{stdout}");
+    std::fs::remove_dir_all(&f.dir).ok();
+}

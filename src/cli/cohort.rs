@@ -28,7 +28,9 @@ pub struct CohortArgs {
 impl CohortArgs {
     /// Refuses the cohort options without a manifest (they would be silently ignored).
     pub fn check_single(&self) -> anyhow::Result<()> {
-        for (set, flag) in [(self.shard.is_some(), "--shard"), (self.shards.is_some(), "--shards"), (self.redo, "--redo")] {
+        for (set, flag) in
+            [(self.shard.is_some(), "--shard"), (self.shards.is_some(), "--shards"), (self.redo, "--redo")]
+        {
             if set && self.manifest.is_none() {
                 bail!("{flag} applies to a --manifest run; one input is always processed");
             }

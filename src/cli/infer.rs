@@ -21,8 +21,10 @@ use b3d_wgpu::pipeline::{IkDevice, Mode, PersonOutcome, Pipeline, PipelineOption
 pub struct Args {
     /// Images (PNG, JPEG), folders of images (sorted by name: one sequence each) or `.txt`
     /// lists of image paths (one per line, relative to the list; one sequence each).
-    #[arg(required = true)]
+    #[arg(required_unless_present = "manifest", conflicts_with = "manifest")]
     inputs: Vec<PathBuf>,
+    #[command(flatten)]
+    cohort: super::cohort::CohortArgs,
     #[command(flatten)]
     sam: super::SamArgs,
     /// Biomechanical head weights (.safetensors, `format = b3d-head`).
@@ -182,6 +184,9 @@ struct Failure {
 
 /// Load, process every frame, write the outputs; non-zero exit if anything failed.
 pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
+    if args.cohort.manifest.is_none() {
+        args.cohort.check_single()?;
+    }
     let cli_boxes = args.sam.boxes()?;
     let file_boxes = args.boxes.as_deref().map(read_boxes).transpose()?.unwrap_or_default();
     let k_given = args.sam.intrinsics()?;
@@ -201,8 +206,12 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
         }
         None => None,
     };
-    let (frames, seqs) = expand(&args.inputs)?;
-    // The folder is checked (and a dead run's leftovers recovered) before the model loads.
+    // The inputs are read and the folder is checked (and a dead run's leftovers recovered)
+    // before the model loads.
+    let single = match &args.cohort.manifest {
+        None => Some(expand(&args.inputs)?),
+        Some(_) => None,
+    };
     drop(OutputSet::begin(&args.out).with_context(|| format!("--out {}", args.out.display()))?);
 
     let gpu = b3d_wgpu::open_gpu(adapter).context("opening a GPU")?;
@@ -234,120 +243,214 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
         pipe.mode(),
         if args.mode.is_none() && args.head.is_none() { " (no --head given)" } else { "" }
     );
-
     if cli_boxes.is_empty() {
         println!(
             "{}: the whole image is one person box (no detector; give --bbox or --boxes)",
-            if file_boxes.is_empty() { "every image" } else { "images without an entry in --boxes" }
+            if file_boxes.is_empty() && args.cohort.manifest.is_none() {
+                "every image"
+            } else {
+                "images without boxes in a boxes file"
+            }
         );
     }
-    let bar = indicatif::ProgressBar::new(frames.len() as u64);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} images ({eta})")
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-    );
-    let mut failures: Vec<Failure> = Vec::new();
-    let mut persons_ok = 0usize;
-    // Per frame, the solution of the sequence person (for the .mot).
-    let mut seq_rows: Vec<Option<Solution>> = vec![None; frames.len()];
-    let limits = args.sam.limits();
-    let ids: Vec<usize> = (0..frames.len()).collect();
-    for chunk in ids.chunks(args.batch.max(1)) {
-        let mut loaded: Vec<(usize, image::RgbImage, Vec<[f32; 4]>)> = Vec::new();
-        for &i in chunk {
-            let f = &frames[i];
-            match b3d_wgpu::image_input::read_rgb8(&f.path, &limits) {
-                Ok(img) => {
-                    let name = f.path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-                    let given = f.path.display().to_string();
-                    let boxes = file_boxes
-                        .get(&name)
-                        .or_else(|| file_boxes.get(&given))
-                        .cloned()
-                        .unwrap_or_else(|| cli_boxes.clone());
-                    loaded.push((i, img, boxes));
+    let ctx = Runner { args, pipe: &pipe, cli_boxes: &cli_boxes, k_given };
+    let Some((frames, seqs)) = single else {
+        // A manifest: one row at a time, each with its status record (docs/cohorts.md).
+        let manifest = args.cohort.manifest.clone().unwrap_or_default();
+        return super::cohort::run(&args.cohort, &manifest, &args.out, |row| {
+            let (mut frames, mut seqs) = expand(std::slice::from_ref(&row.input))?;
+            let row_boxes = row.boxes.as_deref().map(read_boxes).transpose()?;
+            let boxes = row_boxes.as_ref().unwrap_or(&file_boxes);
+            let fps = row.fps.unwrap_or(args.fps);
+            // An image row's files carry the row's name; a sequence row's frames go into a folder
+            // of that name, its .mot and plot beside the folder, so shards never collide.
+            let frame_out = if seqs.is_empty() {
+                for f in &mut frames {
+                    f.stem = row.name.clone();
                 }
-                Err(e) => {
-                    bar.println(format!("skipped {}: {e}", f.path.display()));
-                    failures.push(Failure { what: f.path.display().to_string(), why: e.to_string() });
-                    bar.inc(1);
+                args.out.clone()
+            } else {
+                for s in &mut seqs {
+                    s.name = row.name.clone();
                 }
+                args.out.join(&row.name)
+            };
+            let job = Job { frames, seqs, frame_out, seq_out: args.out.clone(), file_boxes: boxes, fps };
+            let done = ctx.process(&job)?;
+            if !done.failures.is_empty() {
+                let list: Vec<String> = done.failures.iter().map(|f| format!("{}: {}", f.what, f.why)).collect();
+                bail!("{} failure(s): {}", list.len(), list.join("; "));
             }
-        }
-        if loaded.is_empty() {
-            continue;
-        }
-        let rgbs: Vec<RgbImage> = loaded
-            .iter()
-            .map(|(_, img, _)| RgbImage::new(img.width() as usize, img.height() as usize, img.as_raw()))
-            .collect::<Result<_, _>>()?;
-        let requests: Vec<ImageRequest> = loaded
-            .iter()
-            .zip(&rgbs)
-            .map(|((_, _, boxes), rgb)| ImageRequest { image: *rgb, boxes, intrinsics: k_given })
-            .collect();
-        let results = pipe.run(&requests).context("running the pipeline")?;
-        for ((i, img, boxes), persons) in loaded.iter().zip(results) {
-            let f = &frames[*i];
-            let k = k_given.unwrap_or_else(|| Intrinsics::default_for(img.width() as usize, img.height() as usize));
-            for (j, p) in persons.iter().enumerate() {
-                match p {
-                    Ok(r) => {
-                        persons_ok += 1;
-                        for n in &r.notes {
-                            bar.println(format!("{} person {j}: {n}", f.path.display()));
-                        }
-                    }
-                    Err(e) => {
-                        bar.println(format!("{} person {j}: failed: {e}", f.path.display()));
-                        failures.push(Failure { what: format!("{} person {j}", f.path.display()), why: e.to_string() });
-                    }
-                }
-            }
-            if let Some(Ok(r)) = persons.get(args.person) {
-                seq_rows[*i] = Some(r.fitted.solution.clone());
-            }
-            if let Err(e) = write_image(args, &pipe, f, img, boxes.is_empty(), &k, k_given.is_some(), &persons) {
-                bar.println(format!("{}: outputs not written: {e:#}", f.path.display()));
-                failures.push(Failure { what: f.path.display().to_string(), why: format!("{e:#}") });
-            }
-            bar.inc(1);
-        }
-    }
-    bar.finish_and_clear();
-
-    for s in &seqs {
-        if let Err(e) = write_sequence(args, s, &seq_rows) {
-            failures.push(Failure { what: format!("sequence {}", s.name), why: format!("{e:#}") });
-        }
-    }
+            Ok(done.files)
+        });
+    };
+    let job = Job {
+        frames,
+        seqs,
+        frame_out: args.out.clone(),
+        seq_out: args.out.clone(),
+        file_boxes: &file_boxes,
+        fps: args.fps,
+    };
+    let done = ctx.process(&job)?;
     println!(
         "{} image(s), {} person(s) processed in {:.1} s; outputs in {}",
-        frames.len(),
-        persons_ok,
+        job.frames.len(),
+        done.persons_ok,
         t0.elapsed().as_secs_f64(),
         args.out.display()
     );
-    if !failures.is_empty() {
-        let list: Vec<String> = failures.iter().map(|f| format!("  {}: {}", f.what, f.why)).collect();
-        bail!("{} failure(s):\n{}", failures.len(), list.join("\n"));
+    if !done.failures.is_empty() {
+        let list: Vec<String> = done.failures.iter().map(|f| format!("  {}: {}", f.what, f.why)).collect();
+        bail!("{} failure(s):\n{}", done.failures.len(), list.join("\n"));
     }
     Ok(())
 }
 
-/// `<stem>.b3d.json`, `<stem>.obj`, `<stem>.overlay.png`, published together.
-#[allow(clippy::too_many_arguments)]
+/// What one run of the pipeline over a set of frames needs besides them.
+struct Runner<'a> {
+    args: &'a Args,
+    pipe: &'a Pipeline,
+    cli_boxes: &'a [[f32; 4]],
+    k_given: Option<Intrinsics>,
+}
+
+/// Frames and sequences to process, and where their outputs go.
+struct Job<'a> {
+    frames: Vec<Frame>,
+    seqs: Vec<Sequence>,
+    /// Folder of the per-image outputs.
+    frame_out: PathBuf,
+    /// Folder of the sequences' .mot and plot.
+    seq_out: PathBuf,
+    file_boxes: &'a HashMap<String, Vec<[f32; 4]>>,
+    fps: f64,
+}
+
+/// What a job did.
+struct Done {
+    failures: Vec<Failure>,
+    files: Vec<PathBuf>,
+    persons_ok: usize,
+}
+
+impl Runner<'_> {
+    /// Run the pipeline over the job's frames in batches and write every output; failures of
+    /// images and persons are collected, not returned as errors (the device failing is).
+    fn process(&self, job: &Job) -> anyhow::Result<Done> {
+        let (args, pipe, k_given) = (self.args, self.pipe, self.k_given);
+        let frames = &job.frames;
+        let bar = indicatif::ProgressBar::new(frames.len() as u64);
+        bar.set_style(
+            indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} images ({eta})")
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
+        let mut failures: Vec<Failure> = Vec::new();
+        let mut files: Vec<PathBuf> = Vec::new();
+        let mut persons_ok = 0usize;
+        // Per frame, the solution of the sequence person (for the .mot).
+        let mut seq_rows: Vec<Option<Solution>> = vec![None; frames.len()];
+        let limits = args.sam.limits();
+        let ids: Vec<usize> = (0..frames.len()).collect();
+        for chunk in ids.chunks(args.batch.max(1)) {
+            let mut loaded: Vec<(usize, image::RgbImage, Vec<[f32; 4]>)> = Vec::new();
+            for &i in chunk {
+                let f = &frames[i];
+                match b3d_wgpu::image_input::read_rgb8(&f.path, &limits) {
+                    Ok(img) => {
+                        let name = f.path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+                        let given = f.path.display().to_string();
+                        let boxes = job
+                            .file_boxes
+                            .get(&name)
+                            .or_else(|| job.file_boxes.get(&given))
+                            .cloned()
+                            .unwrap_or_else(|| self.cli_boxes.to_vec());
+                        loaded.push((i, img, boxes));
+                    }
+                    Err(e) => {
+                        bar.println(format!("skipped {}: {e}", f.path.display()));
+                        failures.push(Failure { what: f.path.display().to_string(), why: e.to_string() });
+                        bar.inc(1);
+                    }
+                }
+            }
+            if loaded.is_empty() {
+                continue;
+            }
+            let rgbs: Vec<RgbImage> = loaded
+                .iter()
+                .map(|(_, img, _)| RgbImage::new(img.width() as usize, img.height() as usize, img.as_raw()))
+                .collect::<Result<_, _>>()?;
+            let requests: Vec<ImageRequest> = loaded
+                .iter()
+                .zip(&rgbs)
+                .map(|((_, _, boxes), rgb)| ImageRequest { image: *rgb, boxes, intrinsics: k_given })
+                .collect();
+            let results = pipe.run(&requests).context("running the pipeline")?;
+            for ((i, img, boxes), persons) in loaded.iter().zip(results) {
+                let f = &frames[*i];
+                let k = k_given.unwrap_or_else(|| Intrinsics::default_for(img.width() as usize, img.height() as usize));
+                for (j, p) in persons.iter().enumerate() {
+                    match p {
+                        Ok(r) => {
+                            persons_ok += 1;
+                            for n in &r.notes {
+                                bar.println(format!("{} person {j}: {n}", f.path.display()));
+                            }
+                        }
+                        Err(e) => {
+                            bar.println(format!("{} person {j}: failed: {e}", f.path.display()));
+                            failures
+                                .push(Failure { what: format!("{} person {j}", f.path.display()), why: e.to_string() });
+                        }
+                    }
+                }
+                if let Some(Ok(r)) = persons.get(args.person) {
+                    seq_rows[*i] = Some(r.fitted.solution.clone());
+                }
+                let shown = ImageShown { whole_image: boxes.is_empty(), k: &k, k_given: k_given.is_some() };
+                match write_image(args, pipe, &job.frame_out, f, img, &shown, &persons) {
+                    Ok(mut written) => files.append(&mut written),
+                    Err(e) => {
+                        bar.println(format!("{}: outputs not written: {e:#}", f.path.display()));
+                        failures.push(Failure { what: f.path.display().to_string(), why: format!("{e:#}") });
+                    }
+                }
+                bar.inc(1);
+            }
+        }
+        bar.finish_and_clear();
+        for s in &job.seqs {
+            match write_sequence(args, &job.seq_out, job.fps, s, &seq_rows) {
+                Ok(mut written) => files.append(&mut written),
+                Err(e) => failures.push(Failure { what: format!("sequence {}", s.name), why: format!("{e:#}") }),
+            }
+        }
+        Ok(Done { failures, files, persons_ok })
+    }
+}
+
+/// How an image was seen: whether the whole image stood for the person, and the intrinsics.
+struct ImageShown<'a> {
+    whole_image: bool,
+    k: &'a Intrinsics,
+    k_given: bool,
+}
+
+/// `<stem>.b3d.json`, `<stem>.obj`, `<stem>.overlay.png` in `out`, published together;
+/// returns their paths.
 fn write_image(
     args: &Args,
     pipe: &Pipeline,
+    out: &Path,
     f: &Frame,
     img: &image::RgbImage,
-    whole_image: bool,
-    k: &Intrinsics,
-    k_given: bool,
+    shown: &ImageShown,
     persons: &[PersonOutcome],
-) -> anyhow::Result<()> {
-    let mut set = OutputSet::begin(&args.out)?;
+) -> anyhow::Result<Vec<PathBuf>> {
+    let (whole_image, k, k_given) = (shown.whole_image, shown.k, shown.k_given);
+    let mut set = OutputSet::begin(out)?;
     let kk = [k.k[0][0] as f64, k.k[1][1] as f64, k.k[0][2] as f64, k.k[1][2] as f64];
     let doc = serde_json::json!({
         "image": f.path.display().to_string(),
@@ -374,18 +477,24 @@ fn write_image(
     let mut png = Vec::new();
     canvas.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)?;
     set.add(&format!("{}.overlay.png", f.stem), &png)?;
-    set.publish()?;
-    Ok(())
+    Ok(set.publish()?)
 }
 
 /// `<sequence>.mot` and `<sequence>.png` over the frames where the sequence person was fitted.
-fn write_sequence(args: &Args, s: &Sequence, rows: &[Option<Solution>]) -> anyhow::Result<()> {
+/// `<sequence>.mot` and `<sequence>.png` in `out`, time = frame / `fps`; returns their paths.
+fn write_sequence(
+    args: &Args,
+    out: &Path,
+    fps: f64,
+    s: &Sequence,
+    rows: &[Option<Solution>],
+) -> anyhow::Result<Vec<PathBuf>> {
     let b = B3d99::get();
     let mut times = Vec::new();
     let mut sols = Vec::new();
     for (n, &i) in s.frames.iter().enumerate() {
         if let Some(sol) = &rows[i] {
-            times.push(n as f64 / args.fps);
+            times.push(n as f64 / fps);
             sols.push(sol.clone());
         }
     }
@@ -422,12 +531,12 @@ fn write_sequence(args: &Args, s: &Sequence, rows: &[Option<Solution>]) -> anyho
         placement: None,
         notes,
     };
-    let mut set = OutputSet::begin(&args.out)?;
+    let mut set = OutputSet::begin(out)?;
     b3d_wgpu::fit::stage_mot(&fit, &mut set, &s.name)?;
     b3d_wgpu::fit_plot::stage_png(&fit, &mut set, &s.name)?;
-    set.publish()?;
+    let files = set.publish()?;
     for n in &fit.notes {
         println!("{}: {n}", s.name);
     }
-    Ok(())
+    Ok(files)
 }
