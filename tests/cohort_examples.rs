@@ -155,6 +155,7 @@ fn sbatch_scripts_run_their_task_as_its_shard() {
             assert!(!tail.iter().any(|a| a.starts_with("--shard")), "{file}: {tail:?}");
             let shard = Shard::resolve_with(None, None, |k| env.get(k).cloned()).unwrap();
             assert_eq!(shard, Shard { index: want, count: 16 }, "{file}: task {id} from {min}");
+            let _ = std::fs::remove_dir_all(&bin);
         }
         // Without the cohort folder the script stops before running anything.
         let bin = tmp(&format!("{command}-unset"));
@@ -167,6 +168,7 @@ fn sbatch_scripts_run_their_task_as_its_shard() {
             String::from_utf8_lossy(&o.stderr)
         );
         assert!(calls(&bin, "b3d-wgpu").is_empty(), "{file}: b3d-wgpu ran without COHORT");
+        let _ = std::fs::remove_dir_all(&bin);
     }
 }
 
