@@ -30,6 +30,8 @@ enum Command {
     Infer(cli::infer::Args),
     /// SAM-3D-Body "body" estimate (MHR parameters, keypoints, mesh) of the persons in a photo.
     Mhr(cli::mhr::Args),
+    /// The cohort after its shards: every input's status, missing and failed ones, the tables.
+    Merge(cli::merge::Args),
     /// Biomechanical head: pose tokens + MHR pose -> B3D-99 qpos, scales, offsets (or `head init`).
     Head(cli::head::Args),
 }
@@ -45,5 +47,6 @@ fn main() -> anyhow::Result<()> {
         Command::Mhr(a) => cli::mhr::run(a, cli.adapter.clone()),
         Command::Head(a) => cli::head::run(a, cli.adapter.clone()),
         Command::Infer(a) => cli::infer::run(a, cli.adapter.clone()),
+        Command::Merge(a) => cli::merge::run(a),
     }
 }

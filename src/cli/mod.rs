@@ -10,6 +10,7 @@ pub mod fk;
 pub mod head;
 pub mod infer;
 pub mod info;
+pub mod merge;
 pub mod mhr;
 
 /// `--precision` of the commands that load a backbone: a typo is a usage error, never "auto".
