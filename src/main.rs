@@ -7,7 +7,8 @@ mod cli;
 #[derive(Parser)]
 #[command(name = "b3d-wgpu", version, about = "Photo to clinical biomechanics on any GPU")]
 struct Cli {
-    /// Adapter to use: a case-insensitive part of its name (default: B3D_ADAPTER, else the best one).
+    /// Adapter to use: a case-insensitive part of its name, or `#K` for the K-th one `info --all`
+    /// lists (default: B3D_ADAPTER, else the best one).
     #[arg(long, global = true)]
     adapter: Option<String>,
     #[command(subcommand)]

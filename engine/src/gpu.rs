@@ -23,7 +23,8 @@ pub enum LimitsRequest {
 /// How to pick and open a GPU.
 #[derive(Clone, Debug)]
 pub struct GpuOptions {
-    /// Case-insensitive substring of the adapter name; `None` takes `B3D_ADAPTER` or the best adapter.
+    /// Case-insensitive substring of the adapter name, or `#K` for the K-th adapter (0-based, in
+    /// `list_adapters` order); `None` takes `B3D_ADAPTER` or the best adapter.
     pub adapter: Option<String>,
     /// Backends to search; defaults to all primary ones, overridden by `WGPU_BACKEND`.
     pub backends: wgpu::Backends,
@@ -172,12 +173,17 @@ async fn pick_adapter(instance: &wgpu::Instance, opts: &GpuOptions) -> Result<wg
         let adapters = instance.enumerate_adapters(opts.backends).await;
         let names: Vec<String> = adapters
             .iter()
-            .map(|a| {
+            .enumerate()
+            .map(|(k, a)| {
                 let i = a.get_info();
-                format!("{} ({:?})", i.name, i.backend)
+                format!("#{k} {} ({:?})", i.name, i.backend)
             })
             .collect();
+        let by_index = opts.adapter.as_deref().and_then(|w| w.strip_prefix('#')).and_then(|k| k.parse::<usize>().ok());
         let mut candidates: Vec<wgpu::Adapter> = match &opts.adapter {
+            // `#K`: the K-th adapter in enumeration order (`b3d-wgpu info --all`), so one
+            // process per GPU can be pinned by a scheduler's local rank.
+            Some(_) if by_index.is_some() => adapters.into_iter().skip(by_index.unwrap_or(0)).take(1).collect(),
             Some(want) => {
                 let want_l = want.to_lowercase();
                 adapters.into_iter().filter(|a| a.get_info().name.to_lowercase().contains(&want_l)).collect()
