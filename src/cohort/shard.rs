@@ -23,7 +23,7 @@ impl Shard {
         let (i, n) = s.split_once('/').ok_or_else(|| bad("expected I/N (0-based shard I of N)".into()))?;
         let index: usize = i.trim().parse().map_err(|_| bad(format!("`{i}` is not a shard number")))?;
         let count: usize = n.trim().parse().map_err(|_| bad(format!("`{n}` is not a shard count")))?;
-        Self::new(index, count).map_err(|m| bad(m))
+        Self::new(index, count).map_err(bad)
     }
 
     fn new(index: usize, count: usize) -> Result<Shard, String> {
