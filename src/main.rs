@@ -7,7 +7,8 @@ mod cli;
 #[derive(Parser)]
 #[command(name = "b3d-wgpu", version, about = "Photo to clinical biomechanics on any GPU")]
 struct Cli {
-    /// Adapter to use: a case-insensitive part of its name (default: B3D_ADAPTER, else the best one).
+    /// Adapter to use: a case-insensitive part of its name, or `#K` for the K-th one `info --all`
+    /// lists (default: B3D_ADAPTER, else the best one).
     #[arg(long, global = true)]
     adapter: Option<String>,
     #[command(subcommand)]
@@ -30,6 +31,8 @@ enum Command {
     Infer(cli::infer::Args),
     /// SAM-3D-Body "body" estimate (MHR parameters, keypoints, mesh) of the persons in a photo.
     Mhr(cli::mhr::Args),
+    /// The cohort after its shards: every input's status, missing and failed ones, the tables.
+    Merge(cli::merge::Args),
     /// Biomechanical head: pose tokens + MHR pose -> B3D-99 qpos, scales, offsets (or `head init`).
     Head(cli::head::Args),
 }
@@ -45,5 +48,6 @@ fn main() -> anyhow::Result<()> {
         Command::Mhr(a) => cli::mhr::run(a, cli.adapter.clone()),
         Command::Head(a) => cli::head::run(a, cli.adapter.clone()),
         Command::Infer(a) => cli::infer::run(a, cli.adapter.clone()),
+        Command::Merge(a) => cli::merge::run(a),
     }
 }
