@@ -60,7 +60,7 @@ pub fn run(
         plan.skipped.len()
     );
     for r in &plan.skipped {
-        println!("skipped {} (done)", r.input.display());
+        println!("skipped {} (done, as {})", r.input.display(), r.name);
     }
     let mut failed: Vec<String> = Vec::new();
     for r in &plan.todo {
@@ -68,12 +68,12 @@ pub fn run(
         match one(r) {
             Ok(files) => {
                 status.finish(s, &files).with_context(|| format!("recording {} as done", r.name))?;
-                println!("done {} ({} file(s))", r.input.display(), files.len());
+                println!("done {} as {} ({} file(s))", r.input.display(), r.name, files.len());
             }
             Err(e) => {
                 let msg = format!("{e:#}");
                 status.fail(s, &msg).with_context(|| format!("recording {} as failed", r.name))?;
-                eprintln!("failed {}: {msg}", r.input.display());
+                eprintln!("failed {} ({}): {msg}", r.input.display(), r.name);
                 failed.push(format!("  {} (line {}): {msg}", r.input.display(), r.line));
             }
         }
