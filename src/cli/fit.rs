@@ -22,6 +22,13 @@ pub struct Args {
     markers: Option<PathBuf>,
     #[command(flatten)]
     cohort: super::cohort::CohortArgs,
+    /// Low-pass the marker coordinates at HZ before fitting (zero-lag Butterworth as SciPy's
+    /// filtfilt, each run between gaps on its own; docs/filters.md). Default: no filtering.
+    #[arg(long, value_name = "HZ")]
+    filter_markers: Option<f64>,
+    /// Order of the --filter-markers Butterworth (run twice: forward and backward).
+    #[arg(long, default_value_t = 4, requires = "filter_markers")]
+    filter_order: usize,
     /// Output stem (a manifest row's name; default the marker file's stem).
     #[arg(skip)]
     name: Option<String>,
@@ -216,7 +223,7 @@ fn fit_one(args: &Args, adapter: Option<String>) -> anyhow::Result<Vec<PathBuf>>
     // The output folder is checked (and a staging folder made in it) before any work: a bad
     // --out fails now, not after the fit; the files are published together at the end.
     let mut out = OutputSet::begin(&args.out).with_context(|| format!("--out {}", args.out.display()))?;
-    let (traj, gaps) = markers::read_with_gaps(markers_path, args.units)
+    let (mut traj, gaps) = markers::read_with_gaps(markers_path, args.units)
         .with_context(|| format!("reading {}", markers_path.display()))?;
     if traj.is_empty() {
         bail!("{}: no frames", markers_path.display());
@@ -227,6 +234,28 @@ fn fit_one(args: &Args, adapter: Option<String>) -> anyhow::Result<Vec<PathBuf>>
         eprintln!("{}: gaps in {} of {} markers:", markers_path.display(), gap_lines.len(), traj.n_markers());
         for l in &gap_lines {
             eprintln!("  {l}");
+        }
+    }
+    if let Some(hz) = args.filter_markers {
+        let r = b3d_wgpu::ik::filter::filter_markers(&mut traj, args.filter_order, hz)
+            .with_context(|| format!("--filter-markers {hz} on {}", markers_path.display()))?;
+        eprintln!(
+            "{}: markers low-passed at {hz} Hz (Butterworth order {}, zero lag, at {:.3} Hz sampling)",
+            markers_path.display(),
+            args.filter_order,
+            r.rate_hz
+        );
+        if !r.unfiltered.is_empty() {
+            let shown: Vec<String> =
+                r.unfiltered.iter().take(6).map(|(name, n)| format!("{} ({n})", sanitize(name))).collect();
+            eprintln!(
+                "  {} marker(s) have samples in runs between gaps too short to filter (≤ {} samples), left as \
+                 recorded: {}{}",
+                r.unfiltered.len(),
+                r.padlen,
+                shown.join(", "),
+                if r.unfiltered.len() > 6 { ", …" } else { "" }
+            );
         }
     }
     for (flag, v) in [("--cold-iterations", &args.cold_iterations), ("--warm-iterations", &args.warm_iterations)] {
