@@ -120,12 +120,14 @@ impl Butterworth {
             let piv = (col..m).max_by(|&x, &y| mat[x][col].abs().total_cmp(&mat[y][col].abs())).unwrap_or(col);
             mat.swap(col, piv);
             rhs.swap(col, piv);
-            for r in col + 1..m {
-                let f = mat[r][col] / mat[col][col];
-                for c in col..m {
-                    mat[r][c] -= f * mat[col][c];
+            let (top, below) = mat.split_at_mut(col + 1);
+            let pivot_row = &top[col];
+            for (k, row) in below.iter_mut().enumerate() {
+                let f = row[col] / pivot_row[col];
+                for (v, p) in row[col..].iter_mut().zip(&pivot_row[col..]) {
+                    *v -= f * p;
                 }
-                rhs[r] -= f * rhs[col];
+                rhs[col + 1 + k] -= f * rhs[col];
             }
         }
         let mut zi = vec![0.0; m];
@@ -224,7 +226,7 @@ pub fn filter_markers(
     steps.sort_by(f64::total_cmp);
     let median = steps[steps.len() / 2];
     let (lo, hi) = (steps[0], steps[steps.len() - 1]);
-    if !(median > 0.0) || hi - lo > 0.01 * median {
+    if median.is_nan() || median <= 0.0 || hi - lo > 0.01 * median {
         return Err(FilterError::Design(format!(
             "the frames are not evenly spaced (steps {lo:.6}–{hi:.6} s); a Butterworth filter needs a fixed rate"
         )));
@@ -280,7 +282,7 @@ mod tests {
         for (o, fc, fs, want) in [
             (0, 6.0, 100.0, "order 0"),
             (9, 6.0, 100.0, "order 9"),
-            (4, 50.0, 100.0, "below the Nyquist frequency 50 Hz"),
+            (4, 50.0, 100.0, "below the Nyquist frequency 50.000 Hz"),
             (4, 0.0, 100.0, "cutoff 0 Hz"),
             (4, 6.0, f64::NAN, "sample rate NaN"),
         ] {
