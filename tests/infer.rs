@@ -458,3 +458,37 @@ fn infer_runs_a_manifest_and_skips_what_is_done() {
     assert!(stdout.contains("0 to process, 2 done before") && stdout.matches("skipped").count() == 2, "{stdout}");
     std::fs::remove_dir_all(&f.dir).ok();
 }
+
+#[test]
+fn a_list_with_times_sets_the_sequence_times_and_folders_sort_naturally() {
+    let f = files("times");
+    let clip = f.dir.join("clip");
+    std::fs::create_dir_all(&clip).unwrap();
+    for n in ["f10.png", "f9.png"] {
+        std::fs::copy(IMAGE, clip.join(n)).unwrap();
+    }
+    let list = f.dir.join("walk.txt");
+    std::fs::write(&list, "# frame  time (s)\nclip/f9.png 0.125\nclip/f10.png 0.2\n").unwrap();
+    let out = f.dir.join("out");
+    let common =
+        ["--mode", "ik", "--weights", &s(&f.sam3d), "--mapping", &s(&f.map), "--heads", "2", "--iterations", "3,3,3"];
+    let o = bin(&[&["infer", &s(&list), "--out", &s(&out)], &common[..]].concat());
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let mot = std::fs::read_to_string(out.join("walk.mot")).unwrap();
+    let times: Vec<&str> =
+        mot.lines().skip_while(|l| !l.starts_with("time")).skip(1).map(|l| l.split('\t').next().unwrap()).collect();
+    assert_eq!(times, ["0.125000", "0.200000"], "{mot}");
+    // The folder itself: time = frame / fps (its natural order, f9 before f10, is unit-tested).
+    let o = bin(&[&["infer", &s(&clip), "--fps", "10", "--out", &s(&out)], &common[..]].concat());
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let doc: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("f9.b3d.json")).unwrap()).unwrap();
+    assert!(doc["image"].as_str().unwrap().ends_with("f9.png"));
+    let mot = std::fs::read_to_string(out.join("clip.mot")).unwrap();
+    assert!(mot.contains("\n0.000000\t") && mot.contains("\n0.100000\t"), "{mot}");
+    // A list whose times go back is refused with the line.
+    std::fs::write(&list, "clip/f9.png 0.2\nclip/f10.png 0.1\n").unwrap();
+    let o = bin(&[&["infer", &s(&list), "--out", &s(&out)], &common[..]].concat());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && e.contains("walk.txt:2") && e.contains("not after"), "{e}");
+    std::fs::remove_dir_all(&f.dir).ok();
+}

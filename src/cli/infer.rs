@@ -66,6 +66,8 @@ struct Frame {
     path: PathBuf,
     /// Output stem, unique within the run.
     stem: String,
+    /// Time stamp from a list file (seconds), if it gives one.
+    time: Option<f64>,
 }
 
 /// A folder or list of frames.
@@ -84,34 +86,95 @@ fn stem_of(p: &Path) -> String {
     p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "image".into())
 }
 
+/// A list line: `path`, or `path time` (seconds, the last whitespace-separated field) when the
+/// rest names an image; a path with spaces and no time stays whole.
+fn list_line(l: &str) -> (&str, Option<f64>) {
+    if let Some((rest, last)) = l.rsplit_once(char::is_whitespace) {
+        let rest = rest.trim_end();
+        if let Ok(t) = last.parse::<f64>() {
+            if t.is_finite() && is_image(Path::new(rest)) {
+                return (rest, Some(t));
+            }
+        }
+    }
+    (l, None)
+}
+
+/// Orders names with their digit runs compared as numbers (`f2` < `f10`).
+fn natural_cmp(a: &str, b: &str) -> std::cmp::Ordering {
+    let (mut x, mut y) = (a.chars().peekable(), b.chars().peekable());
+    loop {
+        match (x.peek().copied(), y.peek().copied()) {
+            (None, None) => return a.cmp(b),
+            (None, Some(_)) => return std::cmp::Ordering::Less,
+            (Some(_), None) => return std::cmp::Ordering::Greater,
+            (Some(c), Some(d)) if c.is_ascii_digit() && d.is_ascii_digit() => {
+                let take = |it: &mut std::iter::Peekable<std::str::Chars>| {
+                    let mut s = String::new();
+                    while let Some(c) = it.peek().copied().filter(char::is_ascii_digit) {
+                        s.push(c);
+                        it.next();
+                    }
+                    s
+                };
+                let (m, n) = (take(&mut x), take(&mut y));
+                let (m0, n0) = (m.trim_start_matches('0'), n.trim_start_matches('0'));
+                let o = m0.len().cmp(&n0.len()).then_with(|| m0.cmp(n0));
+                if o != std::cmp::Ordering::Equal {
+                    return o;
+                }
+            }
+            (Some(c), Some(d)) => {
+                if c != d {
+                    return c.cmp(&d);
+                }
+                x.next();
+                y.next();
+            }
+        }
+    }
+}
+
 /// Expand folders and lists into frames, with unique output stems.
 fn expand(inputs: &[PathBuf]) -> anyhow::Result<(Vec<Frame>, Vec<Sequence>)> {
-    let mut paths: Vec<(PathBuf, Option<usize>)> = Vec::new();
+    let mut paths: Vec<((PathBuf, Option<f64>), Option<usize>)> = Vec::new();
     let mut seqs: Vec<Sequence> = Vec::new();
     for input in inputs {
-        let listed: Option<Vec<PathBuf>> = if input.is_dir() {
+        let listed: Option<Vec<(PathBuf, Option<f64>)>> = if input.is_dir() {
             let mut v: Vec<PathBuf> = std::fs::read_dir(input)
                 .with_context(|| format!("reading the folder {}", input.display()))?
                 .filter_map(|e| e.ok().map(|e| e.path()))
                 .filter(|p| p.is_file() && is_image(p))
                 .collect();
-            v.sort();
+            // frame2 before frame10, as a camera or ffmpeg numbers them.
+            v.sort_by(|a, b| natural_cmp(&a.to_string_lossy(), &b.to_string_lossy()));
             if v.is_empty() {
                 bail!("{}: the folder holds no .png, .jpg or .jpeg image", input.display());
             }
-            Some(v)
+            Some(v.into_iter().map(|p| (p, None)).collect())
         } else if input.extension().is_some_and(|e| e.eq_ignore_ascii_case("txt")) {
             let text =
                 std::fs::read_to_string(input).with_context(|| format!("reading the list {}", input.display()))?;
             let base = input.parent().unwrap_or(Path::new(""));
-            let v: Vec<PathBuf> = text
-                .lines()
-                .map(str::trim)
-                .filter(|l| !l.is_empty() && !l.starts_with('#'))
-                .map(|l| if Path::new(l).is_absolute() { PathBuf::from(l) } else { base.join(l) })
-                .collect();
+            let mut v: Vec<(PathBuf, Option<f64>)> = Vec::new();
+            for (k, l) in text.lines().enumerate().map(|(k, l)| (k + 1, l.trim())) {
+                if l.is_empty() || l.starts_with('#') {
+                    continue;
+                }
+                let (path, time) = list_line(l);
+                if let (Some(t), Some((_, prev))) = (time, v.last()) {
+                    if prev.is_some_and(|p| t <= p) {
+                        bail!("{}:{k}: time {t} s is not after the previous frame's", input.display());
+                    }
+                }
+                let p = if Path::new(path).is_absolute() { PathBuf::from(path) } else { base.join(path) };
+                v.push((p, time));
+            }
             if v.is_empty() {
                 bail!("{}: the list names no image", input.display());
+            }
+            if v.iter().any(|(_, t)| t.is_some()) && v.iter().any(|(_, t)| t.is_none()) {
+                bail!("{}: give a time on every line or on none", input.display());
             }
             Some(v)
         } else {
@@ -123,12 +186,12 @@ fn expand(inputs: &[PathBuf]) -> anyhow::Result<(Vec<Frame>, Vec<Sequence>)> {
                 seqs.push(Sequence { name: stem_of(input), frames: Vec::new() });
                 paths.extend(v.into_iter().map(|p| (p, Some(s))));
             }
-            None => paths.push((input.clone(), None)),
+            None => paths.push(((input.clone(), None), None)),
         }
     }
     let mut used: HashMap<String, usize> = HashMap::new();
     let mut frames = Vec::with_capacity(paths.len());
-    for (path, sequence) in paths {
+    for ((path, time), sequence) in paths {
         let base = stem_of(&path);
         let n = used.entry(base.clone()).or_insert(0);
         *n += 1;
@@ -137,7 +200,7 @@ fn expand(inputs: &[PathBuf]) -> anyhow::Result<(Vec<Frame>, Vec<Sequence>)> {
         if let Some(s) = sequence {
             seqs[s].frames.push(frames.len());
         }
-        frames.push(Frame { path, stem });
+        frames.push(Frame { path, stem, time });
     }
     for s in &mut seqs {
         let n = used.entry(s.name.clone()).or_insert(0);
@@ -422,7 +485,7 @@ impl Runner<'_> {
         }
         bar.finish_and_clear();
         for s in &job.seqs {
-            match write_sequence(args, &job.seq_out, job.fps, s, &seq_rows) {
+            match write_sequence(args, &job.seq_out, job.fps, s, &job.frames, &seq_rows) {
                 Ok(mut written) => files.append(&mut written),
                 Err(e) => failures.push(Failure { what: format!("sequence {}", s.name), why: format!("{e:#}") }),
             }
@@ -481,12 +544,14 @@ fn write_image(
 }
 
 /// `<sequence>.mot` and `<sequence>.png` over the frames where the sequence person was fitted.
-/// `<sequence>.mot` and `<sequence>.png` in `out`, time = frame / `fps`; returns their paths.
+/// `<sequence>.mot` and `<sequence>.png` in `out`, time = the list's time stamp or frame /
+/// `fps`; returns their paths.
 fn write_sequence(
     args: &Args,
     out: &Path,
     fps: f64,
     s: &Sequence,
+    frames: &[Frame],
     rows: &[Option<Solution>],
 ) -> anyhow::Result<Vec<PathBuf>> {
     let b = B3d99::get();
@@ -494,7 +559,7 @@ fn write_sequence(
     let mut sols = Vec::new();
     for (n, &i) in s.frames.iter().enumerate() {
         if let Some(sol) = &rows[i] {
-            times.push(n as f64 / fps);
+            times.push(frames[i].time.unwrap_or(n as f64 / fps));
             sols.push(sol.clone());
         }
     }
@@ -539,4 +604,20 @@ fn write_sequence(
         println!("{}: {n}", s.name);
     }
     Ok(files)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn frames_sort_naturally_and_list_lines_may_carry_times() {
+        let mut v = vec!["f10.png", "f2.png", "f1.png", "f02b.png", "g.png", "f100.png"];
+        v.sort_by(|a, b| natural_cmp(a, b));
+        assert_eq!(v, ["f1.png", "f2.png", "f02b.png", "f10.png", "f100.png", "g.png"]);
+        assert_eq!(list_line("a/f1.png 0.033"), ("a/f1.png", Some(0.033)));
+        assert_eq!(list_line("my frames/f1.png\t1.5"), ("my frames/f1.png", Some(1.5)));
+        assert_eq!(list_line("my frames/f 12.png"), ("my frames/f 12.png", None));
+        assert_eq!(list_line("clip 12"), ("clip 12", None));
+    }
 }
