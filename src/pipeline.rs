@@ -574,11 +574,12 @@ impl Fitted {
 
 impl PersonResult {
     /// The person's entry in `<image>.b3d.json` (docs/infer.md#outputs).
-    pub fn to_json(&self, whole_image: bool) -> serde_json::Value {
+    /// `box_source` says where the box came from (given, the whole image, tracked).
+    pub fn to_json(&self, box_source: &str) -> serde_json::Value {
         let b = &self.mhr.body;
         let mut v = serde_json::json!({
             "box": self.mhr.bbox,
-            "box_source": if whole_image { "whole image (no box given)" } else { "given" },
+            "box_source": box_source,
             "mode": self.mode.name(),
             "b3d99": self.fitted.to_json(&self.targets, &self.weights),
             "mhr": {

@@ -84,7 +84,7 @@ fn every_mode_runs_and_the_ik_lowers_the_head_residual() {
             assert_eq!(r.fitted.angles.len(), b3d_wgpu::ik::angles::names().len());
             assert!(r.fitted.solution.rms.is_finite() && r.fitted.solution.rms > 0.0, "{mode}");
             assert!(r.fitted.angles.iter().all(|a| a.is_finite()), "{mode}");
-            let json = r.to_json(false);
+            let json = r.to_json("given");
             assert_eq!(json["b3d99"]["markers"].as_array().unwrap().len(), 102);
             assert_eq!(json["b3d99"]["joint_centres"].as_object().unwrap().len(), 19);
             assert_eq!(json["b3d99"]["scale_groups"].as_object().unwrap().len(), 14);
@@ -128,7 +128,7 @@ fn every_mode_runs_and_the_ik_lowers_the_head_residual() {
         let b = run(&p, &img, &boxes);
         for (x, y) in a.iter().zip(&b) {
             let (x, y) = (x.as_ref().unwrap(), y.as_ref().unwrap());
-            assert_eq!(x.to_json(false).to_string(), y.to_json(false).to_string(), "{mode}: runs differ");
+            assert_eq!(x.to_json("given").to_string(), y.to_json("given").to_string(), "{mode}: runs differ");
         }
     }
     std::fs::remove_dir_all(&f.dir).ok();
@@ -490,5 +490,52 @@ fn a_list_with_times_sets_the_sequence_times_and_folders_sort_naturally() {
     let o = bin(&[&["infer", &s(&list), "--out", &s(&out)], &common[..]].concat());
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && e.contains("walk.txt:2") && e.contains("not after"), "{e}");
+    std::fs::remove_dir_all(&f.dir).ok();
+}
+
+#[test]
+fn a_sequence_without_boxes_tracks_the_person_from_the_previous_frame() {
+    let f = files("track");
+    let clip = f.dir.join("clip");
+    std::fs::create_dir_all(&clip).unwrap();
+    for n in ["f1.png", "f2.png", "f3.png"] {
+        std::fs::copy(IMAGE, clip.join(n)).unwrap();
+    }
+    let out = f.dir.join("out");
+    let common =
+        ["--mode", "ik", "--weights", &s(&f.sam3d), "--mapping", &s(&f.map), "--heads", "2", "--iterations", "3,3,3"];
+    let o = bin(&[&["infer", &s(&clip), "--out", &s(&out)], &common[..]].concat());
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let doc = |n: &str| -> serde_json::Value {
+        serde_json::from_slice(&std::fs::read(out.join(format!("{n}.b3d.json"))).unwrap()).unwrap()
+    };
+    let (d1, d2) = (doc("f1"), doc("f2"));
+    assert_eq!(d1["persons"][0]["box_source"], "whole image (no box given)");
+    // The box frame 2 got is frame 1's keypoint box, 10% wider each side, clipped to the image.
+    let kp: Vec<[f64; 2]> = d1["persons"][0]["mhr"]["keypoints_2d_px"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| [p[0].as_f64().unwrap(), p[1].as_f64().unwrap()])
+        .filter(|p| (0.0..=320.0).contains(&p[0]) && (0.0..=400.0).contains(&p[1]))
+        .collect();
+    assert!(kp.len() >= 3, "the test weights put fewer than 3 keypoints in the image: nothing to track");
+    let (x0, x1) = kp.iter().fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p[0]), b.max(p[0])));
+    let (y0, y1) = kp.iter().fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p[1]), b.max(p[1])));
+    let want = [
+        (x0 - 0.1 * (x1 - x0)).max(0.0),
+        (y0 - 0.1 * (y1 - y0)).max(0.0),
+        (x1 + 0.1 * (x1 - x0)).min(320.0),
+        (y1 + 0.1 * (y1 - y0)).min(400.0),
+    ];
+    let got: Vec<f64> = d2["persons"][0]["box"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+    assert_eq!(d2["persons"][0]["box_source"], "tracked: the previous frame's keypoints", "{d2}");
+    for (g, w) in got.iter().zip(want) {
+        assert!((g - w).abs() < 1e-3, "{got:?} vs {want:?}");
+    }
+    // --no-track: every frame is the whole image again.
+    let o = bin(&[&["infer", &s(&clip), "--no-track", "--out", &s(&out)], &common[..]].concat());
+    assert!(o.status.success());
+    assert_eq!(doc("f3")["persons"][0]["box_source"], "whole image (no box given)");
     std::fs::remove_dir_all(&f.dir).ok();
 }

@@ -46,6 +46,10 @@ pub struct Args {
     /// Person (box index) whose angles go into a sequence's `.mot` and plot.
     #[arg(long, default_value_t = 0)]
     person: usize,
+    /// In a sequence without boxes, do not carry the person box from the previous frame's
+    /// keypoints: every frame is the whole image (and frames share backbone batches).
+    #[arg(long)]
+    no_track: bool,
     /// Frame rate of a sequence (the `.mot` time column).
     #[arg(long, default_value_t = 30.0)]
     fps: f64,
@@ -135,12 +139,16 @@ fn natural_cmp(a: &str, b: &str) -> std::cmp::Ordering {
     }
 }
 
+/// A frame path with the time stamp its list gave it.
+type Timed = (PathBuf, Option<f64>);
+
 /// Expand folders and lists into frames, with unique output stems.
 fn expand(inputs: &[PathBuf]) -> anyhow::Result<(Vec<Frame>, Vec<Sequence>)> {
-    let mut paths: Vec<((PathBuf, Option<f64>), Option<usize>)> = Vec::new();
+    // (frame path and time, sequence index)
+    let mut paths: Vec<(Timed, Option<usize>)> = Vec::new();
     let mut seqs: Vec<Sequence> = Vec::new();
     for input in inputs {
-        let listed: Option<Vec<(PathBuf, Option<f64>)>> = if input.is_dir() {
+        let listed: Option<Vec<Timed>> = if input.is_dir() {
             let mut v: Vec<PathBuf> = std::fs::read_dir(input)
                 .with_context(|| format!("reading the folder {}", input.display()))?
                 .filter_map(|e| e.ok().map(|e| e.path()))
@@ -156,7 +164,7 @@ fn expand(inputs: &[PathBuf]) -> anyhow::Result<(Vec<Frame>, Vec<Sequence>)> {
             let text =
                 std::fs::read_to_string(input).with_context(|| format!("reading the list {}", input.display()))?;
             let base = input.parent().unwrap_or(Path::new(""));
-            let mut v: Vec<(PathBuf, Option<f64>)> = Vec::new();
+            let mut v: Vec<Timed> = Vec::new();
             for (k, l) in text.lines().enumerate().map(|(k, l)| (k + 1, l.trim())) {
                 if l.is_empty() || l.starts_with('#') {
                     continue;
@@ -415,21 +423,36 @@ impl Runner<'_> {
         let mut seq_rows: Vec<Option<Solution>> = vec![None; frames.len()];
         let limits = args.sam.limits();
         let ids: Vec<usize> = (0..frames.len()).collect();
-        for chunk in ids.chunks(args.batch.max(1)) {
-            let mut loaded: Vec<(usize, image::RgbImage, Vec<[f32; 4]>)> = Vec::new();
+        // A sequence frame without a box takes one from the previous frame's keypoints of the
+        // sequence person: frames then go one at a time (docs/infer.md#tracking).
+        let mut seq_of: Vec<Option<usize>> = vec![None; frames.len()];
+        for (k, sq) in job.seqs.iter().enumerate() {
+            for &i in &sq.frames {
+                seq_of[i] = Some(k);
+            }
+        }
+        let given_boxes = |f: &Frame| -> Option<Vec<[f32; 4]>> {
+            let name = f.path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+            let given = f.path.display().to_string();
+            job.file_boxes.get(&name).or_else(|| job.file_boxes.get(&given)).cloned()
+        };
+        let tracking = !args.no_track && self.cli_boxes.is_empty() && seq_of.iter().any(Option::is_some);
+        let mut tracked: Vec<Option<[f32; 4]>> = vec![None; job.seqs.len()];
+        let batch = if tracking { 1 } else { args.batch.max(1) };
+        for chunk in ids.chunks(batch) {
+            let mut loaded: Vec<(usize, image::RgbImage, Vec<[f32; 4]>, BoxSource)> = Vec::new();
             for &i in chunk {
                 let f = &frames[i];
                 match b3d_wgpu::image_input::read_rgb8(&f.path, &limits) {
                     Ok(img) => {
-                        let name = f.path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-                        let given = f.path.display().to_string();
-                        let boxes = job
-                            .file_boxes
-                            .get(&name)
-                            .or_else(|| job.file_boxes.get(&given))
-                            .cloned()
-                            .unwrap_or_else(|| self.cli_boxes.to_vec());
-                        loaded.push((i, img, boxes));
+                        let carried = seq_of[i].and_then(|k| tracked[k]).filter(|_| tracking);
+                        let (boxes, source) = match (given_boxes(f), carried) {
+                            (Some(b), _) if !b.is_empty() => (b, BoxSource::Given),
+                            (_, Some(b)) => (vec![b], BoxSource::Tracked),
+                            _ if !self.cli_boxes.is_empty() => (self.cli_boxes.to_vec(), BoxSource::Given),
+                            _ => (Vec::new(), BoxSource::WholeImage),
+                        };
+                        loaded.push((i, img, boxes, source));
                     }
                     Err(e) => {
                         bar.println(format!("skipped {}: {e}", f.path.display()));
@@ -443,15 +466,15 @@ impl Runner<'_> {
             }
             let rgbs: Vec<RgbImage> = loaded
                 .iter()
-                .map(|(_, img, _)| RgbImage::new(img.width() as usize, img.height() as usize, img.as_raw()))
+                .map(|(_, img, _, _)| RgbImage::new(img.width() as usize, img.height() as usize, img.as_raw()))
                 .collect::<Result<_, _>>()?;
             let requests: Vec<ImageRequest> = loaded
                 .iter()
                 .zip(&rgbs)
-                .map(|((_, _, boxes), rgb)| ImageRequest { image: *rgb, boxes, intrinsics: k_given })
+                .map(|((_, _, boxes, _), rgb)| ImageRequest { image: *rgb, boxes, intrinsics: k_given })
                 .collect();
             let results = pipe.run(&requests).context("running the pipeline")?;
-            for ((i, img, boxes), persons) in loaded.iter().zip(results) {
+            for ((i, img, _, source), persons) in loaded.iter().zip(results) {
                 let f = &frames[*i];
                 let k = k_given.unwrap_or_else(|| Intrinsics::default_for(img.width() as usize, img.height() as usize));
                 for (j, p) in persons.iter().enumerate() {
@@ -469,10 +492,17 @@ impl Runner<'_> {
                         }
                     }
                 }
-                if let Some(Ok(r)) = persons.get(args.person) {
+                // A tracked frame has one box: its person is the sequence person.
+                let person = if *source == BoxSource::Tracked { 0 } else { args.person };
+                if let Some(Ok(r)) = persons.get(person) {
                     seq_rows[*i] = Some(r.fitted.solution.clone());
+                    if let Some(k) = seq_of[*i].filter(|_| tracking) {
+                        if let Some(b) = keypoint_box(&r.mhr.body.keypoints_2d, img.width(), img.height()) {
+                            tracked[k] = Some(b);
+                        }
+                    }
                 }
-                let shown = ImageShown { whole_image: boxes.is_empty(), k: &k, k_given: k_given.is_some() };
+                let shown = ImageShown { source: *source, k: &k, k_given: k_given.is_some() };
                 match write_image(args, pipe, &job.frame_out, f, img, &shown, &persons) {
                     Ok(mut written) => files.append(&mut written),
                     Err(e) => {
@@ -494,9 +524,50 @@ impl Runner<'_> {
     }
 }
 
-/// How an image was seen: whether the whole image stood for the person, and the intrinsics.
+/// Where a frame's person boxes came from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum BoxSource {
+    /// `--bbox` or a boxes file.
+    Given,
+    /// None given: the whole image.
+    WholeImage,
+    /// The previous frame's keypoints of the sequence person.
+    Tracked,
+}
+
+impl BoxSource {
+    fn label(self) -> &'static str {
+        match self {
+            BoxSource::Given => "given",
+            BoxSource::WholeImage => "whole image (no box given)",
+            BoxSource::Tracked => "tracked: the previous frame's keypoints",
+        }
+    }
+}
+
+/// The box of a person's finite 2-D keypoints, widened by 10% of its size on each side and
+/// clipped to the image; `None` when fewer than 3 keypoints are inside or it has no area.
+fn keypoint_box(kp: &[f64], width: u32, height: u32) -> Option<[f32; 4]> {
+    let (w, h) = (width as f64, height as f64);
+    let inside: Vec<[f64; 2]> = kp
+        .chunks_exact(2)
+        .map(|p| [p[0], p[1]])
+        .filter(|p| p.iter().all(|v| v.is_finite()) && (0.0..=w).contains(&p[0]) && (0.0..=h).contains(&p[1]))
+        .collect();
+    if inside.len() < 3 {
+        return None;
+    }
+    let fold = |c: usize, f: fn(f64, f64) -> f64, init: f64| inside.iter().map(|p| p[c]).fold(init, f);
+    let (x0, x1) = (fold(0, f64::min, f64::INFINITY), fold(0, f64::max, f64::NEG_INFINITY));
+    let (y0, y1) = (fold(1, f64::min, f64::INFINITY), fold(1, f64::max, f64::NEG_INFINITY));
+    let (mx, my) = (0.1 * (x1 - x0), 0.1 * (y1 - y0));
+    let b = [(x0 - mx).max(0.0), (y0 - my).max(0.0), (x1 + mx).min(w), (y1 + my).min(h)];
+    (b[2] - b[0] >= 2.0 && b[3] - b[1] >= 2.0).then(|| b.map(|v| v as f32))
+}
+
+/// How an image was seen: where its boxes came from, and the intrinsics.
 struct ImageShown<'a> {
-    whole_image: bool,
+    source: BoxSource,
     k: &'a Intrinsics,
     k_given: bool,
 }
@@ -512,7 +583,7 @@ fn write_image(
     shown: &ImageShown,
     persons: &[PersonOutcome],
 ) -> anyhow::Result<Vec<PathBuf>> {
-    let (whole_image, k, k_given) = (shown.whole_image, shown.k, shown.k_given);
+    let (k, k_given) = (shown.k, shown.k_given);
     let mut set = OutputSet::begin(out)?;
     let kk = [k.k[0][0] as f64, k.k[1][1] as f64, k.k[0][2] as f64, k.k[1][2] as f64];
     let doc = serde_json::json!({
@@ -525,7 +596,7 @@ fn write_image(
         "frame": "positions in metres; origin at the camera centre, x right, y forward (away from the camera), z up (docs/infer.md#frame)",
         "angle_units": "degrees",
         "persons": persons.iter().enumerate().map(|(j, p)| match p {
-            Ok(r) => { let mut v = r.to_json(whole_image); v["index"] = j.into(); v }
+            Ok(r) => { let mut v = r.to_json(shown.source.label()); v["index"] = j.into(); v }
             Err(e) => serde_json::json!({ "index": j, "error": e.to_string() }),
         }).collect::<Vec<_>>(),
     });
