@@ -33,6 +33,9 @@ pub mod body;
 // Photo → B3D-99: SAM-3D-Body, the marker map, the biomechanical head and the IK.
 #[cfg(feature = "model")]
 pub mod pipeline;
+// MP4/H.264 frames for infer (the decoder comes with the image pipeline's feature).
+#[cfg(feature = "model")]
+pub mod video;
 
 /// Open a GPU for the pipeline, honouring `B3D_ADAPTER`, `B3D_LIMITS` and `WGPU_BACKEND`.
 #[cfg(not(target_arch = "wasm32"))]

@@ -539,3 +539,33 @@ fn a_sequence_without_boxes_tracks_the_person_from_the_previous_frame() {
     assert_eq!(doc("f3")["persons"][0]["box_source"], "whole image (no box given)");
     std::fs::remove_dir_all(&f.dir).ok();
 }
+
+#[test]
+fn infer_reads_an_h264_video_as_a_sequence() {
+    let f = files("video");
+    let img = image();
+    let frames: Vec<image::RgbImage> = (0..3).map(|_| img.clone()).collect();
+    let video = f.dir.join("walk.mp4");
+    common::mp4::write(&video, &frames, 25);
+    let out = f.dir.join("out");
+    let common =
+        ["--mode", "ik", "--weights", &s(&f.sam3d), "--mapping", &s(&f.map), "--heads", "2", "--iterations", "3,3,3"];
+    let o = bin(&[&["infer", &s(&video), "--out", &s(&out)], &common[..]].concat());
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for n in ["walk_00000.b3d.json", "walk_00002.overlay.png", "walk.mot", "walk.png"] {
+        assert!(out.join(n).is_file(), "{n} missing");
+    }
+    let mot = std::fs::read_to_string(out.join("walk.mot")).unwrap();
+    let times: Vec<&str> =
+        mot.lines().skip_while(|l| !l.starts_with("time")).skip(1).map(|l| l.split('\t').next().unwrap()).collect();
+    assert_eq!(times, ["0.000000", "0.040000", "0.080000"], "{mot}");
+    let overlay = image::open(out.join("walk_00001.overlay.png")).unwrap();
+    assert_eq!((overlay.width(), overlay.height()), (320, 400));
+    // Not a video the decoder reads: refused up front, naming the file and the conversion.
+    let bad = f.dir.join("bad.mp4");
+    std::fs::write(&bad, b"\0\0\0\x18ftypisomnot a movie at all").unwrap();
+    let o = bin(&[&["infer", &s(&bad), "--out", &s(&out)], &common[..]].concat());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && e.contains("bad.mp4") && e.contains("ffmpeg"), "{e}");
+    std::fs::remove_dir_all(&f.dir).ok();
+}

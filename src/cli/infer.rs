@@ -19,8 +19,9 @@ use b3d_wgpu::pipeline::{IkDevice, Mode, PersonOutcome, Pipeline, PipelineOption
 /// Arguments of `infer`.
 #[derive(clap::Args)]
 pub struct Args {
-    /// Images (PNG, JPEG), folders of images (sorted by name: one sequence each) or `.txt`
-    /// lists of image paths (one per line, relative to the list; one sequence each).
+    /// Images (PNG, JPEG), H.264 videos (.mp4, .m4v, .mov), folders of images (natural order)
+    /// or `.txt` lists of image paths (one per line, relative to the list, optionally with a time
+    /// in seconds); every video, folder and list is one sequence.
     #[arg(required_unless_present = "manifest", conflicts_with = "manifest")]
     inputs: Vec<PathBuf>,
     #[command(flatten)]
@@ -70,8 +71,10 @@ struct Frame {
     path: PathBuf,
     /// Output stem, unique within the run.
     stem: String,
-    /// Time stamp from a list file (seconds), if it gives one.
+    /// Time stamp from a list file or the video (seconds), if it gives one.
     time: Option<f64>,
+    /// Frame index in the video `path` names, for a video frame.
+    video: Option<usize>,
 }
 
 /// A folder or list of frames.
@@ -143,11 +146,26 @@ fn natural_cmp(a: &str, b: &str) -> std::cmp::Ordering {
 type Timed = (PathBuf, Option<f64>);
 
 /// Expand folders and lists into frames, with unique output stems.
-fn expand(inputs: &[PathBuf]) -> anyhow::Result<(Vec<Frame>, Vec<Sequence>)> {
+fn expand(
+    inputs: &[PathBuf],
+    limits: &b3d_wgpu::image_input::ImageLimits,
+) -> anyhow::Result<(Vec<Frame>, Vec<Sequence>)> {
     // (frame path and time, sequence index)
     let mut paths: Vec<(Timed, Option<usize>)> = Vec::new();
     let mut seqs: Vec<Sequence> = Vec::new();
+    let mut videos: Vec<(usize, Vec<f64>)> = Vec::new();
     for input in inputs {
+        if b3d_wgpu::video::is_video(input) {
+            // A video is a sequence of its frames, time-stamped by the file (docs/infer.md#video).
+            let v = b3d_wgpu::video::VideoReader::open(input, limits)?;
+            if v.is_empty() {
+                bail!("{}: the video has no frames", input.display());
+            }
+            seqs.push(Sequence { name: stem_of(input), frames: Vec::new() });
+            videos.push((paths.len(), v.times()));
+            paths.extend(v.times().into_iter().map(|t| ((input.clone(), Some(t)), Some(seqs.len() - 1))));
+            continue;
+        }
         let listed: Option<Vec<Timed>> = if input.is_dir() {
             let mut v: Vec<PathBuf> = std::fs::read_dir(input)
                 .with_context(|| format!("reading the folder {}", input.display()))?
@@ -199,8 +217,14 @@ fn expand(inputs: &[PathBuf]) -> anyhow::Result<(Vec<Frame>, Vec<Sequence>)> {
     }
     let mut used: HashMap<String, usize> = HashMap::new();
     let mut frames = Vec::with_capacity(paths.len());
-    for ((path, time), sequence) in paths {
-        let base = stem_of(&path);
+    let video_frame = |i: usize| videos.iter().find(|(at, t)| (*at..at + t.len()).contains(&i)).map(|(at, _)| i - at);
+    for (i, ((path, time), sequence)) in paths.into_iter().enumerate() {
+        let video = video_frame(i);
+        // A video's frames are named by the video and their number.
+        let base = match video {
+            Some(k) => format!("{}_{k:05}", stem_of(&path)),
+            None => stem_of(&path),
+        };
         let n = used.entry(base.clone()).or_insert(0);
         *n += 1;
         // Two frames with one file name (from two folders) would overwrite each other's outputs.
@@ -208,7 +232,7 @@ fn expand(inputs: &[PathBuf]) -> anyhow::Result<(Vec<Frame>, Vec<Sequence>)> {
         if let Some(s) = sequence {
             seqs[s].frames.push(frames.len());
         }
-        frames.push(Frame { path, stem, time });
+        frames.push(Frame { path, stem, time, video });
     }
     for s in &mut seqs {
         let n = used.entry(s.name.clone()).or_insert(0);
@@ -280,7 +304,7 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
     // The inputs are read and the folder is checked (and a dead run's leftovers recovered)
     // before the model loads.
     let single = match &args.cohort.manifest {
-        None => Some(expand(&args.inputs)?),
+        None => Some(expand(&args.inputs, &args.sam.limits())?),
         Some(_) => None,
     };
     drop(OutputSet::begin(&args.out).with_context(|| format!("--out {}", args.out.display()))?);
@@ -329,7 +353,7 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
         // A manifest: one row at a time, each with its status record (docs/cohorts.md).
         let manifest = args.cohort.manifest.clone().unwrap_or_default();
         return super::cohort::run(&args.cohort, &manifest, &args.out, |row| {
-            let (mut frames, mut seqs) = expand(std::slice::from_ref(&row.input))?;
+            let (mut frames, mut seqs) = expand(std::slice::from_ref(&row.input), &args.sam.limits())?;
             let row_boxes = row.boxes.as_deref().map(read_boxes).transpose()?;
             let boxes = row_boxes.as_ref().unwrap_or(&file_boxes);
             let fps = row.fps.unwrap_or(args.fps);
@@ -439,11 +463,12 @@ impl Runner<'_> {
         let tracking = !args.no_track && self.cli_boxes.is_empty() && seq_of.iter().any(Option::is_some);
         let mut tracked: Vec<Option<[f32; 4]>> = vec![None; job.seqs.len()];
         let batch = if tracking { 1 } else { args.batch.max(1) };
+        let mut videos: HashMap<PathBuf, Result<b3d_wgpu::video::VideoReader, String>> = HashMap::new();
         for chunk in ids.chunks(batch) {
             let mut loaded: Vec<(usize, image::RgbImage, Vec<[f32; 4]>, BoxSource)> = Vec::new();
             for &i in chunk {
                 let f = &frames[i];
-                match b3d_wgpu::image_input::read_rgb8(&f.path, &limits) {
+                match read_frame(f, &limits, &mut videos) {
                     Ok(img) => {
                         let carried = seq_of[i].and_then(|k| tracked[k]).filter(|_| tracking);
                         let (boxes, source) = match (given_boxes(f), carried) {
@@ -522,6 +547,32 @@ impl Runner<'_> {
         }
         Ok(Done { failures, files, persons_ok })
     }
+}
+
+/// The pixels of one frame: an image file, or the next frame of its video (frames of a job
+/// come in order). After a frame that does not decode, the rest of that video fails with it.
+fn read_frame(
+    f: &Frame,
+    limits: &b3d_wgpu::image_input::ImageLimits,
+    videos: &mut HashMap<PathBuf, Result<b3d_wgpu::video::VideoReader, String>>,
+) -> anyhow::Result<image::RgbImage> {
+    let Some(k) = f.video else { return Ok(b3d_wgpu::image_input::read_rgb8(&f.path, limits)?) };
+    let entry = videos
+        .entry(f.path.clone())
+        .or_insert_with(|| b3d_wgpu::video::VideoReader::open(&f.path, limits).map_err(|e| e.to_string()));
+    let reader = match entry {
+        Ok(r) => r,
+        Err(m) => bail!("{m}"),
+    };
+    let got = match reader.next_frame() {
+        Ok(Some(img)) => Ok(img),
+        Ok(None) => Err(format!("{}: frame {k} is past the video's end", f.path.display())),
+        Err(e) => Err(format!("{e} (the video's later frames are skipped)")),
+    };
+    got.map_err(|m| {
+        *entry = Err(m.clone());
+        anyhow::anyhow!(m)
+    })
 }
 
 /// Where a frame's person boxes came from.
