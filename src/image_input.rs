@@ -124,7 +124,7 @@ thread_local! {
 /// file's decode error, not a "thread 'main' panicked at png-…" line that reads as a crash.
 /// The hook is wrapped once, process-wide, and stays silent only on the thread inside a decoder,
 /// so every other panic is reported as before.
-fn quiet_catch<T>(f: impl FnOnce() -> T) -> std::thread::Result<T> {
+pub(crate) fn quiet_catch<T>(f: impl FnOnce() -> T) -> std::thread::Result<T> {
     static WRAP: std::sync::Once = std::sync::Once::new();
     WRAP.call_once(|| {
         let previous = std::panic::take_hook();

@@ -61,3 +61,12 @@ fn files_that_are_not_h264_mp4s_say_what_to_do() {
     assert!(e.contains("absent.mp4"), "{e}");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn a_damaged_box_tree_is_refused_before_the_demuxer_sees_it() {
+    // Found by the `video` fuzz target: a box inside `stbl` with the type bytes 00 00 00 00 made
+    // mp4 0.14's header reader loop forever.
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/fuzz/regressions/video/stbl_box_type_zero_hangs_the_demuxer");
+    let e = VideoReader::open(std::path::Path::new(path), &ImageLimits::default()).err().unwrap().to_string();
+    assert!(e.contains("damaged MP4") && e.contains("/moov/trak/mdia/minf/stbl") && e.contains("offset 1280"), "{e}");
+}

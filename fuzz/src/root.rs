@@ -14,7 +14,7 @@ use b3d_model::weights::WeightsFile;
 use b3d_wgpu::metrics::io as recording;
 
 /// The target names this module serves, as the folders under `fuzz/regressions/` spell them.
-pub const TARGETS: &[&str] = &["mot", "safetensors", "image", "marker_map", "head"];
+pub const TARGETS: &[&str] = &["mot", "safetensors", "image", "marker_map", "head", "video"];
 
 /// Runs the entry point of `target` (one of [`TARGETS`]) on `data`; `false` for an unknown name.
 pub fn run(target: &str, data: &[u8]) -> bool {
@@ -24,6 +24,7 @@ pub fn run(target: &str, data: &[u8]) -> bool {
         "image" => image(data),
         "marker_map" => marker_map(data),
         "head" => head(data),
+        "video" => video(data),
         _ => return false,
     }
     true
@@ -104,5 +105,23 @@ pub fn head(data: &[u8]) {
     let c = w.config();
     if c.token.saturating_mul(c.hidden) <= 1 << 16 {
         let _ = forward_cpu(&w, &vec![0.5; c.token], &[0.1; MHR_POSE], 1);
+    }
+}
+
+/// A video (`infer clip.mp4`): the demuxer's header, the codec check, then up to three frames
+/// through the H.264 decoder, at a 1-Mpx frame limit. The reader opens files, so the input is
+/// written to a temporary file of this process first.
+pub fn video(data: &[u8]) {
+    let path = std::env::temp_dir().join(format!("b3d-fuzz-video-{}.mp4", std::process::id()));
+    if std::fs::write(&path, data).is_err() {
+        return;
+    }
+    let limits = b3d_wgpu::image_input::ImageLimits { max_pixels: 1 << 20 };
+    if let Ok(mut v) = b3d_wgpu::video::VideoReader::open(&path, &limits) {
+        for _ in 0..3 {
+            if !matches!(v.next_frame(), Ok(Some(_))) {
+                break;
+            }
+        }
     }
 }
