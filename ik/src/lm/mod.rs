@@ -21,6 +21,7 @@ pub mod cpu;
 pub mod gpu;
 pub mod prior;
 pub mod shared;
+pub mod temporal;
 
 pub use cpu::{solve, IkModel, LmError};
 pub use prior::{PosePrior, PriorEntry, PriorError};
