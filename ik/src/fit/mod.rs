@@ -14,6 +14,7 @@ mod output;
 pub mod placement;
 pub mod root;
 pub mod setup;
+pub mod temporal;
 pub mod waves;
 
 pub use gaps::{rms_outliers, used_markers};
@@ -66,6 +67,9 @@ pub enum FitError {
     /// A coordinate task or lock of the OpenSim setup was refused.
     #[error(transparent)]
     Coordinates(#[from] setup::SetupError),
+    /// The temporal refinement refused its input.
+    #[error(transparent)]
+    Temporal(#[from] lm::temporal::TemporalError),
     /// Writing an output failed.
     #[error("{file}: {msg}")]
     Write {

@@ -83,8 +83,11 @@ pub struct TemporalOptions {
     /// first half at the earlier one's answer and solves the second half again.
     pub overlap: usize,
     /// The staged LM's settings whose weights the per-frame terms use (`w_scale`, `w_offset`,
-    /// `w_limit`) and whose `damping` starts λ; its stages are not used.
+    /// `w_limit`); its stages and damping are not used.
     pub lm: Config,
+    /// Initial Marquardt damping λ (the staged LM's 2: a smaller start from the per-frame
+    /// solutions converged to a worse minimum on the acceptance trial, ik/tests/temporal.rs).
+    pub damping: f64,
     /// Stop when an accepted step lowers the objective by less than this fraction.
     pub tolerance: f64,
 }
@@ -97,6 +100,7 @@ impl Default for TemporalOptions {
             window: 300,
             overlap: 40,
             lm: Config::warm(),
+            damping: 2.0,
             tolerance: 1e-9,
         }
     }
@@ -465,7 +469,7 @@ impl Seq<'_> {
     /// Run the Gauss–Newton iterations from `v`; returns the end point and accepted steps.
     fn solve(&self, mut v: Vars) -> (Vars, usize) {
         let mut cost = self.cost(&v);
-        let mut lambda = self.opts.lm.damping;
+        let mut lambda = self.opts.damping;
         let mut accepted = 0;
         for _ in 0..self.opts.iterations {
             if self.shared {
@@ -582,12 +586,16 @@ fn add_frame_priors(
     }
 }
 
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
 /// Dense Cholesky factor (lower, row-major) of the n × n SPD `a`; `None` if not SPD.
 fn chol(a: &[f64], n: usize) -> Option<Vec<f64>> {
     let mut l = vec![0.0; n * n];
     for i in 0..n {
         for j in 0..=i {
-            let s = a[i * n + j] - (0..j).map(|k| l[i * n + k] * l[j * n + k]).sum::<f64>();
+            let s = a[i * n + j] - dot(&l[i * n..i * n + j], &l[j * n..j * n + j]);
             if i == j {
                 if s <= 0.0 || !s.is_finite() {
                     return None;
@@ -621,14 +629,14 @@ impl BandChol {
                     let (a, b) = (&row[j], &l[t - k][j - k]);
                     for i in 0..p {
                         for c in 0..p {
-                            mm[i * p + c] -= (0..p).map(|x| a[i * p + x] * b[c * p + x]).sum::<f64>();
+                            mm[i * p + c] -= dot(&a[i * p..i * p + p], &b[c * p..c * p + p]);
                         }
                     }
                 }
                 let d = &l[t - k][0];
                 for i in 0..p {
                     for c in 0..p {
-                        let s = mm[i * p + c] - (0..c).map(|x| row[k][i * p + x] * d[c * p + x]).sum::<f64>();
+                        let s = mm[i * p + c] - dot(&row[k][i * p..i * p + c], &d[c * p..c * p + c]);
                         row[k][i * p + c] = s / d[c * p + c];
                     }
                 }
@@ -638,7 +646,7 @@ impl BandChol {
                 let a = &row[k];
                 for i in 0..p {
                     for c in 0..=i {
-                        let s: f64 = (0..p).map(|x| a[i * p + x] * a[c * p + x]).sum();
+                        let s = dot(&a[i * p..i * p + p], &a[c * p..c * p + p]);
                         mm[i * p + c] -= s;
                         if c != i {
                             mm[c * p + i] -= s;
@@ -660,12 +668,12 @@ impl BandChol {
             let mut r = b[t].clone();
             for k in (1..=2).filter(|&k| k <= t) {
                 for i in 0..p {
-                    r[i] -= (0..p).map(|x| self.l[t][k][i * p + x] * y[t - k][x]).sum::<f64>();
+                    r[i] -= dot(&self.l[t][k][i * p..i * p + p], &y[t - k]);
                 }
             }
             let d = &self.l[t][0];
             for i in 0..p {
-                let s = r[i] - (0..i).map(|x| d[i * p + x] * r[x]).sum::<f64>();
+                let s = r[i] - dot(&d[i * p..i * p + i], &r[..i]);
                 r[i] = s / d[i * p + i];
             }
             y.push(r);
@@ -675,14 +683,20 @@ impl BandChol {
             for k in (1..=2).filter(|&k| t + k < nf) {
                 let lk = &self.l[t + k][k];
                 let xk = &y[t + k];
-                for i in 0..p {
-                    r[i] -= (0..p).map(|x| lk[x * p + i] * xk[x]).sum::<f64>();
+                for (x, &xv) in xk.iter().enumerate() {
+                    for (ri, l) in r.iter_mut().zip(&lk[x * p..x * p + p]) {
+                        *ri -= l * xv;
+                    }
                 }
             }
             let d = &self.l[t][0];
+            // Lᵀ by columns: once x_i is known, take it out of the rows above.
             for i in (0..p).rev() {
-                let s = r[i] - (i + 1..p).map(|x| d[x * p + i] * r[x]).sum::<f64>();
-                r[i] = s / d[i * p + i];
+                r[i] /= d[i * p + i];
+                let xi = r[i];
+                for (rx, l) in r[..i].iter_mut().zip(&d[i * p..i * p + i]) {
+                    *rx -= l * xi;
+                }
             }
             y[t] = r;
         }

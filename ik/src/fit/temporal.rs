@@ -1,0 +1,63 @@
+//! `fit --temporal`: the sequence refinement of [`crate::lm::temporal`] over a fitted
+//! trajectory, seeded from its per-frame solutions and their shared scale (docs/fit.md,
+//! "Temporal refinement").
+
+use super::{gaps, observe, targets, FitError, FitOptions, FitResult};
+use crate::lm::temporal::{refine, TemporalOptions};
+use crate::lm::{shared, Targets};
+use crate::markers::MarkerTrajectory;
+
+/// What the refinement did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Summary {
+    /// The acceleration prior's weight used.
+    pub w_acc: f64,
+    /// The sequence objective of the per-frame fit.
+    pub cost_before: f64,
+    /// The sequence objective after the refinement.
+    pub cost_after: f64,
+    /// Accepted Gauss–Newton steps.
+    pub accepted: usize,
+}
+
+/// Refine `result` (the fit of `traj` with `opts`) in place: its frames get the refined poses,
+/// every frame one shared scale and offsets (also in `result.shared`), and a note says what ran.
+/// The model is rebuilt as the fit built it (marker set, coordinate setup, the held and coupled
+/// coordinates of `result.observability`). A frame keeps the per-frame fit's flag if it had one.
+pub fn apply(
+    result: &mut FitResult,
+    traj: &MarkerTrajectory,
+    opts: &FitOptions,
+    topts: &TemporalOptions,
+) -> Result<Summary, FitError> {
+    let n = result.frames.len();
+    if n != traj.len() {
+        return Err(crate::lm::LmError::Length { what: "fitted frames", expected: traj.len(), got: n }.into());
+    }
+    let mut ik = opts.markerset.ik_model()?;
+    opts.coordinates.apply(&mut ik)?;
+    if opts.hold_undetermined {
+        observe::apply(&mut ik, &result.observability)?;
+    }
+    let names = opts.markerset.names();
+    let prepared = gaps::prepare(traj, &result.names, &names)?;
+    let mut set_weights = opts.markerset.weights();
+    for &k in &prepared.dropped {
+        set_weights[k] = 0.0;
+    }
+    let all: Vec<Targets> =
+        (0..prepared.traj.len()).map(|f| targets(&result.names, &prepared.traj, f, &set_weights)).collect();
+    let start: Vec<_> = result.frames.iter().map(|s| s.state.clone()).collect();
+    let r = refine(&ik, &result.times, &all, &start, topts)?;
+    for (old, new) in result.frames.iter_mut().zip(r.frames) {
+        let flag = old.flag.take().or(new.flag.clone());
+        *old = crate::lm::Solution { flag, ..new };
+    }
+    result.shared = Some(shared::Shared { delta: r.delta, offsets: r.offsets, cost: r.cost_after });
+    let rel = if r.cost_before > 0.0 { 100.0 * (r.cost_before - r.cost_after) / r.cost_before } else { 0.0 };
+    result.notes.push(format!(
+        "temporal refinement (w_acc = {:e} m²·s⁴/rad²): sequence objective {:.6e} → {:.6e} ({rel:.1} % lower), {} steps",
+        topts.w_acc, r.cost_before, r.cost_after, r.accepted
+    ));
+    Ok(Summary { w_acc: topts.w_acc, cost_before: r.cost_before, cost_after: r.cost_after, accepted: r.accepted })
+}
