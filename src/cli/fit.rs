@@ -8,6 +8,7 @@ use b3d_wgpu::fit::placement::{Placement, StaticTrial};
 use b3d_wgpu::fit::setup::CoordinateSetup;
 use b3d_wgpu::fit::{self, FitOptions, MotStyle};
 use b3d_wgpu::ik::io::OutputSet;
+use b3d_wgpu::ik::lm::temporal::{TemporalOptions, W_ACC_DEFAULT};
 use b3d_wgpu::ik::lm::Config;
 use b3d_wgpu::ik::markerset::{opensim, MarkerSet};
 use b3d_wgpu::ik::text::{escape_controls, sanitize};
@@ -73,6 +74,12 @@ pub struct Args {
     /// Fit scales and offsets per frame instead of once for the file.
     #[arg(long)]
     per_frame_scale: bool,
+    /// After the per-frame fit, refine the whole trajectory at once: one scale and one set of
+    /// marker offsets for all frames and a prior `W · Σ‖acceleration‖²` on every coordinate
+    /// (rad/s², m/s²; W in m²·s⁴/rad², default 5e-7: a ≈ 6 Hz low-pass on a well-seen joint at
+    /// any frame rate; docs/fit.md). With --static the placed scales and offsets stay frozen.
+    #[arg(long, value_name = "W", num_args = 0..=1, conflicts_with = "per_frame_scale")]
+    temporal: Option<Option<f64>>,
     /// Cold-start iterations of the three stages (root; pose + scale; full pose + offsets).
     #[arg(long, value_delimiter = ',', default_values_t = [133usize, 133, 134])]
     cold_iterations: Vec<usize>,
@@ -304,7 +311,7 @@ fn fit_one(args: &Args, adapter: Option<String>) -> anyhow::Result<Vec<PathBuf>>
         bar.set_length(total as u64);
         bar.set_position(done as u64);
     };
-    let result = match args.solver {
+    let mut result = match args.solver {
         Solver::Cpu => fit::fit_trajectory(&traj, &opts, progress),
         Solver::Gpu => {
             let gpu = b3d_wgpu::open_gpu(adapter).context("the GPU solver needs an adapter (or use --solver cpu)")?;
@@ -314,6 +321,23 @@ fn fit_one(args: &Args, adapter: Option<String>) -> anyhow::Result<Vec<PathBuf>>
     }
     .with_context(|| format!("fitting {}", markers_path.display()))?;
     bar.finish_and_clear();
+    if let Some(w) = args.temporal {
+        let topts = TemporalOptions {
+            w_acc: w.unwrap_or(W_ACC_DEFAULT),
+            fixed_shared: opts.placement.is_some(),
+            ..TemporalOptions::default()
+        };
+        let t0 = std::time::Instant::now();
+        let s = fit::temporal::apply(&mut result, &traj, &opts, &topts)
+            .with_context(|| format!("--temporal on {}", markers_path.display()))?;
+        eprintln!(
+            "temporal refinement (w_acc = {:e}): objective {:.4e} → {:.4e} in {:.1} s",
+            s.w_acc,
+            s.cost_before,
+            s.cost_after,
+            t0.elapsed().as_secs_f64()
+        );
+    }
     let stem = match &args.name {
         Some(n) => n.clone(),
         None => markers_path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "fit".into()),

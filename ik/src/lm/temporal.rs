@@ -90,6 +90,9 @@ pub struct TemporalOptions {
     pub damping: f64,
     /// Stop when an accepted step lowers the objective by less than this fraction.
     pub tolerance: f64,
+    /// Hold the shared scale deltas and offsets at the start's (e.g. a static-trial
+    /// placement); only the poses move.
+    pub fixed_shared: bool,
 }
 
 impl Default for TemporalOptions {
@@ -102,6 +105,7 @@ impl Default for TemporalOptions {
             lm: Config::warm(),
             damping: 2.0,
             tolerance: 1e-9,
+            fixed_shared: false,
         }
     }
 }
@@ -876,7 +880,7 @@ pub fn refine(
         shared,
         fixed,
     };
-    let whole = seq(0, nf, true, 0);
+    let whole = seq(0, nf, !opts.fixed_shared, 0);
     let cost_before = whole.cost(&vars);
     let mut accepted = 0;
     if nf <= opts.window {
@@ -904,7 +908,7 @@ pub fn refine(
                 }
                 lo = hi - opts.overlap;
             }
-            if round < WINDOW_ROUNDS {
+            if round < WINDOW_ROUNDS && !opts.fixed_shared {
                 let frames: Vec<(&[f64], &Targets)> =
                     vars.qpos.iter().map(|q| q.as_slice()).zip(targets.iter()).collect();
                 let start = shared::Shared { delta: vars.delta.clone(), offsets: vars.offsets.clone(), cost: 0.0 };
