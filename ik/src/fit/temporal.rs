@@ -47,7 +47,19 @@ pub fn apply(
     }
     let all: Vec<Targets> =
         (0..prepared.traj.len()).map(|f| targets(&result.names, &prepared.traj, f, &set_weights)).collect();
-    let start: Vec<_> = result.frames.iter().map(|s| s.state.clone()).collect();
+    // A frame the per-frame fit could not solve (non-finite) starts from the nearest solved
+    // frame before it (else after it); the acceleration prior then bridges it.
+    let finite = |s: &crate::lm::State| s.qpos.iter().chain(&s.delta).chain(&s.offsets).all(|v| v.is_finite());
+    let good: Vec<usize> = (0..n).filter(|&f| finite(&result.frames[f].state)).collect();
+    let Some(&first) = good.first() else {
+        return Err(crate::lm::LmError::NotFinite { what: "every fitted frame's qpos", index: 0 }.into());
+    };
+    let start: Vec<_> = (0..n)
+        .map(|f| {
+            let src = good.iter().rev().find(|&&g| g <= f).copied().unwrap_or(first);
+            result.frames[src].state.clone()
+        })
+        .collect();
     let r = refine(&ik, &result.times, &all, &start, topts)?;
     for (old, new) in result.frames.iter_mut().zip(r.frames) {
         let flag = old.flag.take().or(new.flag.clone());
