@@ -147,6 +147,7 @@ fn temporal_refinement_lowers_joint_angle_errors_and_keeps_one_scale() {
     let opts = FitOptions { warm: Config::warm().with_iterations(&[10, 20, 20]), ..FitOptions::default() };
     let mut fitted = fit::fit_trajectory(&traj, &opts, |_, _| {}).unwrap();
     let before = errors(&fitted, &truth);
+    let mut windowed = fitted.clone();
     let summary = fit::temporal::apply(&mut fitted, &traj, &opts, &TemporalOptions::default()).unwrap();
     let after = errors(&fitted, &truth);
     assert!(summary.cost_after < summary.cost_before, "{summary:?}");
@@ -162,6 +163,16 @@ fn temporal_refinement_lowers_joint_angle_errors_and_keeps_one_scale() {
     for ((name, b), (_, a)) in before.iter().zip(&after) {
         let (b, a) = (median(b.clone()), median(a.clone()));
         assert!(a <= b + 1e-9, "{name}: median error rose from {b:.4}° to {a:.4}°");
+    }
+    // The same in two windows of 60 frames sharing 20 (docs/fit.md, "Windows"): the seam at
+    // frames 40–60 must not cost the smoothing its gain (8 iterations per pass keep it quick).
+    let w = TemporalOptions { window: 60, overlap: 20, iterations: 8, ..TemporalOptions::default() };
+    fit::temporal::apply(&mut windowed, &traj, &opts, &w).unwrap();
+    let mw = all(&errors(&windowed, &truth));
+    eprintln!("windowed: median {mw:.3}°");
+    assert!(mw <= 0.7 * mb, "windowed: median {mb:.3}° → {mw:.3}°");
+    for f in &windowed.frames {
+        assert_eq!(f.state.delta, windowed.shared.as_ref().unwrap().delta);
     }
     let shared = fitted.shared.as_ref().unwrap();
     for (f, s) in fitted.frames.iter().enumerate() {
