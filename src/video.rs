@@ -242,7 +242,7 @@ impl VideoReader {
             mp4,
             track: track_id,
 
-            order: Vec::with_capacity(count as usize),
+            order: Vec::new(),
             decoded: Default::default(),
             next_sample: 1,
             next_frame: 0,

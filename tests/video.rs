@@ -70,3 +70,12 @@ fn a_damaged_box_tree_is_refused_before_the_demuxer_sees_it() {
     let e = VideoReader::open(std::path::Path::new(path), &ImageLimits::default()).err().unwrap().to_string();
     assert!(e.contains("damaged MP4") && e.contains("/moov/trak/mdia/minf/stbl") && e.contains("offset 1280"), "{e}");
 }
+
+#[test]
+fn a_sample_count_beyond_the_file_is_refused_without_allocating_for_it() {
+    // Found by the `video` fuzz target: the frame table was reserved for the track's declared
+    // sample count (31 GB here) before the count was checked against the file's size.
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/fuzz/regressions/video/sample_count_beyond_the_file_preallocated");
+    let e = VideoReader::open(std::path::Path::new(path), &ImageLimits::default()).err().unwrap().to_string();
+    assert!(e.contains("sample_count_beyond_the_file_preallocated"), "{e}");
+}
