@@ -19,52 +19,10 @@ const RATE: f64 = 100.0;
 const FRAMES: usize = 100;
 const NOISE: f64 = 0.015;
 
-fn zxy(a: f64, b: f64, c: f64) -> [f64; 4] {
-    quat_mul_wxyz(
-        &quat_mul_wxyz(&axis_angle(&[0.0, 0.0, 1.0], a), &axis_angle(&[1.0, 0.0, 0.0], b)),
-        &axis_angle(&[0.0, 1.0, 0.0], c),
-    )
-}
-
-/// Smooth sinusoidal hip, knee, ankle, shoulder and elbow motion (1 Hz) of a walking subject,
-/// world frame (Z up).
+/// The shipped example's gait (1 Hz hip, knee, ankle, shoulder and elbow motion), sampled at
+/// this test's rate, world frame (Z up).
 fn truth() -> Vec<Vec<f64>> {
-    let b = B3d99::get();
-    let at = |j: &str| b.qpos_of(j).unwrap();
-    (0..FRAMES)
-        .map(|f| {
-            let t = f as f64 / RATE;
-            let ph = 2.0 * PI * t;
-            let mut q = b.neutral();
-            q[0] = 1.1 * t;
-            q[2] += 0.02 * (2.0 * ph).cos();
-            let rot = quat_mul_wxyz(&axis_angle(&[0.0, 0.0, 1.0], 0.08 * ph.sin()), &[q[3], q[4], q[5], q[6]]);
-            q[3..7].copy_from_slice(&rot);
-            let (r, l) = (ph, ph + PI);
-            let hip = |p: f64| {
-                zxy((12.0 + 22.0 * p.sin()).to_radians(), 3f64.to_radians() * p.cos(), 4f64.to_radians() * p.sin())
-            };
-            q[at("hip_r")..at("hip_r") + 4].copy_from_slice(&hip(r));
-            q[at("hip_l")..at("hip_l") + 4].copy_from_slice(&b3d_ik::angles::mirror(&hip(l)));
-            let knee = |p: f64| (30.0 + 28.0 * (p - 1.2).sin()).to_radians();
-            q[at("knee_angle_r")] = knee(r);
-            q[at("knee_angle_l")] = knee(l);
-            let ankle = |p: f64| (12.0 * (p - 2.0).sin()).to_radians();
-            q[at("ankle_angle_r")] = ankle(r);
-            q[at("ankle_angle_l")] = ankle(l);
-            let arm = |p: f64| {
-                quat_mul_wxyz(
-                    &axis_angle(&[0.0, 0.0, 1.0], -(15f64.to_radians()) * p.sin()),
-                    &axis_angle(&[1.0, 0.0, 0.0], -0.12),
-                )
-            };
-            q[at("shoulder_r")..at("shoulder_r") + 4].copy_from_slice(&arm(r));
-            q[at("shoulder_l")..at("shoulder_l") + 4].copy_from_slice(&b3d_ik::angles::mirror(&arm(l)));
-            q[at("elbow_flex_r")] = (30.0 + 12.0 * r.sin()).to_radians();
-            q[at("elbow_flex_l")] = (30.0 + 12.0 * l.sin()).to_radians();
-            q
-        })
-        .collect()
+    (0..FRAMES).map(|f| b3d_ik::fit::example::pose(f as f64 / RATE)).collect()
 }
 
 /// World (Z up) to the OpenSim lab frame (Y up) the fit reads, for a point and for the pose.

@@ -25,50 +25,52 @@ fn zxy(a: f64, b: f64, c: f64) -> [f64; 4] {
 
 /// The true states of the example, frame by frame (one subject: constant scale deltas).
 pub fn truth() -> Vec<State> {
-    let b = B3d99::get();
     let mut delta = vec![0.0; 14];
     delta[0] = 0.02; // trunk
     delta[1] = 0.04; // thighs
     delta[2] = 0.04;
     delta[13] = -0.03; // overall
-    let at = |j: &str| b.qpos_of(j).unwrap_or(0);
     (0..FRAMES)
-        .map(|f| {
-            let t = f as f64 / RATE;
-            let ph = 2.0 * std::f64::consts::PI * t;
-            let mut q = b.neutral();
-            // Walk along world +X at 1.1 m/s with a little vertical bounce and pelvis rotation.
-            q[0] = 1.1 * t;
-            q[2] += 0.02 * (2.0 * ph).cos();
-            let rot = quat_mul_wxyz(&axis_angle(&[0.0, 0.0, 1.0], 0.08 * ph.sin()), &[q[3], q[4], q[5], q[6]]);
-            q[3..7].copy_from_slice(&rot);
-            let (r, l) = (ph, ph + std::f64::consts::PI);
-            let hip = |p: f64| {
-                zxy((12.0 + 22.0 * p.sin()).to_radians(), 3f64.to_radians() * p.cos(), 4f64.to_radians() * p.sin())
-            };
-            q[at("hip_r")..at("hip_r") + 4].copy_from_slice(&hip(r));
-            q[at("hip_l")..at("hip_l") + 4].copy_from_slice(&mirror(&hip(l)));
-            let knee = |p: f64| (30.0 + 28.0 * (p - 1.2).sin()).to_radians();
-            q[at("knee_angle_r")] = knee(r);
-            q[at("knee_angle_l")] = knee(l);
-            let ankle = |p: f64| (12.0 * (p - 2.0).sin()).to_radians();
-            q[at("ankle_angle_r")] = ankle(r);
-            q[at("ankle_angle_l")] = ankle(l);
-            // Arms swing opposite to the legs.
-            let arm = |p: f64| {
-                quat_mul_wxyz(
-                    &axis_angle(&[0.0, 0.0, 1.0], -(15f64.to_radians()) * p.sin()),
-                    &axis_angle(&[1.0, 0.0, 0.0], -0.12),
-                )
-            };
-            q[at("shoulder_r")..at("shoulder_r") + 4].copy_from_slice(&arm(r));
-            q[at("shoulder_l")..at("shoulder_l") + 4].copy_from_slice(&mirror(&arm(l)));
-            q[at("elbow_flex_r")] = (30.0 + 12.0 * r.sin()).to_radians();
-            q[at("elbow_flex_l")] = (30.0 + 12.0 * l.sin()).to_radians();
-            q[at("l3l4_rotation")] = -0.03 * ph.sin();
-            State { qpos: q, delta: delta.clone(), offsets: vec![0.0; 3 * 102] }
-        })
+        .map(|f| State { qpos: pose(f as f64 / RATE), delta: delta.clone(), offsets: vec![0.0; 3 * 102] })
         .collect()
+}
+
+/// The example's gait pose at time `t` (s): B3D-99 qpos in the world frame (Z up), walking
+/// along +X at 1.1 m/s with one gait cycle per second. Also the known motion of other tests.
+pub fn pose(t: f64) -> Vec<f64> {
+    let b = B3d99::get();
+    let at = |j: &str| b.qpos_of(j).unwrap_or(0);
+    let ph = 2.0 * std::f64::consts::PI * t;
+    let mut q = b.neutral();
+    // Walk along world +X at 1.1 m/s with a little vertical bounce and pelvis rotation.
+    q[0] = 1.1 * t;
+    q[2] += 0.02 * (2.0 * ph).cos();
+    let rot = quat_mul_wxyz(&axis_angle(&[0.0, 0.0, 1.0], 0.08 * ph.sin()), &[q[3], q[4], q[5], q[6]]);
+    q[3..7].copy_from_slice(&rot);
+    let (r, l) = (ph, ph + std::f64::consts::PI);
+    let hip =
+        |p: f64| zxy((12.0 + 22.0 * p.sin()).to_radians(), 3f64.to_radians() * p.cos(), 4f64.to_radians() * p.sin());
+    q[at("hip_r")..at("hip_r") + 4].copy_from_slice(&hip(r));
+    q[at("hip_l")..at("hip_l") + 4].copy_from_slice(&mirror(&hip(l)));
+    let knee = |p: f64| (30.0 + 28.0 * (p - 1.2).sin()).to_radians();
+    q[at("knee_angle_r")] = knee(r);
+    q[at("knee_angle_l")] = knee(l);
+    let ankle = |p: f64| (12.0 * (p - 2.0).sin()).to_radians();
+    q[at("ankle_angle_r")] = ankle(r);
+    q[at("ankle_angle_l")] = ankle(l);
+    // Arms swing opposite to the legs.
+    let arm = |p: f64| {
+        quat_mul_wxyz(
+            &axis_angle(&[0.0, 0.0, 1.0], -(15f64.to_radians()) * p.sin()),
+            &axis_angle(&[1.0, 0.0, 0.0], -0.12),
+        )
+    };
+    q[at("shoulder_r")..at("shoulder_r") + 4].copy_from_slice(&arm(r));
+    q[at("shoulder_l")..at("shoulder_l") + 4].copy_from_slice(&mirror(&arm(l)));
+    q[at("elbow_flex_r")] = (30.0 + 12.0 * r.sin()).to_radians();
+    q[at("elbow_flex_l")] = (30.0 + 12.0 * l.sin()).to_radians();
+    q[at("l3l4_rotation")] = -0.03 * ph.sin();
+    q
 }
 
 /// The example's marker trajectory (metres, OpenSim lab frame: X forward, Y up, Z right).

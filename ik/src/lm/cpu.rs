@@ -173,7 +173,7 @@ struct Eval {
 }
 
 /// Rotation angle of a ball quaternion and its unit axis (body frame).
-fn ball_angle(q: &[f64]) -> (f64, [f64; 3]) {
+pub(crate) fn ball_angle(q: &[f64]) -> (f64, [f64; 3]) {
     let s = if q[0] < 0.0 { -1.0 } else { 1.0 };
     let v = [s * q[1], s * q[2], s * q[3]];
     let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();

@@ -33,7 +33,7 @@
 // Blocks are walked by index over several arrays at once (rows, columns, frames).
 #![allow(clippy::needless_range_loop)]
 
-use super::cpu::{cholesky_solve, normalize_quats, IkModel, LmError};
+use super::cpu::{ball_angle, cholesky_solve, normalize_quats, IkModel, LmError};
 use super::{shared, Config, Solution, State, Targets};
 use crate::fk::{self, integrate, Params};
 use crate::mjcf::orient::quat_mul_wxyz;
@@ -530,19 +530,6 @@ fn frame_priors(ik: &IkModel, cfg: &Config, q: &[f64]) -> f64 {
         }
     }
     c
-}
-
-/// Rotation angle of a ball quaternion and its unit axis (as the staged LM's).
-fn ball_angle(q: &[f64]) -> (f64, [f64; 3]) {
-    let s = if q[0] < 0.0 { -1.0 } else { 1.0 };
-    let v = [s * q[1], s * q[2], s * q[3]];
-    let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
-    let angle = 2.0 * n.atan2(s * q[0]);
-    if n < 1e-12 {
-        (angle, [0.0; 3])
-    } else {
-        (angle, [v[0] / n, v[1] / n, v[2] / n])
-    }
 }
 
 /// [`frame_priors`]' normal-equation terms on the columns of `dofs` (full symmetric block).
