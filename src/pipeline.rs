@@ -305,6 +305,11 @@ impl Pipeline {
         &self.ik
     }
 
+    /// The warm IK's settings (its weights are the objective every mode is read out with).
+    pub fn warm_config(&self) -> &Config {
+        &self.warm
+    }
+
     /// Process the persons of several images: per image, one outcome per person (box order).
     /// The outer error is a failure of the whole call (the device, a kernel).
     pub fn run(&self, images: &[ImageRequest]) -> Result<Vec<Vec<PersonOutcome>>, PipelineError> {

@@ -270,7 +270,8 @@ fn infer_writes_every_output_and_skips_what_it_cannot_read() {
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success(), "an unreadable frame must fail the run");
     assert!(stderr.contains("1 failure") && stderr.contains("f002.png"), "{stderr}");
-    for name in ["f000.b3d.json", "f000.obj", "f000.overlay.png", "f001.b3d.json", "walk.mot", "walk.png"] {
+    for name in ["f000.b3d.json", "f000.obj", "f000.overlay.png", "f001.b3d.json", "walk.mot", "walk.json", "walk.png"]
+    {
         assert!(seq_out.join(name).is_file(), "{name} missing");
     }
     assert!(!seq_out.join("f002.b3d.json").exists());
@@ -439,6 +440,7 @@ fn infer_runs_a_manifest_and_skips_what_is_done() {
         "subject1_clip/f000.b3d.json",
         "subject1_clip/f001.obj",
         "subject1_clip.mot",
+        "subject1_clip.json",
         "subject1_clip.png",
         ".b3d-status/subject1_clip.json",
     ] {
@@ -450,7 +452,7 @@ fn infer_runs_a_manifest_and_skips_what_is_done() {
     let status: serde_json::Value =
         serde_json::from_slice(&std::fs::read(out.join(".b3d-status/subject1_clip.json")).unwrap()).unwrap();
     assert_eq!(status["state"], "done");
-    assert_eq!(status["outputs"].as_array().unwrap().len(), 2 * 3 + 2, "{status}");
+    assert_eq!(status["outputs"].as_array().unwrap().len(), 2 * 3 + 3, "{status}");
     // Again: nothing is processed, both rows are skipped.
     let o = bin(&args);
     let stdout = String::from_utf8_lossy(&o.stdout);
@@ -567,5 +569,83 @@ fn infer_reads_an_h264_video_as_a_sequence() {
     let o = bin(&[&["infer", &s(&bad), "--out", &s(&out)], &common[..]].concat());
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && e.contains("bad.mp4") && e.contains("ffmpeg"), "{e}");
+    std::fs::remove_dir_all(&f.dir).ok();
+}
+
+/// Sum over frames of the squared second differences of the scalar coordinates (hinges and
+/// slides): how much a trajectory jitters.
+fn jitter(q: &[Vec<f64>]) -> f64 {
+    use b3d_wgpu::ik::mjcf::JointType;
+    let m = &b3d_wgpu::ik::b3d99::B3d99::get().model;
+    let scalars: Vec<usize> =
+        m.joints.iter().filter(|j| matches!(j.kind, JointType::Hinge | JointType::Slide)).map(|j| j.qpos_adr).collect();
+    q.windows(3).map(|w| scalars.iter().map(|&a| (w[0][a] - 2.0 * w[1][a] + w[2][a]).powi(2)).sum::<f64>()).sum()
+}
+
+#[test]
+fn a_sequence_is_refined_over_time_with_one_scale_and_its_angles_filtered() {
+    let f = files("temporal");
+    let frames = f.dir.join("walk");
+    std::fs::create_dir_all(&frames).unwrap();
+    // The figure slides 5 px per frame, so every frame's answer differs a little.
+    let img = image();
+    let n = 10;
+    for k in 0..n {
+        let dx = 5 * k as i64 - 20;
+        let shifted = image::RgbImage::from_fn(img.width(), img.height(), |x, y| {
+            let sx = (x as i64 - dx).clamp(0, img.width() as i64 - 1) as u32;
+            *img.get_pixel(sx, y)
+        });
+        shifted.save(frames.join(format!("f{k:03}.png"))).unwrap();
+    }
+    let out = f.dir.join("out");
+    let o = bin(&[
+        "infer",
+        &s(&frames),
+        "--weights",
+        &s(&f.sam3d),
+        "--mapping",
+        &s(&f.map),
+        "--heads",
+        "2",
+        "--head",
+        &s(&f.head),
+        "--iterations",
+        "4,4,4",
+        "--temporal",
+        "--filter-angles",
+        "4",
+        "--filter-order",
+        "1",
+        "--out",
+        &s(&out),
+    ]);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}\n{stdout}", String::from_utf8_lossy(&o.stderr));
+    let doc: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("walk.json")).unwrap()).unwrap();
+    let notes = doc["notes"].to_string();
+    assert!(notes.contains("temporal refinement over 10 frames") && notes.contains("low-passed at 4 Hz"), "{notes}");
+    // One scale for the subject, written once; no frame carries its own.
+    assert_eq!(doc["shared"]["delta"].as_array().unwrap().len(), 14);
+    let seq = doc["frames"].as_array().unwrap();
+    assert_eq!(seq.len(), n);
+    assert!(seq.iter().all(|fr| fr.get("delta").is_none()));
+    let qpos =
+        |v: &serde_json::Value| -> Vec<f64> { v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect() };
+    let refined: Vec<Vec<f64>> = seq.iter().map(|fr| qpos(&fr["qpos"])).collect();
+    // Each frame's own file keeps its single-image answer, which jitters more.
+    let single: Vec<Vec<f64>> = (0..n)
+        .map(|k| {
+            let d: serde_json::Value =
+                serde_json::from_slice(&std::fs::read(out.join(format!("f{k:03}.b3d.json"))).unwrap()).unwrap();
+            qpos(&d["persons"][0]["b3d99"]["qpos"])
+        })
+        .collect();
+    let (a, b) = (jitter(&single), jitter(&refined));
+    eprintln!("jitter: per frame {a:e}, refined and filtered {b:e}");
+    assert!(b < 0.5 * a, "jitter (Σ second differences²) per frame {a:e} → refined and filtered {b:e}");
+    // Times come from --fps (30 by default) and the refinement keeps them.
+    let t: Vec<f64> = seq.iter().map(|fr| fr["time"].as_f64().unwrap()).collect();
+    assert!((t[3] - 0.1).abs() < 1e-12, "{t:?}");
     std::fs::remove_dir_all(&f.dir).ok();
 }

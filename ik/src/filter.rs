@@ -177,25 +177,88 @@ impl Butterworth {
     /// own, so nothing is smeared across a gap. Returns the series and the number of samples in
     /// runs too short to filter (left as they are).
     pub fn filter_gappy(&self, x: &[f64]) -> (Vec<f64>, usize) {
-        let mut out = x.to_vec();
+        self.filter_bridged(x, 0)
+    }
+
+    /// [`Butterworth::filter_gappy`], except that an interior gap of at most `max_gap` missing
+    /// samples is bridged by linear interpolation for the filter's sake, so the runs on both
+    /// sides are filtered as one; the bridged samples stay missing in the output. Longer gaps,
+    /// and gaps at either end, split the series.
+    pub fn filter_bridged(&self, x: &[f64], max_gap: usize) -> (Vec<f64>, usize) {
+        let n = x.len();
+        let mut filled = x.to_vec();
+        if max_gap > 0 {
+            let mut i = 0;
+            while i < n {
+                if x[i].is_finite() {
+                    i += 1;
+                    continue;
+                }
+                let start = i;
+                while i < n && !x[i].is_finite() {
+                    i += 1;
+                }
+                if start > 0 && i < n && i - start <= max_gap {
+                    let (a, b) = (x[start - 1], x[i]);
+                    let len = (i - start + 1) as f64;
+                    for (k, v) in filled[start..i].iter_mut().enumerate() {
+                        *v = a + (b - a) * (k + 1) as f64 / len;
+                    }
+                }
+            }
+        }
+        let mut out = filled.clone();
         let mut short = 0;
         let mut i = 0;
-        while i < x.len() {
-            if !x[i].is_finite() {
+        while i < n {
+            if !filled[i].is_finite() {
                 i += 1;
                 continue;
             }
             let start = i;
-            while i < x.len() && x[i].is_finite() {
+            while i < n && filled[i].is_finite() {
                 i += 1;
             }
-            match self.filtfilt(&x[start..i]) {
+            match self.filtfilt(&filled[start..i]) {
                 Some(y) => out[start..i].copy_from_slice(&y),
-                None => short += i - start,
+                None => short += (start..i).filter(|&k| x[k].is_finite()).count(),
+            }
+        }
+        for (o, v) in out.iter_mut().zip(x) {
+            if !v.is_finite() {
+                *o = *v;
             }
         }
         (out, short)
     }
+}
+
+/// The sample rate of frames at `times` for a Butterworth design: they must be evenly spaced
+/// (within 1% of the median step); `declared` (a file's rate) wins where the times agree with
+/// it, since it is exact and the differences of rounded time stamps are not.
+pub fn rate_of(times: &[f64], declared: Option<f64>) -> Result<f64, FilterError> {
+    let n = times.len();
+    if n < 2 {
+        return Err(FilterError::Design(format!("{n} frame(s): nothing to filter")));
+    }
+    let mut steps: Vec<f64> = times.windows(2).map(|w| w[1] - w[0]).collect();
+    steps.sort_by(f64::total_cmp);
+    let median = steps[steps.len() / 2];
+    let (lo, hi) = (steps[0], steps[steps.len() - 1]);
+    if median.is_nan() || median <= 0.0 || hi - lo > 0.01 * median {
+        return Err(FilterError::Design(format!(
+            "the frames are not evenly spaced (steps {lo:.6}–{hi:.6} s); a Butterworth filter needs a fixed rate"
+        )));
+    }
+    Ok(declared.filter(|r| (r * median - 1.0).abs() < 1e-6).unwrap_or(1.0 / median))
+}
+
+/// Gap length in samples for a limit in seconds at `rate_hz` (a limit below one sample: 0).
+fn gap_samples(max_gap_s: f64, rate_hz: f64) -> Result<usize, FilterError> {
+    if !(max_gap_s.is_finite() && max_gap_s >= 0.0) {
+        return Err(FilterError::Design(format!("gap limit {max_gap_s} s: expected a finite limit ≥ 0")));
+    }
+    Ok((max_gap_s * rate_hz + 1e-9).floor().min(u32::MAX as f64) as usize)
 }
 
 /// What filtering a marker trajectory did.
@@ -208,39 +271,29 @@ pub struct MarkerFilterReport {
     pub unfiltered: Vec<(String, usize)>,
     /// The filter's padding: runs of at most this many samples are left unfiltered.
     pub padlen: usize,
+    /// Longest gap (samples) bridged for the filter.
+    pub max_gap: usize,
 }
 
 /// Low-pass every marker coordinate of `traj` in place (order `order`, `cutoff_hz`), each run
-/// between gaps on its own. The frames must be evenly spaced (within 1% of the median step):
-/// a Butterworth filter assumes a fixed rate.
+/// between gaps on its own; gaps of at most `max_gap_s` seconds are bridged for the filter
+/// ([`Butterworth::filter_bridged`]) and stay gaps. The frames must be evenly spaced
+/// ([`rate_of`]): a Butterworth filter assumes a fixed rate.
 pub fn filter_markers(
     traj: &mut crate::markers::MarkerTrajectory,
     order: usize,
     cutoff_hz: f64,
+    max_gap_s: f64,
 ) -> Result<MarkerFilterReport, FilterError> {
-    let n = traj.len();
-    if n < 2 {
-        return Err(FilterError::Design(format!("{n} frame(s): nothing to filter")));
-    }
-    let mut steps: Vec<f64> = traj.times.windows(2).map(|w| w[1] - w[0]).collect();
-    steps.sort_by(f64::total_cmp);
-    let median = steps[steps.len() / 2];
-    let (lo, hi) = (steps[0], steps[steps.len() - 1]);
-    if median.is_nan() || median <= 0.0 || hi - lo > 0.01 * median {
-        return Err(FilterError::Design(format!(
-            "the frames are not evenly spaced (steps {lo:.6}–{hi:.6} s); a Butterworth filter needs a fixed rate"
-        )));
-    }
-    // The file's declared rate where the times agree with it (it is exact, the differences of
-    // rounded time stamps are not).
-    let rate_hz = traj.rate.filter(|r| (r * median - 1.0).abs() < 1e-6).unwrap_or(1.0 / median);
+    let rate_hz = rate_of(&traj.times, traj.rate)?;
+    let max_gap = gap_samples(max_gap_s, rate_hz)?;
     let f = Butterworth::lowpass(order, cutoff_hz, rate_hz)?;
     let mut unfiltered = Vec::new();
     for (m, name) in traj.names.iter().enumerate() {
         let mut short = 0;
         for c in 0..3 {
             let x: Vec<f64> = traj.frames.iter().map(|fr| fr[m][c]).collect();
-            let (y, s) = f.filter_gappy(&x);
+            let (y, s) = f.filter_bridged(&x, max_gap);
             short = short.max(s);
             for (fr, v) in traj.frames.iter_mut().zip(y) {
                 fr[m][c] = v;
@@ -250,7 +303,114 @@ pub fn filter_markers(
             unfiltered.push((name.clone(), short));
         }
     }
-    Ok(MarkerFilterReport { rate_hz, unfiltered, padlen: f.padlen() })
+    Ok(MarkerFilterReport { rate_hz, unfiltered, padlen: f.padlen(), max_gap })
+}
+
+/// What filtering a trajectory of joint coordinates did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CoordFilterReport {
+    /// The sample rate the filter was designed for (Hz, from the frame times).
+    pub rate_hz: f64,
+    /// Frames that are gaps (a non-finite coordinate), left as they are.
+    pub gaps: usize,
+    /// Frames left unfiltered because their run between gaps was too short.
+    pub unfiltered: usize,
+    /// Joints filtered (a joint whose coordinates never change, e.g. a locked one, is not).
+    pub joints: usize,
+}
+
+/// Low-pass the joint coordinates `qpos` (one vector per frame at `times`, the layout of
+/// `model`) in place, zero lag, each run between gaps (frames with a non-finite coordinate) on
+/// its own, gaps of at most `max_gap_s` bridged as [`filter_markers`] does. Hinges, slides and
+/// the free joint's translation are filtered as they are; a rotation (ball or free) as its unit
+/// quaternion: signs made continuous along each run first (q and −q are one rotation), the four
+/// components filtered, the result normalised — for the small steps between frames this is the
+/// filter of the rotation itself (docs/filters.md#angles).
+pub fn filter_coordinates(
+    model: &crate::mjcf::Model,
+    times: &[f64],
+    qpos: &mut [Vec<f64>],
+    order: usize,
+    cutoff_hz: f64,
+    max_gap_s: f64,
+) -> Result<CoordFilterReport, FilterError> {
+    use crate::mjcf::JointType;
+    let n = times.len();
+    if qpos.len() != n {
+        return Err(FilterError::Design(format!("{} coordinate frames for {n} frame times", qpos.len())));
+    }
+    if let Some((f, q)) = qpos.iter().enumerate().find(|(_, q)| q.len() != model.nq) {
+        return Err(FilterError::Design(format!("frame {f} has {} coordinates, the model {}", q.len(), model.nq)));
+    }
+    let rate_hz = rate_of(times, None)?;
+    let max_gap = gap_samples(max_gap_s, rate_hz)?;
+    let f = Butterworth::lowpass(order, cutoff_hz, rate_hz)?;
+    let gap: Vec<bool> = qpos.iter().map(|q| q.iter().any(|v| !v.is_finite())).collect();
+    let series = |a: usize, qpos: &[Vec<f64>]| -> Vec<f64> {
+        qpos.iter().zip(&gap).map(|(q, &g)| if g { f64::NAN } else { q[a] }).collect()
+    };
+    let mut unfiltered = 0;
+    let mut joints = 0;
+    let mut run = |addrs: std::ops::Range<usize>, qpos: &mut [Vec<f64>]| {
+        let cols: Vec<Vec<f64>> = addrs.clone().map(|a| series(a, qpos)).collect();
+        let moves = cols.iter().any(|c| {
+            let mut finite = c.iter().filter(|v| v.is_finite());
+            finite.next().is_some_and(|&v0| finite.any(|&v| v != v0))
+        });
+        if !moves {
+            return;
+        }
+        joints += 1;
+        for (a, c) in addrs.zip(cols) {
+            let (y, s) = f.filter_bridged(&c, max_gap);
+            unfiltered = unfiltered.max(s);
+            for (q, (v, &g)) in qpos.iter_mut().zip(y.iter().zip(&gap)) {
+                if !g {
+                    q[a] = *v;
+                }
+            }
+        }
+    };
+    for j in &model.joints {
+        let a = j.qpos_adr;
+        let rot = match j.kind {
+            JointType::Hinge | JointType::Slide => {
+                run(a..a + 1, qpos);
+                None
+            }
+            JointType::Ball => Some(a),
+            JointType::Free => {
+                run(a..a + 3, qpos);
+                Some(a + 3)
+            }
+        };
+        let Some(r) = rot else { continue };
+        // Sign continuity across each run and across bridged gaps (the last finite frame).
+        let mut prev: Option<[f64; 4]> = None;
+        for (q, &g) in qpos.iter_mut().zip(&gap) {
+            if g {
+                continue;
+            }
+            let mut v = [q[r], q[r + 1], q[r + 2], q[r + 3]];
+            let norm = v.iter().map(|x| x * x).sum::<f64>().sqrt();
+            if norm > 0.0 {
+                v.iter_mut().for_each(|x| *x /= norm);
+            }
+            if prev.is_some_and(|p| p.iter().zip(&v).map(|(a, b)| a * b).sum::<f64>() < 0.0) {
+                v.iter_mut().for_each(|x| *x = -*x);
+            }
+            q[r..r + 4].copy_from_slice(&v);
+            prev = Some(v);
+        }
+        run(r..r + 4, qpos);
+        for (q, &g) in qpos.iter_mut().zip(&gap) {
+            let norm = q[r..r + 4].iter().map(|x| x * x).sum::<f64>().sqrt();
+            if !g && norm > 0.0 {
+                q[r..r + 4].iter_mut().for_each(|x| *x /= norm);
+            }
+        }
+    }
+    Ok(CoordFilterReport { rate_hz, gaps: gap.iter().filter(|&&g| g).count(), unfiltered, joints })
 }
 
 #[cfg(test)]

@@ -106,6 +106,7 @@ fn temporal_refinement_lowers_joint_angle_errors_and_keeps_one_scale() {
     let mut fitted = fit::fit_trajectory(&traj, &opts, |_, _| {}).unwrap();
     let before = errors(&fitted, &truth);
     let mut windowed = fitted.clone();
+    let mut filtered = fitted.clone();
     let summary = fit::temporal::apply(&mut fitted, &traj, &opts, &TemporalOptions::default()).unwrap();
     let after = errors(&fitted, &truth);
     assert!(summary.cost_after < summary.cost_before, "{summary:?}");
@@ -131,6 +132,23 @@ fn temporal_refinement_lowers_joint_angle_errors_and_keeps_one_scale() {
     assert!(mw <= 0.7 * mb, "windowed: median {mb:.3}° → {mw:.3}°");
     for f in &windowed.frames {
         assert_eq!(f.state.delta, windowed.shared.as_ref().unwrap().delta);
+    }
+    // The lab's alternative, a 6 Hz zero-lag low-pass of the per-frame angles (docs/filters.md):
+    // it must help too, and every frame's marker residuals describe the filtered pose.
+    let filter = fit::smooth::AngleFilter { order: 2, cutoff_hz: 6.0, max_gap_s: 0.0 };
+    let r = fit::smooth::filter_angles(&mut filtered, &traj, &opts, &filter).unwrap();
+    let mf = all(&errors(&filtered, &truth));
+    eprintln!("filtered at 6 Hz: median {mf:.3}° ({r:?}; {:?})", filtered.notes.last());
+    assert!(mf <= 0.8 * mb, "filtered: median {mb:.3}° → {mf:.3}°");
+    assert!(filtered.notes.last().unwrap().contains("low-passed at 6 Hz"));
+    let (ik, targets) = fit::temporal::problem(&filtered, &traj, &opts).unwrap();
+    let eval = Config { stages: vec![], ..opts.warm.clone() };
+    for f in [0, 37, 99] {
+        let fr = &filtered.frames[f];
+        assert_ne!(fr.state.qpos, windowed.frames[f].state.qpos);
+        let again = b3d_ik::lm::cpu::solve(&ik, &eval, &targets[f], &fr.state).unwrap();
+        assert_eq!(again.rms, fr.rms, "frame {f}: the stored RMS is not its pose's");
+        assert_eq!(again.residuals, fr.residuals);
     }
     let shared = fitted.shared.as_ref().unwrap();
     for (f, s) in fitted.frames.iter().enumerate() {

@@ -27,9 +27,8 @@ pub struct Args {
     /// filtfilt, each run between gaps on its own; docs/filters.md). Default: no filtering.
     #[arg(long, value_name = "HZ")]
     filter_markers: Option<f64>,
-    /// Order of the --filter-markers Butterworth (run twice: forward and backward).
-    #[arg(long, default_value_t = 4, requires = "filter_markers")]
-    filter_order: usize,
+    #[command(flatten)]
+    filter: super::FilterArgs,
     /// Output stem (a manifest row's name; default the marker file's stem).
     #[arg(skip)]
     name: Option<String>,
@@ -243,13 +242,14 @@ fn fit_one(args: &Args, adapter: Option<String>) -> anyhow::Result<Vec<PathBuf>>
             eprintln!("  {l}");
         }
     }
+    args.filter.check(args.filter_markers.is_some())?;
     if let Some(hz) = args.filter_markers {
-        let r = b3d_wgpu::ik::filter::filter_markers(&mut traj, args.filter_order, hz)
+        let r = b3d_wgpu::ik::filter::filter_markers(&mut traj, args.filter.order, hz, args.filter.max_gap)
             .with_context(|| format!("--filter-markers {hz} on {}", markers_path.display()))?;
         eprintln!(
             "{}: markers low-passed at {hz} Hz (Butterworth order {}, zero lag, at {:.3} Hz sampling)",
             markers_path.display(),
-            args.filter_order,
+            args.filter.order,
             r.rate_hz
         );
         if !r.unfiltered.is_empty() {
@@ -337,6 +337,11 @@ fn fit_one(args: &Args, adapter: Option<String>) -> anyhow::Result<Vec<PathBuf>>
             s.cost_after,
             t0.elapsed().as_secs_f64()
         );
+    }
+    if let Some(f) = args.filter.angles() {
+        let r = fit::smooth::filter_angles(&mut result, &traj, &opts, &f)
+            .with_context(|| format!("--filter-angles {} on {}", f.cutoff_hz, markers_path.display()))?;
+        eprintln!("{}", super::FilterArgs::summary(&f, &r));
     }
     let stem = match &args.name {
         Some(n) => n.clone(),

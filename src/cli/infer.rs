@@ -11,7 +11,8 @@ use b3d_wgpu::body::{mesh_obj, ImageRequest};
 use b3d_wgpu::fit::FitResult;
 use b3d_wgpu::ik::b3d99::B3d99;
 use b3d_wgpu::ik::io::OutputSet;
-use b3d_wgpu::ik::lm::Solution;
+use b3d_wgpu::ik::lm::temporal::{refine, TemporalOptions, W_ACC_DEFAULT};
+use b3d_wgpu::ik::lm::{shared::Shared, Solution, State, Targets};
 use b3d_wgpu::markers::{MatchKind, NameMap};
 use b3d_wgpu::model::sam3d::crop::{Intrinsics, RgbImage};
 use b3d_wgpu::pipeline::{IkDevice, Mode, PersonOutcome, Pipeline, PipelineOptions};
@@ -64,6 +65,14 @@ pub struct Args {
     /// Run the IK on the CPU (f64 reference) instead of the GPU.
     #[arg(long)]
     cpu_ik: bool,
+    /// Refine each sequence's person over all its frames at once: one set of scales and marker
+    /// offsets, per-frame poses, and a prior `W · Σ‖acceleration‖²` on every coordinate from
+    /// the frame times (W in m²·s⁴/rad², default 5e-7; docs/infer.md#sequences). The sequence's
+    /// .mot, .json and plot are the refined answer; each frame's .b3d.json stays its own.
+    #[arg(long, value_name = "W", num_args = 0..=1)]
+    temporal: Option<Option<f64>>,
+    #[command(flatten)]
+    filter: super::FilterArgs,
 }
 
 /// One image to process.
@@ -288,6 +297,7 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
     if !(args.fps.is_finite() && args.fps > 0.0) {
         bail!("--fps {}: expected a positive frame rate", args.fps);
     }
+    args.filter.check(false)?;
     let iterations = match &args.iterations {
         Some(s) => {
             let v: Vec<usize> = s
@@ -443,8 +453,8 @@ impl Runner<'_> {
         let mut failures: Vec<Failure> = Vec::new();
         let mut files: Vec<PathBuf> = Vec::new();
         let mut persons_ok = 0usize;
-        // Per frame, the solution of the sequence person (for the .mot).
-        let mut seq_rows: Vec<Option<Solution>> = vec![None; frames.len()];
+        // Per frame, the solution of the sequence person and its targets (for the .mot).
+        let mut seq_rows: Vec<Option<(Solution, Targets)>> = vec![None; frames.len()];
         let limits = args.sam.limits();
         let ids: Vec<usize> = (0..frames.len()).collect();
         // A sequence frame without a box takes one from the previous frame's keypoints of the
@@ -520,7 +530,8 @@ impl Runner<'_> {
                 // A tracked frame has one box: its person is the sequence person.
                 let person = if *source == BoxSource::Tracked { 0 } else { args.person };
                 if let Some(Ok(r)) = persons.get(person) {
-                    seq_rows[*i] = Some(r.fitted.solution.clone());
+                    let targets = Targets { positions: r.targets.clone(), weights: r.weights.clone() };
+                    seq_rows[*i] = Some((r.fitted.solution.clone(), targets));
                     if let Some(k) = seq_of[*i].filter(|_| tracking) {
                         if let Some(b) = keypoint_box(&r.mhr.body.keypoints_2d, img.width(), img.height()) {
                             tracked[k] = Some(b);
@@ -540,7 +551,7 @@ impl Runner<'_> {
         }
         bar.finish_and_clear();
         for s in &job.seqs {
-            match write_sequence(args, &job.seq_out, job.fps, s, &job.frames, &seq_rows) {
+            match write_sequence(args, pipe, &job.seq_out, job.fps, s, &job.frames, &seq_rows) {
                 Ok(mut written) => files.append(&mut written),
                 Err(e) => failures.push(Failure { what: format!("sequence {}", s.name), why: format!("{e:#}") }),
             }
@@ -665,32 +676,94 @@ fn write_image(
     Ok(set.publish()?)
 }
 
-/// `<sequence>.mot` and `<sequence>.png` over the frames where the sequence person was fitted.
-/// `<sequence>.mot` and `<sequence>.png` in `out`, time = the list's time stamp or frame /
-/// `fps`; returns their paths.
+/// `<sequence>.mot`, `.json` and `.png` in `out` over the frames where the sequence person was
+/// fitted (time = the list's or video's time stamp, else frame / `fps`), refined over time and
+/// filtered when asked; returns their paths.
 fn write_sequence(
     args: &Args,
+    pipe: &Pipeline,
     out: &Path,
     fps: f64,
     s: &Sequence,
     frames: &[Frame],
-    rows: &[Option<Solution>],
+    rows: &[Option<(Solution, Targets)>],
 ) -> anyhow::Result<Vec<PathBuf>> {
     let b = B3d99::get();
+    let all_times: Vec<f64> =
+        s.frames.iter().enumerate().map(|(n, &i)| frames[i].time.unwrap_or(n as f64 / fps)).collect();
     let mut times = Vec::new();
     let mut sols = Vec::new();
+    let mut targets = Vec::new();
     for (n, &i) in s.frames.iter().enumerate() {
-        if let Some(sol) = &rows[i] {
-            times.push(frames[i].time.unwrap_or(n as f64 / fps));
+        if let Some((sol, t)) = &rows[i] {
+            times.push(all_times[n]);
             sols.push(sol.clone());
+            targets.push(t.clone());
         }
     }
     if sols.is_empty() {
         bail!("no frame of {} has a result for person {}: no .mot written", s.name, args.person);
     }
+    let mut notes = Vec::new();
+    let mut shared = None;
+    if let Some(w) = args.temporal {
+        let topts = TemporalOptions {
+            w_acc: w.unwrap_or(W_ACC_DEFAULT),
+            lm: pipe.warm_config().clone(),
+            ..TemporalOptions::default()
+        };
+        let start: Vec<State> = sols.iter().map(|x| x.state.clone()).collect();
+        let t0 = Instant::now();
+        let r = refine(pipe.ik(), &times, &targets, &start, &topts)
+            .with_context(|| format!("--temporal on sequence {}", s.name))?;
+        let rel = if r.cost_before > 0.0 { 100.0 * (r.cost_before - r.cost_after) / r.cost_before } else { 0.0 };
+        notes.push(format!(
+            "temporal refinement over {} frames (w_acc = {:e} m²·s⁴/rad²): sequence objective {:.6e} → {:.6e} ({rel:.1} % lower), {} steps, {:.1} s; one set of scales for all frames",
+            sols.len(),
+            topts.w_acc,
+            r.cost_before,
+            r.cost_after,
+            r.accepted,
+            t0.elapsed().as_secs_f64()
+        ));
+        for (old, new) in sols.iter_mut().zip(r.frames) {
+            let flag = old.flag.take().or(new.flag.clone());
+            *old = Solution { flag, ..new };
+        }
+        shared = Some(Shared { delta: r.delta, offsets: r.offsets, cost: r.cost_after });
+    }
+    if let Some(f) = args.filter.angles() {
+        // The filter needs the frame grid: frames without a result are gaps in it.
+        let mut grid_sols = Vec::with_capacity(s.frames.len());
+        let mut grid_targets = Vec::with_capacity(s.frames.len());
+        let mut it = sols.iter().zip(&targets);
+        for &i in &s.frames {
+            if rows[i].is_some() {
+                let (sol, t) = it.next().context("sequence rows out of step")?;
+                grid_sols.push(sol.clone());
+                grid_targets.push(t.clone());
+            } else {
+                let mut gap = sols[0].clone();
+                gap.state.qpos.iter_mut().for_each(|v| *v = f64::NAN);
+                grid_sols.push(gap);
+                grid_targets.push(targets[0].clone());
+            }
+        }
+        let (report, note) = b3d_wgpu::fit::smooth::filter_solutions(
+            pipe.ik(),
+            pipe.warm_config(),
+            &all_times,
+            &grid_targets,
+            &mut grid_sols,
+            &f,
+        )
+        .with_context(|| format!("--filter-angles {} on sequence {}", f.cutoff_hz, s.name))?;
+        println!("{}: {}", s.name, super::FilterArgs::summary(&f, &report));
+        notes.push(note);
+        sols = s.frames.iter().zip(grid_sols).filter(|(&i, _)| rows[i].is_some()).map(|(_, x)| x).collect();
+    }
     let skipped = s.frames.len() - sols.len();
     let nm = b.marker_names.len();
-    let mut notes = Vec::new();
     if skipped > 0 {
         notes.push(format!(
             "{skipped} of {} frames have no result for person {} and are left out",
@@ -701,7 +774,7 @@ fn write_sequence(
     let fit = FitResult {
         times,
         frames: sols,
-        shared: None,
+        shared,
         names: NameMap {
             index: (0..nm).map(Some).collect(),
             kind: vec![Some(MatchKind::Exact); nm],
@@ -719,7 +792,7 @@ fn write_sequence(
         notes,
     };
     let mut set = OutputSet::begin(out)?;
-    b3d_wgpu::fit::stage_mot(&fit, &mut set, &s.name)?;
+    b3d_wgpu::fit::stage_outputs(&fit, &mut set, &s.name)?;
     b3d_wgpu::fit_plot::stage_png(&fit, &mut set, &s.name)?;
     let files = set.publish()?;
     for n in &fit.notes {

@@ -50,6 +50,59 @@ pub fn numbers<const N: usize>(what: &str, s: &str) -> anyhow::Result<[f32; N]> 
     Ok(arr)
 }
 
+/// The joint-angle filter and the filters' shared settings (`fit`, `infer`; docs/filters.md).
+#[derive(clap::Args, Clone)]
+pub struct FilterArgs {
+    /// Low-pass the fitted joint angles at HZ (zero-lag Butterworth; after --temporal, if
+    /// given): hinges as they are, rotations as continuous unit quaternions; marker errors are
+    /// evaluated again on the filtered poses (docs/filters.md#angles). Default: no filtering.
+    #[arg(long = "filter-angles", value_name = "HZ")]
+    pub angles_hz: Option<f64>,
+    /// Design order of the Butterworth filters (each runs forward and backward, so the
+    /// magnitude response is squared).
+    #[arg(long = "filter-order", default_value_t = 4)]
+    pub order: usize,
+    /// Gaps of at most this many seconds are bridged (linearly) for the filters, so the runs on
+    /// both sides are filtered as one; the bridged samples stay missing. Longer gaps split the
+    /// runs. Default 0: no gap is filtered across.
+    #[arg(long = "filter-max-gap", value_name = "SECONDS", default_value_t = 0.0)]
+    pub max_gap: f64,
+}
+
+impl FilterArgs {
+    /// Refuse filter settings without a filter to apply them to (`other`: another filter of the
+    /// command is on).
+    pub fn check(&self, other: bool) -> anyhow::Result<()> {
+        if self.angles_hz.is_none() && !other && (self.order != 4 || self.max_gap != 0.0) {
+            anyhow::bail!(
+                "--filter-order and --filter-max-gap set a filter: give the filter's cut-off (e.g. --filter-angles HZ)"
+            );
+        }
+        Ok(())
+    }
+
+    /// The angle filter, if asked for.
+    pub fn angles(&self) -> Option<b3d_wgpu::fit::smooth::AngleFilter> {
+        self.angles_hz.map(|hz| b3d_wgpu::fit::smooth::AngleFilter {
+            order: self.order,
+            cutoff_hz: hz,
+            max_gap_s: self.max_gap,
+        })
+    }
+
+    /// One line saying what the angle filter did.
+    pub fn summary(f: &b3d_wgpu::fit::smooth::AngleFilter, r: &b3d_wgpu::ik::filter::CoordFilterReport) -> String {
+        format!(
+            "joint angles low-passed at {} Hz (Butterworth order {}, zero lag, {:.3} Hz frames): {} joints{}",
+            f.cutoff_hz,
+            f.order,
+            r.rate_hz,
+            r.joints,
+            if r.gaps > 0 { format!(", {} unsolved frame(s) left as they are", r.gaps) } else { String::new() }
+        )
+    }
+}
+
 /// The options of the commands that run SAM-3D-Body on photos (`mhr`, `infer`).
 #[derive(clap::Args)]
 pub struct SamArgs {

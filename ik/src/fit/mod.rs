@@ -14,6 +14,7 @@ mod output;
 pub mod placement;
 pub mod root;
 pub mod setup;
+pub mod smooth;
 pub mod temporal;
 pub mod waves;
 
@@ -70,6 +71,9 @@ pub enum FitError {
     /// The temporal refinement refused its input.
     #[error(transparent)]
     Temporal(#[from] lm::temporal::TemporalError),
+    /// The angle filter could not run (`--filter-angles`).
+    #[error("angle filter: {0}")]
+    Filter(#[from] crate::filter::FilterError),
     /// Writing an output failed.
     #[error("{file}: {msg}")]
     Write {

@@ -7,6 +7,35 @@ use crate::lm::temporal::{refine, TemporalOptions};
 use crate::lm::{shared, Targets};
 use crate::markers::MarkerTrajectory;
 
+/// The model and per-frame targets `result` (the fit of `traj` with `opts`) was solved on:
+/// marker set, coordinate setup, the held and coupled coordinates of `result.observability`,
+/// the set's weights with the markers the fit dropped at 0. Steps after the fit (refinement,
+/// filtering, a user's own evaluation) see the problem the fit solved.
+pub fn problem(
+    result: &FitResult,
+    traj: &MarkerTrajectory,
+    opts: &FitOptions,
+) -> Result<(crate::lm::IkModel, Vec<Targets>), FitError> {
+    let n = result.frames.len();
+    if n != traj.len() {
+        return Err(crate::lm::LmError::Length { what: "fitted frames", expected: traj.len(), got: n }.into());
+    }
+    let mut ik = opts.markerset.ik_model()?;
+    opts.coordinates.apply(&mut ik)?;
+    if opts.hold_undetermined {
+        observe::apply(&mut ik, &result.observability)?;
+    }
+    let names = opts.markerset.names();
+    let prepared = gaps::prepare(traj, &result.names, &names)?;
+    let mut set_weights = opts.markerset.weights();
+    for &k in &prepared.dropped {
+        set_weights[k] = 0.0;
+    }
+    let all: Vec<Targets> =
+        (0..prepared.traj.len()).map(|f| targets(&result.names, &prepared.traj, f, &set_weights)).collect();
+    Ok((ik, all))
+}
+
 /// What the refinement did.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Summary {
@@ -31,22 +60,7 @@ pub fn apply(
     topts: &TemporalOptions,
 ) -> Result<Summary, FitError> {
     let n = result.frames.len();
-    if n != traj.len() {
-        return Err(crate::lm::LmError::Length { what: "fitted frames", expected: traj.len(), got: n }.into());
-    }
-    let mut ik = opts.markerset.ik_model()?;
-    opts.coordinates.apply(&mut ik)?;
-    if opts.hold_undetermined {
-        observe::apply(&mut ik, &result.observability)?;
-    }
-    let names = opts.markerset.names();
-    let prepared = gaps::prepare(traj, &result.names, &names)?;
-    let mut set_weights = opts.markerset.weights();
-    for &k in &prepared.dropped {
-        set_weights[k] = 0.0;
-    }
-    let all: Vec<Targets> =
-        (0..prepared.traj.len()).map(|f| targets(&result.names, &prepared.traj, f, &set_weights)).collect();
+    let (ik, all) = problem(result, traj, opts)?;
     // A frame the per-frame fit could not solve (non-finite) starts from the nearest solved
     // frame before it (else after it); the acceleration prior then bridges it.
     let finite = |s: &crate::lm::State| s.qpos.iter().chain(&s.delta).chain(&s.offsets).all(|v| v.is_finite());
