@@ -6,10 +6,7 @@
 
 use std::f64::consts::PI;
 
-use b3d_ik::b3d99::B3d99;
-use b3d_ik::engine::rng::Rng;
 use b3d_ik::fit::{self, opensim_angles, opensim_names, FitOptions, MotStyle};
-use b3d_ik::fk::{self, Params};
 use b3d_ik::lm::temporal::TemporalOptions;
 use b3d_ik::lm::Config;
 use b3d_ik::markers::MarkerTrajectory;
@@ -38,41 +35,9 @@ fn lab_pose(mut q: Vec<f64>) -> Vec<f64> {
     q
 }
 
-/// The trial: fixed non-zero scales, 15 mm noise, `rthigh` missing for 0.2 s.
-fn trial(truth: &[Vec<f64>]) -> MarkerTrajectory {
-    let b = B3d99::get();
-    let mut delta = vec![0.0; 14];
-    delta[0] = 0.02;
-    delta[1] = 0.04;
-    delta[2] = 0.04;
-    delta[13] = -0.03;
-    let scales = b.scale.body_scales(&delta).unwrap();
-    let mut rng = Rng::new(18);
-    let frames = truth
-        .iter()
-        .enumerate()
-        .map(|(f, q)| {
-            let out = fk::forward(&b.model, q, &Params { scales: Some(&scales), offsets: None }).unwrap();
-            b.marker_sites
-                .iter()
-                .enumerate()
-                .map(|(k, &s)| {
-                    let n = rng.normal(3);
-                    if b.marker_names[k] == "rthigh" && (40..60).contains(&f) {
-                        return [f64::NAN; 3];
-                    }
-                    let x = out.site_xpos[s];
-                    lab([0, 1, 2].map(|i| x[i] + NOISE * n[i] as f64))
-                })
-                .collect()
-        })
-        .collect();
-    MarkerTrajectory {
-        names: b.marker_names.clone(),
-        times: (0..FRAMES).map(|f| f as f64 / RATE).collect(),
-        rate: Some(RATE),
-        frames,
-    }
+/// The trial: the example subject's scales, 15 mm noise, `rthigh` missing for 0.2 s.
+fn trial() -> MarkerTrajectory {
+    fit::example::synthetic(RATE, FRAMES, NOISE, 18, 40..60)
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -99,7 +64,7 @@ fn errors(fit: &fit::FitResult, truth: &[Vec<f64>]) -> Vec<(String, Vec<f64>)> {
 #[test]
 fn temporal_refinement_lowers_joint_angle_errors_and_keeps_one_scale() {
     let truth = truth();
-    let traj = trial(&truth);
+    let traj = trial();
     // Shorter warm schedules than the default 100 + 100 + 100 keep the test quick; the
     // per-frame error is the noise's either way (docs/fit.md).
     let opts = FitOptions { warm: Config::warm().with_iterations(&[10, 20, 20]), ..FitOptions::default() };

@@ -75,26 +75,34 @@ pub fn pose(t: f64) -> Vec<f64> {
 
 /// The example's marker trajectory (metres, OpenSim lab frame: X forward, Y up, Z right).
 pub fn trajectory() -> MarkerTrajectory {
+    // rthigh is hidden for a quarter second: fits must cope with gaps.
+    synthetic(RATE, FRAMES, 0.002, 2026, 10..15)
+}
+
+/// A trial of the example's subject and gait of any length: `frames` frames of [`pose`] at
+/// `rate` Hz (the subject's scales of [`truth`]), markers from FK with Gaussian noise of
+/// `noise_m` per coordinate (seeded by `seed`), `rthigh` missing over the frames in `gap`, in
+/// the OpenSim lab frame of [`trajectory`] (which is this generator at its own settings).
+pub fn synthetic(rate: f64, frames: usize, noise_m: f64, seed: u64, gap: std::ops::Range<usize>) -> MarkerTrajectory {
     let b = B3d99::get();
-    let mut rng = Rng::new(2026);
-    let frames = truth()
-        .iter()
-        .enumerate()
-        .map(|(f, st)| {
-            let scales = b.scale.body_scales(&st.delta).unwrap_or_else(|_| vec![1.0; b.model.bodies.len()]);
-            let out = fk::forward(&b.model, &st.qpos, &Params { scales: Some(&scales), offsets: None });
+    let mut rng = Rng::new(seed);
+    let delta = truth().swap_remove(0).delta;
+    let scales = b.scale.body_scales(&delta).unwrap_or_else(|_| vec![1.0; b.model.bodies.len()]);
+    let frames_out = (0..frames)
+        .map(|f| {
+            let q = pose(f as f64 / rate);
+            let out = fk::forward(&b.model, &q, &Params { scales: Some(&scales), offsets: None });
             let out = out.unwrap_or_else(|e| unreachable!("the example's own poses are valid: {e}"));
             b.marker_sites
                 .iter()
                 .enumerate()
                 .map(|(k, &s)| {
                     let n = rng.normal(3);
-                    // rthigh is hidden for a quarter second: fits must cope with gaps.
-                    if b.marker_names[k] == "rthigh" && (10..15).contains(&f) {
+                    if b.marker_names[k] == "rthigh" && gap.contains(&f) {
                         return [f64::NAN; 3];
                     }
                     let x = out.site_xpos[s];
-                    let w = [x[0] + 0.002 * n[0] as f64, x[1] + 0.002 * n[1] as f64, x[2] + 0.002 * n[2] as f64];
+                    let w = [x[0] + noise_m * n[0] as f64, x[1] + noise_m * n[1] as f64, x[2] + noise_m * n[2] as f64];
                     // World (Z up, subject's right at −Y) to the OpenSim lab (Y up, Z right).
                     [w[0], w[2], -w[1]]
                 })
@@ -103,8 +111,8 @@ pub fn trajectory() -> MarkerTrajectory {
         .collect();
     MarkerTrajectory {
         names: b.marker_names.clone(),
-        times: (0..FRAMES).map(|f| f as f64 / RATE).collect(),
-        rate: Some(RATE),
-        frames,
+        times: (0..frames).map(|f| f as f64 / rate).collect(),
+        rate: Some(rate),
+        frames: frames_out,
     }
 }
