@@ -69,7 +69,7 @@ fn write_inputs(dir: &Path) -> (PathBuf, PathBuf, PathBuf) {
         .collect();
     let mut names = set.names();
     names.push("EXTRA".into());
-    let traj = MarkerTrajectory { names, times, rate: Some(example::RATE / 2.0), frames };
+    let traj = MarkerTrajectory { names, times, rate: Some(example::RATE / 2.0), frames, meta: None };
     let trc = dir.join("pig.trc");
     markers::write_trc(&trc, &traj, Units::Millimetres).unwrap();
     (trc, osim, tasks)
@@ -253,7 +253,8 @@ fn static_trial_through_the_command_line_writes_a_marker_set_that_reads_back() {
         })
         .collect();
     let write = |name: &str, f: Vec<Vec<[f64; 3]>>, times: Vec<f64>| {
-        let traj = MarkerTrajectory { names: set.names(), times, rate: Some(example::RATE / 2.0), frames: f };
+        let traj =
+            MarkerTrajectory { names: set.names(), times, rate: Some(example::RATE / 2.0), frames: f, meta: None };
         let p = dir.join(name);
         markers::write_trc(&p, &traj, Units::Millimetres).unwrap();
         p

@@ -42,8 +42,13 @@ fn marker_trajectories_are_filtered_run_by_run_at_their_rate() {
         fr[1] = [f64::NAN; 3];
     }
     let before = frames.clone();
-    let mut traj =
-        MarkerTrajectory { names: vec!["a".into(), "b".into()], times: times.clone(), rate: Some(100.0), frames };
+    let mut traj = MarkerTrajectory {
+        names: vec!["a".into(), "b".into()],
+        times: times.clone(),
+        rate: Some(100.0),
+        frames,
+        meta: None,
+    };
     let r = b3d_ik::filter::filter_markers(&mut traj, 4, 8.0).unwrap();
     assert!((r.rate_hz - 100.0).abs() < 1e-9 && r.unfiltered.is_empty());
     let f = Butterworth::lowpass(4, 8.0, 100.0).unwrap();

@@ -171,6 +171,7 @@ fn long_trial() -> MarkerTrajectory {
         times: (0..n).map(|f| f as f64 / rate).collect(),
         rate: Some(rate),
         frames,
+        meta: None,
     }
 }
 

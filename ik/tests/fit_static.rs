@@ -74,6 +74,7 @@ fn trajectory(ik: &IkModel, set: &MarkerSet, states: &[State], seed: u64) -> Mar
         times: (0..states.len()).map(|f| f as f64 / example::RATE).collect(),
         rate: Some(example::RATE),
         frames,
+        meta: None,
     }
 }
 

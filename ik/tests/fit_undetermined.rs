@@ -28,6 +28,7 @@ fn sparse_trial() -> MarkerTrajectory {
         times: full.times.clone(),
         rate: full.rate,
         frames: full.frames.iter().map(|f| keep.iter().map(|&k| f[k]).collect()).collect(),
+        meta: None,
     }
 }
 

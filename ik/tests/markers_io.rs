@@ -234,7 +234,7 @@ fn sample() -> MarkerTrajectory {
                 .collect()
         })
         .collect();
-    MarkerTrajectory { names, times, rate: Some(120.0), frames }
+    MarkerTrajectory { names, times, rate: Some(120.0), frames, meta: None }
 }
 
 #[test]

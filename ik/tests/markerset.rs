@@ -421,7 +421,7 @@ fn locked_coordinates_stay_and_coordinate_tasks_hold_in_a_fit() {
     let truth: Vec<State> =
         example::truth().into_iter().step_by(4).take(3).map(|s| State { offsets: Vec::new(), ..s }).collect();
     let frames = truth.iter().map(|s| Targets::synthetic(&ik, s, 0.001, &mut rng).unwrap().positions).collect();
-    let traj = MarkerTrajectory { names: set.names(), times: vec![0.0, 0.2, 0.4], rate: Some(5.0), frames };
+    let traj = MarkerTrajectory { names: set.names(), times: vec![0.0, 0.2, 0.4], rate: Some(5.0), frames, meta: None };
     let setup = CoordinateSetup {
         tasks: opensim::parse_ik_setup(SETUP_IK, "setup.xml").unwrap().coordinate_tasks,
         coordinates: opensim::parse_coordinates(&osim_with_joints(), "m.osim").unwrap(),

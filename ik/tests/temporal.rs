@@ -72,6 +72,7 @@ fn trial(truth: &[Vec<f64>]) -> MarkerTrajectory {
         times: (0..FRAMES).map(|f| f as f64 / RATE).collect(),
         rate: Some(RATE),
         frames,
+        meta: None,
     }
 }
 

@@ -106,5 +106,6 @@ pub fn trajectory() -> MarkerTrajectory {
         times: (0..FRAMES).map(|f| f as f64 / RATE).collect(),
         rate: Some(RATE),
         frames,
+        meta: None,
     }
 }

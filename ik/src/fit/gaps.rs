@@ -209,7 +209,13 @@ mod tests {
                 ]
             })
             .collect();
-        let traj = MarkerTrajectory { names, times: (0..20).map(|f| f as f64 / 100.0).collect(), rate: None, frames };
+        let traj = MarkerTrajectory {
+            names,
+            times: (0..20).map(|f| f as f64 / 100.0).collect(),
+            rate: None,
+            frames,
+            meta: None,
+        };
         let set: Vec<String> = ["A", "B", "C", "D"].iter().map(|s| s.to_string()).collect();
         let map = map_names(&traj.names, &set);
         let p = prepare(&traj, &map, &set).unwrap();

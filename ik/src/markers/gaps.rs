@@ -155,6 +155,7 @@ mod tests {
             times: (0..n).map(|f| f as f64 * 0.01).collect(),
             rate: None,
             frames,
+            meta: None,
         }
     }
 

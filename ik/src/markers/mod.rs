@@ -1,5 +1,5 @@
-//! Marker trajectories for `b3d-wgpu fit`: OpenSim `.trc`, a simple CSV and a JSON layout, read
-//! into one [`MarkerTrajectory`] in metres, and the mapping of file marker names onto B3D-99's
+//! Marker trajectories for `b3d-wgpu fit`: OpenSim `.trc`, C3D, a simple CSV and a JSON layout,
+//! read into one [`MarkerTrajectory`] in metres, and the mapping of file marker names onto B3D-99's
 //! 102 markers ([`names`]).
 //!
 //! Coordinates stay in the lab frame the file was written in. OpenSim `.trc` files are Y-up
@@ -14,6 +14,7 @@
 //! | extension | layout | units | missing samples |
 //! |---|---|---|---|
 //! | `.trc` | OpenSim PathFileType 4 ([`trc`]) | the header's `Units` (`mm`, `cm`, `m`) | empty fields, a row that stops early, `NaN`, (0, 0, 0) |
+//! | `.c3d` | C3D point data, Intel/DEC/MIPS, float or scaled integer ([`c3d`]); analog summary and events in [`MarkerTrajectory::meta`] | `POINT:UNITS` (`mm` when absent) | a negative residual word, NaN, (0, 0, 0) |
 //! | `.csv` | `time` (or `frame,time`), then `<marker>_x,<marker>_y,<marker>_z` ([`table`]) | metres unless overridden | empty fields, `NaN`, (0, 0, 0) |
 //! | `.json` | `{"units", "rate", "time", "markers": {name: [[x,y,z] or null, …]}}` ([`table`]) | its `units` (default metres) | `null` (as a point or a coordinate), `NaN`, `[0, 0, 0]` |
 //!
@@ -25,6 +26,7 @@
 //! an allocation, repeated marker names are errors, and every name in a message goes through
 //! [`crate::text::sanitize`].
 
+pub mod c3d;
 pub mod gaps;
 pub mod names;
 pub mod table;
@@ -33,6 +35,7 @@ pub mod trc;
 use std::fmt;
 use std::path::{Path, PathBuf};
 
+pub use c3d::{parse_c3d, read_c3d, C3dAnalog, C3dChannel, C3dEvent, C3dMeta, C3dSection};
 pub use gaps::{GapReport, MarkerGaps};
 pub use names::{map_b3d99, map_names, MatchKind, NameMap};
 pub use table::{parse_csv, parse_json, read_csv, read_json};
@@ -51,6 +54,9 @@ pub struct MarkerTrajectory {
     pub rate: Option<f64>,
     /// Per frame, one point per marker (metres); NaN where the marker was not seen.
     pub frames: Vec<Vec<[f64; 3]>>,
+    /// What a C3D file holds besides the trajectories (events, analog summary, first frame),
+    /// passed through to `fit`'s JSON; None for the other formats.
+    pub meta: Option<Box<C3dMeta>>,
 }
 
 impl MarkerTrajectory {
@@ -202,7 +208,7 @@ pub enum MarkerError {
         source: std::io::Error,
     },
     /// The extension is none the readers know.
-    #[error("{}: unknown marker file type: expected a .trc, .csv or .json file", file.display())]
+    #[error("{}: unknown marker file type: expected a .trc, .c3d, .csv or .json file", file.display())]
     Extension {
         /// File path.
         file: PathBuf,
@@ -305,6 +311,17 @@ pub enum MarkerError {
         /// What was wrong.
         msg: String,
     },
+    /// A C3D file is malformed: truncated, a section pointer or count that does not fit the
+    /// file, a parameter of the wrong type.
+    #[error("{}: C3D {section}: {}", file.display(), crate::text::escape_controls(msg))]
+    C3d {
+        /// File path.
+        file: PathBuf,
+        /// The part of the file the problem is in.
+        section: C3dSection,
+        /// What was wrong and what was expected.
+        msg: String,
+    },
     /// The contents are well-formed but inconsistent (lengths, duplicate names, time order).
     #[error("{}: {}", file.display(), crate::text::escape_controls(msg))]
     Content {
@@ -318,9 +335,10 @@ pub enum MarkerError {
 /// Result type of the marker readers and writers.
 pub type Result<T> = std::result::Result<T, MarkerError>;
 
-/// Read a marker file, choosing the reader by extension (`.trc`, `.csv`, `.json`).
+/// Read a marker file, choosing the reader by extension (`.trc`, `.c3d`, `.csv`, `.json`).
 ///
-/// `units_override` replaces the units the file declares (TRC header, JSON `units`) or, for CSV,
+/// `units_override` replaces the units the file declares (TRC header, C3D `POINT:UNITS`, JSON
+/// `units`) or, for CSV,
 /// which declares none, the default of metres.
 pub fn read(path: &Path, units_override: Option<Units>) -> Result<MarkerTrajectory> {
     read_with_gaps(path, units_override).map(|(t, _)| t)
@@ -331,12 +349,32 @@ pub fn read_with_gaps(path: &Path, units_override: Option<Units>) -> Result<(Mar
     if extension(path).is_none() {
         return Err(MarkerError::Extension { file: path.to_path_buf() });
     }
-    let text = read_text(path)?;
-    parse_with_gaps(&text, path, units_override)
+    let bytes = std::fs::read(path).map_err(|source| MarkerError::Io { file: path.to_path_buf(), source })?;
+    parse_bytes_with_gaps(&bytes, path, units_override)
+}
+
+/// Parse the bytes of a marker file by the extension of `file` (used in messages too), with its
+/// [`GapReport`]: what [`read_with_gaps`] does once the file is read. Text formats are decoded
+/// as [`parse_with_gaps`] describes.
+pub fn parse_bytes_with_gaps(
+    bytes: &[u8],
+    file: &Path,
+    units_override: Option<Units>,
+) -> Result<(MarkerTrajectory, GapReport)> {
+    match extension(file) {
+        Some(Ext::C3d) => {
+            let (traj, zeros) = c3d::parse_counted(bytes, file, units_override)?;
+            let report = GapReport::with_zero_filled(&traj, &zeros);
+            Ok((traj, report))
+        }
+        Some(_) => parse_with_gaps(&decode_text(bytes), file, units_override),
+        None => Err(MarkerError::Extension { file: file.to_path_buf() }),
+    }
 }
 
 /// Parse marker text by the extension of `file` (`.trc`, `.csv`, `.json`; used in messages
-/// too), with its [`GapReport`]: what [`read_with_gaps`] does once the file is read.
+/// too), with its [`GapReport`]. A `.c3d` name parses the text's bytes as a C3D file (binary
+/// files are read with [`parse_bytes_with_gaps`]).
 pub fn parse_with_gaps(
     text: &str,
     file: &Path,
@@ -346,6 +384,7 @@ pub fn parse_with_gaps(
         Some(Ext::Trc) => trc::parse_counted(text, file, units_override)?,
         Some(Ext::Csv) => table::parse_csv_counted(text, file, units_override)?,
         Some(Ext::Json) => table::parse_json_counted(text, file, units_override)?,
+        Some(Ext::C3d) => c3d::parse_counted(text.as_bytes(), file, units_override)?,
         None => return Err(MarkerError::Extension { file: file.to_path_buf() }),
     };
     let report = GapReport::with_zero_filled(&traj, &zeros);
@@ -354,6 +393,7 @@ pub fn parse_with_gaps(
 
 enum Ext {
     Trc,
+    C3d,
     Csv,
     Json,
 }
@@ -361,6 +401,7 @@ enum Ext {
 fn extension(path: &Path) -> Option<Ext> {
     match path.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase()).as_deref() {
         Some("trc") => Some(Ext::Trc),
+        Some("c3d") => Some(Ext::C3d),
         Some("csv") => Some(Ext::Csv),
         Some("json") => Some(Ext::Json),
         _ => None,
@@ -373,8 +414,13 @@ fn extension(path: &Path) -> Option<Ext> {
 /// rather than failing the whole file; numbers are ASCII either way.
 pub(crate) fn read_text(path: &Path) -> Result<String> {
     let bytes = std::fs::read(path).map_err(|source| MarkerError::Io { file: path.to_path_buf(), source })?;
-    let text = String::from_utf8_lossy(&bytes);
-    Ok(text.strip_prefix('\u{feff}').unwrap_or(&text).to_string())
+    Ok(decode_text(&bytes))
+}
+
+/// Marker text from a file's bytes: lossy UTF-8 without a byte-order mark ([`read_text`]).
+fn decode_text(bytes: &[u8]) -> String {
+    let text = String::from_utf8_lossy(bytes);
+    text.strip_prefix('\u{feff}').unwrap_or(&text).to_string()
 }
 
 /// The largest coordinate magnitude the readers accept, in metres after unit conversion: a

@@ -220,7 +220,7 @@ pub(crate) fn parse_csv_counted(text: &str, file: &Path, units: Option<Units>) -
         frames.push(frame);
         prev_line = n;
     }
-    checked(file, MarkerTrajectory { names, times, rate: None, frames })
+    checked(file, MarkerTrajectory { names, times, rate: None, frames, meta: None })
 }
 
 /// One marker's samples as written: a point, or null; a null coordinate marks the point missing.
@@ -415,5 +415,5 @@ pub(crate) fn parse_json_counted(text: &str, file: &Path, units_override: Option
             frame.push(p);
         }
     }
-    checked(file, MarkerTrajectory { names, times, rate: doc.rate, frames })
+    checked(file, MarkerTrajectory { names, times, rate: doc.rate, frames, meta: None })
 }

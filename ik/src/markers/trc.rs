@@ -263,7 +263,7 @@ pub(crate) fn parse_counted(text: &str, file: &Path, units_override: Option<Unit
             actual: rows,
         });
     }
-    checked(file, MarkerTrajectory { names, times, rate, frames })
+    checked(file, MarkerTrajectory { names, times, rate, frames, meta: None })
 }
 
 /// The start of a line, for messages about lines that may be long.
