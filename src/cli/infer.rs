@@ -717,6 +717,7 @@ fn write_sequence(
         observability: Default::default(),
         placement: None,
         notes,
+        meta: None,
     };
     let mut set = OutputSet::begin(out)?;
     b3d_wgpu::fit::stage_mot(&fit, &mut set, &s.name)?;

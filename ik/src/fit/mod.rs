@@ -157,6 +157,9 @@ pub struct FitResult {
     /// What a lab should know about this fit (dropped markers, held coordinates, setup items
     /// ignored, suspicious frames), one sentence each; the CLI prints them, the JSON keeps them.
     pub notes: Vec<String>,
+    /// The marker file's metadata ([`MarkerTrajectory::meta`]: a C3D's events and analog
+    /// summary), written to the JSON under `c3d`.
+    pub meta: Option<Box<crate::markers::C3dMeta>>,
 }
 
 /// Targets of frame `f` in marker-set order (missing = NaN, weight 0; else the set's weight).
@@ -441,6 +444,7 @@ pub async fn fit_trajectory_async(
         observability,
         placement: placed,
         notes,
+        meta: traj.meta.clone(),
     })
 }
 

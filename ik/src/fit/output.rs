@@ -385,6 +385,11 @@ fn json_text(fit: &FitResult) -> Result<String, serde_json::Error> {
         "locked_columns": locked_columns(&mot_names).iter().map(|(n, why)| (n.to_string(), serde_json::json!({"value": 0.0, "reason": why}))).collect::<serde_json::Map<_, _>>(),
         "frames": frames,
     });
+    let mut v = v;
+    if let Some(meta) = &fit.meta {
+        // A C3D's events and analog summary, passed through (markers::c3d).
+        v["c3d"] = serde_json::to_value(meta)?;
+    }
     serde_json::to_string_pretty(&v)
 }
 
