@@ -14,7 +14,7 @@ pub use b3d_ik as ik;
 #[cfg(feature = "model")]
 pub use b3d_model as model;
 
-/// Marker files (`.trc`/`.csv`/`.json`) and the trajectory fit live in `b3d-ik`, the
+/// Marker files (`.trc`/`.c3d`/`.csv`/`.json`) and the trajectory fit live in `b3d-ik`, the
 /// marker-fitting library the browser build shares; re-exported here under their former paths
 /// (`b3d_wgpu::markers`, `b3d_wgpu::fit`) for existing users.
 pub use b3d_ik::{fit, markers};

@@ -21,7 +21,7 @@ enum Command {
     Info(cli::info::Args),
     /// Score predicted joint angles (and joint centres) against references, as in the paper.
     Eval(cli::eval::Args),
-    /// Fit B3D-99 to marker trajectories (.trc/.csv/.json): joint angles, scales, offsets.
+    /// Fit B3D-99 to marker trajectories (.trc/.c3d/.csv/.json): joint angles, scales, offsets.
     Fit(cli::fit::Args),
     /// Forward kinematics of an MJCF model (default B3D-99) for a batch of poses.
     Fk(cli::fk::Args),
