@@ -191,6 +191,8 @@ fn wrong_pointers_and_absurd_counts_are_errors_naming_the_section() {
         ("parameter pointer at the data", with(&|c| c[0] = 3), C3dSection::Parameters, "processor type"),
         ("parameter pointer 0", with(&|c| c[0] = 0), C3dSection::Header, "block 0"),
         ("not a C3D", with(&|c| c[1] = 0), C3dSection::Header, "not a C3D"),
+        // The first record is a group: id -128 (whose negation overflows an i8) orphans its parameters.
+        ("group id -128", with(&|c| c[p0 + 5] = 0x80), C3dSection::Parameters, "C3D parameter section"),
         ("parameter blocks past the end", with(&|c| c[p0 + 2] = 250), C3dSection::Parameters, "250 blocks"),
         (
             "data pointer past the end",

@@ -206,7 +206,7 @@ impl Kind {
 
 /// One parameter record, its data borrowed from the file.
 struct Param<'a> {
-    group: i8,
+    group: u8,
     name: String,
     kind: Kind,
     dims: Vec<usize>,
@@ -215,7 +215,7 @@ struct Param<'a> {
 
 /// The parameter section, read.
 struct Params<'a> {
-    groups: Vec<(i8, String)>,
+    groups: Vec<(u8, String)>,
     params: Vec<Param<'a>>,
     cpu: Processor,
 }
@@ -324,7 +324,8 @@ fn parse_params(bytes: &[u8], start: usize, end: usize, cpu: Processor) -> std::
         let next = cpu.i16(two(bytes, name_end).ok_or_else(|| format!("record `{}` is cut short", sanitize(&name)))?);
         let body = name_end + 2;
         if id < 0 {
-            groups.push((-id, name.clone()));
+            // -128 too: unsigned_abs cannot overflow.
+            groups.push((id.unsigned_abs(), name.clone()));
         } else {
             let what = || format!("parameter `{}` (record at byte {at})", sanitize(&name));
             let head = bytes
@@ -360,7 +361,7 @@ fn parse_params(bytes: &[u8], start: usize, end: usize, cpu: Processor) -> std::
                 ));
             }
             let data = &bytes[data_at..data_at + size as usize];
-            params.push(Param { group: id, name, kind, dims, data });
+            params.push(Param { group: id.unsigned_abs(), name, kind, dims, data });
         }
         if next == 0 {
             break;
