@@ -17,8 +17,9 @@ use b3d_wgpu::markers::{self, Units};
 /// Arguments of `fit`.
 #[derive(clap::Args, Clone)]
 pub struct Args {
-    /// Marker file: OpenSim .trc (mm/cm/m, any lab orientation), .csv (time, <marker>_x/_y/_z)
-    /// or .json; columns are matched by name against the marker set.
+    /// Marker file: OpenSim .trc (mm/cm/m, any lab orientation), .c3d (Vicon, Qualisys, Motion
+    /// Analysis: float or integer points, residual flags as gaps), .csv (time,
+    /// <marker>_x/_y/_z) or .json; columns are matched by name against the marker set.
     #[arg(required_unless_present = "manifest", conflicts_with = "manifest")]
     markers: Option<PathBuf>,
     #[command(flatten)]

@@ -790,6 +790,7 @@ fn write_sequence(
         observability: Default::default(),
         placement: None,
         notes,
+        meta: None,
     };
     let mut set = OutputSet::begin(out)?;
     b3d_wgpu::fit::stage_outputs(&fit, &mut set, &s.name)?;

@@ -114,5 +114,6 @@ pub fn synthetic(rate: f64, frames: usize, noise_m: f64, seed: u64, gap: std::op
         times: (0..frames).map(|f| f as f64 / rate).collect(),
         rate: Some(rate),
         frames: frames_out,
+        meta: None,
     }
 }
