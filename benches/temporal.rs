@@ -3,8 +3,11 @@
 //! on the CPU (each frame warm from the one before) and on the GPU (waves, ik/src/fit/waves.rs),
 //! and the refinement of the CPU fit's answer (f64, CPU). The clip is the example's gait
 //! (`b3d_ik::fit::example::synthetic`) with 15 mm marker noise and a 0.5 s marker gap;
-//! `B3D_TEMPORAL_FRAMES` changes its length. Schedules are the light ones of benches/fit.rs.
-//! Each sample is one whole fit or refinement; the GPU one ends with a device sync.
+//! `B3D_TEMPORAL_FRAMES` changes its length. The per-frame fits cost the same per frame at any
+//! length, so they run on the clip's first `B3D_TEMPORAL_PER_FRAME` (default 30) frames to keep
+//! the bench minutes long; compare them per frame (criterion's throughput). Schedules are the
+//! light ones of benches/fit.rs. Each sample is one whole fit or refinement; the GPU one ends
+//! with a device sync.
 
 mod common;
 
@@ -28,34 +31,39 @@ fn bench_temporal(c: &mut Criterion) {
     };
     let solver = GpuFrameSolver::new(&gpu);
     let per_frame = fit::fit_trajectory(&traj, &opts, |_, _| {}).expect("CPU fit");
+    let k: usize = std::env::var("B3D_TEMPORAL_PER_FRAME").ok().and_then(|v| v.parse().ok()).unwrap_or(30).min(n);
+    let mut short = traj.clone();
+    short.frames.truncate(k);
+    short.times.truncate(k);
     // Compiles the kernel outside the timings.
-    let _ = pollster::block_on(fit::fit_trajectory_async(&traj, &opts, &solver, |_, _| {})).expect("warm-up fit");
+    let _ = pollster::block_on(fit::fit_trajectory_async(&short, &opts, &solver, |_, _| {})).expect("warm-up fit");
     let topts = TemporalOptions::default();
     let mut g = c.benchmark_group("temporal_30fps");
     g.sample_size(10).warm_up_time(Duration::from_millis(1)).measurement_time(Duration::from_secs(1));
-    g.throughput(Throughput::Elements(n as u64));
-    g.bench_function(format!("per_frame_cpu_{n}"), |b| {
+    g.throughput(Throughput::Elements(k as u64));
+    g.bench_function(format!("per_frame_cpu_{k}"), |b| {
         b.iter_custom(|iters| {
             let start = Instant::now();
             for _ in 0..iters {
-                let r = fit::fit_trajectory(&traj, &opts, |_, _| {}).expect("CPU fit");
-                assert_eq!(r.frames.len(), n);
+                let r = fit::fit_trajectory(&short, &opts, |_, _| {}).expect("CPU fit");
+                assert_eq!(r.frames.len(), k);
             }
             start.elapsed()
         })
     });
-    g.bench_function(format!("per_frame_gpu_{n}"), |b| {
+    g.bench_function(format!("per_frame_gpu_{k}"), |b| {
         b.iter_custom(|iters| {
             let start = Instant::now();
             for _ in 0..iters {
                 let r =
-                    pollster::block_on(fit::fit_trajectory_async(&traj, &opts, &solver, |_, _| {})).expect("GPU fit");
-                assert_eq!(r.frames.len(), n);
+                    pollster::block_on(fit::fit_trajectory_async(&short, &opts, &solver, |_, _| {})).expect("GPU fit");
+                assert_eq!(r.frames.len(), k);
             }
             gpu.sync().expect("device sync");
             start.elapsed()
         })
     });
+    g.throughput(Throughput::Elements(n as u64));
     g.bench_function(format!("refine_cpu_{n}"), |b| {
         b.iter_custom(|iters| {
             let mut total = Duration::ZERO;

@@ -83,6 +83,14 @@ fn trc_malformed_number() {
 }
 
 #[test]
+fn c3d_truncated_names_the_file_and_the_section() {
+    let d = scratch("c3dcut");
+    let full = std::fs::read(root().join("ik/tests/fixtures/c3d/walk_float.c3d")).unwrap();
+    let f = write(&d, "cut.c3d", &full[..full.len() - 700]);
+    fit_fails(&d, &f, &[], &["cut.c3d", "C3D data section", "truncated"]);
+}
+
+#[test]
 fn output_folder_is_a_file() {
     let d = scratch("outfile");
     let out = write(&d, "taken", "x");

@@ -20,7 +20,7 @@ set -euo pipefail
 
 root=$(cd "$(dirname "$0")/.." && pwd)
 fuzz="$root/fuzz"
-all_targets=(safetensors trc csv json mot mjcf opensim image marker_map head video)
+all_targets=(safetensors trc csv json c3d mot mjcf opensim image marker_map head video)
 
 seconds=60
 if [[ $# -gt 0 && $1 =~ ^[0-9]+$ ]]; then
@@ -54,7 +54,7 @@ if [[ ${FUZZ_NO_BUILD:-0} != 1 ]]; then
 fi
 
 # Inputs the readers would meet: text files up to 64 KiB, binary ones up to 1 MiB.
-max_len() { case $1 in safetensors | image | head | video) echo 1048576 ;; *) echo 65536 ;; esac; }
+max_len() { case $1 in safetensors | image | head | video | c3d) echo 1048576 ;; *) echo 65536 ;; esac; }
 dict() {
     case $1 in
         trc | csv | json) echo "$fuzz/dict/markers.dict" ;;

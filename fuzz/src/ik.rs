@@ -12,7 +12,7 @@ use b3d_ik::markers::{self, Units};
 use b3d_ik::markerset::opensim::{self, ImportOptions};
 
 /// The target names this module serves, as the folders under `fuzz/regressions/` spell them.
-pub const TARGETS: &[&str] = &["trc", "csv", "json", "mjcf", "opensim"];
+pub const TARGETS: &[&str] = &["trc", "csv", "json", "c3d", "mjcf", "opensim"];
 
 /// Runs the entry point of `target` (one of [`TARGETS`]) on `data`; `false` for an unknown name.
 pub fn run(target: &str, data: &[u8]) -> bool {
@@ -42,6 +42,18 @@ pub fn json(data: &[u8]) {
     marker_file(data, "fuzz.json");
 }
 
+/// A `.c3d` marker file (binary: header, parameter section, point data) and what `fit` does
+/// next with it.
+pub fn c3d(data: &[u8]) {
+    let units = match data.last().map(|b| b % 8) {
+        Some(0) => Some(Units::Millimetres),
+        _ => None,
+    };
+    if let Ok((traj, report)) = markers::parse_bytes_with_gaps(data, Path::new("fuzz.c3d"), units) {
+        follow_up(&traj, &report);
+    }
+}
+
 /// Parses marker text as `markers::read_with_gaps` does for `file`'s extension, then runs what
 /// `fit` does next with a trajectory: validation, the gap report and the B3D-99 name matching.
 fn marker_file(data: &[u8], file: &str) {
@@ -53,12 +65,17 @@ fn marker_file(data: &[u8], file: &str) {
         _ => None,
     };
     if let Ok((traj, report)) = markers::parse_with_gaps(text, Path::new(file), units) {
-        let _ = traj.validate();
-        let _ = report.lines();
-        let map = markers::names::map_b3d99(&traj.names);
-        let _ = map.summary();
-        let _ = map.reorder_all(&traj);
+        follow_up(&traj, &report);
     }
+}
+
+/// What `fit` does with a trajectory it read: validation, the gap report, the name matching.
+fn follow_up(traj: &markers::MarkerTrajectory, report: &markers::GapReport) {
+    let _ = traj.validate();
+    let _ = report.lines();
+    let map = markers::names::map_b3d99(&traj.names);
+    let _ = map.summary();
+    let _ = map.reorder_all(traj);
 }
 
 /// MJCF text, loaded without includes (`mjcf::from_str`); a model that loads is put through one

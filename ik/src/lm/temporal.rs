@@ -577,8 +577,24 @@ fn add_frame_priors(
     }
 }
 
+/// Dot product with eight independent partial sums: the banded factorisation is almost all dot
+/// products of block rows, and one running sum would wait on each add's latency (about 4× slower
+/// here, benches/RESULTS.md "Sequence refinement").
 fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let mut tail = 0.0;
+    for (x, y) in ca.remainder().iter().zip(cb.remainder()) {
+        tail += x * y;
+    }
+    let mut acc = [0.0f64; 8];
+    for (x, y) in ca.zip(cb) {
+        for i in 0..8 {
+            acc[i] += x[i] * y[i];
+        }
+    }
+    ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7])) + tail
 }
 
 /// Dense Cholesky factor (lower, row-major) of the n × n SPD `a`; `None` if not SPD.
