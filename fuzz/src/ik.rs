@@ -20,6 +20,7 @@ pub fn run(target: &str, data: &[u8]) -> bool {
         "trc" => trc(data),
         "csv" => csv(data),
         "json" => json(data),
+        "c3d" => c3d(data),
         "mjcf" => mjcf(data),
         "opensim" => opensim(data),
         _ => return false,

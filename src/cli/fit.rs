@@ -30,6 +30,14 @@ pub struct Args {
     filter_markers: Option<f64>,
     #[command(flatten)]
     filter: super::FilterArgs,
+    /// Also write `<name>.glb`: the fitted skeleton as an animated glTF binary (bodies as a node
+    /// hierarchy, markers as child nodes, one keyframe per solved frame, metres, Y up;
+    /// docs/fit.md#animation).
+    #[arg(long)]
+    export_glb: bool,
+    /// Also write `<name>.bvh`: the fitted skeleton as BVH (rotation channels, metres, Y up).
+    #[arg(long)]
+    export_bvh: bool,
     /// Output stem (a manifest row's name; default the marker file's stem).
     #[arg(skip)]
     name: Option<String>,
@@ -349,6 +357,19 @@ fn fit_one(args: &Args, adapter: Option<String>) -> anyhow::Result<Vec<PathBuf>>
         None => markers_path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "fit".into()),
     };
     fit::stage_outputs(&result, &mut out, &stem)?;
+    if args.export_glb || args.export_bvh {
+        let (ik, _) = fit::temporal::problem(&result, &traj, &opts)?;
+        let states: Vec<_> = result.frames.iter().map(|s| s.state.clone()).collect();
+        let sk = b3d_wgpu::ik::anim::Skeleton::from_states(&ik, &result.marker_names, &result.times, &states)
+            .context("--export-glb/--export-bvh")?;
+        eprintln!("animation exports: the lab's vertical is {} (read from the fitted pelvis)", sk.up_axis);
+        if args.export_glb {
+            out.add(&format!("{stem}.glb"), &b3d_wgpu::ik::anim::glb::write(&sk).context("--export-glb")?)?;
+        }
+        if args.export_bvh {
+            out.add(&format!("{stem}.bvh"), b3d_wgpu::ik::anim::bvh::write(&sk).context("--export-bvh")?.as_bytes())?;
+        }
+    }
     fit::placement::stage_markerset(&result, &mut out, &stem)?;
     if !args.no_plot {
         b3d_wgpu::fit_plot::stage_png(&result, &mut out, &stem)?;
