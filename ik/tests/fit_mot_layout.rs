@@ -125,3 +125,78 @@ fn the_mot_header_and_the_json_say_mtp_is_locked() {
     let mot = std::fs::read_to_string(dir.join("raw.mot")).unwrap();
     assert!(!mot.split_once("endheader").unwrap().0.contains("mtp"));
 }
+
+/// Reads a `.mot` the way OpenSim's `Storage` does: header lines up to `endheader` (with
+/// `nRows=`, `nColumns=`, `inDegrees=`), then the column labels split on spaces and tabs, then
+/// `nRows` rows of `nColumns` numbers read with C++ stream semantics (plain decimal numbers only:
+/// no `NaN`, no `inf`). Returns (labels, rows, in degrees).
+fn read_like_opensim(text: &str) -> (Vec<String>, Vec<Vec<f64>>, bool) {
+    let mut lines = text.lines();
+    let (mut nr, mut nc, mut deg) = (None, None, false);
+    for l in lines.by_ref() {
+        if l.trim() == "endheader" {
+            break;
+        }
+        if let Some(v) = l.strip_prefix("nRows=") {
+            nr = Some(v.trim().parse::<usize>().unwrap());
+        } else if let Some(v) = l.strip_prefix("nColumns=") {
+            nc = Some(v.trim().parse::<usize>().unwrap());
+        } else if let Some(v) = l.strip_prefix("inDegrees=") {
+            deg = v.trim() == "yes";
+        }
+        // Any other header line must not look like a key=value OpenSim would misread.
+        assert!(
+            l.starts_with("nRows=")
+                || l.starts_with("nColumns=")
+                || l.starts_with("inDegrees=")
+                || l.starts_with("version=")
+                || !l.contains('='),
+            "header line {l:?}"
+        );
+    }
+    let (nr, nc) = (nr.expect("nRows"), nc.expect("nColumns"));
+    let labels: Vec<String> =
+        lines.next().unwrap().split([' ', '\t']).filter(|t| !t.is_empty()).map(String::from).collect();
+    assert_eq!(labels.len(), nc, "labels vs nColumns");
+    let plain = |t: &str| t.chars().all(|c| c.is_ascii_digit() || matches!(c, '-' | '+' | '.' | 'e' | 'E'));
+    let tokens: Vec<&str> = lines.flat_map(|l| l.split_whitespace()).collect();
+    assert_eq!(tokens.len(), nr * nc, "nRows × nColumns numbers");
+    assert!(tokens.iter().all(|t| plain(t)), "a token C++ streams would not read as a number");
+    let rows = tokens.chunks(nc).map(|r| r.iter().map(|t| t.parse().unwrap()).collect()).collect();
+    (labels, rows, deg)
+}
+
+#[test]
+fn the_mot_reads_as_opensim_storage_reads_it_even_with_an_unsolved_frame() {
+    let mut fit = fitted();
+    let dir = std::env::temp_dir().join(format!("b3d-mot-storage-{}", std::process::id()));
+    fit::write_outputs(&fit, &dir, "trial").unwrap();
+    let text = std::fs::read_to_string(dir.join("trial.mot")).unwrap();
+    let (labels, rows, deg) = read_like_opensim(&text);
+    assert!(deg);
+    assert_eq!(labels[0], "time");
+    assert_eq!(rows.len(), FRAMES);
+    // The coordinates gait2392 and Rajagopal share with B3D-99 are there under their names.
+    for n in [
+        "pelvis_tilt",
+        "pelvis_tx",
+        "hip_flexion_r",
+        "hip_adduction_l",
+        "knee_angle_r",
+        "ankle_angle_l",
+        "lumbar_extension",
+    ] {
+        assert!(labels.iter().any(|l| l == n), "{n} missing: {labels:?}");
+    }
+    let t: Vec<f64> = rows.iter().map(|r| r[0]).collect();
+    assert!(t.windows(2).all(|w| w[1] > w[0]), "time increases: {t:?}");
+    // A frame the fit could not solve: no NaN in the file, the row left out and said so.
+    fit.frames[4].state.qpos[10] = f64::NAN;
+    fit::write_outputs(&fit, &dir, "unsolved").unwrap();
+    let text = std::fs::read_to_string(dir.join("unsolved.mot")).unwrap();
+    assert!(!text.to_ascii_lowercase().contains("nan"), "{text}");
+    let (_, rows, _) = read_like_opensim(&text);
+    assert_eq!(rows.len(), FRAMES - 1);
+    assert!(text.contains("1 frame(s) the fit could not solve are left out"), "{text}");
+    std::fs::remove_dir_all(&dir).ok();
+}

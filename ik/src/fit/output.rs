@@ -301,7 +301,21 @@ fn held_columns<'a>(fit: &FitResult, names: &'a [String]) -> Vec<&'a str> {
 
 fn mot_text(stem: &str, fit: &FitResult) -> String {
     let (names, rows) = mot_columns(fit);
-    let mut s = format!("{stem}\nversion=1\nnRows={}\nnColumns={}\ninDegrees=yes\n", rows.len(), names.len() + 1);
+    // OpenSim's Storage reads numbers with C++ streams, which take no NaN: a frame the fit could
+    // not solve is left out (OpenSim interpolates between the rows it has) and the header says so.
+    let keep: Vec<bool> = rows.iter().map(|r| r.iter().all(|v| v.is_finite())).collect();
+    let kept = keep.iter().filter(|&&k| k).count();
+    let mut s = format!("{stem}\nversion=1\nnRows={kept}\nnColumns={}\ninDegrees=yes\n", names.len() + 1);
+    if kept < rows.len() {
+        let times: Vec<String> =
+            fit.times.iter().zip(&keep).filter(|(_, &k)| !k).take(8).map(|(t, _)| format!("{t:.6}")).collect();
+        s.push_str(&format!(
+            "{} frame(s) the fit could not solve are left out, at time {}{}\n",
+            rows.len() - kept,
+            times.join(" "),
+            if rows.len() - kept > 8 { " …" } else { "" }
+        ));
+    }
     if !locked_columns(&names).is_empty() {
         s.push_str(LOCKED_NOTE);
         s.push('\n');
@@ -320,7 +334,7 @@ fn mot_text(stem: &str, fit: &FitResult) -> String {
         s.push_str(n);
     }
     s.push('\n');
-    for (t, row) in fit.times.iter().zip(&rows) {
+    for ((t, row), _) in fit.times.iter().zip(&rows).zip(&keep).filter(|(_, &k)| k) {
         s.push_str(&format!("{t:.6}"));
         for v in row {
             s.push_str(&format!("\t{v:.6}"));
