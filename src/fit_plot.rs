@@ -1,11 +1,11 @@
 //! The waveform PNG of `b3d-wgpu fit`: right and left curves of the main clinical angles of a
-//! [`FitResult`], drawn with the metrics' plotter (the `.mot` and JSON are `b3d-ik`'s).
+//! [`FitResult`], drawn by [`crate::charts`] (the `.mot` and JSON are `b3d-ik`'s).
 
 use std::path::PathBuf;
 
+use crate::charts::{self, Format};
 use crate::fit::{mot_columns_with, FitError, FitResult, MotStyle};
 use crate::ik::io::OutputSet;
-use crate::metrics::plot;
 
 /// The angles drawn, one panel each: clinical names with + flexion whatever the `.mot`'s
 /// layout and knee sign, read from the raw B3D-99 column set (`fit --all-coordinates`).
@@ -42,8 +42,7 @@ pub fn stage_png(fit: &FitResult, set: &mut OutputSet, stem: &str) -> Result<Pat
         .collect();
     let panels: Vec<(&str, &[f64], &[f64])> =
         series.iter().map(|(n, r, l)| (n.as_str(), r.as_slice(), l.as_slice())).collect();
-    let img = plot::series_panels(&format!("{stem}: B3D-99 FIT, {} FRAMES", fit.frames.len()), &fit.times, &panels);
-    let mut bytes = Vec::new();
-    img.write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png).map_err(|e| err(e.to_string()))?;
+    let title = format!("{stem}: B3D-99 fit, {} frames", fit.frames.len());
+    let bytes = charts::series_panels(&title, &fit.times, &panels, Format::Png).map_err(|e| err(e.to_string()))?;
     Ok(set.add(&name, &bytes)?)
 }

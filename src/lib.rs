@@ -19,6 +19,7 @@ pub use b3d_model as model;
 /// (`b3d_wgpu::markers`, `b3d_wgpu::fit`) for existing users.
 pub use b3d_ik::{fit, markers};
 
+pub mod charts;
 pub mod cohort;
 pub mod fit_plot;
 pub mod image_input;

@@ -202,7 +202,15 @@ fn eval_command_prints_table_and_writes_outputs() {
         stdout.lines().any(|l| l.starts_with("trial1_pred") && l.split_whitespace().nth(1) == Some("10")),
         "{stdout}"
     );
-    for f in ["joints.csv", "trials.csv", "report.md", "plots/mjae_boxplot.png", "plots/waveforms_trial0_pred.png"] {
+    for f in [
+        "joints.csv",
+        "trials.csv",
+        "report.md",
+        "plots/mjae_boxplot.png",
+        "plots/mjae_boxplot.svg",
+        "plots/waveforms_trial0_pred.png",
+        "plots/waveforms_trial0_pred.svg",
+    ] {
         let p = out.join(f);
         assert!(p.metadata().map(|m| m.len() > 0).unwrap_or(false), "{} missing", p.display());
     }
