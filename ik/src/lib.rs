@@ -11,6 +11,7 @@ pub use b3d_engine as engine;
 pub mod angles;
 pub mod anim;
 pub mod b3d99;
+pub mod cycles;
 pub mod filter;
 pub mod fit;
 pub mod fk;
