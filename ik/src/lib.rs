@@ -10,6 +10,7 @@
 pub use b3d_engine as engine;
 pub mod angles;
 pub mod b3d99;
+pub mod export;
 pub mod filter;
 pub mod fit;
 pub mod fk;
