@@ -7,6 +7,7 @@ use anyhow::{bail, Context};
 use b3d_wgpu::fit::placement::{Placement, StaticTrial};
 use b3d_wgpu::fit::setup::CoordinateSetup;
 use b3d_wgpu::fit::{self, FitOptions, MotStyle};
+use b3d_wgpu::ik::export;
 use b3d_wgpu::ik::io::OutputSet;
 use b3d_wgpu::ik::lm::temporal::{TemporalOptions, W_ACC_DEFAULT};
 use b3d_wgpu::ik::lm::Config;
@@ -96,6 +97,16 @@ pub struct Args {
     /// Skip the PNG plot.
     #[arg(long)]
     no_plot: bool,
+    /// Also write <name>.fitted.trc: the fitted (virtual) markers of the marker set, FK of each
+    /// frame's fit, in the file's lab frame, in millimetres (or --units); unsolved frames are
+    /// gaps (docs/fit.md#exports).
+    #[arg(long)]
+    export_trc: bool,
+    /// Also write <name>.scaled.xml: the subject's scaled B3D-99 as MJCF (scales and marker
+    /// offsets baked in), on which the .mot/JSON qpos replays in MuJoCo; needs the shared scale
+    /// (docs/fit.md#exports).
+    #[arg(long, conflicts_with = "per_frame_scale")]
+    export_model: bool,
     /// Where the LM runs: `cpu` (f64, frame after frame, each warm from the one before) or
     /// `gpu` (f32 batches on the adapter: key frames every 8 cold from their root fit, then
     /// waves of their neighbours, each warm from a solved neighbour; frames far above their
@@ -350,6 +361,16 @@ fn fit_one(args: &Args, adapter: Option<String>) -> anyhow::Result<Vec<PathBuf>>
     };
     fit::stage_outputs(&result, &mut out, &stem)?;
     fit::placement::stage_markerset(&result, &mut out, &stem)?;
+    if args.export_trc || args.export_model {
+        let ik = opts.markerset.ik_model().context("the marker set's model for the exports")?;
+        if args.export_trc {
+            let units = args.units.unwrap_or(markers::Units::Millimetres);
+            export::stage_trc(&result, &ik, &mut out, &stem, units, traj.rate).context("--export-trc")?;
+        }
+        if args.export_model {
+            export::stage_model(&result, &ik, &mut out, &stem).context("--export-model")?;
+        }
+    }
     if !args.no_plot {
         b3d_wgpu::fit_plot::stage_png(&result, &mut out, &stem)?;
     }
