@@ -14,7 +14,7 @@ use b3d_ik::export::{self, ExportError};
 use b3d_ik::fit::{self, FitOptions, FitResult};
 use b3d_ik::io::OutputSet;
 use b3d_ik::lm::IkModel;
-use b3d_ik::markers::{self, Units};
+use b3d_ik::markers::{self, MarkerTrajectory, Units};
 
 /// Frames of the example fitted for the fixture.
 const FRAMES: usize = 4;
@@ -28,8 +28,8 @@ fn fixtures() -> PathBuf {
 }
 
 /// The fit of the first [`FRAMES`] frames of data/walk.trc (shared scale, CPU), once per run.
-fn fitted() -> &'static (FitResult, IkModel, Option<f64>) {
-    static FIT: OnceLock<(FitResult, IkModel, Option<f64>)> = OnceLock::new();
+fn fitted() -> &'static (FitResult, IkModel, MarkerTrajectory) {
+    static FIT: OnceLock<(FitResult, IkModel, MarkerTrajectory)> = OnceLock::new();
     FIT.get_or_init(|| {
         let mut t = markers::read(&root().join("data/walk.trc"), None).unwrap();
         t.times.truncate(FRAMES);
@@ -37,7 +37,7 @@ fn fitted() -> &'static (FitResult, IkModel, Option<f64>) {
         let opts = FitOptions { scale_frames: FRAMES, ..FitOptions::default() };
         let fit = fit::fit_trajectory(&t, &opts, |_, _| {}).unwrap();
         let ik = opts.markerset.ik_model().unwrap();
-        (fit, ik, t.rate)
+        (fit, ik, t)
     })
 }
 
@@ -71,7 +71,8 @@ fn assert_same_mjcf(got: &str, want: &str) {
 
 #[test]
 fn exported_model_is_the_committed_one_and_replays_the_fit_in_our_loader_and_mujoco() {
-    let (fit, ik, rate) = fitted();
+    let (fit, ik, t) = fitted();
+    let rate = &t.rate;
     let xml = export::scaled_model(fit, ik, "walk4").unwrap();
     let qpos: Vec<&Vec<f64>> = fit.frames.iter().map(|s| &s.state.qpos).collect();
     let (xml_path, qpos_path) = (fixtures().join("walk4.scaled.xml"), fixtures().join("walk4.qpos.json"));
@@ -126,7 +127,8 @@ fn exported_model_is_the_committed_one_and_replays_the_fit_in_our_loader_and_muj
 
 #[test]
 fn fitted_trc_reads_back_as_fk_with_unsolved_frames_missing() {
-    let (fit, ik, rate) = fitted();
+    let (fit, ik, t) = fitted();
+    let rate = &t.rate;
     let mut fit = fit.clone();
     fit.frames[1].flag = Some("not solved (test)".into());
     let dir = std::env::temp_dir().join(format!("b3d-export-trc-{}", std::process::id()));
@@ -177,4 +179,40 @@ fn per_frame_scale_fit_is_refused_and_the_model_is_staged() {
     let mut moved = fit.clone();
     moved.marker_sites.pop();
     assert!(matches!(export::scaled_model(&moved, &other, "x"), Err(ExportError::Mismatch(_))));
+}
+
+#[test]
+fn fitted_c3d_reads_back_as_the_observed_and_fitted_markers() {
+    let (fit, ik, t) = fitted();
+    let mut fit = fit.clone();
+    fit.frames[2].flag = Some("not solved (test)".into());
+    let dir = std::env::temp_dir().join(format!("b3d-export-c3d-{}", std::process::id()));
+    let mut set = OutputSet::begin(&dir).unwrap();
+    let path = export::stage_c3d(&fit, ik, t, &mut set, "walk4", Units::Millimetres).unwrap();
+    set.publish().unwrap();
+    assert_eq!(path.file_name().unwrap(), "walk4.fitted.c3d");
+    let back = markers::read(&path, None).unwrap();
+    let fitted = export::fitted_markers(&fit, ik, t.rate).unwrap();
+    let n_obs = t.n_markers();
+    assert_eq!(back.names.len(), n_obs + fit.marker_names.len());
+    assert_eq!(&back.names[..n_obs], &t.names[..]);
+    for (k, n) in fit.marker_names.iter().enumerate() {
+        assert_eq!(back.names[n_obs + k], format!("{n}{}", export::FITTED_SUFFIX));
+    }
+    assert_eq!(back.rate, t.rate);
+    for f in 0..FRAMES {
+        assert!((back.times[f] - t.times[f]).abs() < 1e-9, "frame {f}: time {} vs {}", back.times[f], t.times[f]);
+        let want = t.frames[f].iter().chain(&fitted.frames[f]);
+        for (m, (p, q)) in back.frames[f].iter().zip(want).enumerate() {
+            for i in 0..3 {
+                // f32 millimetres: 2^-24 relative, 0.1 µm at the example's 1.5 m.
+                let ok = (p[i].is_nan() && q[i].is_nan()) || (p[i] - q[i]).abs() <= 1e-7 * q[i].abs().max(1.0);
+                assert!(ok, "frame {f}, point {}: {p:?} vs {q:?}", back.names[m]);
+            }
+        }
+        if f == 2 {
+            assert!(back.frames[f][n_obs..].iter().all(|p| p[0].is_nan()), "unsolved frame 2 is missing");
+        }
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -102,6 +102,10 @@ pub struct Args {
     /// gaps (docs/fit.md#exports).
     #[arg(long)]
     export_trc: bool,
+    /// Also write <name>.fitted.c3d: the observed markers (as fitted) and the fitted ones
+    /// (labelled <marker>_fit) as a float C3D, millimetres (or --units) (docs/fit.md#exports).
+    #[arg(long)]
+    export_c3d: bool,
     /// Also write <name>.scaled.xml: the subject's scaled B3D-99 as MJCF (scales and marker
     /// offsets baked in), on which the .mot/JSON qpos replays in MuJoCo; needs the shared scale
     /// (docs/fit.md#exports).
@@ -361,11 +365,14 @@ fn fit_one(args: &Args, adapter: Option<String>) -> anyhow::Result<Vec<PathBuf>>
     };
     fit::stage_outputs(&result, &mut out, &stem)?;
     fit::placement::stage_markerset(&result, &mut out, &stem)?;
-    if args.export_trc || args.export_model {
+    if args.export_trc || args.export_c3d || args.export_model {
         let ik = opts.markerset.ik_model().context("the marker set's model for the exports")?;
+        let units = args.units.unwrap_or(markers::Units::Millimetres);
         if args.export_trc {
-            let units = args.units.unwrap_or(markers::Units::Millimetres);
             export::stage_trc(&result, &ik, &mut out, &stem, units, traj.rate).context("--export-trc")?;
+        }
+        if args.export_c3d {
+            export::stage_c3d(&result, &ik, &traj, &mut out, &stem, units).context("--export-c3d")?;
         }
         if args.export_model {
             export::stage_model(&result, &ik, &mut out, &stem).context("--export-model")?;

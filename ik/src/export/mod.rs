@@ -1,12 +1,14 @@
 //! Exports of a fitted trajectory (docs/fit.md#exports): the fitted (virtual) markers as a TRC
-//! ([`fitted_markers`], [`stage_trc`]) and the subject's scaled B3D-99 as an MJCF that stock
-//! MuJoCo loads ([`mjcf`], [`stage_model`]), both staged in the fit's [`OutputSet`] so they are
+//! ([`fitted_markers`], [`stage_trc`]), the observed and fitted markers as a float C3D
+//! ([`c3d`], [`stage_c3d`]) and the subject's scaled B3D-99 as an MJCF that stock MuJoCo loads
+//! ([`mjcf`], [`stage_model`]), all staged in the fit's [`OutputSet`] so they are
 //! published with the `.mot` and JSON or not at all.
 //!
 //! Both are written in the marker file's lab frame: the fit never turns the file's frame into
 //! B3D-99's (the free root absorbs any orientation, [`crate::markers`]), so the fitted root pose,
 //! the fitted markers and the exported model's world frame are all the file's.
 
+pub mod c3d;
 pub mod mjcf;
 
 use std::path::PathBuf;
@@ -126,4 +128,50 @@ pub fn scaled_model(fit: &FitResult, ik: &IkModel, name: &str) -> Result<String,
 pub fn stage_model(fit: &FitResult, ik: &IkModel, set: &mut OutputSet, stem: &str) -> Result<PathBuf, ExportError> {
     let text = scaled_model(fit, ik, stem)?;
     Ok(set.add(&format!("{stem}.scaled.xml"), text.as_bytes())?)
+}
+
+/// Suffix of the fitted markers' labels in the C3D export (`lasis` observed, `lasis_fit`
+/// fitted): a refit of the file matches the observed ones and reports these as unknown.
+pub const FITTED_SUFFIX: &str = "_fit";
+
+/// The observed markers (`observed`, the trajectory as fitted) followed by the
+/// [`fitted_markers`] labelled `<name>`[`FITTED_SUFFIX`], on the fit's frames.
+pub fn observed_and_fitted(
+    fit: &FitResult,
+    ik: &IkModel,
+    observed: &MarkerTrajectory,
+) -> Result<MarkerTrajectory, ExportError> {
+    if observed.times != fit.times {
+        return Err(ExportError::Mismatch(format!(
+            "the observed trajectory has {} frames at other times than the fit's {}",
+            observed.len(),
+            fit.times.len()
+        )));
+    }
+    let fitted = fitted_markers(fit, ik, observed.rate)?;
+    let mut names = observed.names.clone();
+    names.extend(fitted.names.iter().map(|n| format!("{n}{FITTED_SUFFIX}")));
+    let frames =
+        observed.frames.iter().zip(&fitted.frames).map(|(o, f)| o.iter().chain(f).copied().collect()).collect();
+    Ok(MarkerTrajectory { names, times: fit.times.clone(), rate: observed.rate, frames, meta: None })
+}
+
+/// Stage `<stem>.fitted.c3d`: [`observed_and_fitted`] as a float C3D in `units`
+/// ([`c3d::format_c3d`]); returns its final path.
+pub fn stage_c3d(
+    fit: &FitResult,
+    ik: &IkModel,
+    observed: &MarkerTrajectory,
+    set: &mut OutputSet,
+    stem: &str,
+    units: Units,
+) -> Result<PathBuf, ExportError> {
+    let name = format!("{stem}.fitted.c3d");
+    let named = |e: ExportError| match e {
+        ExportError::Content { msg, .. } => ExportError::Content { file: set.path(&name), msg },
+        e => e,
+    };
+    let traj = observed_and_fitted(fit, ik, observed).map_err(named)?;
+    let bytes = c3d::format_c3d(&traj, units).map_err(named)?;
+    Ok(set.add(&name, &bytes)?)
 }
