@@ -12,6 +12,7 @@ pub mod angles;
 pub mod anim;
 pub mod b3d99;
 pub mod cycles;
+pub mod export;
 pub mod filter;
 pub mod fit;
 pub mod fk;
