@@ -213,6 +213,82 @@ pub fn series_panels(
     render(w, h, fmt, &|root| draw!(root), &|root| draw!(root))
 }
 
+/// One gait-cycle panel: its title and the right and left cycles (each 0–100 %, degrees).
+pub type CyclePanel<'a> = (&'a str, &'a [Cycle], &'a [Cycle]);
+/// One gait cycle resampled to 0, 1, …, 100 %.
+pub type Cycle = [f64; crate::ik::cycles::POINTS];
+
+/// Mean ± SD over gait cycles, one panel per angle: per side the mean curve over its cycles
+/// (0–100 % from heel strike to the next) and a band of one standard deviation, degrees.
+pub fn cycle_panels(title: &str, panels: &[CyclePanel], fmt: Format) -> Result<Vec<u8>, ChartError> {
+    use crate::ik::cycles::mean_sd;
+    let shown = &panels[..panels.len().min(MAX_PANELS)];
+    let (w, ph) = (900u32, 190u32);
+    let h = 50 + ph * shown.len().max(1) as u32;
+    let title = format!("{title}{}", label_panels(shown.len(), panels.len()));
+    macro_rules! draw {
+        ($root:expr) => {{
+            let root = $root;
+            root.fill(&WHITE).map_err(err)?;
+            let (head, body) = root.split_vertically(50);
+            head.draw_text(&title, &(FAMILY, 20).into_font().color(&BLACK), (70, 14)).map_err(err)?;
+            let areas = body.split_evenly((shown.len().max(1), 1));
+            for (k, ((name, r, l), area)) in shown.iter().zip(&areas).enumerate() {
+                let stats = [(mean_sd(r), RIGHT, "right", r.len()), (mean_sd(l), LEFT, "left", l.len())];
+                let all =
+                    stats.iter().flat_map(|((m, sd), ..)| m.iter().zip(sd.iter()).flat_map(|(m, s)| [m - s, m + s]));
+                let yr = range(all, 0.5).unwrap_or((-1.0, 1.0));
+                let mut chart = ChartBuilder::on(area)
+                    .caption(format!("{name}"), (FAMILY, 15))
+                    .margin_left(10)
+                    .margin_right(20)
+                    .x_label_area_size(if k + 1 == shown.len() { 36 } else { 22 })
+                    .y_label_area_size(56)
+                    .build_cartesian_2d(0.0..100.0, yr.0..yr.1)
+                    .map_err(err)?;
+                let mut mesh = chart.configure_mesh();
+                mesh.label_style((FAMILY, 12))
+                    .y_desc("deg")
+                    .y_labels(6)
+                    .x_labels(11)
+                    .light_line_style(RGBColor(240, 240, 240));
+                if k + 1 == shown.len() {
+                    mesh.x_desc("% gait cycle (heel strike to heel strike)");
+                }
+                mesh.draw().map_err(err)?;
+                for ((mean, sd), colour, side, n) in stats {
+                    if n == 0 {
+                        continue;
+                    }
+                    let x = |i: usize| i as f64;
+                    let mut band: Vec<(f64, f64)> = (0..mean.len()).map(|i| (x(i), mean[i] + sd[i])).collect();
+                    band.extend((0..mean.len()).rev().map(|i| (x(i), mean[i] - sd[i])));
+                    chart.draw_series([Polygon::new(band, colour.mix(0.18).filled())]).map_err(err)?;
+                    let s = chart
+                        .draw_series(LineSeries::new((0..mean.len()).map(|i| (x(i), mean[i])), colour.stroke_width(2)))
+                        .map_err(err)?;
+                    if k == 0 {
+                        s.label(format!("{side}: mean ± SD of {n} cycle(s)"))
+                            .legend(move |(a, b)| PathElement::new(vec![(a, b), (a + 18, b)], colour.stroke_width(2)));
+                    }
+                }
+                if k == 0 {
+                    chart
+                        .configure_series_labels()
+                        .label_font((FAMILY, 12))
+                        .background_style(WHITE.mix(0.85))
+                        .border_style(BLACK.mix(0.3))
+                        .position(SeriesLabelPosition::UpperRight)
+                        .draw()
+                        .map_err(err)?;
+                }
+            }
+            Ok(())
+        }};
+    }
+    render(w, h, fmt, &|root| draw!(root), &|root| draw!(root))
+}
+
 /// Quartiles, whiskers (the furthest values within 1.5 IQR) and the outliers of `v`.
 fn box_stats(v: &[f64]) -> Option<(f64, f64, f64, f64, f64, Vec<f64>)> {
     let v: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
@@ -434,7 +510,8 @@ mod tests {
     fn series_panels_render_png_and_svg_with_text() {
         let t: Vec<f64> = (0..100).map(|i| i as f64 / 50.0).collect();
         let r: Vec<f64> = t.iter().map(|x| 30.0 * (std::f64::consts::TAU * x).sin()).collect();
-        let mut l: Vec<f64> = t.iter().map(|x| 30.0 * (std::f64::consts::TAU * x + std::f64::consts::PI).sin()).collect();
+        let mut l: Vec<f64> =
+            t.iter().map(|x| 30.0 * (std::f64::consts::TAU * x + std::f64::consts::PI).sin()).collect();
         l[40..45].iter_mut().for_each(|v| *v = f64::NAN);
         let png = series_panels("walk", &t, &[("knee_flexion", &r, &l)], Format::Png).unwrap();
         assert_eq!(png_size(&png), (900, 240));
@@ -458,6 +535,20 @@ mod tests {
             let flat = vec![3.0; 50];
             series_panels("flat", &vec![5.0; 50], &[("x", &flat, &flat)], fmt).unwrap();
         }
+    }
+
+    #[test]
+    fn cycle_panels_draw_bands_and_a_side_without_cycles() {
+        let c: Vec<[f64; crate::ik::cycles::POINTS]> =
+            (0..3).map(|k| std::array::from_fn(|i| (i as f64 / 16.0).sin() * 20.0 + k as f64)).collect();
+        let png = cycle_panels("cycles", &[("knee flexion", &c, &[])], Format::Png).unwrap();
+        assert_eq!(png_size(&png), (900, 240));
+        let svg =
+            String::from_utf8(cycle_panels("cycles", &[("knee flexion", &c, &[])], Format::Svg).unwrap()).unwrap();
+        for s in ["% gait cycle", "right: mean ± SD of 3 cycle(s)", "<polygon"] {
+            assert!(svg.contains(s), "{s} missing from the SVG");
+        }
+        assert!(!svg.contains("left: mean"));
     }
 
     #[test]

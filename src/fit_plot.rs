@@ -12,12 +12,9 @@ use crate::ik::io::OutputSet;
 const PANELS: [&str; 6] =
     ["hip_flexion", "hip_adduction", "knee_flexion", "ankle_dorsiflexion", "shoulder_elevation", "elbow_flexion"];
 
-/// Stage `<stem>.png` in the run's output set (beside [`crate::fit::stage_outputs`]); returns
-/// its final path.
-pub fn stage_png(fit: &FitResult, set: &mut OutputSet, stem: &str) -> Result<PathBuf, FitError> {
-    let name = format!("{stem}.png");
-    let png = set.path(&name);
-    let err = |msg: String| FitError::Write { file: png.clone(), msg };
+/// The panels drawn: per clinical angle its title and the right and left series (degrees; a
+/// side the fit held at neutral is all NaN).
+fn panel_series(fit: &FitResult) -> Vec<(String, Vec<f64>, Vec<f64>)> {
     let (names, rows) = mot_columns_with(fit, MotStyle { all_coordinates: true, ..fit.mot });
     let col = |n: &str| -> Vec<f64> {
         let i = names.iter().position(|x| x == n);
@@ -40,9 +37,47 @@ pub fn stage_png(fit: &FitResult, set: &mut OutputSet, stem: &str) -> Result<Pat
             (label, side("r"), side("l"))
         })
         .collect();
+    series
+}
+
+/// Stage `<stem>.png` in the run's output set (beside [`crate::fit::stage_outputs`]); returns
+/// its final path.
+pub fn stage_png(fit: &FitResult, set: &mut OutputSet, stem: &str) -> Result<PathBuf, FitError> {
+    let name = format!("{stem}.png");
+    let png = set.path(&name);
+    let err = |msg: String| FitError::Write { file: png.clone(), msg };
+    let series = panel_series(fit);
     let panels: Vec<(&str, &[f64], &[f64])> =
         series.iter().map(|(n, r, l)| (n.as_str(), r.as_slice(), l.as_slice())).collect();
     let title = format!("{stem}: B3D-99 fit, {} frames", fit.frames.len());
     let bytes = charts::series_panels(&title, &fit.times, &panels, Format::Png).map_err(|e| err(e.to_string()))?;
+    Ok(set.add(&name, &bytes)?)
+}
+
+/// Stage `<stem>.cycles.png`: the same angles as mean ± SD over the gait cycles between
+/// consecutive heel strikes of each side (docs/plots.md#gait-cycles); returns its final path.
+pub fn stage_cycles_png(
+    fit: &FitResult,
+    strikes: &crate::ik::cycles::Strikes,
+    set: &mut OutputSet,
+    stem: &str,
+) -> Result<PathBuf, FitError> {
+    use crate::ik::cycles::normalise;
+    let name = format!("{stem}.cycles.png");
+    let file = set.path(&name);
+    let series = panel_series(fit);
+    let cycles: Vec<(String, Vec<_>, Vec<_>)> = series
+        .iter()
+        .map(|(n, r, l)| (n.clone(), normalise(&fit.times, r, &strikes.right), normalise(&fit.times, l, &strikes.left)))
+        .collect();
+    let panels: Vec<(&str, &[_], &[_])> =
+        cycles.iter().map(|(n, r, l)| (n.as_str(), r.as_slice(), l.as_slice())).collect();
+    let source = match strikes.source {
+        crate::ik::cycles::EventSource::File => "events of the file",
+        crate::ik::cycles::EventSource::HeelSpeed => "strikes from the fitted heel speed",
+    };
+    let title = format!("{stem}: gait cycles ({source})");
+    let bytes = charts::cycle_panels(&title, &panels, Format::Png)
+        .map_err(|e| FitError::Write { file: file.clone(), msg: e.to_string() })?;
     Ok(set.add(&name, &bytes)?)
 }

@@ -69,7 +69,7 @@ fn percentile(v: &[f64], p: f64) -> f64 {
 /// Strikes in one speed series (see the module doc).
 fn strikes_of(times: &[f64], speed: &[f64]) -> Vec<f64> {
     let (lo, hi) = (percentile(speed, 0.05), percentile(speed, 0.95));
-    if !(hi > lo) {
+    if hi.is_nan() || lo.is_nan() || hi <= lo {
         return Vec::new();
     }
     let (swing, strike) = (lo + 0.6 * (hi - lo), lo + 0.25 * (hi - lo));
@@ -118,7 +118,9 @@ pub fn from_heel_speed(ik: &IkModel, times: &[f64], states: &[State]) -> Result<
             Some((out.xpos[br], out.xpos[bl]))
         })
         .collect();
-    let speed = |pick: &dyn Fn(&([f64; 3], [f64; 3])) -> [f64; 3]| -> Vec<f64> {
+    // Per frame the right and left heel positions (None: an unsolved frame).
+    type Heels = ([f64; 3], [f64; 3]);
+    let speed = |pick: fn(&Heels) -> [f64; 3]| -> Vec<f64> {
         (0..times.len())
             .map(|i| {
                 let (a, b) = (i.saturating_sub(1), (i + 1).min(times.len() - 1));
@@ -132,8 +134,8 @@ pub fn from_heel_speed(ik: &IkModel, times: &[f64], states: &[State]) -> Result<
             })
             .collect()
     };
-    let right = strikes_of(times, &speed(&|p| p.0));
-    let left = strikes_of(times, &speed(&|p| p.1));
+    let right = strikes_of(times, &speed(|p| p.0));
+    let left = strikes_of(times, &speed(|p| p.1));
     Ok(Strikes { right, left, source: EventSource::HeelSpeed })
 }
 

@@ -55,7 +55,12 @@ fn c3d_events_are_taken_as_they_are_and_need_both_sides() {
         ..Default::default()
     };
     let mut meta = C3dMeta {
-        events: vec![ev("Foot Strike", "Right", 1.2), ev("Foot Off", "Right", 1.8), ev("Foot Strike", "Right", 0.1), ev("Heel Strike", "left", 0.7)],
+        events: vec![
+            ev("Foot Strike", "Right", 1.2),
+            ev("Foot Off", "Right", 1.8),
+            ev("Foot Strike", "Right", 0.1),
+            ev("Heel Strike", "left", 0.7),
+        ],
         ..Default::default()
     };
     let s = cycles::from_c3d(&meta).unwrap();

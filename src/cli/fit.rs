@@ -105,6 +105,11 @@ pub struct Args {
     /// Skip the PNG plot.
     #[arg(long)]
     no_plot: bool,
+    /// Also draw `<name>.cycles.png`: the angles as mean ± SD over gait cycles, cut at heel
+    /// strikes from the file's events (C3D `Foot Strike`/`Heel Strike`, `Left`/`Right`) or,
+    /// without them, detected from the fitted heel's speed (docs/plots.md#gait-cycles).
+    #[arg(long, conflicts_with = "no_plot")]
+    cycles: bool,
     /// Also write <name>.fitted.trc: the fitted (virtual) markers of the marker set, FK of each
     /// frame's fit, in the file's lab frame, in millimetres (or --units); unsolved frames are
     /// gaps (docs/fit.md#exports).
@@ -371,6 +376,36 @@ fn fit_one(args: &Args, adapter: Option<String>) -> anyhow::Result<Vec<PathBuf>>
         Some(n) => n.clone(),
         None => markers_path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "fit".into()),
     };
+    // Gait cycles first, so their strikes are in the JSON's notes.
+    let strikes = if args.cycles {
+        use b3d_wgpu::ik::cycles;
+        let strikes = match traj.meta.as_deref().and_then(cycles::from_c3d) {
+            Some(s) => s,
+            None => {
+                let (ik, _) = fit::temporal::problem(&result, &traj, &opts)?;
+                let states: Vec<_> = result.frames.iter().map(|s| s.state.clone()).collect();
+                cycles::from_heel_speed(&ik, &result.times, &states).map_err(|e| anyhow::anyhow!("--cycles: {e}"))?
+            }
+        };
+        let source = match strikes.source {
+            cycles::EventSource::File => "the file's events",
+            cycles::EventSource::HeelSpeed => "the fitted heel speed",
+        };
+        let fmt = |v: &[f64]| v.iter().map(|t| format!("{t:.3}")).collect::<Vec<_>>().join(" ");
+        let note = format!(
+            "gait cycles from {source}: right heel strikes at {} s, left at {} s",
+            fmt(&strikes.right),
+            fmt(&strikes.left)
+        );
+        eprintln!("{note}");
+        if strikes.right.len() < 2 && strikes.left.len() < 2 {
+            eprintln!("  fewer than two strikes on each side: no complete cycle to draw");
+        }
+        result.notes.push(note);
+        Some(strikes)
+    } else {
+        None
+    };
     fit::stage_outputs(&result, &mut out, &stem)?;
     if args.export_glb || args.export_bvh {
         let (ik, _) = fit::temporal::problem(&result, &traj, &opts)?;
@@ -401,6 +436,9 @@ fn fit_one(args: &Args, adapter: Option<String>) -> anyhow::Result<Vec<PathBuf>>
     }
     if !args.no_plot {
         b3d_wgpu::fit_plot::stage_png(&result, &mut out, &stem)?;
+    }
+    if let Some(strikes) = &strikes {
+        b3d_wgpu::fit_plot::stage_cycles_png(&result, strikes, &mut out, &stem)?;
     }
     let files = out.publish().with_context(|| format!("publishing the outputs in {}", args.out.display()))?;
     let mut rms: Vec<f64> = result.frames.iter().map(|s| s.rms).filter(|v| v.is_finite()).collect();
