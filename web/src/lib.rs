@@ -41,16 +41,12 @@ pub enum WebError {
     Input(String),
 }
 
-/// Parse marker text by its file name's extension (`.trc`, `.csv`, `.json`), in the file's units.
-pub fn parse_markers(name: &str, text: &str) -> Result<MarkerTrajectory, WebError> {
+/// Parse a marker file's bytes by its name's extension (`.trc`, `.c3d`, `.csv`, `.json`; no
+/// extension: TRC) in the file's units, through the readers `b3d-wgpu fit` uses.
+pub fn parse_markers(name: &str, bytes: &[u8]) -> Result<MarkerTrajectory, WebError> {
     let file = Path::new(name);
-    let ext = file.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase());
-    Ok(match ext.as_deref() {
-        Some("csv") => markers::parse_csv(text, file, None)?,
-        Some("json") => markers::parse_json(text, file, None)?,
-        Some("trc") | None => markers::parse_trc(text, file, None)?,
-        Some(_) => return Err(markers::MarkerError::Extension { file: file.to_path_buf() }.into()),
-    })
+    let path = if file.extension().is_some() { file.to_path_buf() } else { file.with_extension("trc") };
+    Ok(markers::parse_bytes_with_gaps(bytes, &path, None)?.0)
 }
 
 /// Everything the page draws and the test checks, as flat row-major arrays.
@@ -241,7 +237,7 @@ mod tests {
 
     #[test]
     fn example_parses_like_the_file_reader() {
-        let text = parse_markers("walk.trc", EXAMPLE_TRC).expect("parse");
+        let text = parse_markers("walk.trc", EXAMPLE_TRC.as_bytes()).expect("parse");
         let file =
             markers::read(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../data/walk.trc")), None).expect("read");
         assert_eq!(text.names, file.names);
@@ -250,14 +246,25 @@ mod tests {
     }
 
     #[test]
+    fn c3d_bytes_parse_like_the_file_reader() {
+        let path = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../ik/tests/fixtures/c3d/walk_float.c3d"));
+        let bytes = std::fs::read(path).expect("fixture");
+        let page = parse_markers("walk_float.c3d", &bytes).expect("parse");
+        let file = markers::read(path, None).expect("read");
+        assert_eq!(page.names, file.names);
+        assert_eq!(page.times, file.times);
+        assert_eq!(format!("{:?}", page.frames), format!("{:?}", file.frames));
+    }
+
+    #[test]
     fn unknown_extension_is_an_error() {
-        let e = parse_markers("walk.c3d", EXAMPLE_TRC).expect_err("c3d is not read");
-        assert!(e.to_string().contains("walk.c3d"), "{e}");
+        let e = parse_markers("walk.c3x", EXAMPLE_TRC.as_bytes()).expect_err("c3x is no marker format");
+        assert!(e.to_string().contains("walk.c3x"), "{e}");
     }
 
     #[test]
     fn output_arrays_hold_the_fit_in_row_major_order() {
-        let mut traj = parse_markers("walk.trc", EXAMPLE_TRC).expect("parse");
+        let mut traj = parse_markers("walk.trc", EXAMPLE_TRC.as_bytes()).expect("parse");
         traj.times.truncate(3);
         traj.frames.truncate(3);
         let fit = fit::fit_trajectory(&traj, &quick(), |_, _| {}).expect("fit");

@@ -175,13 +175,13 @@ impl B3d {
         })
     }
 
-    /// Fit marker text (`name` picks the reader: `.trc`, `.csv`, `.json`) as `b3d-wgpu fit`
-    /// does; with `gpu_lm` the per-frame LM runs on the batched GPU solver, else on the f64
+    /// Fit a marker file's bytes (`name` picks the reader: `.trc`, `.c3d`, `.csv`, `.json`) as
+    /// `b3d-wgpu fit` does; with `gpu_lm` the per-frame LM runs on the batched GPU solver, else on the f64
     /// CPU reference. `progress(done, total)` is called after each frame. Resolves to a [`Fit`].
-    pub fn fit(&self, name: String, text: String, gpu_lm: bool, progress: Option<Function>) -> Promise {
+    pub fn fit(&self, name: String, data: Vec<u8>, gpu_lm: bool, progress: Option<Function>) -> Promise {
         let inner = self.inner.clone();
         future_to_promise(async move {
-            let traj = crate::parse_markers(&name, &text).map_err(js_err)?;
+            let traj = crate::parse_markers(&name, &data).map_err(js_err)?;
             let report = |done: usize, total: usize| {
                 if let Some(f) = &progress {
                     // A throwing progress callback must not abort the fit.

@@ -68,10 +68,15 @@ async function start() {
   $("example").disabled = false;
   $("status").textContent = "ready";
   if (!b3d.gpu_error) $("solver").value = params.get("solver") ?? DEFAULT_LM;
-  if (params.get("autorun") === "example") runFit("walk.trc", example_trc());
+  if (params.get("autorun") === "example") runFit("walk.trc", exampleBytes());
 }
 
-async function runFit(name, text) {
+// The example as the bytes of a file, like a chosen one.
+function exampleBytes() {
+  return new TextEncoder().encode(example_trc());
+}
+
+async function runFit(name, data) {
   $("example").disabled = true;
   $("file").disabled = true;
   status.done = false;
@@ -80,7 +85,7 @@ async function runFit(name, text) {
   const t0 = performance.now();
   $("status").textContent = `fitting ${name}…`;
   try {
-    const fit = await b3d.fit(name, text, gpuLm, (done, total) => {
+    const fit = await b3d.fit(name, data, gpuLm, (done, total) => {
       $("status").textContent = `fitting ${name}: ${done}/${total} frames (${((performance.now() - t0) / 1000).toFixed(1)} s)`;
     });
     const ms = performance.now() - t0;
@@ -263,9 +268,10 @@ function show(fit, name) {
 
 $("frame").addEventListener("input", draw);
 $("azimuth").addEventListener("input", draw);
-$("example").addEventListener("click", () => runFit("walk.trc", example_trc()));
+$("example").addEventListener("click", () => runFit("walk.trc", exampleBytes()));
 $("file").addEventListener("change", async (ev) => {
   const file = ev.target.files[0];
-  if (file) runFit(file.name, await file.text());
+  // Bytes, not text: a C3D is binary.
+  if (file) runFit(file.name, new Uint8Array(await file.arrayBuffer()));
 });
 start().catch(fail);
