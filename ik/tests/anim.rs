@@ -138,6 +138,9 @@ fn glb_reads_back_with_the_gltf_crate_and_matches_fk() {
                 worst = worst.max(dist(&p.1, &sk.to_export(&fr.marker_xpos[m])));
             }
             assert!(worst < 1e-5, "frame {}: {worst:e} m off FK", fr.frame);
+            if i == 0 {
+                eprintln!("GLB (lab {}): frame 0 worst {worst:.2e} m off FK", sk.up_axis);
+            }
         }
     }
 }
@@ -220,6 +223,7 @@ fn bvh_replays_onto_fk_and_repeats_an_unsolved_frame() {
         }
         assert_eq!(at, v.len());
         assert!(worst < 1e-5, "BVH row {row}: {worst:e} m off FK");
+        eprintln!("BVH row {row}: worst {worst:.2e} m off FK");
     }
 }
 
