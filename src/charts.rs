@@ -67,6 +67,24 @@ type DrawPng<'a> = &'a dyn Fn(&DrawingArea<BitMapBackend, Shift>) -> Result<(), 
 /// The same chart drawn on an SVG canvas.
 type DrawSvg<'a> = &'a dyn Fn(&DrawingArea<SVGBackend, Shift>) -> Result<(), ChartError>;
 
+/// The legend of the labelled series, in the upper right corner.
+fn legend<'a, DB: DrawingBackend + 'a>(
+    chart: &mut ChartContext<
+        'a,
+        DB,
+        Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+    >,
+) -> Result<(), ChartError> {
+    chart
+        .configure_series_labels()
+        .label_font((FAMILY, 12))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK.mix(0.3))
+        .position(SeriesLabelPosition::UpperRight)
+        .draw()
+        .map_err(err)
+}
+
 /// Draw with `f` (PNG) or `g` (SVG) on a `w` × `h` canvas and encode it.
 fn render(w: u32, h: u32, fmt: Format, f: DrawPng, g: DrawSvg) -> Result<Vec<u8>, ChartError> {
     font()?;
@@ -197,14 +215,7 @@ pub fn series_panels(
                     }
                 }
                 if k == 0 {
-                    chart
-                        .configure_series_labels()
-                        .label_font((FAMILY, 12))
-                        .background_style(WHITE.mix(0.85))
-                        .border_style(BLACK.mix(0.3))
-                        .position(SeriesLabelPosition::UpperRight)
-                        .draw()
-                        .map_err(err)?;
+                    legend(&mut chart)?;
                 }
             }
             Ok(())
@@ -273,14 +284,7 @@ pub fn cycle_panels(title: &str, panels: &[CyclePanel], fmt: Format) -> Result<V
                     }
                 }
                 if k == 0 {
-                    chart
-                        .configure_series_labels()
-                        .label_font((FAMILY, 12))
-                        .background_style(WHITE.mix(0.85))
-                        .border_style(BLACK.mix(0.3))
-                        .position(SeriesLabelPosition::UpperRight)
-                        .draw()
-                        .map_err(err)?;
+                    legend(&mut chart)?;
                 }
             }
             Ok(())
@@ -380,14 +384,7 @@ pub fn mjae_boxplot(report: &EvalReport, fmt: Format) -> Result<Vec<u8>, ChartEr
                     chart.draw_series(out.into_iter().map(|o| Circle::new((x, o), 3, colour.filled()))).map_err(err)?;
                 }
             }
-            chart
-                .configure_series_labels()
-                .label_font((FAMILY, 12))
-                .background_style(WHITE.mix(0.85))
-                .border_style(BLACK.mix(0.3))
-                .position(SeriesLabelPosition::UpperRight)
-                .draw()
-                .map_err(err)?;
+            legend(&mut chart)?;
             Ok(())
         }};
     }
@@ -481,14 +478,7 @@ pub fn eval_waveforms(report: &EvalReport, trial: usize, fmt: Format) -> Option<
                     }
                 }
                 if k == 0 {
-                    chart
-                        .configure_series_labels()
-                        .label_font((FAMILY, 12))
-                        .background_style(WHITE.mix(0.85))
-                        .border_style(BLACK.mix(0.3))
-                        .position(SeriesLabelPosition::UpperRight)
-                        .draw()
-                        .map_err(err)?;
+                    legend(&mut chart)?;
                 }
             }
             Ok(())

@@ -15,6 +15,7 @@
 mod build;
 pub mod table;
 mod writer;
+pub(crate) use writer::preamble as mjcf_preamble;
 
 use std::sync::OnceLock;
 

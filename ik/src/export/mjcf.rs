@@ -197,13 +197,7 @@ pub fn scaled_mjcf(ik: &IkModel, delta: &[f64], offsets: &[f64], name: &str) -> 
          marker offsets are baked into the body and site positions, so the fit's qpos replays on it unscaled. -->\n",
     );
     let _ = writeln!(s, "<mujoco model=\"{}\">", attr(name));
-    s.push_str("  <compiler angle=\"radian\" autolimits=\"true\"/>\n");
-    s.push_str("  <default>\n");
-    s.push_str("    <geom contype=\"0\" conaffinity=\"0\" rgba=\"0.85 0.8 0.7 1\"/>\n");
-    s.push_str("    <site size=\"0.008\" rgba=\"0.9 0.2 0.2 1\"/>\n");
-    s.push_str("  </default>\n");
-    s.push_str("  <worldbody>\n");
-    s.push_str("    <geom name=\"floor\" type=\"plane\" size=\"5 5 0.1\" rgba=\"0.8 0.8 0.8 1\"/>\n");
+    crate::b3d99::mjcf_preamble(&mut s);
     for b in ctx.children(0) {
         ctx.body(&mut s, b, 2)?;
     }
