@@ -211,8 +211,8 @@ fn json_errors_name_line_and_marker() {
 
 #[test]
 fn unknown_extension_and_missing_file() {
-    let e = read(Path::new("walk.c3d"), None).unwrap_err();
-    assert!(matches!(e, MarkerError::Extension { .. }) && e.to_string().contains("walk.c3d"), "{e}");
+    let e = read(Path::new("walk.c3x"), None).unwrap_err();
+    assert!(matches!(e, MarkerError::Extension { .. }) && e.to_string().contains("walk.c3x"), "{e}");
     let e = read(&fixture("no_such_file.trc"), None).unwrap_err();
     assert!(matches!(e, MarkerError::Io { .. }) && e.to_string().contains("no_such_file.trc"), "{e}");
 }

@@ -574,6 +574,13 @@ pub(crate) fn parse_counted(bytes: &[u8], file: &Path, units_override: Option<Un
             p_end / 512
         )));
     }
+    // With nothing per frame, the byte count cannot bound the frame count (the video and C3D
+    // fuzz targets' lesson: a count the file cannot back must not size an allocation).
+    if per_frame == 0 && n_frames > 0 {
+        return Err(data_err(format!(
+            "{n_frames} frames of 0 points and 0 analog samples: the file holds no data to read"
+        )));
+    }
     if need > have {
         return Err(data_err(format!(
             "{n_frames} frames × {per_frame} bytes ({n_points} points, {analog_total} analog samples) = {need} bytes from byte \
