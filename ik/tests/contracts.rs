@@ -36,3 +36,10 @@ fn lm_kernel_matches_its_rust_struct_for_b3d99() {
         }
     }
 }
+
+#[test]
+fn band_pcg_kernel_matches_its_rust_struct() {
+    if let Err(e) = check(&lm::band_pcg::contract()) {
+        panic!("{e}");
+    }
+}

@@ -17,6 +17,7 @@
 //! complement (each marker's offset touches only its own three residuals, and its block is a
 //! multiple of the identity because the site Jacobian in the offset is a rotation).
 
+pub mod band_pcg;
 pub mod cpu;
 pub mod gpu;
 pub mod prior;
