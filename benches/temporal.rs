@@ -1,7 +1,8 @@
 //! The sequence refinement (`fit --temporal`, ik/src/lm/temporal.rs) of a 10 s clip at 30 fps
 //! (300 frames, one window) beside solving the frames one by one, in one run: the per-frame fit
 //! on the CPU (each frame warm from the one before) and on the GPU (waves, ik/src/fit/waves.rs),
-//! and the refinement of the CPU fit's answer (f64, CPU). The clip is the example's gait
+//! and the refinement of the CPU fit's answer (f64, CPU; and `refine_gpu_{n}`, its banded solves as
+//! the batched f32 PCG on the adapter). The clip is the example's gait
 //! (`b3d_ik::fit::example::synthetic`) with 15 mm marker noise and a 0.5 s marker gap;
 //! `B3D_TEMPORAL_FRAMES` changes its length. The per-frame fits cost the same per frame at any
 //! length, so they run on the clip's first `B3D_TEMPORAL_PER_FRAME` (default 30) frames to keep
@@ -71,6 +72,22 @@ fn bench_temporal(c: &mut Criterion) {
                 let mut r = per_frame.clone();
                 let start = Instant::now();
                 let s = fit::temporal::apply(&mut r, &traj, &opts, &topts).expect("refinement");
+                total += start.elapsed();
+                assert!(s.cost_after < s.cost_before);
+            }
+            total
+        })
+    });
+    // The same refinement with each Gauss–Newton step's banded solves as the batched f32 PCG
+    // on the adapter (ik/src/lm/band_pcg.rs); the linearisation and steps stay f64 on the CPU.
+    let pcg = b3d_wgpu::ik::lm::band_pcg::BandPcg::new(&gpu).expect("band PCG kernels");
+    g.bench_function(format!("refine_gpu_{n}"), |b| {
+        b.iter_custom(|iters| {
+            let mut total = Duration::ZERO;
+            for _ in 0..iters {
+                let mut r = per_frame.clone();
+                let start = Instant::now();
+                let s = fit::temporal::apply_gpu(&pcg, &mut r, &traj, &opts, &topts).expect("GPU refinement");
                 total += start.elapsed();
                 assert!(s.cost_after < s.cost_before);
             }

@@ -315,7 +315,7 @@ fn fit_one(args: &Args, adapter: Option<String>) -> anyhow::Result<Vec<PathBuf>>
     let mut result = match args.solver {
         Solver::Cpu => fit::fit_trajectory(&traj, &opts, progress),
         Solver::Gpu => {
-            let gpu = b3d_wgpu::open_gpu(adapter).context("the GPU solver needs an adapter (or use --solver cpu)")?;
+            let gpu = b3d_wgpu::open_gpu(adapter.clone()).context("the GPU solver needs an adapter (or use --solver cpu)")?;
             eprintln!("LM on {}", gpu.info());
             pollster::block_on(fit::fit_trajectory_async(&traj, &opts, &fit::GpuFrameSolver::new(&gpu), progress))
         }
@@ -329,8 +329,17 @@ fn fit_one(args: &Args, adapter: Option<String>) -> anyhow::Result<Vec<PathBuf>>
             ..TemporalOptions::default()
         };
         let t0 = std::time::Instant::now();
-        let s = fit::temporal::apply(&mut result, &traj, &opts, &topts)
-            .with_context(|| format!("--temporal on {}", markers_path.display()))?;
+        // With --solver gpu the banded solves of each Gauss–Newton step run as a batched f32
+        // PCG on the adapter (docs/fit.md, "GPU path"); linearisation and steps stay f64.
+        let s = match args.solver {
+            Solver::Cpu => fit::temporal::apply(&mut result, &traj, &opts, &topts),
+            Solver::Gpu => {
+                let gpu = b3d_wgpu::open_gpu(adapter.clone()).context("--temporal with --solver gpu needs an adapter")?;
+                let pcg = b3d_wgpu::ik::lm::band_pcg::BandPcg::new(&gpu).context("building the band PCG kernels")?;
+                fit::temporal::apply_gpu(&pcg, &mut result, &traj, &opts, &topts)
+            }
+        }
+        .with_context(|| format!("--temporal on {}", markers_path.display()))?;
         eprintln!(
             "temporal refinement (w_acc = {:e}): objective {:.4e} → {:.4e} in {:.1} s",
             s.w_acc,

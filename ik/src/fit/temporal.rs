@@ -3,7 +3,9 @@
 //! "Temporal refinement").
 
 use super::{gaps, observe, targets, FitError, FitOptions, FitResult};
+use crate::lm::band_pcg::BandPcg;
 use crate::lm::temporal::{refine, TemporalOptions};
+use crate::lm::temporal_gpu::refine_gpu;
 use crate::lm::{shared, Targets};
 use crate::markers::MarkerTrajectory;
 
@@ -59,6 +61,33 @@ pub fn apply(
     opts: &FitOptions,
     topts: &TemporalOptions,
 ) -> Result<Summary, FitError> {
+    apply_with(result, traj, opts, topts, |ik, times, all, start| refine(ik, times, all, start, topts))
+}
+
+/// [`apply`] with the refinement's banded solves on the GPU ([`refine_gpu`], f32 PCG of
+/// `topts.pcg_iterations` iterations per step; docs/fit.md, "GPU path").
+pub fn apply_gpu(
+    pcg: &BandPcg,
+    result: &mut FitResult,
+    traj: &MarkerTrajectory,
+    opts: &FitOptions,
+    topts: &TemporalOptions,
+) -> Result<Summary, FitError> {
+    apply_with(result, traj, opts, topts, |ik, times, all, start| refine_gpu(pcg, ik, times, all, start, topts))
+}
+
+fn apply_with(
+    result: &mut FitResult,
+    traj: &MarkerTrajectory,
+    opts: &FitOptions,
+    topts: &TemporalOptions,
+    refine: impl FnOnce(
+        &crate::lm::IkModel,
+        &[f64],
+        &[Targets],
+        &[crate::lm::State],
+    ) -> Result<crate::lm::temporal::Refined, crate::lm::temporal::TemporalError>,
+) -> Result<Summary, FitError> {
     let n = result.frames.len();
     let (ik, all) = problem(result, traj, opts)?;
     // A frame the per-frame fit could not solve (non-finite) starts from the nearest solved
@@ -74,7 +103,7 @@ pub fn apply(
             result.frames[src].state.clone()
         })
         .collect();
-    let r = refine(&ik, &result.times, &all, &start, topts)?;
+    let r = refine(&ik, &result.times, &all, &start)?;
     for (old, new) in result.frames.iter_mut().zip(r.frames) {
         let flag = old.flag.take().or(new.flag.clone());
         *old = crate::lm::Solution { flag, ..new };

@@ -23,6 +23,7 @@ pub mod gpu;
 pub mod prior;
 pub mod shared;
 pub mod temporal;
+pub mod temporal_gpu;
 
 pub use cpu::{solve, IkModel, LmError};
 pub use prior::{PosePrior, PriorEntry, PriorError};

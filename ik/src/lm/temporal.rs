@@ -34,6 +34,7 @@
 #![allow(clippy::needless_range_loop)]
 
 use super::cpu::{ball_angle, cholesky_solve, normalize_quats, IkModel, LmError};
+use super::band_pcg::BandSystem;
 use super::{shared, Config, Solution, State, Targets};
 use crate::fk::{self, integrate, Params};
 use crate::mjcf::orient::quat_mul_wxyz;
@@ -46,6 +47,9 @@ use crate::mjcf::JointType;
 /// `ω_c = (I / w_acc)^¼`: 5e-7 puts ω_c at ≈ 6 Hz for I = 1 (≈ 4 Hz for an elbow, I ≈ 0.2),
 /// the cut-off labs use for gait, independent of the frame rate (30–240 Hz alike).
 pub const W_ACC_DEFAULT: f64 = 5e-7;
+
+/// Default PCG iterations per Gauss–Newton step of the GPU path (docs/fit.md, "GPU path").
+pub const PCG_ITERATIONS: usize = 60;
 
 /// With several windows: shared-parameter M-steps between window passes (so
 /// `WINDOW_ROUNDS + 1` passes over the windows).
@@ -68,6 +72,9 @@ pub enum TemporalError {
     /// An option is out of range.
     #[error("temporal options: {0}")]
     Options(String),
+    /// The GPU's banded solve failed (the device's message).
+    #[error("temporal refinement on the GPU: {0}")]
+    Gpu(String),
 }
 
 /// Settings of [`refine`].
@@ -93,6 +100,9 @@ pub struct TemporalOptions {
     /// Hold the shared scale deltas and offsets at the start's (e.g. a static-trial
     /// placement); only the poses move.
     pub fixed_shared: bool,
+    /// PCG iterations per Gauss–Newton step of the GPU path (`super::temporal_gpu`,
+    /// [`PCG_ITERATIONS`]); the CPU path solves exactly and ignores it.
+    pub pcg_iterations: usize,
 }
 
 impl Default for TemporalOptions {
@@ -106,6 +116,7 @@ impl Default for TemporalOptions {
             damping: 2.0,
             tolerance: 1e-9,
             fixed_shared: false,
+            pcg_iterations: PCG_ITERATIONS,
         }
     }
 }
@@ -470,45 +481,103 @@ impl Seq<'_> {
         next
     }
 
-    /// Run the Gauss–Newton iterations from `v`; returns the end point and accepted steps.
-    fn solve(&self, mut v: Vars) -> (Vars, usize) {
-        let mut cost = self.cost(&v);
-        let mut lambda = self.opts.damping;
-        let mut accepted = 0;
-        for _ in 0..self.opts.iterations {
-            if self.shared {
-                let o = self.offset_step(&v);
-                let c = self.cost(&o);
-                if c < cost {
-                    v = o;
-                    cost = c;
+}
+
+/// Solutions of a batch of banded systems, per system `None` where it could not be solved (not
+/// SPD, not finite): the linear solve of a Gauss–Newton step, exact ([`cpu_band_solve`]) or the
+/// GPU's PCG (`super::temporal_gpu`).
+pub(crate) type BandSolve<'a> =
+    dyn FnMut(&[BandSystem]) -> Result<Vec<Option<Vec<Vec<Vec<f64>>>>>, TemporalError> + 'a;
+
+/// The exact banded solve: the block-banded Cholesky of each system, every column.
+pub(crate) fn cpu_band_solve(systems: &[BandSystem]) -> Result<Vec<Option<Vec<Vec<Vec<f64>>>>>, TemporalError> {
+    Ok(systems
+        .iter()
+        .map(|s| BandChol::new(&s.band, s.p).map(|f| s.rhs.iter().map(|b| f.solve(b)).collect()))
+        .collect())
+}
+
+/// One window's Gauss–Newton iteration state in [`solve_lockstep`].
+struct Run {
+    v: Vars,
+    cost: f64,
+    lambda: f64,
+    accepted: usize,
+    iter: usize,
+    n: Option<Normal>,
+    done: bool,
+}
+
+/// The Gauss–Newton iterations of several windows in lockstep: each round, every window still
+/// running contributes its damped system at its current λ, `band` solves them all at once, and
+/// each window accepts or rejects its step on its own (f64, as [`Seq::solve`] always did: a
+/// window alone goes through exactly the same steps).
+fn solve_lockstep(seqs: &[Seq], vars: Vec<Vars>, band: &mut BandSolve) -> Result<Vec<(Vars, usize)>, TemporalError> {
+    let mut runs: Vec<Run> = seqs
+        .iter()
+        .zip(vars)
+        .map(|(s, v)| Run {
+            cost: s.cost(&v),
+            v,
+            lambda: s.opts.damping,
+            accepted: 0,
+            iter: 0,
+            n: None,
+            done: false,
+        })
+        .collect();
+    loop {
+        for (s, r) in seqs.iter().zip(runs.iter_mut()) {
+            if r.done || r.n.is_some() {
+                continue;
+            }
+            if r.iter >= s.opts.iterations {
+                r.done = true;
+                continue;
+            }
+            if s.shared {
+                let o = s.offset_step(&r.v);
+                let c = s.cost(&o);
+                if c < r.cost {
+                    r.v = o;
+                    r.cost = c;
                 }
             }
-            let Some(n) = self.linearize(&v) else { break };
-            let done = loop {
-                if let Some((dx, ds)) = n.solve(lambda) {
-                    let trial = self.apply(&v, &dx, &ds);
-                    let c = self.cost(&trial);
-                    if c.is_finite() && c < cost {
-                        let rel = (cost - c) / cost.max(1e-300);
-                        v = trial;
-                        cost = c;
-                        accepted += 1;
-                        lambda = (lambda * 0.3).max(1e-9);
-                        break rel < self.opts.tolerance;
-                    }
+            r.n = s.linearize(&r.v);
+            r.done = r.n.is_none();
+        }
+        let active: Vec<usize> = (0..runs.len()).filter(|&i| !runs[i].done).collect();
+        if active.is_empty() {
+            break;
+        }
+        let systems: Vec<BandSystem> =
+            active.iter().filter_map(|&i| runs[i].n.as_ref().map(|n| n.damped(runs[i].lambda))).collect();
+        let sols = band(&systems)?;
+        for (&i, sol) in active.iter().zip(sols) {
+            let (s, r) = (&seqs[i], &mut runs[i]);
+            let Some(n) = r.n.as_ref() else { continue };
+            if let Some((dx, ds)) = sol.and_then(|x| n.finish(r.lambda, x)) {
+                let trial = s.apply(&r.v, &dx, &ds);
+                let c = s.cost(&trial);
+                if c.is_finite() && c < r.cost {
+                    let rel = (r.cost - c) / r.cost.max(1e-300);
+                    r.v = trial;
+                    r.cost = c;
+                    r.accepted += 1;
+                    r.lambda = (r.lambda * 0.3).max(1e-9);
+                    r.iter += 1;
+                    r.n = None;
+                    r.done = rel < s.opts.tolerance;
+                    continue;
                 }
-                lambda *= 10.0;
-                if lambda > 1e12 {
-                    break true;
-                }
-            };
-            if done {
-                break;
+            }
+            r.lambda *= 10.0;
+            if r.lambda > 1e12 {
+                r.done = true;
             }
         }
-        (v, accepted)
     }
+    Ok(runs.into_iter().map(|r| (r.v, r.accepted)).collect())
 }
 
 /// Joint limits, ball cones and the coordinate prior of one frame.
@@ -712,8 +781,18 @@ impl BandChol {
 }
 
 impl Normal {
-    /// The damped step `(H + λ·diag H) Δ = −g`: poses per frame and the scale deltas.
+    /// The damped step `(H + λ·diag H) Δ = −g`: poses per frame and the scale deltas (the
+    /// exact solve; the solver goes through [`Normal::damped`] and [`Normal::finish`]).
+    #[cfg(test)]
     fn solve(&self, lambda: f64) -> Option<(Vec<Vec<f64>>, Vec<f64>)> {
+        let sys = self.damped(lambda);
+        let f = BandChol::new(&sys.band, sys.p)?;
+        self.finish(lambda, sys.rhs.iter().map(|b| f.solve(b)).collect())
+    }
+
+    /// The banded part of the damped system with its right-hand sides `[−g | C]` (1 + ng
+    /// columns), which [`Normal::finish`] turns into the step.
+    fn damped(&self, lambda: f64) -> BandSystem {
         let (p, ng) = (self.p, self.ng);
         let mut band = self.band.clone();
         for blk in &mut band {
@@ -721,23 +800,30 @@ impl Normal {
                 blk[0][a * p + a] += lambda * blk[0][a * p + a].max(1e-9);
             }
         }
-        let f = BandChol::new(&band, p)?;
-        let b: Vec<Vec<f64>> = self.g.iter().map(|g| g.iter().map(|x| -x).collect()).collect();
-        let z = f.solve(&b);
+        let mut rhs: Vec<Vec<Vec<f64>>> = vec![self.g.iter().map(|g| g.iter().map(|x| -x).collect()).collect()];
+        for a in 0..ng {
+            rhs.push(self.c.iter().map(|c| (0..p).map(|i| c[i * ng + a]).collect()).collect());
+        }
+        BandSystem { p, band, rhs }
+    }
+
+    /// The step from `B⁻¹ [−g | C]` (`sols`, the columns of [`Normal::damped`]): the Schur
+    /// complement on the scale, `(S − Cᵀ B⁻¹ C) y = −gs − Cᵀ z`, then the poses.
+    fn finish(&self, lambda: f64, mut sols: Vec<Vec<Vec<f64>>>) -> Option<(Vec<Vec<f64>>, Vec<f64>)> {
+        let (p, ng) = (self.p, self.ng);
+        if sols.len() != 1 + ng {
+            return None;
+        }
+        let y_cols = sols.split_off(1);
+        let z = sols.pop()?;
         if ng == 0 {
             return Some((z, Vec::new()));
         }
-        // Schur complement on the scale: (S − Cᵀ B⁻¹ C) y = −gs − Cᵀ z.
         let mut s = self.s.clone();
         for a in 0..ng {
             s[a * ng + a] += lambda * self.s[a * ng + a].max(1e-9);
         }
         let mut rhs: Vec<f64> = self.gs.iter().map(|x| -x).collect();
-        let mut y_cols: Vec<Vec<Vec<f64>>> = Vec::with_capacity(ng);
-        for a in 0..ng {
-            let col: Vec<Vec<f64>> = self.c.iter().map(|c| (0..p).map(|i| c[i * ng + a]).collect()).collect();
-            y_cols.push(f.solve(&col));
-        }
         for a in 0..ng {
             for (t, c) in self.c.iter().enumerate() {
                 rhs[a] -= (0..p).map(|i| c[i * ng + a] * z[t][i]).sum::<f64>();
@@ -846,51 +932,87 @@ pub fn refine(
     start: &[State],
     opts: &TemporalOptions,
 ) -> Result<Refined, TemporalError> {
-    check(ik, times, targets, start, opts)?;
-    let nf = times.len();
-    let m = &ik.model;
-    let (dofs, groups) = structure(ik);
-    let mean = |f: &dyn Fn(&State) -> &Vec<f64>, n: usize| -> Vec<f64> {
-        let mut out = vec![0.0; n];
-        for s in start {
-            for (o, x) in out.iter_mut().zip(f(s)) {
-                *o += x / nf.max(1) as f64;
+    let mut band = cpu_band_solve;
+    let mut out = refine_many_with(&[(ik, times, targets, start)], opts, &mut band)?;
+    out.pop().ok_or(TemporalError::Options("no sequence".into()))
+}
+
+/// One sequence to refine: its model, frame times, targets and per-frame starts.
+pub type SeqProblem<'a> = (&'a IkModel, &'a [f64], &'a [Targets], &'a [State]);
+
+/// A problem prepared for the solver: its starting unknowns and the windows' shared pieces.
+struct Setup<'a> {
+    ik: &'a IkModel,
+    times: &'a [f64],
+    targets: &'a [Targets],
+    opts: &'a TemporalOptions,
+    all_used: Vec<Vec<usize>>,
+    dofs: Vec<usize>,
+    groups: Vec<Group>,
+    vars: Vars,
+}
+
+impl<'a> Setup<'a> {
+    fn new(
+        ik: &'a IkModel,
+        times: &'a [f64],
+        targets: &'a [Targets],
+        start: &[State],
+        opts: &'a TemporalOptions,
+    ) -> Result<Self, TemporalError> {
+        check(ik, times, targets, start, opts)?;
+        let nf = times.len();
+        let m = &ik.model;
+        let (dofs, groups) = structure(ik);
+        let mean = |f: &dyn Fn(&State) -> &Vec<f64>, n: usize| -> Vec<f64> {
+            let mut out = vec![0.0; n];
+            for s in start {
+                for (o, x) in out.iter_mut().zip(f(s)) {
+                    *o += x / nf.max(1) as f64;
+                }
             }
+            out
+        };
+        let vars = Vars {
+            qpos: start
+                .iter()
+                .map(|s| {
+                    let mut q = s.qpos.clone();
+                    normalize_quats(m, &mut q);
+                    q
+                })
+                .collect(),
+            delta: mean(&|s| &s.delta, ik.scale.ngroups()),
+            offsets: mean(&|s| &s.offsets, 3 * m.sites.len()),
+        };
+        let all_used = targets.iter().map(used).collect();
+        Ok(Setup { ik, times, targets, opts, all_used, dofs, groups, vars })
+    }
+
+    fn seq(&self, lo: usize, hi: usize, shared: bool, fixed: usize) -> Seq<'a> {
+        Seq {
+            ik: self.ik,
+            opts: self.opts,
+            times: &self.times[lo..hi],
+            targets: &self.targets[lo..hi],
+            used: self.all_used[lo..hi].to_vec(),
+            dofs: self.dofs.clone(),
+            groups: self.groups.clone(),
+            shared,
+            fixed,
         }
-        out
-    };
-    let mut vars = Vars {
-        qpos: start
-            .iter()
-            .map(|s| {
-                let mut q = s.qpos.clone();
-                normalize_quats(m, &mut q);
-                q
-            })
-            .collect(),
-        delta: mean(&|s| &s.delta, ik.scale.ngroups()),
-        offsets: mean(&|s| &s.offsets, 3 * m.sites.len()),
-    };
-    let all_used: Vec<Vec<usize>> = targets.iter().map(used).collect();
-    let seq = |lo: usize, hi: usize, shared: bool, fixed: usize| Seq {
-        ik,
-        opts,
-        times: &times[lo..hi],
-        targets: &targets[lo..hi],
-        used: all_used[lo..hi].to_vec(),
-        dofs: dofs.clone(),
-        groups: groups.clone(),
-        shared,
-        fixed,
-    };
-    let whole = seq(0, nf, !opts.fixed_shared, 0);
-    let cost_before = whole.cost(&vars);
-    let mut accepted = 0;
-    if nf <= opts.window {
-        let (v, n) = whole.solve(vars);
-        vars = v;
-        accepted += n;
-    } else {
+    }
+
+    fn whole(&self) -> Seq<'a> {
+        self.seq(0, self.times.len(), !self.opts.fixed_shared, 0)
+    }
+
+    /// The windowed passes (`nf > window`), each window's solve through `band`.
+    fn windows(&mut self, band: &mut BandSolve) -> Result<usize, TemporalError> {
+        let (opts, ik, targets) = (self.opts, self.ik, self.targets);
+        let nf = self.times.len();
+        let whole = self.whole();
+        let mut accepted = 0;
         // Windows with the shared parameters fixed, the shared M-step over all frames, windows.
         for round in 0..=WINDOW_ROUNDS {
             // Window k+1 starts `overlap` frames before window k ends; its first overlap/2
@@ -900,41 +1022,80 @@ pub fn refine(
             loop {
                 let hi = (lo + opts.window).min(nf);
                 let fixed = if lo == 0 { 0 } else { opts.overlap / 2 };
-                let s = seq(lo, hi, false, fixed);
-                let v = Vars { qpos: vars.qpos[lo..hi].to_vec(), ..vars.clone() };
-                let (v, n) = s.solve(v);
+                let s = self.seq(lo, hi, false, fixed);
+                let v = Vars { qpos: self.vars.qpos[lo..hi].to_vec(), ..self.vars.clone() };
+                let Some((v, n)) = solve_lockstep(std::slice::from_ref(&s), vec![v], band)?.pop() else { break };
                 accepted += n;
                 let keep_hi = if hi == nf { nf } else { hi - opts.overlap / 2 };
-                vars.qpos[lo + fixed..keep_hi].clone_from_slice(&v.qpos[fixed..keep_hi - lo]);
+                self.vars.qpos[lo + fixed..keep_hi].clone_from_slice(&v.qpos[fixed..keep_hi - lo]);
                 if hi == nf {
                     break;
                 }
                 lo = hi - opts.overlap;
             }
             if round < WINDOW_ROUNDS && !opts.fixed_shared {
+                let vars = &self.vars;
                 let frames: Vec<(&[f64], &Targets)> =
                     vars.qpos.iter().map(|q| q.as_slice()).zip(targets.iter()).collect();
                 let start = shared::Shared { delta: vars.delta.clone(), offsets: vars.offsets.clone(), cost: 0.0 };
                 let sh = shared::fit_shared(ik, &opts.lm, &frames, &start, 20)?;
                 let trial = Vars { delta: sh.delta, offsets: sh.offsets, ..vars.clone() };
-                if whole.cost(&trial) < whole.cost(&vars) {
-                    vars = trial;
+                if whole.cost(&trial) < whole.cost(vars) {
+                    self.vars = trial;
                 }
             }
         }
+        Ok(accepted)
     }
-    let cost_after = whole.cost(&vars);
-    let report = Config { stages: Vec::new(), ..opts.lm.clone() };
-    let frames = vars
-        .qpos
+
+    /// The result at the current unknowns.
+    fn report(self, cost_before: f64, accepted: usize) -> Result<Refined, TemporalError> {
+        let cost_after = self.whole().cost(&self.vars);
+        let report = Config { stages: Vec::new(), ..self.opts.lm.clone() };
+        let vars = self.vars;
+        let frames = vars
+            .qpos
+            .iter()
+            .zip(self.targets)
+            .map(|(q, t)| {
+                let st = State { qpos: q.clone(), delta: vars.delta.clone(), offsets: vars.offsets.clone() };
+                super::solve(self.ik, &report, t, &st)
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(Refined { frames, delta: vars.delta, offsets: vars.offsets, cost_before, cost_after, accepted })
+    }
+}
+
+/// [`refine`] of several sequences with the linear solves done by `band`: the sequences that fit
+/// one window run their Gauss–Newton steps in lockstep (one `band` call per round for all of
+/// them); longer ones run their windows one after another, each window one call per round.
+pub(crate) fn refine_many_with(
+    problems: &[SeqProblem],
+    opts: &TemporalOptions,
+    band: &mut BandSolve,
+) -> Result<Vec<Refined>, TemporalError> {
+    let mut setups = problems
         .iter()
-        .zip(targets)
-        .map(|(q, t)| {
-            let st = State { qpos: q.clone(), delta: vars.delta.clone(), offsets: vars.offsets.clone() };
-            super::solve(ik, &report, t, &st)
-        })
+        .map(|&(ik, times, targets, start)| Setup::new(ik, times, targets, start, opts))
         .collect::<Result<Vec<_>, _>>()?;
-    Ok(Refined { frames, delta: vars.delta, offsets: vars.offsets, cost_before, cost_after, accepted })
+    let before: Vec<f64> = setups.iter().map(|s| s.whole().cost(&s.vars)).collect();
+    let mut accepted = vec![0; setups.len()];
+    let single: Vec<usize> = (0..setups.len()).filter(|&i| setups[i].times.len() <= opts.window).collect();
+    if !single.is_empty() {
+        let seqs: Vec<Seq> = single.iter().map(|&i| setups[i].whole()).collect();
+        let vars = single.iter().map(|&i| setups[i].vars.clone()).collect();
+        let out = solve_lockstep(&seqs, vars, band)?;
+        for (&i, (v, n)) in single.iter().zip(out) {
+            setups[i].vars = v;
+            accepted[i] = n;
+        }
+    }
+    for (i, s) in setups.iter_mut().enumerate() {
+        if s.times.len() > opts.window {
+            accepted[i] = s.windows(band)?;
+        }
+    }
+    setups.into_iter().zip(before).zip(accepted).map(|((s, b), n)| s.report(b, n)).collect()
 }
 
 #[cfg(test)]
@@ -943,7 +1104,7 @@ mod tests {
     use crate::scale::ScaleMatrix;
 
     /// A free base, a ball, a hinge and a slide; two scale groups; nine markers.
-    fn chain() -> IkModel {
+    pub(super) fn chain() -> IkModel {
         let xml = r#"<mujoco><compiler angle="radian"/><worldbody>
             <body name="base"><freejoint/><site name="m0" pos="0.1 0 0"/><site name="m0b" pos="0 0.1 0.05"/><site name="m0c" pos="-0.1 0 0.1"/>
               <body name="b1" pos="0 0 0.3"><joint name="ball" type="ball" range="0 1.5"/>
@@ -982,7 +1143,7 @@ mod tests {
         s
     }
 
-    fn problem(ik: &IkModel, times: &[f64]) -> (Vec<Targets>, Vec<State>) {
+    pub(super) fn problem(ik: &IkModel, times: &[f64]) -> (Vec<Targets>, Vec<State>) {
         let mut rng = b3d_engine::rng::Rng::new(7);
         let truth: Vec<State> = times.iter().map(|&t| state(ik, t)).collect();
         let targets = truth.iter().map(|s| Targets::synthetic(ik, s, 0.005, &mut rng).unwrap()).collect();
@@ -1002,7 +1163,7 @@ mod tests {
         (targets, start)
     }
 
-    fn seq<'a>(ik: &'a IkModel, opts: &'a TemporalOptions, times: &'a [f64], targets: &'a [Targets]) -> Seq<'a> {
+    pub(super) fn seq<'a>(ik: &'a IkModel, opts: &'a TemporalOptions, times: &'a [f64], targets: &'a [Targets]) -> Seq<'a> {
         let (dofs, groups) = structure(ik);
         Seq { ik, opts, times, targets, used: targets.iter().map(used).collect(), dofs, groups, shared: true, fixed: 0 }
     }
@@ -1181,5 +1342,100 @@ mod tests {
             refine(&ik, &t2, &targets, &start, &Default::default()),
             Err(TemporalError::Times { index: 5, .. })
         ));
+    }
+}
+
+/// The GPU path's linear solve against the exact banded one, and the GPU refinement against the
+/// CPU's on the chain problem (needs an adapter; lavapipe in CI).
+#[cfg(test)]
+mod gpu_tests {
+    use super::tests::{chain, problem, seq};
+    use super::*;
+    use crate::lm::band_pcg::BandPcg;
+    use crate::lm::temporal_gpu::{refine_gpu, refine_many_gpu};
+    use b3d_engine::testing::gpu;
+
+    /// max over columns of ‖b − A x‖ / ‖b‖ (f64).
+    fn rel_residual(sys: &BandSystem, x: &[Vec<Vec<f64>>]) -> f64 {
+        let mut worst = 0.0f64;
+        for (b, xc) in sys.rhs.iter().zip(x) {
+            let ax = sys.apply(xc);
+            let r: f64 = ax.iter().flatten().zip(b.iter().flatten()).map(|(a, b)| (a - b).powi(2)).sum();
+            let n: f64 = b.iter().flatten().map(|v| v * v).sum();
+            if n > 0.0 {
+                worst = worst.max((r / n).sqrt());
+            }
+        }
+        worst
+    }
+
+    #[test]
+    fn pcg_reaches_the_banded_cholesky_answer_on_well_and_ill_conditioned_steps() {
+        let (_g, gpu) = gpu();
+        let pcg = BandPcg::new(&gpu).unwrap();
+        let ik = chain();
+        // 100 Hz: the acceleration prior's (1/h²)² makes the coupling strong at the default
+        // weight; 1e-9 leaves the frames almost independent.
+        let times: Vec<f64> = (0..60).map(|i| i as f64 * 0.01).collect();
+        let (targets, start) = problem(&ik, &times);
+        for (what, w_acc, lambda) in [("well-conditioned", 1e-9, 0.1), ("ill-conditioned", W_ACC_DEFAULT, 1e-4)] {
+            let opts = TemporalOptions { w_acc, ..Default::default() };
+            let s = seq(&ik, &opts, &times, &targets);
+            let v = Vars {
+                qpos: start.iter().map(|s| s.qpos.clone()).collect(),
+                delta: vec![0.0; 2],
+                offsets: ik.neutral().offsets,
+            };
+            let sys = s.linearize(&v).unwrap().damped(lambda);
+            let f = BandChol::new(&sys.band, sys.p).unwrap();
+            let exact: Vec<Vec<Vec<f64>>> = sys.rhs.iter().map(|b| f.solve(b)).collect();
+            assert!(rel_residual(&sys, &exact) < 1e-10);
+            let mut reached = None;
+            for k in [5usize, 10, 20, 40, 80, 160, 320, 640, 1280] {
+                let x = pcg.solve(std::slice::from_ref(&sys), k).unwrap().remove(0);
+                let r = rel_residual(&sys, &x);
+                eprintln!("{what}: {k} iterations, relative residual {r:.2e}");
+                if r <= 1e-4 {
+                    let scale = exact.iter().flatten().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
+                    let err = x.iter().flatten().flatten().zip(exact.iter().flatten().flatten()).fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+                    eprintln!("{what}: max |x − x_chol| = {err:.2e} of {scale:.2e}");
+                    reached = Some(k);
+                    break;
+                }
+            }
+            let k = reached.unwrap_or_else(|| panic!("{what}: PCG did not reach 1e-4 in 1280 iterations"));
+            if what == "well-conditioned" {
+                assert!(k <= 20, "{what}: {k} iterations");
+            }
+        }
+    }
+
+    #[test]
+    fn refine_gpu_reaches_the_cpu_objective_and_two_sequences_batch_as_each_alone() {
+        let (_g, gpu) = gpu();
+        let pcg = BandPcg::new(&gpu).unwrap();
+        let ik = chain();
+        let times: Vec<f64> = (0..40).filter(|i| *i != 17).map(|i| i as f64 * 0.01).collect();
+        let (targets, start) = problem(&ik, &times);
+        let opts = TemporalOptions { w_acc: 1e-6, ..Default::default() };
+        let cpu = refine(&ik, &times, &targets, &start, &opts).unwrap();
+        let g = refine_gpu(&pcg, &ik, &times, &targets, &start, &opts).unwrap();
+        let rel = (g.cost_after - cpu.cost_after).abs() / cpu.cost_after;
+        eprintln!("chain: CPU {:.6e}, GPU {:.6e} (rel {rel:.1e}), {} vs {} steps", cpu.cost_after, g.cost_after, cpu.accepted, g.accepted);
+        assert!(g.cost_after < g.cost_before);
+        assert!(rel < 1e-3, "GPU objective {} vs CPU {}", g.cost_after, cpu.cost_after);
+        // A second, shorter sequence batched with the first: each answer is its own.
+        let t2: Vec<f64> = (0..23).map(|i| i as f64 * 0.02).collect();
+        let (tg2, st2) = problem(&ik, &t2);
+        let alone2 = refine_gpu(&pcg, &ik, &t2, &tg2, &st2, &opts).unwrap();
+        let both = refine_many_gpu(&pcg, &[(&ik, &times, &targets, &start), (&ik, &t2, &tg2, &st2)], &opts).unwrap();
+        assert_eq!(both.len(), 2);
+        for (b, a) in both.iter().zip([&g, &alone2]) {
+            assert_eq!(b.accepted, a.accepted);
+            assert_eq!(b.delta, a.delta);
+            for (fb, fa) in b.frames.iter().zip(&a.frames) {
+                assert_eq!(fb.state.qpos, fa.state.qpos);
+            }
+        }
     }
 }
