@@ -11,6 +11,8 @@
 // - tab: per frame (system, frame in system, frames of system, first frame), then per system
 //   (first frame, frames);
 // - vecs: five slots (X, R, Z, P, Q), each [column][frame][PP];
+// - tchol: per (frame, row) the scalar banded Cholesky factor (l(t,t), l(t,t−1), l(t,t−2)) of
+//   that row's coordinate over time (the band's diagonal entries);
 // - scal: per (column, frame) a partial dot product, then per (column, system) STATS words
 //   (⟨r,z⟩, ⟨r,z⟩ at the start, α, β).
 // One dispatch per step, a fixed number of iterations in one submission: the α/β a step needs
@@ -22,6 +24,7 @@
 @group(0) @binding(3) var<storage, read> tab: array<u32>;
 @group(0) @binding(4) var<storage, read_write> vecs: array<vec4<f32>>;
 @group(0) @binding(5) var<storage, read_write> scal: array<f32>;
+@group(0) @binding(6) var<storage, read> tchol: array<vec4<f32>>;
 
 fn index(wid: vec3<u32>, nwg: vec3<u32>, lid: u32) -> u32 {
     return (wid.x + wid.y * nwg.x) * WG + lid;
@@ -190,4 +193,48 @@ fn direction(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg
     let beta = scal[stat(c, sys_of(f), 3u)];
     let pi = p.off_vec + vi(SLOT_P, c, f, q);
     vecs[pi] = vecs[p.off_vec + vi(SLOT_Z, c, f, q)] + beta * vecs[pi];
+}
+
+// Z += the temporal part of the preconditioner: per (column, system, row) the row's coordinate
+// solved over the system's frames with its scalar banded Cholesky (forward into Q, back into Z).
+@compute @workgroup_size(WG)
+fn temporal(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+            @builtin(local_invocation_index) lid: u32) {
+    let i = index(wid, nwg, lid);
+    if (i >= p.n) {
+        return;
+    }
+    let pp = 4u * p.q4;
+    let row = i % pp;
+    let s = (i / pp) % p.systems;
+    let c = i / (pp * p.systems);
+    let f0 = tab[p.off_tab + 4u * p.frames + 2u * s];
+    let nf = tab[p.off_tab + 4u * p.frames + 2u * s + 1u];
+    let q = row / 4u;
+    let k = row % 4u;
+    var y1 = 0.0;
+    var y2 = 0.0;
+    for (var t = 0u; t < nf; t++) {
+        let f = f0 + t;
+        let l = tchol[p.off_tchol + f * pp + row];
+        let y = (vecs[p.off_vec + vi(SLOT_R, c, f, q)][k] - l.y * y1 - l.z * y2) / l.x;
+        vecs[p.off_vec + vi(SLOT_Q, c, f, q)][k] = y;
+        y2 = y1;
+        y1 = y;
+    }
+    var x1 = 0.0;
+    var x2 = 0.0;
+    var l1 = vec4<f32>(0.0);
+    var l2 = vec4<f32>(0.0);
+    for (var u = 0u; u < nf; u++) {
+        let f = f0 + nf - 1u - u;
+        let l = tchol[p.off_tchol + f * pp + row];
+        let x = (vecs[p.off_vec + vi(SLOT_Q, c, f, q)][k] - l1.y * x1 - l2.z * x2) / l.x;
+        let zi = p.off_vec + vi(SLOT_Z, c, f, q);
+        vecs[zi][k] = vecs[zi][k] + x;
+        x2 = x1;
+        x1 = x;
+        l2 = l1;
+        l1 = l;
+    }
 }

@@ -315,7 +315,8 @@ fn fit_one(args: &Args, adapter: Option<String>) -> anyhow::Result<Vec<PathBuf>>
     let mut result = match args.solver {
         Solver::Cpu => fit::fit_trajectory(&traj, &opts, progress),
         Solver::Gpu => {
-            let gpu = b3d_wgpu::open_gpu(adapter.clone()).context("the GPU solver needs an adapter (or use --solver cpu)")?;
+            let gpu =
+                b3d_wgpu::open_gpu(adapter.clone()).context("the GPU solver needs an adapter (or use --solver cpu)")?;
             eprintln!("LM on {}", gpu.info());
             pollster::block_on(fit::fit_trajectory_async(&traj, &opts, &fit::GpuFrameSolver::new(&gpu), progress))
         }
@@ -334,7 +335,8 @@ fn fit_one(args: &Args, adapter: Option<String>) -> anyhow::Result<Vec<PathBuf>>
         let s = match args.solver {
             Solver::Cpu => fit::temporal::apply(&mut result, &traj, &opts, &topts),
             Solver::Gpu => {
-                let gpu = b3d_wgpu::open_gpu(adapter.clone()).context("--temporal with --solver gpu needs an adapter")?;
+                let gpu =
+                    b3d_wgpu::open_gpu(adapter.clone()).context("--temporal with --solver gpu needs an adapter")?;
                 let pcg = b3d_wgpu::ik::lm::band_pcg::BandPcg::new(&gpu).context("building the band PCG kernels")?;
                 fit::temporal::apply_gpu(&pcg, &mut result, &traj, &opts, &topts)
             }

@@ -4,11 +4,15 @@
 //! Kernel: `shaders/band_pcg.wgsl`; CPU reference of the same algorithm: [`reference`] (f64).
 //!
 //! Each system has blocks of one common size p, any number of frames and right-hand-side
-//! columns; every column is its own CG. The host computes the preconditioner (the inverse of
-//! each frame's diagonal block, from an f64 Cholesky) and records a fixed number of iterations
-//! into one submission: per iteration `Q = A·P` (one invocation per column, frame and four rows),
-//! `⟨P,Q⟩` per frame then per system, `α`, `X += αP`, `R −= αQ`, `Z = M⁻¹R`, `⟨R,Z⟩`, `β`,
-//! `P = Z + βP`. α and β live in a small device buffer, so no iteration waits for the host. A
+//! columns; every column is its own CG. The preconditioner is `M⁻¹ = D⁻¹ + T⁻¹`: D the block
+//! diagonal (each frame's p × p block, inverted on the host from an f64 Cholesky) and T the
+//! band's diagonal entries, i.e. each coordinate's own banded matrix over time (factored on the
+//! host, solved on the device by one invocation per column, system and row). D alone is exact
+//! for frames that do not interact, T alone for coordinates that do not; the temporal prior at
+//! 100 Hz makes the first fail (docs/fit.md, GPU path). The host records a fixed number of
+//! iterations into one submission: per iteration `Q = A·P` (one invocation per column, frame and
+//! four rows), `⟨P,Q⟩` per frame then per system, `α`, `X += αP`, `R −= αQ`, `Z = M⁻¹R`,
+//! `⟨R,Z⟩`, `β`, `P = Z + βP`. α and β live in a small device buffer, so no iteration waits for the host. A
 //! column whose `⟨r,z⟩` fell below [`STOP`] of its start, or whose denominators are not
 //! positive, stops moving (α = β = 0) instead of dividing by round-off. See docs/fit.md
 //! ("Temporal refinement", GPU path).
@@ -61,9 +65,9 @@ b3d_engine::wgsl_consts! {
 /// Vector slots in the `vecs` buffer.
 const SLOTS: usize = 5;
 
-/// Most frames one system may have: the per-system reduction loops over them in one
-/// invocation, well inside llvmpipe's 65 535-iteration cap (docs/kernels.md).
-pub const MAX_FRAMES: usize = 32768;
+/// Most frames one system may have: the per-system reduction and the temporal preconditioner
+/// (two passes) loop over them in one invocation, well inside llvmpipe's 65 535-iteration cap (docs/kernels.md).
+pub const MAX_FRAMES: usize = 16384;
 
 b3d_engine::gpu_struct! {
     struct PcgParams {
@@ -80,13 +84,13 @@ b3d_engine::gpu_struct! {
         off_tab: u32,
         off_vec: u32,
         off_scal: u32,
-        _p0: u32,
+        off_tchol: u32,
         _p1: u32,
         _p2: u32,
     }
 }
 
-const ENTRIES: [&str; 6] = ["matvec", "dot_frames", "reduce", "axpy", "precond", "direction"];
+const ENTRIES: [&str; 7] = ["matvec", "dot_frames", "reduce", "axpy", "precond", "direction", "temporal"];
 
 /// The kernel, its entry points, build and struct, for the crate's contract test.
 pub fn contract() -> Contract {
@@ -131,6 +135,9 @@ pub enum BandPcgError {
     Engine(#[from] EngineError),
 }
 
+/// Vectors of one system by column, frame and row (right-hand sides, solutions).
+pub type Columns = Vec<Vec<Vec<f64>>>;
+
 /// One block-pentadiagonal SPD system with its right-hand sides.
 #[derive(Debug, Clone, PartialEq)]
 pub struct BandSystem {
@@ -141,7 +148,7 @@ pub struct BandSystem {
     /// 0 are ignored. The layout of `ik/src/lm/temporal.rs`.
     pub band: Vec<[Vec<f64>; 3]>,
     /// Right-hand sides: column, frame, p.
-    pub rhs: Vec<Vec<Vec<f64>>>,
+    pub rhs: Columns,
 }
 
 impl BandSystem {
@@ -218,6 +225,34 @@ impl BandSystem {
             .collect()
     }
 
+    /// Per frame and row the scalar banded Cholesky factor `[l(t,t), l(t,t−1), l(t,t−2)]` of that
+    /// row's coordinate over time (the band's diagonal entries, an SPD principal submatrix); a
+    /// row whose factorisation breaks down gets its diagonal's square root alone.
+    pub fn temporal_factors(&self) -> Vec<Vec<[f64; 3]>> {
+        let (p, nf) = (self.p, self.frames());
+        let mut out = vec![vec![[1.0, 0.0, 0.0]; p]; nf];
+        for i in 0..p {
+            let a = |t: usize, k: usize| self.band[t][k][i * p + i];
+            let mut ok = true;
+            for t in 0..nf {
+                let l2 = if t >= 2 { a(t, 2) / out[t - 2][i][0] } else { 0.0 };
+                let l1 = if t >= 1 { (a(t, 1) - l2 * out[t - 1][i][1]) / out[t - 1][i][0] } else { 0.0 };
+                let d = a(t, 0) - l1 * l1 - l2 * l2;
+                if !(d > 0.0 && d.is_finite()) {
+                    ok = false;
+                    break;
+                }
+                out[t][i] = [d.sqrt(), l1, l2];
+            }
+            if !ok {
+                for t in 0..nf {
+                    out[t][i] = [a(t, 0).abs().max(1e-30).sqrt(), 0.0, 0.0];
+                }
+            }
+        }
+        out
+    }
+
     /// `A x` (x per frame p numbers), f64.
     pub fn apply(&self, x: &[Vec<f64>]) -> Vec<Vec<f64>> {
         let (p, nf) = (self.p, self.frames());
@@ -282,12 +317,30 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
 
 /// The CPU reference: the kernel's algorithm in f64 (same preconditioner, guards, order of
 /// steps), `iterations` iterations from x = 0; per column per frame p numbers.
-pub fn reference(sys: &BandSystem, iterations: usize) -> Vec<Vec<Vec<f64>>> {
+pub fn reference(sys: &BandSystem, iterations: usize) -> Columns {
     let minv = sys.block_inverses();
+    let tf = sys.temporal_factors();
     let (p, nf) = (sys.p, sys.frames());
     let (stop, tiny) = (STOP as f64, TINY as f64);
     let pre = |r: &[Vec<f64>]| -> Vec<Vec<f64>> {
-        (0..nf).map(|t| (0..p).map(|i| dot(&minv[t][i * p..i * p + p], &r[t])).collect()).collect()
+        let mut z: Vec<Vec<f64>> =
+            (0..nf).map(|t| (0..p).map(|i| dot(&minv[t][i * p..i * p + p], &r[t])).collect()).collect();
+        for i in 0..p {
+            let mut y = vec![0.0; nf];
+            for t in 0..nf {
+                let l = tf[t][i];
+                let (y1, y2) = (if t >= 1 { y[t - 1] } else { 0.0 }, if t >= 2 { y[t - 2] } else { 0.0 });
+                y[t] = (r[t][i] - l[1] * y1 - l[2] * y2) / l[0];
+            }
+            let mut x = vec![0.0; nf];
+            for t in (0..nf).rev() {
+                let x1 = if t + 1 < nf { tf[t + 1][i][1] * x[t + 1] } else { 0.0 };
+                let x2 = if t + 2 < nf { tf[t + 2][i][2] * x[t + 2] } else { 0.0 };
+                x[t] = (y[t] - x1 - x2) / tf[t][i][0];
+                z[t][i] += x[t];
+            }
+        }
+        z
     };
     let vdot = |a: &[Vec<f64>], b: &[Vec<f64>]| -> f64 { a.iter().zip(b).map(|(x, y)| dot(x, y)).sum() };
     sys.rhs
@@ -353,7 +406,7 @@ impl BandPcg {
     /// share p; their frame and column counts may differ. The batch is split into submissions
     /// whose arrays fit one storage binding each; a system that alone does not fit is refused
     /// ([`BandPcgError::TooLarge`]).
-    pub fn solve(&self, systems: &[BandSystem], iterations: usize) -> Result<Vec<Vec<Vec<Vec<f64>>>>, BandPcgError> {
+    pub fn solve(&self, systems: &[BandSystem], iterations: usize) -> Result<Vec<Columns>, BandPcgError> {
         let Some(p) = systems.first().map(|s| s.p) else { return Ok(Vec::new()) };
         for (i, s) in systems.iter().enumerate() {
             s.check(i, p)?;
@@ -403,7 +456,7 @@ impl BandPcg {
         pp: usize,
         cols: usize,
         iterations: usize,
-    ) -> Result<Vec<Vec<Vec<Vec<f64>>>>, BandPcgError> {
+    ) -> Result<Vec<Columns>, BandPcgError> {
         let gpu = &self.gpu;
         let p = systems[0].p;
         let nf: usize = systems.iter().map(|s| s.frames()).sum();
@@ -416,9 +469,23 @@ impl BandPcg {
         let mut minv = vec![0.0f32; nf * blk];
         let mut tab = vec![0u32; 4 * nf + 2 * ns];
         let mut vecs = vec![0.0f32; SLOTS * cols * nf * pp];
+        let mut tchol = vec![0.0f32; nf * pp * 4];
+        for f in 0..nf {
+            for i in 0..pp {
+                tchol[(f * pp + i) * 4] = 1.0;
+            }
+        }
         let mut f0 = 0;
         for (si, s) in systems.iter().enumerate() {
             let inv = s.block_inverses();
+            let tf = s.temporal_factors();
+            for t in 0..s.frames() {
+                for i in 0..p {
+                    for k in 0..3 {
+                        tchol[((f0 + t) * pp + i) * 4 + k] = tf[t][i][k] as f32;
+                    }
+                }
+            }
             for t in 0..s.frames() {
                 let f = f0 + t;
                 for k in 0..5 {
@@ -456,6 +523,7 @@ impl BandPcg {
         let tt = Tensor::from_u32(gpu, &[tab.len()], &tab)?;
         let tv = Tensor::from_f32(gpu, &[vecs.len()], &vecs)?;
         let ts = Tensor::from_f32(gpu, &[scal.len()], &scal)?;
+        let tc = Tensor::from_f32(gpu, &[tchol.len()], &tchol)?;
         let word4 = |t: &Tensor, what: &str| -> Result<u32, BandPcgError> {
             let w = t.bind_range(what)?.word_offset;
             if w % 4 != 0 {
@@ -479,22 +547,24 @@ impl BandPcg {
             off_tab: tt.bind_range("tab")?.word_offset,
             off_vec: word4(&tv, "vecs")?,
             off_scal: ts.bind_range("scal")?.word_offset,
-            _p0: 0,
+            off_tchol: word4(&tc, "tchol")?,
             _p1: 0,
             _p2: 0,
         };
         let quads = u32_of(cols * nf * pp / 4)?;
         let per_frame = u32_of(cols * nf)?;
         let per_sys = u32_of(cols * ns)?;
-        let bind = [("band", &tb), ("minv", &tm), ("tab", &tt), ("vecs", &tv), ("scal", &ts)];
+        let bind = [("band", &tb), ("minv", &tm), ("tab", &tt), ("vecs", &tv), ("scal", &ts), ("tchol", &tc)];
+        let per_row = u32_of(cols * ns * pp)?;
         let mut batch = Batch::new(gpu);
         let run = |batch: &mut Batch, e: usize, n: u32, va: u32, vb: u32, mode: u32| -> Result<(), BandPcgError> {
             let prm = PcgParams { n, va, vb, mode, ..base };
             batch.dispatch(&self.pipes[e], bytemuck::bytes_of(&prm), &bind, grid(gpu, n.div_ceil(WG)))?;
             Ok(())
         };
-        let (matvec, dotf, reduce, axpy, precond, direction) = (0, 1, 2, 3, 4, 5);
+        let (matvec, dotf, reduce, axpy, precond, direction, temporal) = (0, 1, 2, 3, 4, 5, 6);
         run(&mut batch, precond, quads, 0, 0, 0)?;
+        run(&mut batch, temporal, per_row, 0, 0, 0)?;
         run(&mut batch, dotf, per_frame, SLOT_R, SLOT_Z, 0)?;
         run(&mut batch, reduce, per_sys, 0, 0, MODE_START)?;
         run(&mut batch, direction, quads, 0, 0, 0)?;
@@ -504,6 +574,7 @@ impl BandPcg {
             run(&mut batch, reduce, per_sys, 0, 0, MODE_ALPHA)?;
             run(&mut batch, axpy, quads, 0, 0, 0)?;
             run(&mut batch, precond, quads, 0, 0, 0)?;
+            run(&mut batch, temporal, per_row, 0, 0, 0)?;
             run(&mut batch, dotf, per_frame, SLOT_R, SLOT_Z, 0)?;
             run(&mut batch, reduce, per_sys, 0, 0, MODE_BETA)?;
             run(&mut batch, direction, quads, 0, 0, 0)?;

@@ -33,8 +33,8 @@
 // Blocks are walked by index over several arrays at once (rows, columns, frames).
 #![allow(clippy::needless_range_loop)]
 
+use super::band_pcg::{BandSystem, Columns};
 use super::cpu::{ball_angle, cholesky_solve, normalize_quats, IkModel, LmError};
-use super::band_pcg::BandSystem;
 use super::{shared, Config, Solution, State, Targets};
 use crate::fk::{self, integrate, Params};
 use crate::mjcf::orient::quat_mul_wxyz;
@@ -48,8 +48,10 @@ use crate::mjcf::JointType;
 /// the cut-off labs use for gait, independent of the frame rate (30–240 Hz alike).
 pub const W_ACC_DEFAULT: f64 = 5e-7;
 
-/// Default PCG iterations per Gauss–Newton step of the GPU path (docs/fit.md, "GPU path").
-pub const PCG_ITERATIONS: usize = 60;
+/// Default PCG iterations per Gauss–Newton step of the GPU path (docs/fit.md, "GPU path"):
+/// measured on B3D-99 at 100 Hz (`ik/tests/temporal_gpu.rs`), 30 reach the CPU path's objective
+/// as closely as 60 at half the time.
+pub const PCG_ITERATIONS: usize = 30;
 
 /// With several windows: shared-parameter M-steps between window passes (so
 /// `WINDOW_ROUNDS + 1` passes over the windows).
@@ -480,17 +482,15 @@ impl Seq<'_> {
         }
         next
     }
-
 }
 
 /// Solutions of a batch of banded systems, per system `None` where it could not be solved (not
 /// SPD, not finite): the linear solve of a Gauss–Newton step, exact ([`cpu_band_solve`]) or the
 /// GPU's PCG (`super::temporal_gpu`).
-pub(crate) type BandSolve<'a> =
-    dyn FnMut(&[BandSystem]) -> Result<Vec<Option<Vec<Vec<Vec<f64>>>>>, TemporalError> + 'a;
+pub(crate) type BandSolve<'a> = dyn FnMut(&[BandSystem]) -> Result<Vec<Option<Columns>>, TemporalError> + 'a;
 
 /// The exact banded solve: the block-banded Cholesky of each system, every column.
-pub(crate) fn cpu_band_solve(systems: &[BandSystem]) -> Result<Vec<Option<Vec<Vec<Vec<f64>>>>>, TemporalError> {
+pub(crate) fn cpu_band_solve(systems: &[BandSystem]) -> Result<Vec<Option<Columns>>, TemporalError> {
     Ok(systems
         .iter()
         .map(|s| BandChol::new(&s.band, s.p).map(|f| s.rhs.iter().map(|b| f.solve(b)).collect()))
@@ -516,15 +516,7 @@ fn solve_lockstep(seqs: &[Seq], vars: Vec<Vars>, band: &mut BandSolve) -> Result
     let mut runs: Vec<Run> = seqs
         .iter()
         .zip(vars)
-        .map(|(s, v)| Run {
-            cost: s.cost(&v),
-            v,
-            lambda: s.opts.damping,
-            accepted: 0,
-            iter: 0,
-            n: None,
-            done: false,
-        })
+        .map(|(s, v)| Run { cost: s.cost(&v), v, lambda: s.opts.damping, accepted: 0, iter: 0, n: None, done: false })
         .collect();
     loop {
         for (s, r) in seqs.iter().zip(runs.iter_mut()) {
@@ -1163,7 +1155,12 @@ mod tests {
         (targets, start)
     }
 
-    pub(super) fn seq<'a>(ik: &'a IkModel, opts: &'a TemporalOptions, times: &'a [f64], targets: &'a [Targets]) -> Seq<'a> {
+    pub(super) fn seq<'a>(
+        ik: &'a IkModel,
+        opts: &'a TemporalOptions,
+        times: &'a [f64],
+        targets: &'a [Targets],
+    ) -> Seq<'a> {
         let (dofs, groups) = structure(ik);
         Seq { ik, opts, times, targets, used: targets.iter().map(used).collect(), dofs, groups, shared: true, fixed: 0 }
     }
@@ -1397,7 +1394,12 @@ mod gpu_tests {
                 eprintln!("{what}: {k} iterations, relative residual {r:.2e}");
                 if r <= 1e-4 {
                     let scale = exact.iter().flatten().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
-                    let err = x.iter().flatten().flatten().zip(exact.iter().flatten().flatten()).fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+                    let err = x
+                        .iter()
+                        .flatten()
+                        .flatten()
+                        .zip(exact.iter().flatten().flatten())
+                        .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
                     eprintln!("{what}: max |x − x_chol| = {err:.2e} of {scale:.2e}");
                     reached = Some(k);
                     break;
@@ -1421,7 +1423,10 @@ mod gpu_tests {
         let cpu = refine(&ik, &times, &targets, &start, &opts).unwrap();
         let g = refine_gpu(&pcg, &ik, &times, &targets, &start, &opts).unwrap();
         let rel = (g.cost_after - cpu.cost_after).abs() / cpu.cost_after;
-        eprintln!("chain: CPU {:.6e}, GPU {:.6e} (rel {rel:.1e}), {} vs {} steps", cpu.cost_after, g.cost_after, cpu.accepted, g.accepted);
+        eprintln!(
+            "chain: CPU {:.6e}, GPU {:.6e} (rel {rel:.1e}), {} vs {} steps",
+            cpu.cost_after, g.cost_after, cpu.accepted, g.accepted
+        );
         assert!(g.cost_after < g.cost_before);
         assert!(rel < 1e-3, "GPU objective {} vs CPU {}", g.cost_after, cpu.cost_after);
         // A second, shorter sequence batched with the first: each answer is its own.

@@ -5,7 +5,7 @@
 //! columns at once. An inexact step is only a worse trial: the f64 accept/reject keeps the
 //! objective monotone (docs/fit.md, "Temporal refinement", GPU path).
 
-use super::band_pcg::{BandPcg, BandSystem};
+use super::band_pcg::{BandPcg, BandSystem, Columns};
 use super::temporal::{refine_many_with, Refined, SeqProblem, TemporalError, TemporalOptions};
 use super::{IkModel, State, Targets};
 
@@ -15,8 +15,8 @@ fn gpu_band_solve(
     pcg: &BandPcg,
     iterations: usize,
     systems: &[BandSystem],
-) -> Result<Vec<Option<Vec<Vec<Vec<f64>>>>>, TemporalError> {
-    let mut out: Vec<Option<Vec<Vec<Vec<f64>>>>> = vec![None; systems.len()];
+) -> Result<Vec<Option<Columns>>, TemporalError> {
+    let mut out: Vec<Option<Columns>> = vec![None; systems.len()];
     let mut sizes: Vec<usize> = systems.iter().map(|s| s.p).collect();
     sizes.sort_unstable();
     sizes.dedup();
@@ -24,17 +24,7 @@ fn gpu_band_solve(
         let idx: Vec<usize> = (0..systems.len()).filter(|&i| systems[i].p == p).collect();
         let group: Vec<BandSystem> = idx.iter().map(|&i| systems[i].clone()).collect();
         let sols = pcg.solve(&group, iterations).map_err(|e| TemporalError::Gpu(e.to_string()))?;
-        for (&i, x) in idx.iter().zip(sols.iter().cloned()) {
-            if std::env::var("B3D_PCG_DEBUG").is_ok() {
-                let s = &systems[i];
-                let rr: Vec<String> = s.rhs.iter().zip(&x).map(|(b, xc)| {
-                    let ax = s.apply(xc);
-                    let r: f64 = ax.iter().flatten().zip(b.iter().flatten()).map(|(a, b)| (a - b).powi(2)).sum();
-                    let n: f64 = b.iter().flatten().map(|v| v * v).sum();
-                    format!("{:.1e}", (r / n.max(1e-300)).sqrt())
-                }).collect();
-                eprintln!("pcg residuals {}", rr.join(" "));
-            }
+        for (&i, x) in idx.iter().zip(sols) {
             out[i] = x.iter().flatten().flatten().all(|v| v.is_finite()).then_some(x);
         }
     }
