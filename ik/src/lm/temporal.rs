@@ -1429,6 +1429,15 @@ mod gpu_tests {
         );
         assert!(g.cost_after < g.cost_before);
         assert!(rel < 1e-3, "GPU objective {} vs CPU {}", g.cost_after, cpu.cost_after);
+        // In windows (each window's steps one PCG per round): the same objective as the CPU's.
+        let w = TemporalOptions { window: 14, overlap: 6, ..opts.clone() };
+        let (cw, gw) = (
+            refine(&ik, &times, &targets, &start, &w).unwrap(),
+            refine_gpu(&pcg, &ik, &times, &targets, &start, &w).unwrap(),
+        );
+        let relw = (gw.cost_after - cw.cost_after).abs() / cw.cost_after;
+        eprintln!("chain, windows of 14: CPU {:.6e}, GPU {:.6e} (rel {relw:.1e})", cw.cost_after, gw.cost_after);
+        assert!(relw < 1e-3, "windowed: GPU objective {} vs CPU {}", gw.cost_after, cw.cost_after);
         // A second, shorter sequence batched with the first: each answer is its own.
         let t2: Vec<f64> = (0..23).map(|i| i as f64 * 0.02).collect();
         let (tg2, st2) = problem(&ik, &t2);
