@@ -13,6 +13,7 @@ fn contracts() -> Vec<Contract> {
     let b = B3d99::get();
     let mut all = b3d_engine::ops::contracts();
     all.push(b3d_ik::fk::gpu::contract(&b.model, &b.scale));
+    all.push(b3d_ik::lm::band_pcg::contract());
     match b3d_ik::lm::gpu::contract(&IkModel::b3d99(), &Config::cold()) {
         Ok(c) => all.push(c),
         Err(e) => panic!("LM contract for B3D-99: {e}"),
