@@ -8,7 +8,8 @@
 //! length, so they run on the clip's first `B3D_TEMPORAL_PER_FRAME` (default 30) frames to keep
 //! the bench minutes long; compare them per frame (criterion's throughput). Schedules are the
 //! light ones of benches/fit.rs. Each sample is one whole fit or refinement; the GPU one ends
-//! with a device sync.
+//! with a device sync. On a software adapter `refine_gpu_300` takes minutes per sample: run
+//! `-- 'per_frame|refine_cpu'` there, or shorten the clip with `B3D_TEMPORAL_FRAMES`.
 
 mod common;
 

@@ -3,8 +3,10 @@
 //! "Temporal refinement").
 
 use super::{gaps, observe, targets, FitError, FitOptions, FitResult};
+#[cfg(not(target_arch = "wasm32"))]
 use crate::lm::band_pcg::BandPcg;
 use crate::lm::temporal::{refine, TemporalOptions};
+#[cfg(not(target_arch = "wasm32"))]
 use crate::lm::temporal_gpu::refine_gpu;
 use crate::lm::{shared, Targets};
 use crate::markers::MarkerTrajectory;
@@ -66,6 +68,7 @@ pub fn apply(
 
 /// [`apply`] with the refinement's banded solves on the GPU ([`refine_gpu`], f32 PCG of
 /// `topts.pcg_iterations` iterations per step; docs/fit.md, "GPU path").
+#[cfg(not(target_arch = "wasm32"))]
 pub fn apply_gpu(
     pcg: &BandPcg,
     result: &mut FitResult,

@@ -17,6 +17,9 @@
 //! positive, stops moving (α = β = 0) instead of dividing by round-off. See docs/fit.md
 //! ("Temporal refinement", GPU path).
 
+// The browser build keeps the systems and the CPU reference (the refinement shares them); the
+// device solve, with its blocking read-backs, is native only.
+#![cfg_attr(target_arch = "wasm32", allow(dead_code, unused_imports))]
 // Blocks are walked by index over several arrays at once (rows, columns, frames).
 #![allow(clippy::needless_range_loop)]
 
@@ -406,6 +409,8 @@ impl BandPcg {
     /// share p; their frame and column counts may differ. The batch is split into submissions
     /// whose arrays fit one storage binding each; a system that alone does not fit is refused
     /// ([`BandPcgError::TooLarge`]).
+    // Blocking read-backs: native only (the browser build has no synchronous map).
+    #[cfg(not(target_arch = "wasm32"))]
     pub fn solve(&self, systems: &[BandSystem], iterations: usize) -> Result<Vec<Columns>, BandPcgError> {
         let Some(p) = systems.first().map(|s| s.p) else { return Ok(Vec::new()) };
         for (i, s) in systems.iter().enumerate() {
@@ -450,6 +455,8 @@ impl BandPcg {
         Ok(out)
     }
 
+    // Blocking read-backs: native only (the browser build has no synchronous map).
+    #[cfg(not(target_arch = "wasm32"))]
     fn solve_group(
         &self,
         systems: &[BandSystem],

@@ -23,6 +23,7 @@ pub mod gpu;
 pub mod prior;
 pub mod shared;
 pub mod temporal;
+#[cfg(not(target_arch = "wasm32"))]
 pub mod temporal_gpu;
 
 pub use cpu::{solve, IkModel, LmError};
