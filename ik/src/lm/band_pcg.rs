@@ -283,20 +283,7 @@ impl BandSystem {
 
 /// Inverse of the n × n SPD `a` (lower triangle read) via Cholesky; `None` if not SPD.
 fn spd_inverse(a: &[f64], n: usize) -> Option<Vec<f64>> {
-    let mut l = vec![0.0; n * n];
-    for i in 0..n {
-        for j in 0..=i {
-            let s = a[i * n + j] - (0..j).map(|k| l[i * n + k] * l[j * n + k]).sum::<f64>();
-            if i == j {
-                if s <= 0.0 || !s.is_finite() {
-                    return None;
-                }
-                l[i * n + i] = s.sqrt();
-            } else {
-                l[i * n + j] = s / l[j * n + j];
-            }
-        }
-    }
+    let l = crate::lm::cpu::cholesky(a, n)?;
     let mut inv = vec![0.0; n * n];
     for c in 0..n {
         let mut y = vec![0.0; n];

@@ -127,9 +127,10 @@ impl IkModel {
     }
 }
 
-/// Dense Cholesky solve of the SPD system `a x = b` (n × n, row-major); `None` when `a` is not
-/// positive definite.
-pub fn cholesky_solve(a: &[f64], b: &[f64], n: usize) -> Option<Vec<f64>> {
+/// Dense Cholesky factor L (lower, row-major, `a = L Lᵀ`) of the n × n SPD `a` (its lower
+/// triangle read); `None` when `a` is not positive definite. The LM, the sequence refinement's
+/// blocks and the band PCG's preconditioner share it.
+pub fn cholesky(a: &[f64], n: usize) -> Option<Vec<f64>> {
     let mut l = vec![0.0; n * n];
     for i in 0..n {
         for j in 0..=i {
@@ -147,6 +148,13 @@ pub fn cholesky_solve(a: &[f64], b: &[f64], n: usize) -> Option<Vec<f64>> {
             }
         }
     }
+    Some(l)
+}
+
+/// Dense Cholesky solve of the SPD system `a x = b` (n × n, row-major); `None` when `a` is not
+/// positive definite.
+pub fn cholesky_solve(a: &[f64], b: &[f64], n: usize) -> Option<Vec<f64>> {
+    let l = cholesky(a, n)?;
     let mut y = vec![0.0; n];
     for i in 0..n {
         let mut s = b[i];
@@ -425,8 +433,8 @@ pub fn normalize_quats(m: &Model, qpos: &mut [f64]) {
     }
 }
 
-/// Solve one problem from `start` with the staged schedule of `cfg`.
-pub fn solve(ik: &IkModel, cfg: &Config, targets: &Targets, start: &State) -> Result<Solution, LmError> {
+/// The lengths of one problem's targets and start against `ik`, and the start's finiteness.
+pub(crate) fn check_problem(ik: &IkModel, targets: &Targets, start: &State) -> Result<(), LmError> {
     let m = &ik.model;
     let nm = ik.nmarkers();
     let checks = [
@@ -446,6 +454,14 @@ pub fn solve(ik: &IkModel, cfg: &Config, targets: &Targets, start: &State) -> Re
             return Err(LmError::NotFinite { what, index });
         }
     }
+    Ok(())
+}
+
+/// Solve one problem from `start` with the staged schedule of `cfg`.
+pub fn solve(ik: &IkModel, cfg: &Config, targets: &Targets, start: &State) -> Result<Solution, LmError> {
+    check_problem(ik, targets, start)?;
+    let m = &ik.model;
+    let nm = ik.nmarkers();
     let used: Vec<usize> = (0..nm)
         .filter(|&k| {
             targets.weights[k] > 0.0

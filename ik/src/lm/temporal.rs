@@ -658,25 +658,6 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
     ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7])) + tail
 }
 
-/// Dense Cholesky factor (lower, row-major) of the n × n SPD `a`; `None` if not SPD.
-fn chol(a: &[f64], n: usize) -> Option<Vec<f64>> {
-    let mut l = vec![0.0; n * n];
-    for i in 0..n {
-        for j in 0..=i {
-            let s = a[i * n + j] - dot(&l[i * n..i * n + j], &l[j * n..j * n + j]);
-            if i == j {
-                if s <= 0.0 || !s.is_finite() {
-                    return None;
-                }
-                l[i * n + i] = s.sqrt();
-            } else {
-                l[i * n + j] = s / l[j * n + j];
-            }
-        }
-    }
-    Some(l)
-}
-
 /// The factor of a block-banded SPD matrix (block bandwidth 2), same layout as its blocks.
 struct BandChol {
     p: usize,
@@ -722,7 +703,7 @@ impl BandChol {
                     }
                 }
             }
-            row[0] = chol(&mm, p)?;
+            row[0] = super::cpu::cholesky(&mm, p)?;
             l.push(row);
         }
         Some(BandChol { p, l })
@@ -864,26 +845,8 @@ fn check(
             opts.overlap, opts.window
         )));
     }
-    let m = &ik.model;
-    let nm = ik.nmarkers();
     for (t, s) in targets.iter().zip(start) {
-        let checks = [
-            ("target positions", t.positions.len(), nm),
-            ("target weights", t.weights.len(), nm),
-            ("qpos", s.qpos.len(), m.nq),
-            ("scale deltas", s.delta.len(), ik.scale.ngroups()),
-            ("offsets", s.offsets.len(), 3 * m.sites.len()),
-        ];
-        for (what, got, expected) in checks {
-            if got != expected {
-                return Err(LmError::Length { what, expected, got }.into());
-            }
-        }
-        for (what, v) in [("qpos", &s.qpos), ("delta", &s.delta), ("offsets", &s.offsets)] {
-            if let Some(index) = v.iter().position(|x| !x.is_finite()) {
-                return Err(LmError::NotFinite { what, index }.into());
-            }
-        }
+        super::cpu::check_problem(ik, t, s)?;
     }
     Ok(())
 }
