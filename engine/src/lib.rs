@@ -7,6 +7,7 @@
 
 #![cfg_attr(not(test), warn(clippy::unwrap_used))]
 
+pub mod autodiff;
 pub mod batch;
 pub mod contract;
 pub mod dump;

@@ -55,6 +55,8 @@ pub enum Binary {
     Mul,
     /// SiLU(x) · y (the SwiGLU gate).
     SwiGlu,
+    /// x where y > 0, else 0: ReLU's backward (x = ∂L/∂out, y = the ReLU's output).
+    ReluGrad,
 }
 
 impl Unary {
@@ -74,6 +76,7 @@ impl Binary {
             Binary::Add => "x + y",
             Binary::Mul => "x * y",
             Binary::SwiGlu => "silu(x) * y",
+            Binary::ReluGrad => "select(0.0, x, y > 0.0)",
         }
     }
 }
@@ -82,7 +85,7 @@ impl Binary {
 pub(crate) fn contract() -> Contract {
     let unary = [Unary::Gelu, Unary::Silu, Unary::Relu, Unary::Scale { alpha: 1.0, beta: 0.0 }];
     let mut builds: Vec<crate::registry::Defines> = unary.iter().map(|op| vec![("EXPR", op.expr().into())]).collect();
-    for op in [Binary::Add, Binary::Mul, Binary::SwiGlu] {
+    for op in [Binary::Add, Binary::Mul, Binary::SwiGlu, Binary::ReluGrad] {
         builds.push(vec![("BINARY", "1".into()), ("EXPR", op.expr().into())]);
     }
     Contract { kernel: KERNEL, entries: vec!["main"], builds, structs: vec![Params::layout()] }
@@ -255,6 +258,13 @@ pub mod cpu {
                     Binary::Add => a + b,
                     Binary::Mul => a * b,
                     Binary::SwiGlu => silu(a) * b,
+                    Binary::ReluGrad => {
+                        if b > 0.0 {
+                            a
+                        } else {
+                            0.0
+                        }
+                    }
                 }
             })
             .collect()
@@ -305,7 +315,7 @@ mod tests {
             let y = rng.vec(cols, -3.0, 3.0);
             let tx = Tensor::from_f32(&gpu, &[rows, cols], &x).unwrap();
             let ty = Tensor::from_f32(&gpu, &[cols], &y).unwrap();
-            for op in [Binary::Add, Binary::Mul] {
+            for op in [Binary::Add, Binary::Mul, Binary::ReluGrad] {
                 let mut b = Batch::new(&gpu);
                 let o = binary(&mut b, &tx, &ty, op).unwrap();
                 b.submit();

@@ -1,10 +1,12 @@
 //! The kernels: one module per op family, each with its dispatch, CPU reference and tests.
 
+pub mod adam;
 pub mod attention;
 pub mod conv;
 pub mod elementwise;
 pub mod grid_sample;
 pub mod layout;
+pub mod linear_grad;
 pub mod matmul;
 pub mod norm;
 pub mod peak;
@@ -22,11 +24,13 @@ pub use rope::{rope, rope_tables, HeadView};
 /// The contracts of every engine kernel, for the contract test (`tests/contracts.rs`).
 pub fn contracts() -> Vec<crate::contract::Contract> {
     vec![
+        adam::contract(),
         attention::contract(),
         conv::contract(),
         elementwise::contract(),
         grid_sample::contract(),
         layout::contract(),
+        linear_grad::contract(),
         matmul::contract(),
         norm::contract(),
         peak::contract(),
