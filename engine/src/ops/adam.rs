@@ -42,13 +42,17 @@ crate::gpu_struct! {
 /// Partial sums one `total` pass adds (its loop stays far below llvmpipe's 65 535 iterations).
 const MAX_PARTIALS: usize = 16_384;
 
-pub(crate) fn contract() -> Contract {
-    Contract {
-        kernel: KERNEL,
-        entries: vec!["main", "partial", "total"],
-        builds: vec![vec![], vec![("SUMSQ", "1".into())], vec![("TOTAL", "1".into())]],
-        structs: vec![Params::layout()],
-    }
+/// One contract per build: each build has its own entry point.
+pub(crate) fn contracts() -> Vec<Contract> {
+    [("main", vec![]), ("partial", vec![("SUMSQ", "1".into())]), ("total", vec![("TOTAL", "1".into())])]
+        .into_iter()
+        .map(|(entry, defines)| Contract {
+            kernel: KERNEL,
+            entries: vec![entry],
+            builds: vec![defines],
+            structs: vec![Params::layout()],
+        })
+        .collect()
 }
 
 /// Adam's constants.

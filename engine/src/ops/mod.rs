@@ -23,8 +23,7 @@ pub use rope::{rope, rope_tables, HeadView};
 
 /// The contracts of every engine kernel, for the contract test (`tests/contracts.rs`).
 pub fn contracts() -> Vec<crate::contract::Contract> {
-    vec![
-        adam::contract(),
+    let mut all = vec![
         attention::contract(),
         conv::contract(),
         elementwise::contract(),
@@ -35,7 +34,9 @@ pub fn contracts() -> Vec<crate::contract::Contract> {
         norm::contract(),
         peak::contract(),
         rope::contract(),
-    ]
+    ];
+    all.extend(adam::contracts());
+    all
 }
 
 /// Shared WGSL activation functions (erf, GELU, SiLU, ReLU).
