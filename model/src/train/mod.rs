@@ -229,6 +229,7 @@ pub struct Trainer {
     cursor: usize,
     rows: usize,
     solvers: Option<(GpuSolver, GpuSolver)>,
+    site_marker: Vec<usize>,
 }
 
 fn linears(w: &HeadWeights) -> Vec<(String, &Linear)> {
@@ -251,12 +252,18 @@ impl Trainer {
         let ik = IkModel::b3d99();
         let layout = NetLayout::of(&ik.model);
         let lm = LossModel::new(&ik, &layout)?;
-        // The head's offsets are per marker and FK's per site: B3D-99 has one site per marker,
-        // in marker order, so the head's rows go to FK unchanged.
-        if lm.nsite != lm.nm() || lm.marker_sites.iter().enumerate().any(|(k, &s)| k != s) {
+        // The head's offsets are per marker and FK's per site: every B3D-99 site is one marker's
+        // (a permutation), so each step gathers the head's rows into site order.
+        let mut site_marker = vec![usize::MAX; lm.nsite];
+        for (k, &s) in lm.marker_sites.iter().enumerate() {
+            if s < lm.nsite {
+                site_marker[s] = k;
+            }
+        }
+        if lm.nsite != lm.nm() || site_marker.contains(&usize::MAX) {
             return Err(TrainError::Config {
                 what: "model",
-                detail: format!("{} markers on {} sites not in marker order", lm.nm(), lm.nsite),
+                detail: format!("{} markers do not cover the {} sites one to one", lm.nm(), lm.nsite),
             });
         }
         let gm = Arc::new(GpuModel::new(gpu, &ik.model, &ik.scale)?);
@@ -299,6 +306,7 @@ impl Trainer {
             cursor: 0,
             rows,
             solvers,
+            site_marker,
         };
         t.reshuffle();
         Ok(t)
@@ -347,6 +355,16 @@ impl Trainer {
             Tensor::from_f32(&self.gpu, &[rows.len(), d], &tok)?,
             Tensor::from_f32(&self.gpu, &[rows.len(), MHR_POSE], &mp)?,
         ))
+    }
+
+    /// The head's per-marker offsets `[B, 3nm]` as FK's per-site offsets `[B, nsite, 3]`.
+    fn site_offsets(&self, batch: &mut Batch, offsets: &Tensor) -> Result<Tensor, TrainError> {
+        let b = offsets.dim(0);
+        let (nm, ns) = (self.lm.nm(), self.lm.nsite);
+        let idx: Vec<u32> = (0..b).flat_map(|i| self.site_marker.iter().map(move |&k| (i * nm + k) as u32)).collect();
+        let idx = Tensor::from_u32(&self.gpu, &[b * ns], &idx)?;
+        let rows = ops::gather_rows(batch, &offsets.reshape(&[b * nm, 3])?, &idx)?;
+        Ok(rows.reshape(&[b, ns, 3])?)
     }
 
     /// The head's forward on the tape (parameters as leaves), qpos locked as inference does.
@@ -473,7 +491,7 @@ impl Trainer {
         let w = self.cfg.loss_weights();
         let Forward { mut tape, net, scale, offsets, qpos, params } = fw;
         let b = qpos.dim(0);
-        let off_sites = tape.value(offsets).reshape(&[b, self.lm.nsite, 3])?;
+        let off_sites = self.site_offsets(batch, tape.value(offsets))?;
         let delta = tape.value(scale).clone();
         let inp = fkgpu::Inputs { qpos: &qpos, delta: Some(&delta), offsets: Some(&off_sites) };
         let fk = fkgpu::forward(batch, &self.gm, &inp)?;
@@ -620,8 +638,7 @@ impl Trainer {
             let (tok, mp) = self.upload_rows(data, chunk)?;
             let mut batch = Batch::new(&self.gpu);
             let fw = self.forward(&mut batch, tok, mp)?;
-            let b = chunk.len();
-            let off = fw.tape.value(fw.offsets).reshape(&[b, self.lm.nsite, 3])?;
+            let off = self.site_offsets(&mut batch, fw.tape.value(fw.offsets))?;
             let inp = fkgpu::Inputs { qpos: &fw.qpos, delta: Some(fw.tape.value(fw.scale)), offsets: Some(&off) };
             let fk = fkgpu::forward(&mut batch, &self.gm, &inp)?;
             batch.submit();
