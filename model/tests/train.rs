@@ -8,7 +8,7 @@ use b3d_engine::testing::gpu;
 use b3d_ik::fk;
 use b3d_ik::lm::cpu::IkModel;
 use b3d_ik::lm::State;
-use b3d_model::biomech_head::{HeadConfig, HeadWeights, Linear, NetLayout, BlockKind, MHR_POSE};
+use b3d_model::biomech_head::{BlockKind, HeadConfig, HeadWeights, Linear, NetLayout, MHR_POSE};
 use b3d_model::train::distill::{cpu as dcpu, LossModel, NTERMS};
 use b3d_model::train::{synthetic, DistillSet, IkSolver, LossWeights, TrainConfig, Trainer};
 
@@ -183,7 +183,9 @@ fn full_loss_gradient_matches_central_differences_for_every_parameter_of_a_tiny_
             *at(&mut p, name, i) = v + h;
             *at(&mut m, name, i) = v - h;
             let dh = f64::from(v + h) - f64::from(v - h);
-            let fd = (reference_loss(&p, &syn.set, &rows, &labels, &w) - reference_loss(&m, &syn.set, &rows, &labels, &w)) / dh;
+            let fd = (reference_loss(&p, &syn.set, &rows, &labels, &w)
+                - reference_loss(&m, &syn.set, &rows, &labels, &w))
+                / dh;
             scale = scale.max(fd.abs());
             fds.push(fd);
         }
@@ -203,4 +205,207 @@ fn full_loss_gradient_matches_central_differences_for_every_parameter_of_a_tiny_
         checked += g.len();
     }
     assert!(checked > 3000, "only {checked} parameters checked");
+}
+
+/// A CI-sized run's settings: a small head, a short schedule, the CPU LM with few iterations
+/// (the GPU LM's first compile on a software adapter takes minutes; docs/train.md#tests).
+fn ci_config(no_ik: bool) -> TrainConfig {
+    TrainConfig {
+        steps: 200,
+        lr: 3e-3,
+        warmup: 20,
+        floor: 1e-2,
+        cold_warm_step: 150,
+        cold_iterations: [8, 8, 8],
+        warm_iterations: [8, 8, 8],
+        no_ik,
+        solver: IkSolver::Cpu,
+        ..TrainConfig::paper(200)
+    }
+}
+
+struct Run {
+    before: f64,
+    after: f64,
+    angles: f64,
+    early_ratio: f64,
+    late_ratio: f64,
+}
+
+/// Mean absolute error (degrees) of the unlocked hinge coordinates against the truth.
+fn hinge_error(pred: &[State], truth: &[State]) -> f64 {
+    let ik = IkModel::b3d99();
+    let hinges: Vec<usize> = ik
+        .model
+        .joints
+        .iter()
+        .filter(|j| j.kind == b3d_ik::mjcf::JointType::Hinge && !ik.locked_dofs.contains(&j.dof_adr))
+        .map(|j| j.qpos_adr)
+        .collect();
+    let mut s = 0.0;
+    for (p, t) in pred.iter().zip(truth) {
+        s += hinges.iter().map(|&a| (p.qpos[a] - t.qpos[a]).abs()).sum::<f64>();
+    }
+    (s / (hinges.len() * pred.len()) as f64).to_degrees()
+}
+
+fn run(no_ik: bool, train: &DistillSet, held: &DistillSet, truth: &[State]) -> Run {
+    let (_g, gpu) = gpu();
+    let cfg = ci_config(no_ik);
+    let head = HeadWeights::random(HeadConfig { token: train.token_width, hidden: 128 }, cfg.seed);
+    let mut t = Trainer::new(&gpu, &head, cfg.clone(), train.n).unwrap();
+    let before = t.marker_rms(held).unwrap();
+    let mut logs = Vec::new();
+    let t0 = std::time::Instant::now();
+    for i in 0..cfg.steps {
+        logs.push(t.step(train).unwrap());
+        if std::env::var_os("B3D_TRAIN_LOG").is_some() && i % 20 == 19 {
+            let l = &logs[i as usize];
+            let p = t.predict(held).unwrap();
+            let root: f64 = p
+                .iter()
+                .zip(truth)
+                .map(|(a, b)| {
+                    ((a.qpos[0] - b.qpos[0]).powi(2)
+                        + (a.qpos[1] - b.qpos[1]).powi(2)
+                        + (a.qpos[2] - b.qpos[2]).powi(2))
+                    .sqrt()
+                })
+                .sum::<f64>()
+                / p.len() as f64;
+            let rq: f64 = p
+                .iter()
+                .zip(truth)
+                .map(|(a, b)| {
+                    let d: f64 = (3..7).map(|k| a.qpos[k] * b.qpos[k]).sum();
+                    2.0 * d.abs().min(1.0).acos()
+                })
+                .sum::<f64>()
+                / p.len() as f64;
+            eprintln!("step {} loss {:.4} head {:.1} mm ik {:.1} mm terms {:?} | held root {:.1} mm {:.1} deg hinge {:.2} deg", l.step, l.loss, 1e3*l.head_rms, 1e3*l.ik_rms, l.terms.map(|v| (v*1e4).round()/1e4), 1e3*root, rq.to_degrees(), hinge_error(&p, truth));
+        }
+    }
+    let after = t.marker_rms(held).unwrap();
+    let angles = hinge_error(&t.predict(held).unwrap(), truth);
+    let mean_ratio = |l: &[b3d_model::train::StepLog]| l.iter().map(|x| x.ratio()).sum::<f64>() / l.len() as f64;
+    let n = logs.len();
+    eprintln!(
+        "no_ik={no_ik}: held-out marker RMS {:.1} → {:.1} mm, hinge error {angles:.2}° in {:.1} s; last loss {:.4}, ik {:.1} mm",
+        1e3 * before,
+        1e3 * after,
+        t0.elapsed().as_secs_f64(),
+        logs[n - 1].loss,
+        1e3 * logs[n - 1].ik_rms
+    );
+    Run { before, after, angles, early_ratio: mean_ratio(&logs[..10]), late_ratio: mean_ratio(&logs[n - 20..]) }
+}
+
+#[test]
+fn distillation_drives_the_held_out_marker_error_down_and_the_spin_off_ablation_ends_worse() {
+    let ik = IkModel::b3d99();
+    let syn = synthetic(&ik, 576, 32, 1.0, 0.005, 12).unwrap();
+    let train = syn.set.subset(&(0..512).collect::<Vec<_>>());
+    let held = syn.set.subset(&(512..576).collect::<Vec<_>>());
+    let truth = &syn.truth[512..576];
+    let spin = run(false, &train, &held, truth);
+    eprintln!("head-to-IK ratio {:.2} (first 10 steps) → {:.2} (last 20)", spin.early_ratio, spin.late_ratio);
+    assert!(spin.after * 5.0 <= spin.before, "held-out marker RMS {} → {} m: less than 5×", spin.before, spin.after);
+    assert!(spin.late_ratio < spin.early_ratio / 3.0, "head-to-IK ratio {} → {}", spin.early_ratio, spin.late_ratio);
+    let off = run(true, &train, &held, truth);
+    assert!(
+        off.angles > 1.2 * spin.angles,
+        "the SPIN-off ablation's held-out hinge error is {:.2}°, the full loss's {:.2}°",
+        off.angles,
+        spin.angles
+    );
+}
+
+#[test]
+fn resume_reproduces_the_next_step_bit_for_bit() {
+    let (_g, gpu) = gpu();
+    let ik = IkModel::b3d99();
+    let syn = synthetic(&ik, 24, 8, 1.0, 0.005, 3).unwrap();
+    let cfg = TrainConfig {
+        batch: 4,
+        cold_warm_step: 2,
+        cold_iterations: [3, 3, 3],
+        warm_iterations: [2, 2, 2],
+        adam: b3d_engine::ops::adam::AdamConfig { max_norm: Some(1.0), ..Default::default() },
+        ..ci_config(false)
+    };
+    let head = HeadWeights::random(HeadConfig { token: 8, hidden: 16 }, 1);
+    let dir = tempdir();
+    let ckpt = dir.join("checkpoint.safetensors");
+    let mut a = Trainer::new(&gpu, &head, cfg.clone(), syn.set.n).unwrap();
+    for _ in 0..3 {
+        a.step(&syn.set).unwrap();
+    }
+    a.save_checkpoint(&ckpt).unwrap();
+    let next: Vec<_> = (0..2).map(|_| a.step(&syn.set).unwrap()).collect();
+    let mut b = Trainer::resume(&gpu, &ckpt, cfg.clone(), syn.set.n).unwrap();
+    assert_eq!(b.step_count(), 3);
+    for want in &next {
+        let got = b.step(&syn.set).unwrap();
+        assert!(want.warm, "the resumed steps should run the warm LM");
+        assert_eq!(got.loss.to_bits(), want.loss.to_bits(), "step {}: {} vs {}", want.step, got.loss, want.loss);
+        assert_eq!(got.terms.map(f64::to_bits), want.terms.map(f64::to_bits));
+    }
+    assert_eq!(a.weights().unwrap(), b.weights().unwrap(), "the heads differ after the resumed steps");
+    // Other settings, another data size, a damaged file: refused by name.
+    let other = TrainConfig { seed: 7, ..cfg.clone() };
+    let e = Trainer::resume(&gpu, &ckpt, other, syn.set.n).err().unwrap().to_string();
+    assert!(e.contains("checkpoint.safetensors") && e.contains("other settings"), "{e}");
+    let e = Trainer::resume(&gpu, &ckpt, cfg.clone(), 10).err().unwrap().to_string();
+    assert!(e.contains("24 data rows"), "{e}");
+    let bytes = std::fs::read(&ckpt).unwrap();
+    let cut = dir.join("cut.safetensors");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let e = Trainer::resume(&gpu, &cut, cfg, syn.set.n).err().unwrap().to_string();
+    assert!(e.contains("cut.safetensors"), "{e}");
+}
+
+#[test]
+fn bad_rows_and_settings_are_refused_by_name() {
+    let ik = IkModel::b3d99();
+    let mut set = synthetic(&ik, 4, 8, 1.0, 0.0, 2).unwrap().set;
+    let nm = ik.nmarkers();
+    set.check(nm).unwrap();
+    let mut nan = set.clone();
+    nan.pose_token[2 * 8 + 5] = f32::NAN;
+    let e = nan.check(nm).unwrap_err().to_string();
+    assert!(e.contains("pose_token") && e.contains("row 2") && e.contains("element 5"), "{e}");
+    let mut missing = set.clone();
+    missing.targets[3 * (nm + 4)] = f32::NAN;
+    let e = missing.check(nm).unwrap_err().to_string();
+    assert!(e.contains("row 1") && e.contains("marker 4"), "{e}");
+    missing.target_weight[nm + 4] = 0.0;
+    missing.check(nm).unwrap();
+    let mut short = set.clone();
+    short.mhr_pose.pop();
+    assert!(short.check(nm).unwrap_err().to_string().contains("mhr_pose"));
+    let (_g, gpu) = gpu();
+    let head = HeadWeights::random(HeadConfig { token: 8, hidden: 4 }, 1);
+    for (cfg, what) in [
+        (TrainConfig { batch: 0, ..tiny_config() }, "batch"),
+        (TrainConfig { lr: f64::NAN, ..tiny_config() }, "lr"),
+        (TrainConfig { floor: 2.0, ..tiny_config() }, "floor"),
+    ] {
+        let e = Trainer::new(&gpu, &head, cfg, 4).err().unwrap().to_string();
+        assert!(e.contains(what), "{e}");
+    }
+    // A head for other token widths.
+    let mut t =
+        Trainer::new(&gpu, &HeadWeights::random(HeadConfig { token: 6, hidden: 4 }, 1), tiny_config(), 4).unwrap();
+    let e = t.step(&set).unwrap_err().to_string();
+    assert!(e.contains("8 wide") && e.contains("reads 6"), "{e}");
+}
+
+fn tempdir() -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("b3d-train-{}-{}", std::process::id(), rand_suffix()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn rand_suffix() -> u64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos() as u64
 }

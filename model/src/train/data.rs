@@ -99,7 +99,8 @@ pub struct Synthetic {
 /// B3D-99 in gait poses (random phase, heading within ±`yaw` rad, position within ±0.3 m), one
 /// scale set per subject of 8 rows, markers from FK plus `noise` metres of noise as targets, and
 /// as "pose token" a fixed random encoding of the pose: `tanh(P·f)` of the network-space pose
-/// and scale features `f` (`P` drawn from `seed`), with `mhr_pose` a second random projection.
+/// and scale features `f` (positions ×3, deltas ×20; `P` drawn from `seed`), with `mhr_pose` a
+/// second random projection.
 pub fn synthetic(
     ik: &IkModel,
     n: usize,
@@ -146,8 +147,13 @@ pub fn synthetic(
         let state = State { qpos, delta: delta.clone(), offsets: vec![0.0; 3 * ik.model.sites.len()] };
         let t = b3d_ik::lm::Targets::synthetic(ik, &state, noise, &mut rng)
             .map_err(|e| TrainError::Data(format!("synthetic row {r}: {e}")))?;
+        // Features of comparable spread: positions (±0.3 m) and deltas (±0.05) are scaled up to
+        // the ±1 of the 6D entries and angles, so that no part of the pose is drowned.
         let mut f = layout.to_net(&state.qpos);
-        f.extend(state.delta.iter().map(|&d| 10.0 * d as f32));
+        if let Some(root) = layout.blocks.iter().find(|b| b.kind == crate::biomech_head::BlockKind::Free) {
+            f[root.net..root.net + 3].iter_mut().for_each(|v| *v *= 3.0);
+        }
+        f.extend(state.delta.iter().map(|&d| 20.0 * d as f32));
         for row in p.chunks_exact(nf) {
             set.pose_token.push(row.iter().zip(&f).map(|(a, b)| a * b).sum::<f32>().tanh());
         }

@@ -662,6 +662,29 @@ impl Trainer {
         Ok((se / wsum.max(1e-300)).sqrt())
     }
 
+    /// The head's prediction for every row of `data` as B3D-99 states (locked coordinates
+    /// held, quaternions normalised, offsets per site).
+    pub fn predict(&self, data: &DistillSet) -> Result<Vec<State>, TrainError> {
+        let (nq, ng, nm) = (self.lm.nq, self.lm.ng, self.lm.nm());
+        let mut out = Vec::with_capacity(data.n);
+        for chunk in (0..data.n).collect::<Vec<_>>().chunks(256) {
+            let (tok, mp) = self.upload_rows(data, chunk)?;
+            let mut batch = Batch::new(&self.gpu);
+            let fw = self.forward(&mut batch, tok, mp)?;
+            batch.submit();
+            let (q, d, o) =
+                (fw.qpos.read_f32()?, fw.tape.value(fw.scale).read_f32()?, fw.tape.value(fw.offsets).read_f32()?);
+            for i in 0..chunk.len() {
+                out.push(self.state_of(
+                    &q[i * nq..(i + 1) * nq],
+                    &d[i * ng..(i + 1) * ng],
+                    &o[i * 3 * nm..(i + 1) * 3 * nm],
+                ));
+            }
+        }
+        Ok(out)
+    }
+
     /// The head's current weights, read back.
     pub fn weights(&self) -> Result<HeadWeights, TrainError> {
         let mut vals = Vec::with_capacity(self.params.len());
