@@ -12,4 +12,5 @@ pub mod dinov3;
 pub mod marker_map;
 pub mod mhr;
 pub mod sam3d;
+pub mod shards;
 pub mod weights;
