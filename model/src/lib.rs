@@ -9,6 +9,7 @@
 pub use b3d_engine as engine;
 pub mod biomech_head;
 pub mod dinov3;
+pub mod em;
 pub mod marker_map;
 pub mod mhr;
 pub mod sam3d;
