@@ -9,24 +9,9 @@ use b3d_ik::mjcf::JointType;
 use super::TrainError;
 use crate::biomech_head::{NetLayout, MHR_POSE};
 
-/// Rows of distillation data in memory: inputs of the head and the MHR marker targets.
-#[derive(Clone, Debug, PartialEq)]
-pub struct DistillSet {
-    /// Pose-token width `D`.
-    pub token_width: usize,
-    /// Rows.
-    pub n: usize,
-    /// `[n, D]`.
-    pub pose_token: Vec<f32>,
-    /// `[n, 136]`.
-    pub mhr_pose: Vec<f32>,
-    /// `[n, nm, 3]` marker targets (metres; NaN where missing).
-    pub targets: Vec<f32>,
-    /// `[n, nm]` marker weights (0 = unused).
-    pub target_weight: Vec<f32>,
-    /// `[n]` subject of each row (EM; −1 = unknown).
-    pub subject: Vec<i64>,
-}
+/// Rows of distillation data in memory: the shard layout (docs/train_data.md), inputs of the
+/// head and the MHR marker targets.
+pub type DistillSet = crate::shards::Shard;
 
 impl DistillSet {
     /// Markers per row.
