@@ -224,6 +224,105 @@ pub fn series_panels(
     render(w, h, fmt, &|root| draw!(root), &|root| draw!(root))
 }
 
+/// Three significant digits, without an exponent for everyday magnitudes.
+fn sig3(x: f64) -> String {
+    let a = x.abs();
+    match a {
+        _ if a == 0.0 || !a.is_finite() => format!("{x}"),
+        _ if !(1e-3..1e5).contains(&a) => format!("{x:.2e}"),
+        _ if a >= 100.0 => format!("{x:.0}"),
+        _ if a >= 10.0 => format!("{x:.1}"),
+        _ if a >= 1.0 => format!("{x:.2}"),
+        _ => format!("{x:.3}"),
+    }
+}
+
+/// One panel of [`step_panels`]: title, y unit, log-scale y, and named series (NaN = hole).
+pub type StepPanel<'a> = (&'a str, &'a str, bool, Vec<(&'a str, &'a [f64])>);
+
+const SERIES: [RGBColor; 4] =
+    [RGBColor(200, 60, 45), RGBColor(33, 102, 172), RGBColor(40, 40, 40), RGBColor(90, 160, 60)];
+
+/// Training dynamics over optimiser steps (docs/plots.md#training): one panel per quantity with
+/// its series, an optional dashed vertical line at `switch` (the cold → warm LM start).
+pub fn step_panels(
+    title: &str,
+    steps: &[f64],
+    panels: &[StepPanel],
+    switch: Option<f64>,
+    fmt: Format,
+) -> Result<Vec<u8>, ChartError> {
+    let shown = &panels[..panels.len().min(MAX_PANELS)];
+    let (w, ph) = (900u32, 220u32);
+    let h = 50 + ph * shown.len().max(1) as u32;
+    macro_rules! draw {
+        ($root:expr) => {{
+            let root = $root;
+            root.fill(&WHITE).map_err(err)?;
+            let (head, body) = root.split_vertically(50);
+            head.draw_text(title, &(FAMILY, 20).into_font().color(&BLACK), (70, 14)).map_err(err)?;
+            let Some((s0, s1)) = range(steps.iter().copied(), 0.5) else { return Ok(()) };
+            let areas = body.split_evenly((shown.len().max(1), 1));
+            for (k, ((name, unit, log, series), area)) in shown.iter().zip(&areas).enumerate() {
+                // A log axis plots log10 of the positive values; its ticks name the powers.
+                let tr = |v: f64| {
+                    if *log {
+                        if v > 0.0 {
+                            v.log10()
+                        } else {
+                            f64::NAN
+                        }
+                    } else {
+                        v
+                    }
+                };
+                let yr = range(series.iter().flat_map(|(_, v)| v.iter().map(|&x| tr(x))), 0.05).unwrap_or((0.0, 1.0));
+                let mut chart = ChartBuilder::on(area)
+                    .caption(name.to_string(), (FAMILY, 15))
+                    .margin_left(10)
+                    .margin_right(20)
+                    .x_label_area_size(if k + 1 == shown.len() { 36 } else { 22 })
+                    .y_label_area_size(64)
+                    .build_cartesian_2d(s0..s1, yr.0..yr.1)
+                    .map_err(err)?;
+                let fmt_y = |v: &f64| sig3(if *log { 10f64.powf(*v) } else { *v });
+                let mut mesh = chart.configure_mesh();
+                mesh.label_style((FAMILY, 12))
+                    .y_desc(if *log { format!("{unit} (log)") } else { unit.to_string() })
+                    .y_labels(6)
+                    .y_label_formatter(&fmt_y)
+                    .x_labels(12)
+                    .light_line_style(RGBColor(240, 240, 240));
+                if k + 1 == shown.len() {
+                    mesh.x_desc("step");
+                }
+                mesh.draw().map_err(err)?;
+                if let Some(sw) = switch.filter(|s| s.is_finite() && (s0..=s1).contains(s)) {
+                    let dash =
+                        DashedLineSeries::new(vec![(sw, yr.0), (sw, yr.1)], 6, 4, RGBColor(120, 120, 120).into());
+                    chart.draw_series(dash).map_err(err)?;
+                }
+                for (i, (label, vals)) in series.iter().enumerate() {
+                    let colour = SERIES[i % SERIES.len()];
+                    let v: Vec<f64> = vals.iter().map(|&x| tr(x)).collect();
+                    for (j, run) in runs(steps, &v).into_iter().enumerate() {
+                        let s = chart.draw_series(LineSeries::new(run, colour.stroke_width(2))).map_err(err)?;
+                        if j == 0 {
+                            let label = label.to_string();
+                            s.label(label).legend(move |(x, y)| {
+                                PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2))
+                            });
+                        }
+                    }
+                }
+                legend(&mut chart)?;
+            }
+            Ok(())
+        }};
+    }
+    render(w, h, fmt, &|root| draw!(root), &|root| draw!(root))
+}
+
 /// One gait-cycle panel: its title and the right and left cycles (each 0–100 %, degrees).
 pub type CyclePanel<'a> = (&'a str, &'a [Cycle], &'a [Cycle]);
 /// One gait cycle resampled to 0, 1, …, 100 %.

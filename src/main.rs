@@ -35,6 +35,8 @@ enum Command {
     Merge(cli::merge::Args),
     /// Biomechanical head: pose tokens + MHR pose -> B3D-99 qpos, scales, offsets (or `head init`).
     Head(cli::head::Args),
+    /// Train the biomechanical head on cached shards by label-free distillation (inline LM).
+    Train(cli::train::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -49,5 +51,6 @@ fn main() -> anyhow::Result<()> {
         Command::Head(a) => cli::head::run(a, cli.adapter.clone()),
         Command::Infer(a) => cli::infer::run(a, cli.adapter.clone()),
         Command::Merge(a) => cli::merge::run(a),
+        Command::Train(a) => cli::train::run(a, cli.adapter.clone()),
     }
 }

@@ -20,6 +20,7 @@ fn contracts() -> Vec<Contract> {
     }
     all.push(b3d_model::mhr::gpu::contract());
     all.push(b3d_model::biomech_head::gpu::contract());
+    all.extend(b3d_model::train::distill::contracts());
     all
 }
 

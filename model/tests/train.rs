@@ -367,7 +367,7 @@ fn resume_reproduces_the_next_step_bit_for_bit() {
 #[test]
 fn bad_rows_and_settings_are_refused_by_name() {
     let ik = IkModel::b3d99();
-    let mut set = synthetic(&ik, 4, 8, 1.0, 0.0, 2).unwrap().set;
+    let set = synthetic(&ik, 4, 8, 1.0, 0.0, 2).unwrap().set;
     let nm = ik.nmarkers();
     set.check(nm).unwrap();
     let mut nan = set.clone();

@@ -12,6 +12,7 @@ pub mod infer;
 pub mod info;
 pub mod merge;
 pub mod mhr;
+pub mod train;
 
 /// `--precision` of the commands that load a backbone: a typo is a usage error, never "auto".
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]

@@ -192,6 +192,9 @@ impl StepLog {
     }
 }
 
+/// A parameter's name (head-file naming) and its gradient.
+pub type NamedGrad = (String, Vec<f32>);
+
 /// One trainable tensor with its Adam moments.
 struct Param {
     name: String,
@@ -529,7 +532,7 @@ impl Trainer {
         data: &DistillSet,
         rows: &[usize],
         states: Option<&[State]>,
-    ) -> Result<(f64, Vec<(String, Vec<f32>)>), TrainError> {
+    ) -> Result<(f64, Vec<NamedGrad>), TrainError> {
         let (tok, mp) = self.upload_rows(data, rows)?;
         let labels = self.labels(&self.targets(data, rows), states)?;
         let mut batch = Batch::new(&self.gpu);
@@ -646,7 +649,7 @@ impl Trainer {
             for (i, &r) in chunk.iter().enumerate() {
                 for k in 0..nm {
                     let w = f64::from(data.target_weight[r * nm + k]);
-                    if !(w > 0.0) {
+                    if w.is_nan() || w <= 0.0 {
                         continue;
                     }
                     let s = self.lm.marker_sites[k];
