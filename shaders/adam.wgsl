@@ -12,16 +12,16 @@
 
 var<workgroup> red: array<f32, 256>;
 
-// Partial sums of g² (of g with p.acc = 1) over 256-element chunks, one per workgroup, written at part[p.off_o + chunk].
+// Partial sums of g² (of g with p.acc = 1) over 1024-element chunks, one per workgroup, written at part[p.off_o + chunk].
 @compute @workgroup_size(256)
 fn partial(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
     let chunk = wid.x + wid.y * nwg.x;
-    let i = chunk * 256u + lid;
+    let first = chunk * 1024u + lid * 4u;
     var v = 0.0;
-    if (i < p.n) {
+    for (var i = first; i < min(first + 4u, p.n); i++) {
         let g = gs[p.off_g + i];
         // A second level sums partial sums that are squares already (p.acc = 1).
-        v = select(g * g, g, p.acc == 1u);
+        v += select(g * g, g, p.acc == 1u);
     }
     red[lid] = v;
     workgroupBarrier();
@@ -31,7 +31,7 @@ fn partial(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: 
         }
         workgroupBarrier();
     }
-    if (lid == 0u && i - lid < p.n) {
+    if (lid == 0u && chunk * 1024u < p.n) {
         part[p.off_o + chunk] = red[0];
     }
 }
@@ -63,26 +63,30 @@ fn total() {
 @group(0) @binding(4) var<storage, read_write> ms: array<f32>;
 @group(0) @binding(5) var<storage, read_write> vs: array<f32>;
 
+// Four consecutive parameters per invocation (llvmpipe's cost is per invocation).
 @compute @workgroup_size(256)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
-    let i = (wid.x + wid.y * nwg.x) * 256u + lid;
-    if (i >= p.n) {
-        return;
-    }
-    var g = gs[p.off_g + i];
+    let first = ((wid.x + wid.y * nwg.x) * 256u + lid) * 4u;
+    var scale = 1.0;
     if (p.max_norm > 0.0) {
         let norm = sqrt(norm2[p.off_p]);
         if (norm > p.max_norm) {
-            g = g * (p.max_norm / norm);
+            scale = p.max_norm / norm;
         }
     }
-    let m = p.beta1 * ms[p.off_m + i] + (1.0 - p.beta1) * g;
-    let v = p.beta2 * vs[p.off_v + i] + (1.0 - p.beta2) * g * g;
-    ms[p.off_m + i] = m;
-    vs[p.off_v + i] = v;
-    let mhat = m / p.bc1;
-    let vhat = v / p.bc2;
-    ws[p.off_w + i] = ws[p.off_w + i] - p.lr * mhat / (sqrt(vhat) + p.eps);
+    for (var i = first; i < min(first + 4u, p.n); i++) {
+        var g = gs[p.off_g + i];
+        if (scale != 1.0) {
+            g = g * scale;
+        }
+        let m = p.beta1 * ms[p.off_m + i] + (1.0 - p.beta1) * g;
+        let v = p.beta2 * vs[p.off_v + i] + (1.0 - p.beta2) * g * g;
+        ms[p.off_m + i] = m;
+        vs[p.off_v + i] = v;
+        let mhat = m / p.bc1;
+        let vhat = v / p.bc2;
+        ws[p.off_w + i] = ws[p.off_w + i] - p.lr * mhat / (sqrt(vhat) + p.eps);
+    }
 }
 #endif
 #endif

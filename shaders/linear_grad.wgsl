@@ -14,52 +14,70 @@
 #endif
 
 #if WEIGHT
+// Rows of dY and X staged per step, and the 64×64 output tile of a workgroup: each of its 16×16
+// invocations owns a 4×4 block (register tiling: llvmpipe's cost is per invocation).
 const T: u32 = 16u;
-var<workgroup> s_dy: array<f32, 256>;
-var<workgroup> s_x: array<f32, 256>;
+const TILE: u32 = 64u;
+var<workgroup> s_dy: array<f32, 1024>;
+var<workgroup> s_x: array<f32, 1024>;
 
-// One 16×16 tile of dW per workgroup: invocation (ty, tx) owns dW[n0 + ty, k0 + tx]; each step
-// stages 16 rows of dY[:, n0..n0+16] and X[:, k0..k0+16].
 @compute @workgroup_size(16, 16)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
-    let tiles_k = (p.k + T - 1u) / T;
+    let tiles_k = (p.k + TILE - 1u) / TILE;
     let t = wid.x + wid.y * nwg.x;
-    let n0 = (t / tiles_k) * T;
-    let k0 = (t % tiles_k) * T;
+    let n0 = (t / tiles_k) * TILE;
+    let k0 = (t % tiles_k) * TILE;
     if (n0 >= p.n) {
         return;
     }
     let tx = lid.x;
     let ty = lid.y;
-    var acc = 0.0;
+    var acc: array<f32, 16>;
+    for (var i = 0u; i < 16u; i++) {
+        acc[i] = 0.0;
+    }
     for (var m0 = 0u; m0 < p.m; m0 += T) {
+        // Row ty of the step: columns 4·tx .. 4·tx + 3 of dY[:, n0..] and X[:, k0..].
         let row = m0 + ty;
-        var a = 0.0;
-        var b = 0.0;
-        if (row < p.m && n0 + tx < p.n) {
-            a = dy[p.off_dy + row * p.n + n0 + tx];
+        for (var c = 0u; c < 4u; c++) {
+            let col = 4u * tx + c;
+            var a = 0.0;
+            var b = 0.0;
+            if (row < p.m && n0 + col < p.n) {
+                a = dy[p.off_dy + row * p.n + n0 + col];
+            }
+            if (row < p.m && k0 + col < p.k) {
+                b = xs[p.off_x + row * p.k + k0 + col];
+            }
+            s_dy[ty * TILE + col] = a;
+            s_x[ty * TILE + col] = b;
         }
-        if (row < p.m && k0 + tx < p.k) {
-            b = xs[p.off_x + row * p.k + k0 + tx];
-        }
-        // s_dy[i][j] = dY[m0 + i, n0 + j], s_x[i][j] = X[m0 + i, k0 + j].
-        s_dy[ty * T + tx] = a;
-        s_x[ty * T + tx] = b;
         workgroupBarrier();
         let rows = min(T, p.m - m0);
-        for (var i = 0u; i < rows; i++) {
-            acc = fma(s_dy[i * T + ty], s_x[i * T + tx], acc);
+        for (var r = 0u; r < rows; r++) {
+            let a = vec4<f32>(s_dy[r * TILE + 4u * ty], s_dy[r * TILE + 4u * ty + 1u], s_dy[r * TILE + 4u * ty + 2u], s_dy[r * TILE + 4u * ty + 3u]);
+            let b = vec4<f32>(s_x[r * TILE + 4u * tx], s_x[r * TILE + 4u * tx + 1u], s_x[r * TILE + 4u * tx + 2u], s_x[r * TILE + 4u * tx + 3u]);
+            for (var i = 0u; i < 4u; i++) {
+                acc[4u * i] = fma(a[i], b.x, acc[4u * i]);
+                acc[4u * i + 1u] = fma(a[i], b.y, acc[4u * i + 1u]);
+                acc[4u * i + 2u] = fma(a[i], b.z, acc[4u * i + 2u]);
+                acc[4u * i + 3u] = fma(a[i], b.w, acc[4u * i + 3u]);
+            }
         }
         workgroupBarrier();
     }
-    let n = n0 + ty;
-    let k = k0 + tx;
-    if (n < p.n && k < p.k) {
-        let o = p.off_o + n * p.k + k;
-        if (p.acc == 1u) {
-            os[o] = os[o] + acc;
-        } else {
-            os[o] = acc;
+    for (var i = 0u; i < 4u; i++) {
+        let n = n0 + 4u * ty + i;
+        for (var j = 0u; j < 4u; j++) {
+            let k = k0 + 4u * tx + j;
+            if (n < p.n && k < p.k) {
+                let o = p.off_o + n * p.k + k;
+                if (p.acc == 1u) {
+                    os[o] = os[o] + acc[4u * i + j];
+                } else {
+                    os[o] = acc[4u * i + j];
+                }
+            }
         }
     }
 }

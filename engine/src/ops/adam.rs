@@ -83,12 +83,12 @@ pub fn norm2(batch: &mut Batch, grads: &[&Tensor]) -> Result<Tensor> {
     let total = gpu.pipeline(&KERNEL, "total", &[("TOTAL", "1".into())])?;
     for (i, g) in grads.iter().enumerate() {
         g.expect_dtype("adam", "gradient", DType::F32)?;
-        // Partial sums of 256 until few enough remain for one ordered pass.
+        // Partial sums of 1024 until few enough remain for one ordered pass.
         let mut src = (*g).clone();
         let mut n = g.numel();
         let mut level = 0;
         loop {
-            let chunks = n.div_ceil(256).max(1);
+            let chunks = n.div_ceil(1024).max(1);
             let part = Tensor::empty(&gpu, &[chunks], DType::F32)?;
             let p = Params {
                 n: index_u32("adam", "gradient elements", n)?,
@@ -174,7 +174,7 @@ pub fn step(
         &pipe,
         bytes_of(&p),
         &[("gradient", grad), ("norm", norm2), ("parameter", param), ("first moment", m), ("second moment", v)],
-        grid(&gpu, n.div_ceil(256)),
+        grid(&gpu, n.div_ceil(1024)),
     )
 }
 

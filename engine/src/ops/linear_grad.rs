@@ -32,8 +32,8 @@ crate::gpu_struct! {
 }
 
 /// Rows summed per dispatch: llvmpipe ends every loop of an invocation after 65 535 iterations
-/// in total, and the weight kernel runs `rows + rows / 16` of them.
-const ROWS_PER_DISPATCH: usize = 32_768;
+/// in total, and the weight kernel runs about `rows · 1.6` of them (staging, products, rows/16).
+const ROWS_PER_DISPATCH: usize = 16_384;
 
 pub(crate) fn contract() -> Contract {
     Contract {
@@ -69,7 +69,7 @@ pub fn weight_grad(batch: &mut Batch, dy: &Tensor, x: &Tensor, accumulate: Optio
         }
         None => Tensor::empty(&gpu, &[n, k], DType::F32)?,
     };
-    let tiles = index_u32("linear_grad", "weight tiles", n.div_ceil(16) * k.div_ceil(16))?;
+    let tiles = index_u32("linear_grad", "weight tiles", n.div_ceil(64) * k.div_ceil(64))?;
     let pipe = gpu.pipeline(&KERNEL, "main", &[("WEIGHT", "1".into())])?;
     let (dy2, x2) = (dy.reshape(&[m, n])?, x.reshape(&[m, k])?);
     let mut start = 0;
@@ -165,7 +165,9 @@ mod tests {
     fn weight_and_bias_gradients_match_cpu_at_awkward_sizes() {
         let (_g, gpu) = gpu();
         let mut rng = Rng::new(11);
-        for &(m, n, k) in &[(1usize, 1usize, 1usize), (7, 3, 5), (16, 257, 7), (33, 17, 1029), (257, 1, 20)] {
+        for &(m, n, k) in
+            &[(1usize, 1usize, 1usize), (7, 3, 5), (16, 257, 7), (33, 17, 1029), (257, 1, 20), (20, 130, 67)]
+        {
             let dy = rng.vec(m * n, -1.0, 1.0);
             let x = rng.vec(m * k, -1.0, 1.0);
             let tdy = Tensor::from_f32(&gpu, &[m, n], &dy).unwrap();
