@@ -31,6 +31,9 @@ pub mod tensorio;
 // The image pipeline needs the networks; the browser build (web/, fits only) has no `model`.
 #[cfg(feature = "model")]
 pub mod body;
+// Photos → training shards (docs/train_data.md).
+#[cfg(feature = "model")]
+pub mod cache;
 // Photo → B3D-99: SAM-3D-Body, the marker map, the biomechanical head and the IK.
 #[cfg(feature = "model")]
 pub mod pipeline;

@@ -35,6 +35,10 @@ enum Command {
     Merge(cli::merge::Args),
     /// Biomechanical head: pose tokens + MHR pose -> B3D-99 qpos, scales, offsets (or `head init`).
     Head(cli::head::Args),
+    /// Photos -> training shards: SAM-3D-Body once per crop and jitter variant (docs/train_data.md).
+    Cache(cli::cache::Args),
+    /// EM refinement of the marker map's template offsets and weights from shards (docs/em.md).
+    Em(cli::em::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -49,5 +53,7 @@ fn main() -> anyhow::Result<()> {
         Command::Head(a) => cli::head::run(a, cli.adapter.clone()),
         Command::Infer(a) => cli::infer::run(a, cli.adapter.clone()),
         Command::Merge(a) => cli::merge::run(a),
+        Command::Cache(a) => cli::cache::run(a, cli.adapter.clone()),
+        Command::Em(a) => cli::em::run(a, cli.adapter.clone()),
     }
 }

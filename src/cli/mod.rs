@@ -3,7 +3,9 @@
 use anyhow::{bail, Context};
 
 pub mod backbone;
+pub mod cache;
 pub mod cohort;
+pub mod em;
 pub mod eval;
 pub mod fit;
 pub mod fk;
