@@ -487,6 +487,71 @@ pub fn eval_waveforms(report: &EvalReport, trial: usize, fmt: Format) -> Option<
     Some(render(w, h, fmt, &|root| draw!(root), &|root| draw!(root)))
 }
 
+/// `em`'s per-marker chart (docs/em.md): the median residual (mm, top) and the weight w_k
+/// (bottom) of every marker, before (grey) and after (red) the EM rounds; the x axis is the
+/// marker index, every tenth named.
+pub fn em_markers(
+    names: &[String],
+    residual_mm: [&[f64]; 2],
+    weights: [&[f64]; 2],
+    fmt: Format,
+) -> Result<Vec<u8>, ChartError> {
+    let n = names.len();
+    let (w, h) = ((16 * n as u32 + 140).max(640), 640u32);
+    let tick = |x: &f64| {
+        let k = x.round();
+        if (x - k).abs() < 1e-6 && k >= 0.0 && (k as usize) < n && (k as usize).is_multiple_of(10) {
+            format!("{} {}", k as usize, names[k as usize])
+        } else {
+            String::new()
+        }
+    };
+    macro_rules! draw {
+        ($root:expr) => {{
+            let root = $root;
+            root.fill(&WHITE).map_err(err)?;
+            let panels = root.split_evenly((2, 1));
+            let rows: [(&str, [&[f64]; 2], f64); 2] =
+                [("median residual (mm)", residual_mm, 0.5), ("weight w_k", weights, 0.05)];
+            for (area, (label, series, pad)) in panels.iter().zip(rows) {
+                let (lo, hi) =
+                    range(series.iter().flat_map(|s| s.iter().copied()).chain([0.0]), pad).unwrap_or((0.0, 1.0));
+                let mut chart = ChartBuilder::on(area)
+                    .caption(format!("EM: {label} per marker"), (FAMILY, 16))
+                    .margin(12)
+                    .x_label_area_size(40)
+                    .y_label_area_size(60)
+                    .build_cartesian_2d(-0.5..(n.max(1) as f64 - 0.5), lo.min(0.0)..hi)
+                    .map_err(err)?;
+                chart
+                    .configure_mesh()
+                    .disable_x_mesh()
+                    .x_labels(n.clamp(1, 12))
+                    .x_label_formatter(&tick)
+                    .label_style((FAMILY, 11))
+                    .y_desc(label)
+                    .x_desc("marker")
+                    .draw()
+                    .map_err(err)?;
+                for (s, colour, name) in
+                    [(series[0], REFERENCE.mix(0.5), "before"), (series[1], RIGHT.mix(1.0), "after")]
+                {
+                    let pts: Vec<(f64, f64)> =
+                        s.iter().enumerate().filter(|(_, v)| v.is_finite()).map(|(k, v)| (k as f64, *v)).collect();
+                    chart
+                        .draw_series(pts.iter().map(|p| Circle::new(*p, 3, colour.filled())))
+                        .map_err(err)?
+                        .label(name)
+                        .legend(move |(a, b)| Circle::new((a + 7, b), 4, colour.filled()));
+                }
+                legend(&mut chart)?;
+            }
+            Ok(())
+        }};
+    }
+    render(w, h, fmt, &|root| draw!(root), &|root| draw!(root))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -549,69 +614,4 @@ mod tests {
         let png = series_panels("many", &time, &panels, Format::Png).unwrap();
         assert_eq!(png_size(&png).1, 50 + 190 * MAX_PANELS as u32);
     }
-}
-
-/// `em`'s per-marker chart (docs/em.md): the median residual (mm, top) and the weight w_k
-/// (bottom) of every marker, before (grey) and after (red) the EM rounds; the x axis is the
-/// marker index, every tenth named.
-pub fn em_markers(
-    names: &[String],
-    residual_mm: [&[f64]; 2],
-    weights: [&[f64]; 2],
-    fmt: Format,
-) -> Result<Vec<u8>, ChartError> {
-    let n = names.len();
-    let (w, h) = ((16 * n as u32 + 140).max(640), 640u32);
-    let tick = |x: &f64| {
-        let k = x.round();
-        if (x - k).abs() < 1e-6 && k >= 0.0 && (k as usize) < n && (k as usize) % 10 == 0 {
-            format!("{} {}", k as usize, names[k as usize])
-        } else {
-            String::new()
-        }
-    };
-    macro_rules! draw {
-        ($root:expr) => {{
-            let root = $root;
-            root.fill(&WHITE).map_err(err)?;
-            let panels = root.split_evenly((2, 1));
-            let rows: [(&str, [&[f64]; 2], f64); 2] =
-                [("median residual (mm)", residual_mm, 0.5), ("weight w_k", weights, 0.05)];
-            for (area, (label, series, pad)) in panels.iter().zip(rows) {
-                let (lo, hi) =
-                    range(series.iter().flat_map(|s| s.iter().copied()).chain([0.0]), pad).unwrap_or((0.0, 1.0));
-                let mut chart = ChartBuilder::on(area)
-                    .caption(format!("EM: {label} per marker"), (FAMILY, 16))
-                    .margin(12)
-                    .x_label_area_size(40)
-                    .y_label_area_size(60)
-                    .build_cartesian_2d(-0.5..(n.max(1) as f64 - 0.5), lo.min(0.0)..hi)
-                    .map_err(err)?;
-                chart
-                    .configure_mesh()
-                    .disable_x_mesh()
-                    .x_labels(n.clamp(1, 12))
-                    .x_label_formatter(&tick)
-                    .label_style((FAMILY, 11))
-                    .y_desc(label)
-                    .x_desc("marker")
-                    .draw()
-                    .map_err(err)?;
-                for (s, colour, name) in
-                    [(series[0], REFERENCE.mix(0.5), "before"), (series[1], RIGHT.mix(1.0), "after")]
-                {
-                    let pts: Vec<(f64, f64)> =
-                        s.iter().enumerate().filter(|(_, v)| v.is_finite()).map(|(k, v)| (k as f64, *v)).collect();
-                    chart
-                        .draw_series(pts.iter().map(|p| Circle::new(*p, 3, colour.filled())))
-                        .map_err(err)?
-                        .label(name)
-                        .legend(move |(a, b)| Circle::new((a + 7, b), 4, colour.filled()));
-                }
-                legend(&mut chart)?;
-            }
-            Ok(())
-        }};
-    }
-    render(w, h, fmt, &|root| draw!(root), &|root| draw!(root))
 }
