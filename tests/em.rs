@@ -108,3 +108,40 @@ fn em_cli_writes_a_newer_map_and_its_chart_and_reports_masked_rows() {
     let _ = WeightsFile::open(data.join("a.safetensors")).unwrap();
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// The same run on the batched GPU solver: about 8 minutes on lavapipe (the LM kernels'
+/// compile and 2 × 3 cold and warm solves), so it is not part of the default suite; run it with
+/// `cargo test --test em -- --ignored` on a real adapter.
+#[test]
+#[ignore = "slow on software adapters (~8 min on lavapipe)"]
+fn em_cli_on_the_gpu_solver_moves_the_template_too() {
+    let dir = std::env::temp_dir().join(format!("b3d-em-gpu-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let data = dir.join("shards");
+    std::fs::create_dir_all(&data).unwrap();
+    write_shard(&data.join("a.safetensors"), &shard(2, 3)).unwrap();
+    let map = dir.join("map.json");
+    MarkerMap::b3d99_default().save(&map).unwrap();
+    let out = dir.join("map_gpu.json");
+    let (ok, text) = em(&[
+        "--data",
+        &s(&data),
+        "--mapping",
+        &s(&map),
+        "--out",
+        &s(&out),
+        "--rounds",
+        "2",
+        "--solver",
+        "gpu",
+        "--iterations",
+        "15,15,20",
+    ]);
+    assert!(ok, "{text}");
+    let d = MOVED.1;
+    let o = MarkerMap::load(&out).unwrap().site_offsets[MOVED.0];
+    let err = ((o[0] - d[0]).powi(2) + (o[1] - d[1]).powi(2) + (o[2] - d[2]).powi(2)).sqrt();
+    let before = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+    assert!(err < 0.5 * before, "GPU: {before} -> {err}\n{text}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
