@@ -37,6 +37,10 @@ enum Command {
     Head(cli::head::Args),
     /// Train the biomechanical head on cached shards by label-free distillation (inline LM).
     Train(cli::train::Args),
+    /// Photos -> training shards: SAM-3D-Body once per crop and jitter variant (docs/train_data.md).
+    Cache(cli::cache::Args),
+    /// EM refinement of the marker map's template offsets and weights from shards (docs/em.md).
+    Em(cli::em::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -52,5 +56,7 @@ fn main() -> anyhow::Result<()> {
         Command::Infer(a) => cli::infer::run(a, cli.adapter.clone()),
         Command::Merge(a) => cli::merge::run(a),
         Command::Train(a) => cli::train::run(a, cli.adapter.clone()),
+        Command::Cache(a) => cli::cache::run(a, cli.adapter.clone()),
+        Command::Em(a) => cli::em::run(a, cli.adapter.clone()),
     }
 }
