@@ -291,10 +291,12 @@ fn names_map_onto_b3d99() {
     assert_eq!(map.n_targets, 102);
     let b3d = &b3d_ik::b3d99::B3d99::get().marker_names;
     let at = |n: &str| b3d.iter().position(|m| m == n).unwrap();
-    assert_eq!(map.index, [Some(at("lasis")), Some(at("rasis")), Some(at("LHeel")), None]);
+    // `C7` is the lab spelling of `backneck` (C7 spinous process; ik/src/markerset/aliases.rs).
+    assert_eq!(map.index, [Some(at("lasis")), Some(at("rasis")), Some(at("LHeel")), Some(at("backneck"))]);
     assert_eq!(map.kind[2], Some(MatchKind::Alias));
-    assert_eq!(map.unknown, ["C7"]);
-    assert_eq!(map.absent.len(), 99);
+    assert_eq!(map.kind[3], Some(MatchKind::Alias));
+    assert!(map.unknown.is_empty());
+    assert_eq!(map.absent.len(), 98);
     assert!(!map.absent.iter().any(|n| n == "lasis" || n == "LHeel"));
     assert!(map.absent.iter().any(|n| n == "r_tip3"));
     let frames = map.reorder_all(&t);
@@ -303,7 +305,7 @@ fn names_map_onto_b3d99() {
     assert!(missing(frames[1][at("LHeel")]) && missing(frames[0][at("nose")]));
     assert_eq!(map.sources()[at("rasis")], Some(1));
     let s = map.summary();
-    assert!(s.starts_with("3 of 102 markers matched") && s.contains("unknown (ignored): C7"), "{s}");
+    assert!(s.starts_with("4 of 102 markers matched") && !s.contains("unknown"), "{s}");
 
     let m = map_b3d99(&read(&fixture("static_m.trc"), None).unwrap().names);
     assert_eq!(m.index, [Some(at("LKnee")), Some(at("RKnee"))]);

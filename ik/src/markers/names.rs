@@ -2,7 +2,8 @@
 //!
 //! A file name is matched, in this order of preference, by: the exact name; the name ignoring
 //! case; a known alias (the MeTRAbs `bml_movi_87` spellings `lhee`, `ltoe`, `rhee`, `rtoe`, `pelv`,
-//! `thor` and MyoSkeleton's `thorax`); and then the same three again after dropping a
+//! `thor` and MyoSkeleton's `thorax`, and the lab spellings of `crate::markerset::aliases`: `R.ASIS`,
+//! `RASI` → `rasis`, …); and then the same three again after dropping a
 //! `Subject:` prefix as Vicon writes it. Each pass only claims B3D-99 markers no better match
 //! has claimed, so `LHeel` wins over `lhee` whatever their order in the file; a file name whose
 //! target is already taken is reported as a duplicate and ignored. Names that match nothing are
@@ -157,7 +158,9 @@ impl<'a> Targets<'a> {
             MatchKind::Alias => ALIASES
                 .iter()
                 .find(|(alias, _)| alias.eq_ignore_ascii_case(name))
-                .and_then(|(_, canonical)| self.exact.get(canonical).copied()),
+                .map(|(_, canonical)| canonical.to_string())
+                .or_else(|| crate::markerset::aliases::lab_alias(name))
+                .and_then(|canonical| self.exact.get(canonical.as_str()).copied()),
             MatchKind::Prefixed => {
                 let (_, bare) = name.rsplit_once(':')?;
                 [MatchKind::Exact, MatchKind::CaseInsensitive, MatchKind::Alias]

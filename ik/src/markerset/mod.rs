@@ -10,9 +10,11 @@
 //! location to a B3D-99 site reuses that site), so its body-frame offset is refined in stage
 //! iii under the offset prior like any B3D-99 marker.
 //!
+//! [`aliases`] lists the lab spellings of the built-in markers (`R.ASIS`, `RASI` → `rasis`).
 //! [`opensim`] imports OpenSim MarkerSet files, the `<MarkerSet>` of `.osim` models and IK task
 //! weight files.
 
+pub mod aliases;
 pub mod opensim;
 
 use std::collections::{HashMap, HashSet};
