@@ -319,6 +319,9 @@ fn fit_one(args: &Args, adapter: Option<String>) -> anyhow::Result<Vec<PathBuf>>
     };
     let map = markers::names::map_names(&traj.names, &markerset.names());
     eprintln!("{}: {} frames; {}", markers_path.display(), traj.len(), map.summary());
+    if let Some(w) = fit::observability::check(&markerset, &traj).message() {
+        eprintln!("warning: {w}");
+    }
     let opts = FitOptions {
         markerset,
         mot: MotStyle { knee_flexion_negative: args.knee_flexion_negative, all_coordinates: args.all_coordinates },

@@ -9,6 +9,7 @@
 
 pub mod example;
 pub mod gaps;
+pub mod observability;
 pub mod observe;
 mod output;
 pub mod placement;
@@ -20,7 +21,8 @@ pub mod waves;
 
 pub use gaps::{rms_outliers, used_markers};
 pub use output::{
-    mot_columns, mot_columns_with, opensim_angles, opensim_names, stage_mot, stage_outputs, write_outputs, MotStyle,
+    json_text, mot_columns, mot_columns_with, mot_text, opensim_angles, opensim_names, stage_mot, stage_outputs,
+    write_outputs, MotStyle,
 };
 
 use std::cell::RefCell;

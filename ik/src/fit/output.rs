@@ -299,7 +299,8 @@ fn held_columns<'a>(fit: &FitResult, names: &'a [String]) -> Vec<&'a str> {
     names.iter().map(String::as_str).filter(|n| fit.observability.column_held(n)).collect()
 }
 
-fn mot_text(stem: &str, fit: &FitResult) -> String {
+/// The `.mot` text `fit` writes as `<stem>.mot` (the browser offers it as a download).
+pub fn mot_text(stem: &str, fit: &FitResult) -> String {
     let (names, rows) = mot_columns(fit);
     // OpenSim's Storage reads numbers with C++ streams, which take no NaN: a frame the fit could
     // not solve is left out (OpenSim interpolates between the rows it has) and the header says so.
@@ -344,7 +345,8 @@ fn mot_text(stem: &str, fit: &FitResult) -> String {
     s
 }
 
-fn json_text(fit: &FitResult) -> Result<String, serde_json::Error> {
+/// The JSON text `fit` writes as `<stem>.json`.
+pub fn json_text(fit: &FitResult) -> Result<String, serde_json::Error> {
     let b = B3d99::get();
     let finite = |v: &[f64]| -> Vec<Option<f64>> { v.iter().map(|x| x.is_finite().then_some(*x)).collect() };
     let outliers = super::gaps::rms_outliers(&fit.frames);
