@@ -18,8 +18,10 @@ fi
 rustup target add wasm32-unknown-unknown >/dev/null 2>&1 || true
 
 cargo build --release --target wasm32-unknown-unknown -p b3d-web
+# Wherever cargo puts its output (CARGO_TARGET_DIR, a .cargo/config.toml `target-dir`).
+target=$(cargo metadata --format-version 1 --no-deps | sed -n 's/.*"target_directory":"\([^"]*\)".*/\1/p')
 rm -rf web/www/pkg.tmp
-wasm-bindgen --target web --no-typescript --out-dir web/www/pkg.tmp target/wasm32-unknown-unknown/release/b3d_web.wasm
+wasm-bindgen --target web --no-typescript --out-dir web/www/pkg.tmp "${target:-target}/wasm32-unknown-unknown/release/b3d_web.wasm"
 rm -rf web/www/pkg
 mv web/www/pkg.tmp web/www/pkg
 ls -l web/www/pkg >&2

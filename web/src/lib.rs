@@ -13,10 +13,13 @@ use std::path::Path;
 
 use b3d_engine::{Batch, Gpu, Tensor};
 use b3d_ik::b3d99::B3d99;
+use b3d_ik::fit::observability::{self, Verdict};
+use b3d_ik::fit::setup::CoordinateSetup;
 pub use b3d_ik::fit::GpuFrameSolver;
 use b3d_ik::fit::{self, FitError, FitOptions, FitResult};
 use b3d_ik::fk::{self, gpu::GpuModel, Params};
 use b3d_ik::markers::{self, MarkerTrajectory};
+use b3d_ik::markerset::{opensim, MarkerSet, MarkerSetError};
 
 /// The shipped example trajectory (`data/walk.trc`), so the page works without a file.
 pub const EXAMPLE_TRC: &str = include_str!("../../data/walk.trc");
@@ -30,6 +33,15 @@ pub enum WebError {
     /// The fit failed.
     #[error(transparent)]
     Fit(#[from] FitError),
+    /// The marker set or IK task file could not be imported.
+    #[error(transparent)]
+    MarkerSet(#[from] MarkerSetError),
+    /// A coordinate hold or lock of the setup was refused.
+    #[error(transparent)]
+    Setup(#[from] b3d_ik::fit::setup::SetupError),
+    /// Below the observability threshold (docs/fit.md#observability): not fitted.
+    #[error("not fitted: {0}")]
+    Refused(String),
     /// Forward kinematics refused its input.
     #[error(transparent)]
     Fk(#[from] fk::FkError),
@@ -47,6 +59,104 @@ pub fn parse_markers(name: &str, bytes: &[u8]) -> Result<MarkerTrajectory, WebEr
     let file = Path::new(name);
     let path = if file.extension().is_some() { file.to_path_buf() } else { file.with_extension("trc") };
     Ok(markers::parse_bytes_with_gaps(bytes, &path, None)?.0)
+}
+
+/// The LM solver the page uses unless asked otherwise: the f64 CPU solver on a software or CPU
+/// adapter (SwiftShader, llvmpipe/lavapipe, WARP, a browser's fallback adapter), where the
+/// batched f32 solver is several times slower (116 s against 15 s on the example under
+/// SwiftShader, issue 24), the GPU solver otherwise. `adapter` is the browser's
+/// `GPUAdapterInfo` (vendor, architecture, device, description) in one string. Kept in one
+/// place so that it can follow `fit --solver auto` of the CLI.
+pub fn default_solver(adapter: &str, is_fallback: bool) -> &'static str {
+    let a = adapter.to_ascii_lowercase();
+    let software = ["swiftshader", "llvmpipe", "lavapipe", "softpipe", "software", "warp", "basic render", "cpu"];
+    if is_fallback || software.iter().any(|k| a.contains(k)) {
+        "cpu"
+    } else {
+        "gpu"
+    }
+}
+
+/// A lab's marker protocol as `b3d-wgpu fit --markerset FILE --weights FILE` builds it: the
+/// marker set (built-in unless a file is given), its coordinate setup, and the import report.
+#[derive(Debug, Clone)]
+pub struct Protocol {
+    /// The markers the file's columns are matched against.
+    pub set: MarkerSet,
+    /// Coordinate tasks and locks (an `.osim` marker set's locks, the task file's holds).
+    pub setup: CoordinateSetup,
+    /// What the import did, line by line (the CLI prints the same on stderr).
+    pub report: Vec<String>,
+}
+
+/// Build the protocol from an optional OpenSim marker set (`.xml` or `.osim`: `name`, text)
+/// and an optional IK setup or task-set file, through the importers `fit --markerset` and
+/// `--weights` use (`opensim::parse_markerset`, `parse_coordinates`, `parse_ik_setup`,
+/// `apply_ik_tasks`), then checked as the CLI checks it (`MarkerSet::ik_model`).
+pub fn protocol(markerset: Option<(&str, &str)>, tasks: Option<(&str, &str)>) -> Result<Protocol, WebError> {
+    let mut setup = CoordinateSetup::default();
+    let mut report = Vec::new();
+    let mut set = match markerset {
+        None => MarkerSet::movi(),
+        Some((name, text)) => {
+            if Path::new(name).extension().is_some_and(|e| e.eq_ignore_ascii_case("osim")) {
+                setup.coordinates = opensim::parse_coordinates(text, name)?;
+            }
+            let import = opensim::parse_markerset(text, name, opensim::ImportOptions::default())?;
+            report.extend(import.report.to_string().lines().map(str::to_string));
+            import.set
+        }
+    };
+    if let Some((name, text)) = tasks {
+        let t = opensim::parse_ik_setup(text, name)?;
+        if !t.marker_tasks.is_empty() {
+            let notes = opensim::apply_ik_tasks(&mut set, &t.marker_tasks)?;
+            report.extend(notes.into_iter().map(|n| format!("{name}: {n}")));
+        }
+        if !t.coordinate_tasks.is_empty() {
+            report
+                .push(format!("{name}: {} IKCoordinateTask(s) applied as coordinate holds", t.coordinate_tasks.len()));
+        }
+        setup.tasks = t.coordinate_tasks;
+    }
+    set.ik_model()?;
+    Ok(Protocol { set, setup, report })
+}
+
+/// The fit options of the page for `protocol`: those of `b3d-wgpu fit` with its defaults.
+pub fn fit_options_for(protocol: &Protocol) -> FitOptions {
+    FitOptions { markerset: protocol.set.clone(), coordinates: protocol.setup.clone(), ..FitOptions::default() }
+}
+
+/// The observability check of `traj` against the protocol's set; `Err` below the threshold.
+pub fn check_observability(protocol: &Protocol, traj: &MarkerTrajectory) -> Result<observability::Report, WebError> {
+    let r = observability::check(&protocol.set, traj);
+    match (r.verdict, r.message()) {
+        (Verdict::Refuse, Some(m)) => Err(WebError::Refused(m)),
+        _ => Ok(r),
+    }
+}
+
+/// Per-frame flags grouped by their reason: `"151/151 frames (t=0.000–1.500 s): reason"`, in
+/// the order the reasons first occur.
+pub fn group_flags(fit: &FitResult) -> Vec<String> {
+    let mut groups: Vec<(String, Vec<f64>)> = Vec::new();
+    for (s, &t) in fit.frames.iter().zip(&fit.times) {
+        let Some(reason) = &s.flag else { continue };
+        match groups.iter_mut().find(|(r, _)| r == reason) {
+            Some((_, ts)) => ts.push(t),
+            None => groups.push((reason.clone(), vec![t])),
+        }
+    }
+    let n = fit.frames.len();
+    groups
+        .into_iter()
+        .map(|(reason, ts)| {
+            let (a, b) = (ts.first().copied().unwrap_or(0.0), ts.last().copied().unwrap_or(0.0));
+            let when = if ts.len() == 1 { format!("t={a:.3} s") } else { format!("t={a:.3}–{b:.3} s") };
+            format!("{}/{n} frames ({when}): {}", ts.len(), b3d_ik::text::escape_controls(&reason))
+        })
+        .collect()
 }
 
 /// Everything the page draws and the test checks, as flat row-major arrays.
@@ -80,6 +190,28 @@ pub struct FitOutput {
     pub rms: Vec<f64>,
     /// Frames the fit flags, as `t=…: reason`.
     pub flags: Vec<String>,
+    /// The flags grouped by reason ([`group_flags`]).
+    pub flag_groups: Vec<String>,
+    /// Marker-set markers the file supplies.
+    pub matched: usize,
+    /// File columns that match no marker of the set.
+    pub unknown: Vec<String>,
+    /// Markers of the set the file does not supply.
+    pub absent: Vec<String>,
+    /// File columns ignored because another column supplies their marker, as `file → marker`.
+    pub duplicates: Vec<String>,
+    /// The observability check ([`observability::check`]).
+    pub observability: Option<observability::Report>,
+    /// The fit's notes (held coordinates, setup), as the CLI prints them.
+    pub notes: Vec<String>,
+    /// Right and left heel strikes (s) from the fitted heel speed, for the % gait cycle axis.
+    pub strikes: (Vec<f64>, Vec<f64>),
+    /// `<stem>.mot` as `b3d-wgpu fit` writes it.
+    pub mot: String,
+    /// `<stem>.json` as `b3d-wgpu fit` writes it.
+    pub json: String,
+    /// The output stem (the marker file's name without its extension).
+    pub stem: String,
     /// Largest |GPU FK − f64 CPU FK| over all body origins and sites (m); NaN without a GPU.
     pub fk_max_error: f64,
     /// Which solver ran the per-frame LM (`cpu` or `gpu`).
@@ -96,21 +228,33 @@ fn frame_params(fit: &FitResult, f: usize) -> (&[f64], &[f64]) {
     }
 }
 
-/// Body origins and site positions of every fitted frame with the f64 CPU FK.
-fn cpu_fk(fit: &FitResult) -> Result<(Vec<f64>, Vec<f64>), WebError> {
+/// Body origins and site positions of every fitted frame with the f64 CPU FK of `model` (the
+/// fit's: B3D-99 with the marker set's sites).
+fn cpu_fk(model: &b3d_ik::mjcf::Model, fit: &FitResult) -> Result<(Vec<f64>, Vec<f64>), WebError> {
     let b = B3d99::get();
     let (mut xpos, mut sites) = (Vec::new(), Vec::new());
     for (f, sol) in fit.frames.iter().enumerate() {
         let (delta, offsets) = frame_params(fit, f);
         let scales = b.scale.body_scales(delta).map_err(|e| WebError::Input(format!("frame {f}: {e}")))?;
-        let out = fk::forward(&b.model, &sol.state.qpos, &Params { scales: Some(&scales), offsets: Some(offsets) })?;
+        let out = fk::forward(model, &sol.state.qpos, &Params { scales: Some(&scales), offsets: Some(offsets) })?;
         xpos.extend(out.xpos.iter().flatten());
         sites.extend(out.site_xpos.iter().flatten());
     }
     Ok((xpos, sites))
 }
 
-/// Body origins and site positions of every fitted frame in one batched GPU FK dispatch.
+/// The model of the fit's marker set prepared for the GPU FK: `builtin` (B3D-99's own sites)
+/// when the set adds no site, else a new one with the set's sites appended.
+pub fn gpu_model_for(gpu: &Gpu, builtin: &GpuModel, opts: &FitOptions) -> Result<Option<GpuModel>, WebError> {
+    let ik = opts.markerset.ik_model()?;
+    if ik.model.sites.len() == builtin.nsite {
+        return Ok(None);
+    }
+    Ok(Some(GpuModel::new(gpu, &ik.model, &B3d99::get().scale)?))
+}
+
+/// Body origins and site positions of every fitted frame in one batched GPU FK dispatch (`gm`
+/// from [`gpu_model_for`]).
 pub async fn gpu_fk(gpu: &Gpu, gm: &GpuModel, fit: &FitResult) -> Result<(Vec<f32>, Vec<f32>), WebError> {
     let n = fit.frames.len();
     let f32s = |v: &[f64]| v.iter().map(|&x| x as f32).collect::<Vec<f32>>();
@@ -141,11 +285,13 @@ pub fn output(
     fit: &FitResult,
     gpu_fk: Option<(Vec<f32>, Vec<f32>)>,
     solver: &str,
+    stem: &str,
+    opts: &FitOptions,
 ) -> Result<FitOutput, WebError> {
-    let b = B3d99::get();
-    let m = &b.model;
+    let ik = opts.markerset.ik_model()?;
+    let m = &ik.model;
     let n = fit.frames.len();
-    let (cpu_xpos, cpu_sites) = cpu_fk(fit)?;
+    let (cpu_xpos, cpu_sites) = cpu_fk(m, fit)?;
     let (body_xpos, sites, fk_max_error) = match gpu_fk {
         Some((gx, gs)) => {
             if gx.len() != cpu_xpos.len() || gs.len() != cpu_sites.len() {
@@ -176,6 +322,16 @@ pub fn output(
     let (columns, rows) = fit::mot_columns(fit);
     let mut rms: Vec<f64> = fit.frames.iter().map(|s| s.rms).filter(|v| v.is_finite()).collect();
     rms.sort_by(f64::total_cmp);
+    // The % gait cycle axis is optional: a trial the heel-speed detector cannot cut has none.
+    let strikes = fit::temporal::problem(fit, traj, opts)
+        .ok()
+        .and_then(|(ik, _)| {
+            let states: Vec<_> = fit.frames.iter().map(|s| s.state.clone()).collect();
+            b3d_ik::cycles::from_heel_speed(&ik, &fit.times, &states).ok()
+        })
+        .map(|s| (s.right, s.left))
+        .unwrap_or_default();
+    let json = fit::json_text(fit).map_err(|e| WebError::Input(format!("{stem}.json: {e}")))?;
     Ok(FitOutput {
         frames: n,
         times: fit.times.clone(),
@@ -201,12 +357,24 @@ pub fn output(
             .zip(&fit.times)
             .filter_map(|(s, t)| s.flag.as_ref().map(|r| format!("t={t:.3}s: {r}")))
             .collect(),
+        flag_groups: group_flags(fit),
+        matched: fit.names.matched(),
+        unknown: fit.names.unknown.clone(),
+        absent: fit.names.absent.clone(),
+        duplicates: fit.names.duplicates.iter().map(|(f, t)| format!("{f} → {t}")).collect(),
+        observability: Some(observability::check(&opts.markerset, traj)),
+        notes: fit.notes.clone(),
+        strikes,
+        mot: fit::mot_text(stem, fit),
+        json,
+        stem: stem.to_string(),
         fk_max_error,
         solver: solver.to_string(),
         summary: format!(
-            "{} frames; {}; marker RMS median {:.1} mm (max {:.1} mm)",
+            "{} frames; {} of {} markers matched; marker RMS median {:.1} mm (max {:.1} mm)",
             n,
-            fit.names.summary(),
+            fit.names.matched(),
+            fit.names.n_targets,
             1e3 * rms.get(rms.len() / 2).copied().unwrap_or(f64::NAN),
             1e3 * rms.last().copied().unwrap_or(f64::NAN)
         ),
@@ -267,8 +435,11 @@ mod tests {
         let mut traj = parse_markers("walk.trc", EXAMPLE_TRC.as_bytes()).expect("parse");
         traj.times.truncate(3);
         traj.frames.truncate(3);
-        let fit = fit::fit_trajectory(&traj, &quick(), |_, _| {}).expect("fit");
-        let out = output(&traj, &fit, None, "cpu").expect("output");
+        let opts = quick();
+        let fit = fit::fit_trajectory(&traj, &opts, |_, _| {}).expect("fit");
+        let out = output(&traj, &fit, None, "cpu", "walk", &opts).expect("output");
+        assert_eq!(out.mot, fit::mot_text("walk", &fit));
+        assert!(out.json.contains("\"marker_names\"") && out.observability.is_some());
         let b = B3d99::get();
         let (nb, nm) = (b.model.bodies.len(), fit.marker_names.len());
         assert_eq!(
@@ -303,5 +474,90 @@ mod tests {
             }
         }
         assert!(out.fk_max_error.is_nan() && out.parents[0] == 0);
+    }
+
+    const LAB_TRC: &str = include_str!("../test/lab/gait2392_walk.trc");
+    const LAB_XML: &str = include_str!("../test/lab/gait2392_markers.xml");
+    const LAB_TASKS: &str = include_str!("../test/lab/gait2392_tasks.xml");
+
+    #[test]
+    fn default_solver_is_cpu_on_software_adapters_only() {
+        assert_eq!(default_solver("google swiftshader", false), "cpu");
+        assert_eq!(default_solver("mesa llvmpipe (LLVM 19)", false), "cpu");
+        assert_eq!(default_solver("Microsoft Basic Render Driver", false), "cpu");
+        assert_eq!(default_solver("nvidia ampere", true), "cpu");
+        assert_eq!(default_solver("nvidia ampere NVIDIA GeForce RTX 3080", false), "gpu");
+        assert_eq!(default_solver("apple metal-3", false), "gpu");
+    }
+
+    #[test]
+    fn protocol_imports_like_the_cli() {
+        let dir = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/test/lab"));
+        let p =
+            protocol(Some(("gait2392_markers.xml", LAB_XML)), Some(("gait2392_tasks.xml", LAB_TASKS))).expect("import");
+        // The CLI's path: read the file, then the same task application.
+        let mut cli = opensim::read_markerset(&dir.join("gait2392_markers.xml"), Default::default()).expect("read").set;
+        let tasks = opensim::read_ik_setup(&dir.join("gait2392_tasks.xml")).expect("tasks");
+        opensim::apply_ik_tasks(&mut cli, &tasks.marker_tasks).expect("apply");
+        assert_eq!(p.set, cli);
+        assert!(p.set.get("R.ASIS").is_some_and(|m| m.effective_weight() == 10.0));
+        assert!(!p.report.is_empty());
+        let builtin = protocol(None, None).expect("built-in");
+        assert_eq!(builtin.set, MarkerSet::movi());
+        let bad = protocol(Some(("bad.xml", "<OpenSimDocument/>")), None).expect_err("no MarkerSet");
+        assert!(bad.to_string().contains("bad.xml"), "{bad}");
+    }
+
+    #[test]
+    fn lab_trial_observability_with_and_without_its_marker_set() {
+        let traj = parse_markers("gait2392_walk.trc", LAB_TRC.as_bytes()).expect("parse");
+        let lab = protocol(Some(("gait2392_markers.xml", LAB_XML)), None).expect("import");
+        let r = check_observability(&lab, &traj).expect("observed enough");
+        assert_eq!(r.seen, lab.set.len());
+        // Gait2392 has no arm markers: the arms are named, the legs are not.
+        assert!(r.unobserved.iter().any(|s| s == "right forearm"), "{r:?}");
+        assert!(!r.unobserved.iter().any(|s| s.contains("thigh") || s.contains("shank")), "{r:?}");
+        // Without it, the alias table finds the shared landmarks; the thighs carry none.
+        let movi = protocol(None, None).expect("built-in");
+        let r = check_observability(&movi, &traj).expect("warned, not refused");
+        assert_eq!(r.verdict, Verdict::Warn);
+        assert!(r.seen >= 15 && r.unobserved.iter().any(|s| s == "right thigh"), "{r:?}");
+        // A file with one known name is refused with a message naming what is missing.
+        let one = "PathFileType\t4\t(X/Y/Z)\tx.trc\nDataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames\n100\t100\t1\t2\tmm\t100\t1\t1\nFrame#\tTime\tSternum\t\t\tV.Sacral\n\t\tX1\tY1\tZ1\tX2\tY2\tZ2\n\n1\t0\t1\t2\t3\t4\t5\t6\n";
+        let traj = parse_markers("x.trc", one.as_bytes()).expect("parse");
+        let e = check_observability(&movi, &traj).expect_err("refused");
+        assert!(matches!(e, WebError::Refused(_)) && e.to_string().contains("pelvis"), "{e}");
+    }
+
+    #[test]
+    fn output_of_a_lab_marker_set_holds_its_own_sites() {
+        let mut traj = parse_markers("gait2392_walk.trc", LAB_TRC.as_bytes()).expect("parse");
+        traj.times.truncate(2);
+        traj.frames.truncate(2);
+        let p =
+            protocol(Some(("gait2392_markers.xml", LAB_XML)), Some(("gait2392_tasks.xml", LAB_TASKS))).expect("import");
+        let opts = FitOptions { scale_frames: 2, rounds: 1, ..quick() };
+        let opts = FitOptions { markerset: p.set.clone(), coordinates: p.setup.clone(), ..opts };
+        let fit = fit::fit_trajectory(&traj, &opts, |_, _| {}).expect("fit");
+        let out = output(&traj, &fit, None, "cpu", "gait2392_walk", &opts).expect("output");
+        assert_eq!((out.marker_names.len(), out.fitted.len(), out.observed.len()), (35, 2 * 35 * 3, 2 * 35 * 3));
+        assert!(out.fitted.iter().all(|v| v.is_finite()));
+        assert_eq!(out.mot, fit::mot_text("gait2392_walk", &fit));
+        assert!(out.mot.starts_with("gait2392_walk"), "{}", &out.mot[..40]);
+    }
+
+    #[test]
+    fn flags_are_grouped_by_reason() {
+        let mut traj = parse_markers("walk.trc", EXAMPLE_TRC.as_bytes()).expect("parse");
+        traj.times.truncate(3);
+        traj.frames.truncate(3);
+        let mut fit = fit::fit_trajectory(&traj, &quick(), |_, _| {}).expect("fit");
+        fit.frames[0].flag = Some("gap".into());
+        fit.frames[2].flag = Some("gap".into());
+        fit.frames[1].flag = Some("other".into());
+        let g = group_flags(&fit);
+        assert_eq!(g.len(), 2, "{g:?}");
+        assert!(g[0].starts_with("2/3 frames (t=") && g[0].ends_with("): gap"), "{g:?}");
+        assert!(g[1].starts_with("1/3 frames (t=") && g[1].ends_with("): other"), "{g:?}");
     }
 }

@@ -5,7 +5,7 @@
 //! import initWasm, { connect, example_trc } from "./pkg/b3d_web.js";
 //! await initWasm();
 //! const b3d = await connect(true);            // false: no WebGPU, CPU only
-//! const fit = await b3d.fit("walk.trc", example_trc(), false, (done, total) => {});
+//! const fit = await b3d.fit("walk.trc", example_trc(), "", [], "", [], false, (phase, done, total) => {});
 //! fit.columns; fit.values;                     // the native .mot's columns and numbers
 //! const fk = await b3d.fk(new Float32Array(b3d.neutral_qpos()));   // batched GPU FK
 //! ```
@@ -25,7 +25,8 @@ use crate::{FitOutput, GpuFrameSolver, WebError};
 // A panic (e.g. wgpu's handler of an uncaptured WebGPU validation error: a kernel that does not
 // compile) leaves the module unusable and its promises pending; the page is told at once.
 #[wasm_bindgen(inline_js = "export function b3d_yield() { return new Promise((r) => setTimeout(r, 0)); }\n\
-export function b3d_panic(s) { console.error(s); if (globalThis.b3dState) globalThis.b3dState.error = s; }")]
+export function b3d_panic(s) { console.error(s); if (globalThis.b3dState) globalThis.b3dState.error = s; \
+if (typeof WorkerGlobalScope !== \"undefined\" && globalThis instanceof WorkerGlobalScope) globalThis.postMessage({ type: \"panic\", message: s }); }")]
 extern "C" {
     fn b3d_yield() -> Promise;
     fn b3d_panic(s: &str);
@@ -176,41 +177,121 @@ impl B3d {
     }
 
     /// Fit a marker file's bytes (`name` picks the reader: `.trc`, `.c3d`, `.csv`, `.json`) as
-    /// `b3d-wgpu fit` does; with `gpu_lm` the per-frame LM runs on the batched GPU solver, else on the f64
-    /// CPU reference. `progress(done, total)` is called after each frame. Resolves to a [`Fit`].
-    pub fn fit(&self, name: String, data: Vec<u8>, gpu_lm: bool, progress: Option<Function>) -> Promise {
+    /// `b3d-wgpu fit --markerset M --weights W` does, with the optional OpenSim marker set
+    /// (`.xml`/`.osim`) and IK task file given as name and bytes (empty name: none); with
+    /// `gpu_lm` the per-frame LM runs on the batched GPU solver, else on the f64 CPU reference.
+    /// A trial below the observability threshold is refused (the promise rejects, naming the
+    /// unobserved segments). `progress(phase, done, total)` names the phase (`compile`, `scale`,
+    /// `pose`, `fk`) with its frame counts. Resolves to a [`Fit`].
+    #[allow(clippy::too_many_arguments)]
+    pub fn fit(
+        &self,
+        name: String,
+        data: Vec<u8>,
+        markerset_name: String,
+        markerset: Vec<u8>,
+        tasks_name: String,
+        tasks: Vec<u8>,
+        gpu_lm: bool,
+        progress: Option<Function>,
+    ) -> Promise {
         let inner = self.inner.clone();
         future_to_promise(async move {
+            let text = |what: &str, file: &str, bytes: &[u8]| {
+                std::str::from_utf8(bytes)
+                    .map(str::to_string)
+                    .map_err(|e| js_err(format!("{what} {file}: not UTF-8 text ({e})")))
+            };
+            let ms =
+                if markerset_name.is_empty() { None } else { Some(text("marker set", &markerset_name, &markerset)?) };
+            let ts = if tasks_name.is_empty() { None } else { Some(text("IK task file", &tasks_name, &tasks)?) };
+            let protocol = crate::protocol(
+                ms.as_deref().map(|t| (markerset_name.as_str(), t)),
+                ts.as_deref().map(|t| (tasks_name.as_str(), t)),
+            )
+            .map_err(js_err)?;
             let traj = crate::parse_markers(&name, &data).map_err(js_err)?;
-            let report = |done: usize, total: usize| {
+            crate::check_observability(&protocol, &traj).map_err(js_err)?;
+            let opts = crate::fit_options_for(&protocol);
+            let phase = |p: &str, done: usize, total: usize| {
                 if let Some(f) = &progress {
                     // A throwing progress callback must not abort the fit.
-                    let _ = f.call2(&JsValue::NULL, &JsValue::from(done as u32), &JsValue::from(total as u32));
+                    let _ = f.call3(
+                        &JsValue::NULL,
+                        &JsValue::from_str(p),
+                        &JsValue::from(done as u32),
+                        &JsValue::from(total as u32),
+                    );
                 }
             };
-            let opts = crate::fit_options();
+            // `fit_trajectory_async` counts the shared-scale frames into its total and reports
+            // them at once when the scaling ends; the page shows them as their own phase.
+            let n = traj.len();
+            let k =
+                if opts.shared_scale && opts.placement.is_none() { opts.scale_frames.clamp(1, n.max(1)) } else { 0 };
+            let posing = std::cell::Cell::new(false);
+            let report = |done: usize, _total: usize| {
+                posing.set(true);
+                if done >= k && done < k + n {
+                    phase("pose", done - k, n);
+                } else if done >= k + n {
+                    phase("pose", n, n);
+                }
+            };
             let t0 = js_sys::Date::now();
             let (fit, solver) = match (&inner.gpu, gpu_lm) {
                 (Some((gpu, _)), true) => {
+                    // The first solve builds the solver's kernels (seconds to a minute on a
+                    // software adapter), then scales the subject.
                     let s = GpuFrameSolver::new(gpu);
-                    (fit_trajectory_async(&traj, &opts, &Yielding::new(&s, yield_to_page), report).await, "gpu")
+                    let first = std::cell::Cell::new(true);
+                    let pause = || {
+                        if first.replace(false) {
+                            phase("compile", 0, k);
+                        } else if !posing.get() {
+                            phase("scale", 0, k);
+                        }
+                        yield_to_page()
+                    };
+                    (fit_trajectory_async(&traj, &opts, &Yielding::new(&s, pause), report).await, "gpu")
                 }
                 (None, true) => return Err(js_err("the GPU LM was asked for, but there is no WebGPU device")),
                 _ => {
+                    phase("scale", 0, k);
                     (fit_trajectory_async(&traj, &opts, &Yielding::new(&CpuSolver, yield_to_page), report).await, "cpu")
                 }
             };
             let fit = fit.map_err(|e| js_err(WebError::from(e)))?;
             let t1 = js_sys::Date::now();
-            let gpu_fk = match &inner.gpu {
-                Some((gpu, gm)) => Some(crate::gpu_fk(gpu, gm, &fit).await.map_err(js_err)?),
-                None => None,
+            // The GPU FK check of the fitted frames runs with the GPU LM only: on the CPU path
+            // (the default on software adapters) its kernel build would cost more than the fit.
+            let gpu_fk = match (&inner.gpu, solver) {
+                (Some((gpu, gm)), "gpu") => {
+                    phase("fk", 0, fit.frames.len());
+                    let own = crate::gpu_model_for(gpu, gm, &opts).map_err(js_err)?;
+                    Some(crate::gpu_fk(gpu, own.as_ref().unwrap_or(gm), &fit).await.map_err(js_err)?)
+                }
+                _ => None,
             };
             let fk_seconds = (js_sys::Date::now() - t1) / 1e3;
-            let out = crate::output(&traj, &fit, gpu_fk, solver).map_err(js_err)?;
+            let stem = std::path::Path::new(&name)
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_else(|| "fit".into());
+            let mut out = crate::output(&traj, &fit, gpu_fk, solver, &stem, &opts).map_err(js_err)?;
+            let mut notes = protocol.report.clone();
+            notes.append(&mut out.notes);
+            out.notes = notes;
             Ok(Fit { out, fit_seconds: (t1 - t0) / 1e3, fk_seconds }.into())
         })
     }
+}
+
+/// The LM solver the page uses by default for an adapter (`crate::default_solver`): `cpu` on
+/// software adapters, `gpu` otherwise.
+#[wasm_bindgen]
+pub fn default_solver(adapter: &str, is_fallback: bool) -> String {
+    crate::default_solver(adapter, is_fallback).to_string()
 }
 
 /// Output of [`B3d::fk`].
@@ -344,5 +425,70 @@ impl Fit {
     #[wasm_bindgen(getter)]
     pub fn summary(&self) -> String {
         self.out.summary.clone()
+    }
+    /// Flags grouped by reason (`"151/151 frames (t=…): reason"`).
+    #[wasm_bindgen(getter)]
+    pub fn flag_groups(&self) -> Vec<String> {
+        self.out.flag_groups.clone()
+    }
+    /// Markers of the set the file supplies.
+    #[wasm_bindgen(getter)]
+    pub fn matched(&self) -> usize {
+        self.out.matched
+    }
+    /// File columns matching no marker of the set.
+    #[wasm_bindgen(getter)]
+    pub fn unknown(&self) -> Vec<String> {
+        self.out.unknown.clone()
+    }
+    /// Markers of the set the file lacks.
+    #[wasm_bindgen(getter)]
+    pub fn absent(&self) -> Vec<String> {
+        self.out.absent.clone()
+    }
+    /// Ignored duplicate columns, `file → marker`.
+    #[wasm_bindgen(getter)]
+    pub fn duplicates(&self) -> Vec<String> {
+        self.out.duplicates.clone()
+    }
+    /// The observability warning (docs/fit.md#observability), empty when every segment is seen.
+    #[wasm_bindgen(getter)]
+    pub fn warning(&self) -> String {
+        self.out.observability.as_ref().and_then(|r| r.message()).unwrap_or_default()
+    }
+    /// Segments with no seen marker.
+    #[wasm_bindgen(getter)]
+    pub fn unobserved(&self) -> Vec<String> {
+        self.out.observability.as_ref().map(|r| r.unobserved.clone()).unwrap_or_default()
+    }
+    /// The import report and the fit's notes.
+    #[wasm_bindgen(getter)]
+    pub fn notes(&self) -> Vec<String> {
+        self.out.notes.clone()
+    }
+    /// Right heel strikes (s) from the fitted heel speed.
+    #[wasm_bindgen(getter)]
+    pub fn strikes_right(&self) -> Vec<f64> {
+        self.out.strikes.0.clone()
+    }
+    /// Left heel strikes (s).
+    #[wasm_bindgen(getter)]
+    pub fn strikes_left(&self) -> Vec<f64> {
+        self.out.strikes.1.clone()
+    }
+    /// `<stem>.mot`, byte for byte what `b3d-wgpu fit` writes.
+    #[wasm_bindgen(getter)]
+    pub fn mot(&self) -> String {
+        self.out.mot.clone()
+    }
+    /// `<stem>.json`, as `b3d-wgpu fit` writes it.
+    #[wasm_bindgen(getter)]
+    pub fn json(&self) -> String {
+        self.out.json.clone()
+    }
+    /// The output stem.
+    #[wasm_bindgen(getter)]
+    pub fn stem(&self) -> String {
+        self.out.stem.clone()
     }
 }
