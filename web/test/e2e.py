@@ -21,7 +21,8 @@ Issue 24 (the page as a lab tool), with the native fit of the lab-protocol fixtu
     cargo run --release -- fit web/test/lab/gait2392_walk.trc --markerset web/test/lab/gait2392_markers.xml \
         --weights web/test/lab/gait2392_tasks.xml --out target/web-native-lab --no-plot
 - the GPU fit of the example runs in a Web Worker with named phases (compile, pose, fk), and the
-  main thread's event loop, sampled every 10 ms during it, never stalls beyond MAIN_THREAD_BOUND_MS;
+  main thread runs no task longer than MAIN_THREAD_BOUND_MS during it (Long Tasks API; the
+  longest gap of a 10 ms timer is printed too);
 - the Gait2392-style trial with its marker set and IK task file uploaded fits on the solver the
   adapter's default picks (CPU on SwiftShader), and the page's `.mot` download (read from the
   link's blob) matches the CLI's `.mot` within the CPU-path bound (and is reported if identical);
@@ -67,10 +68,12 @@ TRANSLATION_TOL_M = 1e-3
 GPU_ANGLE_TOL_RAD = 2e-2
 GPU_TRANSLATION_TOL_M = 5e-3
 FK_TOL_M = 1e-4
-# The main thread's longest event-loop stall during a GPU fit (the fit runs in a worker; the
-# page only draws progress). The brief's target is ~100 ms; a 10 ms timer on two busy cores
-# adds scheduling jitter, so the bound allows 150 ms and the measurement is printed.
-MAIN_THREAD_BOUND_MS = 150.0
+# The main thread's longest task during a GPU fit (the fit runs in a worker; the page only
+# draws progress), from the browser's Long Tasks API (tasks over 50 ms are reported). A 10 ms
+# timer's longest gap is printed beside it: on two cores shared with SwiftShader's threads (and
+# other builds) it also counts time the OS gave the thread to no one (one run: 540 ms of gap with
+# no task over 50 ms), so it is a measurement, not the bound.
+MAIN_THREAD_BOUND_MS = 100.0
 LAB = REPO / "web" / "test" / "lab"
 TRANSLATIONS = {"pelvis_tx", "pelvis_ty", "pelvis_tz"}
 # The GPU fits (f32 on SwiftShader here, on lavapipe natively) are compared on the coordinates
@@ -498,11 +501,11 @@ def main() -> int:
             r = s["result"]
             mon = b.js("clearInterval(window.b3dMon.timer); return window.b3dMon;")
             longest = max(mon["long"], default=0.0)
-            print(f"main thread during the {r['solver']} fit: {mon['samples']} samples, longest event-loop stall {mon['maxGap']:.0f} ms (bound {MAIN_THREAD_BOUND_MS:.0f} ms), longest task {longest:.0f} ms; phases {s['phases']}; in a worker: {r['worker']}")
+            print(f"main thread during the {r['solver']} fit: longest task {longest:.0f} ms (bound {MAIN_THREAD_BOUND_MS:.0f} ms; {len(mon['long'])} over 50 ms), longest 10 ms-timer gap {mon['maxGap']:.0f} ms over {mon['samples']} samples; phases {s['phases']}; in a worker: {r['worker']}")
             if not r["worker"]:
                 raise Failure("the fit should run in a Web Worker")
-            if mon["samples"] < 10 or mon["maxGap"] > MAIN_THREAD_BOUND_MS:
-                raise Failure(f"the main thread stalled {mon['maxGap']:.0f} ms during the fit ({mon['samples']} samples; bound {MAIN_THREAD_BOUND_MS} ms)")
+            if mon["samples"] < 10 or longest > MAIN_THREAD_BOUND_MS:
+                raise Failure(f"the main thread ran a {longest:.0f} ms task during the fit ({mon['samples']} timer samples; bound {MAIN_THREAD_BOUND_MS} ms)")
             if r["solver"] == "gpu" and [p for p in ("compile", "pose", "fk") if p not in s["phases"]]:
                 raise Failure(f"a GPU fit should name the phases compile, pose and fk, got {s['phases']}")
             print(f"adapter: {s['adapter']!r}; fit in {time.time() - t0:.1f} s (page: fit {r['fit_seconds']:.1f} s, GPU FK {r['fk_seconds']:.1f} s), LM on {r['solver']}; {r['summary']}")

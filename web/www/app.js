@@ -105,6 +105,7 @@ async function fitInPage(job, progress) {
 }
 
 let cancelFit = null;
+let notice = ""; // why there is no WebGPU, shown until the page is reloaded
 
 // ---- start -----------------------------------------------------------------------------------
 
@@ -123,7 +124,9 @@ async function start() {
   status.adapter = b3d.gpu_error ? null : `${adapterLabel || "unnamed adapter"} (wgpu: ${b3d.adapter})`;
   if (b3d.gpu_error) {
     $("adapter").textContent = "none";
-    message(`WebGPU is not available: ${why ?? b3d.gpu_error} The fit still runs on the CPU in WebAssembly, without the GPU FK and GPU LM.`, false);
+    // A standing notice: every load's clearing of messages keeps it.
+    notice = `WebGPU is not available: ${why ?? b3d.gpu_error} The fit still runs on the CPU in WebAssembly, without the GPU FK and GPU LM.`;
+    message(notice, false);
     $("solver").value = "cpu";
     $("solver").disabled = true;
   } else {
@@ -158,7 +161,7 @@ function clearResult() {
   status.error = null;
   status.done = false;
   status.phases = [];
-  message("", false);
+  message(notice, false);
   warning("");
   $("summary").textContent = "";
   $("details").textContent = "";
