@@ -9,7 +9,9 @@ use anyhow::{bail, Context};
 use b3d_wgpu::charts::{step_panels, Format};
 use b3d_wgpu::ik::io::write_atomic;
 use b3d_wgpu::model::biomech_head::{HeadConfig, HeadWeights};
+use b3d_wgpu::model::em::shifted_model;
 use b3d_wgpu::model::engine::ops::adam::AdamConfig;
+use b3d_wgpu::model::marker_map::MarkerMap;
 use b3d_wgpu::model::shards;
 use b3d_wgpu::model::train::{IkSolver, StepLog, TrainConfig, Trainer, TERMS};
 
@@ -58,6 +60,10 @@ pub struct Args {
     /// Continue from a checkpoint written by an earlier run with the same settings.
     #[arg(long)]
     resume: Option<PathBuf>,
+    /// The marker map (default: the shipped one): its weights w_k scale every row's marker
+    /// weights and its template shifts move B3D-99's sites, as `em` fitted them.
+    #[arg(long)]
+    mapping: Option<PathBuf>,
     /// Start from this head instead of a random one.
     #[arg(long, conflicts_with = "resume")]
     init: Option<PathBuf>,
@@ -168,8 +174,17 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
         },
         ..TrainConfig::paper(args.steps)
     };
-    let (data, masked) = shards::read_dir_merged(&args.data)
+    let (mut data, masked) = shards::read_dir_merged(&args.data)
         .with_context(|| format!("reading the shards in {}", args.data.display()))?;
+    let map = match &args.mapping {
+        Some(p) => MarkerMap::load(p).with_context(|| format!("loading the marker map {}", p.display()))?,
+        None => MarkerMap::b3d99_default(),
+    };
+    let ik = shifted_model(&map).context("the marker map")?;
+    let w = map.weights();
+    for row in data.target_weight.chunks_exact_mut(w.len().max(1)) {
+        row.iter_mut().zip(&w).for_each(|(v, &wk)| *v *= wk as f32);
+    }
     for m in masked.iter().take(20) {
         eprintln!("warning: {m}");
     }
@@ -181,14 +196,14 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let gpu = b3d_wgpu::open_gpu(adapter).context("training needs an adapter")?;
     let mut t = match (&args.resume, &args.init) {
-        (Some(ck), _) => Trainer::resume(&gpu, ck, cfg.clone(), data.n)?,
+        (Some(ck), _) => Trainer::resume_with_model(&gpu, ck, cfg.clone(), data.n, ik)?,
         (None, Some(init)) => {
             let w = HeadWeights::load(init).with_context(|| format!("loading the head {}", init.display()))?;
-            Trainer::new(&gpu, &w, cfg.clone(), data.n)?
+            Trainer::with_model(&gpu, &w, cfg.clone(), data.n, ik)?
         }
         (None, None) => {
             let head = HeadWeights::random(HeadConfig { token: data.token_width, hidden: args.hidden }, cfg.seed);
-            Trainer::new(&gpu, &head, cfg.clone(), data.n)?
+            Trainer::with_model(&gpu, &head, cfg.clone(), data.n, ik)?
         }
     };
     let start = t.step_count();

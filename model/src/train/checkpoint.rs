@@ -46,6 +46,17 @@ impl Trainer {
     /// Continues the run saved at `path` with `cfg` over `rows` data rows; refuses a checkpoint
     /// of other settings, another data size or a damaged file, naming what differs.
     pub fn resume(gpu: &Gpu, path: &Path, cfg: TrainConfig, rows: usize) -> Result<Trainer, TrainError> {
+        Self::resume_with_model(gpu, path, cfg, rows, b3d_ik::lm::cpu::IkModel::b3d99())
+    }
+
+    /// [`Trainer::resume`] on `ik` (see [`Trainer::with_model`]).
+    pub fn resume_with_model(
+        gpu: &Gpu,
+        path: &Path,
+        cfg: TrainConfig,
+        rows: usize,
+        ik: b3d_ik::lm::cpu::IkModel,
+    ) -> Result<Trainer, TrainError> {
         let file = path.display().to_string();
         let bad = |detail: String| TrainError::Checkpoint { file: file.clone(), detail };
         let f = WeightsFile::open(path)?;
@@ -70,7 +81,7 @@ impl Trainer {
         }
         let head_cfg = HeadConfig { token: num("token")? as usize, hidden: num("hidden")? as usize };
         // Start from a head of the right shapes, then overwrite every tensor from the file.
-        let mut t = Trainer::new(gpu, &HeadWeights::random(head_cfg, 0), cfg, rows)?;
+        let mut t = Trainer::with_model(gpu, &HeadWeights::random(head_cfg, 0), cfg, rows, ik)?;
         for p in &mut t.params {
             let shape: &[usize] = &p.shape;
             p.w = Tensor::from_f32(gpu, shape, &f.values::<f32>(&p.name, shape)?)?;

@@ -245,14 +245,25 @@ fn linears(w: &HeadWeights) -> Vec<(String, &Linear)> {
 }
 
 impl Trainer {
-    /// Starts a run from `head` (e.g. [`HeadWeights::random`]) over `rows` data rows.
+    /// Starts a run from `head` (e.g. [`HeadWeights::random`]) over `rows` data rows, on B3D-99.
     pub fn new(gpu: &Gpu, head: &HeadWeights, cfg: TrainConfig, rows: usize) -> Result<Self, TrainError> {
+        Self::with_model(gpu, head, cfg, rows, IkModel::b3d99())
+    }
+
+    /// [`Trainer::new`] on `ik`: B3D-99 with a marker map's template shifts on its sites
+    /// (`em::shifted_model`), the model both the inline LM and the loss's FK use.
+    pub fn with_model(
+        gpu: &Gpu,
+        head: &HeadWeights,
+        cfg: TrainConfig,
+        rows: usize,
+        ik: IkModel,
+    ) -> Result<Self, TrainError> {
         cfg.check()?;
         head.check()?;
         if rows == 0 {
             return Err(TrainError::Data("no rows to train on".into()));
         }
-        let ik = IkModel::b3d99();
         let layout = NetLayout::of(&ik.model);
         let lm = LossModel::new(&ik, &layout)?;
         // The head's offsets are per marker and FK's per site: every B3D-99 site is one marker's
