@@ -7,7 +7,9 @@
 //   JAC:     site Jacobians (mj_jacSite jacp) → jac [B, nsite, 3, nv]; the unrolled part
 //            only stores the DOF frames, and a loop writes the columns (unrolling the
 //            nsite × nv block made the shader too large to compile quickly);
-//   VJP:     reverse-mode product → grad [B, nv + ngroups + 3·nsite] (qvel, δ, offsets).
+//   VJP:     reverse-mode product → grad [B, nv + ngroups + 3·nsite] (qvel, δ, offsets);
+//   SITES:   site positions only → site_xy [B, 3·nsite rounded up to even] as vec2 stores (the
+//            LM's and training's input: half the stores of FORWARD's sites, and no body poses).
 // Per-pose scales come from group deltas δ [B, ngroups], clipped per body to [0.05, 5];
 // offsets [B, nsite, 3] are added to the scaled site positions in their body frames.
 // Quaternions are (w, x, y, z) held in .xyzw.
@@ -21,6 +23,9 @@
 @group(0) @binding(5) var<storage, read> g_xpos: array<f32>;
 @group(0) @binding(6) var<storage, read_write> grad: array<f32>;
 #else
+#if SITES
+@group(0) @binding(4) var<storage, read_write> site_xy: array<vec2<f32>>;
+#else
 #if JAC
 @group(0) @binding(4) var<storage, read_write> jac: array<f32>;
 // Per pose: every DOF's world axis, anchor and rotational flag (7), then the sites (3 each).
@@ -32,6 +37,7 @@
 @group(0) @binding(4) var<storage, read_write> xpos: array<f32>;
 @group(0) @binding(5) var<storage, read_write> xquat: array<f32>;
 @group(0) @binding(6) var<storage, read_write> site_xpos: array<f32>;
+#endif
 #endif
 #endif
 

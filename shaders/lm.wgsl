@@ -1,20 +1,23 @@
 // Batched staged Levenberg–Marquardt IK, one invocation per problem (see ik/src/lm/mod.rs for
 // the objective and ik/src/lm/cpu.rs for the f64 reference this mirrors step for step).
-// One entry point, `main`, runs one of six steps chosen by `p.mode` (the MODE_* constants, from
-// ik/src/lm/gpu.rs like every other number both sides share). The host records, for every
-// iteration, in one command buffer so no iteration waits on it:
-//   MODE_BUILD    → build_jacobian_columns: FK of the state, its cost, each marker's
-//                   residual-Jacobian columns from the stored DOF frames;
-//   MODE_ASSEMBLE → assemble_normal_equations: JᵀJ, Jᵀr of a chunk of markers (one or more);
-//   MODE_PRIORS   → add_priors_and_damping: limit, scale and coordinate priors, damping;
-//   MODE_SCHUR    → eliminate_offsets: a chunk of markers' offset blocks eliminated (only
-//                   in stages that fit offsets);
-//   MODE_SOLVE    → factor_and_step: Cholesky of a chunk of rows; the last chunk → Δ → trial;
-//   MODE_ACCEPT   → accept_or_reject: FK of the trial → cost → keep it if lower (λ · 0.3) or
-//                   reject it (λ · 10).
-// The steps stay behind one entry point so the generated FK (ik/src/fk/codegen.rs, variant
-// LmFrames), the bulk of the kernel, has one call site in one pipeline: as separate entry
-// points BUILD and ACCEPT would each compile it.
+// Seven entry points, each its own small pipeline; the host records, for every iteration, in one
+// command buffer so no iteration waits on it:
+//   frames   (mode MODE_BUILD)  → FK of the state into the scratch frames;
+//   build                       → its cost, H and g cleared, each marker's residual-Jacobian
+//                                 columns from the stored DOF frames;
+//   assemble                    → JᵀJ, Jᵀr of a chunk of markers (one or more);
+//   priors                      → limit, scale and coordinate priors, damping;
+//   schur                       → a chunk of markers' offset blocks eliminated (only in stages
+//                                 that fit offsets);
+//   solve                       → Cholesky of a chunk of rows; the last chunk → Δ → trial;
+//   frames   (mode MODE_ACCEPT) → FK of the trial;
+//   accept                      → the trial's cost, keep it if lower (λ · 0.3) or reject it
+//                                 (λ · 10).
+// Why separate pipelines (docs/kernels.md, "Compile time"): llvmpipe inlines every function into
+// its entry point and its compile time grows faster than the function, so one entry point holding
+// the generated FK (ik/src/fk/codegen.rs, variant LmFrames) and all six steps took ≈ 90 s cold;
+// the FK now sits in `frames` alone (the `FRAMES` build; the other builds leave it out), and the
+// steps are small kernels that compile in parallel on native.
 // Why the chunks: llvmpipe ends every loop of an invocation once the loops together have run
 // 65535 iterations (Mesa's LP_MAX_TGSI_LOOP_ITERATIONS, one budget per invocation), and one
 // problem's assembly or factorisation needs more; the host splits them into dispatches that
@@ -126,12 +129,15 @@ fn s3(i: u32) -> vec3<f32> {
 }
 
 // FK of the state at `qb` into the frames at `fb` (generated).
+// Only the `frames` build holds it (FRAMES): the other entry points never call it.
 fn fk_frames(pose: u32, qb: u32, fb: u32) {
+#if FRAMES
     var dl: array<f32, {{NGROUPS_ARRAY}}>;
     for (var g = 0u; g < NGROUPS; g++) {
         dl[g] = states[qb + NQ + g];
     }
 {{FK}}
+#endif
 }
 
 fn raw_scale(qb: u32, b: u32) -> f32 {
@@ -217,7 +223,7 @@ struct Problem {
     fb: u32,
 }
 
-// MODE_BUILD (after the FK of the state): the state's cost, H and g cleared, each body's raw
+// `build` (after `frames` of the state): the state's cost, H and g cleared, each body's raw
 // scale, and every used marker's nonzero residual-Jacobian columns from the stored DOF frames.
 fn build_jacobian_columns(pr: Problem) {
     let cb = pr.cb;
@@ -287,7 +293,7 @@ fn build_jacobian_columns(pr: Problem) {
     }
 }
 
-// MODE_ASSEMBLE: JᵀJ and Jᵀr of the marker chunk [k0, k1).
+// `assemble`: JᵀJ and Jᵀr of the marker chunk [k0, k1).
 fn assemble_normal_equations(pr: Problem) {
     let cb = pr.cb;
     let qs = pr.qs;
@@ -322,7 +328,7 @@ fn assemble_normal_equations(pr: Problem) {
     }
 }
 
-// MODE_PRIORS: joint-limit, scale and coordinate priors, Marquardt damping, right-hand side −g.
+// `priors`: joint-limit, scale and coordinate priors, Marquardt damping, right-hand side −g.
 fn add_priors_and_damping(pr: Problem) {
     let cb = pr.cb;
     let qs = pr.qs;
@@ -394,7 +400,7 @@ fn add_priors_and_damping(pr: Problem) {
     }
 }
 
-// MODE_SCHUR: the offset blocks of the marker chunk [k0, k1) eliminated (Schur complement).
+// `schur`: the offset blocks of the marker chunk [k0, k1) eliminated (Schur complement).
 fn eliminate_offsets(pr: Problem) {
     let cb = pr.cb;
     let qs = pr.qs;
@@ -433,7 +439,7 @@ fn eliminate_offsets(pr: Problem) {
     }
 }
 
-// MODE_SOLVE: Cholesky of the row chunk [r0, r1); the last chunk substitutes into Δ and writes
+// `solve`: Cholesky of the row chunk [r0, r1); the last chunk substitutes into Δ and writes
 // the trial state.
 fn factor_and_step(pr: Problem) {
     let cb = pr.cb;
@@ -581,7 +587,7 @@ fn factor_and_step(pr: Problem) {
     }
 }
 
-// MODE_ACCEPT (after the FK of the trial): the trial's cost; keep it if lower (λ · 0.3) or
+// `accept` (after `frames` of the trial): the trial's cost; keep it if lower (λ · 0.3) or
 // reject it (λ · 10); flag the stage done on convergence or a runaway λ.
 fn accept_or_reject(pr: Problem) {
     let cb = pr.cb;
@@ -611,28 +617,100 @@ fn accept_or_reject(pr: Problem) {
     }
 }
 
+// Where problem `i`'s blocks start; `live` is false past the batch's end and for a finished
+// stage (converged, or λ ran away), which skips every step.
+struct Start {
+    live: bool,
+    pr: Problem,
+}
+
+fn start(gid: vec3<u32>, nwg: vec3<u32>) -> Start {
+    let i = gid.x + gid.y * nwg.x * PROBLEMS_PER_WG;
+    let cb = i * CONTROL_WORDS;
+    let qs = i * 2u * SW;
+    let pr = Problem(cb, qs, qs + SW, i * 4u * NMARK, i * SCRATCH);
+    if (i >= p.batch) {
+        return Start(false, pr);
+    }
+    return Start(control[cb + CTL_DONE] == 0.0, pr);
+}
+
 // 16 problems a workgroup: small batches still spread over several workgroups (llvmpipe runs
 // one workgroup on one thread), at the price of half-filled 32-wide warps on discrete GPUs.
+// The FK of the state (p.mode == MODE_BUILD, the first step of an iteration) or of the trial
+// (MODE_ACCEPT). The first iteration of a stage also resets its λ and done flag here.
 @compute @workgroup_size(PROBLEMS_PER_WG)
-fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+fn frames(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let i = gid.x + gid.y * nwg.x * PROBLEMS_PER_WG;
     if (i >= p.batch) {
         return;
     }
     let cb = i * CONTROL_WORDS;
-    let qs = i * 2u * SW;
-    let qt = qs + SW;
-    let tb = i * 4u * NMARK;
-    let fb = i * SCRATCH;
     if (p.mode == MODE_BUILD && p.first != 0u) {
         control[cb + CTL_LAMBDA] = p.damping;
         control[cb + CTL_DONE] = 0.0;
     }
-    // A finished stage (converged, or λ ran away) skips every mode.
     if (control[cb + CTL_DONE] != 0.0) {
         return;
     }
+    // No trial when the damped system did not factorise (`accept` then raises λ).
     if (p.mode == MODE_ACCEPT && control[cb + CTL_TRIAL_OK] == 0.0) {
+        return;
+    }
+    let qs = i * 2u * SW;
+    let qb = select(qs, qs + SW, p.mode == MODE_ACCEPT);
+    sbase = qb;
+    fk_frames(i, qb, i * SCRATCH);
+}
+
+@compute @workgroup_size(PROBLEMS_PER_WG)
+fn build(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let s = start(gid, nwg);
+    if (s.live) {
+        build_jacobian_columns(s.pr);
+    }
+}
+
+@compute @workgroup_size(PROBLEMS_PER_WG)
+fn assemble(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let s = start(gid, nwg);
+    if (s.live) {
+        assemble_normal_equations(s.pr);
+    }
+}
+
+@compute @workgroup_size(PROBLEMS_PER_WG)
+fn priors(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let s = start(gid, nwg);
+    if (s.live) {
+        add_priors_and_damping(s.pr);
+    }
+}
+
+@compute @workgroup_size(PROBLEMS_PER_WG)
+fn schur(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let s = start(gid, nwg);
+    if (s.live) {
+        eliminate_offsets(s.pr);
+    }
+}
+
+@compute @workgroup_size(PROBLEMS_PER_WG)
+fn solve(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let s = start(gid, nwg);
+    if (s.live) {
+        factor_and_step(s.pr);
+    }
+}
+
+@compute @workgroup_size(PROBLEMS_PER_WG)
+fn accept(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let s = start(gid, nwg);
+    if (!s.live) {
+        return;
+    }
+    let cb = s.pr.cb;
+    if (control[cb + CTL_TRIAL_OK] == 0.0) {
         // The damped system did not factorise: no trial, more damping.
         control[cb + CTL_LAMBDA] *= 10.0;
         if (control[cb + CTL_LAMBDA] > 1e12) {
@@ -640,25 +718,5 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
         }
         return;
     }
-    // One call site for the state's and the trial's FK: the generated body is the bulk of the
-    // kernel, and inlined twice it doubled the compile time.
-    if (p.mode == MODE_BUILD || p.mode == MODE_ACCEPT) {
-        let qb = select(qs, qt, p.mode == MODE_ACCEPT);
-        sbase = qb;
-        fk_frames(i, qb, fb);
-    }
-    let pr = Problem(cb, qs, qt, tb, fb);
-    if (p.mode == MODE_BUILD) {
-        build_jacobian_columns(pr);
-    } else if (p.mode == MODE_ASSEMBLE) {
-        assemble_normal_equations(pr);
-    } else if (p.mode == MODE_PRIORS) {
-        add_priors_and_damping(pr);
-    } else if (p.mode == MODE_SCHUR) {
-        eliminate_offsets(pr);
-    } else if (p.mode == MODE_SOLVE) {
-        factor_and_step(pr);
-    } else {
-        accept_or_reject(pr);
-    }
+    accept_or_reject(s.pr);
 }

@@ -113,6 +113,14 @@ pub enum EngineError {
         /// What went wrong.
         message: String,
     },
+    /// Writing the persistent pipeline cache failed (reported as a warning: the run goes on).
+    #[error("writing the pipeline cache {path}: {source}")]
+    PipelineCacheFile {
+        /// The file.
+        path: String,
+        /// The OS error.
+        source: std::io::Error,
+    },
     /// Mapping a buffer for readback failed, or the device was lost while waiting.
     #[error("readback failed: {0}")]
     Readback(String),

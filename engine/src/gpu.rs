@@ -4,12 +4,28 @@ use std::sync::Arc;
 
 use crate::error::{EngineError, Result};
 use crate::pool::BufferPool;
-use crate::registry::PipelineCache;
+use crate::registry::{DiskCacheStatus, PipelineCache};
 
 /// Environment variable naming an adapter (case-insensitive substring of its name).
 pub const ADAPTER_ENV: &str = "B3D_ADAPTER";
 /// Environment variable that, set to `default`, requests WebGPU default limits instead of the adapter's.
 pub const LIMITS_ENV: &str = "B3D_LIMITS";
+
+/// Environment variable for the persistent pipeline cache: `off` (or `0`) disables it, any other
+/// value is the directory to keep it in (default: `$XDG_CACHE_HOME/b3d-wgpu`, else
+/// `~/.cache/b3d-wgpu`).
+pub const PIPELINE_CACHE_ENV: &str = "B3D_PIPELINE_CACHE";
+
+/// Where compiled pipelines are kept between runs (Vulkan, native; see docs/kernels.md).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum PipelineCacheDir {
+    /// `B3D_PIPELINE_CACHE`, else the user's cache directory.
+    Default,
+    /// No persistent cache.
+    Off,
+    /// This directory.
+    Dir(std::path::PathBuf),
+}
 
 /// Which limits to ask the device for.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -42,6 +58,8 @@ pub struct GpuOptions {
     pub max_storage_buffers: Option<u32>,
     /// Ask for a smaller largest buffer than the adapter's (tests of allocation refusals).
     pub max_buffer_size: Option<u64>,
+    /// Where compiled pipelines persist between runs.
+    pub pipeline_cache: PipelineCacheDir,
 }
 
 impl Default for GpuOptions {
@@ -55,6 +73,7 @@ impl Default for GpuOptions {
             max_binding: None,
             max_storage_buffers: None,
             max_buffer_size: None,
+            pipeline_cache: PipelineCacheDir::Default,
         }
     }
 }
@@ -239,6 +258,10 @@ impl Gpu {
             wanted |= wgpu::Features::SUBGROUP;
         }
         wanted |= wgpu::Features::TIMESTAMP_QUERY | wgpu::Features::TIMESTAMP_QUERY_INSIDE_ENCODERS;
+        let cache_dir = cache_dir(&opts.pipeline_cache);
+        if cache_dir.is_ok() {
+            wanted |= wgpu::Features::PIPELINE_CACHE;
+        }
         let features = af & wanted;
         let adapter_limits = adapter.limits();
         let mut attempts: Vec<(wgpu::Limits, bool)> = Vec::new();
@@ -284,10 +307,17 @@ impl Gpu {
                         subgroup_max_size: ai.subgroup_max_size,
                     };
                     let limits = device.limits();
+                    let (disk, status) = match &cache_dir {
+                        Ok(dir) if features.contains(wgpu::Features::PIPELINE_CACHE) => {
+                            open_disk_cache(&device, &ai, dir)
+                        }
+                        Ok(_) => (None, DiskCacheStatus::Off("the adapter has no pipeline cache".into())),
+                        Err(why) => (None, DiskCacheStatus::Off(why.clone())),
+                    };
                     return Ok(Gpu {
                         inner: Arc::new(GpuInner {
                             pool: BufferPool::new(device.clone()),
-                            pipelines: PipelineCache::default(),
+                            pipelines: PipelineCache::new(disk, status),
                             device,
                             queue,
                             info,
@@ -384,6 +414,111 @@ impl Gpu {
             yes(f.timestamps),
         )
     }
+}
+
+/// The directory of the persistent pipeline cache, or why there is none. Only Vulkan drivers
+/// take wgpu's pipeline cache; the browser has no file system.
+fn cache_dir(opt: &PipelineCacheDir) -> std::result::Result<std::path::PathBuf, String> {
+    #[cfg(target_arch = "wasm32")]
+    {
+        let _ = opt;
+        Err("no pipeline cache in the browser".into())
+    }
+    #[cfg(not(target_arch = "wasm32"))]
+    {
+        let env = || std::env::var(PIPELINE_CACHE_ENV).ok().filter(|v| !v.is_empty());
+        match opt {
+            PipelineCacheDir::Off => Err("switched off".into()),
+            PipelineCacheDir::Dir(d) => Ok(d.clone()),
+            PipelineCacheDir::Default => match env() {
+                Some(v) if v.eq_ignore_ascii_case("off") || v == "0" => Err(format!("{PIPELINE_CACHE_ENV}={v}")),
+                Some(v) => Ok(v.into()),
+                None => std::env::var_os("XDG_CACHE_HOME")
+                    .filter(|v| !v.is_empty())
+                    .map(std::path::PathBuf::from)
+                    .or_else(|| {
+                        std::env::var_os("HOME")
+                            .filter(|v| !v.is_empty())
+                            .map(|h| std::path::Path::new(&h).join(".cache"))
+                    })
+                    .map(|d| d.join("b3d-wgpu"))
+                    .ok_or_else(|| "neither XDG_CACHE_HOME nor HOME is set".to_string()),
+            },
+        }
+    }
+}
+
+/// The identity a cache file is valid for: wgpu's adapter key (backend, vendor, device), the
+/// driver and its version, and this wgpu; the file name is its hash, the file holds it in full.
+fn cache_key(ai: &wgpu::AdapterInfo) -> Option<String> {
+    let base = wgpu::util::pipeline_cache_key(ai)?;
+    Some(format!("{base}|{}|{}|{}|wgpu-30.0.2", ai.name, ai.driver, ai.driver_info))
+}
+
+/// Opens the cache file in `dir` for this adapter and hands its data to the driver; a missing
+/// file starts empty, an unusable one is ignored with a warning (never an error: the cache only
+/// saves time).
+#[cfg(not(target_arch = "wasm32"))]
+fn open_disk_cache(
+    device: &wgpu::Device,
+    ai: &wgpu::AdapterInfo,
+    dir: &std::path::Path,
+) -> (Option<crate::registry::DiskCache>, DiskCacheStatus) {
+    use crate::registry::{decode_cache_file, DiskCache};
+    let Some(key) = cache_key(ai) else {
+        return (None, DiskCacheStatus::Off(format!("the {:?} backend has no pipeline cache", ai.backend)));
+    };
+    let name = key.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ b as u64).wrapping_mul(0x0100_0000_01b3));
+    let path = dir.join(format!("pipelines-{name:016x}.bin"));
+    let empty = |label| {
+        // SAFETY: no data is handed to the driver.
+        unsafe {
+            device.create_pipeline_cache(&wgpu::PipelineCacheDescriptor {
+                label: Some(label),
+                data: None,
+                fallback: true,
+            })
+        }
+    };
+    let ignored = |why: String| {
+        eprintln!("warning: pipeline cache {} ignored: {why}", path.display());
+        DiskCacheStatus::Ignored { path: path.clone(), why }
+    };
+    let (cache, status) = match std::fs::read(&path) {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => (empty("b3d"), DiskCacheStatus::Fresh(path.clone())),
+        Err(e) => (empty("b3d"), ignored(format!("unreadable: {e}"))),
+        Ok(file) => match decode_cache_file(&key, &file) {
+            Err(why) => (empty("b3d"), ignored(why)),
+            Ok(payload) => {
+                let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
+                // SAFETY: the payload is what `PipelineCache::get_data` returned on this
+                // adapter, driver and wgpu (the key checked above, the checksum intact); wgpu
+                // validates its own header and the driver its own (Vulkan requires it to).
+                let cache = unsafe {
+                    device.create_pipeline_cache(&wgpu::PipelineCacheDescriptor {
+                        label: Some("b3d"),
+                        data: Some(payload),
+                        // Refused rather than silently dropped, so the status says so.
+                        fallback: false,
+                    })
+                };
+                match pollster::block_on(scope.pop()) {
+                    Some(e) => (empty("b3d"), ignored(format!("refused by wgpu: {e}"))),
+                    None => (cache, DiskCacheStatus::Loaded { path: path.clone(), bytes: file.len() }),
+                }
+            }
+        },
+    };
+    (Some(DiskCache { cache, path, key, save: std::sync::Mutex::new(()) }), status)
+}
+
+#[cfg(target_arch = "wasm32")]
+fn open_disk_cache(
+    _device: &wgpu::Device,
+    _ai: &wgpu::AdapterInfo,
+    _dir: &std::path::Path,
+) -> (Option<crate::registry::DiskCache>, DiskCacheStatus) {
+    (None, DiskCacheStatus::Off("no pipeline cache in the browser".into()))
 }
 
 fn yes(b: bool) -> &'static str {

@@ -39,10 +39,106 @@ struct Key {
     defines: Defines,
 }
 
-/// Cache of built compute pipelines.
+/// Cache of built compute pipelines: per device in memory, and (Vulkan, native) the driver's
+/// compiled pipelines persisted across runs in a [`DiskCache`] file.
 #[derive(Default)]
 pub struct PipelineCache {
     map: Mutex<HashMap<Key, Arc<wgpu::ComputePipeline>>>,
+    pub(crate) disk: Option<DiskCache>,
+    pub(crate) status: DiskCacheStatus,
+}
+
+impl PipelineCache {
+    pub(crate) fn new(disk: Option<DiskCache>, status: DiskCacheStatus) -> Self {
+        PipelineCache { map: Mutex::default(), disk, status }
+    }
+}
+
+/// What became of the persistent pipeline cache when the device was opened.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum DiskCacheStatus {
+    /// Not used: the reason (switched off, not Vulkan, no cache directory, …).
+    Off(String),
+    /// No file yet: one is written at this path as pipelines are built.
+    Fresh(std::path::PathBuf),
+    /// The file was read and handed to the driver.
+    Loaded {
+        /// The file.
+        path: std::path::PathBuf,
+        /// Its size.
+        bytes: usize,
+    },
+    /// The file was unreadable, corrupt or from another adapter, driver or wgpu: ignored (with a
+    /// warning on stderr) and replaced as pipelines are built.
+    Ignored {
+        /// The file.
+        path: std::path::PathBuf,
+        /// Why it was not used.
+        why: String,
+    },
+}
+
+impl Default for DiskCacheStatus {
+    fn default() -> Self {
+        DiskCacheStatus::Off("not opened".into())
+    }
+}
+
+/// The driver's pipeline cache and the file it is kept in between runs.
+pub(crate) struct DiskCache {
+    pub(crate) cache: wgpu::PipelineCache,
+    pub(crate) path: std::path::PathBuf,
+    /// The adapter + driver + wgpu identity the file is valid for (also inside the file).
+    pub(crate) key: String,
+    /// One writer at a time (pipelines may be built on several threads).
+    pub(crate) save: Mutex<()>,
+}
+
+/// First bytes of a cache file written by [`encode_cache_file`].
+const CACHE_MAGIC: &[u8; 8] = b"B3DPLC01";
+
+/// 64-bit FNV-1a: a checksum of the cache file's payload (not a security boundary: the file is
+/// the user's own; this catches truncation and stray writes before the driver sees the data).
+fn fnv1a(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| (h ^ b as u64).wrapping_mul(0x0100_0000_01b3))
+}
+
+/// The cache file's bytes: magic, key length, key, payload length, payload checksum, payload.
+pub fn encode_cache_file(key: &str, payload: &[u8]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(payload.len() + key.len() + 32);
+    out.extend_from_slice(CACHE_MAGIC);
+    out.extend_from_slice(&(key.len() as u32).to_le_bytes());
+    out.extend_from_slice(key.as_bytes());
+    out.extend_from_slice(&(payload.len() as u64).to_le_bytes());
+    out.extend_from_slice(&fnv1a(payload).to_le_bytes());
+    out.extend_from_slice(payload);
+    out
+}
+
+/// The payload of a cache file written for `key`, or why it cannot be used.
+pub fn decode_cache_file<'a>(key: &str, file: &'a [u8]) -> std::result::Result<&'a [u8], String> {
+    let rest = file.strip_prefix(CACHE_MAGIC.as_slice()).ok_or("not a b3d-wgpu pipeline cache (bad magic)")?;
+    let take = |r: &'a [u8], n: usize| if r.len() >= n { Ok(r.split_at(n)) } else { Err("truncated".to_string()) };
+    let (kl, rest) = take(rest, 4)?;
+    let kl = u32::from_le_bytes([kl[0], kl[1], kl[2], kl[3]]) as usize;
+    let (k, rest) = take(rest, kl)?;
+    if k != key.as_bytes() {
+        return Err(format!(
+            "written for another adapter, driver or wgpu ({:?}; this one is {key:?})",
+            String::from_utf8_lossy(k)
+        ));
+    }
+    let (n, rest) = take(rest, 8)?;
+    let n = u64::from_le_bytes(n.try_into().map_err(|_| "truncated")?) as usize;
+    let (h, payload) = take(rest, 8)?;
+    let h = u64::from_le_bytes(h.try_into().map_err(|_| "truncated")?);
+    if payload.len() != n {
+        return Err(format!("payload of {} bytes where the header says {n}", payload.len()));
+    }
+    if fnv1a(payload) != h {
+        return Err("checksum mismatch (corrupt)".into());
+    }
+    Ok(payload)
 }
 
 /// Expand `#if`/`#else`/`#endif` and `{{NAME}}` in `source`.
@@ -188,7 +284,7 @@ impl Gpu {
             module: &module,
             entry_point: Some(entry),
             compilation_options: Default::default(),
-            cache: None,
+            cache: self.inner.pipelines.disk.as_ref().map(|d| &d.cache),
         });
         // Native callers get compile errors as values; the browser reports them asynchronously.
         #[cfg(not(target_arch = "wasm32"))]
@@ -199,7 +295,35 @@ impl Gpu {
         if let Ok(mut m) = self.inner.pipelines.map.lock() {
             m.insert(key, p.clone());
         }
+        // Persisted after every build: a run may end (or be killed) at any point, and a cache
+        // of what was built so far already spares the next run that compile.
+        if let Err(e) = self.save_pipeline_cache() {
+            eprintln!("warning: {e}");
+        }
         Ok(p)
+    }
+
+    /// What became of the persistent pipeline cache (see [`DiskCacheStatus`]).
+    pub fn pipeline_cache_status(&self) -> &DiskCacheStatus {
+        &self.inner.pipelines.status
+    }
+
+    /// Writes the driver's pipeline cache to its file (atomically: a temporary file renamed
+    /// over it); a no-op without a persistent cache.
+    pub fn save_pipeline_cache(&self) -> Result<()> {
+        let Some(d) = self.inner.pipelines.disk.as_ref() else { return Ok(()) };
+        let Some(data) = d.cache.get_data() else { return Ok(()) };
+        let _one = d.save.lock();
+        let err = |source| EngineError::PipelineCacheFile { path: d.path.display().to_string(), source };
+        if let Some(dir) = d.path.parent() {
+            std::fs::create_dir_all(dir).map_err(err)?;
+        }
+        // Unique per process and call: two devices of one process may save at once.
+        static SAVES: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+        let n = SAVES.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let tmp = d.path.with_extension(format!("tmp{}-{n}", std::process::id()));
+        std::fs::write(&tmp, encode_cache_file(&d.key, &data)).map_err(err)?;
+        std::fs::rename(&tmp, &d.path).map_err(err)
     }
 
     /// Refuses a kernel that declares more buffers per stage than the device allows, naming
@@ -310,7 +434,76 @@ pub fn bindings(kernel: &str, text: &str, entry: &str) -> Result<Vec<Binding>> {
 
 #[cfg(test)]
 mod tests {
-    use super::{bindings, preprocess, Binding};
+    use super::{bindings, decode_cache_file, encode_cache_file, preprocess, Binding, DiskCacheStatus, Kernel};
+    use crate::gpu::{Gpu, GpuOptions, PipelineCacheDir};
+
+    #[test]
+    fn a_cache_file_is_refused_when_cut_flipped_or_foreign() {
+        let f = encode_cache_file("key-a", b"payload bytes");
+        assert_eq!(decode_cache_file("key-a", &f).unwrap(), b"payload bytes");
+        assert!(decode_cache_file("key-b", &f).unwrap_err().contains("another adapter"));
+        assert!(decode_cache_file("key-a", &f[..f.len() - 1]).is_err());
+        let mut flipped = f.clone();
+        let last = flipped.len() - 1;
+        flipped[last] ^= 1;
+        assert!(decode_cache_file("key-a", &flipped).unwrap_err().contains("checksum"));
+        assert!(decode_cache_file("key-a", b"garbage").unwrap_err().contains("magic"));
+        assert!(decode_cache_file("key-a", b"").is_err());
+    }
+
+    const TOY: Kernel = Kernel {
+        name: "toy_cache",
+        source: "@group(0) @binding(0) var<storage, read_write> o: array<f32>;\n\
+                 @compute @workgroup_size(1)\nfn main() { o[0] = 1.0; }\n",
+        includes: &[],
+        unchecked: false,
+    };
+
+    /// A device whose persistent cache lives in `dir`, with the toy kernel built on it.
+    fn open_and_build(dir: &std::path::Path) -> DiskCacheStatus {
+        let opts =
+            GpuOptions { pipeline_cache: PipelineCacheDir::Dir(dir.to_path_buf()), ..GpuOptions::default().with_env() };
+        let gpu = Gpu::new(opts).unwrap();
+        gpu.pipeline(&TOY, "main", &[]).unwrap();
+        gpu.pipeline_cache_status().clone()
+    }
+
+    #[test]
+    fn a_corrupt_or_foreign_pipeline_cache_is_ignored_and_replaced() {
+        let _g = crate::testing::gpu();
+        let dir = std::env::temp_dir().join(format!("b3d-plc-test-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let path = match open_and_build(&dir) {
+            DiskCacheStatus::Fresh(p) => p,
+            // Only Vulkan keeps one; nothing more to check elsewhere.
+            DiskCacheStatus::Off(why) => return eprintln!("no pipeline cache here: {why}"),
+            other => panic!("an empty directory gave {other:?}"),
+        };
+        let good = std::fs::read(&path).unwrap();
+        assert!(matches!(open_and_build(&dir), DiskCacheStatus::Loaded { .. }));
+        // Corrupt: random bytes, a flipped payload byte, a cut file.
+        let mut flipped = good.clone();
+        let last = flipped.len() - 1;
+        flipped[last] ^= 0x55;
+        for bad in [b"not a cache at all".to_vec(), flipped, good[..good.len() / 2].to_vec()] {
+            std::fs::write(&path, &bad).unwrap();
+            let st = open_and_build(&dir);
+            assert!(matches!(st, DiskCacheStatus::Ignored { .. }), "{st:?}");
+            // Replaced by a good one.
+            assert!(matches!(open_and_build(&dir), DiskCacheStatus::Loaded { .. }));
+        }
+        // Foreign: another adapter's key around this file's payload; and a payload that passes
+        // our checksum but that wgpu refuses (not its header).
+        let key_len = u32::from_le_bytes([good[8], good[9], good[10], good[11]]) as usize;
+        let key = String::from_utf8(good[12..12 + key_len].to_vec()).unwrap();
+        let payload = decode_cache_file(&key, &good).unwrap().to_vec();
+        for (k, pl) in [(format!("{key}-other-driver"), payload.clone()), (key.clone(), b"WGPUPLCH junk".to_vec())] {
+            std::fs::write(&path, encode_cache_file(&k, &pl)).unwrap();
+            let st = open_and_build(&dir);
+            assert!(matches!(st, DiskCacheStatus::Ignored { .. }), "{st:?}");
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 
     #[test]
     fn declared_bindings_are_read_from_the_text() {

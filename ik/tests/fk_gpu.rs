@@ -102,6 +102,50 @@ fn gpu_fk_of_scaled_b3d99_at_awkward_batch_sizes() {
 }
 
 #[test]
+fn sites_only_fk_matches_mujoco_and_the_full_kernel_at_awkward_batch_sizes() {
+    let (_lock, g) = gpu();
+    let b = B3d99::get();
+    let m = &b.model;
+    let fx = Fixture::load("b3d99");
+    let gm = fkg::GpuModel::new(&g, m, &b.scale).unwrap();
+    for n in [1usize, 7, 257, 1029] {
+        let q = tile(fx.f64("qpos"), m.nq, n);
+        let d = tile(fx.f64("delta"), 14, n);
+        let o = tile(fx.f64("offsets"), 3 * m.sites.len(), n);
+        let (qt, dt, ot) = (
+            Tensor::from_f32(&g, &[n, m.nq], &f32s(&q)).unwrap(),
+            Tensor::from_f32(&g, &[n, 14], &f32s(&d)).unwrap(),
+            Tensor::from_f32(&g, &[n, m.sites.len(), 3], &f32s(&o)).unwrap(),
+        );
+        let mut batch = Batch::new(&g);
+        let inp = fkg::Inputs { qpos: &qt, delta: Some(&dt), offsets: Some(&ot) };
+        let sites = fkg::forward_sites(&mut batch, &gm, &inp).unwrap();
+        batch.submit();
+        assert_eq!(sites.shape(), &[n, m.sites.len(), 3]);
+        let got = sites.read_f32().unwrap();
+        let want = tile(fx.f64("scaled_site_xpos"), 3 * m.sites.len(), n);
+        let e = worst(&got, &want);
+        assert!(e < 1e-5, "batch {n}: sites off MuJoCo by {e:e}");
+        // The same f32 arithmetic as the full kernel: equal to the last bit.
+        let (_, _, full) = run_fk(&g, &gm, &qt, Some(&dt), Some(&ot));
+        assert_eq!(got, full, "batch {n}: sites-only and full FK differ");
+    }
+    // Models with an odd site count take the full kernel's sites.
+    for (name, m) in common::models() {
+        let fx = Fixture::load(&name);
+        let n = fx.poses();
+        let gm = fkg::GpuModel::new(&g, &m, &ScaleMatrix::none(m.bodies.len())).unwrap();
+        let q = Tensor::from_f32(&g, &[n, m.nq], &f32s(fx.f64("qpos"))).unwrap();
+        let mut batch = Batch::new(&g);
+        let sites = fkg::forward_sites(&mut batch, &gm, &fkg::Inputs { qpos: &q, delta: None, offsets: None }).unwrap();
+        batch.submit();
+        let extent = fx.f64("site_xpos").iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        let e = worst(&sites.read_f32().unwrap(), fx.f64("site_xpos"));
+        assert!(e < 1e-5 * (extent / 2.0).max(1.0), "{name} ({} sites): sites off by {e:e}", m.sites.len());
+    }
+}
+
+#[test]
 fn batches_larger_than_a_binding_are_split_over_dispatches() {
     let opts = b3d_engine::GpuOptions { max_binding: Some(256 * 1024), ..Default::default() }.with_env();
     let _lock = gpu().0;

@@ -124,23 +124,41 @@ pub struct Args {
     /// (docs/fit.md#exports).
     #[arg(long, conflicts_with = "per_frame_scale")]
     export_model: bool,
-    /// Where the LM runs: `cpu` (f64, frame after frame, each warm from the one before) or
+    /// Where the LM runs: `auto` (the default: whichever is faster for the trial's length on
+    /// this adapter, printed with the reason; docs/fit.md), `cpu` (f64, frame after frame, each
+    /// warm from the one before) or
     /// `gpu` (f32 batches on the adapter: key frames every 8 cold from their root fit, then
     /// waves of their neighbours, each warm from a solved neighbour; frames far above their
     /// neighbours' RMS re-solved from them, else flagged; each answer polished by 100 f64
     /// iterations on the CPU). Both reach the same answers (within 0.12° on every determined
     /// coordinate of the example).
-    #[arg(long, value_enum, default_value_t = Solver::Cpu)]
+    #[arg(long, value_enum, default_value_t = Solver::Auto)]
     solver: Solver,
 }
 
 /// The LM solver of `fit`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Solver {
+    /// Whichever is faster here (b3d_ik::fit::solver_choice).
+    Auto,
     /// The f64 CPU reference.
     Cpu,
     /// The batched GPU solver.
     Gpu,
+}
+
+/// `--solver auto` resolved (b3d_ik::fit::solver_choice) and said on stderr, with the adapter
+/// it opened when it picked the GPU; `cpu` and `gpu` pass through.
+fn pick_solver(asked: Solver, frames: usize, adapter: &Option<String>) -> (Solver, Option<b3d_wgpu::engine::Gpu>) {
+    use b3d_wgpu::ik::fit::solver_choice::{choose, Solver as Pick};
+    if asked != Solver::Auto {
+        return (asked, None);
+    }
+    let gpu = b3d_wgpu::open_gpu(adapter.clone()).ok();
+    let c = choose(frames, gpu.as_ref().map(|g| g.info()));
+    let solver = if c.solver == Pick::Gpu { Solver::Gpu } else { Solver::Cpu };
+    eprintln!("--solver auto: {} ({})", if solver == Solver::Gpu { "gpu" } else { "cpu" }, c.why);
+    (solver, gpu.filter(|_| solver == Solver::Gpu))
 }
 
 /// `--static-frames A:B` (frame numbers, or times with an `s`) as a frame range of `traj`.
@@ -340,11 +358,15 @@ fn fit_one(args: &Args, adapter: Option<String>) -> anyhow::Result<Vec<PathBuf>>
         bar.set_length(total as u64);
         bar.set_position(done as u64);
     };
-    let mut result = match args.solver {
-        Solver::Cpu => fit::fit_trajectory(&traj, &opts, progress),
+    let (solver, picked_gpu) = pick_solver(args.solver, traj.len(), &adapter);
+    let open = |what: &str| match &picked_gpu {
+        Some(g) => Ok(g.clone()),
+        None => b3d_wgpu::open_gpu(adapter.clone()).with_context(|| what.to_string()),
+    };
+    let mut result = match solver {
+        Solver::Cpu | Solver::Auto => fit::fit_trajectory(&traj, &opts, progress),
         Solver::Gpu => {
-            let gpu =
-                b3d_wgpu::open_gpu(adapter.clone()).context("the GPU solver needs an adapter (or use --solver cpu)")?;
+            let gpu = open("the GPU solver needs an adapter (or use --solver cpu)")?;
             eprintln!("LM on {}", gpu.info());
             pollster::block_on(fit::fit_trajectory_async(&traj, &opts, &fit::GpuFrameSolver::new(&gpu), progress))
         }
@@ -360,11 +382,10 @@ fn fit_one(args: &Args, adapter: Option<String>) -> anyhow::Result<Vec<PathBuf>>
         let t0 = std::time::Instant::now();
         // With --solver gpu the banded solves of each Gauss–Newton step run as a batched f32
         // PCG on the adapter (docs/fit.md, "GPU path"); linearisation and steps stay f64.
-        let s = match args.solver {
-            Solver::Cpu => fit::temporal::apply(&mut result, &traj, &opts, &topts),
+        let s = match solver {
+            Solver::Cpu | Solver::Auto => fit::temporal::apply(&mut result, &traj, &opts, &topts),
             Solver::Gpu => {
-                let gpu =
-                    b3d_wgpu::open_gpu(adapter.clone()).context("--temporal with --solver gpu needs an adapter")?;
+                let gpu = open("--temporal with --solver gpu needs an adapter")?;
                 let pcg = b3d_wgpu::ik::lm::band_pcg::BandPcg::new(&gpu).context("building the band PCG kernels")?;
                 fit::temporal::apply_gpu(&pcg, &mut result, &traj, &opts, &topts)
             }

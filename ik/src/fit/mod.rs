@@ -15,6 +15,7 @@ pub mod placement;
 pub mod root;
 pub mod setup;
 pub mod smooth;
+pub mod solver_choice;
 pub mod temporal;
 pub mod waves;
 

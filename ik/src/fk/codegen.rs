@@ -17,6 +17,8 @@ pub enum Variant {
     Vjp,
     /// Everything the LM solver's Jacobian needs, stored to its scratch (see [`LmLayout`]).
     LmFrames,
+    /// Site positions only (what the LM and training consume), stored two floats at a time.
+    Sites,
 }
 
 /// Where [`Variant::LmFrames`] stores each quantity in a problem's scratch block (f32 words):
@@ -96,7 +98,7 @@ pub fn defines(m: &Model, scale: &ScaleMatrix, variant: Variant) -> Vec<(&'stati
 fn body(m: &Model, scale: &ScaleMatrix, variant: Variant) -> String {
     let mut s = String::new();
     let w = &mut s;
-    let dofs = variant != Variant::Forward;
+    let dofs = !matches!(variant, Variant::Forward | Variant::Sites);
     let nb = m.bodies.len();
     // Per-body scales (raw value kept for the VJP's clip test).
     for b in 1..nb {
@@ -235,6 +237,7 @@ fn body(m: &Model, scale: &ScaleMatrix, variant: Variant) -> String {
         Variant::Jacobian => jacobian_frames(w, m, &dof_rot),
         Variant::Vjp => vjp_sweep(w, m, scale, &dof_rot),
         Variant::LmFrames => lm_frames(w, m, &dof_rot),
+        Variant::Sites => sites_stores(w, m),
     }
     s
 }
@@ -261,6 +264,29 @@ fn forward_stores(w: &mut String, m: &Model) {
             let _ = writeln!(w, "    site_xpos[sb + {}u] = site{k}.{c};", 3 * k + i);
         }
     }
+}
+
+/// The site rows as `vec2` stores: on llvmpipe every store of a lane-varying address is a
+/// per-lane scatter, so one 8-byte store costs what one 4-byte store did (the FK is store-bound,
+/// benches/RESULTS.md). A pose's row is 3·nsite floats, so with an even nsite every row starts
+/// 8-byte aligned (the host runs [`Variant::Forward`] for an odd one); the row is padded to an
+/// even count for the text's sake either way.
+fn sites_stores(w: &mut String, m: &Model) {
+    let ns = m.sites.len();
+    let row = sites_row(ns);
+    let _ = writeln!(w, "    let sb = (p.off_c + pose * {row}u) / 2u;");
+    let comps: Vec<String> = (0..ns)
+        .flat_map(|k| ["x", "y", "z"].map(|c| format!("site{k}.{c}")))
+        .chain((3 * ns..row).map(|_| "0.0".into()))
+        .collect();
+    for (i, pair) in comps.chunks(2).enumerate() {
+        let _ = writeln!(w, "    site_xy[sb + {i}u] = vec2<f32>({}, {});", pair[0], pair[1]);
+    }
+}
+
+/// Floats per pose of the sites-only output: 3·nsite rounded up to even (see [`Variant::Sites`]).
+pub fn sites_row(nsite: usize) -> usize {
+    (3 * nsite).div_ceil(2) * 2
 }
 
 fn jacobian_frames(w: &mut String, m: &Model, dof_rot: &[bool]) {

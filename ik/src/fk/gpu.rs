@@ -129,12 +129,13 @@ fn flag(variant: Variant) -> &'static str {
         Variant::Jacobian => "JAC",
         Variant::Vjp => "VJP",
         Variant::LmFrames => "LMFRAMES",
+        Variant::Sites => "SITES",
     }
 }
 
-/// The FK kernel's builds for `m` (forward, Jacobian, VJP), for the contract test.
+/// The FK kernel's builds for `m` (forward, Jacobian, VJP, sites only), for the contract test.
 pub fn contract(m: &Model, scale: &ScaleMatrix) -> Contract {
-    let builds = [Variant::Forward, Variant::Jacobian, Variant::Vjp]
+    let builds = [Variant::Forward, Variant::Jacobian, Variant::Vjp, Variant::Sites]
         .into_iter()
         .map(|v| {
             let mut d = vec![(flag(v), "1".to_string())];
@@ -347,6 +348,34 @@ pub fn forward(batch: &mut Batch, gm: &GpuModel, inp: &Inputs) -> Result<FkOut, 
         start += len;
     }
     Ok(out)
+}
+
+/// Batched FK of the site positions only, [B, nsite, 3] (what the LM and training consume):
+/// no body poses, and half the stores of [`forward`]'s sites (see [`Variant::Sites`]).
+pub fn forward_sites(batch: &mut Batch, gm: &GpuModel, inp: &Inputs) -> Result<Tensor, FkError> {
+    if gm.nsite % 2 != 0 {
+        // A pose's row of 3·nsite floats is then not 8-byte aligned for every pose: the full
+        // kernel's scalar stores instead.
+        return Ok(forward(batch, gm, inp)?.site_xpos);
+    }
+    let b = check(gm, inp)?;
+    let gpu = batch.gpu().clone();
+    let sites = Tensor::empty(&gpu, &[b, gm.nsite, 3], DType::F32)?;
+    let pipe = gm.pipeline(&gpu, Variant::Sites)?;
+    let step = chunk(&gpu, 3 * gm.nsite + gm.nq);
+    let mut start = 0;
+    while start < b {
+        let len = step.min(b - start);
+        let run = Run { gm, inp: *inp, start, len };
+        let (mut p, q, d, o) = run.params()?;
+        let xs = sites.narrow(start, len)?;
+        // Even: the tensor is fresh (offset 0) and every row is 3·nsite, an even count.
+        p.off_c = xs.bind_range("site_xy")?.word_offset;
+        let t = [("qpos", &q), ("delta", &d), ("offsets", &o), ("site_xy", &xs)];
+        batch.dispatch(&pipe, bytemuck::bytes_of(&p), &t, groups(&gpu, len))?;
+        start += len;
+    }
+    Ok(sites)
 }
 
 /// Batched site Jacobians (`mj_jacSite` jacp) [B, nsite, 3, nv].

@@ -1,8 +1,12 @@
 //! The batched GPU solver: many independent problems per dispatch, every LM iteration of every
 //! stage recorded into one command buffer (kernel `shaders/lm.wgsl`, FK generated per model).
-//! Same algorithm as [`super::cpu`], in f32.
+//! Same algorithm as [`super::cpu`], in f32. Each step is its own pipeline (see the shader's
+//! header); only `frames` holds the generated FK, and natively the seven compile in parallel.
 
 use std::hash::{Hash, Hasher};
+use std::sync::Arc;
+
+use b3d_engine::wgpu::ComputePipeline;
 
 use b3d_engine::batch::{grid, Batch};
 use b3d_engine::contract::{Contract, WgslStruct};
@@ -29,18 +33,10 @@ b3d_engine::wgsl_consts! {
     LM_WGSL;
     /// Problems per workgroup.
     PROBLEMS_PER_WG: u32 = 16;
-    /// Step: FK of the state, its cost, the markers' Jacobian columns.
+    /// `frames` of the state (the first step of an iteration).
     MODE_BUILD: u32 = 0;
-    /// Step: FK of the trial, keep or reject it.
+    /// `frames` of the trial.
     MODE_ACCEPT: u32 = 1;
-    /// Step: Cholesky of a row chunk; the last chunk forms the trial.
-    MODE_SOLVE: u32 = 2;
-    /// Step: JᵀJ, Jᵀr of a marker chunk.
-    MODE_ASSEMBLE: u32 = 3;
-    /// Step: priors and damping.
-    MODE_PRIORS: u32 = 4;
-    /// Step: offset blocks of a marker chunk eliminated.
-    MODE_SCHUR: u32 = 5;
     /// Joint table kind of a free joint ([`JointType::Free`]).
     JOINT_FREE: u32 = 0;
     /// Joint table kind of a ball joint.
@@ -231,9 +227,34 @@ struct Prepared {
 /// The LM kernel's build for `ik` under `cfg`'s stages, for the contract test.
 pub fn contract(ik: &IkModel, cfg: &Config) -> Result<Contract, GpuLmError> {
     let prep = prepare(ik, cfg)?;
-    let mut build = vec![("MODEL", prep.key.clone())];
-    build.extend(generated(ik, prep.kmax));
-    Ok(Contract { kernel: KERNEL, entries: vec!["main"], builds: vec![build], structs: vec![Params::layout()] })
+    let builds = [true, false]
+        .into_iter()
+        .map(|fk| {
+            let mut build = key_of(&prep.key, fk);
+            build.extend(generated(ik, prep.kmax));
+            build
+        })
+        .collect();
+    Ok(Contract { kernel: KERNEL, entries: ENTRIES.to_vec(), builds, structs: vec![Params::layout()] })
+}
+
+/// The entry points, in [`Pipelines`] order; only the first holds the generated FK.
+const ENTRIES: [&str; 7] = ["frames", "build", "assemble", "priors", "schur", "solve", "accept"];
+
+/// The cache key of one build: the model's hash and whether it holds the FK (`FRAMES`).
+fn key_of(model: &str, fk: bool) -> Defines {
+    vec![("MODEL", model.to_string()), ("FRAMES", (fk as u32).to_string())]
+}
+
+/// The seven pipelines of one model, in [`ENTRIES`] order.
+struct Pipelines {
+    frames: Arc<ComputePipeline>,
+    build: Arc<ComputePipeline>,
+    assemble: Arc<ComputePipeline>,
+    priors: Arc<ComputePipeline>,
+    schur: Arc<ComputePipeline>,
+    solve: Arc<ComputePipeline>,
+    accept: Arc<ComputePipeline>,
 }
 
 /// The model-specific WGSL values: the generated FK and the sizes and scratch layout.
@@ -429,9 +450,77 @@ impl GpuSolver {
         LmLayout::of(m).len + self.ik.nmarkers() * self.kmax * 3 + p * p + 2 * p + m.bodies.len()
     }
 
-    fn pipeline(&self, gpu: &Gpu) -> Result<std::sync::Arc<b3d_engine::wgpu::ComputePipeline>, EngineError> {
-        let key = [("MODEL", self.key.clone())];
-        gpu.pipeline_generated(&KERNEL, "main", &key, || generated(&self.ik, self.kmax))
+    fn pipeline(&self, gpu: &Gpu, entry: &'static str) -> Result<Arc<ComputePipeline>, EngineError> {
+        let fk = entry == ENTRIES[0];
+        gpu.pipeline_generated(&KERNEL, entry, &key_of(&self.key, fk), || {
+            let mut d = generated(&self.ik, self.kmax);
+            if !fk {
+                // Left out by `#if FRAMES`: no need to write it.
+                d.retain(|(k, _)| *k != "FK");
+                d.push(("FK", String::new()));
+            }
+            d
+        })
+    }
+
+    /// Builds (or fetches) the seven pipelines; natively each on its own thread, since the
+    /// driver's compile of one is independent of the others (docs/kernels.md, "Compile time").
+    fn pipelines(&self, gpu: &Gpu) -> Result<Pipelines, EngineError> {
+        #[cfg(not(target_arch = "wasm32"))]
+        let built: Vec<Result<Arc<ComputePipeline>, EngineError>> = std::thread::scope(|sc| {
+            let handles: Vec<_> = ENTRIES.iter().map(|&e| sc.spawn(move || self.pipeline(gpu, e))).collect();
+            handles
+                .into_iter()
+                .zip(ENTRIES)
+                .map(|(h, e)| {
+                    h.join().unwrap_or_else(|_| {
+                        Err(EngineError::Kernel {
+                            kernel: format!("lm::{e}"),
+                            message: "compile thread panicked".into(),
+                        })
+                    })
+                })
+                .collect()
+        });
+        #[cfg(target_arch = "wasm32")]
+        let built: Vec<Result<Arc<ComputePipeline>, EngineError>> =
+            ENTRIES.iter().map(|&e| self.pipeline(gpu, e)).collect();
+        let mut it = built.into_iter();
+        let mut next =
+            || it.next().unwrap_or_else(|| Err(EngineError::Invalid { op: "lm", detail: "pipeline list".into() }));
+        Ok(Pipelines {
+            frames: next()?,
+            build: next()?,
+            assemble: next()?,
+            priors: next()?,
+            schur: next()?,
+            solve: next()?,
+            accept: next()?,
+        })
+    }
+
+    /// Compiles the pipelines one after another and returns each one's build time, in the
+    /// shader's entry-point order (for the compile-time bench; a device caches what it built, so
+    /// only the first call on a device measures anything).
+    #[cfg(not(target_arch = "wasm32"))]
+    pub fn compile_times(&self, gpu: &Gpu) -> Result<Vec<(&'static str, std::time::Duration)>, GpuLmError> {
+        ENTRIES
+            .iter()
+            .map(|&e| {
+                let t0 = std::time::Instant::now();
+                self.pipeline(gpu, e)?;
+                Ok((e, t0.elapsed()))
+            })
+            .collect()
+    }
+
+    /// Compiles the solver's pipelines now (otherwise the first solve does), and returns
+    /// how long that took: what `fit` reports as compile time.
+    #[cfg(not(target_arch = "wasm32"))]
+    pub fn warm_up(&self, gpu: &Gpu) -> Result<std::time::Duration, GpuLmError> {
+        let t0 = std::time::Instant::now();
+        self.pipelines(gpu)?;
+        Ok(t0.elapsed())
     }
 
     /// Solve every problem (targets and start state each) with the staged schedule, blocking.
@@ -465,7 +554,7 @@ impl GpuSolver {
             .into());
         }
         let chunk = ((gpu.max_binding() as usize) / per.max(1)).max(1);
-        let pipe = self.pipeline(gpu)?;
+        let pipes = self.pipelines(gpu)?;
         let mut out = Vec::with_capacity(problems.len());
         for part in problems.chunks(chunk) {
             let n = part.len();
@@ -515,22 +604,23 @@ impl GpuSolver {
                         prior_at: self.prior_at,
                         prior_n: self.prior_n,
                     };
-                    let mut plan = vec![base];
-                    plan.extend(tab.markers.iter().map(|&(k0, k1)| Params { mode: MODE_ASSEMBLE, k0, k1, ..base }));
-                    plan.push(Params { mode: MODE_PRIORS, ..base });
+                    let mut plan: Vec<(&Arc<ComputePipeline>, Params)> =
+                        vec![(&pipes.frames, base), (&pipes.build, base)];
+                    plan.extend(tab.markers.iter().map(|&(k0, k1)| (&pipes.assemble, Params { k0, k1, ..base })));
+                    plan.push((&pipes.priors, base));
                     if s.offsets {
-                        plan.extend(tab.markers.iter().map(|&(k0, k1)| Params { mode: MODE_SCHUR, k0, k1, ..base }));
+                        plan.extend(tab.markers.iter().map(|&(k0, k1)| (&pipes.schur, Params { k0, k1, ..base })));
                     }
                     let nr = tab.rows.len();
-                    plan.extend(tab.rows.iter().enumerate().map(|(c, &(r0, r1))| Params {
-                        mode: MODE_SOLVE,
-                        r0,
-                        r1,
-                        last: (c + 1 == nr) as u32,
-                        ..base
-                    }));
-                    plan.push(Params { mode: MODE_ACCEPT, ..base });
-                    for p in &plan {
+                    plan.extend(
+                        tab.rows.iter().enumerate().map(|(c, &(r0, r1))| {
+                            (&pipes.solve, Params { r0, r1, last: (c + 1 == nr) as u32, ..base })
+                        }),
+                    );
+                    let trial = Params { mode: MODE_ACCEPT, ..base };
+                    plan.push((&pipes.frames, trial));
+                    plan.push((&pipes.accept, trial));
+                    for (pipe, p) in plan {
                         let t = [
                             ("states", &st),
                             ("targets", &tg),
@@ -539,7 +629,7 @@ impl GpuSolver {
                             ("tables", &self.tables),
                             ("consts", &self.consts),
                         ];
-                        batch.dispatch(&pipe, bytemuck::bytes_of(p), &t, groups)?;
+                        batch.dispatch(pipe, bytemuck::bytes_of(&p), &t, groups)?;
                     }
                 }
             }
