@@ -353,7 +353,7 @@ pub fn forward(batch: &mut Batch, gm: &GpuModel, inp: &Inputs) -> Result<FkOut, 
 /// Batched FK of the site positions only, [B, nsite, 3] (what the LM and training consume):
 /// no body poses, and half the stores of [`forward`]'s sites (see [`Variant::Sites`]).
 pub fn forward_sites(batch: &mut Batch, gm: &GpuModel, inp: &Inputs) -> Result<Tensor, FkError> {
-    if gm.nsite % 2 != 0 {
+    if !gm.nsite.is_multiple_of(2) {
         // A pose's row of 3·nsite floats is then not 8-byte aligned for every pose: the full
         // kernel's scalar stores instead.
         return Ok(forward(batch, gm, inp)?.site_xpos);

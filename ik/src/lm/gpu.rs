@@ -499,6 +499,14 @@ impl GpuSolver {
         })
     }
 
+    /// The final WGSL of the pipeline of `entry` (one of the shader's seven), as the device gets it.
+    pub fn kernel_text(&self, entry: &'static str) -> Result<String, GpuLmError> {
+        let fk = entry == ENTRIES[0];
+        let mut d = key_of(&self.key, fk);
+        d.extend(generated(&self.ik, self.kmax));
+        Ok(b3d_engine::registry::kernel_text(&KERNEL, &d, false)?)
+    }
+
     /// Compiles the pipelines one after another and returns each one's build time, in the
     /// shader's entry-point order (for the compile-time bench; a device caches what it built, so
     /// only the first call on a device measures anything).
