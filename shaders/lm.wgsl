@@ -13,11 +13,10 @@
 //   frames   (mode MODE_ACCEPT) → FK of the trial;
 //   accept                      → the trial's cost, keep it if lower (λ · 0.3) or reject it
 //                                 (λ · 10).
-// Why separate pipelines (docs/kernels.md, "Compile time"): llvmpipe inlines every function into
-// its entry point and its compile time grows faster than the function, so one entry point holding
-// the generated FK (ik/src/fk/codegen.rs, variant LmFrames) and all six steps took ≈ 90 s cold;
-// the FK now sits in `frames` alone (the `FRAMES` build; the other builds leave it out), and the
-// steps are small kernels that compile in parallel on native.
+// Why separate pipelines and a table-driven FK (docs/kernels.md, "Compile time"): llvmpipe
+// inlines every function into its entry point and compiles it at the first dispatch; one entry
+// point holding the FK unrolled per model (ik/src/fk/codegen.rs, ~2000 straight-line stores) and
+// all six steps took ≈ 90 s cold on a quiet machine, nearly all of it the unrolled FK.
 // Why the chunks: llvmpipe ends every loop of an invocation once the loops together have run
 // 65535 iterations (Mesa's LP_MAX_TGSI_LOOP_ITERATIONS, one budget per invocation), and one
 // problem's assembly or factorisation needs more; the host splits them into dispatches that
@@ -58,6 +57,16 @@ const L_SITE: u32 = {{L_SITE}}u;
 const L_ROT: u32 = {{L_ROT}}u;
 const L_LINK: u32 = {{L_LINK}}u;
 const L_SLOC: u32 = {{L_SLOC}}u;
+const L_XPOS: u32 = {{L_XPOS}}u;
+const L_XQUAT: u32 = {{L_XQUAT}}u;
+// tables at T_FK (f32 words stored as bits): per body (FK_BODY_WORDS) its first joint, joint
+// count, position (3) and orientation (w x y z); per joint (FK_JOINT_WORDS) axis (3), anchor (3)
+// and reference angle; per site its position (3), all in the parent/body frame.
+const T_FK: u32 = {{T_FK}}u;
+const FK_BODY_WORDS: u32 = 9u;
+const FK_JOINT_WORDS: u32 = 7u;
+const T_FKJ: u32 = T_FK + FK_BODY_WORDS * NBODY;
+const T_FKS: u32 = T_FKJ + FK_JOINT_WORDS * NJNT;
 const L_COLS: u32 = {{L_LEN}}u;
 const L_H: u32 = L_COLS + NMARK * KMAX * 3u;
 const L_G: u32 = L_H + PMAX * PMAX;
@@ -129,15 +138,126 @@ fn s3(i: u32) -> vec3<f32> {
 }
 
 // FK of the state at `qb` into the frames at `fb` (generated).
-// Only the `frames` build holds it (FRAMES): the other entry points never call it.
+fn tf(i: u32) -> f32 {
+    return bitcast<f32>(tables[i]);
+}
+
+fn tf3(i: u32) -> vec3<f32> {
+    return vec3<f32>(tf(i), tf(i + 1u), tf(i + 2u));
+}
+
+fn put3(i: u32, v: vec3<f32>) {
+    scratch[i] = v.x;
+    scratch[i + 1u] = v.y;
+    scratch[i + 2u] = v.z;
+}
+
+fn put_dof(fb: u32, d: u32, axis: vec3<f32>, anchor: vec3<f32>, rot: bool) {
+    let i = fb + L_DOF + 7u * d;
+    put3(i, axis);
+    put3(i + 3u, anchor);
+    scratch[i + 6u] = select(0.0, 1.0, rot);
+}
+
+fn body_scale(qb: u32, b: u32) -> f32 {
+    return clamp(raw_scale(qb, b), MIN_SCALE, MAX_SCALE);
+}
+
+// FK of the state at `qb` into the frames at `fb`, walking the tree from tables (bodies in
+// MuJoCo order, parents first) as ik/src/fk/codegen.rs writes it unrolled for the FK kernel.
+// Why a loop here (docs/kernels.md, "Compile time"): llvmpipe's compile of the unrolled tree
+// with its ~2000 stores was minutes cold, while the FK is a small part of an LM iteration
+// (the assembly and the Cholesky dominate), so the loop costs little at run time.
 fn fk_frames(pose: u32, qb: u32, fb: u32) {
-#if FRAMES
-    var dl: array<f32, {{NGROUPS_ARRAY}}>;
-    for (var g = 0u; g < NGROUPS; g++) {
-        dl[g] = states[qb + NQ + g];
+    for (var b = 1u; b < NBODY; b++) {
+        let bt = T_FK + FK_BODY_WORDS * b;
+        let j0 = tables[bt];
+        let nj = tables[bt + 1u];
+        var pos: vec3<f32>;
+        var rot: vec4<f32>;
+        if ((tables[T_FLAGS + b] & FLAG_FREE) != 0u) {
+            let a = tables[T_JOINT + JOINT_WORDS * j0 + 1u];
+            let d = tables[T_JOINT + JOINT_WORDS * j0 + 2u];
+            pos = vec3<f32>(q_at(qb, a), q_at(qb, a + 1u), q_at(qb, a + 2u));
+            rot = unit_quat_wxyz(q4(qb, a + 3u));
+            let m = qmat_wxyz(rot);
+            put_dof(fb, d, vec3<f32>(1.0, 0.0, 0.0), pos, false);
+            put_dof(fb, d + 1u, vec3<f32>(0.0, 1.0, 0.0), pos, false);
+            put_dof(fb, d + 2u, vec3<f32>(0.0, 0.0, 1.0), pos, false);
+            put_dof(fb, d + 3u, m[0], pos, true);
+            put_dof(fb, d + 4u, m[1], pos, true);
+            put_dof(fb, d + 5u, m[2], pos, true);
+        } else {
+            let par = tables[T_PARENT + b];
+            let bpos = tf3(bt + 2u);
+            let bquat = vec4<f32>(tf(bt + 5u), tf(bt + 6u), tf(bt + 7u), tf(bt + 8u));
+            if (par == 0u) {
+                pos = bpos;
+                rot = bquat;
+            } else {
+                let pq = vec4<f32>(scratch[fb + L_XQUAT + 4u * par], scratch[fb + L_XQUAT + 4u * par + 1u],
+                    scratch[fb + L_XQUAT + 4u * par + 2u], scratch[fb + L_XQUAT + 4u * par + 3u]);
+                pos = s3(fb + L_XPOS + 3u * par) + body_rot(fb, par) * (body_scale(qb, par) * bpos);
+                rot = qmul_wxyz(pq, bquat);
+                put3(fb + L_LINK + 3u * b, body_rot(fb, par) * bpos);
+            }
+            for (var j = j0; j < j0 + nj; j++) {
+                let kind = tables[T_JOINT + JOINT_WORDS * j];
+                let a = tables[T_JOINT + JOINT_WORDS * j + 1u];
+                let d = tables[T_JOINT + JOINT_WORDS * j + 2u];
+                let jt = T_FKJ + FK_JOINT_WORDS * j;
+                let axis = tf3(jt);
+                let jp = tf3(jt + 3u);
+                let anchor = pos + qrot_wxyz(rot, jp);
+                let angle = q_at(qb, a) - tf(jt + 6u);
+                if (kind == JOINT_SLIDE) {
+                    let sax = qrot_wxyz(rot, axis);
+                    put_dof(fb, d, sax, anchor, false);
+                    pos = pos + sax * angle;
+                } else if (kind == JOINT_HINGE) {
+                    put_dof(fb, d, qrot_wxyz(rot, axis), anchor, true);
+                    rot = qmul_wxyz(rot, hinge_wxyz(axis, angle));
+                    pos = anchor - qrot_wxyz(rot, jp);
+                } else {
+                    // Ball: its axes are the body's final frame, written below.
+                    put_dof(fb, d, vec3<f32>(0.0), anchor, true);
+                    rot = qmul_wxyz(rot, unit_quat_wxyz(q4(qb, a)));
+                    pos = anchor - qrot_wxyz(rot, jp);
+                }
+            }
+            rot = unit_quat_wxyz(rot);
+        }
+        let m = qmat_wxyz(rot);
+        for (var j = j0; j < j0 + nj; j++) {
+            if (tables[T_JOINT + JOINT_WORDS * j] == JOINT_BALL) {
+                let d = tables[T_JOINT + JOINT_WORDS * j + 2u];
+                for (var c = 0u; c < 3u; c++) {
+                    put3(fb + L_DOF + 7u * (d + c), m[c]);
+                    put3(fb + L_DOF + 7u * (d + c) + 3u, s3(fb + L_DOF + 7u * d + 3u));
+                    scratch[fb + L_DOF + 7u * (d + c) + 6u] = 1.0;
+                }
+            }
+        }
+        put3(fb + L_XPOS + 3u * b, pos);
+        scratch[fb + L_XQUAT + 4u * b] = rot.x;
+        scratch[fb + L_XQUAT + 4u * b + 1u] = rot.y;
+        scratch[fb + L_XQUAT + 4u * b + 2u] = rot.z;
+        scratch[fb + L_XQUAT + 4u * b + 3u] = rot.w;
+        put3(fb + L_ROT + 9u * b, m[0]);
+        put3(fb + L_ROT + 9u * b + 3u, m[1]);
+        put3(fb + L_ROT + 9u * b + 6u, m[2]);
     }
-{{FK}}
-#endif
+    for (var k = 0u; k < NSITE; k++) {
+        let b = tables[T_SBODY + k];
+        let sp = tf3(T_FKS + 3u * k);
+        if (b == 0u) {
+            put3(fb + L_SITE + 3u * k, sp + offset_of(pose, k));
+        } else {
+            let m = body_rot(fb, b);
+            put3(fb + L_SITE + 3u * k, s3(fb + L_XPOS + 3u * b) + m * (body_scale(qb, b) * sp + offset_of(pose, k)));
+            put3(fb + L_SLOC + 3u * k, m * sp);
+        }
+    }
 }
 
 fn raw_scale(qb: u32, b: u32) -> f32 {

@@ -14,7 +14,7 @@ use b3d_ik::scale::ScaleMatrix;
 fn fk_kernel_matches_its_rust_struct_for_b3d99_and_the_test_models() {
     let b = B3d99::get();
     let c = fkg::contract(&b.model, &b.scale);
-    assert_eq!(c.builds.len(), 3, "forward, Jacobian and VJP");
+    assert_eq!(c.builds.len(), 4, "forward, Jacobian, VJP and sites only");
     if let Err(e) = check(&c) {
         panic!("B3D-99: {e}");
     }

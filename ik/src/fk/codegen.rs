@@ -38,6 +38,10 @@ pub struct LmLayout {
     pub link: usize,
     /// First word of the site vectors.
     pub sloc: usize,
+    /// First word of the body positions (3 per body; only the LM's table-driven FK uses them).
+    pub xpos: usize,
+    /// First word of the body orientations (4 per body, w x y z; likewise).
+    pub xquat: usize,
     /// Words used.
     pub len: usize,
 }
@@ -51,7 +55,9 @@ impl LmLayout {
         let rot = site + 3 * ns;
         let link = rot + 9 * nb;
         let sloc = link + 3 * nb;
-        LmLayout { dof, site, rot, link, sloc, len: sloc + 3 * ns }
+        let xpos = sloc + 3 * ns;
+        let xquat = xpos + 3 * nb;
+        LmLayout { dof, site, rot, link, sloc, xpos, xquat, len: xquat + 4 * nb }
     }
 }
 

@@ -1,7 +1,7 @@
 //! The batched GPU solver: many independent problems per dispatch, every LM iteration of every
 //! stage recorded into one command buffer (kernel `shaders/lm.wgsl`, FK generated per model).
 //! Same algorithm as [`super::cpu`], in f32. Each step is its own pipeline (see the shader's
-//! header); only `frames` holds the generated FK, and natively the seven compile in parallel.
+//! header), natively compiled in parallel, and the FK walks the tree from tables.
 
 use std::hash::{Hash, Hasher};
 use std::sync::Arc;
@@ -190,6 +190,7 @@ pub struct GpuSolver {
     key: String,
     prior_at: u32,
     prior_n: u32,
+    fk_at: u32,
 }
 
 fn stage_dofs(ik: &IkModel, s: &super::Stage) -> Vec<usize> {
@@ -222,28 +223,23 @@ struct Prepared {
     key: String,
     prior_at: u32,
     prior_n: u32,
+    fk_at: u32,
 }
 
 /// The LM kernel's build for `ik` under `cfg`'s stages, for the contract test.
 pub fn contract(ik: &IkModel, cfg: &Config) -> Result<Contract, GpuLmError> {
     let prep = prepare(ik, cfg)?;
-    let builds = [true, false]
-        .into_iter()
-        .map(|fk| {
-            let mut build = key_of(&prep.key, fk);
-            build.extend(generated(ik, prep.kmax));
-            build
-        })
-        .collect();
-    Ok(Contract { kernel: KERNEL, entries: ENTRIES.to_vec(), builds, structs: vec![Params::layout()] })
+    let mut build = key_of(&prep.key);
+    build.extend(generated(ik, prep.kmax, prep.fk_at));
+    Ok(Contract { kernel: KERNEL, entries: ENTRIES.to_vec(), builds: vec![build], structs: vec![Params::layout()] })
 }
 
-/// The entry points, in [`Pipelines`] order; only the first holds the generated FK.
+/// The entry points, in [`Pipelines`] order.
 const ENTRIES: [&str; 7] = ["frames", "build", "assemble", "priors", "schur", "solve", "accept"];
 
-/// The cache key of one build: the model's hash and whether it holds the FK (`FRAMES`).
-fn key_of(model: &str, fk: bool) -> Defines {
-    vec![("MODEL", model.to_string()), ("FRAMES", (fk as u32).to_string())]
+/// The cache key of the kernel's build: the model's hash.
+fn key_of(model: &str) -> Defines {
+    vec![("MODEL", model.to_string())]
 }
 
 /// The seven pipelines of one model, in [`ENTRIES`] order.
@@ -257,14 +253,13 @@ struct Pipelines {
     accept: Arc<ComputePipeline>,
 }
 
-/// The model-specific WGSL values: the generated FK and the sizes and scratch layout.
-fn generated(ik: &IkModel, kmax: usize) -> Defines {
+/// The model-specific WGSL values: the sizes, the scratch layout and where the FK's tables start
+/// (the kernel walks the tree from tables; the unrolled body text is not used).
+fn generated(ik: &IkModel, kmax: usize, fk_at: u32) -> Defines {
     let m = &ik.model;
     let l = LmLayout::of(m);
-    let mut d: Defines = codegen::defines(m, &ik.scale, Variant::LmFrames)
-        .into_iter()
-        .map(|(k, v)| (if k == "BODY" { "FK" } else { k }, v))
-        .collect();
+    let mut d: Defines =
+        codegen::defines(m, &ik.scale, Variant::LmFrames).into_iter().filter(|(k, _)| *k != "BODY").collect();
     d.extend([
         ("NMARK", ik.nmarkers().to_string()),
         ("NJNT", m.joints.len().to_string()),
@@ -275,7 +270,10 @@ fn generated(ik: &IkModel, kmax: usize) -> Defines {
         ("L_ROT", l.rot.to_string()),
         ("L_LINK", l.link.to_string()),
         ("L_SLOC", l.sloc.to_string()),
+        ("L_XPOS", l.xpos.to_string()),
+        ("L_XQUAT", l.xquat.to_string()),
         ("L_LEN", l.len.to_string()),
+        ("T_FK", fk_at.to_string()),
     ]);
     d
 }
@@ -321,6 +319,20 @@ fn prepare(ik: &IkModel, cfg: &Config) -> Result<Prepared, GpuLmError> {
     t.push(start);
     for c in &chains {
         t.extend(c.iter().map(|&b| b as u32));
+    }
+    // The FK's tree (see T_FK in shaders/lm.wgsl): f32 values as their bits. Before the stage
+    // tables, so its offset depends only on what the pipeline's key hashes (model, markers).
+    let fk_at = t.len() as u32;
+    let f = |x: f64| (x as f32).to_bits();
+    for b in &m.bodies {
+        t.extend([b.jnt_adr as u32, b.jnt_num as u32]);
+        t.extend(b.pos.iter().chain(&b.quat).map(|&x| f(x)));
+    }
+    for j in &m.joints {
+        t.extend(j.axis.iter().chain(&j.pos).chain([&j.ref_]).map(|&x| f(x)));
+    }
+    for s in &m.sites {
+        t.extend(s.pos.iter().map(|&x| f(x)));
     }
     let hand = ik.hand_markers();
     let dof_body: Vec<usize> = (0..nv)
@@ -420,7 +432,7 @@ fn prepare(ik: &IkModel, cfg: &Config) -> Result<Prepared, GpuLmError> {
     let mut h = std::collections::hash_map::DefaultHasher::new();
     format!("{:?}{:?}{:?}{kmax}", m, ik.scale, ik.marker_sites).hash(&mut h);
     let prior_n = pr.entries.len() as u32;
-    Ok(Prepared { tables: t, consts, stages, kmax, key: format!("{:016x}", h.finish()), prior_at, prior_n })
+    Ok(Prepared { tables: t, consts, stages, kmax, key: format!("{:016x}", h.finish()), prior_at, prior_n, fk_at })
 }
 
 impl GpuSolver {
@@ -430,7 +442,7 @@ impl GpuSolver {
     }
     /// Prepares the tables of `ik` for the stages of `cfg`.
     pub fn new(gpu: &Gpu, ik: &IkModel, cfg: &Config) -> Result<Self, GpuLmError> {
-        let Prepared { tables: t, consts, stages, kmax, key, prior_at, prior_n } = prepare(ik, cfg)?;
+        let Prepared { tables: t, consts, stages, kmax, key, prior_at, prior_n, fk_at } = prepare(ik, cfg)?;
         Ok(GpuSolver {
             ik: ik.clone(),
             cfg: cfg.clone(),
@@ -441,6 +453,7 @@ impl GpuSolver {
             key,
             prior_at,
             prior_n,
+            fk_at,
         })
     }
 
@@ -451,16 +464,7 @@ impl GpuSolver {
     }
 
     fn pipeline(&self, gpu: &Gpu, entry: &'static str) -> Result<Arc<ComputePipeline>, EngineError> {
-        let fk = entry == ENTRIES[0];
-        gpu.pipeline_generated(&KERNEL, entry, &key_of(&self.key, fk), || {
-            let mut d = generated(&self.ik, self.kmax);
-            if !fk {
-                // Left out by `#if FRAMES`: no need to write it.
-                d.retain(|(k, _)| *k != "FK");
-                d.push(("FK", String::new()));
-            }
-            d
-        })
+        gpu.pipeline_generated(&KERNEL, entry, &key_of(&self.key), || generated(&self.ik, self.kmax, self.fk_at))
     }
 
     /// Builds (or fetches) the seven pipelines; natively each on its own thread, since the
@@ -501,9 +505,9 @@ impl GpuSolver {
 
     /// The final WGSL of the pipeline of `entry` (one of the shader's seven), as the device gets it.
     pub fn kernel_text(&self, entry: &'static str) -> Result<String, GpuLmError> {
-        let fk = entry == ENTRIES[0];
-        let mut d = key_of(&self.key, fk);
-        d.extend(generated(&self.ik, self.kmax));
+        let _ = entry; // one module serves every entry point
+        let mut d = key_of(&self.key);
+        d.extend(generated(&self.ik, self.kmax, self.fk_at));
         Ok(b3d_engine::registry::kernel_text(&KERNEL, &d, false)?)
     }
 
