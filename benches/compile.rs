@@ -1,6 +1,8 @@
 //! Shader compile time of the kernels users wait on first: the LM's seven pipelines (each timed
-//! alone, then all seven built in parallel as the solver does), the FK variants, and the first
-//! dispatch after the build (llvmpipe may finish its JIT there). Each measurement opens a fresh
+//! alone, then all seven built in parallel as the solver does), the same kernel with the FK
+//! unrolled per model as it was before (`GpuSolver::with_unrolled_fk`, the same-run baseline;
+//! `B3D_COMPILE_UNROLLED=0` skips it), the FK variants (`B3D_COMPILE_FK=0` skips them), and the first dispatch after the build:
+//! llvmpipe compiles a pipeline's machine code only at its first dispatch. Each measurement opens a fresh
 //! device, so the in-memory pipeline cache is empty; whether the persistent caches are cold is
 //! up to the caller: `MESA_SHADER_CACHE_DISABLE=true B3D_PIPELINE_CACHE=off` for cold, the
 //! defaults run twice for warm (benches/gpu.sh does both). Not a criterion bench: a cold compile
@@ -16,105 +18,6 @@ use b3d_wgpu::ik::b3d99::B3d99;
 use b3d_wgpu::ik::fk::gpu as fkg;
 use b3d_wgpu::ik::lm::{gpu::GpuSolver, Config, IkModel, Stage};
 use common::{lm_problem, poses};
-
-/// The pre-split entry point: every step behind one `main`, the FK called once for the state
-/// or the trial (as `shaders/lm.wgsl` was before its steps became pipelines).
-const MONOLITHIC: &str = r#"
-@compute @workgroup_size(PROBLEMS_PER_WG)
-fn main_all(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    let s = start(gid, nwg);
-    if (!s.live) {
-        return;
-    }
-    let pr = s.pr;
-    if (p.mode == 0u || p.mode == 1u) {
-        let qb = select(pr.qs, pr.qt, p.mode == 1u);
-        sbase = qb;
-        fk_frames(0u, qb, pr.fb);
-    }
-    if (p.mode == 0u) {
-        build_jacobian_columns(pr);
-    } else if (p.mode == 3u) {
-        assemble_normal_equations(pr);
-    } else if (p.mode == 4u) {
-        add_priors_and_damping(pr);
-    } else if (p.mode == 5u) {
-        eliminate_offsets(pr);
-    } else if (p.mode == 2u) {
-        factor_and_step(pr);
-    } else {
-        accept_or_reject(pr);
-    }
-}
-"#;
-
-/// Builds `entry` of `text` on `gpu` and dispatches one workgroup of an empty batch (zeroed
-/// parameters: batch = 0), returning the seconds to the built pipeline and to the dispatch's end
-/// (llvmpipe compiles part of a pipeline only at its first dispatch).
-fn build_and_dispatch(gpu: &Gpu, text: &str, entry: &str) -> (f64, f64) {
-    use b3d_engine::wgpu;
-    use wgpu::util::DeviceExt;
-    let d = gpu.device();
-    let t0 = Instant::now();
-    let module = d.create_shader_module(wgpu::ShaderModuleDescriptor {
-        label: Some(entry),
-        source: wgpu::ShaderSource::Wgsl(text.to_string().into()),
-    });
-    // Every declared binding, as the registry lays them out.
-    let decl = b3d_engine::registry::bindings(entry, text, entry).expect("bindings");
-    let layout_entries: Vec<wgpu::BindGroupLayoutEntry> = decl
-        .iter()
-        .map(|b| wgpu::BindGroupLayoutEntry {
-            binding: b.index,
-            visibility: wgpu::ShaderStages::COMPUTE,
-            ty: wgpu::BindingType::Buffer { ty: b.ty, has_dynamic_offset: false, min_binding_size: None },
-            count: None,
-        })
-        .collect();
-    let bgl = d.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: None, entries: &layout_entries });
-    let pl = d.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-        label: None,
-        bind_group_layouts: &[Some(&bgl)],
-        immediate_size: 0,
-    });
-    let pipe = d.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-        label: Some(entry),
-        layout: Some(&pl),
-        module: &module,
-        entry_point: Some(entry),
-        compilation_options: Default::default(),
-        cache: None,
-    });
-    gpu.sync().expect("sync");
-    let built = t0.elapsed().as_secs_f64();
-    let buf =
-        |usage| d.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: None, contents: &[0u8; 256], usage });
-    let uniform = buf(wgpu::BufferUsages::UNIFORM);
-    let storage: Vec<_> = (0..6).map(|_| buf(wgpu::BufferUsages::STORAGE)).collect();
-    let entries: Vec<wgpu::BindGroupEntry> = decl
-        .iter()
-        .map(|b| b.index)
-        .map(|i| wgpu::BindGroupEntry {
-            binding: i,
-            resource: if i == 0 { uniform.as_entire_binding() } else { storage[i as usize - 1].as_entire_binding() },
-        })
-        .collect();
-    let scope = d.push_error_scope(wgpu::ErrorFilter::Validation);
-    let bg = d.create_bind_group(&wgpu::BindGroupDescriptor { label: None, layout: &bgl, entries: &entries });
-    let mut enc = d.create_command_encoder(&Default::default());
-    {
-        let mut pass = enc.begin_compute_pass(&Default::default());
-        pass.set_pipeline(&pipe);
-        pass.set_bind_group(0, &bg, &[]);
-        pass.dispatch_workgroups(1, 1, 1);
-    }
-    gpu.queue().submit([enc.finish()]);
-    if let Some(e) = pollster::block_on(scope.pop()) {
-        panic!("{entry}: {e}");
-    }
-    gpu.sync().expect("sync");
-    (built, t0.elapsed().as_secs_f64())
-}
 
 fn fresh() -> Gpu {
     Gpu::new(GpuOptions::default().with_env()).expect("benches need a GPU adapter")
@@ -150,19 +53,19 @@ fn main() {
     println!("lm second dispatch     {:8.2} s", t0.elapsed().as_secs_f64());
     drop(gpu);
 
-    // The kernel as it was before the split, for a same-run ratio: one entry point running
-    // every step by mode, with the FK inlined (the `frames` build holds every function).
-    if std::env::var("B3D_COMPILE_MONOLITHIC").map(|v| v != "0").unwrap_or(true) {
+    // The same on a fresh device with the FK unrolled per model (what the LM ran before):
+    // the same-run baseline of the table-driven FK.
+    if std::env::var("B3D_COMPILE_UNROLLED").map(|v| v != "0").unwrap_or(true) {
         let gpu = fresh();
-        let text = solver.kernel_text("frames").expect("text") + MONOLITHIC;
-        let (built, total) = build_and_dispatch(&gpu, &text, "main_all");
-        println!("compile lm (one entry)  {total:8.2} s (the pre-split kernel; {built:.2} s of it before the first dispatch)");
-        // Each split pipeline the same way, so both sides pay the same first dispatch.
-        for e in ["frames", "build", "assemble", "priors", "schur", "solve", "accept"] {
-            let gpu = fresh();
-            let (built, total) = build_and_dispatch(&gpu, &solver.kernel_text(e).expect("text"), e);
-            println!("compile lm::{e:<9} {total:8.2} s (build {built:.2} s + first dispatch)");
-        }
+        let s0 = GpuSolver::new(&gpu, &ik, &one).expect("solver").with_unrolled_fk(true);
+        let t0 = Instant::now();
+        s0.warm_up(&gpu).expect("compile");
+        let built = t0.elapsed().as_secs_f64();
+        s0.solve(&gpu, &[(t.clone(), c0.clone())]).expect("solve");
+        println!(
+            "lm unrolled FK         {:8.2} s (build {built:.2} s + first dispatch; the pre-change kernel)",
+            t0.elapsed().as_secs_f64()
+        );
     }
 
     // All seven in parallel on a fresh device, as `GpuSolver::solve` builds them.
@@ -172,6 +75,9 @@ fn main() {
     println!("compile lm (parallel)  {:8.2} s", dt.as_secs_f64());
     drop(gpu);
 
+    if std::env::var("B3D_COMPILE_FK").map(|v| v == "0").unwrap_or(false) {
+        return;
+    }
     let gpu = fresh();
     let b = B3d99::get();
     let m = &b.model;

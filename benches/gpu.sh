@@ -50,6 +50,8 @@ run() { # name, env..., -- cargo args
 
 # Cold: fresh Mesa and wgpu caches (Mesa's disk cache is what makes llvmpipe warm); warm: again.
 cold_dir="$(mktemp -d)"
+# The smoke run skips the slow baselines: the unrolled-FK LM and the four FK variants cold.
+if [ "$mode" = smoke ]; then export B3D_COMPILE_UNROLLED=0 B3D_COMPILE_FK=0; fi
 run compile_cold MESA_SHADER_CACHE_DIR="$cold_dir/mesa" B3D_PIPELINE_CACHE="$cold_dir/wgpu" \
   cargo bench "${features[@]}" --bench compile
 run compile_warm MESA_SHADER_CACHE_DIR="$cold_dir/mesa" B3D_PIPELINE_CACHE="$cold_dir/wgpu" \
@@ -68,12 +70,12 @@ if [ "$mode" != smoke ]; then
     run kernels cargo bench --bench kernels
     run dinov3 B3D_BENCH_HPLUS_BATCHES=1,8,32 B3D_BENCH_HPLUS_RUNS=3 cargo bench --bench dinov3
     run infer B3D_BENCH_INFER_VIT_RUNS=0 cargo bench --bench infer
-    run lm B3D_LM_BATCHES=16,1024 cargo bench --bench lm
+    run lm B3D_LM_BATCHES=16,1024 B3D_LM_RATIO_BATCH=1024 B3D_LM_RATIO_CPU=16 cargo bench --bench lm
   else
     run kernels cargo bench --bench kernels -- "fma|matmul/dinov3_s"
     run dinov3 B3D_BENCH_HPLUS_SIZE=224 B3D_BENCH_HPLUS_RUNS=1 cargo bench --bench dinov3 -- "nothing-under-criterion"
     run infer B3D_BENCH_INFER_VIT_RUNS=0 B3D_BENCH_INFER_DEC_RUNS=1 B3D_BENCH_INFER_LM_RUNS=1 cargo bench --bench infer
-    run lm B3D_LM_BATCHES=16 cargo bench --bench lm
+    run lm B3D_LM_BATCHES=16 B3D_LM_RATIO_BATCH=64 B3D_LM_RATIO_CPU=8 cargo bench --bench lm -- no-criterion-cases
   fi
 fi
 
@@ -88,7 +90,7 @@ t_total=$(( $(date +%s) - t_start ))
   echo "|---|---|"
   for f in compile_cold compile_warm fk kernels dinov3 infer lm; do
     [ -f "$out/$f.log" ] || continue
-    grep -h -E '^(compile |lm (first|second)|  (ours|MuJoCo|ratio)|dinov3/|FMA peak|lm_gpu_|[a-z0-9_]+/[a-z0-9_/]+ +time:)|thrpt:' "$out/$f.log" \
+    grep -h -E '^(compile |lm (first|second|unrolled)|lm_ratio|lm_gpu_.*frames/s|  (ours|MuJoCo|ratio)|dinov3/|FMA peak|lm_gpu_|[a-z0-9_]+/[a-z0-9_/]+ +time:)|thrpt:' "$out/$f.log" \
       | sed -E 's/\|/\//g; s/^ +//' | while IFS= read -r line; do echo "| $f | $line |"; done
   done
 } >"$table"

@@ -6,6 +6,12 @@
 //! same machine. `B3D_LM_BATCHES=16,256` limits the batches (a cold 1024 runs minutes on
 //! lavapipe). Each iteration solves the whole batch: upload, every LM iteration in one submit,
 //! read-back. Batches above 16 are timed by a single solve (printed, not in criterion's report).
+//!
+//! First, a same-run comparison (`B3D_LM_RATIO_BATCH`, default 64; 0 skips it): one cold solve of
+//! that batch with the table-driven FK, one with the FK unrolled per model (the kernel before the
+//! compile-time work), and the f64 CPU solver, one core, on the first `B3D_LM_RATIO_CPU`
+//! (default 8) of the same problems; frames/s and the mean final cost of the problems both solved,
+//! so the ratio is at equal final cost.
 
 mod common;
 
@@ -27,12 +33,54 @@ fn batches() -> Vec<usize> {
         .unwrap_or_else(|| vec![16, 256, 1024])
 }
 
+/// Frames/s and final costs: GPU (table FK), GPU (unrolled FK), CPU f64, on the same problems.
+fn ratio(gpu: &b3d_engine::Gpu, ik: &IkModel, all: &[(Targets, State, State)]) {
+    let n = common::env_count("B3D_LM_RATIO_BATCH", 64).min(all.len());
+    let ncpu = common::env_count("B3D_LM_RATIO_CPU", 8).min(n);
+    if n == 0 {
+        return;
+    }
+    let cfg = Config::cold();
+    let problems: Vec<(Targets, State)> = all[..n].iter().map(|(t, c0, _)| (t.clone(), c0.clone())).collect();
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+    let mut gpu_costs = Vec::new();
+    for unrolled in [false, true] {
+        let solver = GpuSolver::new(gpu, ik, &cfg).expect("solver").with_unrolled_fk(unrolled);
+        let _ = solver.solve(gpu, &problems[..1]).expect("warm-up solve");
+        let t0 = Instant::now();
+        let sols = solver.solve(gpu, &problems).expect("solve");
+        let dt = t0.elapsed().as_secs_f64();
+        let costs: Vec<f64> = sols.iter().map(|s| s.cost).collect();
+        eprintln!(
+            "lm_ratio/gpu_{}/batch_{n}: {dt:.1} s, {:.2} frames/s, mean cost of the first {ncpu} {:.4e}",
+            if unrolled { "unrolled_fk" } else { "table_fk" },
+            n as f64 / dt,
+            mean(&costs[..ncpu])
+        );
+        gpu_costs.push((n as f64 / dt, mean(&costs[..ncpu])));
+    }
+    let t0 = Instant::now();
+    let cpu: Vec<f64> =
+        problems[..ncpu].iter().map(|(t, s)| b3d_wgpu::ik::lm::solve(ik, &cfg, t, s).expect("cpu").cost).collect();
+    let dt = t0.elapsed().as_secs_f64();
+    let cpu_fps = ncpu as f64 / dt;
+    eprintln!("lm_ratio/cpu_f64/{ncpu}: {dt:.1} s, {cpu_fps:.2} frames/s, mean cost {:.4e}", mean(&cpu));
+    eprintln!(
+        "lm_ratio: GPU (table FK) / CPU = {:.2}x, GPU (unrolled FK) / CPU = {:.2}x, table / unrolled = {:.2}x; cost GPU/CPU {:.3}",
+        gpu_costs[0].0 / cpu_fps,
+        gpu_costs[1].0 / cpu_fps,
+        gpu_costs[0].0 / gpu_costs[1].0,
+        gpu_costs[0].1 / mean(&cpu)
+    );
+}
+
 fn bench_lm(c: &mut Criterion) {
     let gpu = open();
     let ik = IkModel::b3d99();
     let mut rng = Rng::new(5);
-    let max = batches().into_iter().max().unwrap_or(16);
+    let max = batches().into_iter().max().unwrap_or(16).max(common::env_count("B3D_LM_RATIO_BATCH", 64));
     let all: Vec<(Targets, State, State)> = (0..max).map(|_| lm_problem(&ik, &mut rng)).collect();
+    ratio(&gpu, &ik, &all);
     for (name, cfg) in [("cold", Config::cold()), ("warm", Config::warm())] {
         let solver = GpuSolver::new(&gpu, &ik, &cfg).expect("solver");
         // Compile the kernel outside the timings.

@@ -169,6 +169,15 @@ fn body_scale(qb: u32, b: u32) -> f32 {
 // with its ~2000 stores was minutes cold, while the FK is a small part of an LM iteration
 // (the assembly and the Cholesky dominate), so the loop costs little at run time.
 fn fk_frames(pose: u32, qb: u32, fb: u32) {
+#if UNROLLED_FK
+    // The per-model unrolled tree (ik/src/fk/codegen.rs, variant LmFrames), kept for the
+    // compile-time bench's same-run comparison (`GpuSolver::with_unrolled_fk`).
+    var dl: array<f32, {{NGROUPS_ARRAY}}>;
+    for (var g = 0u; g < NGROUPS; g++) {
+        dl[g] = states[qb + NQ + g];
+    }
+{{FK}}
+#else
     for (var b = 1u; b < NBODY; b++) {
         let bt = T_FK + FK_BODY_WORDS * b;
         let j0 = tables[bt];
@@ -258,6 +267,7 @@ fn fk_frames(pose: u32, qb: u32, fb: u32) {
             put3(fb + L_SLOC + 3u * k, m * sp);
         }
     }
+#endif
 }
 
 fn raw_scale(qb: u32, b: u32) -> f32 {

@@ -191,6 +191,7 @@ pub struct GpuSolver {
     prior_at: u32,
     prior_n: u32,
     fk_at: u32,
+    unrolled: bool,
 }
 
 fn stage_dofs(ik: &IkModel, s: &super::Stage) -> Vec<usize> {
@@ -229,17 +230,17 @@ struct Prepared {
 /// The LM kernel's build for `ik` under `cfg`'s stages, for the contract test.
 pub fn contract(ik: &IkModel, cfg: &Config) -> Result<Contract, GpuLmError> {
     let prep = prepare(ik, cfg)?;
-    let mut build = key_of(&prep.key);
-    build.extend(generated(ik, prep.kmax, prep.fk_at));
+    let mut build = key_of(&prep.key, false);
+    build.extend(generated(ik, prep.kmax, prep.fk_at, false));
     Ok(Contract { kernel: KERNEL, entries: ENTRIES.to_vec(), builds: vec![build], structs: vec![Params::layout()] })
 }
 
 /// The entry points, in [`Pipelines`] order.
 const ENTRIES: [&str; 7] = ["frames", "build", "assemble", "priors", "schur", "solve", "accept"];
 
-/// The cache key of the kernel's build: the model's hash.
-fn key_of(model: &str) -> Defines {
-    vec![("MODEL", model.to_string())]
+/// The cache key of the kernel's build: the model's hash and which FK it runs.
+fn key_of(model: &str, unrolled: bool) -> Defines {
+    vec![("MODEL", model.to_string()), ("UNROLLED", (unrolled as u32).to_string())]
 }
 
 /// The seven pipelines of one model, in [`ENTRIES`] order.
@@ -255,11 +256,14 @@ struct Pipelines {
 
 /// The model-specific WGSL values: the sizes, the scratch layout and where the FK's tables start
 /// (the kernel walks the tree from tables; the unrolled body text is not used).
-fn generated(ik: &IkModel, kmax: usize, fk_at: u32) -> Defines {
+fn generated(ik: &IkModel, kmax: usize, fk_at: u32, unrolled: bool) -> Defines {
     let m = &ik.model;
     let l = LmLayout::of(m);
-    let mut d: Defines =
-        codegen::defines(m, &ik.scale, Variant::LmFrames).into_iter().filter(|(k, _)| *k != "BODY").collect();
+    let mut d: Defines = codegen::defines(m, &ik.scale, Variant::LmFrames)
+        .into_iter()
+        .map(|(k, v)| if k == "BODY" { ("FK", if unrolled { v } else { String::new() }) } else { (k, v) })
+        .collect();
+    d.push(("UNROLLED_FK", (unrolled as u32).to_string()));
     d.extend([
         ("NMARK", ik.nmarkers().to_string()),
         ("NJNT", m.joints.len().to_string()),
@@ -454,7 +458,15 @@ impl GpuSolver {
             prior_at,
             prior_n,
             fk_at,
+            unrolled: false,
         })
+    }
+
+    /// The same solver running the FK unrolled per model (ik/src/fk/codegen.rs) instead of the
+    /// table walk: the kernel before the compile-time work, for the benches' same-run ratios.
+    pub fn with_unrolled_fk(mut self, unrolled: bool) -> Self {
+        self.unrolled = unrolled;
+        self
     }
 
     fn scratch_words(&self) -> usize {
@@ -464,7 +476,9 @@ impl GpuSolver {
     }
 
     fn pipeline(&self, gpu: &Gpu, entry: &'static str) -> Result<Arc<ComputePipeline>, EngineError> {
-        gpu.pipeline_generated(&KERNEL, entry, &key_of(&self.key), || generated(&self.ik, self.kmax, self.fk_at))
+        gpu.pipeline_generated(&KERNEL, entry, &key_of(&self.key, self.unrolled), || {
+            generated(&self.ik, self.kmax, self.fk_at, self.unrolled)
+        })
     }
 
     /// Builds (or fetches) the seven pipelines; natively each on its own thread, since the
@@ -506,8 +520,8 @@ impl GpuSolver {
     /// The final WGSL of the pipeline of `entry` (one of the shader's seven), as the device gets it.
     pub fn kernel_text(&self, entry: &'static str) -> Result<String, GpuLmError> {
         let _ = entry; // one module serves every entry point
-        let mut d = key_of(&self.key);
-        d.extend(generated(&self.ik, self.kmax, self.fk_at));
+        let mut d = key_of(&self.key, self.unrolled);
+        d.extend(generated(&self.ik, self.kmax, self.fk_at, self.unrolled));
         Ok(b3d_engine::registry::kernel_text(&KERNEL, &d, false)?)
     }
 
