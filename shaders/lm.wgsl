@@ -1,20 +1,22 @@
 // Batched staged Levenberg–Marquardt IK, one invocation per problem (see ik/src/lm/mod.rs for
 // the objective and ik/src/lm/cpu.rs for the f64 reference this mirrors step for step).
-// One entry point, `main`, runs one of six steps chosen by `p.mode` (the MODE_* constants, from
-// ik/src/lm/gpu.rs like every other number both sides share). The host records, for every
-// iteration, in one command buffer so no iteration waits on it:
-//   MODE_BUILD    → build_jacobian_columns: FK of the state, its cost, each marker's
-//                   residual-Jacobian columns from the stored DOF frames;
-//   MODE_ASSEMBLE → assemble_normal_equations: JᵀJ, Jᵀr of a chunk of markers (one or more);
-//   MODE_PRIORS   → add_priors_and_damping: limit, scale and coordinate priors, damping;
-//   MODE_SCHUR    → eliminate_offsets: a chunk of markers' offset blocks eliminated (only
-//                   in stages that fit offsets);
-//   MODE_SOLVE    → factor_and_step: Cholesky of a chunk of rows; the last chunk → Δ → trial;
-//   MODE_ACCEPT   → accept_or_reject: FK of the trial → cost → keep it if lower (λ · 0.3) or
-//                   reject it (λ · 10).
-// The steps stay behind one entry point so the generated FK (ik/src/fk/codegen.rs, variant
-// LmFrames), the bulk of the kernel, has one call site in one pipeline: as separate entry
-// points BUILD and ACCEPT would each compile it.
+// Seven entry points, each its own small pipeline; the host records, for every iteration, in one
+// command buffer so no iteration waits on it:
+//   frames   (mode MODE_BUILD)  → FK of the state into the scratch frames;
+//   build                       → its cost, H and g cleared, each marker's residual-Jacobian
+//                                 columns from the stored DOF frames;
+//   assemble                    → JᵀJ, Jᵀr of a chunk of markers (one or more);
+//   priors                      → limit, scale and coordinate priors, damping;
+//   schur                       → a chunk of markers' offset blocks eliminated (only in stages
+//                                 that fit offsets);
+//   solve                       → Cholesky of a chunk of rows; the last chunk → Δ → trial;
+//   frames   (mode MODE_ACCEPT) → FK of the trial;
+//   accept                      → the trial's cost, keep it if lower (λ · 0.3) or reject it
+//                                 (λ · 10).
+// Why separate pipelines and a table-driven FK (docs/kernels.md, "Compile time"): llvmpipe
+// inlines every function into its entry point and compiles it at the first dispatch; one entry
+// point holding the FK unrolled per model (ik/src/fk/codegen.rs, ~2000 straight-line stores) and
+// all six steps took ≈ 90 s cold on a quiet machine, nearly all of it the unrolled FK.
 // Why the chunks: llvmpipe ends every loop of an invocation once the loops together have run
 // 65535 iterations (Mesa's LP_MAX_TGSI_LOOP_ITERATIONS, one budget per invocation), and one
 // problem's assembly or factorisation needs more; the host splits them into dispatches that
@@ -55,6 +57,16 @@ const L_SITE: u32 = {{L_SITE}}u;
 const L_ROT: u32 = {{L_ROT}}u;
 const L_LINK: u32 = {{L_LINK}}u;
 const L_SLOC: u32 = {{L_SLOC}}u;
+const L_XPOS: u32 = {{L_XPOS}}u;
+const L_XQUAT: u32 = {{L_XQUAT}}u;
+// tables at T_FK (f32 words stored as bits): per body (FK_BODY_WORDS) its first joint, joint
+// count, position (3) and orientation (w x y z); per joint (FK_JOINT_WORDS) axis (3), anchor (3)
+// and reference angle; per site its position (3), all in the parent/body frame.
+const T_FK: u32 = {{T_FK}}u;
+const FK_BODY_WORDS: u32 = 9u;
+const FK_JOINT_WORDS: u32 = 7u;
+const T_FKJ: u32 = T_FK + FK_BODY_WORDS * NBODY;
+const T_FKS: u32 = T_FKJ + FK_JOINT_WORDS * NJNT;
 const L_COLS: u32 = {{L_LEN}}u;
 const L_H: u32 = L_COLS + NMARK * KMAX * 3u;
 const L_G: u32 = L_H + PMAX * PMAX;
@@ -126,12 +138,136 @@ fn s3(i: u32) -> vec3<f32> {
 }
 
 // FK of the state at `qb` into the frames at `fb` (generated).
+fn tf(i: u32) -> f32 {
+    return bitcast<f32>(tables[i]);
+}
+
+fn tf3(i: u32) -> vec3<f32> {
+    return vec3<f32>(tf(i), tf(i + 1u), tf(i + 2u));
+}
+
+fn put3(i: u32, v: vec3<f32>) {
+    scratch[i] = v.x;
+    scratch[i + 1u] = v.y;
+    scratch[i + 2u] = v.z;
+}
+
+fn put_dof(fb: u32, d: u32, axis: vec3<f32>, anchor: vec3<f32>, rot: bool) {
+    let i = fb + L_DOF + 7u * d;
+    put3(i, axis);
+    put3(i + 3u, anchor);
+    scratch[i + 6u] = select(0.0, 1.0, rot);
+}
+
+fn body_scale(qb: u32, b: u32) -> f32 {
+    return clamp(raw_scale(qb, b), MIN_SCALE, MAX_SCALE);
+}
+
+// FK of the state at `qb` into the frames at `fb`, walking the tree from tables (bodies in
+// MuJoCo order, parents first) as ik/src/fk/codegen.rs writes it unrolled for the FK kernel.
+// Why a loop here (docs/kernels.md, "Compile time"): llvmpipe's compile of the unrolled tree
+// with its ~2000 stores was minutes cold, while the FK is a small part of an LM iteration
+// (the assembly and the Cholesky dominate), so the loop costs little at run time.
 fn fk_frames(pose: u32, qb: u32, fb: u32) {
+#if UNROLLED_FK
+    // The per-model unrolled tree (ik/src/fk/codegen.rs, variant LmFrames), kept for the
+    // compile-time bench's same-run comparison (`GpuSolver::with_unrolled_fk`).
     var dl: array<f32, {{NGROUPS_ARRAY}}>;
     for (var g = 0u; g < NGROUPS; g++) {
         dl[g] = states[qb + NQ + g];
     }
 {{FK}}
+#else
+    for (var b = 1u; b < NBODY; b++) {
+        let bt = T_FK + FK_BODY_WORDS * b;
+        let j0 = tables[bt];
+        let nj = tables[bt + 1u];
+        var pos: vec3<f32>;
+        var rot: vec4<f32>;
+        if ((tables[T_FLAGS + b] & FLAG_FREE) != 0u) {
+            let a = tables[T_JOINT + JOINT_WORDS * j0 + 1u];
+            let d = tables[T_JOINT + JOINT_WORDS * j0 + 2u];
+            pos = vec3<f32>(q_at(qb, a), q_at(qb, a + 1u), q_at(qb, a + 2u));
+            rot = unit_quat_wxyz(q4(qb, a + 3u));
+            let m = qmat_wxyz(rot);
+            put_dof(fb, d, vec3<f32>(1.0, 0.0, 0.0), pos, false);
+            put_dof(fb, d + 1u, vec3<f32>(0.0, 1.0, 0.0), pos, false);
+            put_dof(fb, d + 2u, vec3<f32>(0.0, 0.0, 1.0), pos, false);
+            put_dof(fb, d + 3u, m[0], pos, true);
+            put_dof(fb, d + 4u, m[1], pos, true);
+            put_dof(fb, d + 5u, m[2], pos, true);
+        } else {
+            let par = tables[T_PARENT + b];
+            let bpos = tf3(bt + 2u);
+            let bquat = vec4<f32>(tf(bt + 5u), tf(bt + 6u), tf(bt + 7u), tf(bt + 8u));
+            if (par == 0u) {
+                pos = bpos;
+                rot = bquat;
+            } else {
+                let pq = vec4<f32>(scratch[fb + L_XQUAT + 4u * par], scratch[fb + L_XQUAT + 4u * par + 1u],
+                    scratch[fb + L_XQUAT + 4u * par + 2u], scratch[fb + L_XQUAT + 4u * par + 3u]);
+                pos = s3(fb + L_XPOS + 3u * par) + body_rot(fb, par) * (body_scale(qb, par) * bpos);
+                rot = qmul_wxyz(pq, bquat);
+                put3(fb + L_LINK + 3u * b, body_rot(fb, par) * bpos);
+            }
+            for (var j = j0; j < j0 + nj; j++) {
+                let kind = tables[T_JOINT + JOINT_WORDS * j];
+                let a = tables[T_JOINT + JOINT_WORDS * j + 1u];
+                let d = tables[T_JOINT + JOINT_WORDS * j + 2u];
+                let jt = T_FKJ + FK_JOINT_WORDS * j;
+                let axis = tf3(jt);
+                let jp = tf3(jt + 3u);
+                let anchor = pos + qrot_wxyz(rot, jp);
+                let angle = q_at(qb, a) - tf(jt + 6u);
+                if (kind == JOINT_SLIDE) {
+                    let sax = qrot_wxyz(rot, axis);
+                    put_dof(fb, d, sax, anchor, false);
+                    pos = pos + sax * angle;
+                } else if (kind == JOINT_HINGE) {
+                    put_dof(fb, d, qrot_wxyz(rot, axis), anchor, true);
+                    rot = qmul_wxyz(rot, hinge_wxyz(axis, angle));
+                    pos = anchor - qrot_wxyz(rot, jp);
+                } else {
+                    // Ball: its axes are the body's final frame, written below.
+                    put_dof(fb, d, vec3<f32>(0.0), anchor, true);
+                    rot = qmul_wxyz(rot, unit_quat_wxyz(q4(qb, a)));
+                    pos = anchor - qrot_wxyz(rot, jp);
+                }
+            }
+            rot = unit_quat_wxyz(rot);
+        }
+        let m = qmat_wxyz(rot);
+        for (var j = j0; j < j0 + nj; j++) {
+            if (tables[T_JOINT + JOINT_WORDS * j] == JOINT_BALL) {
+                let d = tables[T_JOINT + JOINT_WORDS * j + 2u];
+                for (var c = 0u; c < 3u; c++) {
+                    put3(fb + L_DOF + 7u * (d + c), m[c]);
+                    put3(fb + L_DOF + 7u * (d + c) + 3u, s3(fb + L_DOF + 7u * d + 3u));
+                    scratch[fb + L_DOF + 7u * (d + c) + 6u] = 1.0;
+                }
+            }
+        }
+        put3(fb + L_XPOS + 3u * b, pos);
+        scratch[fb + L_XQUAT + 4u * b] = rot.x;
+        scratch[fb + L_XQUAT + 4u * b + 1u] = rot.y;
+        scratch[fb + L_XQUAT + 4u * b + 2u] = rot.z;
+        scratch[fb + L_XQUAT + 4u * b + 3u] = rot.w;
+        put3(fb + L_ROT + 9u * b, m[0]);
+        put3(fb + L_ROT + 9u * b + 3u, m[1]);
+        put3(fb + L_ROT + 9u * b + 6u, m[2]);
+    }
+    for (var k = 0u; k < NSITE; k++) {
+        let b = tables[T_SBODY + k];
+        let sp = tf3(T_FKS + 3u * k);
+        if (b == 0u) {
+            put3(fb + L_SITE + 3u * k, sp + offset_of(pose, k));
+        } else {
+            let m = body_rot(fb, b);
+            put3(fb + L_SITE + 3u * k, s3(fb + L_XPOS + 3u * b) + m * (body_scale(qb, b) * sp + offset_of(pose, k)));
+            put3(fb + L_SLOC + 3u * k, m * sp);
+        }
+    }
+#endif
 }
 
 fn raw_scale(qb: u32, b: u32) -> f32 {
@@ -217,7 +353,7 @@ struct Problem {
     fb: u32,
 }
 
-// MODE_BUILD (after the FK of the state): the state's cost, H and g cleared, each body's raw
+// `build` (after `frames` of the state): the state's cost, H and g cleared, each body's raw
 // scale, and every used marker's nonzero residual-Jacobian columns from the stored DOF frames.
 fn build_jacobian_columns(pr: Problem) {
     let cb = pr.cb;
@@ -287,7 +423,7 @@ fn build_jacobian_columns(pr: Problem) {
     }
 }
 
-// MODE_ASSEMBLE: JᵀJ and Jᵀr of the marker chunk [k0, k1).
+// `assemble`: JᵀJ and Jᵀr of the marker chunk [k0, k1).
 fn assemble_normal_equations(pr: Problem) {
     let cb = pr.cb;
     let qs = pr.qs;
@@ -322,7 +458,7 @@ fn assemble_normal_equations(pr: Problem) {
     }
 }
 
-// MODE_PRIORS: joint-limit, scale and coordinate priors, Marquardt damping, right-hand side −g.
+// `priors`: joint-limit, scale and coordinate priors, Marquardt damping, right-hand side −g.
 fn add_priors_and_damping(pr: Problem) {
     let cb = pr.cb;
     let qs = pr.qs;
@@ -394,7 +530,7 @@ fn add_priors_and_damping(pr: Problem) {
     }
 }
 
-// MODE_SCHUR: the offset blocks of the marker chunk [k0, k1) eliminated (Schur complement).
+// `schur`: the offset blocks of the marker chunk [k0, k1) eliminated (Schur complement).
 fn eliminate_offsets(pr: Problem) {
     let cb = pr.cb;
     let qs = pr.qs;
@@ -433,7 +569,7 @@ fn eliminate_offsets(pr: Problem) {
     }
 }
 
-// MODE_SOLVE: Cholesky of the row chunk [r0, r1); the last chunk substitutes into Δ and writes
+// `solve`: Cholesky of the row chunk [r0, r1); the last chunk substitutes into Δ and writes
 // the trial state.
 fn factor_and_step(pr: Problem) {
     let cb = pr.cb;
@@ -581,7 +717,7 @@ fn factor_and_step(pr: Problem) {
     }
 }
 
-// MODE_ACCEPT (after the FK of the trial): the trial's cost; keep it if lower (λ · 0.3) or
+// `accept` (after `frames` of the trial): the trial's cost; keep it if lower (λ · 0.3) or
 // reject it (λ · 10); flag the stage done on convergence or a runaway λ.
 fn accept_or_reject(pr: Problem) {
     let cb = pr.cb;
@@ -611,28 +747,100 @@ fn accept_or_reject(pr: Problem) {
     }
 }
 
+// Where problem `i`'s blocks start; `live` is false past the batch's end and for a finished
+// stage (converged, or λ ran away), which skips every step.
+struct Start {
+    live: bool,
+    pr: Problem,
+}
+
+fn start(gid: vec3<u32>, nwg: vec3<u32>) -> Start {
+    let i = gid.x + gid.y * nwg.x * PROBLEMS_PER_WG;
+    let cb = i * CONTROL_WORDS;
+    let qs = i * 2u * SW;
+    let pr = Problem(cb, qs, qs + SW, i * 4u * NMARK, i * SCRATCH);
+    if (i >= p.batch) {
+        return Start(false, pr);
+    }
+    return Start(control[cb + CTL_DONE] == 0.0, pr);
+}
+
 // 16 problems a workgroup: small batches still spread over several workgroups (llvmpipe runs
 // one workgroup on one thread), at the price of half-filled 32-wide warps on discrete GPUs.
+// The FK of the state (p.mode == MODE_BUILD, the first step of an iteration) or of the trial
+// (MODE_ACCEPT). The first iteration of a stage also resets its λ and done flag here.
 @compute @workgroup_size(PROBLEMS_PER_WG)
-fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+fn frames(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let i = gid.x + gid.y * nwg.x * PROBLEMS_PER_WG;
     if (i >= p.batch) {
         return;
     }
     let cb = i * CONTROL_WORDS;
-    let qs = i * 2u * SW;
-    let qt = qs + SW;
-    let tb = i * 4u * NMARK;
-    let fb = i * SCRATCH;
     if (p.mode == MODE_BUILD && p.first != 0u) {
         control[cb + CTL_LAMBDA] = p.damping;
         control[cb + CTL_DONE] = 0.0;
     }
-    // A finished stage (converged, or λ ran away) skips every mode.
     if (control[cb + CTL_DONE] != 0.0) {
         return;
     }
+    // No trial when the damped system did not factorise (`accept` then raises λ).
     if (p.mode == MODE_ACCEPT && control[cb + CTL_TRIAL_OK] == 0.0) {
+        return;
+    }
+    let qs = i * 2u * SW;
+    let qb = select(qs, qs + SW, p.mode == MODE_ACCEPT);
+    sbase = qb;
+    fk_frames(i, qb, i * SCRATCH);
+}
+
+@compute @workgroup_size(PROBLEMS_PER_WG)
+fn build(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let s = start(gid, nwg);
+    if (s.live) {
+        build_jacobian_columns(s.pr);
+    }
+}
+
+@compute @workgroup_size(PROBLEMS_PER_WG)
+fn assemble(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let s = start(gid, nwg);
+    if (s.live) {
+        assemble_normal_equations(s.pr);
+    }
+}
+
+@compute @workgroup_size(PROBLEMS_PER_WG)
+fn priors(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let s = start(gid, nwg);
+    if (s.live) {
+        add_priors_and_damping(s.pr);
+    }
+}
+
+@compute @workgroup_size(PROBLEMS_PER_WG)
+fn schur(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let s = start(gid, nwg);
+    if (s.live) {
+        eliminate_offsets(s.pr);
+    }
+}
+
+@compute @workgroup_size(PROBLEMS_PER_WG)
+fn solve(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let s = start(gid, nwg);
+    if (s.live) {
+        factor_and_step(s.pr);
+    }
+}
+
+@compute @workgroup_size(PROBLEMS_PER_WG)
+fn accept(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let s = start(gid, nwg);
+    if (!s.live) {
+        return;
+    }
+    let cb = s.pr.cb;
+    if (control[cb + CTL_TRIAL_OK] == 0.0) {
         // The damped system did not factorise: no trial, more damping.
         control[cb + CTL_LAMBDA] *= 10.0;
         if (control[cb + CTL_LAMBDA] > 1e12) {
@@ -640,25 +848,5 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
         }
         return;
     }
-    // One call site for the state's and the trial's FK: the generated body is the bulk of the
-    // kernel, and inlined twice it doubled the compile time.
-    if (p.mode == MODE_BUILD || p.mode == MODE_ACCEPT) {
-        let qb = select(qs, qt, p.mode == MODE_ACCEPT);
-        sbase = qb;
-        fk_frames(i, qb, fb);
-    }
-    let pr = Problem(cb, qs, qt, tb, fb);
-    if (p.mode == MODE_BUILD) {
-        build_jacobian_columns(pr);
-    } else if (p.mode == MODE_ASSEMBLE) {
-        assemble_normal_equations(pr);
-    } else if (p.mode == MODE_PRIORS) {
-        add_priors_and_damping(pr);
-    } else if (p.mode == MODE_SCHUR) {
-        eliminate_offsets(pr);
-    } else if (p.mode == MODE_SOLVE) {
-        factor_and_step(pr);
-    } else {
-        accept_or_reject(pr);
-    }
+    accept_or_reject(s.pr);
 }

@@ -1,8 +1,12 @@
 //! The batched GPU solver: many independent problems per dispatch, every LM iteration of every
 //! stage recorded into one command buffer (kernel `shaders/lm.wgsl`, FK generated per model).
-//! Same algorithm as [`super::cpu`], in f32.
+//! Same algorithm as [`super::cpu`], in f32. Each step is its own pipeline (see the shader's
+//! header), natively compiled in parallel, and the FK walks the tree from tables.
 
 use std::hash::{Hash, Hasher};
+use std::sync::Arc;
+
+use b3d_engine::wgpu::ComputePipeline;
 
 use b3d_engine::batch::{grid, Batch};
 use b3d_engine::contract::{Contract, WgslStruct};
@@ -29,18 +33,10 @@ b3d_engine::wgsl_consts! {
     LM_WGSL;
     /// Problems per workgroup.
     PROBLEMS_PER_WG: u32 = 16;
-    /// Step: FK of the state, its cost, the markers' Jacobian columns.
+    /// `frames` of the state (the first step of an iteration).
     MODE_BUILD: u32 = 0;
-    /// Step: FK of the trial, keep or reject it.
+    /// `frames` of the trial.
     MODE_ACCEPT: u32 = 1;
-    /// Step: Cholesky of a row chunk; the last chunk forms the trial.
-    MODE_SOLVE: u32 = 2;
-    /// Step: JᵀJ, Jᵀr of a marker chunk.
-    MODE_ASSEMBLE: u32 = 3;
-    /// Step: priors and damping.
-    MODE_PRIORS: u32 = 4;
-    /// Step: offset blocks of a marker chunk eliminated.
-    MODE_SCHUR: u32 = 5;
     /// Joint table kind of a free joint ([`JointType::Free`]).
     JOINT_FREE: u32 = 0;
     /// Joint table kind of a ball joint.
@@ -194,6 +190,8 @@ pub struct GpuSolver {
     key: String,
     prior_at: u32,
     prior_n: u32,
+    fk_at: u32,
+    unrolled: bool,
 }
 
 fn stage_dofs(ik: &IkModel, s: &super::Stage) -> Vec<usize> {
@@ -226,24 +224,46 @@ struct Prepared {
     key: String,
     prior_at: u32,
     prior_n: u32,
+    fk_at: u32,
 }
 
 /// The LM kernel's build for `ik` under `cfg`'s stages, for the contract test.
 pub fn contract(ik: &IkModel, cfg: &Config) -> Result<Contract, GpuLmError> {
     let prep = prepare(ik, cfg)?;
-    let mut build = vec![("MODEL", prep.key.clone())];
-    build.extend(generated(ik, prep.kmax));
-    Ok(Contract { kernel: KERNEL, entries: vec!["main"], builds: vec![build], structs: vec![Params::layout()] })
+    let mut build = key_of(&prep.key, false);
+    build.extend(generated(ik, prep.kmax, prep.fk_at, false));
+    Ok(Contract { kernel: KERNEL, entries: ENTRIES.to_vec(), builds: vec![build], structs: vec![Params::layout()] })
 }
 
-/// The model-specific WGSL values: the generated FK and the sizes and scratch layout.
-fn generated(ik: &IkModel, kmax: usize) -> Defines {
+/// The entry points, in [`Pipelines`] order.
+const ENTRIES: [&str; 7] = ["frames", "build", "assemble", "priors", "schur", "solve", "accept"];
+
+/// The cache key of the kernel's build: the model's hash and which FK it runs.
+fn key_of(model: &str, unrolled: bool) -> Defines {
+    vec![("MODEL", model.to_string()), ("UNROLLED", (unrolled as u32).to_string())]
+}
+
+/// The seven pipelines of one model, in [`ENTRIES`] order.
+struct Pipelines {
+    frames: Arc<ComputePipeline>,
+    build: Arc<ComputePipeline>,
+    assemble: Arc<ComputePipeline>,
+    priors: Arc<ComputePipeline>,
+    schur: Arc<ComputePipeline>,
+    solve: Arc<ComputePipeline>,
+    accept: Arc<ComputePipeline>,
+}
+
+/// The model-specific WGSL values: the sizes, the scratch layout and where the FK's tables start
+/// (the kernel walks the tree from tables; the unrolled body text is not used).
+fn generated(ik: &IkModel, kmax: usize, fk_at: u32, unrolled: bool) -> Defines {
     let m = &ik.model;
     let l = LmLayout::of(m);
     let mut d: Defines = codegen::defines(m, &ik.scale, Variant::LmFrames)
         .into_iter()
-        .map(|(k, v)| (if k == "BODY" { "FK" } else { k }, v))
+        .map(|(k, v)| if k == "BODY" { ("FK", if unrolled { v } else { String::new() }) } else { (k, v) })
         .collect();
+    d.push(("UNROLLED_FK", (unrolled as u32).to_string()));
     d.extend([
         ("NMARK", ik.nmarkers().to_string()),
         ("NJNT", m.joints.len().to_string()),
@@ -254,7 +274,10 @@ fn generated(ik: &IkModel, kmax: usize) -> Defines {
         ("L_ROT", l.rot.to_string()),
         ("L_LINK", l.link.to_string()),
         ("L_SLOC", l.sloc.to_string()),
+        ("L_XPOS", l.xpos.to_string()),
+        ("L_XQUAT", l.xquat.to_string()),
         ("L_LEN", l.len.to_string()),
+        ("T_FK", fk_at.to_string()),
     ]);
     d
 }
@@ -300,6 +323,20 @@ fn prepare(ik: &IkModel, cfg: &Config) -> Result<Prepared, GpuLmError> {
     t.push(start);
     for c in &chains {
         t.extend(c.iter().map(|&b| b as u32));
+    }
+    // The FK's tree (see T_FK in shaders/lm.wgsl): f32 values as their bits. Before the stage
+    // tables, so its offset depends only on what the pipeline's key hashes (model, markers).
+    let fk_at = t.len() as u32;
+    let f = |x: f64| (x as f32).to_bits();
+    for b in &m.bodies {
+        t.extend([b.jnt_adr as u32, b.jnt_num as u32]);
+        t.extend(b.pos.iter().chain(&b.quat).map(|&x| f(x)));
+    }
+    for j in &m.joints {
+        t.extend(j.axis.iter().chain(&j.pos).chain([&j.ref_]).map(|&x| f(x)));
+    }
+    for s in &m.sites {
+        t.extend(s.pos.iter().map(|&x| f(x)));
     }
     let hand = ik.hand_markers();
     let dof_body: Vec<usize> = (0..nv)
@@ -399,7 +436,7 @@ fn prepare(ik: &IkModel, cfg: &Config) -> Result<Prepared, GpuLmError> {
     let mut h = std::collections::hash_map::DefaultHasher::new();
     format!("{:?}{:?}{:?}{kmax}", m, ik.scale, ik.marker_sites).hash(&mut h);
     let prior_n = pr.entries.len() as u32;
-    Ok(Prepared { tables: t, consts, stages, kmax, key: format!("{:016x}", h.finish()), prior_at, prior_n })
+    Ok(Prepared { tables: t, consts, stages, kmax, key: format!("{:016x}", h.finish()), prior_at, prior_n, fk_at })
 }
 
 impl GpuSolver {
@@ -409,7 +446,7 @@ impl GpuSolver {
     }
     /// Prepares the tables of `ik` for the stages of `cfg`.
     pub fn new(gpu: &Gpu, ik: &IkModel, cfg: &Config) -> Result<Self, GpuLmError> {
-        let Prepared { tables: t, consts, stages, kmax, key, prior_at, prior_n } = prepare(ik, cfg)?;
+        let Prepared { tables: t, consts, stages, kmax, key, prior_at, prior_n, fk_at } = prepare(ik, cfg)?;
         Ok(GpuSolver {
             ik: ik.clone(),
             cfg: cfg.clone(),
@@ -420,7 +457,16 @@ impl GpuSolver {
             key,
             prior_at,
             prior_n,
+            fk_at,
+            unrolled: false,
         })
+    }
+
+    /// The same solver running the FK unrolled per model (ik/src/fk/codegen.rs) instead of the
+    /// table walk: the kernel before the compile-time work, for the benches' same-run ratios.
+    pub fn with_unrolled_fk(mut self, unrolled: bool) -> Self {
+        self.unrolled = unrolled;
+        self
     }
 
     fn scratch_words(&self) -> usize {
@@ -429,9 +475,78 @@ impl GpuSolver {
         LmLayout::of(m).len + self.ik.nmarkers() * self.kmax * 3 + p * p + 2 * p + m.bodies.len()
     }
 
-    fn pipeline(&self, gpu: &Gpu) -> Result<std::sync::Arc<b3d_engine::wgpu::ComputePipeline>, EngineError> {
-        let key = [("MODEL", self.key.clone())];
-        gpu.pipeline_generated(&KERNEL, "main", &key, || generated(&self.ik, self.kmax))
+    fn pipeline(&self, gpu: &Gpu, entry: &'static str) -> Result<Arc<ComputePipeline>, EngineError> {
+        gpu.pipeline_generated(&KERNEL, entry, &key_of(&self.key, self.unrolled), || {
+            generated(&self.ik, self.kmax, self.fk_at, self.unrolled)
+        })
+    }
+
+    /// Builds (or fetches) the seven pipelines; natively each on its own thread, since the
+    /// driver's compile of one is independent of the others (docs/kernels.md, "Compile time").
+    fn pipelines(&self, gpu: &Gpu) -> Result<Pipelines, EngineError> {
+        #[cfg(not(target_arch = "wasm32"))]
+        let built: Vec<Result<Arc<ComputePipeline>, EngineError>> = std::thread::scope(|sc| {
+            let handles: Vec<_> = ENTRIES.iter().map(|&e| sc.spawn(move || self.pipeline(gpu, e))).collect();
+            handles
+                .into_iter()
+                .zip(ENTRIES)
+                .map(|(h, e)| {
+                    h.join().unwrap_or_else(|_| {
+                        Err(EngineError::Kernel {
+                            kernel: format!("lm::{e}"),
+                            message: "compile thread panicked".into(),
+                        })
+                    })
+                })
+                .collect()
+        });
+        #[cfg(target_arch = "wasm32")]
+        let built: Vec<Result<Arc<ComputePipeline>, EngineError>> =
+            ENTRIES.iter().map(|&e| self.pipeline(gpu, e)).collect();
+        let mut it = built.into_iter();
+        let mut next =
+            || it.next().unwrap_or_else(|| Err(EngineError::Invalid { op: "lm", detail: "pipeline list".into() }));
+        Ok(Pipelines {
+            frames: next()?,
+            build: next()?,
+            assemble: next()?,
+            priors: next()?,
+            schur: next()?,
+            solve: next()?,
+            accept: next()?,
+        })
+    }
+
+    /// The final WGSL of the pipeline of `entry` (one of the shader's seven), as the device gets it.
+    pub fn kernel_text(&self, entry: &'static str) -> Result<String, GpuLmError> {
+        let _ = entry; // one module serves every entry point
+        let mut d = key_of(&self.key, self.unrolled);
+        d.extend(generated(&self.ik, self.kmax, self.fk_at, self.unrolled));
+        Ok(b3d_engine::registry::kernel_text(&KERNEL, &d, false)?)
+    }
+
+    /// Compiles the pipelines one after another and returns each one's build time, in the
+    /// shader's entry-point order (for the compile-time bench; a device caches what it built, so
+    /// only the first call on a device measures anything).
+    #[cfg(not(target_arch = "wasm32"))]
+    pub fn compile_times(&self, gpu: &Gpu) -> Result<Vec<(&'static str, std::time::Duration)>, GpuLmError> {
+        ENTRIES
+            .iter()
+            .map(|&e| {
+                let t0 = std::time::Instant::now();
+                self.pipeline(gpu, e)?;
+                Ok((e, t0.elapsed()))
+            })
+            .collect()
+    }
+
+    /// Compiles the solver's pipelines now (otherwise the first solve does), and returns
+    /// how long that took: what `fit` reports as compile time.
+    #[cfg(not(target_arch = "wasm32"))]
+    pub fn warm_up(&self, gpu: &Gpu) -> Result<std::time::Duration, GpuLmError> {
+        let t0 = std::time::Instant::now();
+        self.pipelines(gpu)?;
+        Ok(t0.elapsed())
     }
 
     /// Solve every problem (targets and start state each) with the staged schedule, blocking.
@@ -465,7 +580,7 @@ impl GpuSolver {
             .into());
         }
         let chunk = ((gpu.max_binding() as usize) / per.max(1)).max(1);
-        let pipe = self.pipeline(gpu)?;
+        let pipes = self.pipelines(gpu)?;
         let mut out = Vec::with_capacity(problems.len());
         for part in problems.chunks(chunk) {
             let n = part.len();
@@ -515,22 +630,23 @@ impl GpuSolver {
                         prior_at: self.prior_at,
                         prior_n: self.prior_n,
                     };
-                    let mut plan = vec![base];
-                    plan.extend(tab.markers.iter().map(|&(k0, k1)| Params { mode: MODE_ASSEMBLE, k0, k1, ..base }));
-                    plan.push(Params { mode: MODE_PRIORS, ..base });
+                    let mut plan: Vec<(&Arc<ComputePipeline>, Params)> =
+                        vec![(&pipes.frames, base), (&pipes.build, base)];
+                    plan.extend(tab.markers.iter().map(|&(k0, k1)| (&pipes.assemble, Params { k0, k1, ..base })));
+                    plan.push((&pipes.priors, base));
                     if s.offsets {
-                        plan.extend(tab.markers.iter().map(|&(k0, k1)| Params { mode: MODE_SCHUR, k0, k1, ..base }));
+                        plan.extend(tab.markers.iter().map(|&(k0, k1)| (&pipes.schur, Params { k0, k1, ..base })));
                     }
                     let nr = tab.rows.len();
-                    plan.extend(tab.rows.iter().enumerate().map(|(c, &(r0, r1))| Params {
-                        mode: MODE_SOLVE,
-                        r0,
-                        r1,
-                        last: (c + 1 == nr) as u32,
-                        ..base
-                    }));
-                    plan.push(Params { mode: MODE_ACCEPT, ..base });
-                    for p in &plan {
+                    plan.extend(
+                        tab.rows.iter().enumerate().map(|(c, &(r0, r1))| {
+                            (&pipes.solve, Params { r0, r1, last: (c + 1 == nr) as u32, ..base })
+                        }),
+                    );
+                    let trial = Params { mode: MODE_ACCEPT, ..base };
+                    plan.push((&pipes.frames, trial));
+                    plan.push((&pipes.accept, trial));
+                    for (pipe, p) in plan {
                         let t = [
                             ("states", &st),
                             ("targets", &tg),
@@ -539,7 +655,7 @@ impl GpuSolver {
                             ("tables", &self.tables),
                             ("consts", &self.consts),
                         ];
-                        batch.dispatch(&pipe, bytemuck::bytes_of(p), &t, groups)?;
+                        batch.dispatch(pipe, bytemuck::bytes_of(&p), &t, groups)?;
                     }
                 }
             }
