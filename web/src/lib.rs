@@ -68,9 +68,8 @@ pub fn parse_markers(name: &str, bytes: &[u8]) -> Result<MarkerTrajectory, WebEr
 /// `GPUAdapterInfo` (vendor, architecture, device, description) in one string. Kept in one
 /// place so that it can follow `fit --solver auto` of the CLI.
 pub fn default_solver(adapter: &str, is_fallback: bool) -> &'static str {
-    let a = adapter.to_ascii_lowercase();
-    let software = ["swiftshader", "llvmpipe", "lavapipe", "softpipe", "software", "warp", "basic render", "cpu"];
-    if is_fallback || software.iter().any(|k| a.contains(k)) {
+    // The same software-adapter rule as `fit --solver auto` (browsers report no device type).
+    if b3d_ik::fit::solver_choice::software(adapter, None, is_fallback) {
         "cpu"
     } else {
         "gpu"

@@ -35,12 +35,30 @@ pub struct Choice {
     pub why: String,
 }
 
+/// Name fragments of software adapters (SwiftShader, llvmpipe/lavapipe, softpipe, WARP, …), for
+/// adapters that report no device type (browsers).
+const SOFTWARE_NAMES: [&str; 8] =
+    ["swiftshader", "llvmpipe", "lavapipe", "softpipe", "software", "warp", "basic render", "cpu"];
+
+/// Whether an adapter runs on the CPU: its device type says so, or (type unknown, as in most
+/// browsers) its name is a known software rasteriser's, or the browser flags it as a fallback.
+pub fn software(name: &str, device_type: Option<DeviceType>, fallback: bool) -> bool {
+    let lower = name.to_ascii_lowercase();
+    fallback || device_type == Some(DeviceType::Cpu) || SOFTWARE_NAMES.iter().any(|k| lower.contains(k))
+}
+
 /// The faster solver for `frames` frames on `adapter` (`None`: no adapter could be opened).
 pub fn choose(frames: usize, adapter: Option<&GpuInfo>) -> Choice {
     let cpu = |why: String| Choice { solver: Solver::Cpu, why };
     let Some(info) = adapter else {
         return cpu("no GPU adapter could be opened".into());
     };
+    if software(&info.name, Some(info.device_type), false) {
+        return cpu(format!(
+            "{} is a software adapter ({:?}): the f64 CPU fit is 3-4x faster per frame there",
+            info.name, info.device_type
+        ));
+    }
     match info.device_type {
         DeviceType::Cpu | DeviceType::Other => cpu(format!(
             "{} is a software adapter ({:?}): the f64 CPU fit is 3-4x faster per frame there",
