@@ -109,11 +109,7 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
     let ranges = JitterRanges::default();
     let variants = args.jitter + 1;
     let mut sink = ShardSink::new(&args.out, args.shard_size, est.token_dim());
-    let bar = indicatif::ProgressBar::new((crops.len() * variants) as u64);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} crops ({eta})")
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-    );
+    let bar = super::progress_bar((crops.len() * variants) as u64, "crops", false);
     let mut skipped = 0usize;
     for (i, c) in crops.iter().enumerate() {
         let name = c.path.display();

@@ -9,14 +9,7 @@ use b3d_wgpu::model::em::{refine, refine_cpu, subjects_from_shard, EmOptions};
 use b3d_wgpu::model::marker_map::MarkerMap;
 use b3d_wgpu::model::shards::read_dir_merged;
 
-/// `--solver`.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-pub enum SolverArg {
-    /// The batched GPU LM (f32, each answer polished in f64).
-    Gpu,
-    /// The f64 CPU LM.
-    Cpu,
-}
+use super::LmSolverArg;
 
 /// Arguments of `em`.
 #[derive(clap::Args)]
@@ -35,8 +28,8 @@ pub struct Args {
     #[arg(long, default_value_t = 3)]
     rounds: usize,
     /// Where the E-step's pose solves run.
-    #[arg(long, value_enum, default_value_t = SolverArg::Gpu)]
-    solver: SolverArg,
+    #[arg(long, value_enum, default_value_t = LmSolverArg::Gpu)]
+    solver: LmSolverArg,
     /// At most this many frames per subject, evenly spaced (0: all).
     #[arg(long, default_value_t = 0)]
     max_frames: usize,
@@ -71,18 +64,14 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
     }
     let frames: usize = subjects.iter().map(|s| s.frames.len()).sum();
     println!("{} subject(s), {frames} frame(s), {} masked row(s)", subjects.len(), masked.len());
-    let bar = indicatif::ProgressBar::new(0);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} frame solves ({eta})")
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-    );
+    let bar = super::progress_bar(0, "frame solves", false);
     let progress = |done: usize, total: usize| {
         bar.set_length(total as u64);
         bar.set_position(done as u64);
     };
     let result = match args.solver {
-        SolverArg::Cpu => refine_cpu(&map, &subjects, &opts, progress)?,
-        SolverArg::Gpu => {
+        LmSolverArg::Cpu => refine_cpu(&map, &subjects, &opts, progress)?,
+        LmSolverArg::Gpu => {
             let gpu = b3d_wgpu::open_gpu(adapter).context("opening a GPU")?;
             let solver = b3d_wgpu::fit::GpuFrameSolver::new(&gpu);
             pollster::block_on(refine(&map, &subjects, &opts, &solver, progress))?

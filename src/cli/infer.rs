@@ -445,11 +445,7 @@ impl Runner<'_> {
     fn process(&self, job: &Job) -> anyhow::Result<Done> {
         let (args, pipe, k_given) = (self.args, self.pipe, self.k_given);
         let frames = &job.frames;
-        let bar = indicatif::ProgressBar::new(frames.len() as u64);
-        bar.set_style(
-            indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} images ({eta})")
-                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-        );
+        let bar = super::progress_bar(frames.len() as u64, "images", false);
         let mut failures: Vec<Failure> = Vec::new();
         let mut files: Vec<PathBuf> = Vec::new();
         let mut persons_ok = 0usize;

@@ -165,3 +165,24 @@ impl SamArgs {
         }
     }
 }
+
+/// Which LM solves a command's batched problems (`em --solver`, `train --ik-solver`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum LmSolverArg {
+    /// The batched GPU LM (f32).
+    Gpu,
+    /// The f64 CPU LM.
+    Cpu,
+}
+
+/// A progress bar of `unit`s ("frames", "crops", …) with the estimated time left; `{msg}` is
+/// appended when `message` is set.
+pub fn progress_bar(len: u64, unit: &str, message: bool) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(len);
+    let msg = if message { " {msg}" } else { "" };
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(&format!("{{bar:40}} {{pos}}/{{len}} {unit} ({{eta}}){msg}"))
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    bar
+}

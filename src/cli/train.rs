@@ -5,6 +5,7 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
+use super::LmSolverArg;
 use anyhow::{bail, Context};
 use b3d_wgpu::charts::{step_panels, Format};
 use b3d_wgpu::ik::io::write_atomic;
@@ -14,15 +15,6 @@ use b3d_wgpu::model::engine::ops::adam::AdamConfig;
 use b3d_wgpu::model::marker_map::MarkerMap;
 use b3d_wgpu::model::shards;
 use b3d_wgpu::model::train::{IkSolver, StepLog, TrainConfig, Trainer, TERMS};
-
-/// Which solver runs the inline LM.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-pub enum IkSolverArg {
-    /// The batched GPU solver (the paper's setting).
-    Gpu,
-    /// The f64 CPU solver on every core.
-    Cpu,
-}
 
 /// Arguments of `train`.
 #[derive(clap::Args)]
@@ -77,8 +69,8 @@ pub struct Args {
     #[arg(long)]
     clip_norm: Option<f32>,
     /// The inline LM's solver.
-    #[arg(long, value_enum, default_value_t = IkSolverArg::Gpu)]
-    ik_solver: IkSolverArg,
+    #[arg(long, value_enum, default_value_t = LmSolverArg::Gpu)]
+    ik_solver: LmSolverArg,
     /// No progress bar (logs one line per checkpoint instead).
     #[arg(long)]
     quiet: bool,
@@ -169,8 +161,8 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
         seed: args.seed,
         adam: AdamConfig { max_norm: args.clip_norm, ..AdamConfig::default() },
         solver: match args.ik_solver {
-            IkSolverArg::Gpu => IkSolver::Gpu,
-            IkSolverArg::Cpu => IkSolver::Cpu,
+            LmSolverArg::Gpu => IkSolver::Gpu,
+            LmSolverArg::Cpu => IkSolver::Cpu,
         },
         ..TrainConfig::paper(args.steps)
     };
@@ -218,11 +210,7 @@ pub fn run(args: &Args, adapter: Option<String>) -> anyhow::Result<()> {
         cfg.batch,
         if cfg.no_ik { "no".to_string() } else { format!("{:?}", cfg.solver).to_lowercase() }
     );
-    let bar = if args.quiet { indicatif::ProgressBar::hidden() } else { indicatif::ProgressBar::new(cfg.steps) };
-    bar.set_style(
-        indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} steps ({eta}) {msg}")
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-    );
+    let bar = if args.quiet { indicatif::ProgressBar::hidden() } else { super::progress_bar(cfg.steps, "steps", true) };
     bar.set_position(start);
     while t.step_count() < cfg.steps {
         let l = t.step(&data)?;
