@@ -12,6 +12,11 @@
 //! compile-time work), and the f64 CPU solver, one core, on the first `B3D_LM_RATIO_CPU`
 //! (default 8) of the same problems; frames/s and the mean final cost of the problems both solved,
 //! so the ratio is at equal final cost.
+//!
+//! Then the per-dispatch breakdown (`B3D_LM_PROFILE`, batches, default `16,1024`; empty skips
+//! it): the first `B3D_LM_PROFILE_ITERS` (default 3) iterations of each cold stage, every
+//! dispatch submitted alone and waited for, summed per step kind. At batch 16 (one workgroup)
+//! the times are mostly fixed per-dispatch cost; at 1024 mostly per-problem work.
 
 mod common;
 
@@ -74,13 +79,51 @@ fn ratio(gpu: &b3d_engine::Gpu, ik: &IkModel, all: &[(Targets, State, State)]) {
     );
 }
 
+/// Where an iteration's time goes, per step kind, at each batch of `B3D_LM_PROFILE`.
+fn profile(gpu: &b3d_engine::Gpu, ik: &IkModel, all: &[(Targets, State, State)]) {
+    let list = std::env::var("B3D_LM_PROFILE").unwrap_or_else(|_| "16,1024".into());
+    let iters = common::env_count("B3D_LM_PROFILE_ITERS", 3);
+    let solver = GpuSolver::new(gpu, ik, &Config::cold()).expect("solver");
+    for n in list.split(',').filter_map(|s| s.trim().parse::<usize>().ok()) {
+        let n = n.min(all.len());
+        let problems: Vec<(Targets, State)> = all[..n].iter().map(|(t, c0, _)| (t.clone(), c0.clone())).collect();
+        let rows = solver.profile(gpu, &problems, iters).expect("profile");
+        let total: f64 = rows.iter().map(|r| r.time.as_secs_f64()).sum();
+        let iterations: usize = Config::cold().stages.iter().map(|s| s.iterations.min(iters)).sum();
+        eprintln!(
+            "lm_profile/batch_{n}: {iterations} iterations, {:.1} ms per iteration, {} dispatches per iteration",
+            1e3 * total / iterations as f64,
+            rows.iter().map(|r| r.dispatches).sum::<usize>() as f64 / iterations as f64
+        );
+        for r in &rows {
+            let t = r.time.as_secs_f64();
+            eprintln!(
+                "lm_profile/batch_{n}/{:<12} {:>3} dispatches  {:>9.2} ms/iteration  {:>8.3} ms/dispatch  {:>8.2} us/problem/iteration  {:>5.1} %",
+                r.step.name(),
+                r.dispatches,
+                1e3 * t / iterations as f64,
+                1e3 * t / r.dispatches.max(1) as f64,
+                1e6 * t / (iterations * n) as f64,
+                100.0 * t / total.max(1e-12)
+            );
+        }
+    }
+}
+
 fn bench_lm(c: &mut Criterion) {
     let gpu = open();
     let ik = IkModel::b3d99();
     let mut rng = Rng::new(5);
-    let max = batches().into_iter().max().unwrap_or(16).max(common::env_count("B3D_LM_RATIO_BATCH", 64));
+    let profiled = std::env::var("B3D_LM_PROFILE").unwrap_or_else(|_| "16,1024".into());
+    let max = batches()
+        .into_iter()
+        .chain(profiled.split(',').filter_map(|s| s.trim().parse().ok()))
+        .max()
+        .unwrap_or(16)
+        .max(common::env_count("B3D_LM_RATIO_BATCH", 64));
     let all: Vec<(Targets, State, State)> = (0..max).map(|_| lm_problem(&ik, &mut rng)).collect();
     ratio(&gpu, &ik, &all);
+    profile(&gpu, &ik, &all);
     for (name, cfg) in [("cold", Config::cold()), ("warm", Config::warm())] {
         let solver = GpuSolver::new(&gpu, &ik, &cfg).expect("solver");
         // Compile the kernel outside the timings.

@@ -1,14 +1,13 @@
 // Batched staged Levenberg–Marquardt IK, one invocation per problem (see ik/src/lm/mod.rs for
 // the objective and ik/src/lm/cpu.rs for the f64 reference this mirrors step for step).
-// Seven entry points, each its own small pipeline; the host records, for every iteration, in one
+// Six entry points, each its own small pipeline; the host records, for every iteration, in one
 // command buffer so no iteration waits on it:
 //   frames   (mode MODE_BUILD)  → FK of the state into the scratch frames;
 //   build                       → its cost, H and g cleared, each marker's residual-Jacobian
 //                                 columns from the stored DOF frames;
-//   assemble                    → JᵀJ, Jᵀr of a chunk of markers (one or more);
+//   assemble                    → JᵀJ, Jᵀr of a chunk of markers (one or more), their offset
+//                                 blocks eliminated in stages that fit offsets;
 //   priors                      → limit, scale and coordinate priors, damping;
-//   schur                       → a chunk of markers' offset blocks eliminated (only in stages
-//                                 that fit offsets);
 //   solve                       → Cholesky of a chunk of rows; the last chunk → Δ → trial;
 //   frames   (mode MODE_ACCEPT) → FK of the trial;
 //   accept                      → the trial's cost, keep it if lower (λ · 0.3) or reject it
@@ -51,6 +50,8 @@ const NMARK: u32 = {{NMARK}}u;
 const NJNT: u32 = {{NJNT}}u;
 const KMAX: u32 = {{KMAX}}u;
 const PMAX: u32 = {{PMAX}}u;
+// H's side, padded to whole 4 × 4 tiles for the blocked factorisation (pad rows are identity).
+const PMAX4: u32 = (PMAX + 3u) / 4u * 4u;
 const SW: u32 = NQ + NGROUPS + 3u * NSITE;
 const L_DOF: u32 = {{L_DOF}}u;
 const L_SITE: u32 = {{L_SITE}}u;
@@ -69,11 +70,14 @@ const T_FKJ: u32 = T_FK + FK_BODY_WORDS * NBODY;
 const T_FKS: u32 = T_FKJ + FK_JOINT_WORDS * NJNT;
 const L_COLS: u32 = {{L_LEN}}u;
 const L_H: u32 = L_COLS + NMARK * KMAX * 3u;
-const L_G: u32 = L_H + PMAX * PMAX;
+const L_G: u32 = L_H + PMAX4 * PMAX4;
 const L_DP: u32 = L_G + PMAX;
 // Each body's unclipped scale 1 + Σ δ (its Jacobian column is zero where clipped).
 const L_RAW: u32 = L_DP + PMAX;
-const SCRATCH: u32 = L_RAW + NBODY;
+// The offset elimination's share of H's diagonal, kept apart until the damping has read the
+// undamped diagonal (see `assemble`).
+const L_SD: u32 = L_RAW + NBODY;
+const SCRATCH: u32 = L_SD + PMAX;
 // tables: marker site (NMARK), site body (NSITE), body parent (NBODY), body group mask
 // (NBODY), body flags (NBODY: FLAG_FREE), joint kind (JOINT_*) / qpos / dof / limited
 // (JOINT_WORDS · NJNT), chain start (NMARK + 1) + chain bodies, then per stage (at p.stage):
@@ -341,7 +345,7 @@ fn objective(qb: u32, fb: u32, tb: u32, usek: u32) -> f32 {
 }
 
 fn hidx(a: u32, b: u32) -> u32 {
-    return L_H + a * PMAX + b;
+    return L_H + a * PMAX4 + b;
 }
 
 // Where one problem's blocks start: control, state, trial, targets, scratch.
@@ -364,8 +368,16 @@ fn build_jacobian_columns(pr: Problem) {
     control[cb + CTL_COST] = objective(qs, fb, tb, p.stage + NV);
     for (var a = 0u; a < p.np; a++) {
         scratch[fb + L_G + a] = 0.0;
+        scratch[fb + L_DP + a] = 0.0;
+        scratch[fb + L_SD + a] = 0.0;
         for (var b = 0u; b <= a; b++) {
             scratch[fb + hidx(a, b)] = 0.0;
+        }
+    }
+    // The pad rows up to whole tiles: identity, so the factor is blockdiag(L, I).
+    for (var a = p.np; a < (p.np + 3u) / 4u * 4u; a++) {
+        for (var b = 0u; b <= a; b++) {
+            scratch[fb + hidx(a, b)] = select(0.0, 1.0, a == b);
         }
     }
     // Stored once: per scale entry and chain link it would cost a loop over the groups,
@@ -423,18 +435,22 @@ fn build_jacobian_columns(pr: Problem) {
     }
 }
 
-// `assemble`: JᵀJ and Jᵀr of the marker chunk [k0, k1).
+// `assemble`: JᵀJ and Jᵀr of the marker chunk [k0, k1), and in stages that fit offsets the
+// elimination of those markers' offset blocks (Schur complement) in the same pass.
+// Marker k's offset block is dd·I, dd = (w + w_offset)(1 + λ), coupled to the pose through
+// w·Rᵀ·J_k (R its body's rotation), so it subtracts (w²/dd)·J_kᵀR·RᵀJ_k = (w²/dd)·J_kᵀJ_k from
+// H: the same pairs as JᵀJ with another weight, since R·Rᵀ = I. Its share of the diagonal goes
+// to L_SD, because the damping (in `priors`) scales the diagonal before the elimination; its
+// right-hand side share (w/dd)·J_kᵀ·R·g_o goes to Δ's slot, which `priors` then adds −g to.
 fn assemble_normal_equations(pr: Problem) {
-    let cb = pr.cb;
-    let qs = pr.qs;
-    let qt = pr.qt;
     let tb = pr.tb;
     let fb = pr.fb;
-    // JᵀJ and Jᵀr of the markers [k0, k1) from their stored columns (entries are sorted
-    // by column, so the lower triangle is f ≤ e).
+    // Entries are sorted by column, so the lower triangle is f ≤ e.
     let usek = p.stage + NV;
     let mstart = usek + NMARK;
     let ents = mstart + NMARK + 1u;
+    let lambda = control[pr.cb + CTL_LAMBDA];
+    sbase = pr.qs;
     for (var k = p.k0; k < p.k1; k++) {
         let w = targets[tb + 4u * k + 3u];
         if (w <= 0.0 || tables[usek + k] == 0u) {
@@ -443,6 +459,16 @@ fn assemble_normal_equations(pr: Problem) {
         let site = tables[T_MSITE + k];
         let x = s3(fb + L_SITE + 3u * site);
         let r = x - target_of(tb, k);
+        // Without offsets: no elimination (weights w and 0).
+        var wh = w;
+        var ws = 0.0;
+        var u = vec3<f32>(0.0);
+        if (p.offsets_on != 0u) {
+            let ob = offset_block(fb, tb, k, w, lambda);
+            ws = w * w / ob.dd;
+            wh = w - ws;
+            u = (w / ob.dd) * (ob.rm * ob.g);
+        }
         let e0 = tables[mstart + k];
         let e1 = tables[mstart + k + 1u];
         let cbase = fb + L_COLS + k * KMAX * 3u;
@@ -450,9 +476,12 @@ fn assemble_normal_equations(pr: Problem) {
             let ca = tables[ents + e] & ENTRY_COL_MASK;
             let va = s3(cbase + 3u * (e - e0));
             scratch[fb + L_G + ca] += w * dot(va, r);
-            for (var f = e0; f <= e; f++) {
+            scratch[fb + L_DP + ca] += dot(va, u);
+            scratch[fb + L_SD + ca] += ws * dot(va, va);
+            scratch[fb + hidx(ca, ca)] += w * dot(va, va);
+            for (var f = e0; f < e; f++) {
                 let cf = tables[ents + f] & ENTRY_COL_MASK;
-                scratch[fb + hidx(ca, cf)] += w * dot(va, s3(cbase + 3u * (f - e0)));
+                scratch[fb + hidx(ca, cf)] += wh * dot(va, s3(cbase + 3u * (f - e0)));
             }
         }
     }
@@ -523,50 +552,97 @@ fn add_priors_and_damping(pr: Problem) {
             scratch[fb + L_G + c] += p.w_scale * states[qs + NQ + g];
         }
     }
+    // The diagonal damped before the offsets' share leaves it; Δ's slot holds their share of
+    // the right-hand side already (see `assemble`).
     for (var a = 0u; a < p.np; a++) {
         let d = scratch[fb + hidx(a, a)];
-        scratch[fb + hidx(a, a)] = d + lambda * max(d, 1e-9);
-        scratch[fb + L_DP + a] = -scratch[fb + L_G + a];
+        scratch[fb + hidx(a, a)] = d + lambda * max(d, 1e-9) - scratch[fb + L_SD + a];
+        scratch[fb + L_DP + a] -= scratch[fb + L_G + a];
     }
 }
 
-// `schur`: the offset blocks of the marker chunk [k0, k1) eliminated (Schur complement).
-fn eliminate_offsets(pr: Problem) {
-    let cb = pr.cb;
-    let qs = pr.qs;
-    let qt = pr.qt;
-    let tb = pr.tb;
-    let fb = pr.fb;
-    // Offsets of the markers [k0, k1): each block is (w + w_offset)(1 + λ)·I; subtract
-    // its Schur term from the damped system.
-    let lambda = control[cb + CTL_LAMBDA];
-    sbase = qs;
-    let usek = p.stage + NV;
-    let mstart = usek + NMARK;
-    let ents = mstart + NMARK + 1u;
-    for (var k = p.k0; k < p.k1; k++) {
-        let w = targets[tb + 4u * k + 3u];
-        if (w <= 0.0 || tables[usek + k] == 0u) {
-            continue;
-        }
-        let ob = offset_block(fb, tb, k, w, lambda);
-        let rm = ob.rm;
-        let go = ob.g;
-        let dd = ob.dd;
-        let e0 = tables[mstart + k];
-        let e1 = tables[mstart + k + 1u];
-        let cbase = fb + L_COLS + k * KMAX * 3u;
-        for (var e = e0; e < e1; e++) {
-            let ca = tables[ents + e] & ENTRY_COL_MASK;
-            let aa = w * (s3(cbase + 3u * (e - e0)) * rm);
-            scratch[fb + L_DP + ca] += dot(aa, go) / dd;
-            for (var f = e0; f <= e; f++) {
-                let cf = tables[ents + f] & ENTRY_COL_MASK;
-                let af = w * (s3(cbase + 3u * (f - e0)) * rm);
-                scratch[fb + hidx(ca, cf)] -= dot(aa, af) / dd;
-            }
-        }
+// Rows a..a+3 of H at column k.
+fn col4(fb: u32, a: u32, k: u32) -> vec4<f32> {
+    return vec4<f32>(scratch[fb + hidx(a, k)], scratch[fb + hidx(a + 1u, k)], scratch[fb + hidx(a + 2u, k)],
+        scratch[fb + hidx(a + 3u, k)]);
+}
+
+fn put_col4(fb: u32, a: u32, k: u32, v: vec4<f32>) {
+    scratch[fb + hidx(a, k)] = v.x;
+    scratch[fb + hidx(a + 1u, k)] = v.y;
+    scratch[fb + hidx(a + 2u, k)] = v.z;
+    scratch[fb + hidx(a + 3u, k)] = v.w;
+}
+
+// √s of a pivot; a pivot that is not positive marks the system unfactorisable (and uses 1).
+fn pivot(s: f32, ok: ptr<function, bool>) -> f32 {
+    if (!(s > 0.0)) {
+        *ok = false;
+        return 1.0;
     }
+    return sqrt(s);
+}
+
+// Left-looking Cholesky of the tile rows [r0, r1) (multiples of 4) in place, 4 × 4 tiles in
+// registers. Why tiles (docs/kernels.md, "LM on llvmpipe"): llvmpipe runs every storage access
+// of an invocation as a loop over the SIMD lanes, so the untiled kernel's two loads per
+// multiply-add bounded it; a tile does 16 multiply-adds per 8 loads.
+fn factor_rows(fb: u32, r0: u32, r1: u32) -> bool {
+    var ok = true;
+    for (var a = r0; a < r1; a += 4u) {
+        // Tiles left of the diagonal: t[j][i] = entry (a + i, b + j).
+        for (var b = 0u; b < a; b += 4u) {
+            var t = mat4x4<f32>(col4(fb, a, b), col4(fb, a, b + 1u), col4(fb, a, b + 2u), col4(fb, a, b + 3u));
+            for (var k = 0u; k < b; k++) {
+                let la = col4(fb, a, k);
+                let lb = col4(fb, b, k);
+                t[0] -= la * lb.x;
+                t[1] -= la * lb.y;
+                t[2] -= la * lb.z;
+                t[3] -= la * lb.w;
+            }
+            // The tile's own columns against the finished diagonal tile of rows b..b+3.
+            let d1 = col4(fb, b, b);
+            let d2 = col4(fb, b, b + 1u);
+            let d3 = col4(fb, b, b + 2u);
+            let d4 = scratch[fb + hidx(b + 3u, b + 3u)];
+            t[0] = t[0] / d1.x;
+            t[1] = (t[1] - t[0] * d1.y) / d2.y;
+            t[2] = (t[2] - t[0] * d1.z - t[1] * d2.z) / d3.z;
+            t[3] = (t[3] - t[0] * d1.w - t[1] * d2.w - t[2] * d3.w) / d4;
+            put_col4(fb, a, b, t[0]);
+            put_col4(fb, a, b + 1u, t[1]);
+            put_col4(fb, a, b + 2u, t[2]);
+            put_col4(fb, a, b + 3u, t[3]);
+        }
+        // The diagonal tile: its lower triangle less the rows' products, then a 4 × 4 Cholesky.
+        var t = mat4x4<f32>(col4(fb, a, a), col4(fb, a, a + 1u), col4(fb, a, a + 2u), col4(fb, a, a + 3u));
+        for (var k = 0u; k < a; k++) {
+            let la = col4(fb, a, k);
+            t[0] -= la * la.x;
+            t[1] -= la * la.y;
+            t[2] -= la * la.z;
+            t[3] -= la * la.w;
+        }
+        let l00 = pivot(t[0].x, &ok);
+        let c0 = t[0] / l00;
+        let l11 = pivot(t[1].y - c0.y * c0.y, &ok);
+        let c1 = (t[1] - c0 * c0.y) / l11;
+        let l22 = pivot(t[2].z - c0.z * c0.z - c1.z * c1.z, &ok);
+        let c2 = (t[2] - c0 * c0.z - c1 * c1.z) / l22;
+        let l33 = pivot(t[3].w - c0.w * c0.w - c1.w * c1.w - c2.w * c2.w, &ok);
+        scratch[fb + hidx(a, a)] = l00;
+        scratch[fb + hidx(a + 1u, a)] = c0.y;
+        scratch[fb + hidx(a + 2u, a)] = c0.z;
+        scratch[fb + hidx(a + 3u, a)] = c0.w;
+        scratch[fb + hidx(a + 1u, a + 1u)] = l11;
+        scratch[fb + hidx(a + 2u, a + 1u)] = c1.z;
+        scratch[fb + hidx(a + 3u, a + 1u)] = c1.w;
+        scratch[fb + hidx(a + 2u, a + 2u)] = l22;
+        scratch[fb + hidx(a + 3u, a + 2u)] = c2.w;
+        scratch[fb + hidx(a + 3u, a + 3u)] = l33;
+    }
+    return ok;
 }
 
 // `solve`: Cholesky of the row chunk [r0, r1); the last chunk substitutes into Δ and writes
@@ -592,24 +668,7 @@ fn factor_and_step(pr: Problem) {
     let usek = p.stage + NV;
     let mstart = usek + NMARK;
     let ents = mstart + NMARK + 1u;
-    var ok = true;
-    for (var a = p.r0; a < p.r1; a++) {
-        for (var b = 0u; b <= a; b++) {
-            var s = scratch[fb + hidx(a, b)];
-            for (var k = 0u; k < b; k++) {
-                s -= scratch[fb + hidx(a, k)] * scratch[fb + hidx(b, k)];
-            }
-            if (a == b) {
-                if (!(s > 0.0)) {
-                    ok = false;
-                    s = 1.0;
-                }
-                scratch[fb + hidx(a, a)] = sqrt(s);
-            } else {
-                scratch[fb + hidx(a, b)] = s / scratch[fb + hidx(b, b)];
-            }
-        }
-    }
+    let ok = factor_rows(fb, p.r0, p.r1);
     if (!ok) {
         control[cb + CTL_TRIAL_OK] = 0.0;
         return;
@@ -814,14 +873,6 @@ fn priors(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups
     let s = start(gid, nwg);
     if (s.live) {
         add_priors_and_damping(s.pr);
-    }
-}
-
-@compute @workgroup_size(PROBLEMS_PER_WG)
-fn schur(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    let s = start(gid, nwg);
-    if (s.live) {
-        eliminate_offsets(s.pr);
     }
 }
 

@@ -173,7 +173,7 @@ struct StageTable {
     offset: u32,
     ndof_cols: u32,
     np: u32,
-    /// Marker chunks of the assembly and Schur dispatches.
+    /// Marker chunks of the assembly dispatches.
     markers: Vec<(u32, u32)>,
     /// Row chunks of the factorisation.
     rows: Vec<(u32, u32)>,
@@ -236,22 +236,92 @@ pub fn contract(ik: &IkModel, cfg: &Config) -> Result<Contract, GpuLmError> {
 }
 
 /// The entry points, in [`Pipelines`] order.
-const ENTRIES: [&str; 7] = ["frames", "build", "assemble", "priors", "schur", "solve", "accept"];
+const ENTRIES: [&str; 6] = ["frames", "build", "assemble", "priors", "solve", "accept"];
 
 /// The cache key of the kernel's build: the model's hash and which FK it runs.
 fn key_of(model: &str, unrolled: bool) -> Defines {
     vec![("MODEL", model.to_string()), ("UNROLLED", (unrolled as u32).to_string())]
 }
 
-/// The seven pipelines of one model, in [`ENTRIES`] order.
+/// The six pipelines of one model, in [`ENTRIES`] order.
 struct Pipelines {
     frames: Arc<ComputePipeline>,
     build: Arc<ComputePipeline>,
     assemble: Arc<ComputePipeline>,
     priors: Arc<ComputePipeline>,
-    schur: Arc<ComputePipeline>,
     solve: Arc<ComputePipeline>,
     accept: Arc<ComputePipeline>,
+}
+
+impl Pipelines {
+    fn of(&self, step: Step) -> &Arc<ComputePipeline> {
+        match step {
+            Step::Frames | Step::TrialFrames => &self.frames,
+            Step::Build => &self.build,
+            Step::Assemble => &self.assemble,
+            Step::Priors => &self.priors,
+            Step::Solve => &self.solve,
+            Step::Accept => &self.accept,
+        }
+    }
+}
+
+/// One dispatch kind of an LM iteration, in recording order (see `shaders/lm.wgsl`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Step {
+    /// FK of the state.
+    Frames,
+    /// The state's cost and the residual-Jacobian columns.
+    Build,
+    /// JᵀJ and Jᵀr of a chunk of markers (and their offsets eliminated where they are fitted).
+    Assemble,
+    /// Limit, scale and coordinate priors and the damping.
+    Priors,
+    /// Cholesky of a chunk of rows (the last also substitutes and forms the trial).
+    Solve,
+    /// FK of the trial.
+    TrialFrames,
+    /// The trial's cost; keep or reject it.
+    Accept,
+}
+
+impl Step {
+    /// Every step, in recording order.
+    pub const ALL: [Step; 7] =
+        [Step::Frames, Step::Build, Step::Assemble, Step::Priors, Step::Solve, Step::TrialFrames, Step::Accept];
+    /// The step's name in reports (its entry point, `trial_frames` for the trial's FK).
+    pub fn name(self) -> &'static str {
+        match self {
+            Step::Frames => "frames",
+            Step::Build => "build",
+            Step::Assemble => "assemble",
+            Step::Priors => "priors",
+            Step::Solve => "solve",
+            Step::TrialFrames => "trial_frames",
+            Step::Accept => "accept",
+        }
+    }
+}
+
+/// Time the device spent in one step kind over the profiled iterations (see
+/// [`GpuSolver::profile`]).
+#[derive(Debug, Clone)]
+pub struct StepTime {
+    /// The step.
+    pub step: Step,
+    /// Dispatches of it.
+    pub dispatches: usize,
+    /// Wall time of those dispatches, each submitted alone and waited for.
+    pub time: std::time::Duration,
+}
+
+/// One upload of a batch: the buffers every dispatch binds, and its workgroup grid.
+struct Uploaded {
+    states: Tensor,
+    targets: Tensor,
+    control: Tensor,
+    scratch: Tensor,
+    groups: [u32; 3],
 }
 
 /// The model-specific WGSL values: the sizes, the scratch layout and where the FK's tables start
@@ -401,9 +471,10 @@ fn prepare(ik: &IkModel, cfg: &Config) -> Result<Prepared, GpuLmError> {
             t.extend(e);
         }
         let np = dofs.len() + if s.scale { ng } else { 0 };
-        // Loop iterations: a marker's lower-triangle pairs; a row's inner products.
+        // Loop iterations: a marker's lower-triangle pairs; a tile row's inner products (tile
+        // row A runs A tiles of 4B products each and its diagonal tile's 4A, see `factor_rows`).
         let mcost: Vec<usize> = entries.iter().map(|e| e.len() * (e.len() + 3) / 2 + 1).collect();
-        let mut rcost: Vec<usize> = (0..np).map(|a| a * (a + 1) / 2 + a + 2).collect();
+        let mut rcost: Vec<usize> = (0..np.div_ceil(4)).map(|a| 2 * a * a + 3 * a + 2).collect();
         // The substitution and the trial state ride with the last rows.
         rcost.push(np * np + 6 * m.joints.len() + nm * (kmax + 1) + 3 * m.sites.len());
         stages.push(StageTable {
@@ -411,7 +482,10 @@ fn prepare(ik: &IkModel, cfg: &Config) -> Result<Prepared, GpuLmError> {
             ndof_cols: dofs.len() as u32,
             np: np as u32,
             markers: chunks(&mcost, LOOP_BUDGET),
-            rows: chunks(&rcost, LOOP_BUDGET).into_iter().map(|(a, b)| (a, b.min(np as u32))).collect(),
+            rows: chunks(&rcost, LOOP_BUDGET)
+                .into_iter()
+                .map(|(a, b)| (4 * a, (4 * b).min(4 * np.div_ceil(4) as u32)))
+                .collect(),
         });
     }
     let mut consts: Vec<f32> = m.joints.iter().flat_map(|j| [j.range[0] as f32, j.range[1] as f32]).collect();
@@ -472,7 +546,9 @@ impl GpuSolver {
     fn scratch_words(&self) -> usize {
         let m = &self.ik.model;
         let p = m.nv + self.ik.scale.ngroups();
-        LmLayout::of(m).len + self.ik.nmarkers() * self.kmax * 3 + p * p + 2 * p + m.bodies.len()
+        // H is padded to whole 4 × 4 tiles (`PMAX4` in the shader).
+        let p4 = p.div_ceil(4) * 4;
+        LmLayout::of(m).len + self.ik.nmarkers() * self.kmax * 3 + p4 * p4 + 3 * p + m.bodies.len()
     }
 
     fn pipeline(&self, gpu: &Gpu, entry: &'static str) -> Result<Arc<ComputePipeline>, EngineError> {
@@ -481,7 +557,7 @@ impl GpuSolver {
         })
     }
 
-    /// Builds (or fetches) the seven pipelines; natively each on its own thread, since the
+    /// Builds (or fetches) the six pipelines; natively each on its own thread, since the
     /// driver's compile of one is independent of the others (docs/kernels.md, "Compile time").
     fn pipelines(&self, gpu: &Gpu) -> Result<Pipelines, EngineError> {
         #[cfg(not(target_arch = "wasm32"))]
@@ -511,13 +587,12 @@ impl GpuSolver {
             build: next()?,
             assemble: next()?,
             priors: next()?,
-            schur: next()?,
             solve: next()?,
             accept: next()?,
         })
     }
 
-    /// The final WGSL of the pipeline of `entry` (one of the shader's seven), as the device gets it.
+    /// The final WGSL of the pipeline of `entry` (one of the shader's six), as the device gets it.
     pub fn kernel_text(&self, entry: &'static str) -> Result<String, GpuLmError> {
         let _ = entry; // one module serves every entry point
         let mut d = key_of(&self.key, self.unrolled);
@@ -561,10 +636,7 @@ impl GpuSolver {
         let (nm, ns, ng) = (self.ik.nmarkers(), m.sites.len(), self.ik.scale.ngroups());
         let sw = m.nq + ng + 3 * ns;
         for (index, (t, s)) in problems.iter().enumerate() {
-            // The CPU path validates identically; reuse its checks on an empty schedule.
-            super::solve(&self.ik, &Config { stages: vec![], ..self.cfg.clone() }, t, s)
-                .map_err(|error| GpuLmError::Problem { index, error })?;
-            check_f32(index, t, s)?;
+            self.check(index, t, s)?;
         }
         let per = (self.scratch_words() + 2 * sw + 4 * nm + 8) * 4;
         // One problem's scratch must fit a binding: refused here, by name and limit, before the
@@ -584,84 +656,20 @@ impl GpuSolver {
         let mut out = Vec::with_capacity(problems.len());
         for part in problems.chunks(chunk) {
             let n = part.len();
-            let mut states = Vec::with_capacity(n * 2 * sw);
-            let mut targets = Vec::with_capacity(n * 4 * nm);
-            for (t, s) in part {
-                let mut st = s.clone();
-                super::cpu::normalize_quats(m, &mut st.qpos);
-                let row: Vec<f32> = st.qpos.iter().chain(&st.delta).chain(&st.offsets).map(|&v| v as f32).collect();
-                states.extend(&row);
-                states.extend(&row);
-                for k in 0..nm {
-                    let p = t.positions[k];
-                    let w = t.weights[k];
-                    let ok = w > 0.0 && w.is_finite() && p.iter().all(|v| v.is_finite());
-                    targets.extend(if ok { [p[0] as f32, p[1] as f32, p[2] as f32, w as f32] } else { [0.0; 4] });
-                }
-            }
-            let st = Tensor::from_f32(gpu, &[n, 2 * sw], &states)?;
-            let tg = Tensor::from_f32(gpu, &[n, 4 * nm], &targets)?;
-            let cw = CONTROL_WORDS as usize;
-            let ctl = Tensor::from_f32(gpu, &[n, cw], &vec![0.0; n * cw])?;
-            let scratch = Tensor::empty(gpu, &[n, self.scratch_words()], DType::F32)?;
+            let (states, targets) = self.pack(part);
+            let bufs = self.upload(gpu, n, &states, &targets)?;
             let mut batch = Batch::new(gpu);
-            let groups = grid(gpu, (n as u32).div_ceil(PROBLEMS_PER_WG));
-            for (s, tab) in self.cfg.stages.iter().zip(&self.stages) {
+            for (si, s) in self.cfg.stages.iter().enumerate() {
                 for it in 0..s.iterations {
-                    let base = Params {
-                        batch: n as u32,
-                        mode: MODE_BUILD,
-                        first: (it == 0) as u32,
-                        np: tab.np,
-                        ndof_cols: tab.ndof_cols,
-                        scale_on: s.scale as u32,
-                        offsets_on: s.offsets as u32,
-                        stage: tab.offset,
-                        damping: self.cfg.damping as f32,
-                        w_scale: self.cfg.w_scale as f32,
-                        w_offset: self.cfg.w_offset as f32,
-                        w_limit: self.cfg.w_limit as f32,
-                        tolerance: self.cfg.tolerance as f32,
-                        k0: 0,
-                        k1: 0,
-                        r0: 0,
-                        r1: 0,
-                        last: 0,
-                        prior_at: self.prior_at,
-                        prior_n: self.prior_n,
-                    };
-                    let mut plan: Vec<(&Arc<ComputePipeline>, Params)> =
-                        vec![(&pipes.frames, base), (&pipes.build, base)];
-                    plan.extend(tab.markers.iter().map(|&(k0, k1)| (&pipes.assemble, Params { k0, k1, ..base })));
-                    plan.push((&pipes.priors, base));
-                    if s.offsets {
-                        plan.extend(tab.markers.iter().map(|&(k0, k1)| (&pipes.schur, Params { k0, k1, ..base })));
-                    }
-                    let nr = tab.rows.len();
-                    plan.extend(
-                        tab.rows.iter().enumerate().map(|(c, &(r0, r1))| {
-                            (&pipes.solve, Params { r0, r1, last: (c + 1 == nr) as u32, ..base })
-                        }),
-                    );
-                    let trial = Params { mode: MODE_ACCEPT, ..base };
-                    plan.push((&pipes.frames, trial));
-                    plan.push((&pipes.accept, trial));
-                    for (pipe, p) in plan {
-                        let t = [
-                            ("states", &st),
-                            ("targets", &tg),
-                            ("control", &ctl),
-                            ("scratch", &scratch),
-                            ("tables", &self.tables),
-                            ("consts", &self.consts),
-                        ];
-                        batch.dispatch(pipe, bytemuck::bytes_of(&p), &t, groups)?;
+                    for (step, p) in self.iteration(si, it, n) {
+                        self.record(&mut batch, &pipes, &bufs, step, &p)?;
                     }
                 }
             }
             batch.submit();
-            let back = st.read_f32_async().await?;
-            let control = ctl.read_f32_async().await?;
+            let back = bufs.states.read_f32_async().await?;
+            let control = bufs.control.read_f32_async().await?;
+            let cw = CONTROL_WORDS as usize;
             for (i, (t, _)) in part.iter().enumerate() {
                 let row = &back[i * 2 * sw..i * 2 * sw + sw];
                 let state = State {
@@ -670,6 +678,158 @@ impl GpuSolver {
                     offsets: row[m.nq + ng..].iter().map(|&v| v as f64).collect(),
                 };
                 out.push(self.finish(t, state, control[i * cw + CTL_ACCEPTED as usize] as usize)?);
+            }
+        }
+        Ok(out)
+    }
+
+    /// Refuses problem `index` as the CPU solver would (its checks on an empty schedule), or
+    /// where a finite input overflows f32.
+    fn check(&self, index: usize, t: &Targets, s: &State) -> Result<(), GpuLmError> {
+        super::solve(&self.ik, &Config { stages: vec![], ..self.cfg.clone() }, t, s)
+            .map_err(|error| GpuLmError::Problem { index, error })?;
+        check_f32(index, t, s)
+    }
+
+    /// The upload rows of checked problems: each state twice (state, trial), and the targets
+    /// with unusable markers zeroed (weight 0).
+    fn pack(&self, part: &[(Targets, State)]) -> (Vec<f32>, Vec<f32>) {
+        let m = &self.ik.model;
+        let nm = self.ik.nmarkers();
+        let mut states = Vec::new();
+        let mut targets = Vec::with_capacity(part.len() * 4 * nm);
+        for (t, s) in part {
+            let mut st = s.clone();
+            super::cpu::normalize_quats(m, &mut st.qpos);
+            let row: Vec<f32> = st.qpos.iter().chain(&st.delta).chain(&st.offsets).map(|&v| v as f32).collect();
+            states.extend(&row);
+            states.extend(&row);
+            for k in 0..nm {
+                let p = t.positions[k];
+                let w = t.weights[k];
+                let ok = w > 0.0 && w.is_finite() && p.iter().all(|v| v.is_finite());
+                targets.extend(if ok { [p[0] as f32, p[1] as f32, p[2] as f32, w as f32] } else { [0.0; 4] });
+            }
+        }
+        (states, targets)
+    }
+
+    /// The device buffers of a batch of `n` problems (states twice: state and trial).
+    fn upload(&self, gpu: &Gpu, n: usize, states: &[f32], targets: &[f32]) -> Result<Uploaded, GpuLmError> {
+        let sw = states.len() / (2 * n).max(1);
+        let cw = CONTROL_WORDS as usize;
+        Ok(Uploaded {
+            states: Tensor::from_f32(gpu, &[n, 2 * sw], states)?,
+            targets: Tensor::from_f32(gpu, &[n, 4 * self.ik.nmarkers()], targets)?,
+            control: Tensor::from_f32(gpu, &[n, cw], &vec![0.0; n * cw])?,
+            scratch: Tensor::empty(gpu, &[n, self.scratch_words()], DType::F32)?,
+            groups: grid(gpu, (n as u32).div_ceil(PROBLEMS_PER_WG)),
+        })
+    }
+
+    /// The dispatches of iteration `it` of stage `si` on a batch of `n`, in order.
+    fn iteration(&self, si: usize, it: usize, n: usize) -> Vec<(Step, Params)> {
+        let (s, tab) = (&self.cfg.stages[si], &self.stages[si]);
+        let base = Params {
+            batch: n as u32,
+            mode: MODE_BUILD,
+            first: (it == 0) as u32,
+            np: tab.np,
+            ndof_cols: tab.ndof_cols,
+            scale_on: s.scale as u32,
+            offsets_on: s.offsets as u32,
+            stage: tab.offset,
+            damping: self.cfg.damping as f32,
+            w_scale: self.cfg.w_scale as f32,
+            w_offset: self.cfg.w_offset as f32,
+            w_limit: self.cfg.w_limit as f32,
+            tolerance: self.cfg.tolerance as f32,
+            k0: 0,
+            k1: 0,
+            r0: 0,
+            r1: 0,
+            last: 0,
+            prior_at: self.prior_at,
+            prior_n: self.prior_n,
+        };
+        let mut plan = vec![(Step::Frames, base), (Step::Build, base)];
+        plan.extend(tab.markers.iter().map(|&(k0, k1)| (Step::Assemble, Params { k0, k1, ..base })));
+        plan.push((Step::Priors, base));
+        let nr = tab.rows.len();
+        plan.extend(
+            tab.rows
+                .iter()
+                .enumerate()
+                .map(|(c, &(r0, r1))| (Step::Solve, Params { r0, r1, last: (c + 1 == nr) as u32, ..base })),
+        );
+        let trial = Params { mode: MODE_ACCEPT, ..base };
+        plan.push((Step::TrialFrames, trial));
+        plan.push((Step::Accept, trial));
+        plan
+    }
+
+    fn record(
+        &self,
+        batch: &mut Batch,
+        pipes: &Pipelines,
+        b: &Uploaded,
+        step: Step,
+        p: &Params,
+    ) -> Result<(), GpuLmError> {
+        let t = [
+            ("states", &b.states),
+            ("targets", &b.targets),
+            ("control", &b.control),
+            ("scratch", &b.scratch),
+            ("tables", &self.tables),
+            ("consts", &self.consts),
+        ];
+        batch.dispatch(pipes.of(step), bytemuck::bytes_of(p), &t, b.groups)?;
+        Ok(())
+    }
+
+    /// Where an LM iteration's time goes: runs the first `iterations` iterations of every stage
+    /// on `problems`, each dispatch submitted alone and waited for, and sums the wall time per
+    /// step kind (the per-dispatch breakdown of benches/lm.rs). The pipelines are compiled first,
+    /// outside the timing.
+    #[cfg(not(target_arch = "wasm32"))]
+    pub fn profile(
+        &self,
+        gpu: &Gpu,
+        problems: &[(Targets, State)],
+        iterations: usize,
+    ) -> Result<Vec<StepTime>, GpuLmError> {
+        let pipes = self.pipelines(gpu)?;
+        for (index, (t, s)) in problems.iter().enumerate() {
+            self.check(index, t, s)?;
+        }
+        let (states, targets) = self.pack(problems);
+        let n = problems.len();
+        let bufs = self.upload(gpu, n, &states, &targets)?;
+        let mut out: Vec<StepTime> =
+            Step::ALL.iter().map(|&step| StepTime { step, dispatches: 0, time: std::time::Duration::ZERO }).collect();
+        // One untimed iteration of each stage first: llvmpipe finishes a pipeline's compile at
+        // its first dispatch.
+        let mut warm = Batch::new(gpu);
+        for si in 0..self.cfg.stages.len() {
+            for (step, p) in self.iteration(si, 0, n) {
+                self.record(&mut warm, &pipes, &bufs, step, &p)?;
+            }
+        }
+        warm.submit();
+        gpu.sync()?;
+        for (si, s) in self.cfg.stages.iter().enumerate() {
+            for it in 0..s.iterations.min(iterations) {
+                for (step, p) in self.iteration(si, it, n) {
+                    let t0 = std::time::Instant::now();
+                    let mut batch = Batch::new(gpu);
+                    self.record(&mut batch, &pipes, &bufs, step, &p)?;
+                    batch.submit();
+                    gpu.sync()?;
+                    let row = &mut out[Step::ALL.iter().position(|&x| x == step).unwrap_or(0)];
+                    row.dispatches += 1;
+                    row.time += t0.elapsed();
+                }
             }
         }
         Ok(out)
