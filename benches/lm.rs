@@ -11,19 +11,22 @@
 //! that batch with the table-driven FK, one with the FK unrolled per model (the kernel before the
 //! compile-time work), and the f64 CPU solver, one core, on the first `B3D_LM_RATIO_CPU`
 //! (default 8) of the same problems; frames/s and the mean final cost of the problems both solved,
-//! so the ratio is at equal final cost.
+//! so the ratio is at equal final cost. `B3D_LM_RATIO_UNROLLED=0` leaves out the unrolled-FK solve.
 //!
 //! Then the per-dispatch breakdown (`B3D_LM_PROFILE`, batches, default `16,1024`; empty skips
 //! it): the first `B3D_LM_PROFILE_ITERS` (default 3) iterations of each cold stage, every
 //! dispatch submitted alone and waited for, summed per step kind. At batch 16 (one workgroup)
-//! the times are mostly fixed per-dispatch cost; at 1024 mostly per-problem work.
+//! the times are mostly fixed per-dispatch cost; at 1024 mostly per-problem work. Both problem
+//! mappings are profiled (one invocation per problem; one workgroup per problem for the assembly
+//! and the factorisation), the adapter's default marked.
 
 mod common;
 
 use std::time::{Duration, Instant};
 
 use b3d_engine::testing::Rng;
-use b3d_wgpu::ik::lm::{gpu::GpuSolver, Config, IkModel, State, Targets};
+use b3d_wgpu::ik::lm::gpu::{GpuSolver, ProblemMapping};
+use b3d_wgpu::ik::lm::{Config, IkModel, State, Targets};
 use common::{lm_problem, open};
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 
@@ -49,7 +52,9 @@ fn ratio(gpu: &b3d_engine::Gpu, ik: &IkModel, all: &[(Targets, State, State)]) {
     let problems: Vec<(Targets, State)> = all[..n].iter().map(|(t, c0, _)| (t.clone(), c0.clone())).collect();
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
     let mut gpu_costs = Vec::new();
-    for unrolled in [false, true] {
+    // B3D_LM_RATIO_UNROLLED=0 skips the unrolled-FK solve (its cold compile is minutes on llvmpipe).
+    let variants: &[bool] = if common::env_count("B3D_LM_RATIO_UNROLLED", 1) == 0 { &[false] } else { &[false, true] };
+    for &unrolled in variants {
         let solver = GpuSolver::new(gpu, ik, &cfg).expect("solver").with_unrolled_fk(unrolled);
         let _ = solver.solve(gpu, &problems[..1]).expect("warm-up solve");
         let t0 = Instant::now();
@@ -71,34 +76,45 @@ fn ratio(gpu: &b3d_engine::Gpu, ik: &IkModel, all: &[(Targets, State, State)]) {
     let cpu_fps = ncpu as f64 / dt;
     eprintln!("lm_ratio/cpu_f64/{ncpu}: {dt:.1} s, {cpu_fps:.2} frames/s, mean cost {:.4e}", mean(&cpu));
     eprintln!(
-        "lm_ratio: GPU (table FK) / CPU = {:.2}x, GPU (unrolled FK) / CPU = {:.2}x, table / unrolled = {:.2}x; cost GPU/CPU {:.3}",
+        "lm_ratio: GPU (table FK) / CPU = {:.2}x; cost GPU/CPU {:.3}",
         gpu_costs[0].0 / cpu_fps,
-        gpu_costs[1].0 / cpu_fps,
-        gpu_costs[0].0 / gpu_costs[1].0,
         gpu_costs[0].1 / mean(&cpu)
     );
+    if let Some(u) = gpu_costs.get(1) {
+        eprintln!(
+            "lm_ratio: GPU (unrolled FK) / CPU = {:.2}x, table / unrolled = {:.2}x",
+            u.0 / cpu_fps,
+            gpu_costs[0].0 / u.0
+        );
+    }
 }
 
 /// Where an iteration's time goes, per step kind, at each batch of `B3D_LM_PROFILE`.
 fn profile(gpu: &b3d_engine::Gpu, ik: &IkModel, all: &[(Targets, State, State)]) {
     let list = std::env::var("B3D_LM_PROFILE").unwrap_or_else(|_| "16,1024".into());
     let iters = common::env_count("B3D_LM_PROFILE_ITERS", 3);
-    let solver = GpuSolver::new(gpu, ik, &Config::cold()).expect("solver");
-    for n in list.split(',').filter_map(|s| s.trim().parse::<usize>().ok()) {
-        let n = n.min(all.len());
-        let problems: Vec<(Targets, State)> = all[..n].iter().map(|(t, c0, _)| (t.clone(), c0.clone())).collect();
-        let rows = solver.profile(gpu, &problems, iters).expect("profile");
-        let total: f64 = rows.iter().map(|r| r.time.as_secs_f64()).sum();
-        let iterations: usize = Config::cold().stages.iter().map(|s| s.iterations.min(iters)).sum();
-        eprintln!(
-            "lm_profile/batch_{n}: {iterations} iterations, {:.1} ms per iteration, {} dispatches per iteration",
+    for (mapping, name) in [(ProblemMapping::Invocation, "invocation"), (ProblemMapping::Workgroup, "workgroup")] {
+        let solver = GpuSolver::new(gpu, ik, &Config::cold()).expect("solver").with_mapping(mapping);
+        let default = if mapping == GpuSolver::new(gpu, ik, &Config::cold()).expect("solver").mapping() {
+            " (this adapter's default)"
+        } else {
+            ""
+        };
+        for n in list.split(',').filter_map(|s| s.trim().parse::<usize>().ok()) {
+            let n = n.min(all.len());
+            let problems: Vec<(Targets, State)> = all[..n].iter().map(|(t, c0, _)| (t.clone(), c0.clone())).collect();
+            let rows = solver.profile(gpu, &problems, iters).expect("profile");
+            let total: f64 = rows.iter().map(|r| r.time.as_secs_f64()).sum();
+            let iterations: usize = Config::cold().stages.iter().map(|s| s.iterations.min(iters)).sum();
+            eprintln!(
+            "lm_profile/{name}{default}/batch_{n}: {iterations} iterations, {:.1} ms per iteration, {:.2} dispatches per iteration",
             1e3 * total / iterations as f64,
             rows.iter().map(|r| r.dispatches).sum::<usize>() as f64 / iterations as f64
         );
-        for r in &rows {
-            let t = r.time.as_secs_f64();
-            eprintln!(
-                "lm_profile/batch_{n}/{:<12} {:>3} dispatches  {:>9.2} ms/iteration  {:>8.3} ms/dispatch  {:>8.2} us/problem/iteration  {:>5.1} %",
+            for r in &rows {
+                let t = r.time.as_secs_f64();
+                eprintln!(
+                "lm_profile/{name}/batch_{n}/{:<12} {:>3} dispatches  {:>9.2} ms/iteration  {:>8.3} ms/dispatch  {:>8.2} us/problem/iteration  {:>5.1} %",
                 r.step.name(),
                 r.dispatches,
                 1e3 * t / iterations as f64,
@@ -106,6 +122,7 @@ fn profile(gpu: &b3d_engine::Gpu, ik: &IkModel, all: &[(Targets, State, State)])
                 1e6 * t / (iterations * n) as f64,
                 100.0 * t / total.max(1e-12)
             );
+            }
         }
     }
 }

@@ -37,7 +37,7 @@
 @group(0) @binding(1) var<storage, read_write> states: array<f32>;
 @group(0) @binding(2) var<storage, read> targets: array<f32>;
 @group(0) @binding(3) var<storage, read_write> control: array<f32>;
-@group(0) @binding(4) var<storage, read_write> scratch: array<f32>;
+@group(0) @binding(4) var<storage, read_write> scratch: array<vec4<f32>>;
 @group(0) @binding(5) var<storage, read> tables: array<u32>;
 @group(0) @binding(6) var<storage, read> consts: array<f32>;
 
@@ -68,8 +68,10 @@ const FK_BODY_WORDS: u32 = 9u;
 const FK_JOINT_WORDS: u32 = 7u;
 const T_FKJ: u32 = T_FK + FK_BODY_WORDS * NBODY;
 const T_FKS: u32 = T_FKJ + FK_JOINT_WORDS * NJNT;
-const L_COLS: u32 = {{L_LEN}}u;
-const L_H: u32 = L_COLS + NMARK * KMAX * 3u;
+// Whole vec4 words from here on (scratch is bound as vec4s, see `sget`): each marker column is
+// one word (x, y, z, 0), and H is stored in 4-row panels so a tile column is one word.
+const L_COLS: u32 = ({{L_LEN}}u + 3u) / 4u * 4u;
+const L_H: u32 = L_COLS + NMARK * KMAX * 4u;
 const L_G: u32 = L_H + PMAX4 * PMAX4;
 const L_DP: u32 = L_G + PMAX;
 // Each body's unclipped scale 1 + Σ δ (its Jacobian column is zero where clipped).
@@ -77,7 +79,7 @@ const L_RAW: u32 = L_DP + PMAX;
 // The offset elimination's share of H's diagonal, kept apart until the damping has read the
 // undamped diagonal (see `assemble`).
 const L_SD: u32 = L_RAW + NBODY;
-const SCRATCH: u32 = L_SD + PMAX;
+const SCRATCH: u32 = (L_SD + PMAX + 3u) / 4u * 4u;
 // tables: marker site (NMARK), site body (NSITE), body parent (NBODY), body group mask
 // (NBODY), body flags (NBODY: FLAG_FREE), joint kind (JOINT_*) / qpos / dof / limited
 // (JOINT_WORDS · NJNT), chain start (NMARK + 1) + chain bodies, then per stage (at p.stage):
@@ -120,7 +122,7 @@ fn target_of(tb: u32, k: u32) -> vec3<f32> {
 
 // Body b's rotation (columns) from the frames at fb.
 fn body_rot(fb: u32, b: u32) -> mat3x3<f32> {
-    return mat3x3<f32>(s3(fb + L_ROT + 9u * b), s3(fb + L_ROT + 9u * b + 3u), s3(fb + L_ROT + 9u * b + 6u));
+    return mat3x3<f32>(s3(fb + L_ROT + 12u * b), s3(fb + L_ROT + 12u * b + 4u), s3(fb + L_ROT + 12u * b + 8u));
 }
 
 // Marker k's offset gradient w·Rᵀr + w_offset·o, its offset block's damped diagonal, and R.
@@ -133,12 +135,34 @@ struct OffsetBlock {
 fn offset_block(fb: u32, tb: u32, k: u32, w: f32, lambda: f32) -> OffsetBlock {
     let site = tables[T_MSITE + k];
     let rm = body_rot(fb, tables[T_SBODY + site]);
-    let r = s3(fb + L_SITE + 3u * site) - target_of(tb, k);
+    let r = s3(fb + L_SITE + 4u * site) - target_of(tb, k);
     return OffsetBlock(rm, w * (r * rm) + p.w_offset * offset_of(0u, site), (w + p.w_offset) * (1.0 + lambda));
 }
 
+// Scalar access to the vec4-word scratch.
+fn sget(i: u32) -> f32 {
+    return scratch[i >> 2u][i & 3u];
+}
+
+fn sset(i: u32, v: f32) {
+    scratch[i >> 2u][i & 3u] = v;
+}
+
+fn sadd(i: u32, v: f32) {
+    let w = i >> 2u;
+    let c = i & 3u;
+    scratch[w][c] = scratch[w][c] + v;
+}
+
+// A marker column (one word).
+fn col_of(i: u32) -> vec3<f32> {
+    return scratch[i >> 2u].xyz;
+}
+
+// A vec3 at a word boundary of the scratch (every FK frame quantity starts on one, see
+// `LmLayout` in ik/src/fk/codegen.rs): one load.
 fn s3(i: u32) -> vec3<f32> {
-    return vec3<f32>(scratch[i], scratch[i + 1u], scratch[i + 2u]);
+    return scratch[i >> 2u].xyz;
 }
 
 // FK of the state at `qb` into the frames at `fb` (generated).
@@ -151,16 +175,14 @@ fn tf3(i: u32) -> vec3<f32> {
 }
 
 fn put3(i: u32, v: vec3<f32>) {
-    scratch[i] = v.x;
-    scratch[i + 1u] = v.y;
-    scratch[i + 2u] = v.z;
+    scratch[i >> 2u] = vec4<f32>(v, 0.0);
 }
 
+// DOF d's frame: (axis, rotational flag) and (anchor, 0), two words.
 fn put_dof(fb: u32, d: u32, axis: vec3<f32>, anchor: vec3<f32>, rot: bool) {
-    let i = fb + L_DOF + 7u * d;
-    put3(i, axis);
-    put3(i + 3u, anchor);
-    scratch[i + 6u] = select(0.0, 1.0, rot);
+    let i = (fb + L_DOF + 8u * d) >> 2u;
+    scratch[i] = vec4<f32>(axis, select(0.0, 1.0, rot));
+    scratch[i + 1u] = vec4<f32>(anchor, 0.0);
 }
 
 fn body_scale(qb: u32, b: u32) -> f32 {
@@ -208,11 +230,10 @@ fn fk_frames(pose: u32, qb: u32, fb: u32) {
                 pos = bpos;
                 rot = bquat;
             } else {
-                let pq = vec4<f32>(scratch[fb + L_XQUAT + 4u * par], scratch[fb + L_XQUAT + 4u * par + 1u],
-                    scratch[fb + L_XQUAT + 4u * par + 2u], scratch[fb + L_XQUAT + 4u * par + 3u]);
-                pos = s3(fb + L_XPOS + 3u * par) + body_rot(fb, par) * (body_scale(qb, par) * bpos);
+                let pq = scratch[(fb + L_XQUAT + 4u * par) >> 2u];
+                pos = s3(fb + L_XPOS + 4u * par) + body_rot(fb, par) * (body_scale(qb, par) * bpos);
                 rot = qmul_wxyz(pq, bquat);
-                put3(fb + L_LINK + 3u * b, body_rot(fb, par) * bpos);
+                put3(fb + L_LINK + 4u * b, body_rot(fb, par) * bpos);
             }
             for (var j = j0; j < j0 + nj; j++) {
                 let kind = tables[T_JOINT + JOINT_WORDS * j];
@@ -245,30 +266,25 @@ fn fk_frames(pose: u32, qb: u32, fb: u32) {
             if (tables[T_JOINT + JOINT_WORDS * j] == JOINT_BALL) {
                 let d = tables[T_JOINT + JOINT_WORDS * j + 2u];
                 for (var c = 0u; c < 3u; c++) {
-                    put3(fb + L_DOF + 7u * (d + c), m[c]);
-                    put3(fb + L_DOF + 7u * (d + c) + 3u, s3(fb + L_DOF + 7u * d + 3u));
-                    scratch[fb + L_DOF + 7u * (d + c) + 6u] = 1.0;
+                    put_dof(fb, d + c, m[c], s3(fb + L_DOF + 8u * d + 4u), true);
                 }
             }
         }
-        put3(fb + L_XPOS + 3u * b, pos);
-        scratch[fb + L_XQUAT + 4u * b] = rot.x;
-        scratch[fb + L_XQUAT + 4u * b + 1u] = rot.y;
-        scratch[fb + L_XQUAT + 4u * b + 2u] = rot.z;
-        scratch[fb + L_XQUAT + 4u * b + 3u] = rot.w;
-        put3(fb + L_ROT + 9u * b, m[0]);
-        put3(fb + L_ROT + 9u * b + 3u, m[1]);
-        put3(fb + L_ROT + 9u * b + 6u, m[2]);
+        put3(fb + L_XPOS + 4u * b, pos);
+        scratch[(fb + L_XQUAT + 4u * b) >> 2u] = rot;
+        put3(fb + L_ROT + 12u * b, m[0]);
+        put3(fb + L_ROT + 12u * b + 4u, m[1]);
+        put3(fb + L_ROT + 12u * b + 8u, m[2]);
     }
     for (var k = 0u; k < NSITE; k++) {
         let b = tables[T_SBODY + k];
         let sp = tf3(T_FKS + 3u * k);
         if (b == 0u) {
-            put3(fb + L_SITE + 3u * k, sp + offset_of(pose, k));
+            put3(fb + L_SITE + 4u * k, sp + offset_of(pose, k));
         } else {
             let m = body_rot(fb, b);
-            put3(fb + L_SITE + 3u * k, s3(fb + L_XPOS + 3u * b) + m * (body_scale(qb, b) * sp + offset_of(pose, k)));
-            put3(fb + L_SLOC + 3u * k, m * sp);
+            put3(fb + L_SITE + 4u * k, s3(fb + L_XPOS + 4u * b) + m * (body_scale(qb, b) * sp + offset_of(pose, k)));
+            put3(fb + L_SLOC + 4u * k, m * sp);
         }
     }
 #endif
@@ -304,7 +320,7 @@ fn objective(qb: u32, fb: u32, tb: u32, usek: u32) -> f32 {
         let w = targets[tb + 4u * k + 3u];
         if (w > 0.0 && tables[usek + k] != 0u) {
             let site = tables[T_MSITE + k];
-            let r = s3(fb + L_SITE + 3u * site) - target_of(tb, k);
+            let r = s3(fb + L_SITE + 4u * site) - target_of(tb, k);
             c += w * dot(r, r);
         }
     }
@@ -345,7 +361,8 @@ fn objective(qb: u32, fb: u32, tb: u32, usek: u32) -> f32 {
 }
 
 fn hidx(a: u32, b: u32) -> u32 {
-    return L_H + a * PMAX4 + b;
+    // 4-row panels: entry (a, b) at panel a / 4, word b, lane a % 4.
+    return L_H + (a >> 2u) * 4u * PMAX4 + 4u * b + (a & 3u);
 }
 
 // Where one problem's blocks start: control, state, trial, targets, scratch.
@@ -367,23 +384,23 @@ fn build_jacobian_columns(pr: Problem) {
     let fb = pr.fb;
     control[cb + CTL_COST] = objective(qs, fb, tb, p.stage + NV);
     for (var a = 0u; a < p.np; a++) {
-        scratch[fb + L_G + a] = 0.0;
-        scratch[fb + L_DP + a] = 0.0;
-        scratch[fb + L_SD + a] = 0.0;
+        sset(fb + L_G + a, 0.0);
+        sset(fb + L_DP + a, 0.0);
+        sset(fb + L_SD + a, 0.0);
         for (var b = 0u; b <= a; b++) {
-            scratch[fb + hidx(a, b)] = 0.0;
+            sset(fb + hidx(a, b), 0.0);
         }
     }
     // The pad rows up to whole tiles: identity, so the factor is blockdiag(L, I).
     for (var a = p.np; a < (p.np + 3u) / 4u * 4u; a++) {
         for (var b = 0u; b <= a; b++) {
-            scratch[fb + hidx(a, b)] = select(0.0, 1.0, a == b);
+            sset(fb + hidx(a, b), select(0.0, 1.0, a == b));
         }
     }
     // Stored once: per scale entry and chain link it would cost a loop over the groups,
     // too many iterations for llvmpipe's budget (see the top).
     for (var b = 0u; b < NBODY; b++) {
-        scratch[fb + L_RAW + b] = raw_scale(qs, b);
+        sset(fb + L_RAW + b, raw_scale(qs, b));
     }
     let usek = p.stage + NV;
     let mstart = usek + NMARK;
@@ -396,41 +413,39 @@ fn build_jacobian_columns(pr: Problem) {
         }
         let site = tables[T_MSITE + k];
         let sbody = tables[T_SBODY + site];
-        let x = s3(fb + L_SITE + 3u * site);
+        let x = s3(fb + L_SITE + 4u * site);
         let e0 = tables[mstart + k];
         let e1 = tables[mstart + k + 1u];
-        let cbase = fb + L_COLS + k * KMAX * 3u;
+        let cbase = fb + L_COLS + k * KMAX * 4u;
         for (var e = e0; e < e1; e++) {
             let ent = tables[ents + e];
             let id = ent >> ENTRY_ID_SHIFT;
             var c = vec3<f32>(0.0);
             if ((ent & ENTRY_SCALE_BIT) == 0u) {
-                let di = fb + L_DOF + 7u * id;
+                let di = fb + L_DOF + 8u * id;
                 let axis = s3(di);
-                if (scratch[di + 6u] != 0.0) {
-                    c = cross(axis, x - s3(di + 3u));
+                if (sget(di + 3u) != 0.0) {
+                    c = cross(axis, x - s3(di + 4u));
                 } else {
                     c = axis;
                 }
             } else {
                 // Scale group `id`: the site's own body and every link on its chain.
                 let bit = 1u << id;
-                let rs = scratch[fb + L_RAW + sbody];
+                let rs = sget(fb + L_RAW + sbody);
                 if ((tables[T_MASK + sbody] & bit) != 0u && rs > MIN_SCALE && rs < MAX_SCALE) {
-                    c += s3(fb + L_SLOC + 3u * site);
+                    c += s3(fb + L_SLOC + 4u * site);
                 }
                 for (var h = tables[T_CHAIN + k]; h < tables[T_CHAIN + k + 1u]; h++) {
                     let body = tables[T_CHAIN + NMARK + 1u + h];
                     let par = tables[T_PARENT + body];
-                    let rp = scratch[fb + L_RAW + par];
+                    let rp = sget(fb + L_RAW + par);
                     if (par != 0u && (tables[T_FLAGS + body] & FLAG_FREE) == 0u && (tables[T_MASK + par] & bit) != 0u && rp > MIN_SCALE && rp < MAX_SCALE) {
-                        c += s3(fb + L_LINK + 3u * body);
+                        c += s3(fb + L_LINK + 4u * body);
                     }
                 }
             }
-            scratch[cbase + 3u * (e - e0)] = c.x;
-            scratch[cbase + 3u * (e - e0) + 1u] = c.y;
-            scratch[cbase + 3u * (e - e0) + 2u] = c.z;
+            scratch[(cbase + 4u * (e - e0)) >> 2u] = vec4<f32>(c, 0.0);
         }
     }
 }
@@ -443,46 +458,127 @@ fn build_jacobian_columns(pr: Problem) {
 // to L_SD, because the damping (in `priors`) scales the diagonal before the elimination; its
 // right-hand side share (w/dd)·J_kᵀ·R·g_o goes to Δ's slot, which `priors` then adds −g to.
 fn assemble_normal_equations(pr: Problem) {
+    for (var k = p.k0; k < p.k1; k++) {
+        assemble_marker_tiled(pr, k);
+    }
+}
+
+// What a used marker adds to the normal equations: its weight w, the weights of its JᵀJ
+// off the diagonal (wh) and of its diagonal share in L_SD (ws), its residual r, its
+// right-hand side share u (so that Δ's slot gains J_kᵀu) and where its columns are.
+struct MarkerTerms {
+    live: bool,
+    w: f32,
+    wh: f32,
+    ws: f32,
+    r: vec3<f32>,
+    u: vec3<f32>,
+    e0: u32,
+    e1: u32,
+    cbase: u32,
+}
+
+fn marker_terms(pr: Problem, k: u32) -> MarkerTerms {
     let tb = pr.tb;
     let fb = pr.fb;
-    // Entries are sorted by column, so the lower triangle is f ≤ e.
     let usek = p.stage + NV;
     let mstart = usek + NMARK;
-    let ents = mstart + NMARK + 1u;
-    let lambda = control[pr.cb + CTL_LAMBDA];
-    sbase = pr.qs;
-    for (var k = p.k0; k < p.k1; k++) {
-        let w = targets[tb + 4u * k + 3u];
-        if (w <= 0.0 || tables[usek + k] == 0u) {
-            continue;
+    let w = targets[tb + 4u * k + 3u];
+    var mt = MarkerTerms(false, w, w, 0.0, vec3<f32>(0.0), vec3<f32>(0.0), tables[mstart + k], tables[mstart + k + 1u],
+        fb + L_COLS + k * KMAX * 4u);
+    if (w <= 0.0 || tables[usek + k] == 0u) {
+        return mt;
+    }
+    mt.live = true;
+    let site = tables[T_MSITE + k];
+    mt.r = s3(fb + L_SITE + 4u * site) - target_of(tb, k);
+    // Without offsets: no elimination (weights w and 0).
+    if (p.offsets_on != 0u) {
+        sbase = pr.qs;
+        let ob = offset_block(fb, tb, k, w, control[pr.cb + CTL_LAMBDA]);
+        mt.ws = w * w / ob.dd;
+        mt.wh = w - mt.ws;
+        mt.u = (w / ob.dd) * (ob.rm * ob.g);
+    }
+    return mt;
+}
+
+// Column entry e's H column and its stored Jacobian column.
+fn entry_col(e: u32) -> u32 {
+    return tables[p.stage + NV + 2u * NMARK + 1u + e] & ENTRY_COL_MASK;
+}
+
+// A column's own terms: Jᵀr, the offsets' right-hand side and diagonal shares, JᵀJ's diagonal.
+fn column_terms(fb: u32, ca: u32, va: vec3<f32>, mt: MarkerTerms) {
+    sadd(fb + L_G + ca, mt.w * dot(va, mt.r));
+    sadd(fb + L_DP + ca, dot(va, mt.u));
+    sadd(fb + L_SD + ca, mt.ws * dot(va, va));
+    sadd(fb + hidx(ca, ca), mt.w * dot(va, va));
+}
+
+// Marker k's terms, its columns four at a time: each earlier column is loaded once for four
+// products (llvmpipe's loads, not its multiply-adds, bound this; see `factor_rows`). Entries are
+// sorted by column, so an earlier entry is a lower column and every product lands in the
+// lower triangle.
+fn assemble_marker_tiled(pr: Problem, k: u32) {
+    let mt = marker_terms(pr, k);
+    if (!mt.live) {
+        return;
+    }
+    let fb = pr.fb;
+    let e0 = mt.e0;
+    var e = e0;
+    for (; e + 4u <= mt.e1; e += 4u) {
+        let c = vec4<u32>(entry_col(e), entry_col(e + 1u), entry_col(e + 2u), entry_col(e + 3u));
+        let b = mt.cbase + 4u * (e - e0);
+        let v0 = col_of(b);
+        let v1 = col_of(b + 4u);
+        let v2 = col_of(b + 8u);
+        let v3 = col_of(b + 12u);
+        for (var f = e0; f < e; f++) {
+            let cf = entry_col(f);
+            let vf = col_of(mt.cbase + 4u * (f - e0));
+            sadd(fb + hidx(c.x, cf), mt.wh * dot(v0, vf));
+            sadd(fb + hidx(c.y, cf), mt.wh * dot(v1, vf));
+            sadd(fb + hidx(c.z, cf), mt.wh * dot(v2, vf));
+            sadd(fb + hidx(c.w, cf), mt.wh * dot(v3, vf));
         }
-        let site = tables[T_MSITE + k];
-        let x = s3(fb + L_SITE + 3u * site);
-        let r = x - target_of(tb, k);
-        // Without offsets: no elimination (weights w and 0).
-        var wh = w;
-        var ws = 0.0;
-        var u = vec3<f32>(0.0);
-        if (p.offsets_on != 0u) {
-            let ob = offset_block(fb, tb, k, w, lambda);
-            ws = w * w / ob.dd;
-            wh = w - ws;
-            u = (w / ob.dd) * (ob.rm * ob.g);
-        }
-        let e0 = tables[mstart + k];
-        let e1 = tables[mstart + k + 1u];
-        let cbase = fb + L_COLS + k * KMAX * 3u;
-        for (var e = e0; e < e1; e++) {
-            let ca = tables[ents + e] & ENTRY_COL_MASK;
-            let va = s3(cbase + 3u * (e - e0));
-            scratch[fb + L_G + ca] += w * dot(va, r);
-            scratch[fb + L_DP + ca] += dot(va, u);
-            scratch[fb + L_SD + ca] += ws * dot(va, va);
-            scratch[fb + hidx(ca, ca)] += w * dot(va, va);
-            for (var f = e0; f < e; f++) {
-                let cf = tables[ents + f] & ENTRY_COL_MASK;
-                scratch[fb + hidx(ca, cf)] += wh * dot(va, s3(cbase + 3u * (f - e0)));
-            }
+        sadd(fb + hidx(c.y, c.x), mt.wh * dot(v1, v0));
+        sadd(fb + hidx(c.z, c.x), mt.wh * dot(v2, v0));
+        sadd(fb + hidx(c.z, c.y), mt.wh * dot(v2, v1));
+        sadd(fb + hidx(c.w, c.x), mt.wh * dot(v3, v0));
+        sadd(fb + hidx(c.w, c.y), mt.wh * dot(v3, v1));
+        sadd(fb + hidx(c.w, c.z), mt.wh * dot(v3, v2));
+        column_terms(fb, c.x, v0, mt);
+        column_terms(fb, c.y, v1, mt);
+        column_terms(fb, c.z, v2, mt);
+        column_terms(fb, c.w, v3, mt);
+    }
+    for (; e < mt.e1; e++) {
+        assemble_entry(fb, e, mt);
+    }
+}
+
+// One entry's products with the entries before it, and its own terms.
+fn assemble_entry(fb: u32, e: u32, mt: MarkerTerms) {
+    let ca = entry_col(e);
+    let va = col_of(mt.cbase + 4u * (e - mt.e0));
+    column_terms(fb, ca, va, mt);
+    for (var f = mt.e0; f < e; f++) {
+        sadd(fb + hidx(ca, entry_col(f)), mt.wh * dot(va, col_of(mt.cbase + 4u * (f - mt.e0))));
+    }
+}
+
+// Marker k's terms over its columns whose H row is `own` modulo `every` (the cooperative
+// assembly: each invocation its rows, so no two write one entry).
+fn assemble_marker_rows(pr: Problem, k: u32, own: u32, every: u32) {
+    let mt = marker_terms(pr, k);
+    if (!mt.live) {
+        return;
+    }
+    for (var e = mt.e0; e < mt.e1; e++) {
+        if (entry_col(e) % every == own) {
+            assemble_entry(pr.fb, e, mt);
         }
     }
 }
@@ -512,8 +608,8 @@ fn add_priors_and_damping(pr: Problem) {
             let q = states[qs + qa];
             let v = max(q - consts[2u * j + 1u], 0.0) + min(q - consts[2u * j], 0.0);
             if (v != 0.0) {
-                scratch[fb + hidx(col, col)] += p.w_limit;
-                scratch[fb + L_G + col] += p.w_limit * v;
+                sadd(fb + hidx(col, col), p.w_limit);
+                sadd(fb + L_G + col, p.w_limit * v);
             }
         } else if (kind == JOINT_BALL) {
             let ba = ball_angle(q4(qs, qa));
@@ -521,9 +617,9 @@ fn add_priors_and_damping(pr: Problem) {
             if (v > 0.0) {
                 let axis = ba.yzw;
                 for (var a = 0u; a < 3u; a++) {
-                    scratch[fb + L_G + col + a] += p.w_limit * v * axis[a];
+                    sadd(fb + L_G + col + a, p.w_limit * v * axis[a]);
                     for (var b = 0u; b <= a; b++) {
-                        scratch[fb + hidx(col + a, col + b)] += p.w_limit * axis[a] * axis[b];
+                        sadd(fb + hidx(col + a, col + b), p.w_limit * axis[a] * axis[b]);
                     }
                 }
             }
@@ -539,39 +635,35 @@ fn add_priors_and_damping(pr: Problem) {
         }
         let k = C_PRIOR + C_PRIOR_WORDS * i;
         let eb = states[qs + tables[t + 3u]] - consts[k + 2u];
-        scratch[fb + L_G + ca] += consts[k] * eb;
+        sadd(fb + L_G + ca, consts[k] * eb);
         let cb2 = tables[colmap + tables[t + 1u]];
         if (cb2 != NONE && cb2 <= ca) {
-            scratch[fb + hidx(ca, cb2)] += consts[k];
+            sadd(fb + hidx(ca, cb2), consts[k]);
         }
     }
     if (p.scale_on != 0u) {
         for (var g = 0u; g < NGROUPS; g++) {
             let c = p.ndof_cols + g;
-            scratch[fb + hidx(c, c)] += p.w_scale;
-            scratch[fb + L_G + c] += p.w_scale * states[qs + NQ + g];
+            sadd(fb + hidx(c, c), p.w_scale);
+            sadd(fb + L_G + c, p.w_scale * states[qs + NQ + g]);
         }
     }
     // The diagonal damped before the offsets' share leaves it; Δ's slot holds their share of
     // the right-hand side already (see `assemble`).
     for (var a = 0u; a < p.np; a++) {
-        let d = scratch[fb + hidx(a, a)];
-        scratch[fb + hidx(a, a)] = d + lambda * max(d, 1e-9) - scratch[fb + L_SD + a];
-        scratch[fb + L_DP + a] -= scratch[fb + L_G + a];
+        let d = sget(fb + hidx(a, a));
+        sset(fb + hidx(a, a), d + lambda * max(d, 1e-9) - sget(fb + L_SD + a));
+        sadd(fb + L_DP + a, -(sget(fb + L_G + a)));
     }
 }
 
-// Rows a..a+3 of H at column k.
+// Rows a..a+3 of H at column k (a a multiple of 4): one word of a panel.
 fn col4(fb: u32, a: u32, k: u32) -> vec4<f32> {
-    return vec4<f32>(scratch[fb + hidx(a, k)], scratch[fb + hidx(a + 1u, k)], scratch[fb + hidx(a + 2u, k)],
-        scratch[fb + hidx(a + 3u, k)]);
+    return scratch[(fb + hidx(a, k)) >> 2u];
 }
 
 fn put_col4(fb: u32, a: u32, k: u32, v: vec4<f32>) {
-    scratch[fb + hidx(a, k)] = v.x;
-    scratch[fb + hidx(a + 1u, k)] = v.y;
-    scratch[fb + hidx(a + 2u, k)] = v.z;
-    scratch[fb + hidx(a + 3u, k)] = v.w;
+    scratch[(fb + hidx(a, k)) >> 2u] = v;
 }
 
 // √s of a pivot; a pivot that is not positive marks the system unfactorisable (and uses 1).
@@ -605,7 +697,7 @@ fn factor_rows(fb: u32, r0: u32, r1: u32) -> bool {
             let d1 = col4(fb, b, b);
             let d2 = col4(fb, b, b + 1u);
             let d3 = col4(fb, b, b + 2u);
-            let d4 = scratch[fb + hidx(b + 3u, b + 3u)];
+            let d4 = sget(fb + hidx(b + 3u, b + 3u));
             t[0] = t[0] / d1.x;
             t[1] = (t[1] - t[0] * d1.y) / d2.y;
             t[2] = (t[2] - t[0] * d1.z - t[1] * d2.z) / d3.z;
@@ -631,16 +723,16 @@ fn factor_rows(fb: u32, r0: u32, r1: u32) -> bool {
         let l22 = pivot(t[2].z - c0.z * c0.z - c1.z * c1.z, &ok);
         let c2 = (t[2] - c0 * c0.z - c1 * c1.z) / l22;
         let l33 = pivot(t[3].w - c0.w * c0.w - c1.w * c1.w - c2.w * c2.w, &ok);
-        scratch[fb + hidx(a, a)] = l00;
-        scratch[fb + hidx(a + 1u, a)] = c0.y;
-        scratch[fb + hidx(a + 2u, a)] = c0.z;
-        scratch[fb + hidx(a + 3u, a)] = c0.w;
-        scratch[fb + hidx(a + 1u, a + 1u)] = l11;
-        scratch[fb + hidx(a + 2u, a + 1u)] = c1.z;
-        scratch[fb + hidx(a + 3u, a + 1u)] = c1.w;
-        scratch[fb + hidx(a + 2u, a + 2u)] = l22;
-        scratch[fb + hidx(a + 3u, a + 2u)] = c2.w;
-        scratch[fb + hidx(a + 3u, a + 3u)] = l33;
+        sset(fb + hidx(a, a), l00);
+        sset(fb + hidx(a + 1u, a), c0.y);
+        sset(fb + hidx(a + 2u, a), c0.z);
+        sset(fb + hidx(a + 3u, a), c0.w);
+        sset(fb + hidx(a + 1u, a + 1u), l11);
+        sset(fb + hidx(a + 2u, a + 1u), c1.z);
+        sset(fb + hidx(a + 3u, a + 1u), c1.w);
+        sset(fb + hidx(a + 2u, a + 2u), l22);
+        sset(fb + hidx(a + 3u, a + 2u), c2.w);
+        sset(fb + hidx(a + 3u, a + 3u), l33);
     }
     return ok;
 }
@@ -661,6 +753,23 @@ fn factor_and_step(pr: Problem) {
     if (control[cb + CTL_TRIAL_OK] == 0.0) {
         return;
     }
+    let ok = factor_rows(fb, p.r0, p.r1);
+    if (!ok) {
+        control[cb + CTL_TRIAL_OK] = 0.0;
+        return;
+    }
+    if (p.last != 0u) {
+        step_from_factor(pr);
+    }
+}
+
+// The substitution into Δ through the factor of H, and the trial state moved by it.
+fn step_from_factor(pr: Problem) {
+    let cb = pr.cb;
+    let qs = pr.qs;
+    let qt = pr.qt;
+    let tb = pr.tb;
+    let fb = pr.fb;
     let lambda = control[cb + CTL_LAMBDA];
     sbase = qs;
     let np = p.np;
@@ -668,21 +777,13 @@ fn factor_and_step(pr: Problem) {
     let usek = p.stage + NV;
     let mstart = usek + NMARK;
     let ents = mstart + NMARK + 1u;
-    let ok = factor_rows(fb, p.r0, p.r1);
-    if (!ok) {
-        control[cb + CTL_TRIAL_OK] = 0.0;
-        return;
-    }
-    if (p.last == 0u) {
-        return;
-    }
     let dpb = fb + L_DP;
     for (var fr = 0u; fr < np; fr++) {
-        var acc = scratch[dpb + fr];
+        var acc = sget(dpb + fr);
         for (var fc = 0u; fc < fr; fc++) {
-            acc -= scratch[fb + hidx(fr, fc)] * scratch[dpb + fc];
+            acc -= sget(fb + hidx(fr, fc)) * sget(dpb + fc);
         }
-        scratch[dpb + fr] = acc / scratch[fb + hidx(fr, fr)];
+        sset(dpb + fr, acc / sget(fb + hidx(fr, fr)));
     }
     var br = np;
     loop {
@@ -690,11 +791,11 @@ fn factor_and_step(pr: Problem) {
             break;
         }
         br -= 1u;
-        var acc = scratch[dpb + br];
+        var acc = sget(dpb + br);
         for (var bc = br + 1u; bc < np; bc++) {
-            acc -= scratch[fb + hidx(bc, br)] * scratch[dpb + bc];
+            acc -= sget(fb + hidx(bc, br)) * sget(dpb + bc);
         }
-        scratch[dpb + br] = acc / scratch[fb + hidx(br, br)];
+        sset(dpb + br, acc / sget(fb + hidx(br, br)));
     }
     // Trial = state moved by Δ (tangent-space pose, additive δ, offsets back-substituted).
     for (var w = 0u; w < SW; w++) {
@@ -712,7 +813,7 @@ fn factor_and_step(pr: Problem) {
             let col = tables[colmap + da + c];
             if (col != NONE) {
                 any = true;
-                let step = scratch[fb + L_DP + col];
+                let step = sget(fb + L_DP + col);
                 if (kind == JOINT_FREE && c < 3u) {
                     lin[c] = step;
                 } else if (kind == JOINT_FREE) {
@@ -747,7 +848,7 @@ fn factor_and_step(pr: Problem) {
     }
     if (p.scale_on != 0u) {
         for (var g = 0u; g < NGROUPS; g++) {
-            states[qt + NQ + g] += scratch[fb + L_DP + p.ndof_cols + g];
+            states[qt + NQ + g] += sget(fb + L_DP + p.ndof_cols + g);
         }
     }
     if (p.offsets_on != 0u) {
@@ -763,10 +864,10 @@ fn factor_and_step(pr: Problem) {
             let site = tables[T_MSITE + k];
             let e0 = tables[mstart + k];
             let e1 = tables[mstart + k + 1u];
-            let cbase = fb + L_COLS + k * KMAX * 3u;
+            let cbase = fb + L_COLS + k * KMAX * 4u;
             for (var e = e0; e < e1; e++) {
                 let ca = tables[ents + e] & ENTRY_COL_MASK;
-                acc += w * (s3(cbase + 3u * (e - e0)) * rm) * scratch[fb + L_DP + ca];
+                acc += w * (col_of(cbase + 4u * (e - e0)) * rm) * sget(fb + L_DP + ca);
             }
             let o = qt + NQ + NGROUPS + 3u * site;
             states[o] -= acc.x / dd;
@@ -900,4 +1001,80 @@ fn accept(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups
         return;
     }
     accept_or_reject(s.pr);
+}
+
+// The variant for discrete GPUs (`ProblemMapping::Workgroup` in ik/src/lm/gpu.rs): one
+// workgroup of COOP_WG invocations per problem for the assembly and the factorisation, where
+// one invocation per problem would leave most of a GPU idle and walk H alone. The other steps
+// stay one invocation per problem. Each invocation owns the H rows ≡ its index (mod COOP_WG),
+// so the assembly needs no barrier and no atomics; the factorisation is right-looking, one
+// barrier per column. Control flow around the barriers depends only on uniforms and the
+// workgroup's problem, so every invocation reaches them.
+var<workgroup> coop_diag: array<f32, PMAX4>;
+
+fn coop_problem(wid: vec3<u32>, nwg: vec3<u32>) -> Start {
+    let i = wid.x + wid.y * nwg.x;
+    let cb = i * CONTROL_WORDS;
+    let qs = i * 2u * SW;
+    let pr = Problem(cb, qs, qs + SW, i * 4u * NMARK, i * SCRATCH);
+    if (i >= p.batch) {
+        return Start(false, pr);
+    }
+    return Start(control[cb + CTL_DONE] == 0.0, pr);
+}
+
+@compute @workgroup_size(COOP_WG)
+fn assemble_coop(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(local_invocation_index) t: u32) {
+    let s = coop_problem(wid, nwg);
+    if (s.live) {
+        for (var k = p.k0; k < p.k1; k++) {
+            assemble_marker_rows(s.pr, k, t, COOP_WG);
+        }
+    }
+}
+
+@compute @workgroup_size(COOP_WG)
+fn solve_coop(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(local_invocation_index) t: u32) {
+    let s = coop_problem(wid, nwg);
+    let fb = s.pr.fb;
+    let n = (p.np + 3u) / 4u * 4u;
+    // Every invocation reads the same pivots, so all agree on `ok`.
+    var ok = true;
+    for (var j = 0u; j < n; j++) {
+        storageBarrier();
+        if (s.live) {
+            let d = sget(fb + hidx(j, j));
+            let l = pivot(d, &ok);
+            if (t == 0u) {
+                coop_diag[j] = l;
+            }
+            // Column j stays unscaled until the end: the update below divides by d = l².
+            let dd = select(1.0, d, d > 0.0);
+            for (var i = j + 1u + (t + COOP_WG - (j + 1u) % COOP_WG) % COOP_WG; i < n; i += COOP_WG) {
+                let cij = sget(fb + hidx(i, j)) / dd;
+                for (var k = j + 1u; k <= i; k++) {
+                    sadd(fb + hidx(i, k), -(cij * sget(fb + hidx(k, j))));
+                }
+            }
+        }
+    }
+    workgroupBarrier();
+    storageBarrier();
+    if (s.live) {
+        for (var i = t; i < n; i += COOP_WG) {
+            for (var j = 0u; j < i; j++) {
+                sset(fb + hidx(i, j), sget(fb + hidx(i, j)) / (coop_diag[j]));
+            }
+            sset(fb + hidx(i, i), coop_diag[i]);
+        }
+    }
+    storageBarrier();
+    if (s.live && t == 0u) {
+        control[s.pr.cb + CTL_TRIAL_OK] = select(0.0, 1.0, ok);
+        if (ok) {
+            step_from_factor(s.pr);
+        }
+    }
 }

@@ -4,7 +4,8 @@ use b3d_engine::testing::{gpu, Rng};
 use b3d_ik::angles;
 use b3d_ik::b3d99::B3d99;
 
-use b3d_ik::lm::{self, gpu::GpuSolver, Config, IkModel, State, Targets};
+use b3d_ik::lm::gpu::{GpuSolver, ProblemMapping};
+use b3d_ik::lm::{self, Config, IkModel, State, Targets};
 use b3d_ik::mjcf::orient::{axis_angle, quat_mul_wxyz};
 
 fn problem(seed: u64, missing: bool) -> (State, Targets) {
@@ -111,6 +112,57 @@ fn stage_variants_match_the_cpu_reference() {
         assert_eq!(gs.accepted, cs.accepted, "{what}: accepted steps");
         for (a, b) in gs.state.delta.iter().zip(&cs.state.delta) {
             assert!((a - b).abs() < 1e-4, "{what}: δ GPU {:?} CPU {:?}", gs.state.delta, cs.state.delta);
+        }
+    }
+}
+
+/// The discrete-GPU variant (one workgroup per problem for the assembly and the factorisation)
+/// steps like the CPU reference in every stage combination, and like the one-invocation variant
+/// on a batch that is not a whole number of either variant's workgroups.
+#[test]
+fn workgroup_mapping_matches_the_cpu_reference_and_the_invocation_mapping() {
+    let (_lock, g) = gpu();
+    let ik = IkModel::b3d99();
+    let (truth, tg) = problem(100, false);
+    let stage = |hands, scale, offsets| lm::Stage { iterations: 5, root: true, body: true, hands, scale, offsets };
+    let mut st = start(&ik, &truth);
+    st.qpos = truth.qpos.clone();
+    for (hands, scale, offsets) in
+        [(false, false, false), (false, true, false), (true, false, true), (true, true, true)]
+    {
+        let cfg = Config { stages: vec![stage(hands, scale, offsets)], ..Config::cold() };
+        let solver = GpuSolver::new(&g, &ik, &cfg).unwrap().with_mapping(ProblemMapping::Workgroup);
+        let gs = &solver.solve(&g, &[(tg.clone(), st.clone())]).unwrap()[0];
+        let cs = lm::solve(&ik, &cfg, &tg, &st).unwrap();
+        let what = format!("hands {hands} scale {scale} offsets {offsets}");
+        assert!((gs.cost - cs.cost).abs() <= 1e-3 * cs.cost, "{what}: GPU cost {} vs CPU {}", gs.cost, cs.cost);
+        assert_eq!(gs.accepted, cs.accepted, "{what}: accepted steps");
+        for (a, b) in gs.state.delta.iter().zip(&cs.state.delta) {
+            assert!((a - b).abs() < 1e-4, "{what}: δ GPU {:?} CPU {:?}", gs.state.delta, cs.state.delta);
+        }
+    }
+    let cfg = Config {
+        stages: Config::cold().stages.iter().map(|s| lm::Stage { iterations: 6, ..*s }).collect(),
+        ..Config::cold()
+    };
+    let input: Vec<(Targets, State)> = (0..17)
+        .map(|i| {
+            let (t, tg) = problem(300 + i, i % 4 == 1);
+            (tg, start(&ik, &t))
+        })
+        .collect();
+    let lanes = GpuSolver::new(&g, &ik, &cfg).unwrap().with_mapping(ProblemMapping::Invocation);
+    let coop = GpuSolver::new(&g, &ik, &cfg).unwrap().with_mapping(ProblemMapping::Workgroup);
+    for n in [1, 17] {
+        let a = lanes.solve(&g, &input[..n]).unwrap();
+        let b = coop.solve(&g, &input[..n]).unwrap();
+        for (i, (x, y)) in a.iter().zip(&b).enumerate() {
+            assert!(
+                (x.cost - y.cost).abs() <= 1e-3 * x.cost.max(1e-9),
+                "batch {n} problem {i}: cost {} (invocation) vs {} (workgroup)",
+                x.cost,
+                y.cost
+            );
         }
     }
 }

@@ -21,11 +21,12 @@ pub enum Variant {
     Sites,
 }
 
-/// Where [`Variant::LmFrames`] stores each quantity in a problem's scratch block (f32 words):
-/// DOF frames (axis, anchor, rotational flag: 7 per DOF), site positions (3 per site), body
-/// rotations (9 per body, columns), link vectors `R_parent · body_pos` (3 per body: the
-/// derivative of the body's subtree with respect to the parent's scale) and site vectors
-/// `R_body · site_pos` (3 per site: the derivative with respect to the body's own scale).
+/// Where [`Variant::LmFrames`] stores each quantity in a problem's scratch block (f32 words),
+/// every vector on a 4-word boundary so the LM reads it as one `vec4` word: DOF frames (axis
+/// and rotational flag, then anchor: 8 per DOF), site positions (4 per site), body rotations
+/// (3 columns of 4 per body), link vectors `R_parent · body_pos` (4 per body: the derivative of
+/// the body's subtree with respect to the parent's scale) and site vectors `R_body · site_pos`
+/// (4 per site: the derivative with respect to the body's own scale).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct LmLayout {
     /// First word of the DOF frames.
@@ -51,12 +52,12 @@ impl LmLayout {
     pub fn of(m: &Model) -> Self {
         let (nv, ns, nb) = (m.nv, m.sites.len(), m.bodies.len());
         let dof = 0;
-        let site = dof + 7 * nv;
-        let rot = site + 3 * ns;
-        let link = rot + 9 * nb;
-        let sloc = link + 3 * nb;
-        let xpos = sloc + 3 * ns;
-        let xquat = xpos + 3 * nb;
+        let site = dof + 8 * nv;
+        let rot = site + 4 * ns;
+        let link = rot + 12 * nb;
+        let sloc = link + 4 * nb;
+        let xpos = sloc + 4 * ns;
+        let xquat = xpos + 4 * nb;
         LmLayout { dof, site, rot, link, sloc, xpos, xquat, len: xquat + 4 * nb }
     }
 }
@@ -312,31 +313,28 @@ fn jacobian_frames(w: &mut String, m: &Model, dof_rot: &[bool]) {
     }
 }
 
+// The LM binds its scratch as vec4 words and stores through `put3`/`put_dof` (shaders/lm.wgsl).
 fn lm_frames(w: &mut String, m: &Model, dof_rot: &[bool]) {
     let l = LmLayout::of(m);
     let put3 = |w: &mut String, at: usize, v: &str| {
-        for (i, c) in ["x", "y", "z"].iter().enumerate() {
-            let _ = writeln!(w, "    scratch[fb + {}u] = {v}.{c};", at + i);
-        }
+        let _ = writeln!(w, "    put3(fb + {at}u, {v});");
     };
     for (d, &rot) in dof_rot.iter().enumerate().take(m.nv) {
-        put3(w, l.dof + 7 * d, &format!("ax{d}"));
-        put3(w, l.dof + 7 * d + 3, &format!("an{d}"));
-        let _ = writeln!(w, "    scratch[fb + {}u] = {};", l.dof + 7 * d + 6, if rot { "1.0" } else { "0.0" });
+        let _ = writeln!(w, "    put_dof(fb, {d}u, ax{d}, an{d}, {rot});");
     }
     for (k, site) in m.sites.iter().enumerate() {
-        put3(w, l.site + 3 * k, &format!("site{k}"));
+        put3(w, l.site + 4 * k, &format!("site{k}"));
         if site.body != 0 {
-            put3(w, l.sloc + 3 * k, &format!("(m{} * {})", site.body, v3(&site.pos)));
+            put3(w, l.sloc + 4 * k, &format!("(m{} * {})", site.body, v3(&site.pos)));
         }
     }
     for b in 1..m.bodies.len() {
         for c in 0..3 {
-            put3(w, l.rot + 9 * b + 3 * c, &format!("m{b}[{c}]"));
+            put3(w, l.rot + 12 * b + 4 * c, &format!("m{b}[{c}]"));
         }
         let par = m.bodies[b].parent;
         if par != 0 && !free(m, b) {
-            put3(w, l.link + 3 * b, &format!("(m{par} * {})", v3(&m.bodies[b].pos)));
+            put3(w, l.link + 4 * b, &format!("(m{par} * {})", v3(&m.bodies[b].pos)));
         }
     }
 }

@@ -33,6 +33,8 @@ b3d_engine::wgsl_consts! {
     LM_WGSL;
     /// Problems per workgroup.
     PROBLEMS_PER_WG: u32 = 16;
+    /// Invocations per problem in the cooperative assembly and factorisation.
+    COOP_WG: u32 = 64;
     /// `frames` of the state (the first step of an iteration).
     MODE_BUILD: u32 = 0;
     /// `frames` of the trial.
@@ -192,6 +194,7 @@ pub struct GpuSolver {
     prior_n: u32,
     fk_at: u32,
     unrolled: bool,
+    mapping: ProblemMapping,
 }
 
 fn stage_dofs(ik: &IkModel, s: &super::Stage) -> Vec<usize> {
@@ -232,11 +235,40 @@ pub fn contract(ik: &IkModel, cfg: &Config) -> Result<Contract, GpuLmError> {
     let prep = prepare(ik, cfg)?;
     let mut build = key_of(&prep.key, false);
     build.extend(generated(ik, prep.kmax, prep.fk_at, false));
-    Ok(Contract { kernel: KERNEL, entries: ENTRIES.to_vec(), builds: vec![build], structs: vec![Params::layout()] })
+    let mut entries = ENTRIES.to_vec();
+    entries.extend(COOP_ENTRIES.iter().filter(|e| !ENTRIES.contains(e)));
+    Ok(Contract { kernel: KERNEL, entries, builds: vec![build], structs: vec![Params::layout()] })
 }
 
-/// The entry points, in [`Pipelines`] order.
+/// The entry points of one invocation per problem, in [`Pipelines`] order.
 const ENTRIES: [&str; 6] = ["frames", "build", "assemble", "priors", "solve", "accept"];
+
+/// The same with one workgroup per problem for the assembly and the factorisation.
+const COOP_ENTRIES: [&str; 6] = ["frames", "build", "assemble_coop", "priors", "solve_coop", "accept"];
+
+/// How the solver maps problems onto the device.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ProblemMapping {
+    /// One invocation per problem, 16 problems a workgroup: a software adapter runs a workgroup
+    /// on one thread with the invocations as SIMD lanes, so this is what keeps it busy.
+    Invocation,
+    /// One 64-invocation workgroup per problem for the assembly and the Cholesky (the other
+    /// steps stay one invocation per problem): a discrete GPU then has a batch's worth of
+    /// workgroups in flight instead of a few, and no thread walks a whole H alone.
+    Workgroup,
+}
+
+impl ProblemMapping {
+    /// The mapping for an adapter: [`Workgroup`](Self::Workgroup) on hardware GPUs (discrete,
+    /// integrated, virtual), [`Invocation`](Self::Invocation) on CPU and unknown adapters.
+    pub fn for_adapter(device_type: b3d_engine::wgpu::DeviceType) -> Self {
+        use b3d_engine::wgpu::DeviceType as D;
+        match device_type {
+            D::DiscreteGpu | D::IntegratedGpu | D::VirtualGpu => ProblemMapping::Workgroup,
+            D::Cpu | D::Other => ProblemMapping::Invocation,
+        }
+    }
+}
 
 /// The cache key of the kernel's build: the model's hash and which FK it runs.
 fn key_of(model: &str, unrolled: bool) -> Defines {
@@ -322,6 +354,8 @@ struct Uploaded {
     control: Tensor,
     scratch: Tensor,
     groups: [u32; 3],
+    /// One workgroup per problem (the cooperative steps).
+    coop_groups: [u32; 3],
 }
 
 /// The model-specific WGSL values: the sizes, the scratch layout and where the FK's tables start
@@ -533,6 +567,7 @@ impl GpuSolver {
             prior_n,
             fk_at,
             unrolled: false,
+            mapping: ProblemMapping::for_adapter(gpu.info().device_type),
         })
     }
 
@@ -543,12 +578,33 @@ impl GpuSolver {
         self
     }
 
+    /// The same solver with problems mapped onto the device as `mapping` says (by default the
+    /// adapter's, [`ProblemMapping::for_adapter`]); the tests run both on one adapter.
+    pub fn with_mapping(mut self, mapping: ProblemMapping) -> Self {
+        self.mapping = mapping;
+        self
+    }
+
+    /// How this solver maps problems onto the device.
+    pub fn mapping(&self) -> ProblemMapping {
+        self.mapping
+    }
+
+    fn entries(&self) -> [&'static str; 6] {
+        match self.mapping {
+            ProblemMapping::Invocation => ENTRIES,
+            ProblemMapping::Workgroup => COOP_ENTRIES,
+        }
+    }
+
     fn scratch_words(&self) -> usize {
         let m = &self.ik.model;
         let p = m.nv + self.ik.scale.ngroups();
-        // H is padded to whole 4 × 4 tiles (`PMAX4` in the shader).
+        // As `SCRATCH` in the shader: vec4 words from the marker columns on (one word per
+        // column), H padded to whole 4 × 4 tiles, the whole rounded up to a word.
         let p4 = p.div_ceil(4) * 4;
-        LmLayout::of(m).len + self.ik.nmarkers() * self.kmax * 3 + p4 * p4 + 3 * p + m.bodies.len()
+        let cols = LmLayout::of(m).len.div_ceil(4) * 4;
+        (cols + self.ik.nmarkers() * self.kmax * 4 + p4 * p4 + 3 * p + m.bodies.len()).div_ceil(4) * 4
     }
 
     fn pipeline(&self, gpu: &Gpu, entry: &'static str) -> Result<Arc<ComputePipeline>, EngineError> {
@@ -562,10 +618,10 @@ impl GpuSolver {
     fn pipelines(&self, gpu: &Gpu) -> Result<Pipelines, EngineError> {
         #[cfg(not(target_arch = "wasm32"))]
         let built: Vec<Result<Arc<ComputePipeline>, EngineError>> = std::thread::scope(|sc| {
-            let handles: Vec<_> = ENTRIES.iter().map(|&e| sc.spawn(move || self.pipeline(gpu, e))).collect();
+            let handles: Vec<_> = self.entries().iter().map(|&e| sc.spawn(move || self.pipeline(gpu, e))).collect();
             handles
                 .into_iter()
-                .zip(ENTRIES)
+                .zip(self.entries())
                 .map(|(h, e)| {
                     h.join().unwrap_or_else(|_| {
                         Err(EngineError::Kernel {
@@ -578,7 +634,7 @@ impl GpuSolver {
         });
         #[cfg(target_arch = "wasm32")]
         let built: Vec<Result<Arc<ComputePipeline>, EngineError>> =
-            ENTRIES.iter().map(|&e| self.pipeline(gpu, e)).collect();
+            self.entries().iter().map(|&e| self.pipeline(gpu, e)).collect();
         let mut it = built.into_iter();
         let mut next =
             || it.next().unwrap_or_else(|| Err(EngineError::Invalid { op: "lm", detail: "pipeline list".into() }));
@@ -605,7 +661,7 @@ impl GpuSolver {
     /// only the first call on a device measures anything).
     #[cfg(not(target_arch = "wasm32"))]
     pub fn compile_times(&self, gpu: &Gpu) -> Result<Vec<(&'static str, std::time::Duration)>, GpuLmError> {
-        ENTRIES
+        self.entries()
             .iter()
             .map(|&e| {
                 let t0 = std::time::Instant::now();
@@ -724,6 +780,7 @@ impl GpuSolver {
             control: Tensor::from_f32(gpu, &[n, cw], &vec![0.0; n * cw])?,
             scratch: Tensor::empty(gpu, &[n, self.scratch_words()], DType::F32)?,
             groups: grid(gpu, (n as u32).div_ceil(PROBLEMS_PER_WG)),
+            coop_groups: grid(gpu, n as u32),
         })
     }
 
@@ -753,15 +810,23 @@ impl GpuSolver {
             prior_n: self.prior_n,
         };
         let mut plan = vec![(Step::Frames, base), (Step::Build, base)];
-        plan.extend(tab.markers.iter().map(|&(k0, k1)| (Step::Assemble, Params { k0, k1, ..base })));
-        plan.push((Step::Priors, base));
-        let nr = tab.rows.len();
-        plan.extend(
-            tab.rows
-                .iter()
-                .enumerate()
-                .map(|(c, &(r0, r1))| (Step::Solve, Params { r0, r1, last: (c + 1 == nr) as u32, ..base })),
-        );
+        if self.mapping == ProblemMapping::Workgroup {
+            // Each invocation's share fits llvmpipe's loop budget in one dispatch.
+            let (nm, np4) = (self.ik.nmarkers() as u32, tab.np.div_ceil(4) * 4);
+            plan.push((Step::Assemble, Params { k0: 0, k1: nm, ..base }));
+            plan.push((Step::Priors, base));
+            plan.push((Step::Solve, Params { r0: 0, r1: np4, last: 1, ..base }));
+        } else {
+            plan.extend(tab.markers.iter().map(|&(k0, k1)| (Step::Assemble, Params { k0, k1, ..base })));
+            plan.push((Step::Priors, base));
+            let nr = tab.rows.len();
+            plan.extend(
+                tab.rows
+                    .iter()
+                    .enumerate()
+                    .map(|(c, &(r0, r1))| (Step::Solve, Params { r0, r1, last: (c + 1 == nr) as u32, ..base })),
+            );
+        }
         let trial = Params { mode: MODE_ACCEPT, ..base };
         plan.push((Step::TrialFrames, trial));
         plan.push((Step::Accept, trial));
@@ -784,7 +849,8 @@ impl GpuSolver {
             ("tables", &self.tables),
             ("consts", &self.consts),
         ];
-        batch.dispatch(pipes.of(step), bytemuck::bytes_of(p), &t, b.groups)?;
+        let coop = self.mapping == ProblemMapping::Workgroup && matches!(step, Step::Assemble | Step::Solve);
+        batch.dispatch(pipes.of(step), bytemuck::bytes_of(p), &t, if coop { b.coop_groups } else { b.groups })?;
         Ok(())
     }
 
