@@ -72,14 +72,17 @@ const T_FKS: u32 = T_FKJ + FK_JOINT_WORDS * NJNT;
 // one word (x, y, z, 0), and H is stored in 4-row panels so a tile column is one word.
 const L_COLS: u32 = ({{L_LEN}}u + 3u) / 4u * 4u;
 const L_H: u32 = L_COLS + NMARK * KMAX * 4u;
+// g, Δ and the offset elimination's share of H's diagonal (kept apart until the damping has
+// read the undamped diagonal, see `assemble`): PMAX4 each, whole words.
 const L_G: u32 = L_H + PMAX4 * PMAX4;
-const L_DP: u32 = L_G + PMAX;
+const L_DP: u32 = L_G + PMAX4;
+const L_SD: u32 = L_DP + PMAX4;
 // Each body's unclipped scale 1 + Σ δ (its Jacobian column is zero where clipped).
-const L_RAW: u32 = L_DP + PMAX;
-// The offset elimination's share of H's diagonal, kept apart until the damping has read the
-// undamped diagonal (see `assemble`).
-const L_SD: u32 = L_RAW + NBODY;
-const SCRATCH: u32 = (L_SD + PMAX + 3u) / 4u * 4u;
+const L_RAW: u32 = L_SD + PMAX4;
+// Per body and scale group, one word: the sum of the link vectors on the body's chain whose
+// parent is in the group (the scale column of a site on the body, less its own site vector).
+const L_SCOL: u32 = (L_RAW + NBODY + 3u) / 4u * 4u;
+const SCRATCH: u32 = L_SCOL + 4u * NBODY * NGROUPS;
 // tables: marker site (NMARK), site body (NSITE), body parent (NBODY), body group mask
 // (NBODY), body flags (NBODY: FLAG_FREE), joint kind (JOINT_*) / qpos / dof / limited
 // (JOINT_WORDS · NJNT), chain start (NMARK + 1) + chain bodies, then per stage (at p.stage):
@@ -374,6 +377,29 @@ struct Problem {
     fb: u32,
 }
 
+// Per body b and group g, Σ link(h) over the bodies h on b's chain (b and its ancestors) whose
+// link counts: not hanging on the world or a free joint, parent in g and unclipped. Bodies come
+// parents first, so one pass down the tree builds them from the parent's sums.
+fn chain_sums(fb: u32) {
+    for (var g = 0u; g < NGROUPS; g++) {
+        put3(fb + L_SCOL + 4u * g, vec3<f32>(0.0));
+    }
+    for (var b = 1u; b < NBODY; b++) {
+        let par = tables[T_PARENT + b];
+        let rp = sget(fb + L_RAW + par);
+        let counts = par != 0u && (tables[T_FLAGS + b] & FLAG_FREE) == 0u && rp > MIN_SCALE && rp < MAX_SCALE;
+        var link = vec3<f32>(0.0);
+        if (counts) {
+            link = s3(fb + L_LINK + 4u * b);
+        }
+        let mask = tables[T_MASK + par];
+        for (var g = 0u; g < NGROUPS; g++) {
+            let up = s3(fb + L_SCOL + 4u * (NGROUPS * par + g));
+            put3(fb + L_SCOL + 4u * (NGROUPS * b + g), select(up, up + link, (mask & (1u << g)) != 0u));
+        }
+    }
+}
+
 // `build` (after `frames` of the state): the state's cost, H and g cleared, each body's raw
 // scale, and every used marker's nonzero residual-Jacobian columns from the stored DOF frames.
 fn build_jacobian_columns(pr: Problem) {
@@ -383,24 +409,28 @@ fn build_jacobian_columns(pr: Problem) {
     let tb = pr.tb;
     let fb = pr.fb;
     control[cb + CTL_COST] = objective(qs, fb, tb, p.stage + NV);
-    for (var a = 0u; a < p.np; a++) {
-        sset(fb + L_G + a, 0.0);
-        sset(fb + L_DP + a, 0.0);
-        sset(fb + L_SD + a, 0.0);
-        for (var b = 0u; b <= a; b++) {
-            sset(fb + hidx(a, b), 0.0);
+    // H's lower triangle, g, Δ and the diagonal share cleared a word at a time; the pad rows up
+    // to whole tiles are identity, so the factor is blockdiag(L, I).
+    let n4 = (p.np + 3u) / 4u * 4u;
+    for (var a = 0u; a < n4; a += 4u) {
+        let w = (fb + hidx(a, 0u)) >> 2u;
+        for (var b = 0u; b < a + 4u; b++) {
+            scratch[w + b] = vec4<f32>(0.0);
         }
+        scratch[((fb + L_G) >> 2u) + a / 4u] = vec4<f32>(0.0);
+        scratch[((fb + L_DP) >> 2u) + a / 4u] = vec4<f32>(0.0);
+        scratch[((fb + L_SD) >> 2u) + a / 4u] = vec4<f32>(0.0);
     }
-    // The pad rows up to whole tiles: identity, so the factor is blockdiag(L, I).
-    for (var a = p.np; a < (p.np + 3u) / 4u * 4u; a++) {
-        for (var b = 0u; b <= a; b++) {
-            sset(fb + hidx(a, b), select(0.0, 1.0, a == b));
-        }
+    for (var a = p.np; a < n4; a++) {
+        sset(fb + hidx(a, a), 1.0);
     }
     // Stored once: per scale entry and chain link it would cost a loop over the groups,
     // too many iterations for llvmpipe's budget (see the top).
     for (var b = 0u; b < NBODY; b++) {
         sset(fb + L_RAW + b, raw_scale(qs, b));
+    }
+    if (p.scale_on != 0u) {
+        chain_sums(fb);
     }
     let usek = p.stage + NV;
     let mstart = usek + NMARK;
@@ -430,20 +460,14 @@ fn build_jacobian_columns(pr: Problem) {
                     c = axis;
                 }
             } else {
-                // Scale group `id`: the site's own body and every link on its chain.
+                // Scale group `id`: the site's own body and every link on its chain (summed
+                // per body by `chain_sums`).
                 let bit = 1u << id;
                 let rs = sget(fb + L_RAW + sbody);
                 if ((tables[T_MASK + sbody] & bit) != 0u && rs > MIN_SCALE && rs < MAX_SCALE) {
                     c += s3(fb + L_SLOC + 4u * site);
                 }
-                for (var h = tables[T_CHAIN + k]; h < tables[T_CHAIN + k + 1u]; h++) {
-                    let body = tables[T_CHAIN + NMARK + 1u + h];
-                    let par = tables[T_PARENT + body];
-                    let rp = sget(fb + L_RAW + par);
-                    if (par != 0u && (tables[T_FLAGS + body] & FLAG_FREE) == 0u && (tables[T_MASK + par] & bit) != 0u && rp > MIN_SCALE && rp < MAX_SCALE) {
-                        c += s3(fb + L_LINK + 4u * body);
-                    }
-                }
+                c += s3(fb + L_SCOL + 4u * (NGROUPS * sbody + id));
             }
             scratch[(cbase + 4u * (e - e0)) >> 2u] = vec4<f32>(c, 0.0);
         }
@@ -763,6 +787,51 @@ fn factor_and_step(pr: Problem) {
     }
 }
 
+// Δ ← (L·Lᵀ)⁻¹·Δ for the factor L of the n × n (n a multiple of 4) H, four rows at a time: each
+// panel word of L is one load for four multiply-adds (the pad rows are identity and their Δ 0).
+fn substitute(fb: u32, n: u32) {
+    let dw = (fb + L_DP) >> 2u;
+    for (var a = 0u; a < n; a += 4u) {
+        var acc = scratch[dw + a / 4u];
+        for (var c = 0u; c < a; c += 4u) {
+            let y = scratch[dw + c / 4u];
+            acc -= col4(fb, a, c) * y.x + col4(fb, a, c + 1u) * y.y + col4(fb, a, c + 2u) * y.z + col4(fb, a, c + 3u) * y.w;
+        }
+        // The diagonal tile's columns (their lower part).
+        let d0 = col4(fb, a, a);
+        let d1 = col4(fb, a, a + 1u);
+        let d2 = col4(fb, a, a + 2u);
+        let d3 = col4(fb, a, a + 3u);
+        let y0 = acc.x / d0.x;
+        let y1 = (acc.y - d0.y * y0) / d1.y;
+        let y2 = (acc.z - d0.z * y0 - d1.z * y1) / d2.z;
+        let y3 = (acc.w - d0.w * y0 - d1.w * y1 - d2.w * y2) / d3.w;
+        scratch[dw + a / 4u] = vec4<f32>(y0, y1, y2, y3);
+    }
+    var a = n;
+    loop {
+        if (a == 0u) {
+            break;
+        }
+        a -= 4u;
+        var acc = scratch[dw + a / 4u];
+        for (var r = a + 4u; r < n; r += 4u) {
+            let x = scratch[dw + r / 4u];
+            acc -= vec4<f32>(dot(col4(fb, r, a), x), dot(col4(fb, r, a + 1u), x), dot(col4(fb, r, a + 2u), x),
+                dot(col4(fb, r, a + 3u), x));
+        }
+        let d0 = col4(fb, a, a);
+        let d1 = col4(fb, a, a + 1u);
+        let d2 = col4(fb, a, a + 2u);
+        let d3 = col4(fb, a, a + 3u);
+        let x3 = acc.w / d3.w;
+        let x2 = (acc.z - d2.w * x3) / d2.z;
+        let x1 = (acc.y - d1.z * x2 - d1.w * x3) / d1.y;
+        let x0 = (acc.x - d0.y * x1 - d0.z * x2 - d0.w * x3) / d0.x;
+        scratch[dw + a / 4u] = vec4<f32>(x0, x1, x2, x3);
+    }
+}
+
 // The substitution into Δ through the factor of H, and the trial state moved by it.
 fn step_from_factor(pr: Problem) {
     let cb = pr.cb;
@@ -777,26 +846,7 @@ fn step_from_factor(pr: Problem) {
     let usek = p.stage + NV;
     let mstart = usek + NMARK;
     let ents = mstart + NMARK + 1u;
-    let dpb = fb + L_DP;
-    for (var fr = 0u; fr < np; fr++) {
-        var acc = sget(dpb + fr);
-        for (var fc = 0u; fc < fr; fc++) {
-            acc -= sget(fb + hidx(fr, fc)) * sget(dpb + fc);
-        }
-        sset(dpb + fr, acc / sget(fb + hidx(fr, fr)));
-    }
-    var br = np;
-    loop {
-        if (br == 0u) {
-            break;
-        }
-        br -= 1u;
-        var acc = sget(dpb + br);
-        for (var bc = br + 1u; bc < np; bc++) {
-            acc -= sget(fb + hidx(bc, br)) * sget(dpb + bc);
-        }
-        sset(dpb + br, acc / sget(fb + hidx(br, br)));
-    }
+    substitute(fb, (np + 3u) / 4u * 4u);
     // Trial = state moved by Δ (tangent-space pose, additive δ, offsets back-substituted).
     for (var w = 0u; w < SW; w++) {
         states[qt + w] = states[qs + w];

@@ -601,10 +601,12 @@ impl GpuSolver {
         let m = &self.ik.model;
         let p = m.nv + self.ik.scale.ngroups();
         // As `SCRATCH` in the shader: vec4 words from the marker columns on (one word per
-        // column), H padded to whole 4 × 4 tiles, the whole rounded up to a word.
+        // column), H padded to whole 4 × 4 tiles, then g, Δ, the diagonal share, the raw
+        // scales and the per-body chain sums.
         let p4 = p.div_ceil(4) * 4;
         let cols = LmLayout::of(m).len.div_ceil(4) * 4;
-        (cols + self.ik.nmarkers() * self.kmax * 4 + p4 * p4 + 3 * p + m.bodies.len()).div_ceil(4) * 4
+        let nb = m.bodies.len();
+        cols + self.ik.nmarkers() * self.kmax * 4 + p4 * p4 + 3 * p4 + nb.div_ceil(4) * 4 + 4 * nb * self.ik.scale.ngroups()
     }
 
     fn pipeline(&self, gpu: &Gpu, entry: &'static str) -> Result<Arc<ComputePipeline>, EngineError> {
@@ -689,25 +691,12 @@ impl GpuSolver {
     /// Solve every problem with the staged schedule; the read-back is awaited (browser-safe).
     pub async fn solve_async(&self, gpu: &Gpu, problems: &[(Targets, State)]) -> Result<Vec<Solution>, GpuLmError> {
         let m = &self.ik.model;
-        let (nm, ns, ng) = (self.ik.nmarkers(), m.sites.len(), self.ik.scale.ngroups());
+        let (ns, ng) = (m.sites.len(), self.ik.scale.ngroups());
         let sw = m.nq + ng + 3 * ns;
         for (index, (t, s)) in problems.iter().enumerate() {
             self.check(index, t, s)?;
         }
-        let per = (self.scratch_words() + 2 * sw + 4 * nm + 8) * 4;
-        // One problem's scratch must fit a binding: refused here, by name and limit, before the
-        // kernel is compiled (a chunk of one would otherwise fail at bind time).
-        let scratch_bytes = self.scratch_words() as u64 * 4;
-        if !problems.is_empty() && scratch_bytes > gpu.max_binding() {
-            return Err(EngineError::TooLarge {
-                what: format!("LM scratch of one problem [{}]", self.scratch_words()),
-                bytes: scratch_bytes,
-                limit: gpu.max_binding(),
-                kind: "storage binding",
-            }
-            .into());
-        }
-        let chunk = ((gpu.max_binding() as usize) / per.max(1)).max(1);
+        let chunk = self.part_len(gpu, problems.len())?;
         let pipes = self.pipelines(gpu)?;
         let mut out = Vec::with_capacity(problems.len());
         for part in problems.chunks(chunk) {
@@ -737,6 +726,27 @@ impl GpuSolver {
             }
         }
         Ok(out)
+    }
+
+    /// Problems per part of a batch of `n`: as many as one binding holds, the parts of equal
+    /// size (a small last part would run every iteration nearly alone). One problem's scratch
+    /// must fit a binding: refused here, by name and limit, before the kernel is compiled.
+    fn part_len(&self, gpu: &Gpu, n: usize) -> Result<usize, GpuLmError> {
+        let m = &self.ik.model;
+        let sw = m.nq + self.ik.scale.ngroups() + 3 * m.sites.len();
+        let per = (self.scratch_words() + 2 * sw + 4 * self.ik.nmarkers() + 8) * 4;
+        let scratch_bytes = self.scratch_words() as u64 * 4;
+        if n > 0 && scratch_bytes > gpu.max_binding() {
+            return Err(EngineError::TooLarge {
+                what: format!("LM scratch of one problem [{}]", self.scratch_words()),
+                bytes: scratch_bytes,
+                limit: gpu.max_binding(),
+                kind: "storage binding",
+            }
+            .into());
+        }
+        let most = ((gpu.max_binding() as usize) / per.max(1)).max(1);
+        Ok(n.div_ceil(n.div_ceil(most).max(1)).max(1))
     }
 
     /// Refuses problem `index` as the CPU solver would (its checks on an empty schedule), or
@@ -869,32 +879,35 @@ impl GpuSolver {
         for (index, (t, s)) in problems.iter().enumerate() {
             self.check(index, t, s)?;
         }
-        let (states, targets) = self.pack(problems);
-        let n = problems.len();
-        let bufs = self.upload(gpu, n, &states, &targets)?;
         let mut out: Vec<StepTime> =
             Step::ALL.iter().map(|&step| StepTime { step, dispatches: 0, time: std::time::Duration::ZERO }).collect();
-        // One untimed iteration of each stage first: llvmpipe finishes a pipeline's compile at
-        // its first dispatch.
-        let mut warm = Batch::new(gpu);
-        for si in 0..self.cfg.stages.len() {
-            for (step, p) in self.iteration(si, 0, n) {
-                self.record(&mut warm, &pipes, &bufs, step, &p)?;
+        // In the parts `solve` would run, one after another.
+        for part in problems.chunks(self.part_len(gpu, problems.len())?) {
+            let (states, targets) = self.pack(part);
+            let n = part.len();
+            let bufs = self.upload(gpu, n, &states, &targets)?;
+            // One untimed iteration of each stage first: llvmpipe finishes a pipeline's compile
+            // at its first dispatch.
+            let mut warm = Batch::new(gpu);
+            for si in 0..self.cfg.stages.len() {
+                for (step, p) in self.iteration(si, 0, n) {
+                    self.record(&mut warm, &pipes, &bufs, step, &p)?;
+                }
             }
-        }
-        warm.submit();
-        gpu.sync()?;
-        for (si, s) in self.cfg.stages.iter().enumerate() {
-            for it in 0..s.iterations.min(iterations) {
-                for (step, p) in self.iteration(si, it, n) {
-                    let t0 = std::time::Instant::now();
-                    let mut batch = Batch::new(gpu);
-                    self.record(&mut batch, &pipes, &bufs, step, &p)?;
-                    batch.submit();
-                    gpu.sync()?;
-                    let row = &mut out[Step::ALL.iter().position(|&x| x == step).unwrap_or(0)];
-                    row.dispatches += 1;
-                    row.time += t0.elapsed();
+            warm.submit();
+            gpu.sync()?;
+            for (si, s) in self.cfg.stages.iter().enumerate() {
+                for it in 0..s.iterations.min(iterations) {
+                    for (step, p) in self.iteration(si, it, n) {
+                        let t0 = std::time::Instant::now();
+                        let mut batch = Batch::new(gpu);
+                        self.record(&mut batch, &pipes, &bufs, step, &p)?;
+                        batch.submit();
+                        gpu.sync()?;
+                        let row = &mut out[Step::ALL.iter().position(|&x| x == step).unwrap_or(0)];
+                        row.dispatches += 1;
+                        row.time += t0.elapsed();
+                    }
                 }
             }
         }
