@@ -1,5 +1,5 @@
-//! Shader compile time of the kernels users wait on first: the LM's seven pipelines (each timed
-//! alone, then all seven built in parallel as the solver does), the same kernel with the FK
+//! Shader compile time of the kernels users wait on first: the LM's six pipelines (each timed
+//! alone, then all six built in parallel as the solver does), the same kernel with the FK
 //! unrolled per model as it was before (`GpuSolver::with_unrolled_fk`, the same-run baseline;
 //! `B3D_COMPILE_UNROLLED=0` skips it), the FK variants (`B3D_COMPILE_FK=0` skips them), and the first dispatch after the build:
 //! llvmpipe compiles a pipeline's machine code only at its first dispatch. Each measurement opens a fresh
@@ -31,11 +31,12 @@ fn main() {
     let cfg = Config::cold();
     let solver = GpuSolver::new(&gpu, &ik, &cfg).expect("solver");
     let mut total = 0.0;
-    for (entry, dt) in solver.compile_times(&gpu).expect("compile") {
+    let times = solver.compile_times(&gpu).expect("compile");
+    for (entry, dt) in &times {
         println!("compile lm::{entry:<9} {:8.2} s (alone)", dt.as_secs_f64());
         total += dt.as_secs_f64();
     }
-    println!("compile lm (sum of 7)  {total:8.2} s");
+    println!("compile lm (sum of {})  {total:8.2} s", times.len());
     // The first solve of one problem for one iteration on the now-built pipelines: what the
     // driver still does at the first dispatch.
     let mut rng = Rng::new(5);
@@ -49,7 +50,7 @@ fn main() {
     s1.solve(&gpu, &[(t.clone(), c0.clone())]).expect("solve");
     println!("lm first dispatch      {:8.2} s (one problem, one iteration)", t0.elapsed().as_secs_f64());
     let t0 = Instant::now();
-    s1.solve(&gpu, &[(t.clone(), c0.clone())]).expect("solve");
+    let table = s1.solve(&gpu, &[(t.clone(), c0.clone())]).expect("solve")[0].cost;
     println!("lm second dispatch     {:8.2} s", t0.elapsed().as_secs_f64());
     drop(gpu);
 
@@ -61,14 +62,19 @@ fn main() {
         let t0 = Instant::now();
         s0.warm_up(&gpu).expect("compile");
         let built = t0.elapsed().as_secs_f64();
-        s0.solve(&gpu, &[(t.clone(), c0.clone())]).expect("solve");
+        let unrolled = s0.solve(&gpu, &[(t.clone(), c0.clone())]).expect("solve")[0].cost;
+        // The baseline must compute what the table walk does, or its timing means nothing.
+        assert!(
+            (unrolled - table).abs() <= 1e-4 * table.abs().max(1e-12),
+            "unrolled-FK LM cost {unrolled} vs table-FK {table} after one iteration"
+        );
         println!(
             "lm unrolled FK         {:8.2} s (build {built:.2} s + first dispatch; the pre-change kernel)",
             t0.elapsed().as_secs_f64()
         );
     }
 
-    // All seven in parallel on a fresh device, as `GpuSolver::solve` builds them.
+    // All of them in parallel on a fresh device, as `GpuSolver::solve` builds them.
     let gpu = fresh();
     let solver = GpuSolver::new(&gpu, &ik, &cfg).expect("solver");
     let dt = solver.warm_up(&gpu).expect("compile");

@@ -535,9 +535,12 @@ fn entry_col(e: u32) -> u32 {
 // A column's own terms: Jᵀr, the offsets' right-hand side and diagonal shares, JᵀJ's diagonal.
 fn column_terms(fb: u32, ca: u32, va: vec3<f32>, mt: MarkerTerms) {
     sadd(fb + L_G + ca, mt.w * dot(va, mt.r));
-    sadd(fb + L_DP + ca, dot(va, mt.u));
-    sadd(fb + L_SD + ca, mt.ws * dot(va, va));
     sadd(fb + hidx(ca, ca), mt.w * dot(va, va));
+    // Zero without offsets (u = 0, ws = 0): skipped, a uniform branch.
+    if (p.offsets_on != 0u) {
+        sadd(fb + L_DP + ca, dot(va, mt.u));
+        sadd(fb + L_SD + ca, mt.ws * dot(va, va));
+    }
 }
 
 // Marker k's terms, its columns four at a time: each earlier column is loaded once for four

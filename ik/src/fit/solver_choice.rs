@@ -3,7 +3,9 @@
 //! Measured (benches/RESULTS.md, "Which solver `fit` picks"): on a software adapter (llvmpipe,
 //! lavapipe; wgpu's `DeviceType::Cpu`) the "GPU" is the same CPU cores running the f32 kernel,
 //! and the f64 CPU fit was faster at every trial length measured (16 and 40 frames of
-//! `data/walk.trc`, 3–4× per frame), so such adapters always get the CPU solver. On a hardware
+//! `data/walk.trc`: 3–4× per frame, still 2.9× at 40 frames after the LM kernel's 2× speed-up,
+//! since the GPU fit's f64 polish alone costs more per frame than the CPU fit), so such
+//! adapters always get the CPU solver. On a hardware
 //! adapter the batched solver's cost is a few dependent batched solves (key frames, four waves,
 //! the repair: ik/src/fit/waves.rs) almost independent of the frame count, plus the first
 //! compile, while the CPU fit grows with every frame; below [`GPU_MIN_FRAMES`] the CPU fit
@@ -55,13 +57,13 @@ pub fn choose(frames: usize, adapter: Option<&GpuInfo>) -> Choice {
     };
     if software(&info.name, Some(info.device_type), false) {
         return cpu(format!(
-            "{} is a software adapter ({:?}): the f64 CPU fit is 3-4x faster per frame there",
+            "{} is a software adapter ({:?}): the f64 CPU fit is about 3x faster per frame there",
             info.name, info.device_type
         ));
     }
     match info.device_type {
         DeviceType::Cpu | DeviceType::Other => cpu(format!(
-            "{} is a software adapter ({:?}): the f64 CPU fit is 3-4x faster per frame there",
+            "{} is a software adapter ({:?}): the f64 CPU fit is about 3x faster per frame there",
             info.name, info.device_type
         )),
         DeviceType::DiscreteGpu | DeviceType::IntegratedGpu | DeviceType::VirtualGpu if frames < GPU_MIN_FRAMES => {

@@ -606,7 +606,11 @@ impl GpuSolver {
         let p4 = p.div_ceil(4) * 4;
         let cols = LmLayout::of(m).len.div_ceil(4) * 4;
         let nb = m.bodies.len();
-        cols + self.ik.nmarkers() * self.kmax * 4 + p4 * p4 + 3 * p4 + nb.div_ceil(4) * 4 + 4 * nb * self.ik.scale.ngroups()
+        cols + self.ik.nmarkers() * self.kmax * 4
+            + p4 * p4
+            + 3 * p4
+            + nb.div_ceil(4) * 4
+            + 4 * nb * self.ik.scale.ngroups()
     }
 
     fn pipeline(&self, gpu: &Gpu, entry: &'static str) -> Result<Arc<ComputePipeline>, EngineError> {
