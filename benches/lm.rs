@@ -10,7 +10,7 @@
 //! First, a same-run comparison (`B3D_LM_RATIO_BATCH`, default 64; 0 skips it): one cold solve of
 //! that batch with the table-driven FK, one with the FK unrolled per model (the kernel before the
 //! compile-time work), and the f64 CPU solver, one core, on the first `B3D_LM_RATIO_CPU`
-//! (default 8) of the same problems; frames/s and the mean final cost of the problems both solved,
+//! (default 8) of the same problems, half of them before the GPU solves and half after; frames/s and the mean final cost of the problems both solved,
 //! so the ratio is at equal final cost. `B3D_LM_RATIO_UNROLLED=0` leaves out the unrolled-FK solve.
 //!
 //! Then the per-dispatch breakdown (`B3D_LM_PROFILE`, batches, default `16,1024`; empty skips
@@ -51,6 +51,16 @@ fn ratio(gpu: &b3d_engine::Gpu, ik: &IkModel, all: &[(Targets, State, State)]) {
     let cfg = Config::cold();
     let problems: Vec<(Targets, State)> = all[..n].iter().map(|(t, c0, _)| (t.clone(), c0.clone())).collect();
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+    // The CPU solves half its problems before the GPU solves and half after, so that a drift
+    // of the shared machine's speed over the minutes between them falls on both sides.
+    let half = ncpu / 2;
+    let cpu_solve = |range: std::ops::Range<usize>| -> (Vec<f64>, f64) {
+        let t0 = Instant::now();
+        let c =
+            problems[range].iter().map(|(t, s)| b3d_wgpu::ik::lm::solve(ik, &cfg, t, s).expect("cpu").cost).collect();
+        (c, t0.elapsed().as_secs_f64())
+    };
+    let (mut cpu, dt_before) = cpu_solve(0..half);
     let mut gpu_costs = Vec::new();
     // B3D_LM_RATIO_UNROLLED=0 skips the unrolled-FK solve (its cold compile is minutes on llvmpipe).
     let variants: &[bool] = if common::env_count("B3D_LM_RATIO_UNROLLED", 1) == 0 { &[false] } else { &[false, true] };
@@ -69,10 +79,9 @@ fn ratio(gpu: &b3d_engine::Gpu, ik: &IkModel, all: &[(Targets, State, State)]) {
         );
         gpu_costs.push((n as f64 / dt, mean(&costs[..ncpu])));
     }
-    let t0 = Instant::now();
-    let cpu: Vec<f64> =
-        problems[..ncpu].iter().map(|(t, s)| b3d_wgpu::ik::lm::solve(ik, &cfg, t, s).expect("cpu").cost).collect();
-    let dt = t0.elapsed().as_secs_f64();
+    let (after, dt_after) = cpu_solve(half..ncpu);
+    cpu.extend(after);
+    let dt = dt_before + dt_after;
     let cpu_fps = ncpu as f64 / dt;
     eprintln!("lm_ratio/cpu_f64/{ncpu}: {dt:.1} s, {cpu_fps:.2} frames/s, mean cost {:.4e}", mean(&cpu));
     eprintln!(
