@@ -124,6 +124,12 @@ const LOOP_BUDGET: usize = 40_000;
 /// [`LOOP_BUDGET`] (a dense coupling of every B3D-99 hinge would be ~2500).
 const MAX_PRIOR_ENTRIES: usize = 4096;
 
+/// The size of the fewest equal parts of `n` items with at most `most` in each (the last part
+/// may be smaller by less than the number of parts).
+fn equal_parts(n: usize, most: usize) -> usize {
+    n.div_ceil(n.div_ceil(most.max(1)).max(1)).max(1)
+}
+
 /// Consecutive ranges of `costs` whose sums stay within `budget` (one item may exceed it).
 fn chunks(costs: &[usize], budget: usize) -> Vec<(u32, u32)> {
     let mut out = Vec::new();
@@ -749,8 +755,7 @@ impl GpuSolver {
             }
             .into());
         }
-        let most = ((gpu.max_binding() as usize) / per.max(1)).max(1);
-        Ok(n.div_ceil(n.div_ceil(most).max(1)).max(1))
+        Ok(equal_parts(n, ((gpu.max_binding() as usize) / per.max(1)).max(1)))
     }
 
     /// Refuses problem `index` as the CPU solver would (its checks on an empty schedule), or
@@ -948,4 +953,30 @@ fn check_f32(index: usize, t: &Targets, s: &State) -> Result<(), GpuLmError> {
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn batches_split_into_equal_parts_that_fit() {
+        for (n, most, want) in [(1024, 1000, 512), (1000, 1000, 1000), (10, 3, 3), (7, 1, 1), (1, 5, 1), (0, 5, 1)] {
+            let part = equal_parts(n, most);
+            assert_eq!(part, want, "{n} items, at most {most} a part");
+            assert!(part <= most.max(1));
+            if n > 0 {
+                // No more parts than the fewest that fit, and the last not much smaller.
+                assert_eq!(n.div_ceil(part), n.div_ceil(most));
+                assert!(n - part * (n.div_ceil(part) - 1) + n.div_ceil(part) > part);
+            }
+        }
+    }
+
+    #[test]
+    fn chunks_stay_within_the_loop_budget() {
+        let costs = [5, 5, 5, 20, 1, 1];
+        let c = chunks(&costs, 10);
+        assert_eq!(c, vec![(0, 2), (2, 3), (3, 4), (4, 6)]);
+    }
 }
