@@ -689,6 +689,11 @@ fn col4(fb: u32, a: u32, k: u32) -> vec4<f32> {
     return scratch[(fb + hidx(a, k)) >> 2u];
 }
 
+// The 4 × 4 tile of rows a..a+3, columns b..b+3: column j is tile[j].
+fn tile(fb: u32, a: u32, b: u32) -> mat4x4<f32> {
+    return mat4x4<f32>(col4(fb, a, b), col4(fb, a, b + 1u), col4(fb, a, b + 2u), col4(fb, a, b + 3u));
+}
+
 fn put_col4(fb: u32, a: u32, k: u32, v: vec4<f32>) {
     scratch[(fb + hidx(a, k)) >> 2u] = v;
 }
@@ -711,7 +716,7 @@ fn factor_rows(fb: u32, r0: u32, r1: u32) -> bool {
     for (var a = r0; a < r1; a += 4u) {
         // Tiles left of the diagonal: t[j][i] = entry (a + i, b + j).
         for (var b = 0u; b < a; b += 4u) {
-            var t = mat4x4<f32>(col4(fb, a, b), col4(fb, a, b + 1u), col4(fb, a, b + 2u), col4(fb, a, b + 3u));
+            var t = tile(fb, a, b);
             for (var k = 0u; k < b; k++) {
                 let la = col4(fb, a, k);
                 let lb = col4(fb, b, k);
@@ -721,21 +726,18 @@ fn factor_rows(fb: u32, r0: u32, r1: u32) -> bool {
                 t[3] -= la * lb.w;
             }
             // The tile's own columns against the finished diagonal tile of rows b..b+3.
-            let d1 = col4(fb, b, b);
-            let d2 = col4(fb, b, b + 1u);
-            let d3 = col4(fb, b, b + 2u);
-            let d4 = sget(fb + hidx(b + 3u, b + 3u));
-            t[0] = t[0] / d1.x;
-            t[1] = (t[1] - t[0] * d1.y) / d2.y;
-            t[2] = (t[2] - t[0] * d1.z - t[1] * d2.z) / d3.z;
-            t[3] = (t[3] - t[0] * d1.w - t[1] * d2.w - t[2] * d3.w) / d4;
+            let d = tile(fb, b, b);
+            t[0] = t[0] / d[0].x;
+            t[1] = (t[1] - t[0] * d[0].y) / d[1].y;
+            t[2] = (t[2] - t[0] * d[0].z - t[1] * d[1].z) / d[2].z;
+            t[3] = (t[3] - t[0] * d[0].w - t[1] * d[1].w - t[2] * d[2].w) / d[3].w;
             put_col4(fb, a, b, t[0]);
             put_col4(fb, a, b + 1u, t[1]);
             put_col4(fb, a, b + 2u, t[2]);
             put_col4(fb, a, b + 3u, t[3]);
         }
         // The diagonal tile: its lower triangle less the rows' products, then a 4 × 4 Cholesky.
-        var t = mat4x4<f32>(col4(fb, a, a), col4(fb, a, a + 1u), col4(fb, a, a + 2u), col4(fb, a, a + 3u));
+        var t = tile(fb, a, a);
         for (var k = 0u; k < a; k++) {
             let la = col4(fb, a, k);
             t[0] -= la * la.x;
@@ -797,18 +799,14 @@ fn substitute(fb: u32, n: u32) {
     for (var a = 0u; a < n; a += 4u) {
         var acc = scratch[dw + a / 4u];
         for (var c = 0u; c < a; c += 4u) {
-            let y = scratch[dw + c / 4u];
-            acc -= col4(fb, a, c) * y.x + col4(fb, a, c + 1u) * y.y + col4(fb, a, c + 2u) * y.z + col4(fb, a, c + 3u) * y.w;
+            acc -= tile(fb, a, c) * scratch[dw + c / 4u];
         }
-        // The diagonal tile's columns (their lower part).
-        let d0 = col4(fb, a, a);
-        let d1 = col4(fb, a, a + 1u);
-        let d2 = col4(fb, a, a + 2u);
-        let d3 = col4(fb, a, a + 3u);
-        let y0 = acc.x / d0.x;
-        let y1 = (acc.y - d0.y * y0) / d1.y;
-        let y2 = (acc.z - d0.z * y0 - d1.z * y1) / d2.z;
-        let y3 = (acc.w - d0.w * y0 - d1.w * y1 - d2.w * y2) / d3.w;
+        // The diagonal tile (its lower part).
+        let d = tile(fb, a, a);
+        let y0 = acc.x / d[0].x;
+        let y1 = (acc.y - d[0].y * y0) / d[1].y;
+        let y2 = (acc.z - d[0].z * y0 - d[1].z * y1) / d[2].z;
+        let y3 = (acc.w - d[0].w * y0 - d[1].w * y1 - d[2].w * y2) / d[3].w;
         scratch[dw + a / 4u] = vec4<f32>(y0, y1, y2, y3);
     }
     var a = n;
@@ -819,18 +817,14 @@ fn substitute(fb: u32, n: u32) {
         a -= 4u;
         var acc = scratch[dw + a / 4u];
         for (var r = a + 4u; r < n; r += 4u) {
-            let x = scratch[dw + r / 4u];
-            acc -= vec4<f32>(dot(col4(fb, r, a), x), dot(col4(fb, r, a + 1u), x), dot(col4(fb, r, a + 2u), x),
-                dot(col4(fb, r, a + 3u), x));
+            // Entry j: the dot of tile column j (rows r..r+3 of column a + j) with x.
+            acc -= scratch[dw + r / 4u] * tile(fb, r, a);
         }
-        let d0 = col4(fb, a, a);
-        let d1 = col4(fb, a, a + 1u);
-        let d2 = col4(fb, a, a + 2u);
-        let d3 = col4(fb, a, a + 3u);
-        let x3 = acc.w / d3.w;
-        let x2 = (acc.z - d2.w * x3) / d2.z;
-        let x1 = (acc.y - d1.z * x2 - d1.w * x3) / d1.y;
-        let x0 = (acc.x - d0.y * x1 - d0.z * x2 - d0.w * x3) / d0.x;
+        let d = tile(fb, a, a);
+        let x3 = acc.w / d[3].w;
+        let x2 = (acc.z - d[2].w * x3) / d[2].z;
+        let x1 = (acc.y - d[1].z * x2 - d[1].w * x3) / d[1].y;
+        let x0 = (acc.x - d[0].y * x1 - d[0].z * x2 - d[0].w * x3) / d[0].x;
         scratch[dw + a / 4u] = vec4<f32>(x0, x1, x2, x3);
     }
 }
@@ -968,7 +962,10 @@ struct Start {
 }
 
 fn start(gid: vec3<u32>, nwg: vec3<u32>) -> Start {
-    let i = gid.x + gid.y * nwg.x * PROBLEMS_PER_WG;
+    return problem_start(gid.x + gid.y * nwg.x * PROBLEMS_PER_WG);
+}
+
+fn problem_start(i: u32) -> Start {
     let cb = i * CONTROL_WORDS;
     let qs = i * 2u * SW;
     let pr = Problem(cb, qs, qs + SW, i * 4u * NMARK, i * SCRATCH);
@@ -1066,14 +1063,7 @@ fn accept(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups
 var<workgroup> coop_diag: array<f32, PMAX4>;
 
 fn coop_problem(wid: vec3<u32>, nwg: vec3<u32>) -> Start {
-    let i = wid.x + wid.y * nwg.x;
-    let cb = i * CONTROL_WORDS;
-    let qs = i * 2u * SW;
-    let pr = Problem(cb, qs, qs + SW, i * 4u * NMARK, i * SCRATCH);
-    if (i >= p.batch) {
-        return Start(false, pr);
-    }
-    return Start(control[cb + CTL_DONE] == 0.0, pr);
+    return problem_start(wid.x + wid.y * nwg.x);
 }
 
 @compute @workgroup_size(COOP_WG)

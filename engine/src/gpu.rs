@@ -450,6 +450,7 @@ fn cache_dir(opt: &PipelineCacheDir) -> std::result::Result<std::path::PathBuf, 
 
 /// The identity a cache file is valid for: wgpu's adapter key (backend, vendor, device), the
 /// driver and its version, and this wgpu; the file name is its hash, the file holds it in full.
+#[cfg(not(target_arch = "wasm32"))]
 fn cache_key(ai: &wgpu::AdapterInfo) -> Option<String> {
     let base = wgpu::util::pipeline_cache_key(ai)?;
     Some(format!("{base}|{}|{}|{}|wgpu-30.0.2", ai.name, ai.driver, ai.driver_info))

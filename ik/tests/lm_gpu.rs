@@ -89,25 +89,35 @@ fn gpu_solver_matches_the_cpu_reference() {
 #[test]
 fn stage_variants_match_the_cpu_reference() {
     let (_lock, g) = gpu();
+    stages_match_the_cpu_reference(
+        &g,
+        ProblemMapping::Invocation,
+        &[
+            (false, true, false),
+            (true, false, false),
+            (false, false, true),
+            (true, true, false),
+            (true, false, true),
+            (false, true, true),
+            (true, true, true),
+        ],
+    );
+}
+
+/// Five iterations of one stage per (hands, scale, offsets) switch set, from the truth, on the
+/// GPU with `mapping` and on the CPU: the same cost, accepted steps and scale.
+fn stages_match_the_cpu_reference(g: &b3d_engine::Gpu, mapping: ProblemMapping, switches: &[(bool, bool, bool)]) {
     let ik = IkModel::b3d99();
     let (truth, tg) = problem(100, false);
     let stage = |hands, scale, offsets| lm::Stage { iterations: 5, root: true, body: true, hands, scale, offsets };
     let mut st = start(&ik, &truth);
     st.qpos = truth.qpos.clone();
-    for (hands, scale, offsets) in [
-        (false, true, false),
-        (true, false, false),
-        (false, false, true),
-        (true, true, false),
-        (true, false, true),
-        (false, true, true),
-        (true, true, true),
-    ] {
+    for &(hands, scale, offsets) in switches {
         let cfg = Config { stages: vec![stage(hands, scale, offsets)], ..Config::cold() };
-        let solver = GpuSolver::new(&g, &ik, &cfg).unwrap();
-        let gs = &solver.solve(&g, &[(tg.clone(), st.clone())]).unwrap()[0];
+        let solver = GpuSolver::new(g, &ik, &cfg).unwrap().with_mapping(mapping);
+        let gs = &solver.solve(g, &[(tg.clone(), st.clone())]).unwrap()[0];
         let cs = lm::solve(&ik, &cfg, &tg, &st).unwrap();
-        let what = format!("hands {hands} scale {scale} offsets {offsets}");
+        let what = format!("{mapping:?}: hands {hands} scale {scale} offsets {offsets}");
         assert!((gs.cost - cs.cost).abs() <= 1e-3 * cs.cost, "{what}: GPU cost {} vs CPU {}", gs.cost, cs.cost);
         assert_eq!(gs.accepted, cs.accepted, "{what}: accepted steps");
         for (a, b) in gs.state.delta.iter().zip(&cs.state.delta) {
@@ -122,25 +132,12 @@ fn stage_variants_match_the_cpu_reference() {
 #[test]
 fn workgroup_mapping_matches_the_cpu_reference_and_the_invocation_mapping() {
     let (_lock, g) = gpu();
+    stages_match_the_cpu_reference(
+        &g,
+        ProblemMapping::Workgroup,
+        &[(false, false, false), (false, true, false), (true, false, true), (true, true, true)],
+    );
     let ik = IkModel::b3d99();
-    let (truth, tg) = problem(100, false);
-    let stage = |hands, scale, offsets| lm::Stage { iterations: 5, root: true, body: true, hands, scale, offsets };
-    let mut st = start(&ik, &truth);
-    st.qpos = truth.qpos.clone();
-    for (hands, scale, offsets) in
-        [(false, false, false), (false, true, false), (true, false, true), (true, true, true)]
-    {
-        let cfg = Config { stages: vec![stage(hands, scale, offsets)], ..Config::cold() };
-        let solver = GpuSolver::new(&g, &ik, &cfg).unwrap().with_mapping(ProblemMapping::Workgroup);
-        let gs = &solver.solve(&g, &[(tg.clone(), st.clone())]).unwrap()[0];
-        let cs = lm::solve(&ik, &cfg, &tg, &st).unwrap();
-        let what = format!("hands {hands} scale {scale} offsets {offsets}");
-        assert!((gs.cost - cs.cost).abs() <= 1e-3 * cs.cost, "{what}: GPU cost {} vs CPU {}", gs.cost, cs.cost);
-        assert_eq!(gs.accepted, cs.accepted, "{what}: accepted steps");
-        for (a, b) in gs.state.delta.iter().zip(&cs.state.delta) {
-            assert!((a - b).abs() < 1e-4, "{what}: δ GPU {:?} CPU {:?}", gs.state.delta, cs.state.delta);
-        }
-    }
     let cfg = Config {
         stages: Config::cold().stages.iter().map(|s| lm::Stage { iterations: 6, ..*s }).collect(),
         ..Config::cold()
