@@ -85,7 +85,7 @@ const L_SCOL: u32 = (L_RAW + NBODY + 3u) / 4u * 4u;
 const SCRATCH: u32 = L_SCOL + 4u * NBODY * NGROUPS;
 // tables: marker site (NMARK), site body (NSITE), body parent (NBODY), body group mask
 // (NBODY), body flags (NBODY: FLAG_FREE), joint kind (JOINT_*) / qpos / dof / limited
-// (JOINT_WORDS · NJNT), chain start (NMARK + 1) + chain bodies, then per stage (at p.stage):
+// (JOINT_WORDS · NJNT), then per stage (at p.stage):
 // column of each DOF (NV, NONE = fixed in the stage) and whether each marker counts in the
 // stage (NMARK), per-marker column lists (start per marker (NMARK + 1), then entries: column
 // (ENTRY_COL_MASK) | ENTRY_SCALE_BIT for a scale group | DOF or group id << ENTRY_ID_SHIFT).
@@ -95,7 +95,6 @@ const T_PARENT: u32 = T_SBODY + NSITE;
 const T_MASK: u32 = T_PARENT + NBODY;
 const T_FLAGS: u32 = T_MASK + NBODY;
 const T_JOINT: u32 = T_FLAGS + NBODY;
-const T_CHAIN: u32 = T_JOINT + JOINT_WORDS * NJNT;
 // tables at p.prior_at: the coordinate prior's entries (ik/src/lm/prior.rs), p.prior_n of them,
 // each T_PRIOR_WORDS words: DOF a, DOF b, qpos of a, qpos of b.
 const T_PRIOR_WORDS: u32 = 4u;
@@ -770,9 +769,6 @@ fn factor_rows(fb: u32, r0: u32, r1: u32) -> bool {
 // the trial state.
 fn factor_and_step(pr: Problem) {
     let cb = pr.cb;
-    let qs = pr.qs;
-    let qt = pr.qt;
-    let tb = pr.tb;
     let fb = pr.fb;
     // Cholesky rows [r0, r1) (lower, in place, left-looking); the last chunk then
     // substitutes into Δ and forms the trial state.

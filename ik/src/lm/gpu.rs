@@ -424,16 +424,8 @@ fn prepare(ik: &IkModel, cfg: &Config) -> Result<Prepared, GpuLmError> {
         }
         v
     };
+    // Host-side only: the kernel sums scale columns per body (`chain_sums` in the shader).
     let chains: Vec<Vec<usize>> = (0..nm).map(chain).collect();
-    let mut start = 0u32;
-    for c in &chains {
-        t.push(start);
-        start += c.len() as u32;
-    }
-    t.push(start);
-    for c in &chains {
-        t.extend(c.iter().map(|&b| b as u32));
-    }
     // The FK's tree (see T_FK in shaders/lm.wgsl): f32 values as their bits. Before the stage
     // tables, so its offset depends only on what the pipeline's key hashes (model, markers).
     let fk_at = t.len() as u32;
